@@ -1,0 +1,453 @@
+"""The simulated machine: both axes, their disturbances and sensors, fed batch by batch.
+
+Data flow of one :meth:`SimulatedMachine.step` (``N`` commands per axis, mm, one per control
+period ``Ts``, held over ``[k Ts, (k+1) Ts)`` — zero-order hold)::
+
+    commands x_c ──► modal dynamics (exact ZOH recursion) ──► position y(t), velocity, acceleration
+                         │                                       │
+                         │   friction  -c tanh(v/v0) ─► 0.2/(1-0.8 z^-1) ─┤  (position error, at Ts)
+                         │   cutting   static -s v/30 + (F/30) Σ a_k sin(k Ω t + φ_k)   (machining)
+                         ▼                                       ▼
+               accelerometer (own clock, 2 kHz)          encoders at k Ts, quantized
+
+All state is carried between calls, so feeding a command sequence in one call or in batches of
+any length gives the same samples (to round-off).
+
+Sensor models
+-------------
+- **Encoders**: the actual position at the control instants ``t = k Ts`` (the left limit of the
+  velocity enters the disturbances), rounded to ``encoder.resolution_mm``.
+- **Accelerometer**: one acquisition device for all axes with its own clock. Sample ``i`` is
+  stamped ``t_dev = i / sample_rate_hz`` in device time and reports the *mean* acceleration over
+  the device-time interval ``[t_dev - h/2, t_dev + h/2]`` (an integrating front end, centred: no
+  group delay), i.e. ``(v(t_hi) - v(t_lo)) / (t_hi - t_lo)`` with the edges mapped to controller
+  time through ``t_dev = clock_offset_s + (1 + clock_drift_ppm 1e-6) t``. The mean, not a point
+  value: with position commands held per period the velocity jumps at each command step when the
+  axis model has relative degree 1 (Eq. 16 alone), so the true acceleration has impulses that a
+  point sample would miss. Output in m/s², plus ``bias_m_s2`` and white Gaussian noise of RMS
+  ``noise_rms_m_s2`` (one seeded stream per axis).
+- Between control instants the friction error is interpolated linearly; the cutting terms and the
+  axis dynamics are evaluated exactly at the edge instants.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+from scipy.signal import lfilter
+
+from workbench.errors import SimulationInputError
+from workbench.machine.dynamics import ModalAxis, build_axis
+from workbench.machine.spec import MachineSpec
+
+#: Discrete low-pass the Coulomb friction error passes through, ``b / (1 - a z^-1)`` at Ts
+#: (from the comment of ``[axis.*]`` in the reference machine file).
+FRICTION_LOWPASS_B = 0.2
+FRICTION_LOWPASS_A = 0.8
+
+SCENARIOS = ("air", "machining")
+
+
+@dataclass(frozen=True)
+class Parts:
+    """Switches for every non-nominal part of the simulated machine (all on by default).
+
+    With all of them off (:meth:`nominal_only`) the encoders follow seed Eq. 16 exactly.
+    ``cutting`` acts only in a ``"machining"`` run.
+    """
+
+    mode: bool = True
+    lag: bool = True
+    friction: bool = True
+    cutting: bool = True
+    accel_noise: bool = True
+    accel_bias: bool = True
+    clock_error: bool = True
+    quantization: bool = True
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def nominal_only(cls) -> Parts:
+        """Every non-nominal part off: nominal dynamics, ideal sensors, no disturbance."""
+        return cls(**{name: False for name in cls.names()})
+
+    def without(self, *names: str) -> Parts:
+        """A copy with the named parts switched off. Raises ``ValueError`` for an unknown name."""
+        unknown = [n for n in names if n not in self.names()]
+        if unknown:
+            raise SimulationInputError(f"unknown machine part {unknown[0]!r}; known parts: {', '.join(self.names())}")
+        return replace(self, **{n: False for n in names})
+
+    def enabled(self) -> tuple[str, ...]:
+        return tuple(n for n in self.names() if getattr(self, n))
+
+
+@dataclass
+class MachineBatch:
+    """What one :meth:`SimulatedMachine.step` returns.
+
+    Shapes: ``N`` control samples, ``M`` accelerometer samples (``M`` is about ``N * rate * Ts``
+    and varies by one between batches).
+
+    Attributes
+    ----------
+    t_s : (N,) controller time of the encoder samples, ``k Ts`` (s).
+    encoder_mm : axis -> (N,) encoder readings (mm), quantized unless switched off.
+    position_mm : axis -> (N,) actual position at ``k Ts`` without quantization (mm): the truth.
+    accel_t_dev_s : (M,) accelerometer time stamps, device clock (s).
+    accel_t_s : (M,) the same instants in controller time (s): the truth behind the clock error.
+    accel_m_s2 : axis -> (M,) accelerometer readings (m/s²), with bias and noise if switched on.
+    """
+
+    t_s: np.ndarray
+    encoder_mm: dict[str, np.ndarray]
+    position_mm: dict[str, np.ndarray]
+    accel_t_dev_s: np.ndarray
+    accel_t_s: np.ndarray
+    accel_m_s2: dict[str, np.ndarray]
+
+
+@dataclass
+class _AxisState:
+    xi: np.ndarray  # modal state at the next control instant
+    u_prev: float  # command held over the last period
+    friction_zi: np.ndarray  # state of the friction low-pass
+    v_edge: float | None = None  # total velocity at the last accelerometer edge (mm/s)
+
+
+@dataclass
+class _EdgeState:
+    j_next: int  # index of the next accelerometer edge to evaluate
+    pending: bool = False  # whether v_edge of the axes holds edge j_next - 1
+
+
+@dataclass
+class _Clock:
+    rate_hz: float
+    offset_s: float
+    scale: float  # t_dev = offset_s + scale * t
+
+    def edge_time(self, j: np.ndarray) -> np.ndarray:
+        """Controller time of device edge ``j`` (device time ``(j - 1/2) / rate``)."""
+        return ((j - 0.5) / self.rate_hz - self.offset_s) / self.scale
+
+    def first_edge(self) -> int:
+        """Smallest edge index at controller time >= 0."""
+        j = math.ceil(self.offset_s * self.rate_hz + 0.5)
+        while self.edge_time(np.array([j - 1]))[0] >= 0:
+            j -= 1
+        while self.edge_time(np.array([j]))[0] < 0:
+            j += 1
+        return j
+
+
+@dataclass
+class SimulatedMachine:
+    """The simulated feed drive of a machine file, stepped batch by batch.
+
+    Parameters
+    ----------
+    spec : the validated machine file (:func:`workbench.machine.load_machine`).
+    parts : which non-nominal parts are on (default: all).
+    scenario : ``"air"`` (no cutting force) or ``"machining"``.
+    seed : seed of the accelerometer noise (one stream per axis, spawned from it).
+    initial_command_mm : axis -> command the machine rests at before the first step (default 0).
+
+    Examples
+    --------
+    >>> m = SimulatedMachine(load_machine(), scenario="machining", seed=1)   # doctest: +SKIP
+    >>> batch = m.step({"x": x_c[:30], "y": y_c[:30]})                          # doctest: +SKIP
+    """
+
+    spec: MachineSpec
+    parts: Parts = field(default_factory=Parts)
+    scenario: str = "air"
+    seed: int = 0
+    initial_command_mm: Mapping[str, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise SimulationInputError(f"unknown scenario {self.scenario!r}; expected one of {', '.join(SCENARIOS)}")
+        self.axes = tuple(self.spec.axes)
+        self.ts = self.spec.ts
+        self.models: dict[str, ModalAxis] = {
+            a: build_axis(self.spec.axes[a], self.ts, mode=self.parts.mode, lag=self.parts.lag) for a in self.axes
+        }
+        acc = self.spec.accelerometer
+        if self.parts.clock_error:
+            self.clock = _Clock(acc.sample_rate_hz, acc.clock_offset_s, 1.0 + acc.clock_drift_ppm * 1e-6)
+        else:
+            self.clock = _Clock(acc.sample_rate_hz, 0.0, 1.0)
+        self._cutting = self.parts.cutting and self.scenario == "machining"
+        self._lifted: dict = {}
+        self._maps: dict = {}
+        self.reset(self.initial_command_mm)
+
+    # ------------------------------------------------------------------------------------------
+    def reset(self, initial_command_mm: Mapping[str, float] | None = None) -> None:
+        """Back to rest at time 0 under the held command ``initial_command_mm`` (default 0 mm)."""
+        init = dict(initial_command_mm or {})
+        unknown = set(init) - set(self.axes)
+        if unknown:
+            raise SimulationInputError(f"initial_command_mm: unknown axis {sorted(unknown)[0]!r}; machine axes: {', '.join(self.axes)}")
+        self.initial_command_mm = init
+        self.k = 0  # index of the next control sample
+        self._state = {}
+        for a in self.axes:
+            u0 = float(init.get(a, 0.0))
+            if not math.isfinite(u0):
+                raise SimulationInputError(f"initial_command_mm.{a}: expected a finite number, found {u0}")
+            self._state[a] = _AxisState(xi=self.models[a].rest_state(u0), u_prev=u0, friction_zi=np.zeros(1))
+        self._edges = _EdgeState(j_next=self.clock.first_edge())
+        seeds = np.random.SeedSequence(self.seed).spawn(len(self.axes))
+        self._rng = {a: np.random.default_rng(s) for a, s in zip(self.axes, seeds)}
+
+    @property
+    def t_s(self) -> float:
+        """Controller time of the next control sample (s)."""
+        return self.k * self.ts
+
+    # ------------------------------------------------------------------------------------------
+    def step(self, commands_mm: Mapping[str, np.ndarray]) -> MachineBatch:
+        """Run one batch of position commands (mm) for every axis; return the sensor data.
+
+        ``commands_mm[axis]`` has shape ``(N,)``, the same ``N`` for all axes; command ``n`` is held
+        over ``[(k + n) Ts, (k + n + 1) Ts)``. Returns the encoder samples at ``(k + n) Ts`` (each
+        reflects the commands before it) and the accelerometer samples whose interval ends by
+        ``(k + N) Ts``.
+        """
+        u = self._check_commands(commands_mm)
+        n = next(iter(u.values())).size
+        k0, ts = self.k, self.ts
+        t_ctrl = (k0 + np.arange(n + 1)) * ts  # control instants k0 .. k0+N
+
+        # -- dynamics at the control instants: modal state xi_k for k0..k0+N -------------------
+        xi, v_left, a_left, u_prev = {}, {}, {}, {}
+        for a in self.axes:
+            m, st = self.models[a], self._state[a]
+            xi[a] = _modal_states(m, st.xi, u[a], self._lifted)  # (N+1, n)
+            u_prev[a] = np.concatenate(([st.u_prev], u[a]))  # command held before instant k
+            v_left[a] = np.real(xi[a] @ m.c_v) + m.cb * u_prev[a]
+            a_left[a] = np.real(xi[a] @ m.c_a) + m.cab * u_prev[a]
+
+        # -- position disturbances at the control instants -----------------------------------
+        friction, friction_zf = {}, {}
+        cut = {a: np.zeros(n + 1) for a in self.axes}
+        for a in self.axes:
+            ax = self.spec.axes[a]
+            if self.parts.friction and ax.coulomb_mm > 0:
+                f_in = -ax.coulomb_mm * np.tanh(v_left[a] / ax.friction_v0_mm_s)
+                friction[a], friction_zf[a] = _friction_lowpass(f_in, self._state[a].friction_zi, self._lifted)
+            else:
+                friction[a], friction_zf[a] = np.zeros(n + 1), self._state[a].friction_zi
+        if self._cutting:
+            speed = np.sqrt(sum(v_left[a] ** 2 for a in self.axes))
+            for a in self.axes:
+                cut[a] = self._cutting_position(a, t_ctrl, v_left[a], speed)
+
+        position = {a: np.real(xi[a][:n] @ self.models[a].c_y) + friction[a][:n] + cut[a][:n] for a in self.axes}
+        res = self.spec.encoder.resolution_mm
+        encoder = {a: (np.round(p / res) * res if self.parts.quantization else p.copy()) for a, p in position.items()}
+
+        # -- accelerometer --------------------------------------------------------------------
+        acc_t_dev, acc_t, acc = self._accelerometer(k0, n, u, xi, friction)
+
+        # -- carry the state ------------------------------------------------------------------
+        for a in self.axes:
+            st = self._state[a]
+            st.xi = xi[a][n]
+            st.u_prev = float(u[a][-1]) if n else st.u_prev
+            st.friction_zi = np.asarray(friction_zf[a], dtype=float)
+        self.k = k0 + n
+        return MachineBatch(
+            t_s=t_ctrl[:n].copy(),
+            encoder_mm=encoder,
+            position_mm=position,
+            accel_t_dev_s=acc_t_dev,
+            accel_t_s=acc_t,
+            accel_m_s2=acc,
+        )
+
+    # ------------------------------------------------------------------------------------------
+    def _check_commands(self, commands_mm: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if not isinstance(commands_mm, Mapping):
+            raise SimulationInputError("commands: expected a mapping axis -> array of positions (mm)")
+        missing = [a for a in self.axes if a not in commands_mm]
+        extra = [a for a in commands_mm if a not in self.axes]
+        if missing or extra:
+            what = f"missing axis {missing[0]!r}" if missing else f"unknown axis {extra[0]!r}"
+            raise SimulationInputError(f"commands: {what}; the machine's axes are {', '.join(self.axes)}")
+        out = {}
+        for a in self.axes:
+            arr = np.asarray(commands_mm[a], dtype=float)
+            if arr.ndim != 1:
+                raise SimulationInputError(f"commands[{a!r}]: expected a 1-D array, found shape {arr.shape}")
+            if not np.isfinite(arr).all():
+                bad = np.flatnonzero(~np.isfinite(arr))
+                raise SimulationInputError(
+                    f"commands[{a!r}]: non-finite value {arr[bad[0]]} at sample {self.k + bad[0]} (t = {(self.k + bad[0]) * self.ts:.4f} s)"
+                )
+            out[a] = arr
+        sizes = {arr.size for arr in out.values()}
+        if len(sizes) > 1:
+            raise SimulationInputError(f"commands: axes have different lengths {', '.join(f'{a}={out[a].size}' for a in self.axes)}")
+        return out
+
+    def _cutting_position(self, a: str, t: np.ndarray, v: np.ndarray, speed: np.ndarray) -> np.ndarray:
+        c = self.spec.cutting
+        periodic, _ = self._cutting_harmonics(a, t)
+        return -c.static_mm_per_30mm_s * v / 30.0 + speed / 30.0 * periodic
+
+    def _cutting_harmonics(self, a: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``P(t) = Σ amp_k sin(k Ω t + φ_k)`` and its time derivative, for axis ``a``."""
+        c = self.spec.cutting
+        omega = c.spindle_omega
+        p = np.zeros_like(t)
+        dp = np.zeros_like(t)
+        for h, amp, ph in zip(c.harmonics, c.amplitude_mm_at_30mm_s, c.phase_rad[a]):
+            arg = h * omega * t + ph
+            p += amp * np.sin(arg)
+            dp += amp * h * omega * np.cos(arg)
+        return p, dp
+
+    def _edge_maps(self, a: str):
+        """Output rows of (velocity, acceleration) for the exact intra-period evaluation (cached)."""
+        maps = self._maps.get(a)
+        if maps is None:
+            m = self.models[a]
+            out_rows = np.stack([m.c_v, m.c_a], axis=1)  # (n, 2)
+            in_rows = np.stack([m.c_y * m.beta, m.c_v * m.beta], axis=1)  # (n, 2)
+            maps = (out_rows, in_rows, in_rows.sum(axis=0), (m.cb, m.cab))
+            self._maps[a] = maps
+        return maps
+
+    def _accelerometer(self, k0, n, u, xi, friction):
+        """Accelerometer samples whose interval ends within this batch's control periods."""
+        clock, ts, es = self.clock, self.ts, self._edges
+        k_end = k0 + n
+        # edges j with floor(t_j / Ts) in [k0, k_end)
+        j_hi = math.floor((k_end * ts * clock.scale + clock.offset_s) * clock.rate_hz + 0.5) + 2
+        j = np.arange(es.j_next, max(es.j_next, j_hi))
+        t_edge = clock.edge_time(j)
+        k_edge = np.floor(t_edge / ts).astype(np.int64)
+        keep = k_edge < k_end
+        j, t_edge, k_edge = j[keep], t_edge[keep], k_edge[keep]
+        local = k_edge - k0
+        tau = t_edge - k_edge * ts
+
+        v_edge, a_edge = {}, {}
+        for a in self.axes:
+            m = self.models[a]
+            # inside period k, with tau = t - k Ts and u_k held:
+            #   xi(t) = e^(s tau) xi_k + (e^(s tau) - 1) / s beta u_k
+            e = np.exp(np.outer(tau, m.s))  # (E, n)
+            u_k = u[a][local]
+            out_rows, in_rows, in_sum, feed = self._edge_maps(a)
+            va = np.real((e * xi[a][local]) @ out_rows + (e @ in_rows - in_sum) * u_k[:, None])
+            v_edge[a] = va[:, 0] + feed[0] * u_k
+            a_edge[a] = va[:, 1] + feed[1] * u_k
+        total = {}
+        for a in self.axes:
+            vt = v_edge[a].copy()
+            if self.parts.friction:
+                vt += (friction[a][local + 1] - friction[a][local]) / ts
+            total[a] = vt
+        if self._cutting:
+            c = self.spec.cutting
+            speed = np.sqrt(sum(v_edge[a] ** 2 for a in self.axes))
+            dspeed = np.divide(sum(v_edge[a] * a_edge[a] for a in self.axes), speed, out=np.zeros_like(speed), where=speed > 1e-12)
+            for a in self.axes:
+                p, dp = self._cutting_harmonics(a, t_edge)
+                total[a] += -c.static_mm_per_30mm_s * a_edge[a] / 30.0 + (dspeed * p + speed * dp) / 30.0
+
+        # samples: consecutive edge pairs, the first one possibly carried from the last batch
+        if es.pending:
+            j_all = np.concatenate(([j[0] - 1], j)) if j.size else np.array([es.j_next - 1])
+            v_all = {a: np.concatenate(([self._state[a].v_edge], total[a])) for a in self.axes}
+        else:
+            j_all, v_all = j, total
+        h_true = 1.0 / (clock.rate_hz * clock.scale)  # boxcar length in controller time
+        i = j_all[:-1]  # sample i spans edges i and i+1
+        t_dev = i / clock.rate_hz
+        t_true = (t_dev - clock.offset_s) / clock.scale
+        acc = {}
+        acc_spec = self.spec.accelerometer
+        for a in self.axes:
+            mean_acc_m_s2 = np.diff(v_all[a]) / h_true * 1e-3
+            if self.parts.accel_bias:
+                mean_acc_m_s2 = mean_acc_m_s2 + acc_spec.bias_m_s2
+            if self.parts.accel_noise and acc_spec.noise_rms_m_s2 > 0:
+                mean_acc_m_s2 = mean_acc_m_s2 + acc_spec.noise_rms_m_s2 * self._rng[a].standard_normal(i.size)
+            acc[a] = mean_acc_m_s2
+        if j.size:
+            es.j_next = int(j[-1]) + 1
+            es.pending = True
+            for a in self.axes:
+                self._state[a].v_edge = float(total[a][-1])
+        return t_dev, t_true, acc
+
+
+#: Batches up to this length use a cached lifted (Toeplitz) map for the modal recursion; longer
+#: ones run it through ``scipy.signal.lfilter`` (same result to round-off, ~1e-15 relative).
+_LIFTED_MAX = 256
+
+
+def _friction_lowpass(f_in: np.ndarray, zi: np.ndarray, cache: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``d[k] = a d[k-1] + b f_in[k]`` over the instants ``k0 .. k0+N`` (``N + 1`` values of ``f_in``).
+
+    ``zi`` is the filter state ``a d[k0-1]``. Returns ``d`` (N+1,) and the state after the first
+    ``N`` samples (the next batch starts at instant ``k0 + N`` again).
+    """
+    n = f_in.size - 1
+    b, a = FRICTION_LOWPASS_B, FRICTION_LOWPASS_A
+    if n == 0:
+        return np.array([b * f_in[0] + zi[0]]), zi
+    if n + 1 <= _LIFTED_MAX:
+        key = ("friction", n + 1)
+        lifted = cache.get(key)
+        if lifted is None:
+            k = np.arange(n + 1)
+            lag = k[:, None] - k[None, :]
+            lifted = (a ** k.astype(float), np.where(lag >= 0, b * a ** np.maximum(lag, 0).astype(float), 0.0))
+            cache[key] = lifted
+        powers, toeplitz = lifted
+        d = powers * zi[0] + toeplitz @ f_in
+        return d, np.array([a * d[n - 1]])
+    d, zf = lfilter([b], [1.0, -a], f_in[:n], zi=zi)
+    return np.append(d, b * f_in[n] + zf[0]), zf
+
+
+def _modal_states(m: ModalAxis, xi0: np.ndarray, u: np.ndarray, cache: dict | None = None) -> np.ndarray:
+    """Modal states at the control instants ``k0 .. k0+N``: ``xi_{k+1} = lam xi_k + beta_d u_k``.
+
+    Returns shape ``(N + 1, n)``; row 0 is ``xi0``. Short batches (closed-loop windows) use the
+    lifted form ``xi = lam^k xi0 + T u`` with ``T[k, m] = beta_d lam^(k-1-m)`` (cached per length in
+    ``cache``); long ones one first-order ``lfilter`` per mode.
+    """
+    n = u.size
+    if n <= _LIFTED_MAX:
+        key = (id(m), n)
+        lifted = None if cache is None else cache.get(key)
+        if lifted is None:
+            k = np.arange(n + 1)
+            powers = m.lam[None, :] ** k[:, None]  # (N+1, n)
+            lag = k[:, None] - 1 - np.arange(n)[None, :]  # (N+1, N): k - 1 - m
+            toeplitz = np.where((lag >= 0)[:, :, None], m.lam[None, None, :] ** np.maximum(lag, 0)[:, :, None], 0.0)
+            lifted = (powers, toeplitz * m.beta_d[None, None, :])
+            if cache is not None:
+                cache[key] = lifted
+        powers, toeplitz = lifted
+        return powers * xi0[None, :] + np.einsum("kmi,m->ki", toeplitz, u)
+    out = np.empty((n + 1, m.order), dtype=complex)
+    for i in range(m.order):
+        # transposed direct form II with b0 = 0: the filter state *is* xi
+        y, zf = lfilter([0.0, m.beta_d[i]], [1.0, -m.lam[i]], u, zi=[xi0[i]])
+        out[:-1, i] = y
+        out[-1, i] = zf[0]
+    return out
