@@ -18,16 +18,19 @@ Sensor models
 - **Encoders**: the actual position at the control instants ``t = k Ts`` (the left limit of the
   velocity enters the disturbances), rounded to ``encoder.resolution_mm``.
 - **Accelerometer**: one acquisition device for all axes with its own clock. Sample ``i`` is
-  stamped ``t_dev = i / sample_rate_hz`` in device time and reports the *mean* acceleration over
-  the device-time interval ``[t_dev - h/2, t_dev + h/2]`` (an integrating front end, centred: no
-  group delay), i.e. ``(v(t_hi) - v(t_lo)) / (t_hi - t_lo)`` with the edges mapped to controller
-  time through ``t_dev = clock_offset_s + (1 + clock_drift_ppm 1e-6) t``. The mean, not a point
-  value: with position commands held per period the velocity jumps at each command step when the
-  axis model has relative degree 1 (Eq. 16 alone), so the true acceleration has impulses that a
-  point sample would miss. Output in m/s², plus ``bias_m_s2`` and white Gaussian noise of RMS
-  ``noise_rms_m_s2`` (one seeded stream per axis).
+  stamped ``t_dev = i / sample_rate_hz`` in device time, the instant ``c_i`` in controller time
+  through ``t_dev = clock_offset_s + (1 + clock_drift_ppm 1e-6) t``. It reports the acceleration
+  averaged with the triangle kernel of half-width ``h`` (one sample period) centred on ``c_i``,
+  which is exactly the second difference of the actual position,
+  ``(y(c_{i+1}) - 2 y(c_i) + y(c_{i-1})) / h^2`` — a two-stage integrating (sinc², CIC-2) front
+  end: zero phase, gain ``sinc^2(f h)`` (-3 % at 200 Hz), aliasing suppressed to second order.
+  A point sample, or a single-stage mean, would not do: with position commands held per period
+  the velocity of an axis of relative degree 1 (Eq. 16 alone) jumps at each command step, and its
+  impulsive acceleration would alias into the low band (by ``C B h / 2``: 12 % on x, 127 % on y).
+  Output in m/s², plus ``bias_m_s2`` and white Gaussian noise of RMS ``noise_rms_m_s2`` (one
+  seeded stream per axis).
 - Between control instants the friction error is interpolated linearly; the cutting terms and the
-  axis dynamics are evaluated exactly at the edge instants.
+  axis dynamics are evaluated exactly at the accelerometer's instants.
 """
 
 from __future__ import annotations
@@ -118,13 +121,13 @@ class _AxisState:
     xi: np.ndarray  # modal state at the next control instant
     u_prev: float  # command held over the last period
     friction_zi: np.ndarray  # state of the friction low-pass
-    v_edge: float | None = None  # total velocity at the last accelerometer edge (mm/s)
+    p_carry: np.ndarray = field(default_factory=lambda: np.zeros(0))  # positions at the last device instants (mm)
 
 
 @dataclass
-class _EdgeState:
-    j_next: int  # index of the next accelerometer edge to evaluate
-    pending: bool = False  # whether v_edge of the axes holds edge j_next - 1
+class _AccelState:
+    j_next: int  # index of the next device sample instant to evaluate
+    carried: int = 0  # how many of the last instants' positions the axes carry (0..2)
 
 
 @dataclass
@@ -133,16 +136,16 @@ class _Clock:
     offset_s: float
     scale: float  # t_dev = offset_s + scale * t
 
-    def edge_time(self, j: np.ndarray) -> np.ndarray:
-        """Controller time of device edge ``j`` (device time ``(j - 1/2) / rate``)."""
-        return ((j - 0.5) / self.rate_hz - self.offset_s) / self.scale
+    def instant(self, j: np.ndarray) -> np.ndarray:
+        """Controller time of device sample ``j`` (device time ``j / rate``)."""
+        return (j / self.rate_hz - self.offset_s) / self.scale
 
-    def first_edge(self) -> int:
-        """Smallest edge index at controller time >= 0."""
-        j = math.ceil(self.offset_s * self.rate_hz + 0.5)
-        while self.edge_time(np.array([j - 1]))[0] >= 0:
+    def first_instant(self) -> int:
+        """Smallest device sample index at controller time >= 0."""
+        j = math.ceil(self.offset_s * self.rate_hz)
+        while self.instant(np.array([j - 1]))[0] >= 0:
             j -= 1
-        while self.edge_time(np.array([j]))[0] < 0:
+        while self.instant(np.array([j]))[0] < 0:
             j += 1
         return j
 
@@ -186,7 +189,6 @@ class SimulatedMachine:
             self.clock = _Clock(acc.sample_rate_hz, 0.0, 1.0)
         self._cutting = self.parts.cutting and self.scenario == "machining"
         self._lifted: dict = {}
-        self._maps: dict = {}
         self.reset(self.initial_command_mm)
 
     # ------------------------------------------------------------------------------------------
@@ -204,7 +206,7 @@ class SimulatedMachine:
             if not math.isfinite(u0):
                 raise SimulationInputError(f"initial_command_mm.{a}: expected a finite number, found {u0}")
             self._state[a] = _AxisState(xi=self.models[a].rest_state(u0), u_prev=u0, friction_zi=np.zeros(1))
-        self._edges = _EdgeState(j_next=self.clock.first_edge())
+        self._accel = _AccelState(j_next=self.clock.first_instant())
         seeds = np.random.SeedSequence(self.seed).spawn(len(self.axes))
         self._rng = {a: np.random.default_rng(s) for a, s in zip(self.axes, seeds)}
 
@@ -316,70 +318,56 @@ class SimulatedMachine:
             dp += amp * h * omega * np.cos(arg)
         return p, dp
 
-    def _edge_maps(self, a: str):
-        """Output rows of (velocity, acceleration) for the exact intra-period evaluation (cached)."""
-        maps = self._maps.get(a)
-        if maps is None:
-            m = self.models[a]
-            out_rows = np.stack([m.c_v, m.c_a], axis=1)  # (n, 2)
-            in_rows = np.stack([m.c_y * m.beta, m.c_v * m.beta], axis=1)  # (n, 2)
-            maps = (out_rows, in_rows, in_rows.sum(axis=0), (m.cb, m.cab))
-            self._maps[a] = maps
-        return maps
-
     def _accelerometer(self, k0, n, u, xi, friction):
-        """Accelerometer samples whose interval ends within this batch's control periods."""
-        clock, ts, es = self.clock, self.ts, self._edges
-        k_end = k0 + n
-        # edges j with floor(t_j / Ts) in [k0, k_end)
-        j_hi = math.floor((k_end * ts * clock.scale + clock.offset_s) * clock.rate_hz + 0.5) + 2
-        j = np.arange(es.j_next, max(es.j_next, j_hi))
-        t_edge = clock.edge_time(j)
-        k_edge = np.floor(t_edge / ts).astype(np.int64)
-        keep = k_edge < k_end
-        j, t_edge, k_edge = j[keep], t_edge[keep], k_edge[keep]
-        local = k_edge - k0
-        tau = t_edge - k_edge * ts
+        """Accelerometer samples whose kernel ``[t - h, t + h]`` ends within this batch's periods.
 
-        v_edge, a_edge = {}, {}
+        Sample ``i`` (device time ``i / rate``) is the second difference of the actual position at
+        the device's sample instants ``c_j`` (controller time), ``(y(c_{i+1}) - 2 y(c_i) + y(c_{i-1})) / h^2``:
+        the acceleration averaged with the triangle kernel of half-width ``h`` (a two-stage
+        integrating front end). Positions at the instants ``c_j`` that fall in this batch are evaluated
+        exactly; the last two are carried to the next batch.
+        """
+        clock, ts, es = self.clock, self.ts, self._accel
+        k_end = k0 + n
+        # device instants j with floor(c_j / Ts) in [k0, k_end)
+        j_hi = math.floor((k_end * ts * clock.scale + clock.offset_s) * clock.rate_hz) + 2
+        j = np.arange(es.j_next, max(es.j_next, j_hi))
+        t_j = clock.instant(j)
+        k_j = np.floor(t_j / ts).astype(np.int64)
+        keep = k_j < k_end
+        j, t_j, k_j = j[keep], t_j[keep], k_j[keep]
+        local = k_j - k0
+        tau = t_j - k_j * ts
+
+        pos, vel = {}, {}
         for a in self.axes:
             m = self.models[a]
             # inside period k, with tau = t - k Ts and u_k held:
             #   xi(t) = e^(s tau) xi_k + (e^(s tau) - 1) / s beta u_k
-            e = np.exp(np.outer(tau, m.s))  # (E, n)
+            e = np.exp(np.outer(tau, m.s))  # (J, n)
             u_k = u[a][local]
-            out_rows, in_rows, in_sum, feed = self._edge_maps(a)
-            va = np.real((e * xi[a][local]) @ out_rows + (e @ in_rows - in_sum) * u_k[:, None])
-            v_edge[a] = va[:, 0] + feed[0] * u_k
-            a_edge[a] = va[:, 1] + feed[1] * u_k
-        total = {}
-        for a in self.axes:
-            vt = v_edge[a].copy()
+            xi_t = e * xi[a][local] + (e - 1.0) * (m.beta / m.s) * u_k[:, None]
+            pos[a] = np.real(xi_t @ m.c_y)
+            if self._cutting:
+                vel[a] = np.real(xi_t @ m.c_v) + m.cb * u_k
             if self.parts.friction:
-                vt += (friction[a][local + 1] - friction[a][local]) / ts
-            total[a] = vt
+                frac = tau / ts
+                pos[a] += (1.0 - frac) * friction[a][local] + frac * friction[a][local + 1]
         if self._cutting:
-            c = self.spec.cutting
-            speed = np.sqrt(sum(v_edge[a] ** 2 for a in self.axes))
-            dspeed = np.divide(sum(v_edge[a] * a_edge[a] for a in self.axes), speed, out=np.zeros_like(speed), where=speed > 1e-12)
+            speed = np.sqrt(sum(vel[a] ** 2 for a in self.axes))
             for a in self.axes:
-                p, dp = self._cutting_harmonics(a, t_edge)
-                total[a] += -c.static_mm_per_30mm_s * a_edge[a] / 30.0 + (dspeed * p + speed * dp) / 30.0
+                pos[a] += self._cutting_position(a, t_j, vel[a], speed)
 
-        # samples: consecutive edge pairs, the first one possibly carried from the last batch
-        if es.pending:
-            j_all = np.concatenate(([j[0] - 1], j)) if j.size else np.array([es.j_next - 1])
-            v_all = {a: np.concatenate(([self._state[a].v_edge], total[a])) for a in self.axes}
-        else:
-            j_all, v_all = j, total
-        h_true = 1.0 / (clock.rate_hz * clock.scale)  # boxcar length in controller time
-        i = j_all[:-1]  # sample i spans edges i and i+1
-        t_dev = i / clock.rate_hz
-        t_true = (t_dev - clock.offset_s) / clock.scale
-        acc = {}
+        # samples: second differences over consecutive instants, the first two possibly carried
+        j_all = np.concatenate((np.arange(j[0] - es.carried, j[0]) if j.size else np.arange(es.j_next - es.carried, es.j_next), j))
+        p_all = {a: np.concatenate((self._state[a].p_carry[: es.carried], pos[a])) for a in self.axes}
+        i = j_all[1:-1]  # sample i uses instants i-1, i, i+1
+        h = 1.0 / (clock.rate_hz * clock.scale)  # sample spacing in controller time
         acc_spec = self.spec.accelerometer
+        acc = {}
         for a in self.axes:
-            mean_acc_m_s2 = np.diff(v_all[a]) / h_true * 1e-3
+            p = p_all[a]
+            mean_acc_m_s2 = (p[2:] - 2.0 * p[1:-1] + p[:-2]) * (1e-3 / h**2)
             if self.parts.accel_bias:
                 mean_acc_m_s2 = mean_acc_m_s2 + acc_spec.bias_m_s2
             if self.parts.accel_noise and acc_spec.noise_rms_m_s2 > 0:
@@ -387,14 +375,15 @@ class SimulatedMachine:
             acc[a] = mean_acc_m_s2
         if j.size:
             es.j_next = int(j[-1]) + 1
-            es.pending = True
+            es.carried = min(2, j_all.size)
             for a in self.axes:
-                self._state[a].v_edge = float(total[a][-1])
-        return t_dev, t_true, acc
+                self._state[a].p_carry = p_all[a][-es.carried :].copy()
+        t_dev = i / clock.rate_hz
+        return t_dev, clock.instant(i), acc
 
 
-#: Batches up to this length use a cached lifted (Toeplitz) map for the modal recursion; longer
-#: ones run it through ``scipy.signal.lfilter`` (same result to round-off, ~1e-15 relative).
+#: Batches up to this length use cached lifted (Toeplitz) maps for the recursions; longer ones
+#: run them through ``scipy.signal.lfilter`` (same result to round-off, ~1e-15 relative).
 _LIFTED_MAX = 256
 
 
