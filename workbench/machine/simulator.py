@@ -15,8 +15,8 @@ any length gives the same samples (to round-off).
 
 Sensor models
 -------------
-- **Encoders**: the actual position at the control instants ``t = k Ts`` (the left limit of the
-  velocity enters the disturbances), rounded to ``encoder.resolution_mm``.
+- **Encoders**: the actual position at the control instants ``t = k Ts``, rounded to
+  ``encoder.resolution_mm``.
 - **Accelerometer**: one acquisition device for all axes with its own clock. Sample ``i`` is
   stamped ``t_dev = i / sample_rate_hz`` in device time, the instant ``c_i`` in controller time
   through ``t_dev = clock_offset_s + (1 + clock_drift_ppm 1e-6) t``. It reports the acceleration
@@ -29,8 +29,15 @@ Sensor models
   impulsive acceleration would alias into the low band (by ``C B h / 2``: 12 % on x, 127 % on y).
   Output in m/s², plus ``bias_m_s2`` and white Gaussian noise of RMS ``noise_rms_m_s2`` (one
   seeded stream per axis).
-- Between control instants the friction error is interpolated linearly; the cutting terms and the
-  axis dynamics are evaluated exactly at the accelerometer's instants.
+
+Disturbances
+------------
+Friction, the static deflection and the path speed ``F`` use the axis velocity over the last
+control period, ``v_k = (y_k - y_{k-1}) / Ts`` (dynamics only; what a controller would measure).
+Not the instantaneous velocity: for an axis of relative degree 1 that is a 500 Hz sawtooth around
+the mean (it jumps by ``C B * (u_k - u_{k-1})`` at each step). Between control instants ``v``, ``F``
+and the friction error are interpolated linearly; the spindle harmonics and the axis dynamics are
+evaluated exactly at the accelerometer's instants.
 """
 
 from __future__ import annotations
@@ -119,7 +126,7 @@ class MachineBatch:
 @dataclass
 class _AxisState:
     xi: np.ndarray  # modal state at the next control instant
-    u_prev: float  # command held over the last period
+    y_prev: float  # axis position (dynamics only) at the last control instant of the previous batch
     friction_zi: np.ndarray  # state of the friction low-pass
     p_carry: np.ndarray = field(default_factory=lambda: np.zeros(0))  # positions at the last device instants (mm)
 
@@ -205,7 +212,8 @@ class SimulatedMachine:
             u0 = float(init.get(a, 0.0))
             if not math.isfinite(u0):
                 raise SimulationInputError(f"initial_command_mm.{a}: expected a finite number, found {u0}")
-            self._state[a] = _AxisState(xi=self.models[a].rest_state(u0), u_prev=u0, friction_zi=np.zeros(1))
+            model = self.models[a]
+            self._state[a] = _AxisState(xi=model.rest_state(u0), y_prev=model.dc_gain * u0, friction_zi=np.zeros(1))
         self._accel = _AccelState(j_next=self.clock.first_instant())
         seeds = np.random.SeedSequence(self.seed).spawn(len(self.axes))
         self._rng = {a: np.random.default_rng(s) for a, s in zip(self.axes, seeds)}
@@ -229,14 +237,14 @@ class SimulatedMachine:
         k0, ts = self.k, self.ts
         t_ctrl = (k0 + np.arange(n + 1)) * ts  # control instants k0 .. k0+N
 
-        # -- dynamics at the control instants: modal state xi_k for k0..k0+N -------------------
-        xi, v_left, a_left, u_prev = {}, {}, {}, {}
+        # -- dynamics at the control instants: modal state xi_k and position for k0..k0+N -----
+        xi, y_dyn, v_mean = {}, {}, {}
         for a in self.axes:
             m, st = self.models[a], self._state[a]
             xi[a] = _modal_states(m, st.xi, u[a], self._lifted)  # (N+1, n)
-            u_prev[a] = np.concatenate(([st.u_prev], u[a]))  # command held before instant k
-            v_left[a] = np.real(xi[a] @ m.c_v) + m.cb * u_prev[a]
-            a_left[a] = np.real(xi[a] @ m.c_a) + m.cab * u_prev[a]
+            y_dyn[a] = np.real(xi[a] @ m.c_y)
+            # axis velocity over the last control period (what friction and cutting see)
+            v_mean[a] = np.diff(y_dyn[a], prepend=st.y_prev) / ts
 
         # -- position disturbances at the control instants -----------------------------------
         friction, friction_zf = {}, {}
@@ -244,27 +252,27 @@ class SimulatedMachine:
         for a in self.axes:
             ax = self.spec.axes[a]
             if self.parts.friction and ax.coulomb_mm > 0:
-                f_in = -ax.coulomb_mm * np.tanh(v_left[a] / ax.friction_v0_mm_s)
+                f_in = -ax.coulomb_mm * np.tanh(v_mean[a] / ax.friction_v0_mm_s)
                 friction[a], friction_zf[a] = _friction_lowpass(f_in, self._state[a].friction_zi, self._lifted)
             else:
                 friction[a], friction_zf[a] = np.zeros(n + 1), self._state[a].friction_zi
+        speed = np.sqrt(sum(v_mean[a] ** 2 for a in self.axes)) if self._cutting else None
         if self._cutting:
-            speed = np.sqrt(sum(v_left[a] ** 2 for a in self.axes))
             for a in self.axes:
-                cut[a] = self._cutting_position(a, t_ctrl, v_left[a], speed)
+                cut[a] = self._cutting_position(a, t_ctrl, v_mean[a], speed)
 
-        position = {a: np.real(xi[a][:n] @ self.models[a].c_y) + friction[a][:n] + cut[a][:n] for a in self.axes}
+        position = {a: y_dyn[a][:n] + friction[a][:n] + cut[a][:n] for a in self.axes}
         res = self.spec.encoder.resolution_mm
         encoder = {a: (np.round(p / res) * res if self.parts.quantization else p.copy()) for a, p in position.items()}
 
         # -- accelerometer --------------------------------------------------------------------
-        acc_t_dev, acc_t, acc = self._accelerometer(k0, n, u, xi, friction)
+        acc_t_dev, acc_t, acc = self._accelerometer(k0, n, u, xi, friction, v_mean, speed)
 
         # -- carry the state ------------------------------------------------------------------
         for a in self.axes:
             st = self._state[a]
             st.xi = xi[a][n]
-            st.u_prev = float(u[a][-1]) if n else st.u_prev
+            st.y_prev = float(y_dyn[a][n - 1]) if n else st.y_prev
             st.friction_zi = np.asarray(friction_zf[a], dtype=float)
         self.k = k0 + n
         return MachineBatch(
@@ -318,7 +326,7 @@ class SimulatedMachine:
             dp += amp * h * omega * np.cos(arg)
         return p, dp
 
-    def _accelerometer(self, k0, n, u, xi, friction):
+    def _accelerometer(self, k0, n, u, xi, friction, v_mean, speed):
         """Accelerometer samples whose kernel ``[t - h, t + h]`` ends within this batch's periods.
 
         Sample ``i`` (device time ``i / rate``) is the second difference of the actual position at
@@ -339,7 +347,8 @@ class SimulatedMachine:
         local = k_j - k0
         tau = t_j - k_j * ts
 
-        pos, vel = {}, {}
+        frac = tau / ts  # linear interpolation between control instants
+        pos = {}
         for a in self.axes:
             m = self.models[a]
             # inside period k, with tau = t - k Ts and u_k held:
@@ -348,15 +357,13 @@ class SimulatedMachine:
             u_k = u[a][local]
             xi_t = e * xi[a][local] + (e - 1.0) * (m.beta / m.s) * u_k[:, None]
             pos[a] = np.real(xi_t @ m.c_y)
-            if self._cutting:
-                vel[a] = np.real(xi_t @ m.c_v) + m.cb * u_k
             if self.parts.friction:
-                frac = tau / ts
                 pos[a] += (1.0 - frac) * friction[a][local] + frac * friction[a][local + 1]
         if self._cutting:
-            speed = np.sqrt(sum(vel[a] ** 2 for a in self.axes))
+            speed_t = (1.0 - frac) * speed[local] + frac * speed[local + 1]
             for a in self.axes:
-                pos[a] += self._cutting_position(a, t_j, vel[a], speed)
+                v_t = (1.0 - frac) * v_mean[a][local] + frac * v_mean[a][local + 1]
+                pos[a] += self._cutting_position(a, t_j, v_t, speed_t)
 
         # samples: second differences over consecutive instants, the first two possibly carried
         j_all = np.concatenate((np.arange(j[0] - es.carried, j[0]) if j.size else np.arange(es.j_next - es.carried, es.j_next), j))
