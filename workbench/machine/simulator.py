@@ -310,21 +310,19 @@ class SimulatedMachine:
         return out
 
     def _cutting_position(self, a: str, t: np.ndarray, v: np.ndarray, speed: np.ndarray) -> np.ndarray:
+        """Cutting-force position error of axis ``a`` at times ``t`` (axis velocity ``v``, path speed ``speed``)."""
         c = self.spec.cutting
-        periodic, _ = self._cutting_harmonics(a, t)
+        omega_h, amp, phase = self._harmonics(a)
+        periodic = np.sin(np.outer(t, omega_h) + phase) @ amp  # sum_k amp_k sin(k W t + phi_k)
         return -c.static_mm_per_30mm_s * v / 30.0 + speed / 30.0 * periodic
 
-    def _cutting_harmonics(self, a: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``P(t) = Σ amp_k sin(k Ω t + φ_k)`` and its time derivative, for axis ``a``."""
-        c = self.spec.cutting
-        omega = c.spindle_omega
-        p = np.zeros_like(t)
-        dp = np.zeros_like(t)
-        for h, amp, ph in zip(c.harmonics, c.amplitude_mm_at_30mm_s, c.phase_rad[a]):
-            arg = h * omega * t + ph
-            p += amp * np.sin(arg)
-            dp += amp * h * omega * np.cos(arg)
-        return p, dp
+    def _harmonics(self, a: str):
+        cached = self._lifted.get(("harmonics", a))
+        if cached is None:
+            c = self.spec.cutting
+            cached = (np.asarray(c.harmonics) * c.spindle_omega, np.asarray(c.amplitude_mm_at_30mm_s), np.asarray(c.phase_rad[a]))
+            self._lifted[("harmonics", a)] = cached
+        return cached
 
     def _accelerometer(self, k0, n, u, xi, friction, v_mean, speed):
         """Accelerometer samples whose kernel ``[t - h, t + h]`` ends within this batch's periods.
@@ -353,10 +351,11 @@ class SimulatedMachine:
             m = self.models[a]
             # inside period k, with tau = t - k Ts and u_k held:
             #   xi(t) = e^(s tau) xi_k + (e^(s tau) - 1) / s beta u_k
+            # so y(t) = Re(sum_i e^(s_i tau) (c_i xi_k,i + g_i u_k)) - Re(sum_i g_i) u_k, g = c beta / s
+            g = m.c_y * m.beta / m.s
+            w = xi[a][:n] * m.c_y + np.outer(u[a], g)  # per control period, (N, n)
             e = np.exp(np.outer(tau, m.s))  # (J, n)
-            u_k = u[a][local]
-            xi_t = e * xi[a][local] + (e - 1.0) * (m.beta / m.s) * u_k[:, None]
-            pos[a] = np.real(xi_t @ m.c_y)
+            pos[a] = np.einsum("ji,ji->j", e, w[local]).real - g.sum().real * u[a][local]
             if self.parts.friction:
                 pos[a] += (1.0 - frac) * friction[a][local] + frac * friction[a][local + 1]
         if self._cutting:

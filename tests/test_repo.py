@@ -1,0 +1,38 @@
+"""Repository conventions: CI runs the README's test command; the module map is complete."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def readme_commands():
+    text = (ROOT / "README.md").read_text()
+    return re.findall(r"```\n(python3 -m venv .*?)\n```", text)
+
+
+def test_readme_has_the_two_set_up_commands():
+    commands = readme_commands()
+    assert len(commands) == 2
+    assert "workbench simulate frf" in commands[0]
+    assert "pytest" in commands[1]
+
+
+def test_ci_runs_exactly_the_readme_test_command():
+    test_command = readme_commands()[1]
+    ci_lines = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert test_command in ci_lines
+
+
+def test_module_map_lists_every_module():
+    doc = (ROOT / "docs" / "develop.md").read_text()
+    for path in sorted((ROOT / "workbench").rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if path.name in ("__main__.py",) or (path.name == "__init__.py" and path.parent.name != "workbench"):
+            continue
+        assert f"`{rel}`" in doc, f"docs/develop.md does not list {rel}"
+
+
+def test_top_level_folders_exist():
+    for name in ("workbench", "datasets", "pipelines", "tests", "reports", "benchmarks", "docs"):
+        assert (ROOT / name).is_dir()
