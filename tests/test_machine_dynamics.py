@@ -156,3 +156,15 @@ def test_rest_state_is_an_equilibrium(spec):
     b = m.step({"x": np.full(500, 12.5), "y": np.full(500, -3.0)})
     np.testing.assert_allclose(b.position_mm["x"], 12.5 * m.models["x"].dc_gain, atol=1e-9)
     np.testing.assert_allclose(b.position_mm["y"], -3.0 * m.models["y"].dc_gain, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_full_frf_test_batches_equal_one_shot(spec, axis):
+    """The full 60 s swept-sine test, every part on: batches of 30 equal one shot (reduced
+    version: test_one_shot_equals_batches_of_30)."""
+    from workbench.machine import frf_test_run
+
+    _, one = frf_test_run(spec, axis, seed=9)
+    _, batched = frf_test_run(spec, axis, seed=9, batch_size=30)
+    _assert_runs_equal(one, batched)
