@@ -124,17 +124,10 @@ class MachineBatch:
 
 
 @dataclass
-class _AxisState:
-    xi: np.ndarray  # modal state at the next control instant
-    y_prev: float  # axis position (dynamics only) at the last control instant of the previous batch
-    friction_zi: np.ndarray  # state of the friction low-pass
-    p_carry: np.ndarray = field(default_factory=lambda: np.zeros(0))  # positions at the last device instants (mm)
-
-
-@dataclass
 class _AccelState:
     j_next: int  # index of the next device sample instant to evaluate
-    carried: int = 0  # how many of the last instants' positions the axes carry (0..2)
+    carried: int = 0  # how many of the last instants' positions are carried (0..2)
+    p_carry: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (carried, axes) positions, mm
 
 
 @dataclass
@@ -196,6 +189,7 @@ class SimulatedMachine:
             self.clock = _Clock(acc.sample_rate_hz, 0.0, 1.0)
         self._cutting = self.parts.cutting and self.scenario == "machining"
         self._lifted: dict = {}
+        self._stack_models()
         self.reset(self.initial_command_mm)
 
     # ------------------------------------------------------------------------------------------
@@ -207,16 +201,40 @@ class SimulatedMachine:
             raise SimulationInputError(f"initial_command_mm: unknown axis {sorted(unknown)[0]!r}; machine axes: {', '.join(self.axes)}")
         self.initial_command_mm = init
         self.k = 0  # index of the next control sample
-        self._state = {}
-        for a in self.axes:
-            u0 = float(init.get(a, 0.0))
-            if not math.isfinite(u0):
-                raise SimulationInputError(f"initial_command_mm.{a}: expected a finite number, found {u0}")
-            model = self.models[a]
-            self._state[a] = _AxisState(xi=model.rest_state(u0), y_prev=model.dc_gain * u0, friction_zi=np.zeros(1))
+        u0 = np.zeros(len(self.axes))
+        for i, a in enumerate(self.axes):
+            u0[i] = float(init.get(a, 0.0))
+            if not math.isfinite(u0[i]):
+                raise SimulationInputError(f"initial_command_mm.{a}: expected a finite number, found {u0[i]}")
+        self._xi = -self._beta * u0[:, None] / self._s  # (axes, modes): rest under the held command
+        self._y_prev = np.array([self.models[a].dc_gain for a in self.axes]) * u0  # dynamics-only position
+        self._friction_zi = np.zeros(len(self.axes))  # state of the friction low-pass, per axis
         self._accel = _AccelState(j_next=self.clock.first_instant())
         seeds = np.random.SeedSequence(self.seed).spawn(len(self.axes))
         self._rng = {a: np.random.default_rng(s) for a, s in zip(self.axes, seeds)}
+
+    def _stack_models(self) -> None:
+        """All axes in one set of arrays, shape (axes, modes), padded with inert modes."""
+        n_axes, n_modes = len(self.axes), max(m.order for m in self.models.values())
+        fields_ = {"s": -1.0, "beta": 0.0, "c_y": 0.0, "beta_d": 0.0}
+        out = {k: np.full((n_axes, n_modes), fill, dtype=complex) for k, fill in fields_.items()}
+        for i, a in enumerate(self.axes):
+            m = self.models[a]
+            for k in fields_:
+                out[k][i, : m.order] = getattr(m, k)
+        self._s, self._beta, self._c_y, self._beta_d = out["s"], out["beta"], out["c_y"], out["beta_d"]
+        self._lam = np.exp(self._s * self.ts)
+        self._g = self._c_y * self._beta / self._s  # y(t) inside a period: see _accelerometer
+        self._g_sum = self._g.sum(axis=1).real
+        ax = [self.spec.axes[a] for a in self.axes]
+        self._coulomb = np.array([x.coulomb_mm for x in ax])
+        self._v0 = np.array([x.friction_v0_mm_s for x in ax])
+        c = self.spec.cutting
+        self._omega_h = np.asarray(c.harmonics) * c.spindle_omega  # (H,)
+        self._amp = np.asarray(c.amplitude_mm_at_30mm_s)  # (H,)
+        phase = np.array([c.phase_rad[a] for a in self.axes])  # (axes, H)
+        self._amp_cos = (self._amp * np.cos(phase)).T  # (H, axes)
+        self._amp_sin = (self._amp * np.sin(phase)).T
 
     @property
     def t_s(self) -> float:
@@ -233,55 +251,48 @@ class SimulatedMachine:
         ``(k + N) Ts``.
         """
         u = self._check_commands(commands_mm)
-        n = next(iter(u.values())).size
+        cmd = np.stack([u[a] for a in self.axes], axis=1)  # (N, axes)
+        n = cmd.shape[0]
         k0, ts = self.k, self.ts
         t_ctrl = (k0 + np.arange(n + 1)) * ts  # control instants k0 .. k0+N
 
         # -- dynamics at the control instants: modal state xi_k and position for k0..k0+N -----
-        xi, y_dyn, v_mean = {}, {}, {}
-        for a in self.axes:
-            m, st = self.models[a], self._state[a]
-            xi[a] = _modal_states(m, st.xi, u[a], self._lifted)  # (N+1, n)
-            y_dyn[a] = np.real(xi[a] @ m.c_y)
-            # axis velocity over the last control period (what friction and cutting see)
-            v_mean[a] = np.diff(y_dyn[a], prepend=st.y_prev) / ts
+        xi = _modal_states(self._lam, self._beta_d, self._xi, cmd, self._lifted)  # (N+1, axes, modes)
+        y_dyn = np.einsum("kai,ai->ka", xi, self._c_y).real  # (N+1, axes)
+        # axis velocity over the last control period (what friction and cutting see)
+        v_mean = np.diff(y_dyn, axis=0, prepend=self._y_prev[None, :]) / ts
 
         # -- position disturbances at the control instants -----------------------------------
-        friction, friction_zf = {}, {}
-        cut = {a: np.zeros(n + 1) for a in self.axes}
-        for a in self.axes:
-            ax = self.spec.axes[a]
-            if self.parts.friction and ax.coulomb_mm > 0:
-                f_in = -ax.coulomb_mm * np.tanh(v_mean[a] / ax.friction_v0_mm_s)
-                friction[a], friction_zf[a] = _friction_lowpass(f_in, self._state[a].friction_zi, self._lifted)
-            else:
-                friction[a], friction_zf[a] = np.zeros(n + 1), self._state[a].friction_zi
-        speed = np.sqrt(sum(v_mean[a] ** 2 for a in self.axes)) if self._cutting else None
+        if self.parts.friction:
+            f_in = -self._coulomb * np.tanh(v_mean / self._v0)
+            friction, friction_zf = _friction_lowpass(f_in, self._friction_zi, self._lifted)
+        else:
+            friction, friction_zf = np.zeros_like(y_dyn), self._friction_zi
+        position = y_dyn + friction
+        speed = None
         if self._cutting:
-            for a in self.axes:
-                cut[a] = self._cutting_position(a, t_ctrl, v_mean[a], speed)
-
-        position = {a: y_dyn[a][:n] + friction[a][:n] + cut[a][:n] for a in self.axes}
+            speed = np.sqrt(np.sum(v_mean**2, axis=1))
+            position = position + self._cutting_position(t_ctrl, v_mean, speed)
+        position = position[:n].T.copy()  # (axes, N)
         res = self.spec.encoder.resolution_mm
-        encoder = {a: (np.round(p / res) * res if self.parts.quantization else p.copy()) for a, p in position.items()}
+        encoder = np.round(position / res) * res if self.parts.quantization else position.copy()
 
         # -- accelerometer --------------------------------------------------------------------
-        acc_t_dev, acc_t, acc = self._accelerometer(k0, n, u, xi, friction, v_mean, speed)
+        acc_t_dev, acc_t, acc = self._accelerometer(k0, n, cmd, xi, friction, v_mean, speed)
 
         # -- carry the state ------------------------------------------------------------------
-        for a in self.axes:
-            st = self._state[a]
-            st.xi = xi[a][n]
-            st.y_prev = float(y_dyn[a][n - 1]) if n else st.y_prev
-            st.friction_zi = np.asarray(friction_zf[a], dtype=float)
+        self._xi = xi[n]
+        if n:
+            self._y_prev = y_dyn[n - 1].copy()
+        self._friction_zi = np.asarray(friction_zf, dtype=float)
         self.k = k0 + n
         return MachineBatch(
             t_s=t_ctrl[:n].copy(),
-            encoder_mm=encoder,
-            position_mm=position,
+            encoder_mm=dict(zip(self.axes, encoder)),
+            position_mm=dict(zip(self.axes, position)),
             accel_t_dev_s=acc_t_dev,
             accel_t_s=acc_t,
-            accel_m_s2=acc,
+            accel_m_s2=dict(zip(self.axes, acc)),
         )
 
     # ------------------------------------------------------------------------------------------
@@ -309,29 +320,22 @@ class SimulatedMachine:
             raise SimulationInputError(f"commands: axes have different lengths {', '.join(f'{a}={out[a].size}' for a in self.axes)}")
         return out
 
-    def _cutting_position(self, a: str, t: np.ndarray, v: np.ndarray, speed: np.ndarray) -> np.ndarray:
-        """Cutting-force position error of axis ``a`` at times ``t`` (axis velocity ``v``, path speed ``speed``)."""
-        c = self.spec.cutting
-        omega_h, amp, phase = self._harmonics(a)
-        periodic = np.sin(np.outer(t, omega_h) + phase) @ amp  # sum_k amp_k sin(k W t + phi_k)
-        return -c.static_mm_per_30mm_s * v / 30.0 + speed / 30.0 * periodic
+    def _cutting_position(self, t: np.ndarray, v: np.ndarray, speed: np.ndarray) -> np.ndarray:
+        """Cutting-force position error at times ``t`` (T,), axis velocities ``v`` (T, axes), path speed (T,)."""
+        # sum_k amp_k sin(w_k t + phi_ak) = sin(w t) @ (amp cos phi)^T + cos(w t) @ (amp sin phi)^T
+        wt = np.outer(t, self._omega_h)  # (T, H)
+        periodic = np.sin(wt) @ self._amp_cos + np.cos(wt) @ self._amp_sin  # (T, axes)
+        return -self.spec.cutting.static_mm_per_30mm_s * v / 30.0 + speed[:, None] / 30.0 * periodic
 
-    def _harmonics(self, a: str):
-        cached = self._lifted.get(("harmonics", a))
-        if cached is None:
-            c = self.spec.cutting
-            cached = (np.asarray(c.harmonics) * c.spindle_omega, np.asarray(c.amplitude_mm_at_30mm_s), np.asarray(c.phase_rad[a]))
-            self._lifted[("harmonics", a)] = cached
-        return cached
-
-    def _accelerometer(self, k0, n, u, xi, friction, v_mean, speed):
+    def _accelerometer(self, k0, n, cmd, xi, friction, v_mean, speed):
         """Accelerometer samples whose kernel ``[t - h, t + h]`` ends within this batch's periods.
 
         Sample ``i`` (device time ``i / rate``) is the second difference of the actual position at
         the device's sample instants ``c_j`` (controller time), ``(y(c_{i+1}) - 2 y(c_i) + y(c_{i-1})) / h^2``:
         the acceleration averaged with the triangle kernel of half-width ``h`` (a two-stage
         integrating front end). Positions at the instants ``c_j`` that fall in this batch are evaluated
-        exactly; the last two are carried to the next batch.
+        exactly; the last two are carried to the next batch. Returns device stamps (I,), controller
+        times (I,) and accelerations (axes, I) in m/s².
         """
         clock, ts, es = self.clock, self.ts, self._accel
         k_end = k0 + n
@@ -344,48 +348,39 @@ class SimulatedMachine:
         j, t_j, k_j = j[keep], t_j[keep], k_j[keep]
         local = k_j - k0
         tau = t_j - k_j * ts
+        frac = (tau / ts)[:, None]  # linear interpolation between control instants
 
-        frac = tau / ts  # linear interpolation between control instants
-        pos = {}
-        for a in self.axes:
-            m = self.models[a]
-            # inside period k, with tau = t - k Ts and u_k held:
-            #   xi(t) = e^(s tau) xi_k + (e^(s tau) - 1) / s beta u_k
-            # so y(t) = Re(sum_i e^(s_i tau) (c_i xi_k,i + g_i u_k)) - Re(sum_i g_i) u_k, g = c beta / s
-            g = m.c_y * m.beta / m.s
-            w = xi[a][:n] * m.c_y + np.outer(u[a], g)  # per control period, (N, n)
-            e = np.exp(np.outer(tau, m.s))  # (J, n)
-            pos[a] = np.einsum("ji,ji->j", e, w[local]).real - g.sum().real * u[a][local]
-            if self.parts.friction:
-                pos[a] += (1.0 - frac) * friction[a][local] + frac * friction[a][local + 1]
+        # inside period k, with tau = t - k Ts and u_k held:
+        #   xi(t) = e^(s tau) xi_k + (e^(s tau) - 1) / s beta u_k
+        # so y(t) = Re(sum_i e^(s_i tau) (c_i xi_k,i + g_i u_k)) - Re(sum_i g_i) u_k, g = c beta / s
+        w = xi[:n] * self._c_y + cmd[:, :, None] * self._g  # per control period, (N, axes, modes)
+        e = np.exp(tau[:, None, None] * self._s)  # (J, axes, modes)
+        pos = np.einsum("jai,jai->ja", e, w[local]).real - self._g_sum * cmd[local]  # (J, axes)
+        if self.parts.friction:
+            pos += (1.0 - frac) * friction[local] + frac * friction[local + 1]
         if self._cutting:
-            speed_t = (1.0 - frac) * speed[local] + frac * speed[local + 1]
-            for a in self.axes:
-                v_t = (1.0 - frac) * v_mean[a][local] + frac * v_mean[a][local + 1]
-                pos[a] += self._cutting_position(a, t_j, v_t, speed_t)
+            speed_t = (1.0 - frac[:, 0]) * speed[local] + frac[:, 0] * speed[local + 1]
+            v_t = (1.0 - frac) * v_mean[local] + frac * v_mean[local + 1]
+            pos += self._cutting_position(t_j, v_t, speed_t)
 
         # samples: second differences over consecutive instants, the first two possibly carried
-        j_all = np.concatenate((np.arange(j[0] - es.carried, j[0]) if j.size else np.arange(es.j_next - es.carried, es.j_next), j))
-        p_all = {a: np.concatenate((self._state[a].p_carry[: es.carried], pos[a])) for a in self.axes}
+        first = j[0] if j.size else es.j_next
+        j_all = np.concatenate((np.arange(first - es.carried, first), j))
+        p_all = np.concatenate((es.p_carry[: es.carried].reshape(es.carried, len(self.axes)), pos))
         i = j_all[1:-1]  # sample i uses instants i-1, i, i+1
         h = 1.0 / (clock.rate_hz * clock.scale)  # sample spacing in controller time
         acc_spec = self.spec.accelerometer
-        acc = {}
-        for a in self.axes:
-            p = p_all[a]
-            mean_acc_m_s2 = (p[2:] - 2.0 * p[1:-1] + p[:-2]) * (1e-3 / h**2)
-            if self.parts.accel_bias:
-                mean_acc_m_s2 = mean_acc_m_s2 + acc_spec.bias_m_s2
-            if self.parts.accel_noise and acc_spec.noise_rms_m_s2 > 0:
-                mean_acc_m_s2 = mean_acc_m_s2 + acc_spec.noise_rms_m_s2 * self._rng[a].standard_normal(i.size)
-            acc[a] = mean_acc_m_s2
+        acc = ((p_all[2:] - 2.0 * p_all[1:-1] + p_all[:-2]) * (1e-3 / h**2)).T.copy()  # (axes, I)
+        if self.parts.accel_bias:
+            acc += acc_spec.bias_m_s2
+        if self.parts.accel_noise and acc_spec.noise_rms_m_s2 > 0:
+            for row, a in zip(acc, self.axes):
+                row += acc_spec.noise_rms_m_s2 * self._rng[a].standard_normal(i.size)
         if j.size:
             es.j_next = int(j[-1]) + 1
             es.carried = min(2, j_all.size)
-            for a in self.axes:
-                self._state[a].p_carry = p_all[a][-es.carried :].copy()
-        t_dev = i / clock.rate_hz
-        return t_dev, clock.instant(i), acc
+            es.p_carry = p_all[-es.carried :].copy()
+        return i / clock.rate_hz, clock.instant(i), acc
 
 
 #: Batches up to this length use cached lifted (Toeplitz) maps for the recursions; longer ones
@@ -394,15 +389,15 @@ _LIFTED_MAX = 256
 
 
 def _friction_lowpass(f_in: np.ndarray, zi: np.ndarray, cache: dict) -> tuple[np.ndarray, np.ndarray]:
-    """``d[k] = a d[k-1] + b f_in[k]`` over the instants ``k0 .. k0+N`` (``N + 1`` values of ``f_in``).
+    """``d[k] = a d[k-1] + b f_in[k]`` over the instants ``k0 .. k0+N`` (``f_in``: (N+1, axes)).
 
-    ``zi`` is the filter state ``a d[k0-1]``. Returns ``d`` (N+1,) and the state after the first
-    ``N`` samples (the next batch starts at instant ``k0 + N`` again).
+    ``zi`` (axes,) is the filter state ``a d[k0-1]``. Returns ``d`` (N+1, axes) and the state after
+    the first ``N`` samples (the next batch starts at instant ``k0 + N`` again).
     """
-    n = f_in.size - 1
+    n = f_in.shape[0] - 1
     b, a = FRICTION_LOWPASS_B, FRICTION_LOWPASS_A
     if n == 0:
-        return np.array([b * f_in[0] + zi[0]]), zi
+        return b * f_in + zi[None, :], zi
     if n + 1 <= _LIFTED_MAX:
         key = ("friction", n + 1)
         lifted = cache.get(key)
@@ -412,37 +407,42 @@ def _friction_lowpass(f_in: np.ndarray, zi: np.ndarray, cache: dict) -> tuple[np
             lifted = (a ** k.astype(float), np.where(lag >= 0, b * a ** np.maximum(lag, 0).astype(float), 0.0))
             cache[key] = lifted
         powers, toeplitz = lifted
-        d = powers * zi[0] + toeplitz @ f_in
-        return d, np.array([a * d[n - 1]])
-    d, zf = lfilter([b], [1.0, -a], f_in[:n], zi=zi)
-    return np.append(d, b * f_in[n] + zf[0]), zf
+        d = powers[:, None] * zi[None, :] + toeplitz @ f_in
+        return d, a * d[n - 1]
+    d, zf = lfilter([b], [1.0, -a], f_in[:n], axis=0, zi=zi[None, :])
+    return np.vstack([d, b * f_in[n] + zf[0]]), zf[0]
 
 
-def _modal_states(m: ModalAxis, xi0: np.ndarray, u: np.ndarray, cache: dict | None = None) -> np.ndarray:
+def _modal_states(lam: np.ndarray, beta_d: np.ndarray, xi0: np.ndarray, u: np.ndarray, cache: dict) -> np.ndarray:
     """Modal states at the control instants ``k0 .. k0+N``: ``xi_{k+1} = lam xi_k + beta_d u_k``.
 
-    Returns shape ``(N + 1, n)``; row 0 is ``xi0``. Short batches (closed-loop windows) use the
-    lifted form ``xi = lam^k xi0 + T u`` with ``T[k, m] = beta_d lam^(k-1-m)`` (cached per length in
-    ``cache``); long ones one first-order ``lfilter`` per mode.
+    ``lam``, ``beta_d``, ``xi0``: (axes, modes); ``u``: (N, axes). Returns (N + 1, axes, modes);
+    row 0 is ``xi0``. Short batches (closed-loop windows) use the lifted form
+    ``xi = lam^k xi0 + T u`` with ``T[k, m] = beta_d lam^(k-1-m)`` (cached per length); long ones
+    one first-order ``lfilter`` per mode.
     """
-    n = u.size
+    n, n_axes = u.shape
     if n <= _LIFTED_MAX:
-        key = (id(m), n)
-        lifted = None if cache is None else cache.get(key)
+        key = ("modal", n)
+        lifted = cache.get(key)
         if lifted is None:
             k = np.arange(n + 1)
-            powers = m.lam[None, :] ** k[:, None]  # (N+1, n)
+            powers = lam[None] ** k[:, None, None]  # (N+1, axes, modes)
             lag = k[:, None] - 1 - np.arange(n)[None, :]  # (N+1, N): k - 1 - m
-            toeplitz = np.where((lag >= 0)[:, :, None], m.lam[None, None, :] ** np.maximum(lag, 0)[:, :, None], 0.0)
-            lifted = (powers, toeplitz * m.beta_d[None, None, :])
-            if cache is not None:
-                cache[key] = lifted
-        powers, toeplitz = lifted
-        return powers * xi0[None, :] + np.einsum("kmi,m->ki", toeplitz, u)
-    out = np.empty((n + 1, m.order), dtype=complex)
-    for i in range(m.order):
-        # transposed direct form II with b0 = 0: the filter state *is* xi
-        y, zf = lfilter([0.0, m.beta_d[i]], [1.0, -m.lam[i]], u, zi=[xi0[i]])
-        out[:-1, i] = y
-        out[-1, i] = zf[0]
+            toeplitz = np.where((lag >= 0)[:, :, None, None], lam[None, None] ** np.maximum(lag, 0)[:, :, None, None], 0.0)
+            toeplitz = toeplitz * beta_d[None, None]  # (N+1, N, axes, modes)
+            # as one batched matrix product per axis: (axes, (N+1) * modes, N)
+            per_axis = np.ascontiguousarray(toeplitz.transpose(2, 0, 3, 1).reshape(n_axes, (n + 1) * lam.shape[1], n))
+            lifted = (powers, per_axis)
+            cache[key] = lifted
+        powers, per_axis = lifted
+        forced = np.matmul(per_axis, u.T[:, :, None])[..., 0].reshape(n_axes, n + 1, lam.shape[1])
+        return powers * xi0[None] + forced.transpose(1, 0, 2)
+    out = np.empty((n + 1, *lam.shape), dtype=complex)
+    for ia in range(n_axes):
+        for i in range(lam.shape[1]):
+            # transposed direct form II with b0 = 0: the filter state *is* xi
+            y, zf = lfilter([0.0, beta_d[ia, i]], [1.0, -lam[ia, i]], u[:, ia], zi=[xi0[ia, i]])
+            out[:-1, ia, i] = y
+            out[-1, ia, i] = zf[0]
     return out
