@@ -76,11 +76,9 @@ def main() -> None:
         rows.append((f"closed loop n=30, {scenario}", duration, best_of(args.repeat, batches(scenario, 30))))
     if not args.no_hour:
         m = SimulatedMachine(spec, parts=Parts(), scenario="machining")
-        rng = np.random.default_rng(0)
-        chunk = {a: np.tile(v, 1) for a, v in cmd.items()}
         t0 = time.perf_counter()
-        for minute in range(60):
-            m.step({a: v + rng.normal(0, 1e-3) for a, v in chunk.items()})
+        for _ in range(60):
+            m.step(cmd)
         rows.append(("one hour in 60 s batches, machining", 3600.0, time.perf_counter() - t0))
 
     print(f"simulated reference machine ({spec.name}), both axes, all parts on, accelerometer {spec.accelerometer.sample_rate_hz:g} Hz")

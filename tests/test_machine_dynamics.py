@@ -114,7 +114,6 @@ def test_modal_model_matches_independent_simulation(spec, axis, mode, lag):
     instants inside the hold periods, equal an independent expm simulation (series built by hand)."""
     n = 600
     u = _commands(n, seed=5)[axis]
-    parts = Parts.nominal_only()
     parts = Parts(**{**{p: False for p in Parts.names()}, "mode": mode, "lag": lag})
     run = simulate_run(spec, {"x": u, "y": u}, parts=parts, initial_command_mm={})
     ref = ReferenceAxis(axis_model(spec.axes[axis], spec.ts, mode=mode, lag=lag), spec.ts, u)
@@ -152,7 +151,7 @@ def test_full_model_zoh_equals_scipy(spec):
 
 
 def test_rest_state_is_an_equilibrium(spec):
-    m = SimulatedMachine(spec, parts=Parts.nominal_only().__class__(cutting=False), initial_command_mm={"x": 12.5, "y": -3.0})
+    m = SimulatedMachine(spec, parts=Parts(cutting=False), initial_command_mm={"x": 12.5, "y": -3.0})
     b = m.step({"x": np.full(500, 12.5), "y": np.full(500, -3.0)})
     np.testing.assert_allclose(b.position_mm["x"], 12.5 * m.models["x"].dc_gain, atol=1e-9)
     np.testing.assert_allclose(b.position_mm["y"], -3.0 * m.models["y"].dc_gain, atol=1e-9)

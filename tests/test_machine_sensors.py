@@ -109,7 +109,7 @@ def test_friction_amplitude_and_filter(spec, axis):
     ax = spec.axes[axis]
     u = _ramp_to_speed(2500, 20.0, reverse_at=2.0)
     cmd = {"x": np.zeros_like(u), "y": np.zeros_like(u), axis: u}
-    run = simulate_run(spec, cmd, parts=Parts.nominal_only().__class__(**{**{p: False for p in Parts.names()}, "friction": True}), initial_command_mm={})
+    run = simulate_run(spec, cmd, parts=Parts(**{**{p: False for p in Parts.names()}, "friction": True}), initial_command_mm={})
     err = run.position_mm[axis] - eq16(spec, axis, u)
     ref = ReferenceAxis(axis_model(ax, spec.ts, mode=False, lag=False), spec.ts, u)
     v_mean = np.diff(ref.samples(), prepend=0.0) / spec.ts

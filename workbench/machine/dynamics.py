@@ -118,10 +118,6 @@ class ModalAxis:
         """Number of modes kept (a conjugate pair counts once)."""
         return int(self.s.size)
 
-    def rest_state(self, u0: float) -> np.ndarray:
-        """Modal state at rest under the held command ``u0`` (mm): ``0 = s xi + beta u0``."""
-        return -self.beta * u0 / self.s
-
     def discrete_tf(self):
         """The ZOH-sampled model at ``ts`` as a ``control.TransferFunction`` (for checks and plots)."""
         import control

@@ -126,8 +126,7 @@ class MachineBatch:
 @dataclass
 class _AccelState:
     j_next: int  # index of the next device sample instant to evaluate
-    carried: int = 0  # how many of the last instants' positions are carried (0..2)
-    p_carry: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (carried, axes) positions, mm
+    p_carry: np.ndarray  # positions at the last (up to 2) evaluated instants, (carried, axes), mm
 
 
 @dataclass
@@ -209,7 +208,7 @@ class SimulatedMachine:
         self._xi = -self._beta * u0[:, None] / self._s  # (axes, modes): rest under the held command
         self._y_prev = np.array([self.models[a].dc_gain for a in self.axes]) * u0  # dynamics-only position
         self._friction_zi = np.zeros(len(self.axes))  # state of the friction low-pass, per axis
-        self._accel = _AccelState(j_next=self.clock.first_instant())
+        self._accel = _AccelState(j_next=self.clock.first_instant(), p_carry=np.zeros((0, len(self.axes))))
         seeds = np.random.SeedSequence(self.seed).spawn(len(self.axes))
         self._rng = {a: np.random.default_rng(s) for a, s in zip(self.axes, seeds)}
 
@@ -365,8 +364,9 @@ class SimulatedMachine:
 
         # samples: second differences over consecutive instants, the first two possibly carried
         first = j[0] if j.size else es.j_next
-        j_all = np.concatenate((np.arange(first - es.carried, first), j))
-        p_all = np.concatenate((es.p_carry[: es.carried].reshape(es.carried, len(self.axes)), pos))
+        carried = es.p_carry.shape[0]
+        j_all = np.concatenate((np.arange(first - carried, first), j))
+        p_all = np.concatenate((es.p_carry, pos))
         i = j_all[1:-1]  # sample i uses instants i-1, i, i+1
         h = 1.0 / (clock.rate_hz * clock.scale)  # sample spacing in controller time
         acc_spec = self.spec.accelerometer
@@ -378,8 +378,7 @@ class SimulatedMachine:
                 row += acc_spec.noise_rms_m_s2 * self._rng[a].standard_normal(i.size)
         if j.size:
             es.j_next = int(j[-1]) + 1
-            es.carried = min(2, j_all.size)
-            es.p_carry = p_all[-es.carried :].copy()
+            es.p_carry = p_all[-2:].copy()
         return i / clock.rate_hz, clock.instant(i), acc
 
 
