@@ -22,3 +22,43 @@ class MachineFileError(WorkbenchError, ValueError):
 
 class SimulationInputError(WorkbenchError, ValueError):
     """A command sequence or setting given to the simulated machine is unusable."""
+
+
+class LogError(WorkbenchError, ValueError):
+    """A run log cannot be read or used as it is. Messages name the file, the channel and the place."""
+
+
+class LogFormatError(LogError):
+    """The file is not in a format the workbench reads (not MCAP, not a known CSV/Parquet layout)."""
+
+
+class CorruptLogError(LogError):
+    """An MCAP file is truncated or damaged.
+
+    ``messages_read`` is how many messages were readable before the damage; reading again with
+    ``salvage=True`` (CLI ``--salvage``) keeps that valid prefix.
+    """
+
+    def __init__(self, message: str, *, messages_read: int = 0):
+        super().__init__(message)
+        self.messages_read = messages_read
+
+
+class LogSchemaError(LogError):
+    """A required channel or metadata key is missing, or a unit is unknown or of the wrong kind."""
+
+
+class LogDataError(LogError):
+    """The samples are unusable: NaN/inf, time stamps that go backwards or repeat, a wrong period, jitter."""
+
+
+class GapError(LogDataError):
+    """A log has a gap longer than a step (e.g. identification) allows."""
+
+
+class ClockAlignmentError(LogError):
+    """The accelerometer clock cannot be aligned to the controller clock (too little motion, no overlap)."""
+
+
+class OutputError(WorkbenchError, ValueError):
+    """An output cannot be written (exists without --force, unknown format, unwritable place)."""

@@ -18,7 +18,7 @@ Sensor models
 - **Encoders**: the actual position at the control instants ``t = k Ts``, rounded to
   ``encoder.resolution_mm``.
 - **Accelerometer**: one acquisition device for all axes with its own clock. Sample ``i`` is
-  stamped ``t_dev = i / sample_rate_hz`` in device time, the instant ``c_i`` in controller time
+  stamped ``t_dev = i * (1 / sample_rate_hz)`` in device time, the instant ``c_i`` in controller time
   through ``t_dev = clock_offset_s + (1 + clock_drift_ppm 1e-6) t``. It reports the acceleration
   averaged with the triangle kernel of half-width ``h`` (one sample period) centred on ``c_i``,
   which is exactly the second difference of the actual position,
@@ -135,9 +135,17 @@ class _Clock:
     offset_s: float
     scale: float  # t_dev = offset_s + scale * t
 
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def stamp(self, j: np.ndarray) -> np.ndarray:
+        """Device time stamp of sample ``j``: ``j * period_s`` (the form a block log stores exactly)."""
+        return j * self.period_s
+
     def instant(self, j: np.ndarray) -> np.ndarray:
-        """Controller time of device sample ``j`` (device time ``j / rate``)."""
-        return (j / self.rate_hz - self.offset_s) / self.scale
+        """Controller time of device sample ``j`` (device time ``j * period_s``)."""
+        return (self.stamp(j) - self.offset_s) / self.scale
 
     def first_instant(self) -> int:
         """Smallest device sample index at controller time >= 0."""
@@ -329,7 +337,7 @@ class SimulatedMachine:
     def _accelerometer(self, k0, n, cmd, xi, friction, v_mean, speed):
         """Accelerometer samples whose kernel ``[t - h, t + h]`` ends within this batch's periods.
 
-        Sample ``i`` (device time ``i / rate``) is the second difference of the actual position at
+        Sample ``i`` (device time ``i * (1 / rate)``) is the second difference of the actual position at
         the device's sample instants ``c_j`` (controller time), ``(y(c_{i+1}) - 2 y(c_i) + y(c_{i-1})) / h^2``:
         the acceleration averaged with the triangle kernel of half-width ``h`` (a two-stage
         integrating front end). Positions at the instants ``c_j`` that fall in this batch are evaluated
@@ -379,7 +387,7 @@ class SimulatedMachine:
         if j.size:
             es.j_next = int(j[-1]) + 1
             es.p_carry = p_all[-2:].copy()
-        return i / clock.rate_hz, clock.instant(i), acc
+        return clock.stamp(i), clock.instant(i), acc
 
 
 #: Batches up to this length use cached lifted (Toeplitz) maps for the recursions; longer ones

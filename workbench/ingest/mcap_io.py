@@ -1,0 +1,388 @@
+"""Run logs as MCAP files: the per-sample (JSON) and block (ros1) encodings, written and read.
+
+Layout (``datasets/README.md`` is the reference a writer needs):
+
+- metadata record ``feedrate_twin.run``: :class:`~workbench.ingest.schema.RunMeta` as strings;
+- topic ``/controller``: the controller stream; topic ``/accel``: the accelerometer stream;
+- channel metadata ``unit.<field>`` declares each field's unit (``mm``, ``m/s^2``, ``g``, ``rpm``, ...);
+- **per-sample** encoding: message encoding ``json`` with a ``jsonschema`` schema, one message per
+  sample ``{"t": <s>, "x_c": ..., ...}`` (``t`` may be omitted: then ``log_time`` is the stamp), so
+  Foxglove plots ``/controller.x_c`` as it is;
+- **block** encoding: message encoding ``ros1`` with a ``ros1msg`` schema, many samples per message:
+  ``float64 t0, float64 period, uint64 index0, float64[] t, float64[] <field>...``; sample ``i`` of a
+  block is at ``t0 + (index0 + i) * period`` unless ``t`` is non-empty (explicit stamps).
+  Binary arrays, so a reader maps them without parsing text (about 10x faster than base64 in JSON).
+
+Chunks are zstd-compressed with CRCs; the writer also stores the data-section CRC, and the reader
+checks both, so damage is found rather than read as data.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from workbench import __version__
+from workbench.errors import CorruptLogError, LogFormatError, LogSchemaError, OutputError
+from workbench.ingest.files import MCAP_MAGIC, atomic_outputs, sha256_file
+from workbench.ingest.schema import (
+    INTERNAL_UNIT,
+    METADATA_NAME,
+    RunLog,
+    RunMeta,
+    accel_channels,
+    controller_channels,
+    from_columns,
+    unit_factor,
+)
+
+TOPICS = {"controller": "/controller", "accel": "/accel"}
+ENCODINGS = ("block", "sample")
+LIBRARY = f"feedrate-twin-workbench {__version__}"
+#: samples per block message (5 s of each stream on the reference machine)
+BLOCK_SECONDS = 5.0
+
+_ROS1_TYPES = {
+    "float64": "<f8", "float32": "<f4", "int64": "<i8", "uint64": "<u8", "int32": "<i4",
+    "uint32": "<u4", "int16": "<i2", "uint16": "<u2", "int8": "i1", "uint8": "u1", "bool": "u1",
+}
+_BLOCK_TIME_FIELDS = ("t0", "period", "index0", "t")
+
+
+# ----------------------------------------------------------------------------------------------
+# writing
+def write_mcap(run: RunLog, path: str | os.PathLike, *, encoding: str = "block", block_s: float = BLOCK_SECONDS) -> None:
+    """Write ``run`` to ``path`` atomically (nothing is left there if writing fails)."""
+    from mcap.writer import CompressionType, Writer
+
+    if encoding not in ENCODINGS:
+        raise OutputError(f"MCAP encoding {encoding!r}: expected one of {', '.join(ENCODINGS)}")
+    streams = _streams(run)
+    with atomic_outputs(path) as (tmp,):
+        with open(tmp, "wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD, chunk_size=1 << 20, enable_crcs=True, enable_data_crcs=True)
+            w.start(profile="", library=LIBRARY)
+            w.add_metadata(METADATA_NAME, run.meta.to_strings())
+            producers = []
+            for key, (t, cols, period, desc) in streams.items():
+                units = {f"unit.{c}": INTERNAL_UNIT[kind] for c, kind in _kinds(run, key).items() if c in cols}
+                if encoding == "block":
+                    sid = w.register_schema(f"feedrate_twin.{desc}Block", "ros1msg", _ros1_schema(desc, cols).encode())
+                    cid = w.register_channel(TOPICS[key], "ros1", sid, metadata=units)
+                    n_block = max(1, int(round(block_s / period)))
+                    producers.append(_block_messages(cid, t, cols, period, n_block))
+                else:
+                    sid = w.register_schema(f"feedrate_twin.{desc}Sample", "jsonschema", _json_schema(desc, cols, units).encode())
+                    cid = w.register_channel(TOPICS[key], "json", sid, metadata=units)
+                    producers.append(_sample_messages(cid, t, cols))
+            _write_in_time_order(w, producers)
+            w.finish()
+
+
+def _streams(run: RunLog) -> dict[str, tuple[np.ndarray, dict[str, np.ndarray], float, str]]:
+    out = {"controller": (run.t_s, run.controller_columns(), run.meta.ts, "Controller")}
+    if run.has_accel:
+        t = run.accel_t_dev_s
+        med = float(np.median(np.diff(t)))
+        out["accel"] = (t, run.accel_columns(), 1.0 / round(1.0 / med, 6), "Accel")
+    for key, (t, _, _, _) in out.items():
+        if t.size and t[0] < 0:
+            raise OutputError(f"{run.source}: {key} time stamps start at {t[0]:g} s: MCAP log times cannot be negative")
+    return out
+
+
+def _kinds(run: RunLog, key: str) -> dict[str, str]:
+    chans = controller_channels(run.axes) if key == "controller" else accel_channels(run.axes)
+    return {c: kind for c, (kind, _) in chans.items()}
+
+
+def _ros1_schema(desc: str, cols: dict[str, np.ndarray]) -> str:
+    lines = [
+        f"# feedrate_twin.{desc}Block: samples i = 0..n-1 at t0 + (index0 + i) * period (s), or at t[i] if t is not empty",
+        "float64 t0",
+        "float64 period",
+        "uint64 index0",
+        "float64[] t",
+    ]
+    lines += [f"float64[] {c}" for c in cols]
+    return "\n".join(lines) + "\n"
+
+
+def _json_schema(desc: str, cols: dict[str, np.ndarray], units: dict[str, str]) -> str:
+    props = {"t": {"type": "number", "description": "time stamp (s)"}}
+    props.update({c: {"type": "number", "description": f"unit {units[f'unit.{c}']}"} for c in cols})
+    return json.dumps({"title": f"feedrate_twin.{desc}Sample", "type": "object", "properties": props, "required": list(props)})
+
+
+def _block_time(t: np.ndarray, period: float) -> tuple[float, float, int, np.ndarray | None]:
+    """(t0, period, index0, explicit stamps or None) that reproduce ``t`` bit for bit."""
+    n = t.size
+    for t0, index0, per in ((0.0, int(round(t[0] / period)), period), (float(t[0]), 0, period)):
+        if np.array_equal(t0 + (index0 + np.arange(n)) * per, t):
+            return t0, per, index0, None
+    return float(t[0]), period, 0, t
+
+
+def _block_messages(cid: int, t: np.ndarray, cols: dict[str, np.ndarray], period: float, n_block: int):
+    for start in range(0, t.size, n_block):
+        seg = slice(start, start + n_block)
+        tt = t[seg]
+        t0, per, index0, explicit = _block_time(tt, period)
+        parts = [struct.pack("<ddQ", t0, per, index0)]
+        stamps = explicit if explicit is not None else np.zeros(0)
+        for arr in (stamps, *(c[seg] for c in cols.values())):
+            parts.append(struct.pack("<I", arr.size))
+            parts.append(np.ascontiguousarray(arr, dtype="<f8").tobytes())
+        yield int(round(tt[0] * 1e9)), cid, b"".join(parts)
+
+
+def _sample_messages(cid: int, t: np.ndarray, cols: dict[str, np.ndarray], batch: int = 20000):
+    names = ["t", *cols]
+    template = "{" + ",".join(f'"{c}":%r' for c in names) + "}"
+    for start in range(0, t.size, batch):
+        seg = slice(start, start + batch)
+        for row in zip(t[seg].tolist(), *(c[seg].tolist() for c in cols.values())):
+            yield int(round(row[0] * 1e9)), cid, (template % row).encode()
+
+
+def _write_in_time_order(w, producers) -> None:
+    """Merge the streams' messages by log time (each stream is already in time order)."""
+    import heapq
+
+    for log_time, cid, data in heapq.merge(*producers, key=lambda m: m[0]):
+        w.add_message(cid, log_time=log_time, data=data, publish_time=log_time)
+
+
+# ----------------------------------------------------------------------------------------------
+# reading
+def read_mcap(path: str | os.PathLike, *, salvage: bool = False) -> RunLog:
+    """Read a run log written in either encoding (or both, per topic).
+
+    Raises :class:`LogFormatError` (not MCAP), :class:`CorruptLogError` (truncated or damaged; says
+    how many messages were readable), :class:`LogSchemaError` (metadata, channels, units) or
+    :class:`~workbench.errors.LogDataError` (samples). With ``salvage=True`` a truncated or
+    damaged file yields the messages of its intact chunks before the damage, with a warning in
+    :attr:`RunLog.warnings`.
+    """
+    from mcap.records import Channel, DataEnd, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    p = Path(path)
+    where = str(p)
+    size = p.stat().st_size
+    with open(p, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise LogFormatError(f"{where}: not an MCAP file (it does not start with the MCAP magic bytes)")
+        f.seek(0)
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        messages: dict[int, list] = {}
+        metadata: dict[str, dict[str, str]] = {}
+        count = 0
+        damage = None
+        reader = StreamReader(f, validate_crcs=True, record_size_limit=size)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Message):
+                    messages.setdefault(rec.channel_id, []).append(rec)
+                    count += 1
+                elif isinstance(rec, Channel):
+                    channels.setdefault(rec.id, rec)
+                elif isinstance(rec, Schema):
+                    schemas.setdefault(rec.id, rec)
+                elif isinstance(rec, Metadata):
+                    metadata.setdefault(rec.name, dict(rec.metadata))
+                elif isinstance(rec, DataEnd):
+                    break  # the summary section only repeats what the data section held
+        except Exception as exc:  # noqa: BLE001 -- any failure of the parser on damaged bytes is reported as damage
+            damage = _describe_damage(exc, f.tell(), size)
+    if damage is not None:
+        if not salvage:
+            raise CorruptLogError(
+                f"{where}: {damage}; {count} messages were readable before it (--salvage keeps them)", messages_read=count
+            )
+    run = _assemble(where, schemas, channels, messages, metadata)
+    run.format = "mcap"
+    run.sha256 = {p.name: sha256_file(p)}
+    if damage is not None:
+        run.warnings.insert(0, f"salvaged: {damage}; kept the {count} messages before it ({run.duration_s:.3f} s of controller samples)")
+    return run
+
+
+def _describe_damage(exc: Exception, pos: int, size: int) -> str:
+    from mcap.exceptions import EndOfFile
+    from mcap.stream_reader import CRCValidationError
+
+    if isinstance(exc, (EndOfFile, EOFError)) or (isinstance(exc, struct.error) and pos >= size):
+        return f"truncated MCAP file: it ends inside a record (at byte {size})"
+    if isinstance(exc, CRCValidationError):
+        return f"corrupt MCAP file: CRC mismatch in a {type(exc.record).__name__} record (near byte {pos})"
+    return f"corrupt MCAP file: {type(exc).__name__} near byte {pos}: {str(exc)[:120]}"
+
+
+def _assemble(where, schemas, channels, messages, metadata) -> RunLog:
+    if METADATA_NAME not in metadata:
+        raise LogSchemaError(f"{where}: no metadata record {METADATA_NAME!r} (see datasets/README.md)")
+    meta = RunMeta.from_strings(metadata[METADATA_NAME], where=where)
+    by_topic: dict[str, object] = {}
+    warnings = []
+    for cid, ch in channels.items():
+        if ch.topic in by_topic:
+            raise LogSchemaError(f"{where}: two channels on topic {ch.topic}")
+        by_topic[ch.topic] = ch
+    for topic in by_topic:
+        if topic not in TOPICS.values():
+            warnings.append(f"ignored topic {topic}")
+    if TOPICS["controller"] not in by_topic:
+        raise LogSchemaError(f"{where}: no {TOPICS['controller']} channel: the controller stream is required")
+    units: dict[str, str] = {}
+    decoded = {}
+    for key, topic in TOPICS.items():
+        ch = by_topic.get(topic)
+        if ch is None or not messages.get(ch.id):
+            continue
+        schema = schemas.get(ch.schema_id)
+        if schema is None and ch.schema_id != 0:
+            raise LogSchemaError(f"{where}: {topic}: schema {ch.schema_id} missing")
+        kinds = {c: k for c, (k, _) in (controller_channels(meta.axes) if key == "controller" else accel_channels(meta.axes)).items()}
+        t, cols = _decode_channel(where, topic, ch, schema, messages[ch.id])
+        conv = {}
+        for name, arr in cols.items():
+            if name not in kinds:
+                warnings.append(f"{topic}: ignored field {name}")
+                continue
+            unit = ch.metadata.get(f"unit.{name}")
+            if unit is None:
+                raise LogSchemaError(f"{where}: {topic} field {name}: no unit declared (channel metadata 'unit.{name}', e.g. {INTERNAL_UNIT[kinds[name]]!r})")
+            factor = unit_factor(unit, kinds[name], where=f"{where}: {topic} field {name}")
+            conv[name] = arr * factor if factor != 1.0 else arr
+            units[name] = unit
+        decoded[key] = (t, conv)
+    if "controller" not in decoded:
+        raise LogSchemaError(f"{where}: {TOPICS['controller']} has no messages")
+    t_c, ctrl = decoded["controller"]
+    t_a, acc = decoded.get("accel", (None, None))
+    run = from_columns(meta, t_c, ctrl, accel_t_dev_s=t_a, accel=acc, units=units, where=where)
+    run.warnings.extend(warnings)
+    return run
+
+
+def _decode_channel(where, topic, ch, schema, msgs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    if ch.message_encoding == "json":
+        return _decode_json(where, topic, msgs)
+    if ch.message_encoding == "ros1":
+        if schema is None or schema.encoding != "ros1msg":
+            raise LogSchemaError(f"{where}: {topic}: ros1 messages need a ros1msg schema")
+        return _decode_ros1(where, topic, _parse_ros1msg(where, topic, schema.data), msgs)
+    raise LogSchemaError(f"{where}: {topic}: message encoding {ch.message_encoding!r} not supported (expected json or ros1)")
+
+
+def _decode_json(where, topic, msgs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    try:
+        rows = json.loads(b"[" + b",".join(m.data for m in msgs) + b"]")
+    except (ValueError, UnicodeDecodeError):
+        for i, m in enumerate(msgs):
+            try:
+                json.loads(m.data)
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise LogSchemaError(f"{where}: {topic} message {i}: not valid JSON ({exc})") from None
+        raise LogSchemaError(f"{where}: {topic}: messages are not valid JSON") from None
+    if not all(isinstance(r, dict) for r in rows):
+        i = next(i for i, r in enumerate(rows) if not isinstance(r, dict))
+        raise LogSchemaError(f"{where}: {topic} message {i}: expected a JSON object, found {type(rows[i]).__name__}")
+    names = list(rows[0])
+    cols: dict[str, np.ndarray] = {}
+    for name in names:
+        try:
+            cols[name] = np.array([r[name] for r in rows], dtype=np.float64)
+        except KeyError:
+            i = next(i for i, r in enumerate(rows) if name not in r)
+            raise LogSchemaError(f"{where}: {topic} message {i} (t = {_stamp(msgs[i]):.6f} s): field {name} missing") from None
+        except (TypeError, ValueError):
+            i = next(i for i, r in enumerate(rows) if not isinstance(r[name], (int, float)) or isinstance(r[name], bool))
+            raise LogSchemaError(f"{where}: {topic} message {i} field {name}: expected a number, found {rows[i][name]!r}") from None
+    extra = [i for i, r in enumerate(rows) if len(r) != len(names)]
+    if extra:
+        raise LogSchemaError(f"{where}: {topic} message {extra[0]}: fields {sorted(rows[extra[0]])} differ from the first message's {sorted(names)}")
+    t = cols.pop("t") if "t" in cols else np.array([m.log_time for m in msgs], dtype=np.float64) * 1e-9
+    return t, cols
+
+
+def _stamp(m) -> float:
+    return m.log_time * 1e-9
+
+
+def _parse_ros1msg(where, topic, data: bytes) -> list[tuple[str, str, bool]]:
+    """ros1msg text -> [(name, numpy dtype, is variable-length array)]; constants skipped."""
+    fields = []
+    for raw in data.decode("utf-8", errors="replace").splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line or "=" in line:
+            continue
+        parts = line.split()
+        if len(parts) != 2:
+            raise LogSchemaError(f"{where}: {topic}: cannot parse ros1msg line {raw.strip()!r}")
+        typ, name = parts
+        array = typ.endswith("[]")
+        base = typ[:-2] if array else typ
+        if base not in _ROS1_TYPES or ("[" in base):
+            raise LogSchemaError(f"{where}: {topic}: field {name}: type {typ!r} not supported (numeric scalars and variable-length arrays)")
+        fields.append((name, _ROS1_TYPES[base], array))
+    names = [f[0] for f in fields]
+    for req, is_array in (("t0", False), ("period", False), ("index0", False), ("t", True)):
+        if req not in names:
+            raise LogSchemaError(f"{where}: {topic}: block schema lacks field {req} (fields t0, period, index0, t come first; see datasets/README.md)")
+        if dict((f[0], f[2]) for f in fields)[req] != is_array:
+            raise LogSchemaError(f"{where}: {topic}: block field {req} must be {'an array' if is_array else 'a scalar'}")
+    return fields
+
+
+def _decode_ros1(where, topic, fields, msgs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    data_names = [f[0] for f in fields if f[0] not in _BLOCK_TIME_FIELDS]
+    parts: dict[str, list[np.ndarray]] = {n: [] for n in data_names}
+    times: list[np.ndarray] = []
+    unpack: dict[str, Callable] = {}
+    for i, m in enumerate(msgs):
+        buf = m.data
+        off = 0
+        vals: dict[str, object] = {}
+        try:
+            for name, dt, array in fields:
+                dtype = np.dtype(dt)
+                if array:
+                    (count,) = struct.unpack_from("<I", buf, off)
+                    off += 4
+                    end = off + count * dtype.itemsize
+                    if end > len(buf):
+                        raise struct.error("array runs past the end of the message")
+                    vals[name] = np.frombuffer(buf, dtype=dtype, count=count, offset=off)
+                    off = end
+                else:
+                    fmt = unpack.setdefault(dt, struct.Struct("<" + dtype.char).unpack_from)
+                    (vals[name],) = fmt(buf, off)
+                    off += dtype.itemsize
+        except struct.error as exc:
+            raise LogSchemaError(f"{where}: {topic} block message {i}: does not match its schema ({exc})") from None
+        lengths = {n: vals[n].size for n in data_names}
+        n = lengths[data_names[0]] if data_names else 0
+        if any(v != n for v in lengths.values()):
+            raise LogSchemaError(f"{where}: {topic} block message {i}: arrays of different lengths {lengths}")
+        stamps = vals["t"]
+        if stamps.size:
+            if stamps.size != n:
+                raise LogSchemaError(f"{where}: {topic} block message {i}: {stamps.size} time stamps for {n} samples")
+            times.append(stamps.astype(np.float64))
+        else:
+            period, t0 = float(vals["period"]), float(vals["t0"])
+            if not (period > 0 and np.isfinite(period) and np.isfinite(t0)):
+                raise LogSchemaError(f"{where}: {topic} block message {i}: period {period!r} and t0 {t0!r} do not define time stamps")
+            times.append(t0 + (int(vals["index0"]) + np.arange(n)) * period)
+        for name in data_names:
+            parts[name].append(vals[name])
+    t = np.concatenate(times) if times else np.zeros(0)
+    return t, {n: np.concatenate(v).astype(np.float64, copy=False) for n, v in parts.items()}
