@@ -53,8 +53,69 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     frf.add_argument("--duration-s", type=float, metavar="S", help="test length (default: the file's frf_test.duration_s)")
     frf.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+    _output_args(frf, what="write each axis's test as a run log frf_<axis>.<format> into DIR", dir_=True)
     frf.set_defaults(func=_cmd_simulate_frf)
+
+    bfly = ssub.add_parser(
+        "butterfly",
+        help="the butterfly toolpath at a curvature-limited feed; writes a run log",
+        description="Plan a curvature-limited trapezoidal feed along the butterfly toolpath "
+        "(datasets/paths/butterfly_nurbs.json), run it on the simulated machine (command = desired), "
+        "print a summary and optionally write the run log.",
+    )
+    bfly.add_argument("--machine", metavar="FILE", help="machine file (default: the reference machine)")
+    bfly.add_argument("--scenario", choices=("air", "machining"), default="air", help="air cutting or machining (default air)")
+    bfly.add_argument("--v-max-mm-s", type=float, default=15.0, help="feed limit (default 15 mm/s)")
+    bfly.add_argument("--a-max-m-s2", type=float, default=0.5, help="tangential and centripetal acceleration limit (default 0.5 m/s2)")
+    bfly.add_argument("--nominal-only", action="store_true", help="switch every non-nominal part off")
+    bfly.add_argument("--seed", type=int, default=1, help="seed of the sensor noise (default 1)")
+    _output_args(bfly, what="write the run log to FILE (format from the suffix, or --format)", dir_=False)
+    bfly.set_defaults(func=_cmd_simulate_butterfly)
+
+    inspect = sub.add_parser(
+        "inspect",
+        help="show what run logs hold: channels, rates, gaps, clock, metadata",
+        description="Read run logs (MCAP, CSV, Parquet; recognized by content), validate them and print their "
+        "channels, rates, duration, gaps and jitter, the accelerometer clock estimate and the metadata.",
+    )
+    inspect.add_argument("logs", nargs="+", metavar="LOG", help="run log files")
+    inspect.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
+    inspect.add_argument("--salvage", action="store_true", help="keep the readable prefix of a truncated or damaged MCAP file")
+    inspect.add_argument("--no-clock", action="store_true", help="skip the accelerometer clock estimate")
+    inspect.add_argument("--clock-drift-ppm", type=float, metavar="PPM", help="fix the clock drift (known from a longer run) and estimate the offset only")
+    inspect.add_argument("--json", action="store_true", help="print one JSON document per log instead of text")
+    inspect.set_defaults(func=_cmd_inspect)
+
+    convert = sub.add_parser(
+        "convert",
+        help="convert a run log to parquet, mcap or csv",
+        description="Read a run log (validated) and write it in another format, atomically. The input is never modified.",
+    )
+    convert.add_argument("log", metavar="LOG", help="run log file")
+    convert.add_argument("--to", required=True, choices=("parquet", "mcap", "csv"), help="output format")
+    convert.add_argument("--encoding", choices=("block", "sample"), default="block", help="MCAP encoding (default block)")
+    convert.add_argument("--out", metavar="FILE", help="output file (default: beside the input, new suffix)")
+    convert.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
+    convert.add_argument("--salvage", action="store_true", help="keep the readable prefix of a truncated or damaged MCAP file")
+    convert.add_argument("--force", action="store_true", help="replace an existing output file")
+    convert.set_defaults(func=_cmd_convert)
+
+    datasets = sub.add_parser("datasets", help="the example logs of datasets/ and their catalog")
+    dsub = datasets.add_subparsers(dest="datasets_command", metavar="SUBCOMMAND")
+    dbuild = dsub.add_parser("build", help="regenerate the example logs and datasets/catalog.toml (deterministic)")
+    dbuild.add_argument("--out", metavar="DIR", help="directory (default: the repository's datasets/)")
+    dbuild.set_defaults(func=_cmd_datasets_build)
+    dcheck = dsub.add_parser("check", help="verify the example logs against datasets/catalog.toml")
+    dcheck.add_argument("--dir", metavar="DIR", help="directory (default: the repository's datasets/)")
+    dcheck.set_defaults(func=_cmd_datasets_check)
     return parser
+
+
+def _output_args(p: argparse.ArgumentParser, *, what: str, dir_: bool) -> None:
+    p.add_argument("--out", metavar="DIR" if dir_ else "FILE", help=what)
+    p.add_argument("--format", choices=("mcap", "parquet", "csv"), help="log format (default mcap" + (")" if dir_ else ", or from the suffix)"))
+    p.add_argument("--encoding", choices=("block", "sample"), default="block", help="MCAP encoding (default block)")
+    p.add_argument("--force", action="store_true", help="replace existing output files")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     func = getattr(args, "func", None)
     if func is None:
         # a group without its subcommand: show that group's help
-        target = {"machine": "machine", "simulate": "simulate"}.get(args.command or "")
+        target = {"machine": "machine", "simulate": "simulate", "datasets": "datasets"}.get(args.command or "")
         if target:
             parser.parse_args([target, "--help"])
         parser.print_help()
@@ -175,5 +236,237 @@ def _cmd_simulate_frf(args) -> int:
         quiet = [b for b in spec.axes if b != a]
         for b in quiet:
             print(f"  axis {b} (held at 0): accelerometer RMS {np.sqrt(np.mean(run.accel_m_s2[b] ** 2)):.3f} m/s2")
+        if args.out:
+            from pathlib import Path
+
+            from workbench.ingest import from_simulated
+
+            fmt = args.format or "mcap"
+            log = from_simulated(run, test=f"frf:{a}", description=f"swept-sine FRF test of axis {a}")
+            _write_log(log, Path(args.out) / f"frf_{a}.{fmt}", fmt, args.encoding, args.force)
     print(f"\ndone in {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+def _write_log(log, path, fmt, encoding, force) -> None:
+    from pathlib import Path
+
+    from workbench.errors import OutputError
+    from workbench.ingest import write_run
+    from workbench.ingest.tabular import companion
+
+    path = Path(path)
+    targets = [path] + ([companion(path)] if fmt != "mcap" and log.has_accel else [])
+    existing = [str(t) for t in targets if t.exists()]
+    if existing and not force:
+        raise OutputError(f"{existing[0]}: exists; use --force to replace it")
+    files = write_run(log, path, format=fmt, encoding=encoding)
+    for f in files:
+        print(f"  wrote {f} ({f.stat().st_size / 1e6:.2f} MB{', ' + encoding + ' encoding' if fmt == 'mcap' else ''})")
+
+
+def _cmd_simulate_butterfly(args) -> int:
+    import time
+
+    import numpy as np
+
+    from workbench.feedrate import curvature_limited
+    from workbench.ingest import from_simulated
+    from workbench.machine import Parts, load_machine, simulate_run
+    from workbench.path.nurbs import butterfly
+
+    t0 = time.perf_counter()
+    spec = load_machine(args.machine)
+    path = butterfly()
+    a = args.a_max_m_s2 * 1e3
+    prof = curvature_limited(path, ts=spec.ts, v_max_mm_s=args.v_max_mm_s, a_max_mm_s2=a, a_lat_mm_s2=a)
+    parts = Parts.nominal_only() if args.nominal_only else Parts()
+    sim = simulate_run(spec, prof.x_d, parts=parts, scenario=args.scenario, seed=args.seed)
+    print(f"butterfly toolpath: {path.length_mm:.3f} mm; feed <= {args.v_max_mm_s:g} mm/s, accel <= {args.a_max_m_s2:g} m/s2 (tangential and centripetal)")
+    print(f"motion {prof.duration_s:.3f} s ({sim.t_s.size} samples), simulated in {sim.wall_s:.2f} s; scenario {args.scenario}")
+    for ax in spec.axes:
+        err = sim.encoder_mm[ax] - prof.x_d[ax]
+        print(f"  axis {ax}: tracking error (encoder - desired) RMS {np.sqrt(np.mean(err**2)) * 1e3:.1f} um, peak {np.max(np.abs(err)) * 1e3:.1f} um")
+    ex = sim.encoder_mm["x"] - prof.x_d["x"]
+    ey = sim.encoder_mm["y"] - prof.x_d["y"]
+    th = path.theta(prof.p)
+    contour = np.abs(-np.sin(th) * ex + np.cos(th) * ey)
+    print(f"  contour error (normal to the path, first order) peak {contour.max() * 1e3:.1f} um")
+    if args.out:
+        log = from_simulated(
+            sim, desired_mm=prof.x_d, test="butterfly", tolerance_mm=0.15,
+            description=f"butterfly, {args.scenario}, curvature-limited feed V {args.v_max_mm_s:g} mm/s A {args.a_max_m_s2:g} m/s2",
+        )
+        from pathlib import Path
+
+        out = Path(args.out)
+        fmt = args.format or {".parquet": "parquet", ".csv": "csv"}.get(out.suffix.lower(), "mcap")
+        _write_log(log, out, fmt, args.encoding, args.force)
+    print(f"done in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+def _cmd_inspect(args) -> int:
+    import json
+    from pathlib import Path
+
+    from workbench.errors import ClockAlignmentError
+    from workbench.ingest import read_run, validate_run
+    from workbench.ingest.clock import estimate_clock
+
+    for i, path in enumerate(args.logs):
+        run = read_run(path, accel=args.accel, salvage=args.salvage)
+        q_ctrl, q_acc = validate_run(run, where=str(path))
+        clock = clock_error = None
+        if run.has_accel and not args.no_clock:
+            try:
+                clock = estimate_clock(run, drift_ppm=args.clock_drift_ppm)
+            except ClockAlignmentError as exc:
+                clock_error = str(exc)
+        size = sum((Path(path).parent / n).stat().st_size for n in run.sha256)
+        if args.json:
+            print(json.dumps(_inspect_doc(path, run, q_ctrl, q_acc, clock, clock_error, size)))
+            continue
+        if i:
+            print()
+        _print_inspect(path, run, q_ctrl, q_acc, clock, clock_error, size)
+    return 0
+
+
+def _channel_stats(v):
+    import numpy as np
+
+    return {"min": float(np.min(v)), "max": float(np.max(v)), "rms": float(np.sqrt(np.mean(v**2)))}
+
+
+def _inspect_doc(path, run, q_ctrl, q_acc, clock, clock_error, size) -> dict:
+    from dataclasses import asdict
+
+    from workbench.ingest.schema import INTERNAL_UNIT, accel_channels, controller_channels
+
+    kinds = {c: k for c, (k, _) in {**controller_channels(run.axes), **accel_channels(run.axes)}.items()}
+
+    def stream(q, cols):
+        if q is None:
+            return None
+        d = asdict(q)
+        d["gaps"] = [asdict(g) for g in q.gaps]
+        d["rate_hz"] = q.rate_hz
+        d["channels"] = {c: {"unit": INTERNAL_UNIT[kinds[c]], "declared_unit": run.units.get(c, INTERNAL_UNIT[kinds[c]]), **_channel_stats(v)} for c, v in cols.items()}
+        return d
+
+    doc = {
+        "file": str(path),
+        "format": run.format,
+        "bytes": size,
+        "sha256": run.sha256,
+        "metadata": run.meta.to_strings(),
+        "controller": stream(q_ctrl, run.controller_columns()),
+        "accelerometer": stream(q_acc, run.accel_columns()),
+        "clock": None if clock is None else {k: v for k, v in asdict(clock).items() if k != "segments"} | {"segments": [asdict(s) for s in clock.segments]},
+        "clock_error": clock_error,
+        "warnings": run.warnings,
+    }
+    return doc
+
+
+def _print_inspect(path, run, q_ctrl, q_acc, clock, clock_error, size) -> None:
+    from workbench.ingest.schema import INTERNAL_UNIT, accel_channels, controller_channels
+
+    kinds = {c: k for c, (k, _) in {**controller_channels(run.axes), **accel_channels(run.axes)}.items()}
+    m = run.meta
+    files = ", ".join(f"{n} sha256 {h[:12]}" for n, h in run.sha256.items())
+    print(f"{path}: {run.format} run log, {size / 1e6:.2f} MB ({files})")
+    desc = [f"scenario {m.scenario}", f"Ts {m.ts * 1e3:g} ms", f"axes {','.join(m.axes)}"]
+    for label, val in (("machine", m.machine), ("test", m.test), ("tool", m.tool)):
+        if val:
+            desc.append(f"{label} {val}")
+    if m.spindle_rpm is not None:
+        desc.append(f"spindle {m.spindle_rpm:g} rpm")
+    if m.tolerance_mm is not None:
+        desc.append(f"tolerance {m.tolerance_mm:g} mm")
+    print("  run: " + "; ".join(desc))
+    if m.description:
+        print(f"  description: {m.description}")
+    for q, cols, clock_name in ((q_ctrl, run.controller_columns(), "controller clock"), (q_acc, run.accel_columns(), "device clock")):
+        if q is None:
+            print("  accelerometer stream: none")
+            continue
+        gaps = "no gaps" if not q.gaps else f"{len(q.gaps)} gap{'s' if len(q.gaps) > 1 else ''}, longest {max(g.length_s for g in q.gaps) * 1e3:.4g} ms at t = {max(q.gaps, key=lambda g: g.length_s).t_s:.6f} s"
+        print(
+            f"  {q.name} stream: {q.samples} samples at {q.rate_hz:.6g} Hz ({clock_name}), {q.t_first_s:.6f} .. {q.t_last_s:.6f} s "
+            f"({q.duration_s:.3f} s); jitter {q.jitter_rms * 100:.4f} % RMS; {gaps}"
+        )
+        for c, v in cols.items():
+            st = _channel_stats(v)
+            unit = INTERNAL_UNIT[kinds[c]]
+            declared = run.units.get(c, unit)
+            conv = f" (declared {declared})" if declared != unit else ""
+            print(f"    {c:<10} [{unit}]{conv}  min {st['min']:.6g}  max {st['max']:.6g}  rms {st['rms']:.6g}")
+    if clock is not None:
+        print(f"  accelerometer clock: t_dev = offset + (1 + drift) t_s: {clock.summary()}")
+        truth = (m.extra.get("truth_clock_offset_s"), m.extra.get("truth_clock_drift_ppm"))
+        if all(truth):
+            print(
+                f"    simulation truth: offset {float(truth[0]) * 1e3:.4f} ms, drift {float(truth[1]):.3f} ppm "
+                f"(errors {(clock.offset_s - float(truth[0])) * 1e6:+.1f} us, {clock.drift_ppm - float(truth[1]):+.2f} ppm)"
+            )
+    elif clock_error:
+        print(f"  accelerometer clock: not estimated: {clock_error}")
+    extra = {k: v for k, v in m.extra.items() if not k.startswith("truth_")}
+    if extra:
+        print("  metadata: " + ", ".join(f"{k}={v}" for k, v in extra.items()))
+    for w in run.warnings:
+        print(f"  warning: {w}")
+
+
+def _cmd_convert(args) -> int:
+    from pathlib import Path
+
+    from workbench.errors import OutputError
+    from workbench.ingest import read_run
+
+    src = Path(args.log)
+    run = read_run(src, accel=args.accel, salvage=args.salvage)
+    out = Path(args.out) if args.out else src.with_suffix("." + args.to)
+    inputs = {src.resolve()} | {(src.parent / n).resolve() for n in run.sha256}
+    from workbench.ingest.tabular import companion
+
+    targets = [out] + ([companion(out)] if args.to != "mcap" and run.has_accel else [])
+    for t in targets:
+        if t.resolve() in inputs:
+            raise OutputError(f"{t}: is an input of this conversion; choose another --out (inputs are never modified)")
+    for w in run.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"read {src} ({run.format}, {run.duration_s:.3f} s, {run.t_s.size} controller samples"
+          f"{f', {run.accel_t_dev_s.size} accelerometer samples' if run.has_accel else ''})")
+    _write_log(run, out, args.to, args.encoding, args.force)
+    return 0
+
+
+def _cmd_datasets_build(args) -> int:
+    import time
+
+    from workbench.ingest.catalog import DATASETS_DIR, build
+
+    t0 = time.perf_counter()
+    out = args.out or DATASETS_DIR
+    print(f"building the example logs into {out}")
+    build(out, progress=lambda msg: print("  " + msg))
+    print(f"wrote {out}/catalog.toml in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _cmd_datasets_check(args) -> int:
+    from workbench.ingest.catalog import DATASETS_DIR, check, load_catalog
+
+    d = args.dir or DATASETS_DIR
+    problems = check(d)
+    for p in problems:
+        print(f"problem: {p}", file=sys.stderr)
+    if problems:
+        print(f"error: {len(problems)} problem{'s' if len(problems) > 1 else ''}; regenerate with: workbench datasets build", file=sys.stderr)
+        return 1
+    print(f"{d}: {len(load_catalog(d).get('dataset', []))} example logs match catalog.toml")
     return 0

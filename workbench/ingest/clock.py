@@ -58,6 +58,8 @@ class ClockEstimate:
     gains: dict[str, float]
     segments: tuple[SegmentDelay, ...]
     samples_used: int
+    notch_hz: tuple[float, ...] = ()
+    drift_fixed: bool = False
 
     @property
     def scale(self) -> float:
@@ -73,8 +75,9 @@ class ClockEstimate:
         used = sum(s.used for s in self.segments)
         return (
             f"offset {self.offset_s * 1e3:.4f} ms (± {self.offset_std_s * 1e3:.4f}), drift {self.drift_ppm:.3f} ppm "
-            f"(± {self.drift_std_ppm:.3f}); {used}/{len(self.segments)} segments, residual {self.residual_rel * 100:.1f} % "
+            f"({'fixed' if self.drift_fixed else f'± {self.drift_std_ppm:.3f}'}); {used}/{len(self.segments)} segments, residual {self.residual_rel * 100:.1f} % "
             f"of the signal, band {self.band_hz[0]:g}-{self.band_hz[1]:g} Hz"
+            + (f", notches at {', '.join(f'{f:.1f}' for f in self.notch_hz)} Hz" if self.notch_hz else "")
         )
 
 
@@ -88,11 +91,16 @@ def encoder_acceleration(run: RunLog) -> dict[str, np.ndarray]:
     return out
 
 
-def _bandpass(x: np.ndarray, fs: float, band: tuple[float, float]) -> np.ndarray:
-    from scipy.signal import butter, sosfiltfilt
+def _filter(x: np.ndarray, fs: float, band: tuple[float, float], notches: tuple[float, ...]) -> np.ndarray:
+    """Zero-phase band-pass (Butterworth, 4th order) and notches (Q = 10), applied forward-backward."""
+    from scipy.signal import butter, iirnotch, sosfiltfilt, tf2sos
 
-    sos = butter(4, band, btype="bandpass", fs=fs, output="sos")
-    return sosfiltfilt(sos, x)
+    sos = [butter(4, band, btype="bandpass", fs=fs, output="sos")]
+    for f0 in notches:
+        if f0 < 0.45 * fs:
+            b, a = iirnotch(f0, 10.0, fs=fs)
+            sos.append(tf2sos(b, a))
+    return sosfiltfilt(np.vstack(sos), x)
 
 
 def _uniform(run: RunLog, where: str) -> tuple[np.ndarray, dict[str, np.ndarray], float]:
@@ -108,164 +116,232 @@ def _uniform(run: RunLog, where: str) -> tuple[np.ndarray, dict[str, np.ndarray]
     return grid, {a: CubicSpline(t, v)(grid) for a, v in run.accel_m_s2.items()}, period
 
 
+def spindle_harmonics_hz(run: RunLog, top_hz: float) -> tuple[float, ...]:
+    """Multiples of the spindle frequency below ``top_hz`` (none when the spindle is off)."""
+    rpm = float(np.median(run.spindle_rpm)) if run.spindle_rpm is not None else (run.meta.spindle_rpm or 0.0)
+    if run.meta.scenario != "machining" or rpm <= 0:
+        return ()
+    f = rpm / 60.0
+    return tuple(k * f for k in range(1, int(top_hz / f) + 1))
+
+
+#: upper band edges tried when ``band_hz`` is not given; the one with the smallest standard errors wins
+BAND_CANDIDATES_HZ = (20.0, 50.0, 100.0)
+COARSE_TOP_HZ = 20.0
+
+
 def estimate_clock(
     run: RunLog,
     *,
-    band_hz: tuple[float, float] = (1.0, 100.0),
+    band_hz: tuple[float, float] | None = None,
     segment_s: float = 10.0,
     max_offset_s: float | None = None,
+    notch_hz: tuple[float, ...] | None = None,
+    drift_ppm: float | None = None,
 ) -> ClockEstimate:
     """Estimate the accelerometer clock's offset and drift against the controller clock.
 
+    ``band_hz`` fixes the band; by default bands from 1 Hz up to each of :data:`BAND_CANDIDATES_HZ`
+    are tried and the one with the smallest standard errors (relative to 0.2 ms and 5 ppm) is kept:
+    slow runs have their motion low, and above it only encoder quantization noise. ``notch_hz``
+    (default: the spindle harmonics of a machining run) are removed from both signals: periodic
+    cutting vibration would make the correlation ambiguous by whole spindle periods.
     ``max_offset_s`` bounds the coarse search (default: any offset at which the records overlap).
+    ``drift_ppm`` fixes the drift (e.g. measured on a long FRF test with the same device: a
+    crystal's drift is stable for hours) and estimates the offset alone — the better choice for
+    short runs with little motion, where the drift is poorly determined (see its standard error).
     Raises :class:`ClockAlignmentError` without an accelerometer stream, across controller gaps,
-    or when the run has too little motion in the band to see the clock.
+    or when the run has too little motion to see the clock.
     """
-    from scipy.interpolate import CubicSpline
-    from scipy.signal import correlate
-
     where = run.source
     if not run.has_accel:
         raise ClockAlignmentError(f"{where}: no accelerometer stream to align")
-    q_ctrl, q_acc = validate_run(run, where=where)
+    q_ctrl, _ = validate_run(run, where=where)
     if q_ctrl.gaps:
         g = q_ctrl.gaps[0]
         raise ClockAlignmentError(f"{where}: controller stream has a gap of {g.length_s * 1e3:.4g} ms at t = {g.t_s:.6f} s; align the parts either side separately")
-    ts = run.ts
-    fs_c = 1.0 / ts
+    fs_c = 1.0 / run.ts
     t_dev, acc_dev, period_a = _uniform(run, where)
     fs_a = 1.0 / period_a
-    lo, hi = band_hz
-    if not (0 < lo < hi < 0.5 * min(fs_c, fs_a)):
-        raise ClockAlignmentError(f"band_hz {band_hz}: expected 0 < low < high < {0.5 * min(fs_c, fs_a):g} Hz (half the slower rate)")
-
+    top = 0.5 * min(fs_c, fs_a)
+    bands = [tuple(band_hz)] if band_hz is not None else [(1.0, hi) for hi in BAND_CANDIDATES_HZ if hi < top]
+    for lo, hi in bands:
+        if not (0 < lo < hi < top):
+            raise ClockAlignmentError(f"band_hz {(lo, hi)}: expected 0 < low < high < {top:g} Hz (half the slower rate)")
+    notches = spindle_harmonics_hz(run, top) if notch_hz is None else tuple(notch_hz)
     t_c = run.t_s[1:-1]
     enc = {a: v[1:-1] for a, v in encoder_acceleration(run).items()}
-    e_bp = {a: _bandpass(v, fs_c, band_hz) for a, v in enc.items()}
-    a_bp = {a: _bandpass(v, fs_a, band_hz) for a, v in acc_dev.items()}
-    splines = {a: CubicSpline(t_dev, v) for a, v in a_bp.items()}
-    slopes = {a: s.derivative() for a, s in splines.items()}
-    # weight the axes by their motion: an axis at rest only adds noise
-    rms_e = {a: float(np.sqrt(np.mean(v**2))) for a, v in e_bp.items()}
-    top = max(rms_e.values())
-    axes = [a for a in run.axes if rms_e[a] > 0.1 * top and top > 0]
-    if not axes:
-        raise ClockAlignmentError(f"{where}: the encoders show no motion in {lo:g}-{hi:g} Hz; the clock cannot be aligned")
+    sig = _Signals(t_c, enc, t_dev, acc_dev, fs_c, fs_a, notches)
 
-    # 2. coarse offset by cross-correlation at the controller rate
-    grid = t_dev[0] + np.arange(int((t_dev[-1] - t_dev[0]) / ts)) * ts
-    score = np.zeros(grid.size + t_c.size - 1)
-    for a in axes:
-        ag = splines[a](grid)
-        score += correlate(ag, e_bp[a], mode="full", method="fft") / (np.std(ag) * np.std(e_bp[a]) + 1e-300)
-    lags = np.arange(score.size) - (t_c.size - 1)  # ag[k + lag] ~ e[k]
-    offsets = grid[0] + lags * ts - t_c[0]
-    if max_offset_s is not None:
-        score = np.where(np.abs(offsets) <= max_offset_s, score, -np.inf)
-    i = int(np.argmax(score))
-    if not np.isfinite(score[i]):
-        raise ClockAlignmentError(f"{where}: no overlap between the records within max_offset_s = {max_offset_s:g} s")
-    frac = 0.0
-    if 0 < i < score.size - 1 and np.all(np.isfinite(score[i - 1 : i + 2])):
-        y0, y1, y2 = score[i - 1 : i + 2]
-        den = y0 - 2 * y1 + y2
-        frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
-    offset0 = float(offsets[i] + frac * ts)
+    # coarse offset in a low band: broad but unambiguous
+    lo0 = min(b[0] for b in bands)
+    offset0 = sig.coarse_offset((lo0, min(COARSE_TOP_HZ, max(b[1] for b in bands))), max_offset_s, where)
+    best = None
+    for band in bands:
+        try:
+            est = sig.estimate(band, offset0, segment_s, where, drift_ppm)
+        except ClockAlignmentError:
+            if band_hz is not None or band == bands[-1] and best is None:
+                raise
+            continue
+        score = (est.offset_std_s / 200e-6) ** 2 + (est.drift_std_ppm / 5.0) ** 2
+        if best is None or score < best[0]:
+            best = (score, est)
+    return best[1]
 
-    # samples usable: accelerometer covers them (with a margin), away from the filters' edges
-    edge = min(1.0, 0.1 * (t_c[-1] - t_c[0]))
-    dev0 = offset0 + t_c
-    usable = (dev0 > t_dev[0] + edge) & (dev0 < t_dev[-1] - edge) & (t_c > t_c[0] + edge) & (t_c < t_c[-1] - edge)
-    if usable.sum() < 2 * fs_c:
-        raise ClockAlignmentError(f"{where}: the records overlap for less than 2 s at the best offset ({offset0 * 1e3:.3f} ms)")
 
-    def fit(idx: np.ndarray, offset: float, drift: float, *, free_drift: bool, iters: int = 6):
-        """Gauss–Newton on (offset[, drift], gains) over samples ``idx``."""
-        t = t_c[idx]
+class _Signals:
+    """Encoder acceleration (controller grid) and accelerometer (device grid), filtered per band."""
+
+    def __init__(self, t_c, enc, t_dev, acc, fs_c, fs_a, notches):
+        self.t_c, self.enc, self.t_dev, self.acc = t_c, enc, t_dev, acc
+        self.fs_c, self.fs_a, self.notches = fs_c, fs_a, notches
+        self._cache: dict = {}
+
+    def filtered(self, band):
+        from scipy.interpolate import CubicSpline
+
+        if band not in self._cache:
+            e_bp = {a: _filter(v, self.fs_c, band, self.notches) for a, v in self.enc.items()}
+            splines = {a: CubicSpline(self.t_dev, _filter(v, self.fs_a, band, self.notches)) for a, v in self.acc.items()}
+            rms = {a: float(np.sqrt(np.mean(v**2))) for a, v in e_bp.items()}
+            top = max(rms.values())
+            axes = [a for a in e_bp if top > 0 and rms[a] > 0.1 * top]  # an axis at rest only adds noise
+            self._cache[band] = (e_bp, splines, {a: s.derivative() for a, s in splines.items()}, axes)
+        return self._cache[band]
+
+    def coarse_offset(self, band, max_offset_s, where) -> float:
+        """Cross-correlation at the controller rate, refined by a parabola through the peak."""
+        from scipy.signal import correlate
+
+        e_bp, splines, _, axes = self.filtered(band)
+        if not axes:
+            raise ClockAlignmentError(f"{where}: the encoders show no motion in {band[0]:g}-{band[1]:g} Hz; the clock cannot be aligned")
+        ts = 1.0 / self.fs_c
+        t_c, t_dev = self.t_c, self.t_dev
+        grid = t_dev[0] + np.arange(int((t_dev[-1] - t_dev[0]) / ts)) * ts
+        score = np.zeros(grid.size + t_c.size - 1)
+        for a in axes:
+            ag = splines[a](grid)
+            score += correlate(ag, e_bp[a], mode="full", method="fft") / (np.std(ag) * np.std(e_bp[a]) + 1e-300)
+        lags = np.arange(score.size) - (t_c.size - 1)  # ag[k + lag] ~ e[k]
+        offsets = grid[0] + lags * ts - t_c[0]
+        if max_offset_s is not None:
+            score = np.where(np.abs(offsets) <= max_offset_s, score, -np.inf)
+        i = int(np.argmax(score))
+        if not np.isfinite(score[i]):
+            raise ClockAlignmentError(f"{where}: no overlap between the records within max_offset_s = {max_offset_s:g} s")
+        frac = 0.0
+        if 0 < i < score.size - 1 and np.all(np.isfinite(score[i - 1 : i + 2])):
+            y0, y1, y2 = score[i - 1 : i + 2]
+            den = y0 - 2 * y1 + y2
+            frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+        return float(offsets[i] + frac * ts)
+
+    def fit(self, band, idx, offset, drift, *, free_drift, iters=8):
+        """Gauss–Newton on (offset[, drift]) with a least-squares gain per axis, over samples ``idx``.
+
+        Returns offset, drift, gains, covariance (about the mean time ``tm``), ``tm``, SNR, relative residual.
+        """
+        e_bp, splines, slopes, axes = self.filtered(band)
+        t = self.t_c[idx]
         tm = float(np.mean(t))
         gains = {a: 1.0 for a in axes}
+
+        def jac(dev):
+            return np.vstack([np.column_stack([slopes[a](dev)] + ([slopes[a](dev) * (t - tm) * 1e-6] if free_drift else [])) for a in axes])
+
         for _ in range(iters):
             dev = offset + (1.0 + drift * 1e-6) * t
-            rows, res = [], []
+            res = []
             for a in axes:
-                A, dA, E = splines[a](dev), slopes[a](dev), e_bp[a][idx]
-                g = float(np.dot(A, E) / max(np.dot(E, E), 1e-300))
-                gains[a] = g
-                r = A - g * E
-                res.append(r)
-                cols = [dA] + ([dA * (t - tm) * 1e-6] if free_drift else [])
-                rows.append(np.column_stack(cols))
-            J = np.vstack(rows)
-            r = np.concatenate(res)
-            step, *_ = np.linalg.lstsq(J, -r, rcond=None)
-            # the step is about the segment mean time tm: offset at t=0 moves with the drift step
+                A, E = splines[a](dev), e_bp[a][idx]
+                gains[a] = float(np.dot(A, E) / max(np.dot(E, E), 1e-300))
+                res.append(A - gains[a] * E)
+            step, *_ = np.linalg.lstsq(jac(dev), -np.concatenate(res), rcond=None)
+            # the step is about tm: the offset at t = 0 moves with the drift step
             if free_drift:
                 drift += step[1]
                 offset += step[0] - step[1] * 1e-6 * tm
             else:
                 offset += step[0]
-            if abs(step[0]) < 1e-9:
+            if abs(step[0]) < 1e-10:
                 break
         dev = offset + (1.0 + drift * 1e-6) * t
         res = np.concatenate([splines[a](dev) - gains[a] * e_bp[a][idx] for a in axes])
         sig = np.concatenate([splines[a](dev) for a in axes])
         sigma2 = float(np.mean(res**2))
-        J = np.vstack([np.column_stack([slopes[a](dev)] + ([slopes[a](dev) * (t - tm) * 1e-6] if free_drift else [])) for a in axes])
-        inflate = fs_c / (2.0 * (hi - lo))  # correlated residual: fewer effective samples
+        J = jac(dev)
+        inflate = self.fs_c / (2.0 * (band[1] - band[0]))  # band-limited residual: fewer effective samples
         cov = sigma2 * inflate * np.linalg.pinv(J.T @ J)
-        snr = float(np.sqrt(np.mean(sig**2) / max(sigma2, 1e-300)))
-        return offset, drift, gains, cov, tm, snr, float(np.sqrt(sigma2 / max(np.mean(sig**2), 1e-300)))
+        power = float(np.mean(sig**2))
+        snr = float(np.sqrt(power / max(sigma2, 1e-300)))
+        return offset, drift, gains, cov, tm, snr, float(np.sqrt(sigma2 / max(power, 1e-300)))
 
-    # 3. sliding segments
-    idx_all = np.flatnonzero(usable)
-    seg_n = max(int(segment_s * fs_c), int(2 * fs_c))
-    segments = []
-    for start in range(int(idx_all[0]), int(idx_all[-1]) - seg_n // 2 + 1, max(seg_n // 2, 1)):
-        idx = idx_all[(idx_all >= start) & (idx_all < start + seg_n)]
-        if idx.size < seg_n // 2:
-            continue
-        off, _, _, cov, tm, snr, _ = fit(idx, offset0, 0.0, free_drift=False)
-        delay = off + 0.0 * tm  # drift held at 0 within a segment: the delay at its centre
-        segments.append(SegmentDelay(t_s=tm, delay_s=float(delay), std_s=float(np.sqrt(cov[0, 0])), snr=snr, used=snr > 1.0))
-    good = [s for s in segments if s.used]
-    if len(good) >= 2:
-        tt = np.array([s.t_s for s in good])
-        dd = np.array([s.delay_s for s in good])
-        w = 1.0 / np.array([max(s.std_s, 1e-9) for s in good]) ** 2
-        slope, intercept = np.polyfit(tt, dd, 1, w=np.sqrt(w))
-        offset1, drift1 = float(intercept), float(slope * 1e6)
-        # drop outliers (more than 5 sigma from the line) and refit
-        keep = np.abs(dd - (intercept + slope * tt)) <= 5 * np.sqrt(1 / w) + 1e-7
-        if keep.sum() >= 2 and not keep.all():
-            slope, intercept = np.polyfit(tt[keep], dd[keep], 1, w=np.sqrt(w[keep]))
+    def estimate(self, band, offset0, segment_s, where, fixed_drift=None) -> ClockEstimate:
+        lo, hi = band
+        _, _, _, axes = self.filtered(band)
+        if not axes:
+            raise ClockAlignmentError(f"{where}: the encoders show no motion in {lo:g}-{hi:g} Hz; the clock cannot be aligned")
+        t_c, t_dev, fs_c = self.t_c, self.t_dev, self.fs_c
+        # usable samples: covered by the accelerometer, away from the filters' edges
+        edge = min(1.0, 0.1 * (t_c[-1] - t_c[0]))
+        dev0 = offset0 + t_c
+        usable = (dev0 > t_dev[0] + edge) & (dev0 < t_dev[-1] - edge) & (t_c > t_c[0] + edge) & (t_c < t_c[-1] - edge)
+        idx_all = np.flatnonzero(usable)
+        if idx_all.size < 2 * fs_c:
+            raise ClockAlignmentError(f"{where}: the records overlap for less than 2 s at the best offset ({offset0 * 1e3:.3f} ms)")
+
+        # sliding segments, half overlapping: the delay of each at its centre (drift held at 0 inside)
+        seg_n = max(int(segment_s * fs_c), int(2 * fs_c))
+        segments = []
+        for start in range(int(idx_all[0]), int(idx_all[-1]) - seg_n // 2 + 1, max(seg_n // 2, 1)):
+            idx = idx_all[(idx_all >= start) & (idx_all < start + seg_n)]
+            if idx.size < seg_n // 2:
+                continue
+            off, _, _, cov, tm, snr, _ = self.fit(band, idx, offset0, 0.0, free_drift=False, iters=6)
+            segments.append(SegmentDelay(t_s=tm, delay_s=float(off), std_s=float(np.sqrt(cov[0, 0])), snr=snr, used=snr > 1.0))
+        good = [s for s in segments if s.used]
+        if not good:
+            raise ClockAlignmentError(f"{where}: too little motion in {lo:g}-{hi:g} Hz to align the accelerometer clock (no segment with signal above noise)")
+        if len(good) == 1:
+            offset1, drift1 = good[0].delay_s, 0.0
+        else:
+            tt = np.array([s.t_s for s in good])
+            dd = np.array([s.delay_s for s in good])
+            sd = np.array([max(s.std_s, 1e-9) for s in good])
+            slope, intercept = np.polyfit(tt, dd, 1, w=1.0 / sd)
+            keep = np.abs(dd - (intercept + slope * tt)) <= 5 * sd + 1e-7  # drop outliers, refit
+            if keep.sum() >= 2 and not keep.all():
+                slope, intercept = np.polyfit(tt[keep], dd[keep], 1, w=1.0 / sd[keep])
+                marks = iter(keep)
+                segments = [SegmentDelay(s.t_s, s.delay_s, s.std_s, s.snr, bool(next(marks))) if s.used else s for s in segments]
             offset1, drift1 = float(intercept), float(slope * 1e6)
-            marks = iter(keep)
-            segments = [SegmentDelay(s.t_s, s.delay_s, s.std_s, s.snr, bool(next(marks))) if s.used else s for s in segments]
-    elif len(good) == 1:
-        offset1, drift1 = good[0].delay_s, 0.0
-    else:
-        raise ClockAlignmentError(
-            f"{where}: too little motion in {lo:g}-{hi:g} Hz to align the accelerometer clock (no segment with signal above noise)"
-        )
 
-    # 4. refinement over all usable samples
-    offset, drift, gains, cov, tm, snr, rel = fit(idx_all, offset1, drift1, free_drift=True, iters=8)
-    if snr < 1.0:
-        raise ClockAlignmentError(f"{where}: the accelerometer does not match the encoders (signal/residual {snr:.2f}); is it on these axes?")
-    # cov is about tm: var(offset at 0) = var(o_tm) + tm^2 var(d) - 2 tm cov
-    var_d = cov[1, 1]
-    var_o = cov[0, 0] + (tm * 1e-6) ** 2 * var_d - 2 * tm * 1e-6 * cov[0, 1]
-    return ClockEstimate(
-        offset_s=float(offset),
-        drift_ppm=float(drift),
-        offset_std_s=float(np.sqrt(max(var_o, 0.0))),
-        drift_std_ppm=float(np.sqrt(var_d)),
-        residual_rel=rel,
-        band_hz=(float(lo), float(hi)),
-        gains={a: float(g) for a, g in gains.items()},
-        segments=tuple(segments),
-        samples_used=int(idx_all.size),
-    )
+        # refinement over all usable samples
+        if fixed_drift is not None:
+            # segment delays were taken with drift 0: shift the start to the fixed drift's line
+            offset, drift, gains, cov, tm, snr, rel = self.fit(band, idx_all, offset1 + (drift1 - fixed_drift) * 1e-6 * float(np.mean(t_c[idx_all])), float(fixed_drift), free_drift=False)
+            cov = np.array([[cov[0, 0], 0.0], [0.0, 0.0]])
+        else:
+            offset, drift, gains, cov, tm, snr, rel = self.fit(band, idx_all, offset1, drift1, free_drift=True)
+        if snr < 1.0:
+            raise ClockAlignmentError(f"{where}: the accelerometer does not match the encoders (signal/residual {snr:.2f}); is it on these axes?")
+        var_d = cov[1, 1]  # cov is about tm: var(offset at 0) = var(o_tm) + tm^2 var(d) - 2 tm cov
+        var_o = cov[0, 0] + (tm * 1e-6) ** 2 * var_d - 2 * tm * 1e-6 * cov[0, 1]
+        return ClockEstimate(
+            offset_s=float(offset),
+            drift_ppm=float(drift),
+            offset_std_s=float(np.sqrt(max(var_o, 0.0))),
+            drift_std_ppm=float(np.sqrt(var_d)),
+            residual_rel=rel,
+            band_hz=(float(lo), float(hi)),
+            gains={a: float(g) for a, g in gains.items()},
+            segments=tuple(segments),
+            samples_used=int(idx_all.size),
+            notch_hz=self.notches,
+            drift_fixed=fixed_drift is not None,
+        )
 
 
 @dataclass(frozen=True)
