@@ -14,3 +14,16 @@ FIXTURES = Path(__file__).parent / "fixtures"
 def spec():
     """The reference machine (datasets/machines/reference_machine.toml)."""
     return load_machine()
+
+
+# hypothesis: `HYPOTHESIS_PROFILE=thorough` multiplies the examples of every property test by 20
+try:
+    import os
+
+    from hypothesis import settings
+
+    settings.register_profile("thorough", max_examples=2000, deadline=None)
+    if os.environ.get("HYPOTHESIS_PROFILE"):
+        settings.load_profile(os.environ["HYPOTHESIS_PROFILE"])
+except ImportError:  # pragma: no cover
+    pass

@@ -90,7 +90,7 @@ def test_one_shot_equals_batches_of_30(spec, scenario):
     j_first = int(np.ceil(acc.clock_offset_s * acc.sample_rate_hz))  # first instant at t >= 0
     j_last = int(np.ceil((6.0 * scale + acc.clock_offset_s) * acc.sample_rate_hz)) - 1  # last instant before 6 s
     assert one.accel_t_dev_s.size == j_last - j_first - 1 == 11998  # samples j_first+1 .. j_last-1
-    assert one.accel_t_dev_s[0] == (j_first + 1) / acc.sample_rate_hz
+    assert one.accel_t_dev_s[0] == (j_first + 1) * (1.0 / acc.sample_rate_hz)  # stamps j * period: exact in block logs
 
 
 @settings(max_examples=15, deadline=None)

@@ -60,6 +60,7 @@ class ClockEstimate:
     samples_used: int
     notch_hz: tuple[float, ...] = ()
     drift_fixed: bool = False
+    method: str = "sampled"  # how the accelerometer was made comparable with the encoders (see _Signals)
 
     @property
     def scale(self) -> float:
@@ -190,12 +191,89 @@ def estimate_clock(
     return best[1]
 
 
+def cic_weights(ratio: int) -> np.ndarray:
+    """(2r-1,) weights that turn triangle means of half-width h into one of half-width r h.
+
+    ``tri_{rh} = sum_m w_m tri_h(. - m h)`` with ``w_m = (r - |m|) / r^2``: the second difference
+    of the position over ``+-r h`` from second differences over ``+-h`` (a CIC-2 decimator).
+    """
+    return np.convolve(np.ones(ratio), np.ones(ratio)) / ratio**2
+
+
+_KERNELS: dict = {}
+
+
+def _kernel_table(half: int, beta: float, phases: int = 1024):
+    """Kaiser-windowed sinc weights and their derivatives for ``phases + 1`` fractional offsets."""
+    from scipy.special import i0, i1
+
+    key = (half, beta, phases)
+    if key not in _KERNELS:
+        mu = np.arange(phases + 1) / phases
+        k = np.arange(-half + 1, half + 1)
+        d = mu[:, None] - k[None, :]
+        root = np.sqrt(np.clip(1.0 - (d / half) ** 2, 0.0, None))
+        win = i0(beta * root) / i0(beta)
+        sc = np.sinc(d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dsc = np.where(np.abs(d) > 1e-12, (np.cos(np.pi * d) - sc) / d, 0.0)
+            dwin = np.where(root > 1e-12, -i1(beta * root) * beta * d / (half**2 * root) / i0(beta), 0.0)
+        _KERNELS[key] = (k, sc * win, dsc * win + sc * dwin)
+    return _KERNELS[key]
+
+
+def bandlimited_interp(x: np.ndarray, t0: float, period: float, tq: np.ndarray, *, half: int = 16, beta: float = 8.0, derivative: bool = False):
+    """Kaiser-windowed sinc interpolation of uniform samples ``x[i]`` at ``t0 + i period``, at times ``tq``.
+
+    ``2 half`` taps, weights from a table of 1024 fractional offsets (linearly interpolated, error
+    ~1e-6); flat to a few 1e-5 up to 0.8 of the Nyquist frequency. Returns the values (and their
+    time derivative if ``derivative``); points whose kernel leaves the record use the edge samples
+    (mark them unusable).
+    """
+    k, table, dtable = _kernel_table(half, beta)
+    phases = table.shape[0] - 1
+    u = (np.asarray(tq, dtype=float) - t0) / period
+    out = np.empty(u.size)
+    dout = np.empty(u.size) if derivative else None
+    n_x = x.size
+    for s in range(0, u.size, 32768):
+        uu = u[s : s + 32768]
+        n = np.floor(uu)
+        pos = (uu - n) * phases
+        p = np.minimum(pos.astype(np.int64), phases - 1)
+        frac = (pos - p)[:, None]
+        idx = np.clip(n.astype(np.int64)[:, None] + k[None, :], 0, n_x - 1)
+        vals = x[idx]
+        w = table[p] * (1.0 - frac) + table[p + 1] * frac
+        out[s : s + 32768] = np.einsum("ij,ij->i", vals, w)
+        if derivative:
+            dw = dtable[p] * (1.0 - frac) + dtable[p + 1] * frac
+            dout[s : s + 32768] = np.einsum("ij,ij->i", vals, dw) / period
+    return (out, dout) if derivative else out
+
+
 class _Signals:
-    """Encoder acceleration (controller grid) and accelerometer (device grid), filtered per band."""
+    """Encoder acceleration and the accelerometer made comparable, per band.
+
+    ``mode = "sampled"`` (the device rate is an integer multiple ``r`` of the controller rate): the
+    accelerometer is combined over ``+-r`` device samples (:func:`cic_weights`) into the second
+    difference of the position over one control period, and that is interpolated (band-limited) at
+    the controller instants: **the acceleration the encoders see**, including what sampling at the
+    control rate folds into the band. Then both are filtered alike at the controller rate, so the
+    only phase between them is the clock. ``mode = "continuous"`` (other rates) compares the
+    band-passed accelerometer (cubic spline) with the encoder acceleration; folding then biases the
+    delay by up to tens of microseconds on stiff axes.
+    """
 
     def __init__(self, t_c, enc, t_dev, acc, fs_c, fs_a, notches):
         self.t_c, self.enc, self.t_dev, self.acc = t_c, enc, t_dev, acc
         self.fs_c, self.fs_a, self.notches = fs_c, fs_a, notches
+        ratio = fs_a / fs_c
+        self.ratio = int(round(ratio))
+        self.mode = "sampled" if self.ratio >= 2 and abs(ratio - self.ratio) < 1e-3 else "continuous"
+        if self.mode == "sampled":
+            w = cic_weights(self.ratio)
+            self.cic = {a: np.convolve(v, w, mode="same") for a, v in acc.items()}
         self._cache: dict = {}
 
     def filtered(self, band):
@@ -210,6 +288,22 @@ class _Signals:
             self._cache[band] = (e_bp, splines, {a: s.derivative() for a, s in splines.items()}, axes)
         return self._cache[band]
 
+    def model(self, band, offset, drift, tm):
+        """Per axis: the accelerometer as compared (A), and dA/d offset, dA/d drift (per ppm), on the controller grid."""
+        e_bp, splines, slopes, axes = self.filtered(band)
+        t = self.t_c
+        dev = offset + (1.0 + drift * 1e-6) * t
+        out = {}
+        for a in axes:
+            if self.mode == "sampled":
+                f, df = bandlimited_interp(self.cic[a], self.t_dev[0], 1.0 / self.fs_a, dev, derivative=True)
+                flt = lambda v: _filter(v, self.fs_c, band, self.notches)  # noqa: E731
+                out[a] = (flt(f), flt(df), flt(df * (t - tm) * 1e-6))
+            else:
+                df = slopes[a](dev)
+                out[a] = (splines[a](dev), df, df * (t - tm) * 1e-6)
+        return out
+
     def coarse_offset(self, band, max_offset_s, where) -> float:
         """Cross-correlation at the controller rate, refined by a parabola through the peak."""
         from scipy.signal import correlate
@@ -219,10 +313,16 @@ class _Signals:
             raise ClockAlignmentError(f"{where}: the encoders show no motion in {band[0]:g}-{band[1]:g} Hz; the clock cannot be aligned")
         ts = 1.0 / self.fs_c
         t_c, t_dev = self.t_c, self.t_dev
-        grid = t_dev[0] + np.arange(int((t_dev[-1] - t_dev[0]) / ts)) * ts
+        if self.mode == "sampled":  # every r-th combined sample: the encoders' view, on a device-time grid
+            grid = t_dev[:: self.ratio]
+        else:
+            grid = t_dev[0] + np.arange(int((t_dev[-1] - t_dev[0]) / ts)) * ts
         score = np.zeros(grid.size + t_c.size - 1)
         for a in axes:
-            ag = splines[a](grid)
+            if self.mode == "sampled":
+                ag = _filter(self.cic[a][:: self.ratio], self.fs_c, band, self.notches)
+            else:
+                ag = splines[a](grid)
             score += correlate(ag, e_bp[a], mode="full", method="fft") / (np.std(ag) * np.std(e_bp[a]) + 1e-300)
         lags = np.arange(score.size) - (t_c.size - 1)  # ag[k + lag] ~ e[k]
         offsets = grid[0] + lags * ts - t_c[0]
@@ -231,6 +331,9 @@ class _Signals:
         i = int(np.argmax(score))
         if not np.isfinite(score[i]):
             raise ClockAlignmentError(f"{where}: no overlap between the records within max_offset_s = {max_offset_s:g} s")
+        if self.mode == "sampled":  # the decimated grid steps by r device periods, not exactly Ts
+            ts = (grid[1] - grid[0]) if grid.size > 1 else ts
+            offsets = grid[0] + lags * ts - t_c[0]
         frac = 0.0
         if 0 < i < score.size - 1 and np.all(np.isfinite(score[i - 1 : i + 2])):
             y0, y1, y2 = score[i - 1 : i + 2]
@@ -238,45 +341,68 @@ class _Signals:
             frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
         return float(offsets[i] + frac * ts)
 
-    def fit(self, band, idx, offset, drift, *, free_drift, iters=8):
-        """Gauss–Newton on (offset[, drift]) with a least-squares gain per axis, over samples ``idx``.
+    def solve(self, band, idx, m, *, free_drift):
+        """One linearized least-squares step over samples ``idx`` about the model ``m`` (from :meth:`model`).
 
-        Returns offset, drift, gains, covariance (about the mean time ``tm``), ``tm``, SNR, relative residual.
+        The unknowns are the delay change at ``tm`` (and the drift change) and a gain per axis,
+        all linear in the residual ``A + J step - g E``. Returns the step, its covariance, gains,
+        SNR and relative residual.
         """
-        e_bp, splines, slopes, axes = self.filtered(band)
-        t = self.t_c[idx]
-        tm = float(np.mean(t))
-        gains = {a: 1.0 for a in axes}
-
-        def jac(dev):
-            return np.vstack([np.column_stack([slopes[a](dev)] + ([slopes[a](dev) * (t - tm) * 1e-6] if free_drift else [])) for a in axes])
-
-        for _ in range(iters):
-            dev = offset + (1.0 + drift * 1e-6) * t
-            res = []
-            for a in axes:
-                A, E = splines[a](dev), e_bp[a][idx]
-                gains[a] = float(np.dot(A, E) / max(np.dot(E, E), 1e-300))
-                res.append(A - gains[a] * E)
-            step, *_ = np.linalg.lstsq(jac(dev), -np.concatenate(res), rcond=None)
-            # the step is about tm: the offset at t = 0 moves with the drift step
+        e_bp, _, _, axes = self.filtered(band)
+        n_axes = len(axes)
+        cols_clock = 2 if free_drift else 1
+        rows, rhs = [], []
+        for j, a in enumerate(axes):
+            A, dA, dAd = (v[idx] for v in m[a])
+            E = e_bp[a][idx]
+            block = np.zeros((idx.size, cols_clock + n_axes))
+            block[:, 0] = dA
             if free_drift:
-                drift += step[1]
-                offset += step[0] - step[1] * 1e-6 * tm
-            else:
-                offset += step[0]
-            if abs(step[0]) < 1e-10:
-                break
-        dev = offset + (1.0 + drift * 1e-6) * t
-        res = np.concatenate([splines[a](dev) - gains[a] * e_bp[a][idx] for a in axes])
-        sig = np.concatenate([splines[a](dev) for a in axes])
+                block[:, 1] = dAd
+            block[:, cols_clock + j] = -E
+            rows.append(block)
+            rhs.append(-A)
+        J = np.vstack(rows)
+        b = np.concatenate(rhs)
+        x, *_ = np.linalg.lstsq(J, b, rcond=None)
+        res = J @ x - b
+        sig = -b
         sigma2 = float(np.mean(res**2))
-        J = jac(dev)
         inflate = self.fs_c / (2.0 * (band[1] - band[0]))  # band-limited residual: fewer effective samples
         cov = sigma2 * inflate * np.linalg.pinv(J.T @ J)
         power = float(np.mean(sig**2))
-        snr = float(np.sqrt(power / max(sigma2, 1e-300)))
-        return offset, drift, gains, cov, tm, snr, float(np.sqrt(sigma2 / max(power, 1e-300)))
+        gains = {a: float(x[cols_clock + j]) for j, a in enumerate(axes)}
+        return x[:cols_clock], cov[:cols_clock, :cols_clock], gains, float(np.sqrt(power / max(sigma2, 1e-300))), float(np.sqrt(sigma2 / max(power, 1e-300)))
+
+    def fit(self, band, idx, offset, drift, *, free_drift, iters=8):
+        """Gauss–Newton on (offset[, drift]) with a gain per axis over samples ``idx``."""
+        tm = float(np.mean(self.t_c[idx]))
+        for _ in range(iters):
+            step, cov, gains, snr, rel = self.solve(band, idx, self.model(band, offset, drift, tm), free_drift=free_drift)
+            if free_drift:
+                drift += step[1]
+                offset += step[0] - step[1] * 1e-6 * tm  # the step is about tm
+            else:
+                offset += step[0]
+            if abs(step[0]) < 1e-10 and (not free_drift or abs(step[1]) < 1e-4):
+                break
+        return offset, drift, gains, cov, tm, snr, rel
+
+    def segment_delays(self, band, idx_all, offset, drift, segment_s):
+        """Delay of each sliding segment (half overlapping), linearized about (offset, drift)."""
+        seg_n = max(int(segment_s * self.fs_c), int(2 * self.fs_c))
+        tm_all = float(np.mean(self.t_c[idx_all]))
+        m = self.model(band, offset, drift, tm_all)
+        out = []
+        for start in range(int(idx_all[0]), int(idx_all[-1]) - seg_n // 2 + 1, max(seg_n // 2, 1)):
+            idx = idx_all[(idx_all >= start) & (idx_all < start + seg_n)]
+            if idx.size < seg_n // 2:
+                continue
+            step, cov, _, snr, _ = self.solve(band, idx, m, free_drift=False)
+            tm = float(np.mean(self.t_c[idx]))
+            delay = offset + drift * 1e-6 * tm + float(step[0])
+            out.append(SegmentDelay(t_s=tm, delay_s=delay, std_s=float(np.sqrt(cov[0, 0])), snr=snr, used=snr > 1.0))
+        return out
 
     def estimate(self, band, offset0, segment_s, where, fixed_drift=None) -> ClockEstimate:
         lo, hi = band
@@ -292,43 +418,40 @@ class _Signals:
         if idx_all.size < 2 * fs_c:
             raise ClockAlignmentError(f"{where}: the records overlap for less than 2 s at the best offset ({offset0 * 1e3:.3f} ms)")
 
-        # sliding segments, half overlapping: the delay of each at its centre (drift held at 0 inside)
-        seg_n = max(int(segment_s * fs_c), int(2 * fs_c))
-        segments = []
-        for start in range(int(idx_all[0]), int(idx_all[-1]) - seg_n // 2 + 1, max(seg_n // 2, 1)):
-            idx = idx_all[(idx_all >= start) & (idx_all < start + seg_n)]
-            if idx.size < seg_n // 2:
-                continue
-            off, _, _, cov, tm, snr, _ = self.fit(band, idx, offset0, 0.0, free_drift=False, iters=6)
-            segments.append(SegmentDelay(t_s=tm, delay_s=float(off), std_s=float(np.sqrt(cov[0, 0])), snr=snr, used=snr > 1.0))
-        good = [s for s in segments if s.used]
-        if not good:
-            raise ClockAlignmentError(f"{where}: too little motion in {lo:g}-{hi:g} Hz to align the accelerometer clock (no segment with signal above noise)")
-        if len(good) == 1:
-            offset1, drift1 = good[0].delay_s, 0.0
-        else:
+        # sliding segments: delay vs time, a weighted line through them (twice: about the coarse
+        # offset, then about the first line)
+        offset1, drift1 = offset0, 0.0 if fixed_drift is None else float(fixed_drift)
+        segments: list[SegmentDelay] = []
+        for _ in range(2):
+            segments = self.segment_delays(band, idx_all, offset1, drift1, segment_s)
+            good = [s for s in segments if s.used]
+            if not good:
+                raise ClockAlignmentError(f"{where}: too little motion in {lo:g}-{hi:g} Hz to align the accelerometer clock (no segment with signal above noise)")
             tt = np.array([s.t_s for s in good])
             dd = np.array([s.delay_s for s in good])
             sd = np.array([max(s.std_s, 1e-9) for s in good])
-            slope, intercept = np.polyfit(tt, dd, 1, w=1.0 / sd)
-            keep = np.abs(dd - (intercept + slope * tt)) <= 5 * sd + 1e-7  # drop outliers, refit
-            if keep.sum() >= 2 and not keep.all():
-                slope, intercept = np.polyfit(tt[keep], dd[keep], 1, w=1.0 / sd[keep])
-                marks = iter(keep)
-                segments = [SegmentDelay(s.t_s, s.delay_s, s.std_s, s.snr, bool(next(marks))) if s.used else s for s in segments]
+            if fixed_drift is not None or len(good) == 1:
+                slope = drift1 * 1e-6
+                intercept = float(np.average(dd - slope * tt, weights=1.0 / sd**2))
+                keep = np.ones(tt.size, bool)
+            else:
+                slope, intercept = np.polyfit(tt, dd, 1, w=1.0 / sd)
+                keep = np.abs(dd - (intercept + slope * tt)) <= 5 * sd + 1e-7  # drop outliers, refit
+                if keep.sum() >= 2 and not keep.all():
+                    slope, intercept = np.polyfit(tt[keep], dd[keep], 1, w=1.0 / sd[keep])
+            marks = iter(keep)
+            segments = [SegmentDelay(s.t_s, s.delay_s, s.std_s, s.snr, bool(next(marks))) if s.used else s for s in segments]
             offset1, drift1 = float(intercept), float(slope * 1e6)
 
         # refinement over all usable samples
-        if fixed_drift is not None:
-            # segment delays were taken with drift 0: shift the start to the fixed drift's line
-            offset, drift, gains, cov, tm, snr, rel = self.fit(band, idx_all, offset1 + (drift1 - fixed_drift) * 1e-6 * float(np.mean(t_c[idx_all])), float(fixed_drift), free_drift=False)
-            cov = np.array([[cov[0, 0], 0.0], [0.0, 0.0]])
-        else:
-            offset, drift, gains, cov, tm, snr, rel = self.fit(band, idx_all, offset1, drift1, free_drift=True)
+        offset, drift, gains, cov, tm, snr, rel = self.fit(band, idx_all, offset1, drift1, free_drift=fixed_drift is None)
         if snr < 1.0:
             raise ClockAlignmentError(f"{where}: the accelerometer does not match the encoders (signal/residual {snr:.2f}); is it on these axes?")
-        var_d = cov[1, 1]  # cov is about tm: var(offset at 0) = var(o_tm) + tm^2 var(d) - 2 tm cov
-        var_o = cov[0, 0] + (tm * 1e-6) ** 2 * var_d - 2 * tm * 1e-6 * cov[0, 1]
+        if fixed_drift is None:
+            var_d = cov[1, 1]  # cov is about tm: var(offset at 0) = var(o_tm) + tm^2 var(d) - 2 tm cov
+            var_o = cov[0, 0] + (tm * 1e-6) ** 2 * var_d - 2 * tm * 1e-6 * cov[0, 1]
+        else:
+            var_d, var_o = 0.0, cov[0, 0]
         return ClockEstimate(
             offset_s=float(offset),
             drift_ppm=float(drift),
@@ -341,6 +464,7 @@ class _Signals:
             samples_used=int(idx_all.size),
             notch_hz=self.notches,
             drift_fixed=fixed_drift is not None,
+            method=self.mode,
         )
 
 
@@ -348,15 +472,21 @@ class _Signals:
 class ResampledAccel:
     """The accelerometer on the controller grid: samples ``start:stop`` of ``run.t_s``.
 
-    ``accel_m_s2`` axis -> (stop - start,) m/s², low-passed at ``cutoff_hz`` (zero phase) before
-    interpolation so nothing above the controller's Nyquist frequency folds in.
+    ``accel_m_s2`` axis -> (stop - start,) m/s². ``method`` says what it is:
+
+    - ``"encoder"``: the acceleration the encoders see, ``(y[k+1] - 2 y[k] + y[k-1]) / Ts^2`` of the
+      true position at the control instants, including what sampling at Ts folds into the band —
+      what a discrete model at Ts (Eq. 16) predicts from the commands;
+    - ``"antialias"``: the continuous acceleration low-passed (zero phase, flat to ``cutoff_hz``,
+      80 dB down at the controller's Nyquist frequency): nothing folds in.
     """
 
     start: int
     stop: int
     t_s: np.ndarray
     accel_m_s2: dict[str, np.ndarray]
-    cutoff_hz: float | None
+    method: str
+    cutoff_hz: float | None = None
 
 
 def antialias_fir(fs_hz: float, cutoff_hz: float, transition_hz: float) -> np.ndarray:
@@ -368,16 +498,19 @@ def antialias_fir(fs_hz: float, cutoff_hz: float, transition_hz: float) -> np.nd
     return firwin(numtaps, cutoff_hz, window=("kaiser", beta), fs=fs_hz)
 
 
-def resample_accel(run: RunLog, clock: ClockEstimate, *, cutoff_hz: float | None = None, antialias: bool = True) -> ResampledAccel:
-    """Map the accelerometer onto the controller instants with ``clock`` and interpolate it there.
+def resample_accel(run: RunLog, clock: ClockEstimate, *, method: str | None = None, cutoff_hz: float | None = None) -> ResampledAccel:
+    """Map the accelerometer onto the controller instants ``t_dev = offset + (1 + drift) t_s`` with ``clock``.
 
-    With ``antialias`` (default) the accelerometer is first low-passed with a zero-phase FIR: flat
-    to ``cutoff_hz`` (default 0.86 of the controller's Nyquist frequency, 215 Hz at 500 Hz) and
-    80 dB down at the Nyquist frequency. Then a cubic spline is evaluated at
-    ``t_dev = offset + (1 + drift) t_s``. Controller samples whose instant is not covered (with the
-    filter's half length as margin) are left out: see ``start``/``stop``.
+    ``method="encoder"`` (the default when the accelerometer rate is an integer multiple ``r`` of the
+    controller rate): the accelerometer's second differences over ``+-h`` are combined into one over
+    ``+-Ts`` (:func:`cic_weights`) and interpolated band-limited at the control instants. Exact for
+    motion whose acceleration is continuous (an axis of relative degree >= 2, any physical drive);
+    the impulsive acceleration of a relative-degree-1 model is not resolved by the 2 kHz samples.
+    ``method="antialias"``: a zero-phase FIR low-pass (flat to ``cutoff_hz``, default 0.86 of the
+    controller's Nyquist frequency, 215 Hz at 500 Hz; 80 dB down at it), then band-limited interpolation.
+    Controller samples not covered by the accelerometer (with the kernels' half lengths as margin)
+    are left out: see ``start``/``stop``.
     """
-    from scipy.interpolate import CubicSpline
     from scipy.signal import oaconvolve
 
     if not run.has_accel:
@@ -385,20 +518,34 @@ def resample_accel(run: RunLog, clock: ClockEstimate, *, cutoff_hz: float | None
     t_dev, acc, period_a = _uniform(run, run.source)
     fs_a = 1.0 / period_a
     nyq_c = 0.5 / run.ts
-    margin = 2 * period_a
+    ratio = fs_a * run.ts
+    integer = round(ratio) >= 2 and abs(ratio - round(ratio)) < 1e-3
+    method = method or ("encoder" if integer else "antialias")
+    margin = 17 * period_a  # the interpolation kernel's half length, plus one
     used_cut = None
-    if antialias and fs_a > 2 * nyq_c * 1.01:
-        used_cut = 0.86 * nyq_c if cutoff_hz is None else float(cutoff_hz)
-        if not 0 < used_cut < nyq_c:
-            raise ClockAlignmentError(f"cutoff_hz {cutoff_hz}: expected 0 < cutoff < {nyq_c:g} Hz")
-        h = antialias_fir(fs_a, 0.5 * (used_cut + nyq_c), nyq_c - used_cut)
-        half = h.size // 2
-        acc = {a: oaconvolve(v, h, mode="full")[half : half + v.size] for a, v in acc.items()}
-        margin += half * period_a
+    if method == "encoder":
+        if not integer:
+            raise ClockAlignmentError(
+                f"{run.source}: method 'encoder' needs an accelerometer rate that is a multiple of the controller rate (found {ratio:.4g}x)"
+            )
+        w = cic_weights(int(round(ratio)))
+        acc = {a: np.convolve(v, w, mode="same") for a, v in acc.items()}
+        margin += (w.size // 2) * period_a
+    elif method == "antialias":
+        if fs_a > 2 * nyq_c * 1.01:
+            used_cut = 0.86 * nyq_c if cutoff_hz is None else float(cutoff_hz)
+            if not 0 < used_cut < nyq_c:
+                raise ClockAlignmentError(f"cutoff_hz {cutoff_hz}: expected 0 < cutoff < {nyq_c:g} Hz")
+            h = antialias_fir(fs_a, 0.5 * (used_cut + nyq_c), nyq_c - used_cut)
+            half = h.size // 2
+            acc = {a: oaconvolve(v, h, mode="full")[half : half + v.size] for a, v in acc.items()}
+            margin += half * period_a
+    else:
+        raise ClockAlignmentError(f"method {method!r}: expected 'encoder' or 'antialias'")
     dev = clock.device_time(run.t_s)
     inside = np.flatnonzero((dev >= t_dev[0] + margin) & (dev <= t_dev[-1] - margin))
     if inside.size == 0:
         raise ClockAlignmentError(f"{run.source}: with this clock the accelerometer covers none of the controller samples")
     start, stop = int(inside[0]), int(inside[-1]) + 1
-    out = {a: CubicSpline(t_dev, v)(dev[start:stop]) for a, v in acc.items()}
-    return ResampledAccel(start=start, stop=stop, t_s=run.t_s[start:stop], accel_m_s2=out, cutoff_hz=used_cut)
+    out = {a: bandlimited_interp(v, t_dev[0], period_a, dev[start:stop]) for a, v in acc.items()}
+    return ResampledAccel(start=start, stop=stop, t_s=run.t_s[start:stop], accel_m_s2=out, method=method, cutoff_hz=used_cut)

@@ -13,8 +13,11 @@ Layout (``datasets/README.md`` is the reference a writer needs):
   block is at ``t0 + (index0 + i) * period`` unless ``t`` is non-empty (explicit stamps).
   Binary arrays, so a reader maps them without parsing text (about 10x faster than base64 in JSON).
 
-Chunks are zstd-compressed with CRCs; the writer also stores the data-section CRC, and the reader
-checks both, so damage is found rather than read as data.
+Chunks are zstd-compressed with CRCs; the writer also stores the data-section CRC and a crc32 of
+the metadata record, and the reader checks all three, so damage is found rather than read as data.
+Writing uses the ``mcap`` library; reading scans the data section itself (:class:`_Records`: the
+library's reader builds a Python object per record, 5x slower on per-sample logs) and parses
+schema, channel and metadata records with the library's record classes.
 """
 
 from __future__ import annotations
@@ -52,12 +55,19 @@ _ROS1_TYPES = {
     "uint32": "<u4", "int16": "<i2", "uint16": "<u2", "int8": "i1", "uint8": "u1", "bool": "u1",
 }
 _BLOCK_TIME_FIELDS = ("t0", "period", "index0", "t")
+METADATA_CRC_KEY = "crc32"
 
 
 # ----------------------------------------------------------------------------------------------
 # writing
-def write_mcap(run: RunLog, path: str | os.PathLike, *, encoding: str = "block", block_s: float = BLOCK_SECONDS) -> None:
-    """Write ``run`` to ``path`` atomically (nothing is left there if writing fails)."""
+def write_mcap(
+    run: RunLog, path: str | os.PathLike, *, encoding: str = "block", block_s: float = BLOCK_SECONDS, chunk_bytes: int = 1 << 20
+) -> None:
+    """Write ``run`` to ``path`` atomically (nothing is left there if writing fails).
+
+    ``block_s``: seconds of samples per block message; ``chunk_bytes``: uncompressed bytes per
+    zstd chunk (the unit that a damaged file loses and ``salvage`` keeps or drops).
+    """
     from mcap.writer import CompressionType, Writer
 
     if encoding not in ENCODINGS:
@@ -65,9 +75,9 @@ def write_mcap(run: RunLog, path: str | os.PathLike, *, encoding: str = "block",
     streams = _streams(run)
     with atomic_outputs(path) as (tmp,):
         with open(tmp, "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD, chunk_size=1 << 20, enable_crcs=True, enable_data_crcs=True)
+            w = Writer(f, compression=CompressionType.ZSTD, chunk_size=chunk_bytes, enable_crcs=True, enable_data_crcs=True)
             w.start(profile="", library=LIBRARY)
-            w.add_metadata(METADATA_NAME, run.meta.to_strings())
+            w.add_metadata(METADATA_NAME, _with_crc(run.meta.to_strings()))
             producers = []
             for key, (t, cols, period, desc) in streams.items():
                 units = {f"unit.{c}": INTERNAL_UNIT[kind] for c, kind in _kinds(run, key).items() if c in cols}
@@ -82,6 +92,18 @@ def write_mcap(run: RunLog, path: str | os.PathLike, *, encoding: str = "block",
                     producers.append(_sample_messages(cid, t, cols))
             _write_in_time_order(w, producers)
             w.finish()
+
+
+def _metadata_crc(meta: dict[str, str]) -> str:
+    import zlib
+
+    return f"{zlib.crc32(json.dumps(meta, sort_keys=True).encode()):08x}"
+
+
+def _with_crc(meta: dict[str, str]) -> dict[str, str]:
+    """The metadata plus ``crc32`` of its canonical JSON: damage to the record is found even in a
+    truncated file, where the data-section CRC is never reached."""
+    return {**meta, METADATA_CRC_KEY: _metadata_crc(meta)}
 
 
 def _streams(run: RunLog) -> dict[str, tuple[np.ndarray, dict[str, np.ndarray], float, str]]:
@@ -169,66 +191,179 @@ def read_mcap(path: str | os.PathLike, *, salvage: bool = False) -> RunLog:
     damaged file yields the messages of its intact chunks before the damage, with a warning in
     :attr:`RunLog.warnings`.
     """
-    from mcap.records import Channel, DataEnd, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-
     p = Path(path)
     where = str(p)
-    size = p.stat().st_size
     with open(p, "rb") as f:
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise LogFormatError(f"{where}: not an MCAP file (it does not start with the MCAP magic bytes)")
-        f.seek(0)
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        messages: dict[int, list] = {}
-        metadata: dict[str, dict[str, str]] = {}
-        count = 0
-        damage = None
-        reader = StreamReader(f, validate_crcs=True, record_size_limit=size)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Message):
-                    messages.setdefault(rec.channel_id, []).append(rec)
-                    count += 1
-                elif isinstance(rec, Channel):
-                    channels.setdefault(rec.id, rec)
-                elif isinstance(rec, Schema):
-                    schemas.setdefault(rec.id, rec)
-                elif isinstance(rec, Metadata):
-                    metadata.setdefault(rec.name, dict(rec.metadata))
-                elif isinstance(rec, DataEnd):
-                    break  # the summary section only repeats what the data section held
-        except Exception as exc:  # noqa: BLE001 -- any failure of the parser on damaged bytes is reported as damage
-            damage = _describe_damage(exc, f.tell(), size)
+        data = f.read()
+    if not data.startswith(MCAP_MAGIC):
+        raise LogFormatError(f"{where}: not an MCAP file (it does not start with the MCAP magic bytes)")
+    records = _Records()
+    damage = None
+    try:
+        records.scan(data)
+    except _Damage as exc:
+        damage = str(exc)
+    except Exception as exc:  # noqa: BLE001 -- any failure of parsing damaged bytes is damage, said as such
+        damage = f"corrupt MCAP file: {type(exc).__name__} near byte {records.pos}: {str(exc)[:120]}"
+    schemas, channels, messages, metadata, count = records.schemas, records.channels, records.messages, records.metadata, records.count
     if damage is not None:
-        if not salvage:
-            raise CorruptLogError(
-                f"{where}: {damage}; {count} messages were readable before it (--salvage keeps them)", messages_read=count
-            )
+        if not salvage or not count:
+            keep = "--salvage keeps them" if count else "nothing to salvage"
+            raise CorruptLogError(f"{where}: {damage}; {count} messages were readable before it ({keep})", messages_read=count)
     run = _assemble(where, schemas, channels, messages, metadata)
     run.format = "mcap"
     run.sha256 = {p.name: sha256_file(p)}
     if damage is not None:
-        run.warnings.insert(0, f"salvaged: {damage}; kept the {count} messages before it ({run.duration_s:.3f} s of controller samples)")
+        checked = METADATA_CRC_KEY in metadata.get(METADATA_NAME, {})
+        run.warnings.insert(
+            0,
+            f"salvaged: {damage}; kept the {count} messages before it ({run.duration_s:.3f} s of controller samples); "
+            + ("metadata verified by its crc32" if checked else "the metadata record has no crc32 and could not be verified: check it"),
+        )
     return run
 
 
-def _describe_damage(exc: Exception, pos: int, size: int) -> str:
-    from mcap.exceptions import EndOfFile
-    from mcap.stream_reader import CRCValidationError
+class _Damage(Exception):
+    """Found while scanning: truncation, a CRC mismatch, an impossible record."""
 
-    if isinstance(exc, (EndOfFile, EOFError)) or (isinstance(exc, struct.error) and pos >= size):
-        return f"truncated MCAP file: it ends inside a record (at byte {size})"
-    if isinstance(exc, CRCValidationError):
-        return f"corrupt MCAP file: CRC mismatch in a {type(exc.record).__name__} record (near byte {pos})"
-    return f"corrupt MCAP file: {type(exc).__name__} near byte {pos}: {str(exc)[:120]}"
+
+class _Records:
+    """A sequential scan of an MCAP file's data section (the summary section is not needed).
+
+    The mcap library's stream reader builds a Python object per record, which is slow for
+    per-sample logs (9 M messages an hour), so messages are cut out of each chunk here; schema,
+    channel and metadata records (a handful) are parsed by the library. Chunks are decompressed,
+    length- and CRC-checked, and their messages kept only when the whole chunk is sound: a damaged
+    file yields exactly the messages of the intact chunks before the damage.
+    """
+
+    def __init__(self) -> None:
+        self.schemas: dict = {}
+        self.channels: dict = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.messages: dict[int, list[tuple[int, bytes]]] = {}
+        self.count = 0
+        self.pos = 0
+
+    def _inner(self, op: int, body, where: str) -> None:
+        from io import BytesIO
+
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Channel, Metadata, Schema
+
+        stream = ReadDataStream(BytesIO(bytes(body)))
+        if op == 0x03:
+            rec = Schema.read(stream)
+            self.schemas.setdefault(rec.id, rec)
+        elif op == 0x04:
+            rec = Channel.read(stream)
+            self.channels.setdefault(rec.id, rec)
+        elif op == 0x0C:
+            rec = Metadata.read(stream)
+            self.metadata.setdefault(rec.name, dict(rec.metadata))
+
+    def scan(self, data: bytes) -> None:
+        import zlib
+
+        size = len(data)
+        head = struct.Struct("<BQ").unpack_from
+        off = len(MCAP_MAGIC)
+        while True:
+            self.pos = off
+            if off == size:
+                raise _Damage(f"truncated MCAP file: it ends after {off} bytes, before the DataEnd record")
+            if off + 9 > size:
+                raise _Damage(f"truncated MCAP file: it ends inside a record (at byte {size})")
+            op, length = head(data, off)
+            start, end = off + 9, off + 9 + length
+            if end > size:
+                if length > size:
+                    raise _Damage(f"truncated or corrupt MCAP file: a record at byte {off} claims {length} bytes, more than the file holds")
+                raise _Damage(f"truncated MCAP file: it ends inside a record (at byte {size})")
+            if op == 0x06:
+                self._chunk(memoryview(data)[start:end], off)
+            elif op == 0x05:
+                ch, _, log_time, _ = struct.unpack_from("<HIQQ", data, start)
+                self.messages.setdefault(ch, []).append((log_time, data[start + 22 : end]))
+                self.count += 1
+            elif op in (0x03, 0x04, 0x0C):
+                self._inner(op, memoryview(data)[start:end], "")
+            elif op == 0x0F:  # DataEnd: the CRC of everything before it
+                (crc,) = struct.unpack_from("<I", data, start)
+                if crc and crc != zlib.crc32(memoryview(data)[:off]):
+                    raise _Damage("corrupt MCAP file: data-section CRC mismatch: a record outside the CRC-checked chunks is damaged")
+                return
+            elif op == 0x02:
+                raise _Damage(f"corrupt MCAP file: footer at byte {off} before the DataEnd record")
+            off = end
+
+    def _chunk(self, body: memoryview, at: int) -> None:
+        import zlib
+
+        _, _, usize, ucrc, clen = struct.unpack_from("<QQQII", body, 0)
+        if 32 + clen + 8 > len(body):
+            raise _Damage(f"corrupt MCAP file: chunk at byte {at} has an impossible header")
+        compression = bytes(body[32 : 32 + clen]).decode("utf-8", errors="replace")
+        (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
+        payload = body[40 + clen : 40 + clen + rlen]
+        if len(payload) != rlen:
+            raise _Damage(f"corrupt MCAP file: chunk at byte {at} is shorter than it says")
+        if compression == "zstd":
+            import zstandard
+
+            if usize > 64 * max(rlen, 1) + (1 << 20):
+                raise _Damage(f"corrupt MCAP file: chunk at byte {at} claims {usize} bytes uncompressed from {rlen}")
+            try:
+                out = zstandard.ZstdDecompressor().decompress(payload, max_output_size=usize)
+            except zstandard.ZstdError as exc:
+                raise _Damage(f"corrupt MCAP file: chunk at byte {at} does not decompress ({exc})") from None
+        elif compression == "lz4":
+            import lz4.frame
+
+            try:
+                out = lz4.frame.decompress(bytes(payload))
+            except RuntimeError as exc:
+                raise _Damage(f"corrupt MCAP file: chunk at byte {at} does not decompress ({exc})") from None
+        elif compression == "":
+            out = bytes(payload)
+        else:
+            raise _Damage(f"corrupt MCAP file: chunk at byte {at} has unknown compression {compression!r}")
+        if len(out) != usize:
+            raise _Damage(f"corrupt MCAP file: chunk at byte {at} holds {len(out)} bytes, its header says {usize}")
+        if ucrc and zlib.crc32(out) != ucrc:
+            raise _Damage(f"corrupt MCAP file: CRC mismatch in the chunk at byte {at}")
+        head = struct.Struct("<BQ").unpack_from
+        msg = struct.Struct("<HIQQ").unpack_from
+        found: list[tuple[int, int, bytes]] = []
+        off, n = 0, len(out)
+        while off < n:
+            if off + 9 > n:
+                raise _Damage(f"corrupt MCAP file: chunk at byte {at} ends inside a record")
+            op, length = head(out, off)
+            start, end = off + 9, off + 9 + length
+            if end > n:
+                raise _Damage(f"corrupt MCAP file: a record in the chunk at byte {at} runs past the chunk's end")
+            if op == 0x05:
+                if length < 22:
+                    raise _Damage(f"corrupt MCAP file: a message in the chunk at byte {at} is {length} bytes long")
+                ch, _, log_time, _ = msg(out, start)
+                found.append((ch, log_time, out[start + 22 : end]))
+            elif op in (0x03, 0x04):
+                self._inner(op, memoryview(out)[start:end], "")
+            off = end
+        for ch, log_time, payload_bytes in found:  # the whole chunk was sound: keep its messages
+            self.messages.setdefault(ch, []).append((log_time, payload_bytes))
+        self.count += len(found)
 
 
 def _assemble(where, schemas, channels, messages, metadata) -> RunLog:
     if METADATA_NAME not in metadata:
         raise LogSchemaError(f"{where}: no metadata record {METADATA_NAME!r} (see datasets/README.md)")
-    meta = RunMeta.from_strings(metadata[METADATA_NAME], where=where)
+    strings = dict(metadata[METADATA_NAME])
+    crc = strings.pop(METADATA_CRC_KEY, None)
+    if crc is not None and crc != _metadata_crc(strings):
+        raise CorruptLogError(f"{where}: corrupt MCAP file: metadata record {METADATA_NAME} damaged (its crc32 does not match)")
+    meta = RunMeta.from_strings(strings, where=where)
     by_topic: dict[str, object] = {}
     warnings = []
     for cid, ch in channels.items():
@@ -284,11 +419,11 @@ def _decode_channel(where, topic, ch, schema, msgs) -> tuple[np.ndarray, dict[st
 
 def _decode_json(where, topic, msgs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     try:
-        rows = json.loads(b"[" + b",".join(m.data for m in msgs) + b"]")
+        rows = json.loads(b"[" + b",".join(m[1] for m in msgs) + b"]")
     except (ValueError, UnicodeDecodeError):
         for i, m in enumerate(msgs):
             try:
-                json.loads(m.data)
+                json.loads(m[1])
             except (ValueError, UnicodeDecodeError) as exc:
                 raise LogSchemaError(f"{where}: {topic} message {i}: not valid JSON ({exc})") from None
         raise LogSchemaError(f"{where}: {topic}: messages are not valid JSON") from None
@@ -309,12 +444,12 @@ def _decode_json(where, topic, msgs) -> tuple[np.ndarray, dict[str, np.ndarray]]
     extra = [i for i, r in enumerate(rows) if len(r) != len(names)]
     if extra:
         raise LogSchemaError(f"{where}: {topic} message {extra[0]}: fields {sorted(rows[extra[0]])} differ from the first message's {sorted(names)}")
-    t = cols.pop("t") if "t" in cols else np.array([m.log_time for m in msgs], dtype=np.float64) * 1e-9
+    t = cols.pop("t") if "t" in cols else np.array([m[0] for m in msgs], dtype=np.float64) * 1e-9
     return t, cols
 
 
 def _stamp(m) -> float:
-    return m.log_time * 1e-9
+    return m[0] * 1e-9
 
 
 def _parse_ros1msg(where, topic, data: bytes) -> list[tuple[str, str, bool]]:
@@ -348,7 +483,7 @@ def _decode_ros1(where, topic, fields, msgs) -> tuple[np.ndarray, dict[str, np.n
     times: list[np.ndarray] = []
     unpack: dict[str, Callable] = {}
     for i, m in enumerate(msgs):
-        buf = m.data
+        buf = m[1]
         off = 0
         vals: dict[str, object] = {}
         try:

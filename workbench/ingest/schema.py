@@ -63,7 +63,7 @@ def unit_factor(unit: str, kind: str, *, where: str) -> float:
         return table[u.lower()]
     for other, t in UNITS.items():
         if u in t or u.lower() in t:
-            raise LogSchemaError(f"{where}: unit {unit!r} is a {other} unit, expected a {kind} unit ({', '.join(table)})")
+            raise LogSchemaError(f"{where}: unit {unit!r} is a unit of {other}, expected a unit of {kind} ({', '.join(table)})")
     raise LogSchemaError(f"{where}: unknown unit {unit!r}; expected one of {', '.join(table)}")
 
 
@@ -344,13 +344,17 @@ def check_stream(name: str, t: np.ndarray, channels: dict[str, np.ndarray], *, w
         what = "repeat" if dt[i - 1] == 0 else f"go backwards by {(-dt[i - 1]) * 1e3:.6g} ms"
         raise LogDataError(f"{where}: {name} time stamps {what} at sample {i} (t[{i - 1}] = {t[i - 1]:.6f} s, t[{i}] = {t[i]:.6f} s)")
     med = float(np.median(dt))
-    if period_s is not None and abs(med / period_s - 1.0) > 0.01:
+
+    def wrong_period() -> LogDataError:
         hint = ""
         ratio = med / period_s
         for unit, f in (("ms", 1e3), ("us", 1e6), ("ns", 1e9)):
             if abs(ratio / f - 1) < 0.01:
                 hint = f": time stamps in {unit} instead of s?"
-        raise LogDataError(f"{where}: {name} time stamps step by {med:.6g} s (median) but metadata ts_s = {period_s:g} s{hint}")
+        return LogDataError(f"{where}: {name} time stamps step by {med:.6g} s (median) but metadata ts_s = {period_s:g} s{hint}")
+
+    if period_s is not None and not 0.67 < med / period_s < 1.5:
+        raise wrong_period()
     period = period_s if period_s is not None else med
     gap = dt > 1.5 * period
     gaps = tuple(
@@ -364,6 +368,8 @@ def check_stream(name: str, t: np.ndarray, channels: dict[str, np.ndarray], *, w
             f"{where}: {name} sample-rate jitter: RMS {jitter * 100:.1f} % of the {period * 1e3:.4g} ms period "
             f"(limit {MAX_JITTER[name] * 100:.0f} %); worst step {dt[i] * 1e3:.4g} ms at sample {i + 1} (t = {t[i + 1]:.6f} s)"
         )
+    if period_s is not None and abs(med / period_s - 1.0) > 0.01:
+        raise wrong_period()
     return StreamQuality(name, n, float(t[0]), float(t[-1]), med, jitter, float(dt.max()), gaps)
 
 

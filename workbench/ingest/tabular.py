@@ -36,6 +36,13 @@ from workbench.ingest.schema import (
 ACCEL_FILE_KEY = "accel_file"  # metadata key naming the companion table (tabular layer only)
 
 
+def _csv_exact() -> dict:
+    """read_csv options that parse floats exactly (pandas 3 does by default and deprecates the option)."""
+    import pandas as pd
+
+    return {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+
+
 def companion(path: Path) -> Path:
     """``run.csv`` -> ``run.accel.csv`` (same for ``.parquet``)."""
     return path.with_name(f"{path.stem}.accel{path.suffix}")
@@ -166,7 +173,7 @@ def _read_csv_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray]]:
                 if " = " in body:
                     k, v = body.split(" = ", 1)
                     meta[k.strip()] = v.strip()
-        df = pd.read_csv(path, skiprows=skip, float_precision="round_trip")
+        df = pd.read_csv(path, skiprows=skip, **_csv_exact())
     except UnicodeDecodeError:
         raise LogFormatError(f"{path}: not a text CSV file") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
@@ -246,7 +253,7 @@ def read_klipper(path: str | os.PathLike, axes: tuple[str, ...] = ("x", "y")) ->
         raise LogFormatError(f"{where}: not a Klipper accelerometer log (first line {first[:40]!r}, expected '#time,accel_x,accel_y,accel_z')")
     names = [c.strip() for c in first[1:].split(",")]
     try:
-        df = pd.read_csv(path, skiprows=1, header=None, names=names, float_precision="round_trip", comment="#")
+        df = pd.read_csv(path, skiprows=1, header=None, names=names, comment="#", **_csv_exact())
     except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
         raise LogFormatError(f"{where}: not a readable CSV table ({str(exc).splitlines()[0]})") from None
     cols = _numeric(where, df)

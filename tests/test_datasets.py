@@ -1,0 +1,44 @@
+"""datasets/: the example logs match their catalog and are regenerated deterministically."""
+
+from workbench.ingest import read_run
+from workbench.ingest.catalog import DATASETS_DIR, EXAMPLES, MAX_BYTES, build, check, content_hash, load_catalog
+
+
+def test_catalog_lists_every_example_and_files_match():
+    cat = load_catalog()
+    assert [e["name"] for e in cat["dataset"]] == [ex.name for ex in EXAMPLES]
+    assert check() == []
+    for e in cat["dataset"]:
+        assert e["bytes"] < MAX_BYTES
+
+
+def test_examples_are_what_the_catalog_says():
+    frf = read_run(DATASETS_DIR / "frf_x.mcap")
+    assert frf.meta.test == "frf:x" and frf.duration_s == 60.0 and frf.has_accel
+    m = read_run(DATASETS_DIR / "butterfly_machining.mcap")
+    assert m.meta.scenario == "machining" and m.meta.spindle_rpm == 7000 and m.desired_mm
+    assert m.meta.tolerance_mm == 0.15
+
+
+def test_regeneration_is_deterministic(tmp_path):
+    entries = build(tmp_path)
+    cat = {e["name"]: e for e in load_catalog()["dataset"]}
+    for e in entries:
+        assert e["content_sha256"] == cat[e["name"]]["content_sha256"], e["name"]
+    assert check(tmp_path) == []
+
+
+def test_check_finds_a_changed_file(tmp_path):
+    import shutil
+
+    for p in DATASETS_DIR.glob("*.mcap"):
+        shutil.copy(p, tmp_path / p.name)
+    shutil.copy(DATASETS_DIR / "catalog.toml", tmp_path / "catalog.toml")
+    run = read_run(tmp_path / "frf_y.mcap")
+    run.encoder_mm["y"] = run.encoder_mm["y"] + 0.001
+    from workbench.ingest import write_run
+
+    write_run(run, tmp_path / "frf_y.mcap")
+    problems = check(tmp_path)
+    assert any("frf_y.mcap: sha256 differs" in p for p in problems) and any("frf_y.mcap: content differs" in p for p in problems)
+    assert content_hash(run) != content_hash(read_run(DATASETS_DIR / "frf_y.mcap"))
