@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import os
 import struct
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -197,14 +196,19 @@ def read_mcap(path: str | os.PathLike, *, salvage: bool = False) -> RunLog:
         data = f.read()
     if not data.startswith(MCAP_MAGIC):
         raise LogFormatError(f"{where}: not an MCAP file (it does not start with the MCAP magic bytes)")
+    from concurrent.futures import ThreadPoolExecutor
+
     records = _Records()
     damage = None
-    try:
-        records.scan(data)
-    except _Damage as exc:
-        damage = str(exc)
-    except Exception as exc:  # noqa: BLE001 -- any failure of parsing damaged bytes is damage, said as such
-        damage = f"corrupt MCAP file: {type(exc).__name__} near byte {records.pos}: {str(exc)[:120]}"
+    with ThreadPoolExecutor(max_workers=max(2, min(8, os.cpu_count() or 2))) as pool:
+        digest = pool.submit(_sha256_bytes, data)  # provenance hash, beside the scan (hashlib drops the GIL)
+        try:
+            records.scan(data, pool)
+        except _Damage as exc:
+            damage = str(exc)
+        except Exception as exc:  # noqa: BLE001 -- any failure of parsing damaged bytes is damage, said as such
+            damage = f"corrupt MCAP file: {type(exc).__name__} near byte {records.pos}: {str(exc)[:120]}"
+        sha = digest.result()
     schemas, channels, messages, metadata, count = records.schemas, records.channels, records.messages, records.metadata, records.count
     if damage is not None:
         if not salvage or not count:
@@ -212,7 +216,7 @@ def read_mcap(path: str | os.PathLike, *, salvage: bool = False) -> RunLog:
             raise CorruptLogError(f"{where}: {damage}; {count} messages were readable before it ({keep})", messages_read=count)
     run = _assemble(where, schemas, channels, messages, metadata)
     run.format = "mcap"
-    run.sha256 = {p.name: sha256_file(p)}
+    run.sha256 = {p.name: sha}
     if damage is not None:
         checked = METADATA_CRC_KEY in metadata.get(METADATA_NAME, {})
         run.warnings.insert(
@@ -221,6 +225,12 @@ def read_mcap(path: str | os.PathLike, *, salvage: bool = False) -> RunLog:
             + ("metadata verified by its crc32" if checked else "the metadata record has no crc32 and could not be verified: check it"),
         )
     return run
+
+
+def _sha256_bytes(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
 
 
 class _Damage(Exception):
@@ -244,6 +254,8 @@ class _Records:
         self.messages: dict[int, list[tuple[int, bytes]]] = {}
         self.count = 0
         self.pos = 0
+        self.unchecked = False  # a schema, channel or message record outside CRC-checked chunks
+        self.metadata_crc = False  # the run metadata record carries its crc32
 
     def _inner(self, op: int, body, where: str) -> None:
         from io import BytesIO
@@ -261,99 +273,138 @@ class _Records:
         elif op == 0x0C:
             rec = Metadata.read(stream)
             self.metadata.setdefault(rec.name, dict(rec.metadata))
+            if rec.name == METADATA_NAME and METADATA_CRC_KEY in rec.metadata:
+                self.metadata_crc = True
 
-    def scan(self, data: bytes) -> None:
+    def scan(self, data: bytes, pool) -> None:
+        """Walk the records in order; chunks are inflated and checked in ``pool``, used in file order."""
         import zlib
 
         size = len(data)
         head = struct.Struct("<BQ").unpack_from
         off = len(MCAP_MAGIC)
-        while True:
-            self.pos = off
-            if off == size:
-                raise _Damage(f"truncated MCAP file: it ends after {off} bytes, before the DataEnd record")
-            if off + 9 > size:
-                raise _Damage(f"truncated MCAP file: it ends inside a record (at byte {size})")
-            op, length = head(data, off)
-            start, end = off + 9, off + 9 + length
-            if end > size:
-                if length > size:
-                    raise _Damage(f"truncated or corrupt MCAP file: a record at byte {off} claims {length} bytes, more than the file holds")
-                raise _Damage(f"truncated MCAP file: it ends inside a record (at byte {size})")
-            if op == 0x06:
-                self._chunk(memoryview(data)[start:end], off)
-            elif op == 0x05:
-                ch, _, log_time, _ = struct.unpack_from("<HIQQ", data, start)
-                self.messages.setdefault(ch, []).append((log_time, data[start + 22 : end]))
-                self.count += 1
-            elif op in (0x03, 0x04, 0x0C):
-                self._inner(op, memoryview(data)[start:end], "")
-            elif op == 0x0F:  # DataEnd: the CRC of everything before it
-                (crc,) = struct.unpack_from("<I", data, start)
-                if crc and crc != zlib.crc32(memoryview(data)[:off]):
-                    raise _Damage("corrupt MCAP file: data-section CRC mismatch: a record outside the CRC-checked chunks is damaged")
-                return
-            elif op == 0x02:
-                raise _Damage(f"corrupt MCAP file: footer at byte {off} before the DataEnd record")
-            off = end
+        items: list = []  # in file order: ("chunk", at, future) | ("message", ch, t, data) | ("record", op, body)
+        crc_check = None
+        try:
+            while True:
+                self.pos = off
+                if off == size:
+                    raise _Damage(f"truncated MCAP file: it ends after {off} bytes, before the DataEnd record")
+                if off + 9 > size:
+                    raise _Damage(f"truncated MCAP file: it ends inside a record (at byte {size})")
+                op, length = head(data, off)
+                start, end = off + 9, off + 9 + length
+                if end > size:
+                    if length > size:
+                        raise _Damage(f"truncated or corrupt MCAP file: a record at byte {off} claims {length} bytes, more than the file holds")
+                    raise _Damage(f"truncated MCAP file: it ends inside a record (at byte {size})")
+                if op == 0x06:
+                    items.append(("chunk", off, pool.submit(_inflate, memoryview(data)[start:end], off)))
+                elif op == 0x05:
+                    if length < 22:
+                        raise _Damage(f"corrupt MCAP file: a message at byte {off} is {length} bytes long")
+                    ch, _, log_time, _ = struct.unpack_from("<HIQQ", data, start)
+                    items.append(("message", ch, log_time, data[start + 22 : end]))
+                elif op in (0x03, 0x04, 0x0C):
+                    items.append(("record", op, memoryview(data)[start:end]))
+                elif op == 0x0F:  # DataEnd: the CRC of everything before it
+                    (crc,) = struct.unpack_from("<I", data, start)
+                    if crc:
+                        crc_check = (crc, off)
+                    break
+                elif op == 0x02:
+                    raise _Damage(f"corrupt MCAP file: footer at byte {off} before the DataEnd record")
+                off = end
+        finally:
+            self._use(items)  # what came before the damage (a damaged chunk stops it first)
+        # The data-section CRC guards the records outside the chunks. When everything used came
+        # from CRC-checked chunks and the metadata record carries its own crc32 (our writer's
+        # files), it would only re-check those bytes: skip it.
+        if crc_check is not None and (self.unchecked or not self.metadata_crc):
+            if zlib.crc32(memoryview(data)[: crc_check[1]]) != crc_check[0]:
+                raise _Damage("corrupt MCAP file: data-section CRC mismatch: a record outside the CRC-checked chunks is damaged")
 
-    def _chunk(self, body: memoryview, at: int) -> None:
-        import zlib
-
-        _, _, usize, ucrc, clen = struct.unpack_from("<QQQII", body, 0)
-        if 32 + clen + 8 > len(body):
-            raise _Damage(f"corrupt MCAP file: chunk at byte {at} has an impossible header")
-        compression = bytes(body[32 : 32 + clen]).decode("utf-8", errors="replace")
-        (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
-        payload = body[40 + clen : 40 + clen + rlen]
-        if len(payload) != rlen:
-            raise _Damage(f"corrupt MCAP file: chunk at byte {at} is shorter than it says")
-        if compression == "zstd":
-            import zstandard
-
-            if usize > 64 * max(rlen, 1) + (1 << 20):
-                raise _Damage(f"corrupt MCAP file: chunk at byte {at} claims {usize} bytes uncompressed from {rlen}")
-            try:
-                out = zstandard.ZstdDecompressor().decompress(payload, max_output_size=usize)
-            except zstandard.ZstdError as exc:
-                raise _Damage(f"corrupt MCAP file: chunk at byte {at} does not decompress ({exc})") from None
-        elif compression == "lz4":
-            import lz4.frame
-
-            try:
-                out = lz4.frame.decompress(bytes(payload))
-            except RuntimeError as exc:
-                raise _Damage(f"corrupt MCAP file: chunk at byte {at} does not decompress ({exc})") from None
-        elif compression == "":
-            out = bytes(payload)
-        else:
-            raise _Damage(f"corrupt MCAP file: chunk at byte {at} has unknown compression {compression!r}")
-        if len(out) != usize:
-            raise _Damage(f"corrupt MCAP file: chunk at byte {at} holds {len(out)} bytes, its header says {usize}")
-        if ucrc and zlib.crc32(out) != ucrc:
-            raise _Damage(f"corrupt MCAP file: CRC mismatch in the chunk at byte {at}")
+    def _use(self, items: list) -> None:
         head = struct.Struct("<BQ").unpack_from
         msg = struct.Struct("<HIQQ").unpack_from
-        found: list[tuple[int, int, bytes]] = []
-        off, n = 0, len(out)
-        while off < n:
-            if off + 9 > n:
-                raise _Damage(f"corrupt MCAP file: chunk at byte {at} ends inside a record")
-            op, length = head(out, off)
-            start, end = off + 9, off + 9 + length
-            if end > n:
-                raise _Damage(f"corrupt MCAP file: a record in the chunk at byte {at} runs past the chunk's end")
-            if op == 0x05:
-                if length < 22:
-                    raise _Damage(f"corrupt MCAP file: a message in the chunk at byte {at} is {length} bytes long")
-                ch, _, log_time, _ = msg(out, start)
-                found.append((ch, log_time, out[start + 22 : end]))
-            elif op in (0x03, 0x04):
-                self._inner(op, memoryview(out)[start:end], "")
-            off = end
-        for ch, log_time, payload_bytes in found:  # the whole chunk was sound: keep its messages
-            self.messages.setdefault(ch, []).append((log_time, payload_bytes))
-        self.count += len(found)
+        for item in items:
+            if item[0] == "message":
+                _, ch, log_time, payload = item
+                self.messages.setdefault(ch, []).append((log_time, payload))
+                self.count += 1
+                self.unchecked = True
+                continue
+            if item[0] == "record":
+                self._inner(item[1], item[2], "")
+                self.unchecked |= item[1] != 0x0C
+                continue
+            _, at, future = item
+            self.pos = at
+            out, checked = future.result()  # raises _Damage for a damaged chunk
+            self.unchecked |= not checked
+            found: list[tuple[int, int, memoryview]] = []
+            inner: list = []
+            view = memoryview(out)  # message payloads are views into the chunk, not copies
+            off, n = 0, len(out)
+            while off < n:
+                if off + 9 > n:
+                    raise _Damage(f"corrupt MCAP file: chunk at byte {at} ends inside a record")
+                op, length = head(out, off)
+                start, end = off + 9, off + 9 + length
+                if end > n:
+                    raise _Damage(f"corrupt MCAP file: a record in the chunk at byte {at} runs past the chunk's end")
+                if op == 0x05:
+                    if length < 22:
+                        raise _Damage(f"corrupt MCAP file: a message in the chunk at byte {at} is {length} bytes long")
+                    ch, _, log_time, _ = msg(out, start)
+                    found.append((ch, log_time, view[start + 22 : end]))
+                elif op in (0x03, 0x04):
+                    inner.append((op, view[start:end]))
+                off = end
+            for op, body in inner:
+                self._inner(op, body, "")
+            for ch, log_time, payload in found:  # the whole chunk was sound: keep its messages
+                self.messages.setdefault(ch, []).append((log_time, payload))
+            self.count += len(found)
+
+
+def _inflate(body: memoryview, at: int) -> bytes:
+    """Decompress one chunk record's records and check their length and CRC (runs in a worker thread)."""
+    import zlib
+
+    _, _, usize, ucrc, clen = struct.unpack_from("<QQQII", body, 0)
+    if 32 + clen + 8 > len(body):
+        raise _Damage(f"corrupt MCAP file: chunk at byte {at} has an impossible header")
+    compression = bytes(body[32 : 32 + clen]).decode("utf-8", errors="replace")
+    (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    payload = body[40 + clen : 40 + clen + rlen]
+    if len(payload) != rlen:
+        raise _Damage(f"corrupt MCAP file: chunk at byte {at} is shorter than it says")
+    if compression == "zstd":
+        import zstandard
+
+        if usize > 64 * max(rlen, 1) + (1 << 20):
+            raise _Damage(f"corrupt MCAP file: chunk at byte {at} claims {usize} bytes uncompressed from {rlen}")
+        try:
+            out = zstandard.ZstdDecompressor().decompress(payload, max_output_size=usize)
+        except zstandard.ZstdError as exc:
+            raise _Damage(f"corrupt MCAP file: chunk at byte {at} does not decompress ({exc})") from None
+    elif compression == "lz4":
+        import lz4.frame
+
+        try:
+            out = lz4.frame.decompress(bytes(payload))
+        except RuntimeError as exc:
+            raise _Damage(f"corrupt MCAP file: chunk at byte {at} does not decompress ({exc})") from None
+    elif compression == "":
+        out = bytes(payload)
+    else:
+        raise _Damage(f"corrupt MCAP file: chunk at byte {at} has unknown compression {compression!r}")
+    if len(out) != usize:
+        raise _Damage(f"corrupt MCAP file: chunk at byte {at} holds {len(out)} bytes, its header says {usize}")
+    if ucrc and zlib.crc32(out) != ucrc:
+        raise _Damage(f"corrupt MCAP file: CRC mismatch in the chunk at byte {at}")
+    return out, bool(ucrc)
 
 
 def _assemble(where, schemas, channels, messages, metadata) -> RunLog:
@@ -423,7 +474,7 @@ def _decode_json(where, topic, msgs) -> tuple[np.ndarray, dict[str, np.ndarray]]
     except (ValueError, UnicodeDecodeError):
         for i, m in enumerate(msgs):
             try:
-                json.loads(m[1])
+                json.loads(bytes(m[1]))
             except (ValueError, UnicodeDecodeError) as exc:
                 raise LogSchemaError(f"{where}: {topic} message {i}: not valid JSON ({exc})") from None
         raise LogSchemaError(f"{where}: {topic}: messages are not valid JSON") from None
@@ -481,26 +532,26 @@ def _decode_ros1(where, topic, fields, msgs) -> tuple[np.ndarray, dict[str, np.n
     data_names = [f[0] for f in fields if f[0] not in _BLOCK_TIME_FIELDS]
     parts: dict[str, list[np.ndarray]] = {n: [] for n in data_names}
     times: list[np.ndarray] = []
-    unpack: dict[str, Callable] = {}
+    count_of = struct.Struct("<I").unpack_from
+    plan = [(name, np.dtype(dt), np.dtype(dt).itemsize, array, struct.Struct("<" + np.dtype(dt).char).unpack_from) for name, dt, array in fields]
     for i, m in enumerate(msgs):
         buf = m[1]
+        size = len(buf)
         off = 0
         vals: dict[str, object] = {}
         try:
-            for name, dt, array in fields:
-                dtype = np.dtype(dt)
+            for name, dtype, itemsize, array, scalar in plan:
                 if array:
-                    (count,) = struct.unpack_from("<I", buf, off)
+                    (count,) = count_of(buf, off)
                     off += 4
-                    end = off + count * dtype.itemsize
-                    if end > len(buf):
+                    end = off + count * itemsize
+                    if end > size:
                         raise struct.error("array runs past the end of the message")
                     vals[name] = np.frombuffer(buf, dtype=dtype, count=count, offset=off)
                     off = end
                 else:
-                    fmt = unpack.setdefault(dt, struct.Struct("<" + dtype.char).unpack_from)
-                    (vals[name],) = fmt(buf, off)
-                    off += dtype.itemsize
+                    (vals[name],) = scalar(buf, off)
+                    off += itemsize
         except struct.error as exc:
             raise LogSchemaError(f"{where}: {topic} block message {i}: does not match its schema ({exc})") from None
         lengths = {n: vals[n].size for n in data_names}
@@ -519,5 +570,11 @@ def _decode_ros1(where, topic, fields, msgs) -> tuple[np.ndarray, dict[str, np.n
             times.append(t0 + (int(vals["index0"]) + np.arange(n)) * period)
         for name in data_names:
             parts[name].append(vals[name])
-    t = np.concatenate(times) if times else np.zeros(0)
-    return t, {n: np.concatenate(v).astype(np.float64, copy=False) for n, v in parts.items()}
+    from concurrent.futures import ThreadPoolExecutor
+
+    def join(chunks: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate(chunks).astype(np.float64, copy=False) if chunks else np.zeros(0)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:  # numpy copies without the GIL
+        joined = list(pool.map(join, [times, *parts.values()]))
+    return joined[0], dict(zip(parts, joined[1:]))

@@ -316,11 +316,19 @@ def validate_run(run: RunLog, *, where: str) -> tuple[StreamQuality, StreamQuali
     (1 %). Gaps (steps longer than 1.5 periods) are reported, not refused: see :func:`require_no_gaps`.
     """
     ctrl = run.controller_columns()
-    q_ctrl = check_stream("controller", run.t_s, ctrl, where=where, period_s=run.meta.ts)
-    q_acc = None
-    if run.has_accel:
-        q_acc = check_stream("accelerometer", run.accel_t_dev_s, run.accel_columns(), where=where)
-    return q_ctrl, q_acc
+    if not run.has_accel:
+        return check_stream("controller", run.t_s, ctrl, where=where, period_s=run.meta.ts), None
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2) as pool:  # the two streams at once (numpy drops the GIL)
+        acc = pool.submit(check_stream, "accelerometer", run.accel_t_dev_s, run.accel_columns(), where=where)
+        try:
+            q_ctrl = check_stream("controller", run.t_s, ctrl, where=where, period_s=run.meta.ts)
+        finally:
+            q_acc_or_error = acc.exception() or acc.result()
+    if isinstance(q_acc_or_error, BaseException):
+        raise q_acc_or_error
+    return q_ctrl, q_acc_or_error
 
 
 def check_stream(name: str, t: np.ndarray, channels: dict[str, np.ndarray], *, where: str, period_s: float | None = None) -> StreamQuality:
@@ -332,18 +340,20 @@ def check_stream(name: str, t: np.ndarray, channels: dict[str, np.ndarray], *, w
         if v.shape != t.shape:
             raise LogDataError(f"{where}: {name} channel {ch}: {v.size} samples but {n} time stamps")
     for ch, v in {"time stamps": t, **channels}.items():
+        if np.isfinite(np.sum(v)):  # fast path: a NaN or inf makes the sum non-finite
+            continue
         bad = ~np.isfinite(v)
         if bad.any():
             i = int(np.argmax(bad))
             at = f" (t = {t[i]:.6f} s)" if ch != "time stamps" and np.isfinite(t[i]) else ""
             raise LogDataError(f"{where}: {name} {'' if ch == 'time stamps' else 'channel '}{ch}: {_kind(v[i])} at sample {i}{at}")
     dt = np.diff(t)
-    nonpos = dt <= 0
-    if nonpos.any():
+    if dt.min() <= 0:
+        nonpos = dt <= 0
         i = int(np.argmax(nonpos)) + 1
         what = "repeat" if dt[i - 1] == 0 else f"go backwards by {(-dt[i - 1]) * 1e3:.6g} ms"
         raise LogDataError(f"{where}: {name} time stamps {what} at sample {i} (t[{i - 1}] = {t[i - 1]:.6f} s, t[{i}] = {t[i]:.6f} s)")
-    med = float(np.median(dt))
+    med = float(np.median(dt[:: max(1, dt.size // 200_000)]))  # of up to 200k steps: the period
 
     def wrong_period() -> LogDataError:
         hint = ""
@@ -356,14 +366,16 @@ def check_stream(name: str, t: np.ndarray, channels: dict[str, np.ndarray], *, w
     if period_s is not None and not 0.67 < med / period_s < 1.5:
         raise wrong_period()
     period = period_s if period_s is not None else med
-    gap = dt > 1.5 * period
-    gaps = tuple(
-        Gap(index=int(i) + 1, t_s=float(t[i]), length_s=float(dt[i]), missing=int(round(dt[i] / period)) - 1) for i in np.flatnonzero(gap)
-    )
-    inside = dt[~gap]
-    jitter = float(np.sqrt(np.mean((inside / period - 1.0) ** 2))) if inside.size else 0.0
+    gap_at = np.flatnonzero(dt > 1.5 * period)
+    gap = np.zeros(dt.size, bool)
+    gap[gap_at] = True
+    gaps = tuple(Gap(index=int(i) + 1, t_s=float(t[i]), length_s=float(dt[i]), missing=int(round(dt[i] / period)) - 1) for i in gap_at)
+    dev = dt - period
+    dev[gap_at] = 0.0
+    inside = dt.size - gap_at.size
+    jitter = float(np.sqrt(np.dot(dev, dev) / inside) / period) if inside else 0.0
     if jitter > MAX_JITTER[name]:
-        i = int(np.argmax(np.abs(np.where(gap, period, dt) - period)))
+        i = int(np.argmax(np.abs(dev)))
         raise LogDataError(
             f"{where}: {name} sample-rate jitter: RMS {jitter * 100:.1f} % of the {period * 1e3:.4g} ms period "
             f"(limit {MAX_JITTER[name] * 100:.0f} %); worst step {dt[i] * 1e3:.4g} ms at sample {i + 1} (t = {t[i + 1]:.6f} s)"
