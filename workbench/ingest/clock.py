@@ -60,6 +60,8 @@ class ClockEstimate:
     samples_used: int
     notch_hz: tuple[float, ...] = ()
     drift_fixed: bool = False
+    t_mean_s: float = 0.0  # mean controller time of the samples used
+    delay_std_s: float = 0.0  # standard error of the delay at t_mean_s (smallest there)
     method: str = "sampled"  # how the accelerometer was made comparable with the encoders (see _Signals)
 
     @property
@@ -177,18 +179,90 @@ def estimate_clock(
     # coarse offset in a low band: broad but unambiguous
     lo0 = min(b[0] for b in bands)
     offset0 = sig.coarse_offset((lo0, min(COARSE_TOP_HZ, max(b[1] for b in bands))), max_offset_s, where)
+    if t_c[-1] - t_c[0] <= LONG_RUN_S:
+        return _best_band(sig, bands, offset0, segment_s, where, drift_ppm, fixed_band=band_hz is not None)
+    return _long_run(sig, bands, offset0, segment_s, where, drift_ppm, fixed_band=band_hz is not None)
+
+
+#: runs longer than this are aligned on :data:`LONG_RUN_WINDOWS` windows of :data:`LONG_RUN_WINDOW_S`
+#: spread over the run (a line through their delays), not on every sample
+LONG_RUN_S = 600.0
+LONG_RUN_WINDOWS = 12
+LONG_RUN_WINDOW_S = 30.0
+
+
+def _best_band(sig, bands, offset0, segment_s, where, drift_ppm, *, fixed_band) -> ClockEstimate:
     best = None
     for band in bands:
         try:
             est = sig.estimate(band, offset0, segment_s, where, drift_ppm)
         except ClockAlignmentError:
-            if band_hz is not None or band == bands[-1] and best is None:
+            if fixed_band or band == bands[-1] and best is None:
                 raise
             continue
         score = (est.offset_std_s / 200e-6) ** 2 + (est.drift_std_ppm / 5.0) ** 2
         if best is None or score < best[0]:
             best = (score, est)
     return best[1]
+
+
+def _long_run(sig, bands, offset0, segment_s, where, drift_ppm, *, fixed_band) -> ClockEstimate:
+    """Delays of windows spread over a long run, each fitted with the drift held (0 or given),
+    then a weighted line through them: the long baseline pins the drift."""
+    t_c, t_dev = sig.t_c, sig.t_dev
+    span = t_c[-1] - t_c[0]
+    n_win = max(2, min(LONG_RUN_WINDOWS, int(span // LONG_RUN_WINDOW_S)))
+    starts = t_c[0] + np.linspace(0.0, span - LONG_RUN_WINDOW_S, n_win)
+    windows = []
+    for w0 in starts:
+        i0, i1 = np.searchsorted(t_c, [w0, w0 + LONG_RUN_WINDOW_S])
+        j0, j1 = np.searchsorted(t_dev, [offset0 + t_c[i0] - 2.0, offset0 + t_c[i1 - 1] + 2.0])
+        sub = _Signals(t_c[i0:i1], {a: v[i0:i1] for a, v in sig.enc.items()}, t_dev[j0:j1], {a: v[j0:j1] for a, v in sig.acc.items()}, sig.fs_c, sig.fs_a, sig.notches)
+        try:  # the whole-run coarse offset is smeared by the drift: search again in the window, near it
+            lo0 = min(b[0] for b in bands)
+            off_w = sub.coarse_offset((lo0, min(COARSE_TOP_HZ, max(b[1] for b in bands))), None, where)
+            est = _best_band(sub, bands, off_w, segment_s, where, drift_ppm, fixed_band=fixed_band)
+        except ClockAlignmentError:
+            continue
+        delay = est.offset_s + est.drift_ppm * 1e-6 * est.t_mean_s
+        windows.append((est.t_mean_s, delay, est))
+    if len(windows) < 2:
+        raise ClockAlignmentError(f"{where}: fewer than 2 of {n_win} windows of the run have enough motion to align the accelerometer clock")
+    tt = np.array([w[0] for w in windows])
+    dd = np.array([w[1] for w in windows])
+    sd = np.array([max(w[2].delay_std_s, 1e-9) for w in windows])
+    W = 1.0 / sd**2
+    if drift_ppm is None:
+        X = np.column_stack((np.ones_like(tt), tt))
+        cov = np.linalg.inv(X.T @ (X * W[:, None]))
+        coef = cov @ (X.T @ (W * dd))
+        res = dd - X @ coef
+        chi2 = float(np.sum(W * res**2) / max(len(tt) - 2, 1))
+        cov = cov * max(chi2, 1.0)  # windows scatter more than their errors say: widen
+        offset, drift = float(coef[0]), float(coef[1] * 1e6)
+        off_std, drift_std = float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]) * 1e6)
+    else:
+        slope = drift_ppm * 1e-6
+        offset = float(np.sum(W * (dd - slope * tt)) / np.sum(W))
+        off_std, drift, drift_std = float(np.sqrt(1.0 / np.sum(W))), float(drift_ppm), 0.0
+    segs = tuple(SegmentDelay(t_s=w[0], delay_s=w[1], std_s=w[2].delay_std_s, snr=float(1.0 / max(w[2].residual_rel, 1e-12)), used=True) for w in windows)
+    rel = float(np.mean([w[2].residual_rel for w in windows]))
+    bands_used = sorted({w[2].band_hz for w in windows})
+    gains = {a: float(np.mean([w[2].gains.get(a, np.nan) for w in windows])) for a in windows[0][2].gains}
+    return ClockEstimate(
+        offset_s=offset,
+        drift_ppm=drift,
+        offset_std_s=off_std,
+        drift_std_ppm=drift_std,
+        residual_rel=rel,
+        band_hz=(min(b[0] for b in bands_used), max(b[1] for b in bands_used)),
+        gains=gains,
+        segments=segs,
+        samples_used=int(sum(w[2].samples_used for w in windows)),
+        notch_hz=sig.notches,
+        drift_fixed=drift_ppm is not None,
+        method=sig.mode,
+    )
 
 
 def cic_weights(ratio: int) -> np.ndarray:
@@ -281,11 +355,15 @@ class _Signals:
 
         if band not in self._cache:
             e_bp = {a: _filter(v, self.fs_c, band, self.notches) for a, v in self.enc.items()}
-            splines = {a: CubicSpline(self.t_dev, _filter(v, self.fs_a, band, self.notches)) for a, v in self.acc.items()}
+            if self.mode == "continuous":  # the band-passed accelerometer between its samples
+                splines = {a: CubicSpline(self.t_dev, _filter(v, self.fs_a, band, self.notches)) for a, v in self.acc.items()}
+                slopes = {a: sp.derivative() for a, sp in splines.items()}
+            else:
+                splines = slopes = {}
             rms = {a: float(np.sqrt(np.mean(v**2))) for a, v in e_bp.items()}
             top = max(rms.values())
             axes = [a for a in e_bp if top > 0 and rms[a] > 0.1 * top]  # an axis at rest only adds noise
-            self._cache[band] = (e_bp, splines, {a: s.derivative() for a, s in splines.items()}, axes)
+            self._cache[band] = (e_bp, splines, slopes, axes)
         return self._cache[band]
 
     def model(self, band, offset, drift, tm):
@@ -464,6 +542,8 @@ class _Signals:
             samples_used=int(idx_all.size),
             notch_hz=self.notches,
             drift_fixed=fixed_drift is not None,
+            t_mean_s=tm,
+            delay_std_s=float(np.sqrt(max(cov[0, 0], 0.0))),
             method=self.mode,
         )
 
