@@ -62,3 +62,12 @@ class ClockAlignmentError(LogError):
 
 class OutputError(WorkbenchError, ValueError):
     """An output cannot be written (exists without --force, unknown format, unwritable place)."""
+
+
+class IdentificationError(WorkbenchError, ValueError):
+    """The data or the settings do not allow an identification: no excitation on the axis, coherence
+    too low in the band, a log too short, orders that cannot be fitted, no accelerometer stream."""
+
+
+class ModelFileError(WorkbenchError, ValueError):
+    """An axis-model file (``workbench identify --out``) is missing, not JSON, or breaks its schema."""

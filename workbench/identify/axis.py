@@ -1,0 +1,262 @@
+"""Identify one axis from a swept-sine test log: clock, FRF, transfer-function fit, sampled-data refinement.
+
+Data flow (shapes: N controller samples at Ts, M accelerometer samples)::
+
+    RunLog ──► estimate_clock ──► resample_accel ──► u = D2[x_c] / Ts^2, y (N-2,) m/s²
+                                                      │
+                                                      ├─► estimate_frf ──► Frf (H1, H2, coherence)
+                                                      │                        │
+                                                      │                        └─► fit_tf (SK + LM) ──► TfFit
+                                                      │                                                  │
+    commands (N,), encoders (N,), accelerometer (M,) ─┴──────────────► refine_sampled (starts: TfFit, ─┘
+                                                                        encoder-FRF fit) ──► SampledFit
+                                                                                                  │
+                                                       AxisModel (num, den at Ts; FRF, fits, metrics) ◄┘
+
+``method="sampled"`` (default when the orders are (n - 1, n), the class of Eq. 16, and the log has
+an accelerometer): the final model is the ZOH equivalent of the refined continuous model; see
+:mod:`workbench.identify.sampled` for why an FRF fit alone is biased on a relative-degree-1 drive.
+``method="frf"``: the final model is the FRF fit.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench.errors import IdentificationError
+from workbench.identify.frf import Frf, estimate_frf, second_difference
+from workbench.identify.sampled import SampledData, SampledFit, continuous_from_discrete, refine_sampled
+from workbench.identify.tffit import Root, TfFit, fit_tf
+
+METHODS = ("auto", "sampled", "frf")
+
+
+@dataclass(frozen=True)
+class AxisModel:
+    """An identified axis model ``G(z) = num / den`` at ``ts`` and how it was obtained.
+
+    Attributes
+    ----------
+    axis : axis name.
+    num, den : coefficients in descending powers of z (``den[0] == 1``).
+    ts : sample period (s).
+    orders : (nb, na).
+    band_hz : the fitted band (Hz).
+    method : ``"sampled"`` or ``"frf"``.
+    frf : the measured FRF (accelerometer), or None for a model loaded from a file.
+    frf_fit : the FRF fit (:class:`TfFit`), or None.
+    sampled : the sampled-data refinement (:class:`SampledFit`), or None.
+    rel_err_rms, rel_err_max : ``|G - H1| / |H1|`` of the final model against the measured FRF over the
+        band's coherent points (on a relative-degree-1 drive this includes the aliasing bias of H1 itself).
+    residual : (F,) complex ``(G - H1) / H1`` on the FRF grid (nan outside the band).
+    clock : the coarse clock estimate's summary (offset, drift), dict.
+    timings_s : wall time of each step (s).
+    source, sha256 : the input log.
+    settings : every setting the identification used.
+    """
+
+    axis: str
+    num: np.ndarray
+    den: np.ndarray
+    ts: float
+    orders: tuple[int, int]
+    band_hz: tuple[float, float]
+    method: str
+    frf: Frf | None = None
+    frf_fit: TfFit | None = None
+    sampled: SampledFit | None = None
+    rel_err_rms: float = float("nan")
+    rel_err_max: float = float("nan")
+    residual: np.ndarray | None = None
+    clock: dict = field(default_factory=dict)
+    timings_s: dict = field(default_factory=dict)
+    source: str = ""
+    sha256: str = ""
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def tf(self):
+        """The model as a ``control.TransferFunction`` with ``dt = ts``."""
+        import control
+
+        return control.TransferFunction(self.num, self.den, self.ts)
+
+    def response(self, omega: np.ndarray) -> np.ndarray:
+        """``G(exp(j omega Ts))`` (omega in rad/s), (F,) complex."""
+        z = np.exp(1j * np.asarray(omega, dtype=float) * self.ts)
+        return np.polyval(self.num, z) / np.polyval(self.den, z)
+
+    @property
+    def poles(self) -> list[Root]:
+        return _roots(self.den, self.ts)
+
+    @property
+    def zeros(self) -> list[Root]:
+        return _roots(self.num, self.ts)
+
+
+def _roots(poly: np.ndarray, ts: float) -> list[Root]:
+    p = np.trim_zeros(np.asarray(poly, dtype=float), "f")
+    if p.size < 2:
+        return []
+    return sorted((Root.of(r, ts) for r in np.roots(p)), key=lambda r: (np.nan_to_num(r.f_hz, nan=1e9), r.z.imag))
+
+
+def test_signals(run, axis: str, *, clock=None, clock_drift_ppm: float | None = None):
+    """Commanded acceleration ``u`` and measured acceleration ``y`` (m/s², same length) of ``axis``, and the clock.
+
+    ``u[k] = D2[x_c][k] / Ts^2`` and ``y[k]`` the accelerometer resampled at ``t_k`` as the encoders
+    would see it (:func:`~workbench.ingest.clock.resample_accel`), over the controller samples the
+    accelerometer covers. Raises :class:`IdentificationError` if the axis is not excited.
+    """
+    from workbench.ingest.clock import estimate_clock, resample_accel
+
+    if axis not in run.axes:
+        raise IdentificationError(f"{run.source}: no axis {axis!r} in the log (axes: {', '.join(run.axes)})")
+    if not run.has_accel or axis not in run.accel_m_s2:
+        raise IdentificationError(
+            f"{run.source}: no accelerometer channel accel_{axis}; identification fits commanded to measured acceleration"
+        )
+    ts = run.ts
+    xc = run.command_mm[axis]
+    u_all = second_difference(xc, ts) * 1e-3
+    rms = float(np.sqrt(np.mean(u_all**2))) if u_all.size else 0.0
+    if not np.isfinite(rms) or rms < 1e-6:
+        moving = [a for a in run.axes if a != axis and np.ptp(run.command_mm[a]) > 0]
+        hint = f"; the test moves {', '.join(moving)}" if moving else ""
+        raise IdentificationError(f"{run.source}: no excitation on axis {axis}: its commanded acceleration is {rms:.3g} m/s² RMS{hint}")
+    if clock is None:
+        clock = estimate_clock(run, drift_ppm=clock_drift_ppm)
+    rs = resample_accel(run, clock)
+    lo, hi = max(rs.start, 1), min(rs.stop, xc.size - 1)
+    u = u_all[lo - 1 : hi - 1]
+    y = rs.accel_m_s2[axis][lo - rs.start : hi - rs.start]
+    return u, y, clock
+
+
+def identify_axis(
+    run,
+    axis: str,
+    *,
+    orders: tuple[int, int] = (3, 4),
+    band_hz: tuple[float, float] = (2.0, 200.0),
+    segment_s: float = 4.0,
+    overlap: float = 0.5,
+    window: str = "hann",
+    min_coherence: float = 0.8,
+    method: str = "auto",
+    clock_drift_ppm: float | None = None,
+    encoder_resolution_mm: float = 1e-3,
+    max_gap_s: float = 0.0,
+    progress=None,
+) -> AxisModel:
+    """Identify ``G_axis(z)`` of orders ``orders`` = (nb, na) from a swept-sine test log (see the module doc).
+
+    Parameters
+    ----------
+    run : :class:`~workbench.ingest.schema.RunLog` with the axis's command, encoder and accelerometer.
+    band_hz : fitted band (Hz); coherence below ``min_coherence`` leaves a point out.
+    segment_s, overlap, window : Welch settings of the FRF.
+    method : ``"auto"`` (sampled when possible), ``"sampled"`` or ``"frf"``.
+    clock_drift_ppm : hold the accelerometer clock drift fixed (ppm) instead of estimating it.
+    encoder_resolution_mm : the encoders' quantization step (their noise in the refinement).
+    max_gap_s : longest gap allowed in either stream (default 0: none; the FRF and the ZOH
+        recursion need every command).
+    progress : optional callable ``progress(str)`` told about each step.
+    """
+    from workbench.ingest.schema import require_no_gaps
+
+    if method not in METHODS:
+        raise IdentificationError(f"method {method!r}: expected one of {', '.join(METHODS)}")
+    nb, na = orders
+    say = progress or (lambda msg: None)
+    timings = {}
+    t0 = time.perf_counter()
+    require_no_gaps(run, max_gap_s=max_gap_s, purpose="identification")
+    say(f"{axis}: clock alignment")
+    u, y, clock = test_signals(run, axis, clock_drift_ppm=clock_drift_ppm)
+    t1 = time.perf_counter()
+    timings["clock_s"] = t1 - t0
+    frf = estimate_frf(u, y, run.ts, segment_s=segment_s, overlap=overlap, window=window)
+    fit = fit_tf(frf, nb, na, band_hz=band_hz, min_coherence=min_coherence)
+    t2 = time.perf_counter()
+    timings["frf_and_fit_s"] = t2 - t1
+    say(f"{axis}: FRF fit, {fit.rel_err_rms * 100:.2f} % RMS relative error against H1")
+    use_sampled = method == "sampled" or (method == "auto" and nb == na - 1)
+    if method == "sampled" and nb != na - 1:
+        raise IdentificationError(f"orders {nb},{na}: the sampled-data refinement gives ZOH models of orders (n-1, n)")
+    sampled = None
+    num, den, used_method = fit.num, fit.den, "frf"
+    if use_sampled:
+        say(f"{axis}: sampled-data refinement (continuous model, ZOH, accelerometer front end, clock)")
+        starts = [continuous_from_discrete(fit.num, fit.den, run.ts)]
+        # a second start from the encoders' FRF, where their resolution allows
+        enc = second_difference(run.encoder_mm[axis], run.ts) * 1e-3
+        xc_u = second_difference(run.command_mm[axis], run.ts) * 1e-3
+        try:
+            frf_e = estimate_frf(xc_u, enc, run.ts, segment_s=segment_s, overlap=overlap, window=window)
+            fit_e = fit_tf(frf_e, nb, na, band_hz=band_hz, min_coherence=0.5)
+            starts.append(continuous_from_discrete(fit_e.num, fit_e.den, run.ts))
+        except IdentificationError:
+            pass
+        acc_t = run.accel_t_dev_s
+        period = float(np.median(np.diff(acc_t)))
+        data = SampledData(
+            ts=run.ts,
+            u_mm=run.command_mm[axis],
+            y_enc_mm=run.encoder_mm[axis],
+            enc_sigma_mm=encoder_resolution_mm / np.sqrt(12.0),
+            t_dev_s=acc_t,
+            acc_m_s2=run.accel_m_s2[axis],
+            acc_period_s=period,
+        )
+        sampled = refine_sampled(
+            data,
+            starts,
+            offset_s=clock.offset_s,
+            drift_ppm=clock.drift_ppm if clock_drift_ppm is None else clock_drift_ppm,
+            fit_drift=clock_drift_ppm is None,
+        )
+        num, den, used_method = sampled.num, sampled.den, "sampled"
+        timings["sampled_s"] = time.perf_counter() - t2
+        say(f"{axis}: refined; accelerometer residual {sampled.acc_rms_m_s2:.4g} m/s² RMS")
+    # the final model against the measured FRF
+    z = np.exp(1j * frf.omega * run.ts)
+    g = np.polyval(num, z) / np.polyval(den, z)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        residual = np.where(fit.used | frf.band(*band_hz), (g - frf.h1) / frf.h1, np.nan)
+    rel = np.abs(residual[fit.used])
+    timings["total_s"] = time.perf_counter() - t0
+    return AxisModel(
+        axis=axis,
+        num=np.asarray(num, dtype=float),
+        den=np.asarray(den, dtype=float),
+        ts=run.ts,
+        orders=(int(nb), int(na)),
+        band_hz=(float(band_hz[0]), float(band_hz[1])),
+        method=used_method,
+        frf=frf,
+        frf_fit=fit,
+        sampled=sampled,
+        rel_err_rms=float(np.sqrt(np.mean(rel**2))),
+        rel_err_max=float(rel.max()),
+        residual=residual,
+        clock={"offset_s": clock.offset_s, "drift_ppm": clock.drift_ppm, "offset_std_s": clock.offset_std_s, "method": clock.method},
+        timings_s=timings,
+        source=str(run.source),
+        sha256=run.sha256,
+        settings={
+            "orders": [int(nb), int(na)],
+            "band_hz": [float(band_hz[0]), float(band_hz[1])],
+            "segment_s": segment_s,
+            "overlap": overlap,
+            "window": window,
+            "min_coherence": min_coherence,
+            "method": method,
+            "clock_drift_ppm": clock_drift_ppm,
+            "encoder_resolution_mm": encoder_resolution_mm,
+        },
+    )

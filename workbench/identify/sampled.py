@@ -1,0 +1,450 @@
+"""Sampled-data output-error refinement: the continuous axis, its ZOH input, and the accelerometer's sampling.
+
+Why: an FRF from the resampled accelerometer is the discrete model's only when the acceleration is
+continuous. A drive whose discrete model has relative degree 1 (Eq. 16, nominal) jumps in velocity at
+every command step; its acceleration carries an impulse train that a 2 kHz accelerometer integrates
+but cannot resolve, and its ZOH images alias into the samples. A discrete fit to that FRF comes out
+wrong by tens of percent (measured: 23 % on x, 85-300 % on y). So we model what is measured:
+
+* the axis as a continuous model ``G_c(s) = sum_j r_j / (s - p_j)`` driven by the commands held for one
+  period (ZOH). Inside period ``k`` (``t = k Ts + tau``) each modal state is exactly
+  ``xi(t) = e^(p tau) xi_k + (e^(p tau) - 1) / p u_k`` and the position is ``sum_j r_j xi_j(t)``;
+* the accelerometer as the reference machine's front end (two-stage integrating, CIC-2): sample ``i``
+  is ``(y(c_(i+1)) - 2 y(c_i) + y(c_(i-1))) / h^2`` at its instants ``c = (t_dev - offset) / (1 + drift)``
+  in controller time, ``h`` the sample spacing, plus a bias;
+* optionally the encoders, ``y(k Ts)`` with their quantization as noise (``resolution / sqrt(12)``).
+
+The residues and the bias enter linearly and are solved by least squares for given poles and clock
+(variable projection); the poles (``omega_n, zeta`` per pair, ``a`` per real pole) and the clock
+(offset, drift) are found by ``scipy.optimize.least_squares``. The identified discrete model is the
+exact ZOH equivalent of ``G_c``: orders (na - 1, na), the class of Eq. 16.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench.identify.frf import IdentificationError
+
+
+@dataclass(frozen=True)
+class ContinuousModel:
+    """``G_c(s) = sum_j Re-paired r_j / (s - p_j)``: real poles once, complex poles once per pair (Im > 0).
+
+    ``residues`` pair with ``poles``; a complex pole stands for itself and its conjugate (residue
+    conjugated), so ``G_c`` is real.
+    """
+
+    poles: np.ndarray  # (P,) complex, rad/s
+    residues: np.ndarray  # (P,) complex, 1/s (position per position)
+
+    def all_poles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every pole and its residue, conjugates included."""
+        p, r = [], []
+        for pj, rj in zip(self.poles, self.residues):
+            p.append(pj)
+            r.append(rj)
+            if abs(pj.imag) > 0:
+                p.append(np.conj(pj))
+                r.append(np.conj(rj))
+        return np.array(p, dtype=complex), np.array(r, dtype=complex)
+
+    def response(self, omega: np.ndarray) -> np.ndarray:
+        s = 1j * np.asarray(omega, dtype=float)
+        p, r = self.all_poles()
+        return np.sum(r[None, :] / (s[:, None] - p[None, :]), axis=1)
+
+    def zoh(self, ts: float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ZOH equivalent: ``(num, den)`` in descending powers of z, orders (n - 1, n)."""
+        p, r = self.all_poles()
+        zp = np.exp(p * ts)
+        rho = r * (zp - 1.0) / p  # discrete residues of rho / (z - zp)
+        den = np.poly(zp)
+        num = np.zeros(p.size, dtype=complex)
+        for j in range(p.size):
+            num += rho[j] * np.poly(np.delete(zp, j))
+        return np.real(num), np.real(den)
+
+
+def continuous_from_discrete(num: np.ndarray, den: np.ndarray, ts: float) -> ContinuousModel:
+    """The continuous model whose ZOH equivalent is ``num/den`` (strictly proper, distinct poles).
+
+    A discrete pole on the negative real axis (``z = -a``, no continuous equivalent; a fit puts one
+    there to bend the response near the Nyquist frequency) is mapped to the real pole
+    ``ln(a) / Ts``; the result is then a starting point, not an equivalent.
+    """
+    zp = np.roots(den)
+    if num.size >= den.size and abs(num[0]) > 1e-12 * np.max(np.abs(num)):
+        raise IdentificationError("a ZOH equivalent is strictly proper; the model has a direct term")
+    if zp.size > 1 and np.min(np.abs(zp[:, None] - zp[None, :]) + np.eye(zp.size)) < 1e-8:
+        raise IdentificationError("repeated discrete poles: no partial-fraction continuous model")
+    from scipy.signal import residue
+
+    rho, zr, k = residue(num, den)  # num/den = sum rho / (z - zr) + k
+    poles, residues = [], []
+    for rj, zj in zip(rho, zr):
+        if zj.imag < -1e-12:
+            continue
+        if abs(zj.imag) <= 1e-12:
+            pj = complex(np.log(max(abs(zj), 1e-6)) / ts, 0.0)
+        else:
+            pj = np.log(zj) / ts
+        poles.append(pj)
+        residues.append(rj * pj / (np.exp(pj * ts) - 1.0))
+    return ContinuousModel(np.array(poles, dtype=complex), np.array(residues, dtype=complex))
+
+
+@dataclass(frozen=True)
+class SampledData:
+    """What the refinement fits: commands on the controller grid, accelerometer samples on the device clock.
+
+    Attributes
+    ----------
+    ts : controller period (s).
+    u_mm : (N,) commanded position, held over ``[k Ts, (k+1) Ts)``.
+    y_enc_mm : (N,) encoder positions at ``k Ts``, or None.
+    enc_sigma_mm : encoder noise (quantization ``resolution / sqrt(12)``).
+    t_dev_s : (M,) accelerometer stamps (device clock).
+    acc_m_s2 : (M,) accelerometer samples.
+    acc_period_s : device sample period (s); the second difference spans one period each side.
+    """
+
+    ts: float
+    u_mm: np.ndarray
+    y_enc_mm: np.ndarray | None
+    enc_sigma_mm: float
+    t_dev_s: np.ndarray
+    acc_m_s2: np.ndarray
+    acc_period_s: float
+
+
+@dataclass(frozen=True)
+class SampledFit:
+    """The refined continuous model, its ZOH equivalent and the fitted clock.
+
+    Attributes
+    ----------
+    model : :class:`ContinuousModel`.
+    num, den : the ZOH equivalent at ``ts`` (descending powers of z).
+    offset_s, drift_ppm : the accelerometer clock ``t_dev = offset + (1 + drift 1e-6) t``.
+    bias_m_s2 : accelerometer bias.
+    acc_rms_m_s2 : RMS of the accelerometer residual (the noise floor, if the model is right).
+    enc_rms_mm : RMS of the encoder residual (None if the encoders were not used).
+    nfev : model evaluations.
+    """
+
+    model: ContinuousModel
+    num: np.ndarray
+    den: np.ndarray
+    ts: float
+    offset_s: float
+    drift_ppm: float
+    bias_m_s2: float
+    acc_rms_m_s2: float
+    enc_rms_mm: float | None
+    nfev: int
+    scan: "ClockScan | None" = None
+    acc_residual: np.ndarray = field(repr=False, default=None)
+
+
+class _Problem:
+    """Regressors for given poles and clock; residues and bias by least squares (variable projection).
+
+    ``theta`` = per real pole ``ln(-p)``; per pair ``ln(omega_n), ln(zeta)`` (``zeta >= 1`` splits the
+    pair into two real poles); then the clock offset (ms) and drift (ppm).
+    """
+
+    def __init__(self, data: SampledData, blocks: list[str], *, use_encoder: bool, skip_s: float):
+        self.d = data
+        self.blocks = blocks
+        n = data.u_mm.size
+        self.t_end = (n - 1) * data.ts
+        self.use_encoder = use_encoder and data.y_enc_mm is not None
+        self.skip_k = int(np.ceil(skip_s / data.ts))
+        self.sigma_acc = 1.0
+        self.sigma_enc = data.enc_sigma_mm
+        self.row_select: np.ndarray | None = None  # accelerometer rows (indices) to use, None = all
+        self.enc_select = np.arange(self.skip_k, n)
+        self._cache: dict = {}
+
+    def poles(self, theta) -> list[tuple[str, complex, complex | None]]:
+        out, i = [], 0
+        for kind in self.blocks:
+            if kind == "real":
+                out.append(("real", complex(-np.exp(theta[i]), 0.0), None))
+                i += 1
+            else:
+                wn, zeta = np.exp(theta[i]), np.exp(theta[i + 1])
+                i += 2
+                if zeta < 1.0:
+                    out.append(("pair", complex(-zeta * wn, wn * np.sqrt(1 - zeta**2)), None))
+                else:
+                    r = wn * np.sqrt(zeta**2 - 1)
+                    out.append(("split", complex(-zeta * wn + r, 0.0), complex(-zeta * wn - r, 0.0)))
+        return out
+
+    @staticmethod
+    def clock(theta):
+        return theta[-2] * 1e-3, theta[-1]  # offset (ms -> s), drift (ppm)
+
+    def _states(self, p: complex) -> tuple[np.ndarray, np.ndarray]:
+        """Modal state ``xi_k`` at ``k Ts`` and ``w_k = xi_k + u_k / p`` (so ``xi(kTs + tau) = e^(p tau) w_k - u_k / p``)."""
+        key = complex(p)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        from scipy.signal import lfilter
+
+        ts, u = self.d.ts, self.d.u_mm
+        real = key.imag == 0.0
+        pp = key.real if real else key
+        zp = np.exp(pp * ts)
+        g = (zp - 1.0) / pp
+        x0 = -u[0] / pp  # at rest at the first command
+        # direct form II transposed, first order: v[k] = g u[k] + zp v[k-1] with v[-1] = x0, so v[k] = xi[k+1]
+        v, _ = lfilter([g], [1.0, -zp], u, zi=np.array([zp * x0]))
+        xi = np.concatenate(([x0], v[:-1]))
+        out = (xi, xi + u / pp)
+        if len(self._cache) > 64:
+            self._cache.clear()
+        self._cache[key] = out
+        return out
+
+    def _instants(self, theta):
+        d = self.d
+        off, drift = self.clock(theta)
+        scale = 1.0 + drift * 1e-6
+        t_dev = d.t_dev_s if self.row_select is None else d.t_dev_s[self.row_select]
+        t_mid = (t_dev - off) / scale
+        h = d.acc_period_s / scale
+        # rows whose kernel leaves the commanded span keep their place (for a residual of fixed size) with weight 0
+        valid = (t_mid - h >= self.skip_k * d.ts) & (t_mid + h < self.t_end)
+        tq = np.stack((t_mid - h, t_mid, t_mid + h))  # (3, M)
+        k = np.clip(np.floor(tq / d.ts).astype(np.int64), 0, d.u_mm.size - 1)
+        tau = tq - k * d.ts
+        idx = np.arange(t_dev.size) if self.row_select is None else self.row_select
+        return k, tau, h, idx, valid
+
+    def columns(self, theta):
+        """Accelerometer regressors (M', C), encoder regressors (N', C) and the accelerometer rows used."""
+        k, tau, h, idx, valid = self._instants(theta)
+        u = self.d.u_mm
+        c2 = 1e-3 / h**2
+        du = (u[k[2]] - 2.0 * u[k[1]] + u[k[0]])
+        acc_cols, enc_cols = [], []
+        kk = self.enc_select
+        for kind, p1, p2 in self.poles(theta):
+            for p in (p1,) if p2 is None else (p1, p2):
+                xi, w = self._states(p)
+                pp = p.real if kind != "pair" else p
+                e = np.exp(pp * tau)
+                # D2 of e^(p tau) w_k - u_k / p over the three instants
+                a = ((e[2] * w[k[2]] - 2.0 * e[1] * w[k[1]] + e[0] * w[k[0]]) - du / pp) * c2
+                if kind == "pair":
+                    acc_cols += [a.real, -a.imag]
+                    if self.use_encoder:
+                        enc_cols += [xi[kk].real, -xi[kk].imag]
+                else:
+                    acc_cols.append(a)
+                    if self.use_encoder:
+                        enc_cols.append(xi[kk])
+        A = np.stack(acc_cols, axis=1)
+        E = np.stack(enc_cols, axis=1) if self.use_encoder else None
+        return A, E, idx, valid
+
+    def solve(self, theta):
+        """Coefficients (residue columns, bias), weighted residual, accelerometer residual (m/s²), rows."""
+        A, E, idx, valid = self.columns(theta)
+        wv = valid / self.sigma_acc
+        A1 = np.hstack((np.nan_to_num(A), np.ones((A.shape[0], 1)))) * wv[:, None]
+        rhs = self.d.acc_m_s2[idx] * wv
+        if E is not None:
+            E1 = np.hstack((E, np.zeros((E.shape[0], 1)))) / self.sigma_enc
+            M = np.vstack((A1, E1))
+            rhs = np.concatenate((rhs, self.d.y_enc_mm[self.enc_select] / self.sigma_enc))
+        else:
+            M = A1
+        scale = np.linalg.norm(M, axis=0)
+        scale[scale == 0] = 1.0
+        c, *_ = np.linalg.lstsq(M / scale, rhs, rcond=None)
+        c = c / scale
+        r = M @ c - rhs
+        ra = r[: A.shape[0]] * self.sigma_acc
+        return c, r, ra[valid], idx[valid]
+
+    def model(self, theta, c) -> ContinuousModel:
+        poles, res, i = [], [], 0
+        for kind, p1, p2 in self.poles(theta):
+            if kind == "pair":
+                # columns Re(phi), -Im(phi) with coefficients (alpha, beta): y = Re((alpha + j beta) phi)
+                # = (r phi + conj(r phi)) / 2 with r = alpha + j beta: residue r / 2 at p and at its conjugate
+                poles.append(p1)
+                res.append(0.5 * complex(c[i], c[i + 1]))
+                i += 2
+            else:
+                for p in (p1,) if p2 is None else (p1, p2):
+                    poles.append(p)
+                    res.append(complex(c[i], 0.0))
+                    i += 1
+        return ContinuousModel(np.array(poles), np.array(res))
+
+
+def _theta0(model: ContinuousModel, offset_s: float, drift_ppm: float) -> tuple[list[str], np.ndarray]:
+    blocks, th = [], []
+    for p in model.poles:
+        if p.real >= 0:
+            raise IdentificationError(f"the starting model has an unstable continuous pole {p.real:.4g}{p.imag:+.4g}j rad/s")
+        if abs(p.imag) > 0:
+            wn = abs(p)
+            blocks.append("pair")
+            th += [np.log(wn), np.log(-p.real / wn)]
+        else:
+            blocks.append("real")
+            th.append(np.log(-p.real))
+    th += [offset_s * 1e3, drift_ppm]
+    return blocks, np.array(th, dtype=float)
+
+
+@dataclass(frozen=True)
+class ClockScan:
+    """The fine clock search: local offsets found on short windows, and the line through them."""
+
+    window_t_s: np.ndarray  # (W,) window centres, controller time
+    offset_s: np.ndarray  # (W,) best local offset per window
+    rms_m_s2: np.ndarray  # (W,) residual RMS at it
+    contrast: np.ndarray  # (W,) median RMS over the grid / best RMS (how sharp the minimum is)
+    fitted_offset_s: float
+    fitted_drift_ppm: float
+
+
+def scan_clock(
+    prob: _Problem,
+    theta: np.ndarray,
+    *,
+    half_width_s: float,
+    step_s: float = 10e-6,
+    windows: int = 3,
+    window_s: float = 2.0,
+) -> ClockScan:
+    """Grid-search the accelerometer offset on ``windows`` short windows with the poles of ``theta`` fixed.
+
+    A drive of relative degree 1 makes the misfit a sharp, narrow valley in the offset (measured
+    on the reference machine's y axis: < 0.1 ms wide, with local minima every few tenths of a ms),
+    which a gradient method started from the coarse clock estimate does not find. The local offsets
+    of the windows give offset and drift by a straight line.
+    """
+    d = prob.d
+    off0, drift0 = prob.clock(theta)
+    t_dev = d.t_dev_s
+    span = t_dev[-1] - t_dev[0]
+    centres = t_dev[0] + span * (np.arange(windows) + 0.5) / windows
+    grid = np.arange(-half_width_s, half_width_s + step_s / 2, step_s)
+    saved = prob.row_select, prob.use_encoder
+    prob.use_encoder = False
+    best_off, best_rms, contrast, t_c = [], [], [], []
+    try:
+        for c in centres:
+            prob.row_select = np.flatnonzero(np.abs(t_dev - c) <= window_s / 2)
+            t_local = (c - off0) / (1 + drift0 * 1e-6)
+            local0 = off0 + drift0 * 1e-6 * t_local
+            rms = np.empty(grid.size)
+            for i, g in enumerate(grid):
+                th = theta.copy()
+                th[-2] = (local0 + g) * 1e3
+                th[-1] = 0.0  # local offset: drift held out of the window
+                _, r, ra, _ = prob.solve(th)
+                rms[i] = np.sqrt(np.mean(ra**2))
+            j = int(np.argmin(rms))
+            # parabola through the best grid point and its neighbours
+            if 0 < j < grid.size - 1:
+                y0, y1, y2 = rms[j - 1] ** 2, rms[j] ** 2, rms[j + 1] ** 2
+                den = y0 - 2 * y1 + y2
+                frac = 0.5 * (y0 - y2) / den if den > 0 else 0.0
+            else:
+                frac = 0.0
+            best_off.append(local0 + grid[j] + frac * step_s)
+            best_rms.append(rms[j])
+            contrast.append(np.median(rms) / max(rms[j], 1e-300))
+            t_c.append(t_local)
+    finally:
+        prob.row_select, prob.use_encoder = saved
+    t_c, best_off = np.array(t_c), np.array(best_off)
+    if windows >= 2:
+        slope, icpt = np.polyfit(t_c, best_off, 1)
+    else:
+        slope, icpt = drift0 * 1e-6, best_off[0] - drift0 * 1e-6 * t_c[0]
+    return ClockScan(t_c, best_off, np.array(best_rms), np.array(contrast), float(icpt), float(slope * 1e6))
+
+
+def refine_sampled(
+    data: SampledData,
+    starts: list[ContinuousModel],
+    *,
+    offset_s: float,
+    drift_ppm: float,
+    use_encoder: bool = True,
+    fit_drift: bool = True,
+    skip_s: float = 0.1,
+    search_stride: int = 2,
+    scan_half_width_s: float | None = None,
+    max_nfev: int = 100,
+) -> SampledFit:
+    """Refine the best of ``starts`` (and the clock) on the samples themselves (see the module doc).
+
+    Steps: for each start, the fine clock scan (:func:`scan_clock`, offset grid of ``+-scan_half_width_s``,
+    default ``1.5 Ts``, around the coarse ``offset_s``); the start with the lowest misfit is refined
+    by ``least_squares`` on every ``search_stride``-th accelerometer sample (and all encoder samples);
+    the residues and the bias are then solved on every sample.
+    """
+    from scipy.optimize import least_squares
+
+    if not starts:
+        raise IdentificationError("no starting model for the sampled-data refinement")
+    half = 1.5 * data.ts if scan_half_width_s is None else scan_half_width_s
+    best = None
+    for start in starts:
+        blocks, th0 = _theta0(start, offset_s, drift_ppm)
+        prob = _Problem(data, blocks, use_encoder=use_encoder, skip_s=skip_s)
+        scan = scan_clock(prob, th0, half_width_s=half)
+        th0[-2], th0[-1] = scan.fitted_offset_s * 1e3, scan.fitted_drift_ppm if fit_drift else drift_ppm
+        score = float(np.max(scan.rms_m_s2))
+        if best is None or score < best[0]:
+            best = (score, prob, th0, scan)
+    _, prob, th0, scan = best
+    # noise level of the accelerometer from the scan's best windows (the encoder weight follows from it)
+    prob.sigma_acc = max(float(np.min(scan.rms_m_s2)), 1e-9)
+    prob.row_select = np.arange(0, data.t_dev_s.size, max(1, int(search_stride)))
+    nfev = [0]
+
+    def resid(th):
+        full = th if fit_drift else np.concatenate((th, [drift_ppm]))
+        nfev[0] += 1
+        return prob.solve(full)[1]
+
+    x0 = th0 if fit_drift else th0[:-1]
+    sol = least_squares(resid, x0, method="lm", diff_step=1e-7, max_nfev=max_nfev, xtol=1e-10, ftol=1e-12)
+    th = sol.x if fit_drift else np.concatenate((sol.x, [drift_ppm]))
+    prob.row_select = None
+    c, r_all, r_acc, idx = prob.solve(th)
+    model = prob.model(th, c)
+    num, den = model.zoh(data.ts)
+    off, drift = prob.clock(th)
+    enc_rms = None
+    if prob.use_encoder:
+        enc_rms = float(np.sqrt(np.mean((r_all[r_acc.size :] * prob.sigma_enc) ** 2)))
+    return SampledFit(
+        model=model,
+        num=num,
+        den=den,
+        ts=data.ts,
+        offset_s=float(off),
+        drift_ppm=float(drift),
+        bias_m_s2=float(c[-1]),
+        acc_rms_m_s2=float(np.sqrt(np.mean(r_acc**2))),
+        enc_rms_mm=enc_rms,
+        nfev=nfev[0],
+        scan=scan,
+        acc_residual=r_acc,
+    )

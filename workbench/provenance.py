@@ -1,0 +1,52 @@
+"""What every output records about how it was made: package versions, the git commit, the time.
+
+``provenance()`` is cheap (no numerical import beyond what is already loaded is forced: versions
+come from the installed distributions' metadata).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+#: Distributions whose versions an output records.
+PACKAGES = ("numpy", "scipy", "pandas", "control", "cvxpy", "rerun-sdk", "mcap", "matplotlib")
+
+_REPO = Path(__file__).resolve().parent.parent
+
+
+def git_commit(repo: Path = _REPO) -> str:
+    """``HEAD``'s commit of the workbench's checkout, with ``+dirty`` if tracked files changed; ``"unknown"`` outside git."""
+    try:
+        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        if head.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, timeout=5)
+        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def package_versions(packages: tuple[str, ...] = PACKAGES) -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    from workbench import __version__
+
+    out["feedrate-twin-workbench"] = __version__
+    for name in packages:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def provenance() -> dict:
+    """``{"created_utc", "git_commit", "versions"}`` for an output's header."""
+    return {
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
+        "git_commit": git_commit(),
+        "versions": package_versions(),
+    }
