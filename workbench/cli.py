@@ -100,6 +100,32 @@ def _build_parser() -> argparse.ArgumentParser:
     convert.add_argument("--force", action="store_true", help="replace an existing output file")
     convert.set_defaults(func=_cmd_convert)
 
+    ident = sub.add_parser(
+        "identify",
+        help="identify axis models G(z) from a swept-sine test log",
+        description="Identify the discrete axis model G(z) at the controller period from a swept-sine test log "
+        "(commanded acceleration in, measured gantry acceleration out): clock alignment, Welch FRF (H1, coherence), "
+        "Sanathanan-Koerner fit, and a sampled-data refinement of the continuous model behind the ZOH. Writes the model "
+        "(JSON) and a Bode figure beside it.",
+    )
+    ident.add_argument("log", metavar="LOG", help="run log file (MCAP, CSV, Parquet)")
+    ident.add_argument("--axis", default="auto", metavar="AXIS", help="axis to identify, 'all', or 'auto' (default: every axis the test excites)")
+    ident.add_argument("--orders", default="3,4", metavar="NB,NA", help="numerator and denominator orders in z (default 3,4 as Eq. 16)")
+    ident.add_argument("--band-hz", default="2,200", metavar="LO,HI", help="fitted band in Hz (default 2,200)")
+    ident.add_argument("--out", metavar="FILE", help="model file (default model.json; with several axes model_<axis>.json)")
+    ident.add_argument("--plot", choices=("svg", "png", "none"), default="svg", help="Bode figure beside the model (default svg)")
+    ident.add_argument("--method", choices=("auto", "sampled", "frf"), default="auto", help="final model: sampled-data refinement or the FRF fit (default auto)")
+    ident.add_argument("--scan", action="store_true", help="also fit orders (n-1,n) and (n,n), n = 1..8, and print the fit error against order")
+    ident.add_argument("--segment-s", type=float, default=4.0, metavar="S", help="Welch segment length (default 4 s: 0.25 Hz resolution)")
+    ident.add_argument("--overlap", type=float, default=0.5, help="Welch segment overlap (default 0.5)")
+    ident.add_argument("--window", default="hann", help="Welch window (scipy name, default hann)")
+    ident.add_argument("--min-coherence", type=float, default=0.8, help="points below this coherence are left out of the fit (default 0.8)")
+    ident.add_argument("--max-gap-ms", type=float, default=0.0, help="longest gap allowed in either stream (default 0)")
+    ident.add_argument("--clock-drift-ppm", type=float, metavar="PPM", help="fix the accelerometer clock drift instead of estimating it")
+    ident.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
+    ident.add_argument("--force", action="store_true", help="replace existing output files")
+    ident.set_defaults(func=_cmd_identify)
+
     datasets = sub.add_parser("datasets", help="the example logs of datasets/ and their catalog")
     dsub = datasets.add_subparsers(dest="datasets_command", metavar="SUBCOMMAND")
     dbuild = dsub.add_parser("build", help="regenerate the example logs and datasets/catalog.toml (deterministic)")
@@ -449,6 +475,151 @@ def _cmd_convert(args) -> int:
           f"{f', {run.accel_t_dev_s.size} accelerometer samples' if run.has_accel else ''})")
     _write_log(run, out, args.to, args.encoding, args.force)
     return 0
+
+
+def _pair(text: str, what: str, kind):
+    from workbench.errors import IdentificationError
+
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return kind(parts[0]), kind(parts[1])
+    except ValueError:
+        raise IdentificationError(f"--{what} {text!r}: expected two {'integers' if kind is int else 'numbers'} separated by a comma") from None
+
+
+def _cmd_identify(args) -> int:
+    import time
+    from pathlib import Path
+
+    import numpy as np
+
+    from workbench.errors import IdentificationError, OutputError
+    from workbench.identify.axis import identify_axis, test_signals
+    from workbench.identify.frf import estimate_frf
+    from workbench.identify.model_io import save_model
+    from workbench.identify.tffit import scan_orders
+    from workbench.ingest import read_run
+
+    orders = _pair(args.orders, "orders", int)
+    band = _pair(args.band_hz, "band-hz", float)
+    src = Path(args.log)
+    run = read_run(src, accel=args.accel)
+    for w in run.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    # which axes
+    if args.axis in ("auto", "all"):
+        excited = [a for a in run.axes if np.ptp(run.command_mm[a]) > 0]
+        axes = list(run.axes) if args.axis == "all" else excited
+        if not axes:
+            raise IdentificationError(f"{src}: no axis is excited (every command is constant)")
+    else:
+        if args.axis not in run.axes:
+            raise IdentificationError(f"{src}: no axis {args.axis!r} in the log (axes: {', '.join(run.axes)})")
+        axes = [args.axis]
+    out = Path(args.out) if args.out else Path("model.json")
+    if out.suffix.lower() != ".json":
+        raise OutputError(f"{out}: a model file is JSON; give --out a .json name")
+    models_out = {a: out if len(axes) == 1 else out.with_name(f"{out.stem}_{a}{out.suffix}") for a in axes}
+    figs_out = {a: (p.with_suffix("." + args.plot) if args.plot != "none" else None) for a, p in models_out.items()}
+    inputs = {src.resolve()} | {(src.parent / n).resolve() for n in run.sha256}
+    for t in [*models_out.values(), *(f for f in figs_out.values() if f)]:
+        if t.resolve() in inputs:
+            raise OutputError(f"{t}: is an input; choose another --out (inputs are never modified)")
+        if t.exists() and not args.force:
+            raise OutputError(f"{t}: exists; use --force to replace it")
+        if not t.parent.is_dir():
+            raise OutputError(f"{t}: directory {t.parent} does not exist")
+    reference = _nominal_reference(run)
+    print(f"read {src} ({run.format}, {run.duration_s:.3f} s, axes {', '.join(run.axes)}); identifying {', '.join(axes)}")
+    results = []
+    for a in axes:  # identify every axis first: no file is written unless all succeed
+        t0 = time.perf_counter()
+        model = identify_axis(
+            run,
+            a,
+            orders=orders,
+            band_hz=band,
+            segment_s=args.segment_s,
+            overlap=args.overlap,
+            window=args.window,
+            min_coherence=args.min_coherence,
+            method=args.method,
+            clock_drift_ppm=args.clock_drift_ppm,
+            max_gap_s=args.max_gap_ms * 1e-3,
+            progress=lambda msg: print(f"  {msg}", file=sys.stderr),
+        )
+        scan = None
+        if args.scan:
+            u, y, _ = test_signals(run, a, clock_drift_ppm=args.clock_drift_ppm)
+            frf = model.frf
+            cand = [(n - 1, n) for n in range(1, 9)] + [(n, n) for n in range(1, 9)]
+            scan = scan_orders(frf, sorted(cand, key=lambda o: (o[1], o[0])), band_hz=band, min_coherence=args.min_coherence)
+        results.append((a, model, scan, time.perf_counter() - t0))
+    for a, model, scan, wall in results:
+        _print_model(model, reference.get(a), wall)
+        if scan is not None:
+            print("  order scan (FRF fit against H1 over the band):")
+            print("\n".join("  " + line for line in scan.table().splitlines()))
+        path = save_model(model, models_out[a], order_scan=scan, input_format=run.format)
+        print(f"  wrote {path}")
+        if figs_out[a] is not None:
+            from workbench.identify.plot import bode_figure
+
+            ref = reference.get(a)
+            fig = bode_figure(model, figs_out[a], reference=("nominal Eq. 16 (machine file)", *ref) if ref else None)
+            print(f"  wrote {fig}")
+    return 0
+
+
+def _nominal_reference(run) -> dict:
+    """Axis -> (num, den) of the machine file's nominal model, for a simulated log of a machine we have."""
+    extra = run.meta.extra
+    if extra.get("simulated") != "true" or not extra.get("machine_sha256"):
+        return {}
+    try:
+        from workbench.machine import load_machine
+
+        spec = load_machine()
+    except Exception:  # noqa: BLE001 - a reference is optional
+        return {}
+    if spec.sha256 != extra["machine_sha256"]:
+        return {}
+    return {a: (list(ax.nominal_num), list(ax.nominal_den)) for a, ax in spec.axes.items()}
+
+
+def _print_model(model, reference, wall_s: float) -> None:
+    import numpy as np
+
+    print(f"axis {model.axis}: G(z) orders {model.orders[0]},{model.orders[1]} at Ts = {model.ts * 1e3:g} ms, method {model.method}, {wall_s:.2f} s")
+    print(f"  num {np.array2string(model.num, precision=5, separator=', ')}")
+    print(f"  den {np.array2string(model.den, precision=5, separator=', ')}")
+    print(f"  against measured H1, {model.band_hz[0]:g}-{model.band_hz[1]:g} Hz: {model.rel_err_rms * 100:.2f} % RMS, {model.rel_err_max * 100:.2f} % max relative error")
+    if model.frf_fit is not None and model.method != "frf":
+        print(f"  (the FRF fit alone: {model.frf_fit.rel_err_rms * 100:.2f} % RMS against H1)")
+    if model.sampled is not None:
+        s = model.sampled
+        print(f"  sampled-data fit: accelerometer residual {s.acc_rms_m_s2:.4g} m/s² RMS, bias {s.bias_m_s2:.4g} m/s², "
+              f"clock offset {s.offset_s * 1e3:.4f} ms, drift {s.drift_ppm:.3f} ppm")
+    if reference is not None:
+        f = np.linspace(model.band_hz[0], model.band_hz[1], 2000)
+        w = 2 * np.pi * f
+        z = np.exp(1j * w * model.ts)
+        g0 = np.polyval(reference[0], z) / np.polyval(reference[1], z)
+        e = np.abs(model.response(w) - g0) / np.abs(g0)
+        print(f"  against the machine file's nominal Eq. 16: {np.sqrt(np.mean(e**2)) * 100:.3f} % RMS, {e.max() * 100:.3f} % max relative error")
+    print("  poles:  " + "; ".join(_root_text(r) for r in model.poles))
+    print("  zeros:  " + "; ".join(_root_text(r) for r in model.zeros))
+
+
+def _root_text(r) -> str:
+    import math
+
+    z = f"{r.z.real:.4f}{r.z.imag:+.4f}j" if abs(r.z.imag) > 0 else f"{r.z.real:.4f}"
+    if math.isnan(r.f_hz):
+        return z
+    return f"{z} ({r.f_hz:.2f} Hz, zeta {r.zeta:.4f})"
 
 
 def _cmd_datasets_build(args) -> int:

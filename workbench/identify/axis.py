@@ -52,9 +52,11 @@ class AxisModel:
     rel_err_rms, rel_err_max : ``|G - H1| / |H1|`` of the final model against the measured FRF over the
         band's coherent points (on a relative-degree-1 drive this includes the aliasing bias of H1 itself).
     residual : (F,) complex ``(G - H1) / H1`` on the FRF grid (nan outside the band).
+    encoder_rms_mm : method -> RMS of ``encoder - G(z) command`` (mm) for each candidate model; ``"auto"``
+        keeps the one with the smaller (the encoders are exact at the control instants).
     clock : the coarse clock estimate's summary (offset, drift), dict.
     timings_s : wall time of each step (s).
-    source, sha256 : the input log.
+    source, sha256 : the input log (file name -> sha256 of each file read).
     settings : every setting the identification used.
     """
 
@@ -71,10 +73,11 @@ class AxisModel:
     rel_err_rms: float = float("nan")
     rel_err_max: float = float("nan")
     residual: np.ndarray | None = None
+    encoder_rms_mm: dict = field(default_factory=dict)
     clock: dict = field(default_factory=dict)
     timings_s: dict = field(default_factory=dict)
     source: str = ""
-    sha256: str = ""
+    sha256: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
 
     @property
@@ -103,6 +106,22 @@ def _roots(poly: np.ndarray, ts: float) -> list[Root]:
     if p.size < 2:
         return []
     return sorted((Root.of(r, ts) for r in np.roots(p)), key=lambda r: (np.nan_to_num(r.f_hz, nan=1e9), r.z.imag))
+
+
+def encoder_prediction_rms(run, axis: str, num, den, *, skip_s: float = 0.1) -> float:
+    """RMS of ``encoder - G(z) command`` (mm), with the model started at rest at the first command."""
+    from scipy.signal import lfilter, lfiltic
+
+    u = run.command_mm[axis]
+    y = run.encoder_mm[axis]
+    num = np.asarray(num, dtype=float)
+    den = np.asarray(den, dtype=float)
+    b = np.concatenate((np.zeros(den.size - num.size), num))
+    dc = np.sum(b) / np.sum(den) if abs(np.sum(den)) > 1e-12 else 0.0
+    zi = lfiltic(b, den, y=np.full(den.size - 1, dc * u[0]), x=np.full(b.size - 1, u[0]))
+    pred, _ = lfilter(b, den, u, zi=zi)
+    k0 = int(np.ceil(skip_s / run.ts))
+    return float(np.sqrt(np.mean((y[k0:] - pred[k0:]) ** 2)))
 
 
 def test_signals(run, axis: str, *, clock=None, clock_drift_ppm: float | None = None):
@@ -220,9 +239,19 @@ def identify_axis(
             drift_ppm=clock.drift_ppm if clock_drift_ppm is None else clock_drift_ppm,
             fit_drift=clock_drift_ppm is None,
         )
-        num, den, used_method = sampled.num, sampled.den, "sampled"
         timings["sampled_s"] = time.perf_counter() - t2
         say(f"{axis}: refined; accelerometer residual {sampled.acc_rms_m_s2:.4g} m/s² RMS")
+    # both candidates predict the encoders (exact at the control instants for any ZOH-driven axis)
+    enc_rms = {"frf": encoder_prediction_rms(run, axis, fit.num, fit.den)}
+    if sampled is not None:
+        enc_rms["sampled"] = encoder_prediction_rms(run, axis, sampled.num, sampled.den)
+        if method == "sampled" or enc_rms["sampled"] <= enc_rms["frf"]:
+            num, den, used_method = sampled.num, sampled.den, "sampled"
+        else:
+            say(
+                f"{axis}: keeping the FRF fit: it predicts the encoders better ({enc_rms['frf'] * 1e3:.3g} µm RMS against "
+                f"{enc_rms['sampled'] * 1e3:.3g} µm); the time-domain model misses what the accelerometer sees (friction, modes)"
+            )
     # the final model against the measured FRF
     z = np.exp(1j * frf.omega * run.ts)
     g = np.polyval(num, z) / np.polyval(den, z)
@@ -244,10 +273,11 @@ def identify_axis(
         rel_err_rms=float(np.sqrt(np.mean(rel**2))),
         rel_err_max=float(rel.max()),
         residual=residual,
+        encoder_rms_mm=enc_rms,
         clock={"offset_s": clock.offset_s, "drift_ppm": clock.drift_ppm, "offset_std_s": clock.offset_std_s, "method": clock.method},
         timings_s=timings,
         source=str(run.source),
-        sha256=run.sha256,
+        sha256=dict(run.sha256),
         settings={
             "orders": [int(nb), int(na)],
             "band_hz": [float(band_hz[0]), float(band_hz[1])],

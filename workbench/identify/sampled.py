@@ -212,6 +212,18 @@ class _Problem:
         self._cache[key] = out
         return out
 
+    def _dstates(self, p: complex, xi: np.ndarray) -> np.ndarray:
+        """``d xi_k / d p`` from ``xi_(k+1) = zp xi_k + g u_k``: ``dxi_(k+1) = zp dxi_k + Ts zp xi_k + g' u_k``."""
+        from scipy.signal import lfilter
+
+        ts, u = self.d.ts, self.d.u_mm
+        pp = p.real if p.imag == 0.0 else p
+        zp = np.exp(pp * ts)
+        dg = (ts * zp * pp - (zp - 1.0)) / pp**2
+        d0 = u[0] / pp**2
+        v, _ = lfilter([1.0], [1.0, -zp], ts * zp * xi + dg * u, zi=np.array([zp * d0]))
+        return np.concatenate(([d0], v[:-1]))
+
     def _instants(self, theta):
         d = self.d
         off, drift = self.clock(theta)
@@ -254,8 +266,13 @@ class _Problem:
         E = np.stack(enc_cols, axis=1) if self.use_encoder else None
         return A, E, idx, valid
 
-    def solve(self, theta):
-        """Coefficients (residue columns, bias), weighted residual, accelerometer residual (m/s²), rows."""
+    def solve(self, theta, *, jac: bool = False):
+        """Coefficients (residue columns, bias), weighted residual, accelerometer residual (m/s²), rows.
+
+        With ``jac=True`` also the Jacobian of the weighted residual in ``theta`` (Kaufman's
+        variable-projection form: the model's derivative at fixed coefficients, with its part in the
+        regressors' span projected out).
+        """
         A, E, idx, valid = self.columns(theta)
         wv = valid / self.sigma_acc
         A1 = np.hstack((np.nan_to_num(A), np.ones((A.shape[0], 1)))) * wv[:, None]
@@ -268,11 +285,82 @@ class _Problem:
             M = A1
         scale = np.linalg.norm(M, axis=0)
         scale[scale == 0] = 1.0
-        c, *_ = np.linalg.lstsq(M / scale, rhs, rcond=None)
-        c = c / scale
+        q, rr = np.linalg.qr(M / scale)
+        try:
+            c = np.linalg.solve(rr, q.T @ rhs) / scale
+        except np.linalg.LinAlgError:
+            c = np.linalg.lstsq(rr, q.T @ rhs, rcond=None)[0] / scale
         r = M @ c - rhs
         ra = r[: A.shape[0]] * self.sigma_acc
-        return c, r, ra[valid], idx[valid]
+        if not jac:
+            return c, r, ra[valid], idx[valid]
+        D = self._model_derivative(theta, c, wv, E is not None)
+        J = D - q @ (q.T @ D)
+        return c, r, ra[valid], idx[valid], J
+
+    def _model_derivative(self, theta, c, wv, with_enc: bool) -> np.ndarray:
+        """``d(weighted prediction) / d theta`` at fixed coefficients ``c``: (rows, len(theta))."""
+        d = self.d
+        k, tau, h, idx, valid = self._instants(theta)
+        off, drift = self.clock(theta)
+        scale = 1.0 + drift * 1e-6
+        u = d.u_mm
+        c2 = 1e-3 / h**2
+        du = u[k[2]] - 2.0 * u[k[1]] + u[k[0]]
+        t_inst = tau + k * d.ts  # (3, M) instants in controller time
+        coef = (1.0, -2.0, 1.0)
+        n_acc = k.shape[1]
+        kk = self.enc_select
+        n_rows = n_acc + (kk.size if with_enc else 0)
+        D = np.zeros((n_rows, theta.size))
+        dacc_dt_off = np.zeros(n_acc)
+        dacc_dt_drift = np.zeros(n_acc)
+        i_th, i_c = 0, 0
+        for kind, p1, p2 in self.poles(theta):
+            ps = (p1,) if p2 is None else (p1, p2)
+            if kind == "pair":
+                r_coef = [complex(c[i_c], c[i_c + 1])]
+                i_c += 2
+            else:
+                r_coef = [complex(c[i_c + j], 0.0) for j in range(len(ps))]
+                i_c += len(ps)
+            # dp / d theta for this block's parameters
+            if kind == "real":
+                dps = [[p1.real]]
+            else:
+                wn, zeta = np.exp(theta[i_th]), np.exp(theta[i_th + 1])
+                if kind == "pair":
+                    dp_dlz = zeta * wn * complex(-1.0, -zeta / np.sqrt(1.0 - zeta**2))
+                    dps = [[p1, dp_dlz]]
+                else:
+                    sq = np.sqrt(zeta**2 - 1.0)
+                    dps = [[p1.real, zeta * wn * (-1.0 + zeta / sq)], [p2.real, zeta * wn * (-1.0 - zeta / sq)]]
+            n_par = len(dps[0])
+            for j, p in enumerate(ps):
+                pair = kind == "pair"
+                pp = p if pair else p.real
+                xi, w = self._states(p)
+                dxi = self._dstates(p, xi)
+                e = np.exp(pp * tau)
+                wk = w[k]
+                da_dp = (np.sum([cf * e[m] * (tau[m] * wk[m] + dxi[k[m]] - u[k[m]] / pp**2) for m, cf in enumerate(coef)], axis=0) + du / pp**2) * c2
+                rc = r_coef[j]
+                for q_i in range(n_par):
+                    g = rc * da_dp * dps[j][q_i]
+                    D[:n_acc, i_th + q_i] += (g.real if pair else g.real) * wv
+                    if with_enc:
+                        ge = rc * dxi[kk] * dps[j][q_i]
+                        D[n_acc:, i_th + q_i] += ge.real / self.sigma_enc
+                # clock: every instant t moves by dt; d/dt of the modal state is p e^(p tau) w_k
+                pe = [pp * e[m] * wk[m] for m in range(3)]
+                g_off = np.sum([cf * pe[m] for m, cf in enumerate(coef)], axis=0) * c2 * rc
+                g_drift = np.sum([cf * pe[m] * t_inst[m] for m, cf in enumerate(coef)], axis=0) * c2 * rc
+                dacc_dt_off += g_off.real
+                dacc_dt_drift += g_drift.real
+            i_th += n_par
+        D[:n_acc, -2] = dacc_dt_off * (-1e-3 / scale) * wv
+        D[:n_acc, -1] = dacc_dt_drift * (-1e-6 / scale) * wv
+        return D
 
     def model(self, theta, c) -> ContinuousModel:
         poles, res, i = [], [], 0
@@ -289,6 +377,22 @@ class _Problem:
                     res.append(complex(c[i], 0.0))
                     i += 1
         return ContinuousModel(np.array(poles), np.array(res))
+
+
+def _bounds(blocks: list[str], ts: float, with_drift: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter bounds: poles between 0.01 Hz and 20 Nyquist frequencies, damping 1e-4..20, clock free."""
+    lo_w, hi_w = np.log(2 * np.pi * 0.01), np.log(2 * np.pi * 20 * 0.5 / ts)
+    lo, hi = [], []
+    for kind in blocks:
+        if kind == "real":
+            lo.append(lo_w)
+            hi.append(hi_w)
+        else:
+            lo += [lo_w, np.log(1e-4)]
+            hi += [hi_w, np.log(20.0)]
+    lo += [-np.inf] + ([-np.inf] if with_drift else [])
+    hi += [np.inf] + ([np.inf] if with_drift else [])
+    return np.array(lo), np.array(hi)
 
 
 def _theta0(model: ContinuousModel, offset_s: float, drift_ppm: float) -> tuple[list[str], np.ndarray]:
@@ -324,9 +428,9 @@ def scan_clock(
     theta: np.ndarray,
     *,
     half_width_s: float,
-    step_s: float = 10e-6,
-    windows: int = 3,
-    window_s: float = 2.0,
+    step_s: float = 25e-6,
+    windows: int = 5,
+    window_s: float = 0.5,
 ) -> ClockScan:
     """Grid-search the accelerometer offset on ``windows`` short windows with the poles of ``theta`` fixed.
 
@@ -349,30 +453,46 @@ def scan_clock(
             prob.row_select = np.flatnonzero(np.abs(t_dev - c) <= window_s / 2)
             t_local = (c - off0) / (1 + drift0 * 1e-6)
             local0 = off0 + drift0 * 1e-6 * t_local
-            rms = np.empty(grid.size)
-            for i, g in enumerate(grid):
-                th = theta.copy()
-                th[-2] = (local0 + g) * 1e3
-                th[-1] = 0.0  # local offset: drift held out of the window
-                _, r, ra, _ = prob.solve(th)
-                rms[i] = np.sqrt(np.mean(ra**2))
-            j = int(np.argmin(rms))
-            # parabola through the best grid point and its neighbours
-            if 0 < j < grid.size - 1:
-                y0, y1, y2 = rms[j - 1] ** 2, rms[j] ** 2, rms[j + 1] ** 2
+            def misfit(offsets):
+                out = np.empty(offsets.size)
+                for i, g in enumerate(offsets):
+                    th = theta.copy()
+                    th[-2] = (local0 + g) * 1e3
+                    th[-1] = 0.0  # local offset: drift held out of the window
+                    out[i] = np.sqrt(np.mean(prob.solve(th)[2] ** 2))
+                return out
+
+            rms = misfit(grid)
+            # then a fine grid around the coarse minimum
+            fine = grid[int(np.argmin(rms))] + np.arange(-1.0, 1.0 + 1e-9, 0.1) * step_s
+            rms_f = misfit(fine)
+            j = int(np.argmin(rms_f))
+            coarse_median = float(np.median(rms))
+            grid_f, step_f = fine, 0.1 * step_s
+            # parabola through the best fine point and its neighbours
+            if 0 < j < grid_f.size - 1:
+                y0, y1, y2 = rms_f[j - 1] ** 2, rms_f[j] ** 2, rms_f[j + 1] ** 2
                 den = y0 - 2 * y1 + y2
-                frac = 0.5 * (y0 - y2) / den if den > 0 else 0.0
+                frac = float(np.clip(0.5 * (y0 - y2) / den, -1, 1)) if den > 0 else 0.0
             else:
                 frac = 0.0
-            best_off.append(local0 + grid[j] + frac * step_s)
-            best_rms.append(rms[j])
-            contrast.append(np.median(rms) / max(rms[j], 1e-300))
+            best_off.append(local0 + grid_f[j] + frac * step_f)
+            best_rms.append(rms_f[j])
+            contrast.append(coarse_median / max(rms_f[j], 1e-300))
             t_c.append(t_local)
     finally:
         prob.row_select, prob.use_encoder = saved
     t_c, best_off = np.array(t_c), np.array(best_off)
     if windows >= 2:
-        slope, icpt = np.polyfit(t_c, best_off, 1)
+        # a straight line, refitted without windows more than 3 grid steps off it (a wrong valley)
+        keep = np.ones(t_c.size, dtype=bool)
+        for _ in range(2):
+            slope, icpt = np.polyfit(t_c[keep], best_off[keep], 1)
+            off_line = np.abs(best_off - (icpt + slope * t_c))
+            new_keep = off_line <= max(3 * step_s, np.median(off_line[keep]) * 3)
+            if new_keep.sum() < 2 or np.array_equal(new_keep, keep):
+                break
+            keep = new_keep
     else:
         slope, icpt = drift0 * 1e-6, best_off[0] - drift0 * 1e-6 * t_c[0]
     return ClockScan(t_c, best_off, np.array(best_rms), np.array(contrast), float(icpt), float(slope * 1e6))
@@ -387,14 +507,16 @@ def refine_sampled(
     use_encoder: bool = True,
     fit_drift: bool = True,
     skip_s: float = 0.1,
-    search_stride: int = 2,
+    search_stride: int = 4,
     scan_half_width_s: float | None = None,
-    max_nfev: int = 100,
+    max_nfev: int = 40,
+    min_contrast: float = 3.0,
 ) -> SampledFit:
     """Refine the best of ``starts`` (and the clock) on the samples themselves (see the module doc).
 
     Steps: for each start, the fine clock scan (:func:`scan_clock`, offset grid of ``+-scan_half_width_s``,
-    default ``1.5 Ts``, around the coarse ``offset_s``); the start with the lowest misfit is refined
+    default ``1.5 Ts``, around the coarse ``offset_s``; its result is used only where the misfit has a
+    sharp minimum, median contrast >= ``min_contrast``); the start with the lowest misfit is refined
     by ``least_squares`` on every ``search_stride``-th accelerometer sample (and all encoder samples);
     the residues and the bias are then solved on every sample.
     """
@@ -403,30 +525,71 @@ def refine_sampled(
     if not starts:
         raise IdentificationError("no starting model for the sampled-data refinement")
     half = 1.5 * data.ts if scan_half_width_s is None else scan_half_width_s
-    best = None
-    for start in starts:
-        blocks, th0 = _theta0(start, offset_s, drift_ppm)
-        prob = _Problem(data, blocks, use_encoder=use_encoder, skip_s=skip_s)
-        scan = scan_clock(prob, th0, half_width_s=half)
-        th0[-2], th0[-1] = scan.fitted_offset_s * 1e3, scan.fitted_drift_ppm if fit_drift else drift_ppm
-        score = float(np.max(scan.rms_m_s2))
-        if best is None or score < best[0]:
-            best = (score, prob, th0, scan)
-    _, prob, th0, scan = best
-    # noise level of the accelerometer from the scan's best windows (the encoder weight follows from it)
-    prob.sigma_acc = max(float(np.min(scan.rms_m_s2)), 1e-9)
-    prob.row_select = np.arange(0, data.t_dev_s.size, max(1, int(search_stride)))
+    stride = max(1, int(search_stride))
     nfev = [0]
 
-    def resid(th):
-        full = th if fit_drift else np.concatenate((th, [drift_ppm]))
-        nfev[0] += 1
-        return prob.solve(full)[1]
+    def descend(prob, th0, n_max):
+        """Levenberg-Marquardt on every ``stride``-th sample; returns theta and the accelerometer residual RMS."""
+        prob.row_select = np.arange(0, data.t_dev_s.size, stride)
+        prob.enc_select = np.arange(prob.skip_k, data.u_mm.size, stride)
+        last = {}
 
-    x0 = th0 if fit_drift else th0[:-1]
-    sol = least_squares(resid, x0, method="lm", diff_step=1e-7, max_nfev=max_nfev, xtol=1e-10, ftol=1e-12)
-    th = sol.x if fit_drift else np.concatenate((sol.x, [drift_ppm]))
+        def evaluate(th):
+            key = th.tobytes()
+            if last.get("key") != key:
+                full = th if fit_drift else np.concatenate((th, [drift_ppm]))
+                nfev[0] += 1
+                _, r, ra, _, J = prob.solve(full, jac=True)
+                last.update(key=key, r=r, J=J if fit_drift else J[:, :-1], ra=ra)
+            return last
+
+        x0 = th0 if fit_drift else th0[:-1]
+        lo, hi = _bounds(prob.blocks, data.ts, fit_drift)
+        x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+        sol = least_squares(
+            lambda th: evaluate(th)["r"],
+            x0,
+            jac=lambda th: evaluate(th)["J"],
+            bounds=(lo, hi),
+            method="trf",
+            x_scale="jac",
+            max_nfev=n_max,
+            xtol=1e-10,
+            ftol=1e-12,
+        )
+        th = sol.x if fit_drift else np.concatenate((sol.x, [drift_ppm]))
+        ra = prob.solve(th)[2]
+        prob.row_select = None
+        prob.enc_select = np.arange(prob.skip_k, data.u_mm.size)
+        return th, float(np.sqrt(np.mean(ra**2)))
+
+    def rescan(prob, th, width):
+        scan = scan_clock(prob, th, half_width_s=width)
+        if np.median(scan.contrast) >= min_contrast:
+            th = th.copy()
+            th[-2] = scan.fitted_offset_s * 1e3
+            if fit_drift:
+                th[-1] = scan.fitted_drift_ppm
+        # else: no sharp valley (a drive of relative degree >= 2, or disturbances the model lacks):
+        # the clock stays where it was
+        return th, scan
+
+    best = None
+    for start in starts:
+        blocks, th = _theta0(start, offset_s, drift_ppm)
+        prob = _Problem(data, blocks, use_encoder=use_encoder, skip_s=skip_s)
+        # 1. fine clock with the start's poles; 2. descend; 3. clock again with the better poles; 4. descend
+        th, scan = rescan(prob, th, half)
+        prob.sigma_acc = max(float(np.min(scan.rms_m_s2)), 1e-9)
+        th, rms = descend(prob, th, max_nfev // 2)
+        prob.sigma_acc = max(rms, 1e-9)
+        th, scan = rescan(prob, th, min(half, 0.25 * data.ts))
+        th, rms = descend(prob, th, max_nfev)
+        if best is None or rms < best[0]:
+            best = (rms, prob, th, scan)
+    _, prob, th, scan = best
     prob.row_select = None
+    prob.enc_select = np.arange(prob.skip_k, data.u_mm.size)
     c, r_all, r_acc, idx = prob.solve(th)
     model = prob.model(th, c)
     num, den = model.zoh(data.ts)

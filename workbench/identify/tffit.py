@@ -58,6 +58,7 @@ class TfFit:
     used : (F,) bool, the points that entered the fit.
     reflected : poles reflected into the unit circle.
     iterations : SK iterations done.
+    warnings : what the user should know (e.g. the coherent part of the band is narrower).
     """
 
     num: np.ndarray
@@ -72,6 +73,7 @@ class TfFit:
     reflected: int
     iterations: int
     settings: dict = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     @property
     def tf(self):
@@ -122,8 +124,13 @@ def fit_tf(
     estimator: str = "h1",
     sk_iterations: int = 20,
     refine: bool = True,
+    min_share: float = 0.1,
 ) -> TfFit:
-    """Fit ``G(z)`` of orders (``nb``, ``na``) to ``frf`` over ``band_hz`` (see the module doc)."""
+    """Fit ``G(z)`` of orders (``nb``, ``na``) to ``frf`` over ``band_hz`` (see the module doc).
+
+    Points with coherence below ``min_coherence`` are left out; if fewer than ``min_share`` of the
+    band's points remain, :class:`IdentificationError` (the axis is not excited or not measured).
+    """
     from scipy.optimize import least_squares
 
     lo, hi = band_hz
@@ -136,10 +143,17 @@ def fit_tf(
         raise IdentificationError(f"band {lo:g}-{hi:g} Hz holds no frequency point of the FRF")
     ok = in_band & (frf.coherence >= min_coherence)
     share = ok.sum() / in_band.sum()
-    if share < 0.5:
+    if share < min_share:
         raise IdentificationError(
             f"coherence too low: {share * 100:.0f} % of the {lo:g}-{hi:g} Hz band has coherence >= {min_coherence:g} "
             f"(median {np.median(frf.coherence[in_band]):.2f}); is the axis excited, is the accelerometer on it?"
+        )
+    warnings = []
+    if share < 0.9:
+        f_ok = frf.f_hz[ok]
+        warnings.append(
+            f"coherence >= {min_coherence:g} on {share * 100:.0f} % of the {lo:g}-{hi:g} Hz band "
+            f"(coherent points span {f_ok.min():.1f}-{f_ok.max():.1f} Hz); the fit uses those points only"
         )
     check_orders(nb, na, int(ok.sum()))
     w = coherence_weights(frf.coherence[ok]) / np.abs(h[ok])
@@ -220,6 +234,7 @@ def fit_tf(
         reflected=reflected,
         iterations=iterations,
         settings={"min_coherence": min_coherence, "estimator": estimator, "refine": refine},
+        warnings=tuple(warnings),
     )
 
 

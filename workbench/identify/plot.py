@@ -1,0 +1,108 @@
+"""Bode figure of an identification: measured H1 against the fitted model(s), coherence, residual.
+
+Four panels sharing a log-frequency axis: magnitude (dB), phase (deg), coherence, relative error
+``|G - H1| / |H1|`` (%). The fitted band is shaded; points below the coherence threshold are drawn
+faint. Written as SVG or PNG (by the file's suffix), atomically.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from workbench.identify.axis import AxisModel
+
+
+def _tf_response(num, den, ts, omega):
+    z = np.exp(1j * omega * ts)
+    return np.polyval(num, z) / np.polyval(den, z)
+
+
+def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[str, np.ndarray, np.ndarray] | None = None, title: str = "") -> Path:
+    """Draw ``model`` (with its measured FRF) to ``path`` (``.svg`` or ``.png``).
+
+    ``reference``: an optional ``(label, num, den)`` drawn for comparison (e.g. the nominal Eq. 16
+    of the machine a simulated log came from).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from workbench.ingest.files import atomic_outputs
+
+    p = Path(path)
+    fmt = p.suffix.lower().lstrip(".")
+    if fmt not in ("svg", "png"):
+        from workbench.errors import OutputError
+
+        raise OutputError(f"{p}: figure format {fmt!r}: expected .svg or .png")
+    frf = model.frf
+    nyq = 0.5 / model.ts
+    f_lo = max(0.5 * model.band_hz[0], 0.5) if np.isfinite(model.band_hz[0]) else 0.5
+    f_model = np.geomspace(f_lo, nyq * 0.999, 800)
+    w_model = 2 * np.pi * f_model
+    curves = [(f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})", model.response(w_model), "C0", "-")]
+    if model.frf_fit is not None and model.method != "frf":
+        ff = model.frf_fit
+        curves.append(("FRF fit alone (SK + LM)", ff.response(w_model), "C2", "--"))
+    if reference is not None:
+        label, num, den = reference
+        curves.append((label, _tf_response(np.asarray(num), np.asarray(den), model.ts, w_model), "k", ":"))
+
+    fig, axes = plt.subplots(4, 1, figsize=(8.5, 10), sharex=True, gridspec_kw={"height_ratios": [3, 3, 1.4, 1.8]})
+    ax_m, ax_p, ax_c, ax_r = axes
+    if frf is not None:
+        sel = (frf.f_hz >= f_lo) & (frf.f_hz <= nyq)
+        f = frf.f_hz[sel]
+        h = frf.h1[sel]
+        coh = frf.coherence[sel]
+        thr = float(model.settings.get("min_coherence", 0.8))
+        good = coh >= thr
+        for mask, alpha, lab in ((good, 0.9, "measured H1"), (~good, 0.25, f"measured H1, coherence < {thr:g}")):
+            if mask.any():
+                ax_m.plot(f[mask], 20 * np.log10(np.abs(h[mask])), ".", ms=2.5, color="C3", alpha=alpha, label=lab)
+                ax_p.plot(f[mask], np.degrees(np.angle(h[mask])), ".", ms=2.5, color="C3", alpha=alpha)
+        ax_c.plot(f, coh, color="C3", lw=1)
+        ax_c.axhline(thr, color="0.5", lw=0.8, ls="--")
+        for label, g_model, color, ls in curves:
+            g_at = _curve_at(model, label, frf.omega[sel], reference)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = np.abs(g_at - h) / np.abs(h) * 100
+            ax_r.plot(f[good], rel[good], color=color, ls=ls, lw=1, label=label)
+        ax_r.set_yscale("log")
+    for label, g, color, ls in curves:
+        ax_m.plot(f_model, 20 * np.log10(np.abs(g)), color=color, ls=ls, lw=1.4, label=label)
+        ax_p.plot(f_model, np.degrees(np.angle(g)), color=color, ls=ls, lw=1.4)
+    for ax in axes:
+        ax.axvspan(model.band_hz[0], model.band_hz[1], color="0.93", zorder=0)
+        ax.grid(True, which="both", lw=0.3)
+    ax_m.set_xscale("log")
+    ax_m.set_ylabel("magnitude (dB)")
+    ax_p.set_ylabel("phase (deg)")
+    ax_p.set_ylim(-185, 185)
+    ax_c.set_ylabel("coherence")
+    ax_c.set_ylim(0, 1.05)
+    ax_r.set_ylabel("|G - H1| / |H1| (%)")
+    ax_r.set_xlabel("frequency (Hz)")
+    ax_m.legend(fontsize=7, loc="lower left")
+    if frf is not None:
+        ax_r.legend(fontsize=7, loc="upper left")
+    poles = ", ".join(f"{r.f_hz:.1f} Hz/ζ {r.zeta:.3f}" for r in model.poles if np.isfinite(r.f_hz) and r.z.imag >= 0)
+    fig.suptitle(title or f"axis {model.axis}: measured vs identified (shaded: fitted band)\npoles {poles}", fontsize=9)
+    fig.tight_layout()
+    with atomic_outputs(p) as (tmp,):
+        fig.savefig(tmp, format=fmt, dpi=130)
+    plt.close(fig)
+    return p
+
+
+def _curve_at(model: AxisModel, label: str, omega: np.ndarray, reference) -> np.ndarray:
+    if label.startswith("identified"):
+        return model.response(omega)
+    if label.startswith("FRF fit"):
+        return model.frf_fit.response(omega)
+    _, num, den = reference
+    return _tf_response(np.asarray(num), np.asarray(den), model.ts, omega)
