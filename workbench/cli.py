@@ -548,7 +548,7 @@ def _cmd_identify(args) -> int:
             method=args.method,
             clock_drift_ppm=args.clock_drift_ppm,
             max_gap_s=args.max_gap_ms * 1e-3,
-            progress=lambda msg: print(f"  {msg}", file=sys.stderr),
+            progress=(lambda msg: print(f"  {msg}", file=sys.stderr)) if sys.stderr.isatty() else None,
         )
         scan = None
         if args.scan:
@@ -558,6 +558,8 @@ def _cmd_identify(args) -> int:
             scan = scan_orders(frf, sorted(cand, key=lambda o: (o[1], o[0])), band_hz=band, min_coherence=args.min_coherence)
         results.append((a, model, scan, time.perf_counter() - t0))
     for a, model, scan, wall in results:
+        for w in model.frf_fit.warnings if model.frf_fit is not None else ():
+            print(f"warning: axis {a}: {w}", file=sys.stderr)
         _print_model(model, reference.get(a), wall)
         if scan is not None:
             print("  order scan (FRF fit against H1 over the band):")
@@ -602,6 +604,9 @@ def _print_model(model, reference, wall_s: float) -> None:
         s = model.sampled
         print(f"  sampled-data fit: accelerometer residual {s.acc_rms_m_s2:.4g} m/s² RMS, bias {s.bias_m_s2:.4g} m/s², "
               f"clock offset {s.offset_s * 1e3:.4f} ms, drift {s.drift_ppm:.3f} ppm")
+    if len(model.encoder_rms_mm) > 1:
+        e = model.encoder_rms_mm
+        print(f"  encoder prediction (encoder - G(z) command, RMS): sampled {e['sampled'] * 1e3:.3g} µm, FRF fit {e['frf'] * 1e3:.3g} µm; kept {model.method}")
     if reference is not None:
         f = np.linspace(model.band_hz[0], model.band_hz[1], 2000)
         w = 2 * np.pi * f

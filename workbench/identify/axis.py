@@ -124,6 +124,31 @@ def encoder_prediction_rms(run, axis: str, num, den, *, skip_s: float = 0.1) -> 
     return float(np.sqrt(np.mean((y[k0:] - pred[k0:]) ** 2)))
 
 
+def check_test_log(run, axis: str, *, segment_s: float = 4.0) -> None:
+    """Refuse a log that cannot give an identification of ``axis``, before any long work.
+
+    No such axis, no accelerometer on it, no excitation (a constant command), shorter than two
+    Welch segments.
+    """
+    if axis not in run.axes:
+        raise IdentificationError(f"{run.source}: no axis {axis!r} in the log (axes: {', '.join(run.axes)})")
+    if not run.has_accel or axis not in run.accel_m_s2:
+        raise IdentificationError(
+            f"{run.source}: no accelerometer channel accel_{axis}; identification fits commanded to measured acceleration"
+        )
+    u_all = second_difference(run.command_mm[axis], run.ts) * 1e-3
+    rms = float(np.sqrt(np.mean(u_all**2))) if u_all.size else 0.0
+    if not np.isfinite(rms) or rms < 1e-6:
+        moving = [a for a in run.axes if a != axis and np.ptp(run.command_mm[a]) > 0]
+        hint = f"; the test moves {', '.join(moving)}" if moving else ""
+        raise IdentificationError(f"{run.source}: no excitation on axis {axis}: its commanded acceleration is {rms:.3g} m/s² RMS{hint}")
+    if run.duration_s < 2 * segment_s:
+        raise IdentificationError(
+            f"{run.source}: the test lasts {run.duration_s:.3g} s: too short for Welch averaging with {segment_s:g} s segments "
+            f"(need at least {2 * segment_s:g} s)"
+        )
+
+
 def test_signals(run, axis: str, *, clock=None, clock_drift_ppm: float | None = None):
     """Commanded acceleration ``u`` and measured acceleration ``y`` (m/s², same length) of ``axis``, and the clock.
 
@@ -133,20 +158,10 @@ def test_signals(run, axis: str, *, clock=None, clock_drift_ppm: float | None = 
     """
     from workbench.ingest.clock import estimate_clock, resample_accel
 
-    if axis not in run.axes:
-        raise IdentificationError(f"{run.source}: no axis {axis!r} in the log (axes: {', '.join(run.axes)})")
-    if not run.has_accel or axis not in run.accel_m_s2:
-        raise IdentificationError(
-            f"{run.source}: no accelerometer channel accel_{axis}; identification fits commanded to measured acceleration"
-        )
+    check_test_log(run, axis, segment_s=0.0)
     ts = run.ts
     xc = run.command_mm[axis]
     u_all = second_difference(xc, ts) * 1e-3
-    rms = float(np.sqrt(np.mean(u_all**2))) if u_all.size else 0.0
-    if not np.isfinite(rms) or rms < 1e-6:
-        moving = [a for a in run.axes if a != axis and np.ptp(run.command_mm[a]) > 0]
-        hint = f"; the test moves {', '.join(moving)}" if moving else ""
-        raise IdentificationError(f"{run.source}: no excitation on axis {axis}: its commanded acceleration is {rms:.3g} m/s² RMS{hint}")
     if clock is None:
         clock = estimate_clock(run, drift_ppm=clock_drift_ppm)
     rs = resample_accel(run, clock)
@@ -194,6 +209,7 @@ def identify_axis(
     say = progress or (lambda msg: None)
     timings = {}
     t0 = time.perf_counter()
+    check_test_log(run, axis, segment_s=segment_s)
     require_no_gaps(run, max_gap_s=max_gap_s, purpose="identification")
     say(f"{axis}: clock alignment")
     u, y, clock = test_signals(run, axis, clock_drift_ppm=clock_drift_ppm)

@@ -528,10 +528,10 @@ def refine_sampled(
     stride = max(1, int(search_stride))
     nfev = [0]
 
-    def descend(prob, th0, n_max):
-        """Levenberg-Marquardt on every ``stride``-th sample; returns theta and the accelerometer residual RMS."""
-        prob.row_select = np.arange(0, data.t_dev_s.size, stride)
-        prob.enc_select = np.arange(prob.skip_k, data.u_mm.size, stride)
+    def descend(prob, th0, n_max, every):
+        """Trust-region Gauss-Newton on every ``every``-th sample; returns theta and the accelerometer residual RMS."""
+        prob.row_select = np.arange(0, data.t_dev_s.size, every)
+        prob.enc_select = np.arange(prob.skip_k, data.u_mm.size, every)
         last = {}
 
         def evaluate(th):
@@ -554,8 +554,8 @@ def refine_sampled(
             method="trf",
             x_scale="jac",
             max_nfev=n_max,
-            xtol=1e-10,
-            ftol=1e-12,
+            xtol=1e-9,
+            ftol=1e-9,
         )
         th = sol.x if fit_drift else np.concatenate((sol.x, [drift_ppm]))
         ra = prob.solve(th)[2]
@@ -574,20 +574,20 @@ def refine_sampled(
         # the clock stays where it was
         return th, scan
 
-    best = None
+    # every start: fine clock with its poles, a coarse descent (every 2 stride-th sample)
+    tried = []
     for start in starts:
         blocks, th = _theta0(start, offset_s, drift_ppm)
         prob = _Problem(data, blocks, use_encoder=use_encoder, skip_s=skip_s)
-        # 1. fine clock with the start's poles; 2. descend; 3. clock again with the better poles; 4. descend
         th, scan = rescan(prob, th, half)
         prob.sigma_acc = max(float(np.min(scan.rms_m_s2)), 1e-9)
-        th, rms = descend(prob, th, max_nfev // 2)
-        prob.sigma_acc = max(rms, 1e-9)
-        th, scan = rescan(prob, th, min(half, 0.25 * data.ts))
-        th, rms = descend(prob, th, max_nfev)
-        if best is None or rms < best[0]:
-            best = (rms, prob, th, scan)
-    _, prob, th, scan = best
+        th, rms = descend(prob, th, max_nfev // 2, 2 * stride)
+        tried.append((rms, prob, th))
+    # the best: the clock again with its better poles, then the full descent
+    rms, prob, th = min(tried, key=lambda t: t[0])
+    prob.sigma_acc = max(rms, 1e-9)
+    th, scan = rescan(prob, th, min(half, 0.25 * data.ts))
+    th, rms = descend(prob, th, max_nfev, stride)
     prob.row_select = None
     prob.enc_select = np.arange(prob.skip_k, data.u_mm.size)
     c, r_all, r_acc, idx = prob.solve(th)
