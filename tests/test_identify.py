@@ -103,13 +103,17 @@ def test_fitted_response_equals_control_frequency_response():
 
 
 def test_unstable_fit_is_reflected_and_said():
-    # a model with a pole outside the unit circle: the fit keeps the magnitude with the pole reflected
+    # an FRF of a model with a pole outside the unit circle: no stable model matches it; the fit says
+    # it reflected one pole and returns a stable model
     p = np.array([1.25, 0.5 + 0.3j, 0.5 - 0.3j])
     den = np.real(np.poly(p))
     num = np.array([0.2, 0.1, 0.05])
-    fit = fit_tf(exact_frf(num, den), 2, 3)
-    assert fit.reflected == 1
-    assert np.all(np.abs(np.roots(fit.den)) < 1)
+    frf = exact_frf(num, den)
+    for stabilize in ("reflect", "constrain"):
+        fit = fit_tf(frf, 2, 3, stabilize=stabilize)
+        assert fit.reflected == 1
+        assert np.all(np.abs(np.roots(fit.den)) < 1)
+    fit = fit_tf(frf, 2, 3, stabilize="reflect")
     assert np.any(np.isclose(np.roots(fit.den), 1 / 1.25, atol=1e-6))
 
 

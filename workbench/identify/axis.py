@@ -54,6 +54,7 @@ class AxisModel:
     residual : (F,) complex ``(G - H1) / H1`` on the FRF grid (nan outside the band).
     encoder_rms_mm : method -> RMS of ``encoder - G(z) command`` (mm) for each candidate model; ``"auto"``
         keeps the one with the smaller (the encoders are exact at the control instants).
+    sampled_rejected : why ``"auto"`` kept the FRF fit over the sampled-data model (None if it did not).
     clock : the coarse clock estimate's summary (offset, drift), dict.
     timings_s : wall time of each step (s).
     source, sha256 : the input log (file name -> sha256 of each file read).
@@ -74,6 +75,7 @@ class AxisModel:
     rel_err_max: float = float("nan")
     residual: np.ndarray | None = None
     encoder_rms_mm: dict = field(default_factory=dict)
+    sampled_rejected: str | None = None
     clock: dict = field(default_factory=dict)
     timings_s: dict = field(default_factory=dict)
     source: str = ""
@@ -122,6 +124,30 @@ def encoder_prediction_rms(run, axis: str, num, den, *, skip_s: float = 0.1) -> 
     pred, _ = lfilter(b, den, u, zi=zi)
     k0 = int(np.ceil(skip_s / run.ts))
     return float(np.sqrt(np.mean((y[k0:] - pred[k0:]) ** 2)))
+
+
+def _judge_sampled(sampled: SampledFit, clock, enc_rms: dict, *, drift_fixed: bool) -> str | None:
+    """Why the sampled-data model should not replace the FRF fit, or None if it should.
+
+    It must predict the encoders at least as well (they are exact at the control instants for any
+    ZOH-driven axis), and its clock must agree with the coarse estimate (within one period in offset
+    and 3 ppm plus five standard errors in drift): a clock that wanders off means the time-domain
+    model is fitting something it does not contain (friction, modes), not the sampling.
+    """
+    if enc_rms["sampled"] > enc_rms["frf"]:
+        return (
+            f"it predicts the encoders better ({enc_rms['frf'] * 1e3:.3g} µm RMS against {enc_rms['sampled'] * 1e3:.3g} µm "
+            "for the sampled-data model)"
+        )
+    d_off = abs(sampled.offset_s - clock.offset_s)
+    d_drift = abs(sampled.drift_ppm - clock.drift_ppm)
+    if d_off > clock.offset_std_s * 5 + 2e-3 or (not drift_fixed and d_drift > 3.0 + 5 * clock.drift_std_ppm):
+        return (
+            f"the sampled-data model's clock ({sampled.offset_s * 1e3:.3f} ms, {sampled.drift_ppm:.2f} ppm) disagrees with the "
+            f"clock estimate ({clock.offset_s * 1e3:.3f} ms, {clock.drift_ppm:.2f} ppm): the time-domain model misses "
+            "what the accelerometer sees (friction, structural modes)"
+        )
+    return None
 
 
 def check_test_log(run, axis: str, *, segment_s: float = 4.0) -> None:
@@ -227,16 +253,20 @@ def identify_axis(
     num, den, used_method = fit.num, fit.den, "frf"
     if use_sampled:
         say(f"{axis}: sampled-data refinement (continuous model, ZOH, accelerometer front end, clock)")
-        starts = [continuous_from_discrete(fit.num, fit.den, run.ts)]
-        # a second start from the encoders' FRF, where their resolution allows
+        # starting models: the FRF fits of the accelerometer (inverse-variance weights: they favour the
+        # clean low band, which suits a start) and of the encoders where their resolution allows
+        starts = []
         enc = second_difference(run.encoder_mm[axis], run.ts) * 1e-3
         xc_u = second_difference(run.command_mm[axis], run.ts) * 1e-3
-        try:
-            frf_e = estimate_frf(xc_u, enc, run.ts, segment_s=segment_s, overlap=overlap, window=window)
-            fit_e = fit_tf(frf_e, nb, na, band_hz=band_hz, min_coherence=0.5)
-            starts.append(continuous_from_discrete(fit_e.num, fit_e.den, run.ts))
-        except IdentificationError:
-            pass
+        for source, mc in (("accel", min_coherence), ("encoder", 0.5)):
+            try:
+                f_s = frf if source == "accel" else estimate_frf(xc_u, enc, run.ts, segment_s=segment_s, overlap=overlap, window=window)
+                fs = fit_tf(f_s, nb, na, band_hz=band_hz, min_coherence=mc, weighting="inverse-variance", stabilize="reflect")
+                starts.append(continuous_from_discrete(fs.num, fs.den, run.ts))
+            except IdentificationError:
+                pass
+        if not starts:
+            starts.append(continuous_from_discrete(fit.num, fit.den, run.ts))
         acc_t = run.accel_t_dev_s
         period = float(np.median(np.diff(acc_t)))
         data = SampledData(
@@ -261,13 +291,14 @@ def identify_axis(
     enc_rms = {"frf": encoder_prediction_rms(run, axis, fit.num, fit.den)}
     if sampled is not None:
         enc_rms["sampled"] = encoder_prediction_rms(run, axis, sampled.num, sampled.den)
-        if method == "sampled" or enc_rms["sampled"] <= enc_rms["frf"]:
+        verdict = _judge_sampled(sampled, clock, enc_rms, drift_fixed=clock_drift_ppm is not None)
+        if method == "sampled" or verdict is None:
             num, den, used_method = sampled.num, sampled.den, "sampled"
         else:
-            say(
-                f"{axis}: keeping the FRF fit: it predicts the encoders better ({enc_rms['frf'] * 1e3:.3g} µm RMS against "
-                f"{enc_rms['sampled'] * 1e3:.3g} µm); the time-domain model misses what the accelerometer sees (friction, modes)"
-            )
+            say(f"{axis}: keeping the FRF fit: {verdict}")
+        rejected = verdict
+    else:
+        rejected = None
     # the final model against the measured FRF
     z = np.exp(1j * frf.omega * run.ts)
     g = np.polyval(num, z) / np.polyval(den, z)
@@ -290,7 +321,14 @@ def identify_axis(
         rel_err_max=float(rel.max()),
         residual=residual,
         encoder_rms_mm=enc_rms,
-        clock={"offset_s": clock.offset_s, "drift_ppm": clock.drift_ppm, "offset_std_s": clock.offset_std_s, "method": clock.method},
+        sampled_rejected=rejected,
+        clock={
+            "offset_s": clock.offset_s,
+            "drift_ppm": clock.drift_ppm,
+            "offset_std_s": clock.offset_std_s,
+            "drift_std_ppm": clock.drift_std_ppm,
+            "method": clock.method,
+        },
         timings_s=timings,
         source=str(run.source),
         sha256=dict(run.sha256),

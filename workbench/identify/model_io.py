@@ -52,6 +52,7 @@ def model_to_dict(model: AxisModel, *, order_scan=None, input_format: str = "") 
         "rel_err_rms_vs_h1": _finite(model.rel_err_rms),
         "rel_err_max_vs_h1": _finite(model.rel_err_max),
         "encoder_prediction_rms_mm": {k: _finite(v) for k, v in model.encoder_rms_mm.items()},
+        "sampled_rejected": model.sampled_rejected,
     }
     if model.frf_fit is not None:
         f = model.frf_fit

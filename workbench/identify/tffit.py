@@ -5,14 +5,16 @@ Model (descending powers of z, as Eq. 16 is written)::
     G(z) = (b_0 z^nb + ... + b_nb) / (z^na + a_1 z^(na-1) + ... + a_na),    nb <= na
 
 1. **Linearized least squares** ``B(z_k) - H_k A(z_k) ~ 0`` on the unit circle ``z_k = exp(j w_k Ts)``,
-   weighted by ``w_k / |H_k|`` (relative error) with ``w_k`` from the coherence
-   (``gamma^2 / (1 - gamma^2)``, the inverse variance of H1) inside the band, 0 outside.
+   weighted by ``w_k / |H_k|`` (relative error) with ``w_k`` the coherence ``gamma^2`` inside the band
+   (points below the coherence threshold and outside the band: 0).
 2. **Sanathanan–Koerner**: repeat with the weights divided by ``|A_prev(z_k)|`` until the
    coefficients settle (the linearization's bias toward high-gain ``A`` goes away).
 3. **Gauss–Newton** (``scipy.optimize.least_squares``) on the weighted relative error itself.
-4. **Stability enforced by reflection**: a pole outside the unit circle is replaced by
-   ``1 / conj(p)`` (same magnitude response up to a constant) and the numerator refitted with the
-   denominator fixed (a linear problem); the fit reports how many poles were reflected.
+4. **Stability enforced**: a pole outside the unit circle is reflected to ``1 / conj(p)`` (same
+   magnitude response up to a constant), the numerator refitted with the denominator fixed (a
+   linear problem), and then numerator and poles refined together with every pole constrained
+   inside the unit circle (radius ``0.9995 tanh``/``sigmoid`` parametrization). The fit reports how
+   many poles were reflected.
 """
 
 from __future__ import annotations
@@ -96,11 +98,22 @@ class TfFit:
         return sorted((Root.of(p, self.ts) for p in np.roots(self.num)), key=lambda r: (np.nan_to_num(r.f_hz, nan=1e9), r.z.imag))
 
 
-def coherence_weights(coherence: np.ndarray, *, floor: float = 0.0) -> np.ndarray:
-    """``gamma^2 / (1 - gamma^2)`` (inverse variance of H1 up to a constant), capped at 1e4; 0 below ``floor``."""
-    g = np.clip(coherence, 0.0, 0.9999)
-    w = g / (1.0 - g)
-    return np.where(coherence >= floor, np.minimum(w, 1e4), 0.0)
+WEIGHTINGS = ("coherence", "inverse-variance")
+
+
+def coherence_weights(coherence: np.ndarray, *, floor: float = 0.0, kind: str = "coherence") -> np.ndarray:
+    """The coherence itself (``gamma^2``) as the weight; 0 below ``floor``.
+
+    The inverse variance of H1, ``gamma^2 / (1 - gamma^2)``, was tried first: it is right for noise
+    but lets a few near-perfect low-frequency points outweigh a whole band whose coherence is lowered
+    by a nonlinearity (friction on the reference machine: a 2000:1 weight ratio between 3 Hz and
+    20 Hz on y), and the fit then ignores that band.
+    """
+    if kind == "inverse-variance":
+        g = np.clip(coherence, 0.0, 0.9999)
+        return np.where(coherence >= floor, np.minimum(g / (1.0 - g), 1e4), 0.0)
+    g = np.clip(coherence, 0.0, 1.0)
+    return np.where(coherence >= floor, g, 0.0)
 
 
 def check_orders(nb: int, na: int, n_points: int) -> None:
@@ -124,12 +137,17 @@ def fit_tf(
     estimator: str = "h1",
     sk_iterations: int = 20,
     refine: bool = True,
-    min_share: float = 0.1,
+    min_share: float = 0.05,
+    weighting: str = "coherence",
+    stabilize: str = "constrain",
 ) -> TfFit:
     """Fit ``G(z)`` of orders (``nb``, ``na``) to ``frf`` over ``band_hz`` (see the module doc).
 
     Points with coherence below ``min_coherence`` are left out; if fewer than ``min_share`` of the
     band's points remain, :class:`IdentificationError` (the axis is not excited or not measured).
+    ``weighting``: ``"coherence"`` (gamma^2) or ``"inverse-variance"`` (gamma^2 / (1 - gamma^2)).
+    ``stabilize``: ``"constrain"`` (reflect, then refine with the poles held inside the unit circle)
+    or ``"reflect"`` (reflect and refit the numerator only).
     """
     from scipy.optimize import least_squares
 
@@ -156,7 +174,9 @@ def fit_tf(
             f"(coherent points span {f_ok.min():.1f}-{f_ok.max():.1f} Hz); the fit uses those points only"
         )
     check_orders(nb, na, int(ok.sum()))
-    w = coherence_weights(frf.coherence[ok]) / np.abs(h[ok])
+    if weighting not in WEIGHTINGS:
+        raise IdentificationError(f"weighting {weighting!r}: expected one of {', '.join(WEIGHTINGS)}")
+    w = coherence_weights(frf.coherence[ok], kind=weighting) / np.abs(h[ok])
     zk = np.exp(1j * frf.omega[ok] * frf.ts)
     H = h[ok]
     zinv = 1.0 / zk
@@ -194,8 +214,17 @@ def fit_tf(
         e = (model(xv) - H) * w
         return np.concatenate((e.real, e.imag))
 
+    zpow_b = np.stack([zk ** (nb - i) for i in range(nb + 1)], axis=1)
+    zpow_a = np.stack([zk ** (na - i) for i in range(1, na + 1)], axis=1)
+
+    def jac(xv):
+        A = np.polyval(np.concatenate(([1.0], xv[nb + 1 :])), zk)
+        G = np.polyval(xv[: nb + 1], zk) / A
+        J = np.hstack((zpow_b / A[:, None], -(G / A)[:, None] * zpow_a)) * w[:, None]
+        return np.vstack((J.real, J.imag))
+
     if refine:
-        sol = least_squares(resid, x, method="lm", xtol=1e-12, ftol=1e-12, max_nfev=200 * (x.size + 1))
+        sol = least_squares(resid, x, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, max_nfev=200 * (x.size + 1))
         if np.all(np.isfinite(sol.x)):
             x = sol.x
     num = np.asarray(x[: nb + 1], dtype=float)
@@ -213,6 +242,34 @@ def fit_tf(
         A = np.vstack((Pn.real, Pn.imag))
         bb = np.concatenate((rhs.real, rhs.imag))
         num, *_ = np.linalg.lstsq(A, bb, rcond=None)
+        if refine and stabilize == "constrain":
+            # constrained refinement from the reflected poles and from generic stable starts
+            # (poles spread over the fitted band, damping 0.3/0.7); the best fit is kept
+            best = None
+            f_ok = np.angle(zk) / (2 * np.pi * frf.ts)
+            starts = [poles]
+            for zeta in (0.3, 0.7):
+                fz = np.geomspace(max(f_ok.min(), 0.5), f_ok.max(), max(1, na // 2))
+                sp = []
+                for f0 in fz:
+                    s0 = 2 * np.pi * f0 * complex(-zeta, np.sqrt(1 - zeta**2))
+                    sp += [np.exp(s0 * frf.ts), np.exp(np.conj(s0) * frf.ts)]
+                if na % 2:
+                    sp.append(np.exp(-2 * np.pi * f_ok.max() * frf.ts))
+                starts.append(np.array(sp[:na]))
+            x_free = x  # the unconstrained optimum: a floor for the cost
+            cost_free = np.sum(np.abs((np.polyval(x_free[: nb + 1], zk) / np.polyval(np.concatenate(([1.0], x_free[nb + 1 :])), zk) - H) * w) ** 2)
+            for st in starts:
+                if best is not None and best[0] <= 1.5 * cost_free:
+                    break  # close enough to the unconstrained optimum: no need for the generic starts
+                den_st = np.real(np.poly(st))
+                Pn = Pb / (np.polyval(den_st, zk) / zk**na)[:, None] * w[:, None]
+                num_st = np.linalg.lstsq(np.vstack((Pn.real, Pn.imag)), bb, rcond=None)[0]
+                n_i, d_i = _stable_refit(num_st, st, zk, H, w)
+                cost = np.sum(np.abs((np.polyval(n_i, zk) / np.polyval(d_i, zk) - H) * w) ** 2)
+                if best is None or cost < best[0]:
+                    best = (cost, n_i, d_i)
+            num, den = best[1], best[2]
     num_full = np.asarray(num, dtype=float)
     fit_den = den
     # metrics on the whole grid
@@ -233,9 +290,73 @@ def fit_tf(
         used=ok,
         reflected=reflected,
         iterations=iterations,
-        settings={"min_coherence": min_coherence, "estimator": estimator, "refine": refine},
+        settings={"min_coherence": min_coherence, "estimator": estimator, "refine": refine, "weighting": weighting, "stabilize": stabilize},
         warnings=tuple(warnings),
     )
+
+
+_R_MAX = 0.9995  # largest pole radius the constrained refit allows
+
+
+def _stable_refit(num: np.ndarray, poles: np.ndarray, zk: np.ndarray, H: np.ndarray, w: np.ndarray):
+    """Gauss-Newton on (numerator, poles) with every pole held inside the unit circle.
+
+    Poles are parametrized as ``r e^(+-j phi)`` per conjugate pair and ``r`` per real pole, with
+    ``r = R_MAX * tanh(rho)`` (real) or ``R_MAX * sigmoid(rho)`` (pair radius): stable by
+    construction. Starts from the reflected poles.
+    """
+    from scipy.optimize import least_squares
+
+    pairs = [p for p in poles if p.imag > 1e-12]
+    reals = [p.real for p in poles if abs(p.imag) <= 1e-12]
+    x0 = list(num)
+    for p in pairs:
+        r = min(abs(p), 0.999 * _R_MAX) / _R_MAX
+        x0 += [np.log(r / (1 - r)), np.angle(p)]
+    for p in reals:
+        x0.append(np.arctanh(np.clip(p / _R_MAX, -0.999, 0.999)))
+    nb1 = len(num)
+
+    def den_of(x):
+        ps = []
+        i = nb1
+        for _ in pairs:
+            r = _R_MAX / (1 + np.exp(-x[i]))
+            ps += [r * np.exp(1j * x[i + 1]), r * np.exp(-1j * x[i + 1])]
+            i += 2
+        for _ in reals:
+            ps.append(_R_MAX * np.tanh(x[i]))
+            i += 1
+        return np.real(np.poly(np.array(ps)))
+
+    def resid(x):
+        e = (np.polyval(x[:nb1], zk) / np.polyval(den_of(x), zk) - H) * w
+        return np.concatenate((e.real, e.imag))
+
+    zpow = np.stack([zk ** (nb1 - 1 - i) for i in range(nb1)], axis=1)
+
+    def jac(x):
+        A = np.polyval(den_of(x), zk)
+        G = np.polyval(x[:nb1], zk) / A
+        cols = list((zpow / A[:, None]).T)
+        i = nb1
+        for _ in pairs:
+            r = _R_MAX / (1 + np.exp(-x[i]))
+            phi = x[i + 1]
+            quad = zk**2 - 2 * r * np.cos(phi) * zk + r**2
+            d_r = -G * (-2 * np.cos(phi) * zk + 2 * r) / quad * (r * (1 - r / _R_MAX))
+            d_phi = -G * (2 * r * np.sin(phi) * zk) / quad
+            cols += [d_r, d_phi]
+            i += 2
+        for _ in reals:
+            t = np.tanh(x[i])
+            cols.append(G / (zk - _R_MAX * t) * _R_MAX * (1 - t**2))
+            i += 1
+        J = np.stack(cols, axis=1) * w[:, None]
+        return np.vstack((J.real, J.imag))
+
+    sol = least_squares(resid, np.array(x0, dtype=float), jac=jac, method="lm", xtol=1e-8, ftol=1e-8, max_nfev=20 * (len(x0) + 1))
+    return np.asarray(sol.x[:nb1], dtype=float), den_of(sol.x)
 
 
 @dataclass(frozen=True)
