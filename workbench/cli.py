@@ -608,7 +608,7 @@ def _print_model(model, reference, wall_s: float) -> None:
         e = model.encoder_rms_mm
         print(f"  encoder prediction (encoder - G(z) command, RMS): sampled {e['sampled'] * 1e3:.3g} µm, FRF fit {e['frf'] * 1e3:.3g} µm; kept {model.method}")
     if model.sampled_rejected:
-        print(f"  kept the FRF fit: {model.sampled_rejected}")
+        print(f"  kept the FRF fit: {model.sampled_rejected}" if model.sampled is not None else f"  {model.sampled_rejected}")
     if reference is not None:
         f = np.linspace(model.band_hz[0], model.band_hz[1], 2000)
         w = 2 * np.pi * f

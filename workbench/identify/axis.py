@@ -28,7 +28,7 @@ import numpy as np
 
 from workbench.errors import IdentificationError
 from workbench.identify.frf import Frf, estimate_frf, second_difference
-from workbench.identify.sampled import SampledData, SampledFit, continuous_from_discrete, refine_sampled
+from workbench.identify.sampled import RefinementNotNeeded, SampledData, SampledFit, continuous_from_discrete, refine_sampled
 from workbench.identify.tffit import Root, TfFit, fit_tf
 
 METHODS = ("auto", "sampled", "frf")
@@ -54,7 +54,7 @@ class AxisModel:
     residual : (F,) complex ``(G - H1) / H1`` on the FRF grid (nan outside the band).
     encoder_rms_mm : method -> RMS of ``encoder - G(z) command`` (mm) for each candidate model; ``"auto"``
         keeps the one with the smaller (the encoders are exact at the control instants).
-    sampled_rejected : why ``"auto"`` kept the FRF fit over the sampled-data model (None if it did not).
+    sampled_rejected : why ``"auto"`` kept the FRF fit (refinement rejected or skipped), or None.
     clock : the coarse clock estimate's summary (offset, drift), dict.
     timings_s : wall time of each step (s).
     source, sha256 : the input log (file name -> sha256 of each file read).
@@ -250,6 +250,7 @@ def identify_axis(
     if method == "sampled" and nb != na - 1:
         raise IdentificationError(f"orders {nb},{na}: the sampled-data refinement gives ZOH models of orders (n-1, n)")
     sampled = None
+    skipped = None
     num, den, used_method = fit.num, fit.den, "frf"
     if use_sampled:
         say(f"{axis}: sampled-data refinement (continuous model, ZOH, accelerometer front end, clock)")
@@ -278,15 +279,21 @@ def identify_axis(
             acc_m_s2=run.accel_m_s2[axis],
             acc_period_s=period,
         )
-        sampled = refine_sampled(
-            data,
-            starts,
-            offset_s=clock.offset_s,
-            drift_ppm=clock.drift_ppm if clock_drift_ppm is None else clock_drift_ppm,
-            fit_drift=clock_drift_ppm is None,
-        )
+        try:
+            sampled = refine_sampled(
+                data,
+                starts,
+                offset_s=clock.offset_s,
+                drift_ppm=clock.drift_ppm if clock_drift_ppm is None else clock_drift_ppm,
+                fit_drift=clock_drift_ppm is None,
+                skip_if_smooth=method == "auto",
+            )
+        except RefinementNotNeeded as exc:
+            skipped = f"sampled-data refinement skipped: {exc}"
+            say(f"{axis}: {skipped}")
         timings["sampled_s"] = time.perf_counter() - t2
-        say(f"{axis}: refined; accelerometer residual {sampled.acc_rms_m_s2:.4g} m/s² RMS")
+        if sampled is not None:
+            say(f"{axis}: refined; accelerometer residual {sampled.acc_rms_m_s2:.4g} m/s² RMS")
     # both candidates predict the encoders (exact at the control instants for any ZOH-driven axis)
     enc_rms = {"frf": encoder_prediction_rms(run, axis, fit.num, fit.den)}
     if sampled is not None:
@@ -298,7 +305,7 @@ def identify_axis(
             say(f"{axis}: keeping the FRF fit: {verdict}")
         rejected = verdict
     else:
-        rejected = None
+        rejected = skipped
     # the final model against the measured FRF
     z = np.exp(1j * frf.omega * run.ts)
     g = np.polyval(num, z) / np.polyval(den, z)

@@ -29,6 +29,10 @@ import numpy as np
 from workbench.identify.frf import IdentificationError
 
 
+class RefinementNotNeeded(Exception):
+    """The data show no sign of what the refinement corrects (see :func:`refine_sampled`)."""
+
+
 @dataclass(frozen=True)
 class ContinuousModel:
     """``G_c(s) = sum_j Re-paired r_j / (s - p_j)``: real poles once, complex poles once per pair (Im > 0).
@@ -511,6 +515,7 @@ def refine_sampled(
     scan_half_width_s: float | None = None,
     max_nfev: int = 40,
     min_contrast: float = 3.0,
+    skip_if_smooth: bool = True,
 ) -> SampledFit:
     """Refine the best of ``starts`` (and the clock) on the samples themselves (see the module doc).
 
@@ -519,6 +524,12 @@ def refine_sampled(
     sharp minimum, median contrast >= ``min_contrast``); the start with the lowest misfit is refined
     by ``least_squares`` on every ``search_stride``-th accelerometer sample (and all encoder samples);
     the residues and the bias are then solved on every sample.
+
+    The refinement exists for drives whose acceleration is impulsive at the control instants
+    (relative degree 1), which make the misfit a sharp valley in the clock offset. If no start shows
+    one (median contrast below ``min_contrast``) and ``skip_if_smooth``, :class:`RefinementNotNeeded`
+    is raised: the FRF fit is then unbiased by the sampling and the refinement would only fit
+    whatever else the model lacks.
     """
     from scipy.optimize import least_squares
 
@@ -576,13 +587,22 @@ def refine_sampled(
 
     # every start: fine clock with its poles, a coarse descent (every 2 stride-th sample)
     tried = []
+    contrasts = []
     for start in starts:
         blocks, th = _theta0(start, offset_s, drift_ppm)
         prob = _Problem(data, blocks, use_encoder=use_encoder, skip_s=skip_s)
         th, scan = rescan(prob, th, half)
+        contrasts.append(float(np.median(scan.contrast)))
+        if skip_if_smooth and contrasts[-1] < min_contrast:
+            continue
         prob.sigma_acc = max(float(np.min(scan.rms_m_s2)), 1e-9)
         th, rms = descend(prob, th, max_nfev // 2, 2 * stride)
         tried.append((rms, prob, th))
+    if not tried:
+        raise RefinementNotNeeded(
+            f"no sharp minimum of the misfit in the clock offset (median contrast {max(contrasts):.2f} < {min_contrast:g}): "
+            "the acceleration shows no impulses at the control instants, so the FRF is not biased by them"
+        )
     # the best: the clock again with its better poles, then the full descent
     rms, prob, th = min(tried, key=lambda t: t[0])
     prob.sigma_acc = max(rms, 1e-9)
