@@ -350,3 +350,21 @@ def test_cli_identify_both_axes_of_one_log(tmp_path):
     for a in "xy":
         assert load_model(tmp_path / f"m_{a}.json").axis == a
         assert (tmp_path / f"m_{a}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_nominal_machine_identified_as_eq16_other_seeds(axis, seed):
+    """The Must-show over more noise realizations (the default suite runs seed 0)."""
+    _, sim = frf_test_run(SPEC, axis, parts=NOMINAL_DYNAMICS, seed=seed)
+    model = identify_axis(from_simulated(sim), axis)
+    f = np.linspace(2, 200, 2000)
+    g16 = response(*eq16(axis), f)
+    err = np.abs(model.response(2 * np.pi * f) - g16) / np.abs(g16)
+    assert model.method == "sampled" and err.max() <= 0.01
+    if axis == "x":
+        true = [p for p in continuous_from_discrete(*eq16("x"), TS).poles if p.imag > 0][0]
+        pair = [r for r in model.poles if r.z.imag > 0][0]
+        assert pair.f_hz == pytest.approx(abs(true) / (2 * np.pi), rel=0.01)
+        assert pair.zeta == pytest.approx(-true.real / abs(true), rel=0.05)

@@ -298,7 +298,7 @@ def fit_tf(
 _R_MAX = 0.9995  # largest pole radius the constrained refit allows
 
 
-def _stable_refit(num: np.ndarray, poles: np.ndarray, zk: np.ndarray, H: np.ndarray, w: np.ndarray):
+def _stable_refit(num: np.ndarray, poles: np.ndarray, zk: np.ndarray, H: np.ndarray, w: np.ndarray, *, budget: int = 20):
     """Gauss-Newton on (numerator, poles) with every pole held inside the unit circle.
 
     Poles are parametrized as ``r e^(+-j phi)`` per conjugate pair and ``r`` per real pole, with
@@ -355,7 +355,7 @@ def _stable_refit(num: np.ndarray, poles: np.ndarray, zk: np.ndarray, H: np.ndar
         J = np.stack(cols, axis=1) * w[:, None]
         return np.vstack((J.real, J.imag))
 
-    sol = least_squares(resid, np.array(x0, dtype=float), jac=jac, method="lm", xtol=1e-8, ftol=1e-8, max_nfev=20 * (len(x0) + 1))
+    sol = least_squares(resid, np.array(x0, dtype=float), jac=jac, method="lm", xtol=1e-10, ftol=1e-10, max_nfev=budget * (len(x0) + 1))
     return np.asarray(sol.x[:nb1], dtype=float), den_of(sol.x)
 
 
