@@ -14,9 +14,9 @@ import pytest
 
 from workbench.errors import IdentificationError, ModelFileError
 from workbench.identify.axis import encoder_prediction_rms, identify_axis
-from workbench.identify.frf import Frf, estimate_frf, second_difference
+from workbench.identify.frf import Frf, estimate_frf
 from workbench.identify.model_io import load_model, save_model
-from workbench.identify.sampled import ContinuousModel, SampledData, _Problem, _theta0, continuous_from_discrete
+from workbench.identify.sampled import SampledData, _Problem, _theta0, continuous_from_discrete
 from workbench.identify.tffit import check_orders, fit_tf, scan_orders
 from workbench.ingest import from_simulated
 from workbench.ingest.catalog import DATASETS_DIR

@@ -120,6 +120,8 @@ def _build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--overlap", type=float, default=0.5, help="Welch segment overlap (default 0.5)")
     ident.add_argument("--window", default="hann", help="Welch window (scipy name, default hann)")
     ident.add_argument("--min-coherence", type=float, default=0.8, help="points below this coherence are left out of the fit (default 0.8)")
+    ident.add_argument("--weighting", choices=("coherence", "inverse-variance"), default="coherence",
+                       help="FRF-fit weights: coherence (default; even relative error where coherent) or inverse-variance (favours the cleanest points)")
     ident.add_argument("--max-gap-ms", type=float, default=0.0, help="longest gap allowed in either stream (default 0)")
     ident.add_argument("--clock-drift-ppm", type=float, metavar="PPM", help="fix the accelerometer clock drift instead of estimating it")
     ident.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
@@ -496,8 +498,7 @@ def _cmd_identify(args) -> int:
     import numpy as np
 
     from workbench.errors import IdentificationError, OutputError
-    from workbench.identify.axis import identify_axis, test_signals
-    from workbench.identify.frf import estimate_frf
+    from workbench.identify.axis import identify_axis
     from workbench.identify.model_io import save_model
     from workbench.identify.tffit import scan_orders
     from workbench.ingest import read_run
@@ -545,6 +546,7 @@ def _cmd_identify(args) -> int:
             overlap=args.overlap,
             window=args.window,
             min_coherence=args.min_coherence,
+            weighting=args.weighting,
             method=args.method,
             clock_drift_ppm=args.clock_drift_ppm,
             max_gap_s=args.max_gap_ms * 1e-3,
@@ -552,10 +554,9 @@ def _cmd_identify(args) -> int:
         )
         scan = None
         if args.scan:
-            u, y, _ = test_signals(run, a, clock_drift_ppm=args.clock_drift_ppm)
             frf = model.frf
             cand = [(n - 1, n) for n in range(1, 9)] + [(n, n) for n in range(1, 9)]
-            scan = scan_orders(frf, sorted(cand, key=lambda o: (o[1], o[0])), band_hz=band, min_coherence=args.min_coherence)
+            scan = scan_orders(frf, sorted(cand, key=lambda o: (o[1], o[0])), band_hz=band, min_coherence=args.min_coherence, weighting=args.weighting)
         results.append((a, model, scan, time.perf_counter() - t0))
     for a, model, scan, wall in results:
         for w in model.frf_fit.warnings if model.frf_fit is not None else ():
@@ -599,7 +600,9 @@ def _print_model(model, reference, wall_s: float) -> None:
     print(f"  den {np.array2string(model.den, precision=5, separator=', ')}")
     print(f"  against measured H1, {model.band_hz[0]:g}-{model.band_hz[1]:g} Hz: {model.rel_err_rms * 100:.2f} % RMS, {model.rel_err_max * 100:.2f} % max relative error")
     if model.frf_fit is not None and model.method != "frf":
-        print(f"  (the FRF fit alone: {model.frf_fit.rel_err_rms * 100:.2f} % RMS against H1)")
+        why = ("on this drive H1 aliases the impulsive acceleration at the control instants, so judge the sampled-data model by the lines below"
+               if not model.sampled_rejected else "the sampled-data model was forced by --method sampled")
+        print(f"  (the FRF fit alone: {model.frf_fit.rel_err_rms * 100:.2f} % RMS against H1; {why})")
     if model.sampled is not None:
         s = model.sampled
         print(f"  sampled-data fit: accelerometer residual {s.acc_rms_m_s2:.4g} m/s² RMS, bias {s.bias_m_s2:.4g} m/s², "
@@ -608,7 +611,12 @@ def _print_model(model, reference, wall_s: float) -> None:
         e = model.encoder_rms_mm
         print(f"  encoder prediction (encoder - G(z) command, RMS): sampled {e['sampled'] * 1e3:.3g} µm, FRF fit {e['frf'] * 1e3:.3g} µm; kept {model.method}")
     if model.sampled_rejected:
-        print(f"  kept the FRF fit: {model.sampled_rejected}" if model.sampled is not None else f"  {model.sampled_rejected}")
+        if model.method == "sampled":
+            print(f"  warning: --method sampled kept the sampled-data model, although for 'auto' the FRF fit would win: {model.sampled_rejected}")
+        elif model.sampled is not None:
+            print(f"  kept the FRF fit: {model.sampled_rejected}")
+        else:
+            print(f"  {model.sampled_rejected}")
     if reference is not None:
         f = np.linspace(model.band_hz[0], model.band_hz[1], 2000)
         w = 2 * np.pi * f

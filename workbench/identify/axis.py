@@ -207,6 +207,7 @@ def identify_axis(
     overlap: float = 0.5,
     window: str = "hann",
     min_coherence: float = 0.8,
+    weighting: str = "coherence",
     method: str = "auto",
     clock_drift_ppm: float | None = None,
     encoder_resolution_mm: float = 1e-3,
@@ -219,6 +220,8 @@ def identify_axis(
     ----------
     run : :class:`~workbench.ingest.schema.RunLog` with the axis's command, encoder and accelerometer.
     band_hz : fitted band (Hz); coherence below ``min_coherence`` leaves a point out.
+    weighting : the FRF fit's weights, ``"coherence"`` (uniform relative error where coherent) or
+        ``"inverse-variance"`` (favours the cleanest, usually lowest, frequencies).
     segment_s, overlap, window : Welch settings of the FRF.
     method : ``"auto"`` (sampled when possible), ``"sampled"`` or ``"frf"``.
     clock_drift_ppm : hold the accelerometer clock drift fixed (ppm) instead of estimating it.
@@ -242,7 +245,7 @@ def identify_axis(
     t1 = time.perf_counter()
     timings["clock_s"] = t1 - t0
     frf = estimate_frf(u, y, run.ts, segment_s=segment_s, overlap=overlap, window=window)
-    fit = fit_tf(frf, nb, na, band_hz=band_hz, min_coherence=min_coherence)
+    fit = fit_tf(frf, nb, na, band_hz=band_hz, min_coherence=min_coherence, weighting=weighting)
     t2 = time.perf_counter()
     timings["frf_and_fit_s"] = t2 - t1
     say(f"{axis}: FRF fit, {fit.rel_err_rms * 100:.2f} % RMS relative error against H1")
@@ -346,6 +349,7 @@ def identify_axis(
             "overlap": overlap,
             "window": window,
             "min_coherence": min_coherence,
+            "weighting": weighting,
             "method": method,
             "clock_drift_ppm": clock_drift_ppm,
             "encoder_resolution_mm": encoder_resolution_mm,

@@ -91,7 +91,10 @@ def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[s
     if frf is not None:
         ax_r.legend(fontsize=7, loc="upper left")
     poles = ", ".join(f"{r.f_hz:.1f} Hz/ζ {r.zeta:.3f}" for r in model.poles if np.isfinite(r.f_hz) and r.z.imag >= 0)
-    fig.suptitle(title or f"axis {model.axis}: measured vs identified (shaded: fitted band)\npoles {poles}", fontsize=9)
+    note = ""
+    if model.method == "sampled":
+        note = "\nH1 aliases this drive's impulsive acceleration; the identified model comes from the samples themselves (sampled-data fit)"
+    fig.suptitle(title or f"axis {model.axis}: measured vs identified (shaded: fitted band)\npoles {poles}{note}", fontsize=9)
     fig.tight_layout()
     with atomic_outputs(p) as (tmp,):
         fig.savefig(tmp, format=fmt, dpi=130)
