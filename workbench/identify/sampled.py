@@ -366,6 +366,45 @@ class _Problem:
         D[:n_acc, -1] = dacc_dt_drift * (-1e-6 / scale) * wv
         return D
 
+    def scan_rms(self, theta, offsets_s: np.ndarray) -> np.ndarray:
+        """Accelerometer residual RMS for each clock offset (drift 0), poles of ``theta``, rows ``row_select``.
+
+        Vectorized over the offsets: (G, M, C) regressors and a batched QR.
+        """
+        d = self.d
+        idx = np.arange(d.t_dev_s.size) if self.row_select is None else self.row_select
+        t_dev = d.t_dev_s[idx]
+        h = d.acc_period_s
+        t_mid = t_dev[None, :] - np.asarray(offsets_s, dtype=float)[:, None]  # (G, M)
+        valid = (t_mid - h >= self.skip_k * d.ts) & (t_mid + h < self.t_end)
+        u = d.u_mm
+        c2 = 1e-3 / h**2
+        ks, taus = [], []
+        for t in (t_mid - h, t_mid, t_mid + h):
+            k = np.clip(np.floor(t / d.ts).astype(np.int64), 0, u.size - 1)
+            ks.append(k)
+            taus.append(t - k * d.ts)
+        du = u[ks[2]] - 2.0 * u[ks[1]] + u[ks[0]]
+        cols = []
+        for kind, p1, p2 in self.poles(theta):
+            for p in (p1,) if p2 is None else (p1, p2):
+                _, w = self._states(p)
+                pp = p if kind == "pair" else p.real
+                a = (np.exp(pp * taus[2]) * w[ks[2]] - 2.0 * np.exp(pp * taus[1]) * w[ks[1]] + np.exp(pp * taus[0]) * w[ks[0]] - du / pp) * c2
+                if kind == "pair":
+                    cols += [a.real, -a.imag]
+                else:
+                    cols.append(a)
+        cols.append(np.ones_like(t_mid))
+        A = np.stack(cols, axis=-1) * valid[..., None]  # (G, M, C)
+        b = d.acc_m_s2[idx][None, :] * valid
+        scale = np.linalg.norm(A, axis=1, keepdims=True)
+        scale[scale == 0] = 1.0
+        q, _ = np.linalg.qr(np.nan_to_num(A / scale))
+        fit = np.einsum("gmc,gc->gm", q, np.einsum("gmc,gm->gc", q, b))
+        n = np.maximum(valid.sum(axis=1), 1)
+        return np.sqrt(np.sum((b - fit) ** 2, axis=1) / n)
+
     def model(self, theta, c) -> ContinuousModel:
         poles, res, i = [], [], 0
         for kind, p1, p2 in self.poles(theta):
@@ -458,13 +497,7 @@ def scan_clock(
             t_local = (c - off0) / (1 + drift0 * 1e-6)
             local0 = off0 + drift0 * 1e-6 * t_local
             def misfit(offsets):
-                out = np.empty(offsets.size)
-                for i, g in enumerate(offsets):
-                    th = theta.copy()
-                    th[-2] = (local0 + g) * 1e3
-                    th[-1] = 0.0  # local offset: drift held out of the window
-                    out[i] = np.sqrt(np.mean(prob.solve(th)[2] ** 2))
-                return out
+                return prob.scan_rms(theta, local0 + offsets)
 
             rms = misfit(grid)
             # then a fine grid around the coarse minimum
