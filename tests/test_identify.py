@@ -368,3 +368,17 @@ def test_nominal_machine_identified_as_eq16_other_seeds(axis, seed):
         pair = [r for r in model.poles if r.z.imag > 0][0]
         assert pair.f_hz == pytest.approx(abs(true) / (2 * np.pi), rel=0.01)
         assert pair.zeta == pytest.approx(-true.real / abs(true), rel=0.05)
+
+
+def test_gap_in_the_log_is_refused(short_x_run):
+    from dataclasses import replace
+
+    from workbench.errors import GapError
+
+    keep = np.r_[0:3000, 3010 : short_x_run.t_s.size]  # 10 controller samples (20 ms) missing at 6 s
+    sel = lambda d: {a: v[keep] for a, v in d.items()}  # noqa: E731
+    run = replace(short_x_run, t_s=short_x_run.t_s[keep], command_mm=sel(short_x_run.command_mm), encoder_mm=sel(short_x_run.encoder_mm),
+                  desired_mm=sel(short_x_run.desired_mm) if short_x_run.desired_mm else short_x_run.desired_mm,
+                  spindle_rpm=short_x_run.spindle_rpm[keep] if short_x_run.spindle_rpm is not None else None)
+    with pytest.raises(GapError, match=r"controller stream has a gap of 22 ms at t = 5.998000 s .*identification allows at most 0 ms"):
+        identify_axis(run, "x")
