@@ -549,6 +549,7 @@ def refine_sampled(
     max_nfev: int = 40,
     min_contrast: float = 3.0,
     skip_if_smooth: bool = True,
+    max_rounds: int = 4,
 ) -> SampledFit:
     """Refine the best of ``starts`` (and the clock) on the samples themselves (see the module doc).
 
@@ -636,11 +637,25 @@ def refine_sampled(
             f"no sharp minimum of the misfit in the clock offset (median contrast {max(contrasts):.2f} < {min_contrast:g}): "
             "the acceleration shows no impulses at the control instants, so the FRF is not biased by them"
         )
-    # the best: the clock again with its better poles, then the full descent
-    rms, prob, th = min(tried, key=lambda t: t[0])
-    prob.sigma_acc = max(rms, 1e-9)
-    th, scan = rescan(prob, th, min(half, 0.25 * data.ts))
-    th, rms = descend(prob, th, max_nfev, stride)
+    # from the best start first: the clock again with its better poles, then the full descent,
+    # repeated while the misfit still falls by more than 2 % (pole errors shift the valley: poles
+    # and clock are coupled). Every start gets this (the encoders cannot tell a right model from a
+    # wrong one at high frequency: measured, 0.40 µm RMS for a model 18 % off Eq. 16 against 0.29 µm).
+    finals = []
+    for rms, prob, th in sorted(tried, key=lambda t: t[0]):
+        best_round = None
+        for _ in range(max_rounds):
+            prob.sigma_acc = max(rms, 1e-9)
+            th_r, scan_r = rescan(prob, th, min(half, 0.25 * data.ts))
+            th_r, rms_r = descend(prob, th_r, max_nfev, stride)
+            improved = best_round is None or rms_r <= 0.98 * best_round[0]
+            if best_round is None or rms_r < best_round[0]:
+                best_round = (rms_r, th_r, scan_r)
+            if not improved:
+                break
+            th, rms = th_r, rms_r
+        finals.append((*best_round, prob))
+    rms, th, scan, prob = min(finals, key=lambda t: t[0])
     prob.row_select = None
     prob.enc_select = np.arange(prob.skip_k, data.u_mm.size)
     c, r_all, r_acc, idx = prob.solve(th)
