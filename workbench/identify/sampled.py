@@ -549,7 +549,7 @@ def refine_sampled(
     max_nfev: int = 40,
     min_contrast: float = 3.0,
     skip_if_smooth: bool = True,
-    max_rounds: int = 4,
+    max_rounds: int = 3,
 ) -> SampledFit:
     """Refine the best of ``starts`` (and the clock) on the samples themselves (see the module doc).
 
@@ -647,8 +647,10 @@ def refine_sampled(
         for _ in range(max_rounds):
             prob.sigma_acc = max(rms, 1e-9)
             th_r, scan_r = rescan(prob, th, min(half, 0.25 * data.ts))
+            if best_round is not None and abs(th_r[-2] - th[-2]) < 2e-3 and abs(th_r[-1] - th[-1]) < 0.05:
+                break  # the scan agrees with the descent's clock (within 2 us, 0.05 ppm): converged
             th_r, rms_r = descend(prob, th_r, max_nfev, stride)
-            improved = best_round is None or rms_r <= 0.98 * best_round[0]
+            improved = best_round is None or rms_r <= 0.95 * best_round[0]
             if best_round is None or rms_r < best_round[0]:
                 best_round = (rms_r, th_r, scan_r)
             if not improved:

@@ -306,6 +306,7 @@ def _stable_refit(num: np.ndarray, poles: np.ndarray, zk: np.ndarray, H: np.ndar
     construction. Starts from the reflected poles.
     """
     from scipy.optimize import least_squares
+    from scipy.special import expit
 
     pairs = [p for p in poles if p.imag > 1e-12]
     reals = [p.real for p in poles if abs(p.imag) <= 1e-12]
@@ -321,7 +322,7 @@ def _stable_refit(num: np.ndarray, poles: np.ndarray, zk: np.ndarray, H: np.ndar
         ps = []
         i = nb1
         for _ in pairs:
-            r = _R_MAX / (1 + np.exp(-x[i]))
+            r = _R_MAX * expit(x[i])
             ps += [r * np.exp(1j * x[i + 1]), r * np.exp(-1j * x[i + 1])]
             i += 2
         for _ in reals:
@@ -341,7 +342,7 @@ def _stable_refit(num: np.ndarray, poles: np.ndarray, zk: np.ndarray, H: np.ndar
         cols = list((zpow / A[:, None]).T)
         i = nb1
         for _ in pairs:
-            r = _R_MAX / (1 + np.exp(-x[i]))
+            r = _R_MAX * expit(x[i])
             phi = x[i + 1]
             quad = zk**2 - 2 * r * np.cos(phi) * zk + r**2
             d_r = -G * (-2 * np.cos(phi) * zk + 2 * r) / quad * (r * (1 - r / _R_MAX))
