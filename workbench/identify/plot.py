@@ -63,8 +63,8 @@ def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[s
         good = coh >= thr
         for mask, alpha, lab in ((good, 0.9, "measured H1"), (~good, 0.25, f"measured H1, coherence < {thr:g}")):
             if mask.any():
-                ax_m.plot(f[mask], 20 * np.log10(np.abs(h[mask])), ".", ms=2.5, color="C3", alpha=alpha, label=lab)
-                ax_p.plot(f[mask], np.degrees(np.angle(h[mask])), ".", ms=2.5, color="C3", alpha=alpha)
+                ax_m.plot(f[mask], 20 * np.log10(np.abs(h[mask])), ".", ms=2.5, color="C3", alpha=alpha, label=lab, rasterized=True)
+                ax_p.plot(f[mask], np.degrees(np.angle(h[mask])), ".", ms=2.5, color="C3", alpha=alpha, rasterized=True)
         ax_c.plot(f, coh, color="C3", lw=1)
         ax_c.axhline(thr, color="0.5", lw=0.8, ls="--")
         for label, g_model, color, ls in curves:
