@@ -382,3 +382,44 @@ def test_gap_in_the_log_is_refused(short_x_run):
                   spindle_rpm=short_x_run.spindle_rpm[keep] if short_x_run.spindle_rpm is not None else None)
     with pytest.raises(GapError, match=r"controller stream has a gap of 22 ms at t = 5.998000 s .*identification allows at most 0 ms"):
         identify_axis(run, "x")
+
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+
+@st.composite
+def stable_systems(draw):
+    """A random stable system of orders (na - 1, na): poles inside radius 0.95, zeros off the unit circle."""
+
+    def roots(n, radii):
+        out = []
+        while len(out) < n:
+            r = draw(radii)
+            if n - len(out) >= 2 and draw(st.booleans()):
+                th = draw(st.floats(0.05, 3.0))
+                out += [r * np.exp(1j * th), r * np.exp(-1j * th)]
+            else:
+                out.append(r * draw(st.sampled_from([1.0, -1.0])))
+        return out
+
+    na = draw(st.integers(1, 5))
+    den = np.real(np.poly(roots(na, st.floats(0.05, 0.95))))
+    zeros = roots(na - 1, st.one_of(st.floats(0.05, 0.9), st.floats(1.1, 3.0)))
+    num = draw(st.floats(0.1, 2.0)) * np.real(np.poly(zeros)) if zeros else np.array([draw(st.floats(0.1, 2.0))])
+    return num, den
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(stable_systems())
+def test_fit_recovers_random_stable_systems(system):
+    """Known truth: the exact FRF of a random stable system is fitted back to its own response."""
+    num, den = system
+    na = den.size - 1
+    frf = exact_frf(num, den)
+    fit = fit_tf(frf, na - 1, na)
+    band = frf.band(2, 200)
+    g = frf.h1[band]
+    err = np.abs(fit.response(frf.omega[band]) - g) / np.abs(g)
+    assert err.max() < 1e-6, f"max relative error {err.max():.2e}"
+    assert fit.reflected == 0 and np.all(np.abs(np.roots(fit.den)) < 1)

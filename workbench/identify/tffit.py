@@ -176,7 +176,10 @@ def fit_tf(
     check_orders(nb, na, int(ok.sum()))
     if weighting not in WEIGHTINGS:
         raise IdentificationError(f"weighting {weighting!r}: expected one of {', '.join(WEIGHTINGS)}")
-    w = coherence_weights(frf.coherence[ok], kind=weighting) / np.abs(h[ok])
+    # relative error: 1/|H|, floored so that a point at a zero of H (an antiresonance measured at
+    # noise level) cannot take all the weight
+    mag = np.abs(h[ok])
+    w = coherence_weights(frf.coherence[ok], kind=weighting) / np.maximum(mag, 1e-3 * np.median(mag))
     zk = np.exp(1j * frf.omega[ok] * frf.ts)
     H = h[ok]
     zinv = 1.0 / zk
@@ -195,15 +198,26 @@ def fit_tf(
         x, *_ = np.linalg.lstsq(A / scale, b, rcond=None)
         return x / scale
 
+    def true_cost(xv):
+        with np.errstate(all="ignore"):
+            e = (np.polyval(xv[: nb + 1], zk) / np.polyval(np.concatenate(([1.0], xv[nb + 1 :])), zk) - H) * w
+        c = float(np.sum(np.abs(e) ** 2))
+        return c if np.isfinite(c) else np.inf
+
     x = solve(w)
+    best_x, best_cost = x, true_cost(x)
     iterations = 0
     for iterations in range(1, sk_iterations + 1):
         a_poly = 1.0 + sum(x[nb + 1 + i] * zinv ** (i + 1) for i in range(na))
         x_new = solve(w / np.maximum(np.abs(a_poly), 1e-12))
         change = np.linalg.norm(x_new - x) / max(np.linalg.norm(x), 1e-300)
         x = x_new
+        cost = true_cost(x)
+        if cost < best_cost:
+            best_x, best_cost = x, cost
         if change < 1e-10:
             break
+    x = best_x  # SK can wander off (e.g. repeated poles); keep the iterate that fits best
 
     def model(xv):
         num = xv[: nb + 1]
