@@ -43,7 +43,7 @@ def main() -> None:
 
     from scipy.signal import welch
 
-    from workbench.identify.axis import identify_axis, test_signals
+    from workbench.identify.axis import identify_axis, frf_signals
     from workbench.identify.frf import estimate_frf
     from workbench.identify.tffit import fit_tf
     from workbench.ingest import from_simulated
@@ -61,7 +61,7 @@ def main() -> None:
             run = from_simulated(sim)
             u_all = np.diff(run.command_mm[axis], 2) / run.ts**2 * 1e-3
             t_base, _ = best_of(args.repeat, lambda: welch(u_all, fs=1 / run.ts, nperseg=2000))
-            t_clock, (u, y, clock) = best_of(args.repeat, lambda: test_signals(run, axis))
+            t_clock, (u, y, clock) = best_of(args.repeat, lambda: frf_signals(run, axis))
             t_fit, _ = best_of(args.repeat, lambda: fit_tf(estimate_frf(u, y, run.ts), 3, 4))
             t_total, model = best_of(args.repeat, lambda: identify_axis(run, axis))
             t_ref = model.timings_s.get("sampled_s", 0.0)

@@ -581,11 +581,12 @@ def _nominal_reference(run) -> dict:
     extra = run.meta.extra
     if extra.get("simulated") != "true" or not extra.get("machine_sha256"):
         return {}
-    try:
-        from workbench.machine import load_machine
+    from workbench.errors import WorkbenchError
+    from workbench.machine import load_machine
 
+    try:
         spec = load_machine()
-    except Exception:  # noqa: BLE001 - a reference is optional
+    except (WorkbenchError, OSError):  # a reference is optional
         return {}
     if spec.sha256 != extra["machine_sha256"]:
         return {}

@@ -175,7 +175,7 @@ def check_test_log(run, axis: str, *, segment_s: float = 4.0) -> None:
         )
 
 
-def test_signals(run, axis: str, *, clock=None, clock_drift_ppm: float | None = None):
+def frf_signals(run, axis: str, *, clock=None, clock_drift_ppm: float | None = None):
     """Commanded acceleration ``u`` and measured acceleration ``y`` (m/s², same length) of ``axis``, and the clock.
 
     ``u[k] = D2[x_c][k] / Ts^2`` and ``y[k]`` the accelerometer resampled at ``t_k`` as the encoders
@@ -241,7 +241,7 @@ def identify_axis(
     check_test_log(run, axis, segment_s=segment_s)
     require_no_gaps(run, max_gap_s=max_gap_s, purpose="identification")
     say(f"{axis}: clock alignment")
-    u, y, clock = test_signals(run, axis, clock_drift_ppm=clock_drift_ppm)
+    u, y, clock = frf_signals(run, axis, clock_drift_ppm=clock_drift_ppm)
     t1 = time.perf_counter()
     timings["clock_s"] = t1 - t0
     frf = estimate_frf(u, y, run.ts, segment_s=segment_s, overlap=overlap, window=window)
