@@ -423,3 +423,15 @@ def test_fit_recovers_random_stable_systems(system):
     err = np.abs(fit.response(frf.omega[band]) - g) / np.abs(g)
     assert err.max() < 1e-6, f"max relative error {err.max():.2e}"
     assert fit.reflected == 0 and np.all(np.abs(np.roots(fit.den)) < 1)
+
+
+def test_nominal_with_the_drift_fixed():
+    """``clock_drift_ppm`` known (e.g. from a long run): the offset alone is refined, the model as good."""
+    _, sim = frf_test_run(SPEC, "x", parts=NOMINAL_DYNAMICS, seed=0)
+    model = identify_axis(from_simulated(sim), "x", clock_drift_ppm=SPEC.accelerometer.clock_drift_ppm)
+    f = np.linspace(2, 200, 2000)
+    g16 = response(*eq16("x"), f)
+    assert model.method == "sampled"
+    assert np.max(np.abs(model.response(2 * np.pi * f) - g16) / np.abs(g16)) <= 0.01
+    assert model.sampled.drift_ppm == SPEC.accelerometer.clock_drift_ppm
+    assert model.sampled.offset_s == pytest.approx(SPEC.accelerometer.clock_offset_s, abs=2e-6)

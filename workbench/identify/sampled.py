@@ -474,6 +474,7 @@ def scan_clock(
     step_s: float = 25e-6,
     windows: int = 5,
     window_s: float = 0.5,
+    fixed_drift_ppm: float | None = None,
 ) -> ClockScan:
     """Grid-search the accelerometer offset on ``windows`` short windows with the poles of ``theta`` fixed.
 
@@ -520,9 +521,14 @@ def scan_clock(
     finally:
         prob.row_select, prob.use_encoder = saved
     t_c, best_off = np.array(t_c), np.array(best_off)
-    if windows >= 2:
+    keep = np.ones(t_c.size, dtype=bool)
+    if fixed_drift_ppm is not None:
+        # the drift is known: the offset is the (robust) mean of the windows' offsets less the drift
+        slope = fixed_drift_ppm * 1e-6
+        icpts = best_off - slope * t_c
+        icpt = float(np.median(icpts))
+    elif windows >= 2:
         # a straight line, refitted without windows more than 3 grid steps off it (a wrong valley)
-        keep = np.ones(t_c.size, dtype=bool)
         for _ in range(2):
             slope, icpt = np.polyfit(t_c[keep], best_off[keep], 1)
             off_line = np.abs(best_off - (icpt + slope * t_c))
@@ -609,7 +615,7 @@ def refine_sampled(
         return th, float(np.sqrt(np.mean(ra**2)))
 
     def rescan(prob, th, width):
-        scan = scan_clock(prob, th, half_width_s=width)
+        scan = scan_clock(prob, th, half_width_s=width, fixed_drift_ppm=None if fit_drift else drift_ppm)
         if np.median(scan.contrast) >= min_contrast:
             th = th.copy()
             th[-2] = scan.fitted_offset_s * 1e3
