@@ -73,6 +73,10 @@ def test_frf_errors():
         estimate_frf(np.r_[np.ones(9999), np.nan], np.ones(10000), TS)
     with pytest.raises(IdentificationError, match="same length"):
         estimate_frf(np.ones(10000), np.ones(9999), TS)
+    with pytest.raises(IdentificationError, match="window 'foo': not a scipy.signal window"):
+        estimate_frf(np.ones(10000), np.ones(10000), TS, window="foo")
+    with pytest.raises(IdentificationError, match="overlap = 1.5: expected 0 <= overlap < 1"):
+        estimate_frf(np.ones(10000), np.ones(10000), TS, overlap=1.5)
 
 
 # -- TF fit -----------------------------------------------------------------------------------------
@@ -137,6 +141,8 @@ def test_orders_that_cannot_be_fitted():
         check_orders(3, 4, 3)
     with pytest.raises(IdentificationError, match="Nyquist"):
         fit_tf(frf, 3, 4, band_hz=(2, 300))
+    with pytest.raises(IdentificationError, match="min_coherence = 2: expected 0 <= min_coherence < 1"):
+        fit_tf(frf, 3, 4, min_coherence=2)
 
 
 def test_low_coherence_is_refused():

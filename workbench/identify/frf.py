@@ -77,6 +77,12 @@ def estimate_frf(
         raise IdentificationError(f"the test has {u.size} samples ({u.size * ts:.3g} s): too short for Welch averaging with {segment_s:g} s segments (need at least {2 * segment_s:g} s)")
     if not 0 <= overlap < 1:
         raise IdentificationError(f"overlap = {overlap}: expected 0 <= overlap < 1")
+    from scipy.signal import get_window
+
+    try:
+        get_window(window, nper)
+    except (ValueError, TypeError) as exc:
+        raise IdentificationError(f"window {window!r}: not a scipy.signal window ({exc}); e.g. hann, hamming, blackman, boxcar") from None
     kw = dict(fs=fs, window=window, nperseg=nper, noverlap=int(round(overlap * nper)), detrend="constant")
     f, s_uu = welch(u, **kw)
     _, s_yy = welch(y, **kw)

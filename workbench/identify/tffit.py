@@ -151,6 +151,8 @@ def fit_tf(
     """
     from scipy.optimize import least_squares
 
+    if not 0.0 <= min_coherence < 1.0:
+        raise IdentificationError(f"min_coherence = {min_coherence:g}: expected 0 <= min_coherence < 1")
     lo, hi = band_hz
     nyq = 0.5 / frf.ts
     if not (0 <= lo < hi <= nyq):
