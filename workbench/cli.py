@@ -620,9 +620,10 @@ def _print_model(model, reference, wall_s: float) -> None:
             print(f"  {model.sampled_rejected}")
     if reference is not None:
         f = np.linspace(model.band_hz[0], model.band_hz[1], 2000)
+        from workbench.identify.tffit import discrete_response
+
         w = 2 * np.pi * f
-        z = np.exp(1j * w * model.ts)
-        g0 = np.polyval(reference[0], z) / np.polyval(reference[1], z)
+        g0 = discrete_response(reference[0], reference[1], model.ts, w)
         e = np.abs(model.response(w) - g0) / np.abs(g0)
         print(f"  against the machine file's nominal Eq. 16: {np.sqrt(np.mean(e**2)) * 100:.3f} % RMS, {e.max() * 100:.3f} % max relative error")
     print("  poles:  " + "; ".join(_root_text(r) for r in model.poles))

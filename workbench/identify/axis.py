@@ -29,13 +29,13 @@ import numpy as np
 from workbench.errors import IdentificationError
 from workbench.identify.frf import Frf, estimate_frf, second_difference
 from workbench.identify.sampled import RefinementNotNeeded, SampledData, SampledFit, continuous_from_discrete, refine_sampled
-from workbench.identify.tffit import Root, TfFit, fit_tf
+from workbench.identify.tffit import DiscreteModel, TfFit, discrete_response, fit_tf
 
 METHODS = ("auto", "sampled", "frf")
 
 
 @dataclass(frozen=True)
-class AxisModel:
+class AxisModel(DiscreteModel):
     """An identified axis model ``G(z) = num / den`` at ``ts`` and how it was obtained.
 
     Attributes
@@ -81,33 +81,6 @@ class AxisModel:
     source: str = ""
     sha256: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
-
-    @property
-    def tf(self):
-        """The model as a ``control.TransferFunction`` with ``dt = ts``."""
-        import control
-
-        return control.TransferFunction(self.num, self.den, self.ts)
-
-    def response(self, omega: np.ndarray) -> np.ndarray:
-        """``G(exp(j omega Ts))`` (omega in rad/s), (F,) complex."""
-        z = np.exp(1j * np.asarray(omega, dtype=float) * self.ts)
-        return np.polyval(self.num, z) / np.polyval(self.den, z)
-
-    @property
-    def poles(self) -> list[Root]:
-        return _roots(self.den, self.ts)
-
-    @property
-    def zeros(self) -> list[Root]:
-        return _roots(self.num, self.ts)
-
-
-def _roots(poly: np.ndarray, ts: float) -> list[Root]:
-    p = np.trim_zeros(np.asarray(poly, dtype=float), "f")
-    if p.size < 2:
-        return []
-    return sorted((Root.of(r, ts) for r in np.roots(p)), key=lambda r: (np.nan_to_num(r.f_hz, nan=1e9), r.z.imag))
 
 
 def encoder_prediction_rms(run, axis: str, num, den, *, skip_s: float = 0.1) -> float:
@@ -310,8 +283,7 @@ def identify_axis(
     else:
         rejected = skipped
     # the final model against the measured FRF
-    z = np.exp(1j * frf.omega * run.ts)
-    g = np.polyval(num, z) / np.polyval(den, z)
+    g = discrete_response(num, den, run.ts, frf.omega)
     with np.errstate(divide="ignore", invalid="ignore"):
         residual = np.where(fit.used | frf.band(*band_hz), (g - frf.h1) / frf.h1, np.nan)
     rel = np.abs(residual[fit.used])

@@ -13,11 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.identify.axis import AxisModel
-
-
-def _tf_response(num, den, ts, omega):
-    z = np.exp(1j * omega * ts)
-    return np.polyval(num, z) / np.polyval(den, z)
+from workbench.identify.tffit import discrete_response
 
 
 def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[str, np.ndarray, np.ndarray] | None = None, title: str = "") -> Path:
@@ -44,13 +40,13 @@ def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[s
     f_lo = max(0.5 * model.band_hz[0], 0.5) if np.isfinite(model.band_hz[0]) else 0.5
     f_model = np.geomspace(f_lo, nyq * 0.999, 800)
     w_model = 2 * np.pi * f_model
-    curves = [(f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})", model.response(w_model), "C0", "-")]
+    # (label, response at any omega, colour, line style)
+    curves = [(f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})", model.response, "C0", "-")]
     if model.frf_fit is not None and model.method != "frf":
-        ff = model.frf_fit
-        curves.append(("FRF fit alone (SK + LM)", ff.response(w_model), "C2", "--"))
+        curves.append(("FRF fit alone (SK + LM)", model.frf_fit.response, "C2", "--"))
     if reference is not None:
         label, num, den = reference
-        curves.append((label, _tf_response(np.asarray(num), np.asarray(den), model.ts, w_model), "k", ":"))
+        curves.append((label, lambda omega: discrete_response(num, den, model.ts, omega), "k", ":"))
 
     fig, axes = plt.subplots(4, 1, figsize=(8.5, 10), sharex=True, gridspec_kw={"height_ratios": [3, 3, 1.4, 1.8]})
     ax_m, ax_p, ax_c, ax_r = axes
@@ -67,13 +63,13 @@ def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[s
                 ax_p.plot(f[mask], np.degrees(np.angle(h[mask])), ".", ms=2.5, color="C3", alpha=alpha, rasterized=True)
         ax_c.plot(f, coh, color="C3", lw=1)
         ax_c.axhline(thr, color="0.5", lw=0.8, ls="--")
-        for label, g_model, color, ls in curves:
-            g_at = _curve_at(model, label, frf.omega[sel], reference)
+        for label, resp, color, ls in curves:
             with np.errstate(divide="ignore", invalid="ignore"):
-                rel = np.abs(g_at - h) / np.abs(h) * 100
+                rel = np.abs(resp(frf.omega[sel]) - h) / np.abs(h) * 100
             ax_r.plot(f[good], rel[good], color=color, ls=ls, lw=1, label=label)
         ax_r.set_yscale("log")
-    for label, g, color, ls in curves:
+    for label, resp, color, ls in curves:
+        g = resp(w_model)
         ax_m.plot(f_model, 20 * np.log10(np.abs(g)), color=color, ls=ls, lw=1.4, label=label)
         ax_p.plot(f_model, np.degrees(np.angle(g)), color=color, ls=ls, lw=1.4)
     for ax in axes:
@@ -100,12 +96,3 @@ def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[s
         fig.savefig(tmp, format=fmt, dpi=130)
     plt.close(fig)
     return p
-
-
-def _curve_at(model: AxisModel, label: str, omega: np.ndarray, reference) -> np.ndarray:
-    if label.startswith("identified"):
-        return model.response(omega)
-    if label.startswith("FRF fit"):
-        return model.frf_fit.response(omega)
-    _, num, den = reference
-    return _tf_response(np.asarray(num), np.asarray(den), model.ts, omega)

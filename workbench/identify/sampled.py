@@ -237,37 +237,47 @@ class _Problem:
         h = d.acc_period_s / scale
         # rows whose kernel leaves the commanded span keep their place (for a residual of fixed size) with weight 0
         valid = (t_mid - h >= self.skip_k * d.ts) & (t_mid + h < self.t_end)
-        tq = np.stack((t_mid - h, t_mid, t_mid + h))  # (3, M)
-        k = np.clip(np.floor(tq / d.ts).astype(np.int64), 0, d.u_mm.size - 1)
-        tau = tq - k * d.ts
+        k, tau = self._periods(np.stack((t_mid - h, t_mid, t_mid + h)))  # (3, M)
         idx = np.arange(t_dev.size) if self.row_select is None else self.row_select
         return k, tau, h, idx, valid
+
+    def _periods(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hold period ``k`` (clipped to the log) and time into it ``tau`` of controller times ``t`` (any shape)."""
+        ts = self.d.ts
+        k = np.clip(np.floor(t / ts).astype(np.int64), 0, self.d.u_mm.size - 1)
+        return k, t - k * ts
+
+    def _accel_columns(self, theta, k: np.ndarray, tau: np.ndarray, c2: float) -> list[np.ndarray]:
+        """Accelerometer regressors, one per real pole and two (Re, -Im) per pair, shaped like ``k[0]``.
+
+        ``k``, ``tau``: (3, ...) hold periods and times into them of each sample's three instants;
+        each column is the second difference ``c2 (phi(t+) - 2 phi(t) + phi(t-))`` of the modal
+        response ``phi(kTs + tau) = e^(p tau) w_k - u_k / p``.
+        """
+        u = self.d.u_mm
+        du = u[k[2]] - 2.0 * u[k[1]] + u[k[0]]
+        cols = []
+        for kind, p1, p2 in self.poles(theta):
+            for p in (p1,) if p2 is None else (p1, p2):
+                _, w = self._states(p)
+                pp = p if kind == "pair" else p.real
+                a = (np.exp(pp * tau[2]) * w[k[2]] - 2.0 * np.exp(pp * tau[1]) * w[k[1]] + np.exp(pp * tau[0]) * w[k[0]] - du / pp) * c2
+                cols += [a.real, -a.imag] if kind == "pair" else [a]
+        return cols
 
     def columns(self, theta):
         """Accelerometer regressors (M', C), encoder regressors (N', C) and the accelerometer rows used."""
         k, tau, h, idx, valid = self._instants(theta)
-        u = self.d.u_mm
-        c2 = 1e-3 / h**2
-        du = (u[k[2]] - 2.0 * u[k[1]] + u[k[0]])
-        acc_cols, enc_cols = [], []
-        kk = self.enc_select
-        for kind, p1, p2 in self.poles(theta):
-            for p in (p1,) if p2 is None else (p1, p2):
-                xi, w = self._states(p)
-                pp = p.real if kind != "pair" else p
-                e = np.exp(pp * tau)
-                # D2 of e^(p tau) w_k - u_k / p over the three instants
-                a = ((e[2] * w[k[2]] - 2.0 * e[1] * w[k[1]] + e[0] * w[k[0]]) - du / pp) * c2
-                if kind == "pair":
-                    acc_cols += [a.real, -a.imag]
-                    if self.use_encoder:
-                        enc_cols += [xi[kk].real, -xi[kk].imag]
-                else:
-                    acc_cols.append(a)
-                    if self.use_encoder:
-                        enc_cols.append(xi[kk])
-        A = np.stack(acc_cols, axis=1)
-        E = np.stack(enc_cols, axis=1) if self.use_encoder else None
+        A = np.stack(self._accel_columns(theta, k, tau, 1e-3 / h**2), axis=1)
+        E = None
+        if self.use_encoder:
+            kk = self.enc_select
+            enc_cols = []
+            for kind, p1, p2 in self.poles(theta):
+                for p in (p1,) if p2 is None else (p1, p2):
+                    xi = self._states(p)[0][kk]
+                    enc_cols += [xi.real, -xi.imag] if kind == "pair" else [xi.real]
+            E = np.stack(enc_cols, axis=1)
         return A, E, idx, valid
 
     def solve(self, theta, *, jac: bool = False):
@@ -377,24 +387,8 @@ class _Problem:
         h = d.acc_period_s
         t_mid = t_dev[None, :] - np.asarray(offsets_s, dtype=float)[:, None]  # (G, M)
         valid = (t_mid - h >= self.skip_k * d.ts) & (t_mid + h < self.t_end)
-        u = d.u_mm
-        c2 = 1e-3 / h**2
-        ks, taus = [], []
-        for t in (t_mid - h, t_mid, t_mid + h):
-            k = np.clip(np.floor(t / d.ts).astype(np.int64), 0, u.size - 1)
-            ks.append(k)
-            taus.append(t - k * d.ts)
-        du = u[ks[2]] - 2.0 * u[ks[1]] + u[ks[0]]
-        cols = []
-        for kind, p1, p2 in self.poles(theta):
-            for p in (p1,) if p2 is None else (p1, p2):
-                _, w = self._states(p)
-                pp = p if kind == "pair" else p.real
-                a = (np.exp(pp * taus[2]) * w[ks[2]] - 2.0 * np.exp(pp * taus[1]) * w[ks[1]] + np.exp(pp * taus[0]) * w[ks[0]] - du / pp) * c2
-                if kind == "pair":
-                    cols += [a.real, -a.imag]
-                else:
-                    cols.append(a)
+        k, tau = self._periods(np.stack((t_mid - h, t_mid, t_mid + h)))  # (3, G, M)
+        cols = self._accel_columns(theta, k, tau, 1e-3 / h**2)
         cols.append(np.ones_like(t_mid))
         A = np.stack(cols, axis=-1) * valid[..., None]  # (G, M, C)
         b = d.acc_m_s2[idx][None, :] * valid

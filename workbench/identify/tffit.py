@@ -44,8 +44,49 @@ class Root:
         return cls(z, float(wn / (2 * np.pi)), float(-s.real / wn) if wn > 0 else float("nan"))
 
 
+def discrete_response(num, den, ts: float, omega) -> np.ndarray:
+    """``num/den`` (descending powers of z) at ``z = exp(j omega ts)``, omega in rad/s: (F,) complex."""
+    z = np.exp(1j * np.asarray(omega, dtype=float) * ts)
+    return np.polyval(num, z) / np.polyval(den, z)
+
+
+def roots_of(poly, ts: float) -> list[Root]:
+    """The roots of a polynomial in z as :class:`Root`, by natural frequency (roots at or left of 0 last)."""
+    p = np.trim_zeros(np.asarray(poly, dtype=float), "f")
+    if p.size < 2:
+        return []
+    return sorted((Root.of(r, ts) for r in np.roots(p)), key=lambda r: (np.nan_to_num(r.f_hz, nan=1e9), r.z.imag))
+
+
+class DiscreteModel:
+    """What every discrete model here offers from its ``num``, ``den`` (descending powers of z) and ``ts``."""
+
+    num: np.ndarray
+    den: np.ndarray
+    ts: float
+
+    @property
+    def tf(self):
+        """The model as a ``control.TransferFunction`` with ``dt = ts``."""
+        import control
+
+        return control.TransferFunction(self.num, self.den, self.ts)
+
+    def response(self, omega: np.ndarray) -> np.ndarray:
+        """``G(exp(j omega Ts))`` (omega in rad/s), (F,) complex."""
+        return discrete_response(self.num, self.den, self.ts, omega)
+
+    @property
+    def poles(self) -> list[Root]:
+        return roots_of(self.den, self.ts)
+
+    @property
+    def zeros(self) -> list[Root]:
+        return roots_of(self.num, self.ts)
+
+
 @dataclass(frozen=True)
-class TfFit:
+class TfFit(DiscreteModel):
     """A fitted discrete transfer function and how well it fits.
 
     Attributes
@@ -76,26 +117,6 @@ class TfFit:
     iterations: int
     settings: dict = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
-
-    @property
-    def tf(self):
-        """The model as a ``control.TransferFunction`` with ``dt = ts``."""
-        import control
-
-        return control.TransferFunction(self.num, self.den, self.ts)
-
-    def response(self, omega: np.ndarray) -> np.ndarray:
-        """G at ``exp(j omega Ts)`` (omega in rad/s)."""
-        z = np.exp(1j * np.asarray(omega) * self.ts)
-        return np.polyval(self.num, z) / np.polyval(self.den, z)
-
-    @property
-    def poles(self) -> list[Root]:
-        return sorted((Root.of(p, self.ts) for p in np.roots(self.den)), key=lambda r: (np.nan_to_num(r.f_hz, nan=1e9), r.z.imag))
-
-    @property
-    def zeros(self) -> list[Root]:
-        return sorted((Root.of(p, self.ts) for p in np.roots(self.num)), key=lambda r: (np.nan_to_num(r.f_hz, nan=1e9), r.z.imag))
 
 
 WEIGHTINGS = ("coherence", "inverse-variance")
@@ -200,11 +221,18 @@ def fit_tf(
         x, *_ = np.linalg.lstsq(A / scale, b, rcond=None)
         return x / scale
 
-    def true_cost(xv):
+    def split(xv):
+        """(num, den) of a coefficient vector ``[b_0..b_nb, a_1..a_na]``."""
+        return xv[: nb + 1], np.concatenate(([1.0], xv[nb + 1 :]))
+
+    def cost_of(num, den):
+        """The weighted squared relative error that every stage minimizes (inf if not finite)."""
         with np.errstate(all="ignore"):
-            e = (np.polyval(xv[: nb + 1], zk) / np.polyval(np.concatenate(([1.0], xv[nb + 1 :])), zk) - H) * w
-        c = float(np.sum(np.abs(e) ** 2))
+            c = float(np.sum(np.abs((np.polyval(num, zk) / np.polyval(den, zk) - H) * w) ** 2))
         return c if np.isfinite(c) else np.inf
+
+    def true_cost(xv):
+        return cost_of(*split(xv))
 
     x = solve(w)
     best_x, best_cost = x, true_cost(x)
@@ -222,8 +250,7 @@ def fit_tf(
     x = best_x  # SK can wander off (e.g. repeated poles); keep the iterate that fits best
 
     def model(xv):
-        num = xv[: nb + 1]
-        den = np.concatenate(([1.0], xv[nb + 1 :]))
+        num, den = split(xv)
         return np.polyval(num, zk) / np.polyval(den, zk)
 
     def resid(xv):
@@ -273,8 +300,7 @@ def fit_tf(
                 if na % 2:
                     sp.append(np.exp(-2 * np.pi * f_ok.max() * frf.ts))
                 starts.append(np.array(sp[:na]))
-            x_free = x  # the unconstrained optimum: a floor for the cost
-            cost_free = np.sum(np.abs((np.polyval(x_free[: nb + 1], zk) / np.polyval(np.concatenate(([1.0], x_free[nb + 1 :])), zk) - H) * w) ** 2)
+            cost_free = true_cost(x)  # the unconstrained optimum: a floor for the cost
             for st in starts:
                 if best is not None and best[0] <= 1.5 * cost_free:
                     break  # close enough to the unconstrained optimum: no need for the generic starts
@@ -282,15 +308,14 @@ def fit_tf(
                 Pn = Pb / (np.polyval(den_st, zk) / zk**na)[:, None] * w[:, None]
                 num_st = np.linalg.lstsq(np.vstack((Pn.real, Pn.imag)), bb, rcond=None)[0]
                 n_i, d_i = _stable_refit(num_st, st, zk, H, w)
-                cost = np.sum(np.abs((np.polyval(n_i, zk) / np.polyval(d_i, zk) - H) * w) ** 2)
+                cost = cost_of(n_i, d_i)
                 if best is None or cost < best[0]:
                     best = (cost, n_i, d_i)
             num, den = best[1], best[2]
     num_full = np.asarray(num, dtype=float)
     fit_den = den
     # metrics on the whole grid
-    zall = np.exp(1j * frf.omega * frf.ts)
-    g_all = np.polyval(num_full, zall) / np.polyval(fit_den, zall)
+    g_all = discrete_response(num_full, fit_den, frf.ts, frf.omega)
     with np.errstate(divide="ignore", invalid="ignore"):
         residual = np.where(in_band, (g_all - h) / h, np.nan)
     rel = np.abs(residual[ok])
