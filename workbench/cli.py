@@ -128,6 +128,29 @@ def _build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--force", action="store_true", help="replace existing output files")
     ident.set_defaults(func=_cmd_identify)
 
+    run = sub.add_parser(
+        "run",
+        help="run a declarative pipeline (pipelines/*.toml) and write its report",
+        description="Validate a pipeline file (format: pipelines/README.md), run its steps in order with a step cache "
+        "(an unchanged step is not run again), and write DIR/index.html, DIR/report.md and DIR/metrics.json. "
+        "Nothing is written if the file is invalid or a step fails.",
+    )
+    run.add_argument("pipeline", metavar="PIPELINE.toml", help="pipeline file")
+    run.add_argument("--out", metavar="DIR", help="report folder (default reports/<pipeline name>; a previous report there is replaced)")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="STEP.KEY=VALUE", help="override a parameter or input of a step (TOML value; repeatable)")
+    run.add_argument("--no-cache", action="store_true", help="recompute every step (the cache is refreshed)")
+    run.add_argument("--cache-dir", metavar="DIR", help="step cache (default $WORKBENCH_CACHE_DIR, else ~/.cache/feedrate-twin)")
+    run.add_argument("--check", action="store_true", help="validate the pipeline and print its steps in run order; run nothing")
+    run.set_defaults(func=_cmd_run)
+
+    steps = sub.add_parser(
+        "steps",
+        help="list the pipeline step functions, their inputs and parameters",
+        description="List the step functions a pipeline file can name, with their inputs, parameters (type, default, unit) and what they produce.",
+    )
+    steps.add_argument("name", nargs="?", help="show one step function")
+    steps.set_defaults(func=_cmd_steps)
+
     datasets = sub.add_parser("datasets", help="the example logs of datasets/ and their catalog")
     dsub = datasets.add_subparsers(dest="datasets_command", metavar="SUBCOMMAND")
     dbuild = dsub.add_parser("build", help="regenerate the example logs and datasets/catalog.toml (deterministic)")
@@ -637,6 +660,61 @@ def _root_text(r) -> str:
     if math.isnan(r.f_hz):
         return z
     return f"{z} ({r.f_hz:.2f} Hz, zeta {r.zeta:.4f})"
+
+
+def _cmd_run(args) -> int:
+    from pathlib import Path
+
+    from workbench.errors import StepFailed
+    from workbench.pipeline import load_pipeline, run_pipeline
+    from workbench.pipeline.progress import reporter_for
+
+    plan = load_pipeline(args.pipeline, overrides=args.overrides)
+    out = Path(args.out) if args.out else Path("reports") / plan.name
+    if args.check:
+        from workbench.pipeline.runner import check_out_dir
+
+        check_out_dir(out.resolve(), plan)
+        print(f"{args.pipeline}: valid; {len(plan.steps)} steps in run order:")
+        for s in plan.steps:
+            ins = ", ".join(f"{k}={'/'.join(v) if isinstance(v, tuple) and v and isinstance(v[0], str) else v}" for k, v in s.inputs.items() if v not in (None, ()))
+            print(f"  {s.name} = {s.spec.name}({ins}) -> {s.spec.produces}")
+        return 0
+    print(f"running {args.pipeline} ({len(plan.steps)} steps) -> {out}", file=sys.stderr)
+    try:
+        result = run_pipeline(plan, out, cache_dir=args.cache_dir, use_cache=not args.no_cache, reporter=reporter_for(sys.stderr))
+    except StepFailed as exc:
+        if exc.internal:
+            import traceback
+
+            traceback.print_exception(exc.__cause__, file=sys.stderr)
+            print(f"error: {exc} (a bug: please report it with the traceback above); nothing was written", file=sys.stderr)
+            return 1
+        print(f"error: {exc}; nothing was written", file=sys.stderr)
+        return 2
+    n = len(result.outcomes)
+    ran = result.computed
+    if not ran:
+        print(f"all {n} steps from the cache: nothing to recompute (--no-cache forces); report rewritten in {result.wall_s:.2f} s")
+    else:
+        print(f"{len(ran)} of {n} steps computed ({', '.join(ran)}), {n - len(ran)} from the cache, in {result.wall_s:.1f} s")
+    print(f"wrote {result.out_dir / 'index.html'}, report.md, metrics.json")
+    return 0
+
+
+def _cmd_steps(args) -> int:
+    from workbench.errors import PipelineError
+    from workbench.pipeline.docs import step_reference
+    from workbench.pipeline.registry import registry
+
+    reg = registry()
+    if args.name and args.name not in reg:
+        import difflib
+
+        close = difflib.get_close_matches(args.name, list(reg), n=1)
+        raise PipelineError(f"no step function {args.name!r}" + (f" (did you mean {close[0]!r}?)" if close else "") + f"; steps: {', '.join(reg)}")
+    print(step_reference([args.name] if args.name else None), end="")
+    return 0
 
 
 def _cmd_datasets_build(args) -> int:

@@ -71,3 +71,18 @@ class IdentificationError(WorkbenchError, ValueError):
 
 class ModelFileError(WorkbenchError, ValueError):
     """An axis-model file (``workbench identify --out``) is missing, not JSON, or breaks its schema."""
+
+
+class PipelineError(WorkbenchError, ValueError):
+    """A pipeline file or a ``--set`` override is invalid: not TOML, an unknown step or key, a wrong
+    type, a missing input file, a cycle. Messages name the file and the key, e.g.
+    ``identify.toml: steps.model_x.params.orders: expected a list of 2 integers, found [3]``."""
+
+
+class StepFailed(PipelineError):
+    """A step raised while the pipeline ran; ``step`` is its name in the pipeline. Nothing was written."""
+
+    def __init__(self, message: str, *, step: str, internal: bool = False):
+        super().__init__(message)
+        self.step = step
+        self.internal = internal

@@ -2,7 +2,8 @@
 
 Four panels sharing a log-frequency axis: magnitude (dB), phase (deg), coherence, relative error
 ``|G - H1| / |H1|`` (%). The fitted band is shaded; points below the coherence threshold are drawn
-faint. Written as SVG or PNG (by the file's suffix), atomically.
+faint. :func:`bode_plot` builds the figure; :func:`bode_figure` writes it as SVG or PNG (by the
+file's suffix), atomically.
 """
 
 from __future__ import annotations
@@ -17,14 +18,11 @@ from workbench.identify.tffit import discrete_response
 
 
 def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[str, np.ndarray, np.ndarray] | None = None, title: str = "") -> Path:
-    """Draw ``model`` (with its measured FRF) to ``path`` (``.svg`` or ``.png``).
+    """Draw ``model`` (with its measured FRF) to ``path`` (``.svg`` or ``.png``), atomically.
 
     ``reference``: an optional ``(label, num, den)`` drawn for comparison (e.g. the nominal Eq. 16
     of the machine a simulated log came from).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from workbench.ingest.files import atomic_outputs
@@ -35,6 +33,31 @@ def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[s
         from workbench.errors import OutputError
 
         raise OutputError(f"{p}: figure format {fmt!r}: expected .svg or .png")
+    fig = bode_plot(model, reference=reference, title=title)
+    with atomic_outputs(p) as (tmp,):
+        fig.savefig(tmp, format=fmt, dpi=130)
+    plt.close(fig)
+    return p
+
+
+def bode_plot(
+    model: AxisModel,
+    *,
+    reference: tuple[str, np.ndarray, np.ndarray] | None = None,
+    title: str = "",
+    mag_lim_db: tuple[float, float] | None = None,
+    f_lim_hz: tuple[float, float] | None = None,
+):
+    """The Bode figure of ``model`` as a matplotlib ``Figure`` (the caller saves and closes it).
+
+    ``mag_lim_db``, ``f_lim_hz``: fixed axis limits, so that figures compared side by side share
+    their scales (default: matplotlib's autoscale, frequency from half the band's start to Nyquist).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     frf = model.frf
     nyq = 0.5 / model.ts
     f_lo = max(0.5 * model.band_hz[0], 0.5) if np.isfinite(model.band_hz[0]) else 0.5
@@ -91,8 +114,9 @@ def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[s
     if model.method == "sampled":
         note = "\nH1 aliases this drive's impulsive acceleration; the identified model comes from the samples themselves (sampled-data fit)"
     fig.suptitle(title or f"axis {model.axis}: measured vs identified (shaded: fitted band)\npoles {poles}{note}", fontsize=9)
+    if mag_lim_db is not None:
+        ax_m.set_ylim(*mag_lim_db)
+    if f_lim_hz is not None:
+        ax_m.set_xlim(*f_lim_hz)
     fig.tight_layout()
-    with atomic_outputs(p) as (tmp,):
-        fig.savefig(tmp, format=fmt, dpi=130)
-    plt.close(fig)
-    return p
+    return fig

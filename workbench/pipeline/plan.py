@@ -1,0 +1,264 @@
+"""Pipeline files (TOML) → a validated :class:`Plan`: steps in run order, parameters resolved.
+
+Everything is checked before anything runs: the TOML itself, unknown keys, unknown step
+functions, parameter types and bounds, inputs (files exist; step names exist and produce the
+type the input takes), ``--set`` overrides, and cycles. Each problem is a
+:class:`~workbench.errors.PipelineError` whose one-line message names the file and the key.
+
+The format is documented in ``pipelines/README.md``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from workbench.errors import PipelineError
+from workbench.pipeline.schema import SchemaViolation, StepSpec
+
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
+_TOP_KEYS = ("pipeline", "steps")
+_PIPELINE_KEYS = ("name", "title", "description")
+_STEP_KEYS = ("step", "doc", "params", "inputs")
+_REPO = Path(__file__).resolve().parent.parent.parent
+
+
+@dataclass(frozen=True)
+class PlannedStep:
+    """One step of a plan: ``inputs`` hold resolved file paths or names of earlier steps."""
+
+    name: str
+    spec: StepSpec
+    params: dict[str, Any]
+    inputs: dict[str, Any]
+    doc: str = ""
+
+    def upstream(self) -> list[str]:
+        """Names of the steps this one takes values from."""
+        out = []
+        for key, inp in self.spec.inputs.items():
+            if inp.kind == "file":
+                continue
+            v = self.inputs.get(key)
+            out.extend(v if isinstance(v, tuple) else ([v] if v else []))
+        return out
+
+    def files(self) -> list[Path]:
+        out = []
+        for key, inp in self.spec.inputs.items():
+            if inp.kind == "file" and self.inputs.get(key) is not None:
+                v = self.inputs[key]
+                out.extend(v if isinstance(v, tuple) else [v])
+        return out
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validated pipeline: ``steps`` in an order where every step comes after its inputs."""
+
+    path: Path
+    sha256: str
+    name: str
+    title: str
+    description: str
+    steps: list[PlannedStep]
+    overrides: tuple[str, ...] = field(default_factory=tuple)
+
+    def step(self, name: str) -> PlannedStep:
+        return next(s for s in self.steps if s.name == name)
+
+
+def _did_you_mean(word: str, options) -> str:
+    close = difflib.get_close_matches(word, sorted(options), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _unknown_keys(table: dict, allowed, where: str, what: str) -> None:
+    for key in table:
+        if key not in allowed:
+            raise PipelineError(f"{where}: unknown {what} {key!r}{_did_you_mean(key, allowed)}; expected {', '.join(allowed)}")
+
+
+def _parse_override(text: str) -> tuple[str, str, Any]:
+    left, eq, raw = text.partition("=")
+    step_name, dot, key = left.strip().partition(".")
+    if not eq or not dot or not step_name or not key:
+        raise PipelineError(f"--set {text}: expected STEP.KEY=VALUE (e.g. --set model_x.orders=[5,6])")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # a bare word is a string
+    return step_name, key, value
+
+
+def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = ()) -> Plan:
+    """Read and validate a pipeline file; ``overrides`` are ``"step.key=value"`` (CLI ``--set``)."""
+    from workbench.pipeline.registry import registry
+
+    p = Path(path)
+    where = str(p)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise PipelineError(f"{where}: no such pipeline file") from None
+    except IsADirectoryError:
+        raise PipelineError(f"{where}: is a directory, not a pipeline file") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise PipelineError(f"{where}: not valid TOML: {exc}") from None
+    _unknown_keys(doc, _TOP_KEYS, where, "top-level key")
+    head = doc.get("pipeline", {})
+    if not isinstance(head, dict):
+        raise PipelineError(f"{where}: pipeline: expected a table [pipeline]")
+    _unknown_keys(head, _PIPELINE_KEYS, f"{where}: pipeline", "key")
+    for k in _PIPELINE_KEYS:
+        if k in head and not isinstance(head[k], str):
+            raise PipelineError(f"{where}: pipeline.{k}: expected a string, found {head[k]!r}")
+    name = head.get("name", p.stem)
+    if not _NAME.match(name):
+        raise PipelineError(f"{where}: pipeline.name: {name!r}: expected letters, digits, '_' or '-' (it names the report folder)")
+    steps = doc.get("steps")
+    if not isinstance(steps, dict) or not steps:
+        raise PipelineError(f"{where}: steps: expected at least one step, as a table [steps.NAME] with step = \"FUNCTION\"")
+
+    known = registry()
+    # overrides, by step
+    by_step: dict[str, list[tuple[str, str, Any]]] = {}
+    for text in overrides:
+        s, k, v = _parse_override(text)
+        if s not in steps:
+            raise PipelineError(f"--set {text}: no step {s!r} in {where}{_did_you_mean(s, steps)}")
+        by_step.setdefault(s, []).append((text, k, v))
+
+    planned: dict[str, PlannedStep] = {}
+    for sname, table in steps.items():
+        key = f"steps.{sname}"
+        if not isinstance(table, dict):
+            raise PipelineError(f"{where}: {key}: expected a table [steps.{sname}] with step = \"FUNCTION\"")
+        if not _NAME.match(sname):
+            raise PipelineError(f"{where}: {key}: step names are letters, digits, '_' or '-', starting with a letter")
+        _unknown_keys(table, _STEP_KEYS, f"{where}: {key}", "key")
+        fn = table.get("step")
+        if not isinstance(fn, str):
+            raise PipelineError(f"{where}: {key}.step: expected the name of a step function (`workbench steps` lists them), found {fn!r}")
+        if fn not in known:
+            raise PipelineError(f"{where}: {key}.step: unknown step function {fn!r}{_did_you_mean(fn, known)}; `workbench steps` lists them")
+        spec = known[fn]
+        params_in = table.get("params", {})
+        inputs_in = table.get("inputs", {})
+        for sub, t in (("params", params_in), ("inputs", inputs_in)):
+            if not isinstance(t, dict):
+                raise PipelineError(f"{where}: {key}.{sub}: expected a table, found {t!r}")
+        if "doc" in table and not isinstance(table["doc"], str):
+            raise PipelineError(f"{where}: {key}.doc: expected a string")
+        _unknown_keys(params_in, list(spec.params), f"{where}: {key}.params", f"parameter of {fn}")
+        _unknown_keys(inputs_in, list(spec.inputs), f"{where}: {key}.inputs", f"input of {fn}")
+        # values as written, each with the place to blame and the base for relative paths
+        values: dict[str, tuple[Any, str, Path]] = {}
+        for k, v in params_in.items():
+            values[k] = (v, f"{where}: {key}.params.{k}", p.parent)
+        for k, v in inputs_in.items():
+            values[k] = (v, f"{where}: {key}.inputs.{k}", p.parent)
+        for text, k, v in by_step.get(sname, []):
+            if k not in spec.params and k not in spec.inputs:
+                names = list(spec.params) + list(spec.inputs)
+                raise PipelineError(f"--set {text}: step {sname} ({fn}) has no parameter or input {k!r}{_did_you_mean(k, names)}; it has {', '.join(names)}")
+            values[k] = (v, f"--set {text}", Path.cwd())
+        params: dict[str, Any] = {}
+        for k, prm in spec.params.items():
+            if k not in values:
+                if prm.required:
+                    raise PipelineError(f"{where}: {key}.params.{k}: missing; {fn} needs {prm.expected()}: {prm.doc}")
+                params[k] = prm.check(prm.default) if prm.default is not None else None
+                continue
+            v, blame, _ = values[k]
+            try:
+                params[k] = prm.check(v)
+            except SchemaViolation as exc:
+                raise PipelineError(f"{blame}: {exc}") from None
+        inputs: dict[str, Any] = {}
+        for k, inp in spec.inputs.items():
+            if k not in values:
+                if inp.required:
+                    raise PipelineError(f"{where}: {key}.inputs.{k}: missing; {fn} needs {inp.expected()}: {inp.doc}")
+                if inp.kind == "file" and inp.default is not None:
+                    inputs[k] = (_REPO / inp.default).resolve()
+                else:
+                    inputs[k] = () if inp.many else None
+                continue
+            v, blame, base = values[k]
+            items = v if inp.many else [v]
+            if inp.many and not isinstance(v, list):
+                raise PipelineError(f"{blame}: expected {inp.expected()}, found {v!r}")
+            if inp.many and not v and not inp.optional:
+                raise PipelineError(f"{blame}: expected {inp.expected()}, found an empty list")
+            resolved = []
+            for item in items:
+                if not isinstance(item, str):
+                    raise PipelineError(f"{blame}: expected {inp.expected()}, found {item!r}")
+                if inp.kind == "file":
+                    f = Path(item).expanduser()
+                    f = f if f.is_absolute() else base / f
+                    if not f.is_file():
+                        raise PipelineError(f"{blame}: no such file: {item}" + (f" (looked for {f.resolve()})" if not Path(item).is_absolute() else ""))
+                    resolved.append(f.resolve())
+                else:
+                    if item not in steps:
+                        raise PipelineError(f"{blame}: no step named {item!r} in this pipeline{_did_you_mean(item, steps)}")
+                    if item == sname:
+                        raise PipelineError(f"{blame}: a step cannot take its own output")
+                    resolved.append(item)
+            inputs[k] = tuple(resolved) if inp.many else resolved[0]
+        planned[sname] = PlannedStep(name=sname, spec=spec, params=params, inputs=inputs, doc=table.get("doc", ""))
+
+    # the types along every edge
+    for s in planned.values():
+        for k, inp in s.spec.inputs.items():
+            if inp.kind == "file":
+                continue
+            v = s.inputs[k]
+            for item in v if isinstance(v, tuple) else ([v] if v else []):
+                made = planned[item].spec.produces
+                if made != inp.kind:
+                    raise PipelineError(
+                        f"{where}: steps.{s.name}.inputs.{k}: step {item!r} ({planned[item].spec.name}) produces {made}; "
+                        f"{s.spec.name} takes {inp.kind} here"
+                    )
+    order = _run_order(planned, where)
+    return Plan(
+        path=p.resolve(),
+        sha256=hashlib.sha256(raw).hexdigest(),
+        name=name,
+        title=head.get("title", name),
+        description=head.get("description", ""),
+        steps=[planned[n] for n in order],
+        overrides=tuple(overrides),
+    )
+
+
+def _run_order(planned: dict[str, PlannedStep], where: str) -> list[str]:
+    """A topological order (file order among independent steps); a cycle is an error naming it."""
+    state: dict[str, int] = {}  # 1 visiting, 2 done
+    order: list[str] = []
+
+    def visit(n: str, trail: list[str]) -> None:
+        if state.get(n) == 2:
+            return
+        if state.get(n) == 1:
+            cyc = (trail[trail.index(n):] + [n])[::-1]  # in the direction the data would flow
+            raise PipelineError(f"{where}: steps: cycle: {' -> '.join(cyc)} (each step's output feeds the next)")
+        state[n] = 1
+        for up in planned[n].upstream():
+            visit(up, trail + [n])
+        state[n] = 2
+        order.append(n)
+
+    for n in planned:
+        visit(n, [])
+    return order

@@ -1,0 +1,82 @@
+"""Progress of a pipeline run: a live rich display on a terminal, plain lines elsewhere.
+
+Both show, for each step, its place in the run, its name and function, what it is doing (the
+messages a step sends through its ``progress`` argument), and its elapsed time, then whether it
+was computed or came from the cache.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+
+def _label(index: int, total: int, step) -> str:
+    return f"[{index + 1}/{total}] {step.name} ({step.spec.name})"
+
+
+class LineReporter:
+    """One line per finished step (and per status message) on ``stream``: for logs and CI."""
+
+    def __init__(self, stream: TextIO | None = None):
+        self.stream = stream or sys.stderr
+        self._label = ""
+        self._t0 = 0.0
+
+    def start(self, index, total, step):
+        self._label = _label(index, total, step)
+        self._t0 = time.perf_counter()
+
+    def status(self, message):
+        print(f"{self._label}: {message} ({time.perf_counter() - self._t0:.1f} s)", file=self.stream, flush=True)
+
+    def done(self, outcome):
+        what = "from the cache" if outcome.cached else f"computed in {outcome.wall_s:.2f} s"
+        print(f"{self._label}: {what}", file=self.stream, flush=True)
+
+    def close(self):
+        pass
+
+
+class RichReporter:
+    """A live display (rich): a spinner and the elapsed time of the running step, a line per step."""
+
+    def __init__(self, stream: TextIO | None = None):
+        from rich.console import Console
+        from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        self.console = Console(file=stream or sys.stderr)
+        self.progress = Progress(
+            SpinnerColumn(finished_text="[green]✓[/]"),
+            TextColumn("{task.description}"),
+            TextColumn("[dim]{task.fields[status]}"),
+            TimeElapsedColumn(),
+            console=self.console,
+            transient=False,
+        )
+        self.progress.start()
+        self._task = None
+        self._label = ""
+
+    def start(self, index, total, step):
+        self._label = _label(index, total, step)
+        self._task = self.progress.add_task(self._label, total=1, status="")
+
+    def status(self, message):
+        if self._task is not None:
+            self.progress.update(self._task, status=message)
+
+    def done(self, outcome):
+        what = "[green]from the cache[/]" if outcome.cached else f"[yellow]computed[/] in {outcome.wall_s:.2f} s"
+        self.progress.update(self._task, completed=1, status="", description=f"{self._label}: {what}")
+        self.progress.stop_task(self._task)
+
+    def close(self):
+        self.progress.stop()
+
+
+def reporter_for(stream: TextIO | None = None):
+    """A :class:`RichReporter` on a terminal, else a :class:`LineReporter`."""
+    s = stream or sys.stderr
+    return RichReporter(s) if s.isatty() else LineReporter(s)

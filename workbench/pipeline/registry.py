@@ -1,0 +1,144 @@
+"""The registry of pipeline steps, and each step's code version.
+
+A step is a plain function registered with :func:`step`; its name is the function's name, which
+says what it produces (``axis_model``, ``order_scan``). Its first arguments are its inputs, the
+keyword-only ones its parameters; a ``progress`` keyword, if present, receives a callable
+``progress(str)`` from the runner. Steps do not write files or mutate their inputs: they return
+a value (the runner caches it and the report is written from it).
+
+The steps live beside the stage they belong to (``workbench/<stage>/steps.py``, listed in
+:data:`STEP_MODULES`) and are imported when a pipeline is loaded.
+
+A step's **code version** (part of its cache key) is a hash of the source of its module and of
+every workbench module it imports, transitively (found by reading the import statements, without
+importing), together with the versions of the numerical packages: a change to any code a step can
+run invalidates its cached results, and nothing else does.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import inspect
+from functools import lru_cache
+from pathlib import Path
+
+from workbench.pipeline.schema import TYPES, Input, Param, StepSpec
+
+#: Modules that define steps, imported by :func:`registry`.
+STEP_MODULES = ("workbench.ingest.steps", "workbench.identify.steps")
+
+_REGISTRY: dict[str, StepSpec] = {}
+_PACKAGE_DIR = Path(__file__).resolve().parent.parent  # .../workbench
+
+
+def step(*, produces: str, inputs: dict[str, Input] | None = None, params: dict[str, Param] | None = None):
+    """Register a step function (a decorator). See the module doc for the function's shape."""
+    if produces not in TYPES or produces == "file":
+        raise TypeError(f"produces {produces!r}: expected one of {', '.join(t for t in TYPES if t != 'file')}")
+    inputs = dict(inputs or {})
+    params = dict(params or {})
+
+    def register(func):
+        name = func.__name__
+        sig = inspect.signature(func)
+        takes_progress = "progress" in sig.parameters
+        positional = [p.name for p in sig.parameters.values() if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        keyword = [p.name for p in sig.parameters.values() if p.kind == p.KEYWORD_ONLY and p.name != "progress"]
+        if positional != list(inputs) or sorted(keyword) != sorted(params):
+            raise TypeError(
+                f"step {name}: the signature ({', '.join(positional)}; *, {', '.join(keyword)}) does not match the declared "
+                f"inputs ({', '.join(inputs)}) and parameters ({', '.join(params)})"
+            )
+        clash = set(inputs) & set(params)
+        if clash or "step" in params or "step" in inputs:
+            raise TypeError(f"step {name}: names used twice or reserved: {sorted(clash | ({'step'} & (set(params) | set(inputs))))}")
+        if name in _REGISTRY and _REGISTRY[name].func is not func:
+            raise TypeError(f"step {name}: registered twice")
+        doc = inspect.getdoc(func) or ""
+        _REGISTRY[name] = StepSpec(name=name, func=func, produces=produces, doc=doc, inputs=inputs, params=params, takes_progress=takes_progress)
+        return func
+
+    return register
+
+
+def registry() -> dict[str, StepSpec]:
+    """Every registered step by name, in data-flow order (importing :data:`STEP_MODULES` first)."""
+    import importlib
+
+    for m in STEP_MODULES:
+        importlib.import_module(m)
+
+    def place(spec: StepSpec):  # data-flow order: by module in STEP_MODULES, then by line
+        mod = spec.func.__module__
+        return (STEP_MODULES.index(mod) if mod in STEP_MODULES else len(STEP_MODULES), mod, spec.func.__code__.co_firstlineno)
+
+    return {s.name: s for s in sorted(_REGISTRY.values(), key=place)}
+
+
+def _module_file(name: str) -> Path | None:
+    """The source file of workbench module ``name`` (``None`` if ``name`` is not a module, e.g. a function)."""
+    parts = name.split(".")
+    if parts[0] != "workbench":
+        return None
+    base = _PACKAGE_DIR.joinpath(*parts[1:])
+    for cand in (base.with_suffix(".py"), base / "__init__.py"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+@lru_cache(maxsize=None)
+def _imports(name: str) -> tuple[str, ...]:
+    """Workbench modules imported anywhere in module ``name`` (and the packages holding them)."""
+    path = _module_file(name)
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    is_pkg = path.name == "__init__.py"
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            cands = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                pkg = name.split(".") if is_pkg else name.split(".")[:-1]
+                pkg = pkg[: len(pkg) - (node.level - 1)]
+                base = ".".join(pkg + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            cands = [base] + [f"{base}.{a.name}" for a in node.names]
+        else:
+            continue
+        for c in cands:
+            parts = c.split(".")
+            for i in range(1, len(parts) + 1):
+                sub = ".".join(parts[:i])
+                if _module_file(sub) is not None:
+                    found.add(sub)
+    return tuple(sorted(found))
+
+
+def module_closure(name: str) -> list[str]:
+    """``name`` and every workbench module it imports, transitively (sorted)."""
+    seen: set[str] = set()
+    todo = [name]
+    while todo:
+        m = todo.pop()
+        if m in seen or _module_file(m) is None:
+            continue
+        seen.add(m)
+        todo.extend(_imports(m))
+    return sorted(seen)
+
+
+@lru_cache(maxsize=None)
+def code_version(spec_name: str) -> str:
+    """The code version of a registered step (hex sha256; see the module doc)."""
+    from workbench.provenance import package_versions
+
+    spec = registry()[spec_name]
+    h = hashlib.sha256()
+    for m in module_closure(spec.func.__module__):
+        h.update(m.encode() + b"\0" + _module_file(m).read_bytes() + b"\0")
+    for k, v in sorted(package_versions().items()):
+        h.update(f"{k}={v}\0".encode())
+    return h.hexdigest()
