@@ -671,10 +671,10 @@ def _cmd_run(args) -> int:
 
     plan = load_pipeline(args.pipeline, overrides=args.overrides)
     out = Path(args.out) if args.out else Path("reports") / plan.name
-    if args.check:
-        from workbench.pipeline.runner import check_out_dir
+    from workbench.pipeline.runner import check_out_dir
 
-        check_out_dir(out.resolve(), plan)
+    check_out_dir(out.resolve(), plan)
+    if args.check:
         print(f"{args.pipeline}: valid; {len(plan.steps)} steps in run order:")
         for s in plan.steps:
             ins = ", ".join(f"{k}={'/'.join(v) if isinstance(v, tuple) and v and isinstance(v[0], str) else v}" for k, v in s.inputs.items() if v not in (None, ()))

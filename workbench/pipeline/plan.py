@@ -78,10 +78,11 @@ def _did_you_mean(word: str, options) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def _unknown_keys(table: dict, allowed, where: str, what: str) -> None:
+def _unknown_keys(table: dict, allowed, prefix: str, what: str) -> None:
+    """``prefix + key`` locates a key, e.g. ``"file.toml: steps.model.params."``."""
     for key in table:
         if key not in allowed:
-            raise PipelineError(f"{where}: unknown {what} {key!r}{_did_you_mean(key, allowed)}; expected {', '.join(allowed)}")
+            raise PipelineError(f"{prefix}{key}: unknown {what}{_did_you_mean(key, allowed)}; expected one of {', '.join(allowed)}")
 
 
 def _parse_override(text: str) -> tuple[str, str, Any]:
@@ -112,11 +113,11 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
         doc = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise PipelineError(f"{where}: not valid TOML: {exc}") from None
-    _unknown_keys(doc, _TOP_KEYS, where, "top-level key")
+    _unknown_keys(doc, _TOP_KEYS, f"{where}: ", "top-level key")
     head = doc.get("pipeline", {})
     if not isinstance(head, dict):
         raise PipelineError(f"{where}: pipeline: expected a table [pipeline]")
-    _unknown_keys(head, _PIPELINE_KEYS, f"{where}: pipeline", "key")
+    _unknown_keys(head, _PIPELINE_KEYS, f"{where}: pipeline.", "key")
     for k in _PIPELINE_KEYS:
         if k in head and not isinstance(head[k], str):
             raise PipelineError(f"{where}: pipeline.{k}: expected a string, found {head[k]!r}")
@@ -143,7 +144,7 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
             raise PipelineError(f"{where}: {key}: expected a table [steps.{sname}] with step = \"FUNCTION\"")
         if not _NAME.match(sname):
             raise PipelineError(f"{where}: {key}: step names are letters, digits, '_' or '-', starting with a letter")
-        _unknown_keys(table, _STEP_KEYS, f"{where}: {key}", "key")
+        _unknown_keys(table, _STEP_KEYS, f"{where}: {key}.", "key of a step")
         fn = table.get("step")
         if not isinstance(fn, str):
             raise PipelineError(f"{where}: {key}.step: expected the name of a step function (`workbench steps` lists them), found {fn!r}")
@@ -157,8 +158,8 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
                 raise PipelineError(f"{where}: {key}.{sub}: expected a table, found {t!r}")
         if "doc" in table and not isinstance(table["doc"], str):
             raise PipelineError(f"{where}: {key}.doc: expected a string")
-        _unknown_keys(params_in, list(spec.params), f"{where}: {key}.params", f"parameter of {fn}")
-        _unknown_keys(inputs_in, list(spec.inputs), f"{where}: {key}.inputs", f"input of {fn}")
+        _unknown_keys(params_in, list(spec.params), f"{where}: {key}.params.", f"parameter of {fn}")
+        _unknown_keys(inputs_in, list(spec.inputs), f"{where}: {key}.inputs.", f"input of {fn}")
         # values as written, each with the place to blame and the base for relative paths
         values: dict[str, tuple[Any, str, Path]] = {}
         for k, v in params_in.items():
@@ -217,6 +218,7 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
             inputs[k] = tuple(resolved) if inp.many else resolved[0]
         planned[sname] = PlannedStep(name=sname, spec=spec, params=params, inputs=inputs, doc=table.get("doc", ""))
 
+    order = _run_order(planned, where)
     # the types along every edge
     for s in planned.values():
         for k, inp in s.spec.inputs.items():
@@ -227,10 +229,8 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
                 made = planned[item].spec.produces
                 if made != inp.kind:
                     raise PipelineError(
-                        f"{where}: steps.{s.name}.inputs.{k}: step {item!r} ({planned[item].spec.name}) produces {made}; "
-                        f"{s.spec.name} takes {inp.kind} here"
+                        f"{where}: steps.{s.name}.inputs.{k}: step {item!r} produces {made}; this input of {s.spec.name} takes {inp.kind}"
                     )
-    order = _run_order(planned, where)
     return Plan(
         path=p.resolve(),
         sha256=hashlib.sha256(raw).hexdigest(),

@@ -126,7 +126,7 @@ class Param:
         if not isinstance(value, list | tuple):
             raise SchemaViolation(f"expected {self.expected()}, found {_describe(value)}")
         if n > 0 and len(value) != n:
-            raise SchemaViolation(f"expected {self.expected()}, found {len(value)}: {_describe(list(value))}")
+            raise SchemaViolation(f"expected {self.expected()}, found {_describe(list(value))}")
         out = []
         for v in value:
             try:

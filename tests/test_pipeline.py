@@ -1,0 +1,369 @@
+"""Declarative pipelines: checks before running, the step cache, failures, reports, the identify pipeline.
+
+Broken pipelines are fixtures in tests/fixtures/pipelines/ (each with its exact error). The
+pipeline of `test_pipeline_written_from_the_readme` is written here from pipelines/README.md,
+not copied from pipelines/.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from workbench import cli
+from workbench.pipeline import load_pipeline, run_pipeline
+from workbench.pipeline.docs import BEGIN, END, step_reference
+from workbench.pipeline.registry import _REGISTRY, code_version, module_closure, registry
+
+REPO = Path(__file__).resolve().parent.parent
+FIX = Path(__file__).parent / "fixtures" / "pipelines"
+DATASETS = REPO / "datasets"
+
+
+def run(argv, capsys):
+    rc = cli.main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+# ---------------------------------------------------------------------------------------------- checks
+BROKEN = {
+    "unknown_step": "steps.model.step: unknown step function 'axis_modle' (did you mean 'axis_model'?); `workbench steps` lists them",
+    "cycle": "steps: cycle: model -> scan -> model (each step's output feeds the next)",
+    "missing_input": f"steps.frf.inputs.path: no such file: ../../../datasets/frf_z.mcap (looked for {DATASETS / 'frf_z.mcap'})",
+    "bad_type": "steps.model.params.orders: expected a list of 2 integers, found '3,4'",
+    "unknown_param": "steps.model.params.oders: unknown parameter of axis_model (did you mean 'orders'?); expected one of axis, orders, band_hz, "
+    "segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s",
+    "wrong_input_type": "steps.scan.inputs.model: step 'frf' produces run_log; this input of order_scan takes axis_model",
+    "unknown_reference": "steps.model.inputs.run: no step named 'frf_x' in this pipeline",
+    "missing_param": 'steps.model.params.axis: missing; axis_model needs a string: the axis to identify, e.g. "x"',
+    "out_of_range": "steps.model.params.min_coherence: expected a number <= 0.999, found 1.5",
+    "not_toml": "not valid TOML: Expected ']' at the end of a table declaration (at line 1, column 11)",
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN))
+def test_broken_pipeline_is_refused_with_its_exact_error(name, tmp_path, capsys):
+    path = FIX / f"{name}.toml"
+    before = path.read_bytes()
+    out, cache = tmp_path / "report", tmp_path / "cache"
+    rc, stdout, err = run(["run", path, "--out", out, "--cache-dir", cache], capsys)
+    assert rc == 2
+    assert err.splitlines()[-1] == f"error: {path}: {BROKEN[name]}"
+    assert len([line for line in err.splitlines() if line.startswith("error")]) == 1
+    assert not out.exists() and not cache.exists() and list(tmp_path.iterdir()) == []
+    assert path.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("model.orders=[3]", "--set model.orders=[3]: expected a list of 2 integers, found [3]"),
+        ("modl.axis=x", "--set modl.axis=x: no step 'modl' in {f} (did you mean 'model'?)"),
+        ("model.axes=x", "--set model.axes=x: step model (axis_model) has no parameter or input 'axes' (did you mean 'axis'?); it has axis, orders, band_hz, "
+         "segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s, run"),
+        ("model.method=fast", "--set model.method=fast: expected one of auto, sampled, frf; found 'fast'"),
+        ("model", "--set model: expected STEP.KEY=VALUE (e.g. --set model_x.orders=[5,6])"),
+        ("frf.path=nowhere.mcap", "--set frf.path=nowhere.mcap: no such file: nowhere.mcap (looked for {cwd}/nowhere.mcap)"),
+    ],
+)
+def test_bad_override_is_refused(override, message, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    f = FIX / "no_excitation.toml"
+    rc, _, err = run(["run", f, "--set", override, "--out", tmp_path / "r", "--cache-dir", tmp_path / "c"], capsys)
+    assert rc == 2
+    assert err.strip() == "error: " + message.format(f=f, cwd=tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_override_values_are_toml_or_bare_strings():
+    p = load_pipeline(FIX / "no_excitation.toml", overrides=["model.orders=[5, 6]", "model.method=sampled", "model.min_coherence=0.7", "model.axis='x'"])
+    m = p.step("model")
+    assert m.params["orders"] == (5, 6) and m.params["method"] == "sampled" and m.params["min_coherence"] == 0.7 and m.params["axis"] == "x"
+    assert p.overrides == ("model.orders=[5, 6]", "model.method=sampled", "model.min_coherence=0.7", "model.axis='x'")
+
+
+def test_booleans_are_not_numbers_and_integers_are_floats():
+    from workbench.errors import PipelineError
+
+    with pytest.raises(PipelineError, match=r"expected a number \(s\), found true"):
+        load_pipeline(FIX / "no_excitation.toml", overrides=["model.segment_s=true"])
+    assert load_pipeline(FIX / "no_excitation.toml", overrides=["model.segment_s=2"]).step("model").params["segment_s"] == 2.0
+
+
+# ---------------------------------------------------------------------------------------------- registry, docs
+def test_every_step_is_documented_and_the_readme_reference_is_current():
+    reg = registry()
+    assert list(reg) == ["run_log", "axis_model", "order_scan", "nominal_model", "identification_section"]
+    for s in reg.values():
+        assert s.doc, s.name
+        assert all(p.doc for p in s.params.values()) and all(i.doc for i in s.inputs.values())
+    text = (REPO / "pipelines" / "README.md").read_text()
+    between = text[text.index(BEGIN) + len(BEGIN): text.index(END)].strip()
+    assert between == step_reference().strip(), "pipelines/README.md's step reference is stale: paste `workbench steps` between its markers"
+
+
+def test_code_version_covers_every_module_a_step_imports():
+    mods = module_closure("workbench.identify.steps")
+    for m in ("workbench.identify.axis", "workbench.identify.tffit", "workbench.identify.sampled", "workbench.ingest.clock", "workbench.report.section"):
+        assert m in mods
+    assert "workbench.machine.simulator" not in module_closure("workbench.ingest.steps")
+    assert code_version("axis_model") != code_version("run_log")
+
+
+# ---------------------------------------------------------------------------------------------- a pipeline from the README
+README_PIPELINE = """
+[pipeline]
+name = "y-only"
+title = "y axis, four poles and four zeros"
+
+[steps.log]
+step = "run_log"
+inputs.path = "{log}"
+
+[steps.model]
+step = "axis_model"
+doc = "the FRF fit only"
+inputs.run = "log"
+params = {{ axis = "y", orders = [4, 4], band_hz = [2, 100], method = "frf" }}
+
+[steps.eq16]
+step = "nominal_model"
+params.axis = "y"
+
+[steps.section]
+step = "identification_section"
+inputs.models = ["model"]
+inputs.references = ["eq16"]
+params.title = "The y axis"
+"""
+
+
+@pytest.fixture()
+def readme_pipeline(tmp_path):
+    shutil.copy(DATASETS / "frf_y.mcap", tmp_path / "frf_y.mcap")
+    f = tmp_path / "y.toml"
+    f.write_text(README_PIPELINE.format(log="frf_y.mcap"))  # relative to the pipeline file's folder
+    return f
+
+
+def test_pipeline_written_from_the_readme(readme_pipeline, tmp_path, capsys):
+    out = tmp_path / "reports" / "y-only"
+    rc, stdout, err = run(["run", readme_pipeline, "--out", out, "--cache-dir", tmp_path / "cache"], capsys)
+    assert rc == 0, err
+    assert "4 of 4 steps computed" in stdout
+    for line in ("[1/4] log (run_log): computed in", "[2/4] model (axis_model): computed in", "[4/4] section (identification_section): computed in"):
+        assert line in err
+    assert {p.name for p in out.iterdir()} == {"index.html", "report.md", "metrics.json", "figures", "model_y.json"}
+    doc = json.loads((out / "metrics.json").read_text())
+    # provenance
+    assert doc["pipeline"]["sha256"] == hashlib.sha256(readme_pipeline.read_bytes()).hexdigest()
+    assert doc["pipeline"]["name"] == "y-only" and doc["pipeline"]["title"] == "y axis, four poles and four zeros"
+    log_sha = hashlib.sha256((tmp_path / "frf_y.mcap").read_bytes()).hexdigest()
+    assert {i["path"]: i["sha256"] for i in doc["inputs"]}[str(tmp_path / "frf_y.mcap")] == log_sha
+    assert doc["provenance"]["git_commit"] and re.match(r"\d{4}-\d\d-\d\dT", doc["provenance"]["created_utc"])
+    assert {"numpy", "scipy", "control", "matplotlib", "python"} <= set(doc["provenance"]["versions"])
+    assert list(doc["steps"]) == ["log", "model", "eq16", "section"]
+    assert doc["steps"]["model"]["params"]["orders"] == [4, 4] and doc["steps"]["model"]["params"]["segment_s"] == 4.0
+    assert all(s["wall_s"] > 0 and not s["cached"] for s in doc["steps"].values())
+    # the section's metrics
+    y = doc["metrics"]["section"]["y"]
+    assert y["orders"] == [4, 4] and y["method"] == "frf" and y["rel_err_rms_vs_h1"] < 0.05
+    assert y["vs_reference"]["label"].startswith("nominal model (Eq. 16)")
+    # the model file loads back as a transfer function
+    from workbench.identify.model_io import load_model
+
+    m = load_model(out / "model_y.json")
+    assert m.tf.dt == 0.002 and np.allclose(m.num, y["num"])
+    # self-contained HTML: figures inline, nothing fetched
+    html = (out / "index.html").read_text()
+    assert html.count("<svg") == 1 and "The y axis" in html
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)|url\(\s*["']?https?:|@import""", html)
+    md = (out / "report.md").read_text()
+    for ref in re.findall(r"\]\((figures/[^)]+)\)", md):
+        assert (out / ref).is_file()
+
+
+def test_cache_second_run_hits_every_step_and_one_parameter_reruns_only_what_follows(readme_pipeline, tmp_path, capsys):
+    out, cache = tmp_path / "r", tmp_path / "cache"
+    base = ["run", readme_pipeline, "--out", out, "--cache-dir", cache]
+    rc, stdout, _ = run(base, capsys)
+    assert rc == 0 and "4 of 4 steps computed" in stdout
+    first = json.loads((out / "metrics.json").read_text())
+    rc, stdout, err = run(base, capsys)
+    assert rc == 0
+    assert "all 4 steps from the cache: nothing to recompute" in stdout
+    assert err.count("from the cache") == 4
+    again = json.loads((out / "metrics.json").read_text())
+    assert all(s["cached"] for s in again["steps"].values())
+    assert again["metrics"] == first["metrics"]
+    assert {k: s["key"] for k, s in again["steps"].items()} == {k: s["key"] for k, s in first["steps"].items()}
+    # one parameter of the model: the model and the section after it, nothing before or beside it
+    plan = load_pipeline(readme_pipeline, overrides=["model.min_coherence=0.7"])
+    result = run_pipeline(plan, out, cache_dir=cache)
+    assert result.computed == ["model", "section"]
+    assert json.loads((out / "metrics.json").read_text())["steps"]["model"]["params"]["min_coherence"] == 0.7
+    # the section's title only: the section alone
+    result = run_pipeline(load_pipeline(readme_pipeline, overrides=["section.title=Another title"]), out, cache_dir=cache)
+    assert result.computed == ["section"]
+    assert "Another title" in (out / "index.html").read_text()
+    # --no-cache recomputes everything
+    rc, stdout, _ = run([*base, "--no-cache"], capsys)
+    assert rc == 0 and "4 of 4 steps computed" in stdout
+    # a changed input file is a new key for the step that reads it and those after it
+    log = tmp_path / "frf_y.mcap"
+    shutil.copy(DATASETS / "frf_x.mcap", log)
+    result = run_pipeline(load_pipeline(readme_pipeline, overrides=["model.axis=x"]), out, cache_dir=cache)
+    assert result.computed == ["log", "model", "section"]
+
+
+def test_a_damaged_cache_entry_is_recomputed(readme_pipeline, tmp_path):
+    cache = tmp_path / "cache"
+    plan = load_pipeline(readme_pipeline)
+    run_pipeline(plan, tmp_path / "r", cache_dir=cache)
+    for p in cache.rglob("*.pkl"):
+        p.write_bytes(p.read_bytes()[:20])  # truncated
+    assert run_pipeline(plan, tmp_path / "r", cache_dir=cache).computed == ["log", "model", "eq16", "section"]
+
+
+# ---------------------------------------------------------------------------------------------- failures
+def test_failing_step_is_named_and_nothing_is_written(tmp_path, capsys):
+    out, cache = tmp_path / "reports" / "r", tmp_path / "cache"
+    f = FIX / "no_excitation.toml"
+    rc, _, err = run(["run", f, "--out", out, "--cache-dir", cache], capsys)
+    assert rc == 2
+    assert err.splitlines()[-1] == (
+        f"error: step model (axis_model) failed: {DATASETS / 'frf_x.mcap'}: no excitation on axis y: its commanded acceleration is 0 m/s² RMS; "
+        "the test moves x; nothing was written"
+    )
+    assert not out.exists() and not (tmp_path / "reports").exists()
+
+
+def test_a_failed_run_leaves_the_previous_report_as_it_was(tmp_path, capsys):
+    out, cache = tmp_path / "r", tmp_path / "cache"
+    f = FIX / "no_excitation.toml"
+    rc, _, err = run(["run", f, "--out", out, "--cache-dir", cache, "--set", "model.axis=x"], capsys)
+    assert rc == 0, err
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    rc, _, _ = run(["run", f, "--out", out, "--cache-dir", cache], capsys)  # axis y: fails
+    assert rc == 2
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cache", "r"]  # no temporary folder left
+
+
+def test_an_output_folder_that_is_not_a_report_is_refused(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    rc, _, err = run(["run", FIX / "no_excitation.toml", "--out", out, "--cache-dir", tmp_path / "c"], capsys)
+    assert rc == 2 and err.strip() == f"error: {out}: exists, is not empty and is not a report of `workbench run`; choose another --out"
+    assert (out / "notes.txt").read_text() == "keep me" and not (tmp_path / "c").exists()
+
+
+def test_an_internal_error_in_a_step_is_named_with_its_traceback(tmp_path, capsys, monkeypatch):
+    from workbench.pipeline.registry import step
+
+    monkeypatch.setattr("workbench.pipeline.registry._REGISTRY", dict(_REGISTRY))
+
+    @step(produces="section", params={"n": __import__("workbench.pipeline.schema", fromlist=["Param"]).Param("int", "a number", default=0)})
+    def broken_section(*, n):
+        """A step with a bug."""
+        return 1 // n
+
+    f = tmp_path / "p.toml"
+    f.write_text('[steps.s]\nstep = "broken_section"\n')
+    rc, _, err = run(["run", f, "--out", tmp_path / "r", "--cache-dir", tmp_path / "c"], capsys)
+    assert rc == 1
+    assert "ZeroDivisionError" in err and "Traceback" in err
+    assert err.splitlines()[-1].startswith("error: step s (broken_section) failed with an internal error: ZeroDivisionError: integer division or modulo by zero")
+    assert not (tmp_path / "r").exists()
+
+
+def test_steps_do_not_mutate_their_inputs():
+    from workbench.identify.steps import axis_model, identification_section, order_scan
+    from workbench.ingest.steps import run_log
+
+    log = run_log(DATASETS / "frf_y.mcap", salvage=False)
+    frozen = pickle.dumps(log)
+    params = dict(registry()["axis_model"].params)
+    kw = {k: (p.default if not isinstance(p.default, list) else tuple(p.default)) for k, p in params.items()}
+    kw.update(axis="y", method="frf", orders=(2, 3))
+    model = axis_model(log, **kw)
+    assert pickle.dumps(log) == frozen
+    m_frozen = pickle.dumps(model)
+    scan = order_scan(model, max_order=3, band_hz=None)
+    identification_section((model,), (scan,), (), title="t", model_files=False)
+    assert pickle.dumps(model) == m_frozen
+
+
+# ---------------------------------------------------------------------------------------------- the identify pipeline
+@pytest.fixture(scope="module")
+def identify_report(tmp_path_factory):
+    d = tmp_path_factory.mktemp("identify")
+    plan = load_pipeline(REPO / "pipelines" / "identify.toml")
+    result = run_pipeline(plan, d / "identify", cache_dir=d / "cache")
+    return result
+
+
+def test_identify_pipeline_reports_both_axes_against_eq16(identify_report):
+    out = identify_report.out_dir
+    doc = json.loads((out / "metrics.json").read_text())
+    x, y = doc["metrics"]["identification"]["x"], doc["metrics"]["identification"]["y"]
+    # full reference machine (issue 4's figures): x keeps its 31 Hz mode, coherent to ~33 Hz; y to ~23 Hz
+    assert x["coherent_band_hz"][1] == pytest.approx(33, abs=2) and x["rel_err_rms_vs_h1"] < 0.10
+    assert any(p["f_hz"] and abs(p["f_hz"] - 31) < 1 and p["zeta"] < 0.03 for p in x["poles"])
+    assert y["coherent_band_hz"][1] == pytest.approx(23, abs=2) and y["rel_err_rms_vs_h1"] < 0.05
+    # the order scan: six poles fit x's band to a few percent
+    assert min(r["rel_err_rms"] for r in x["order_scan"] if r["na"] >= 6) < 0.03
+    for ax in (x, y):
+        assert ax["vs_reference"]["label"].startswith("nominal model (Eq. 16)")
+    html = (out / "index.html").read_text()
+    assert html.count("<svg") == 3  # Bode x, Bode y, order scan
+    for text in ("Axis x: poles beside Eq. 16", "Order scan", "Provenance", "Package versions"):
+        assert text in html
+    assert {s["function"] for s in doc["steps"].values()} == {"run_log", "axis_model", "order_scan", "nominal_model", "identification_section"}
+
+
+def _chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+
+
+def _screenshot(browser: str, html: Path, png: Path, profile: Path) -> np.ndarray:
+    cmd = [
+        browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}", "--hide-scrollbars", "--window-size=1100,3000",
+        f"--screenshot={png}", html.as_uri(),
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert png.is_file(), f"chromium wrote no screenshot (exit {proc.returncode}): {proc.stderr[-2000:]}"
+    import matplotlib.image
+
+    return (matplotlib.image.imread(png)[..., :3] * 255).astype(int)
+
+
+def _colour_pixels(img: np.ndarray, rgb) -> int:
+    return int((np.abs(img - np.array(rgb)).sum(axis=-1) < 40).sum())
+
+
+def test_html_report_renders_its_figures_in_headless_chromium(identify_report, tmp_path):
+    browser = _chromium()
+    if browser is None:
+        pytest.skip("headless Chromium not found (Debian package 'chromium', which .ci/run installs): the report's screenshot test did not run")
+    out = identify_report.out_dir
+    img = _screenshot(browser, out / "index.html", tmp_path / "report.png", tmp_path / "profile")
+    # matplotlib's C0 (the identified model) and C3 (measured H1) are in the figures and nowhere else on the page
+    blue, red = _colour_pixels(img, (31, 119, 180)), _colour_pixels(img, (214, 39, 40))
+    assert blue > 1500 and red > 500, (blue, red)
+    # the same page without its figures shows neither: the check above sees the figures, not the page
+    bare = tmp_path / "bare.html"
+    bare.write_text(re.sub(r"<svg.*?</svg>", "", (out / "index.html").read_text(), flags=re.S))
+    img0 = _screenshot(browser, bare, tmp_path / "bare.png", tmp_path / "profile2")
+    assert _colour_pixels(img0, (31, 119, 180)) < 50 and _colour_pixels(img0, (214, 39, 40)) < 50
