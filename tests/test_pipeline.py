@@ -102,7 +102,7 @@ def test_booleans_are_not_numbers_and_integers_are_floats():
 # ---------------------------------------------------------------------------------------------- registry, docs
 def test_every_step_is_documented_and_the_readme_reference_is_current():
     reg = registry()
-    assert list(reg) == ["run_log", "axis_model", "order_scan", "nominal_model", "identification_section"]
+    assert list(reg) == ["frf_test_log", "run_log", "axis_model", "order_scan", "nominal_model", "identification_section"]
     for s in reg.values():
         assert s.doc, s.name
         assert all(p.doc for p in s.params.values()) and all(i.doc for i in s.inputs.values())
@@ -113,9 +113,11 @@ def test_every_step_is_documented_and_the_readme_reference_is_current():
 
 def test_code_version_covers_every_module_a_step_imports():
     mods = module_closure("workbench.identify.steps")
-    for m in ("workbench.identify.axis", "workbench.identify.tffit", "workbench.identify.sampled", "workbench.ingest.clock", "workbench.report.section"):
+    for m in ("workbench.identify.axis", "workbench.identify.tffit", "workbench.identify.sampled", "workbench.ingest.clock"):
         assert m in mods
     assert "workbench.machine.simulator" not in module_closure("workbench.ingest.steps")
+    # the report's code is not the identification's: editing a report keeps the identifications cached
+    assert "workbench.report.identification" not in mods and "workbench.identify.axis" in module_closure("workbench.report.identification")
     assert code_version("axis_model") != code_version("run_log")
 
 
@@ -288,7 +290,8 @@ def test_an_internal_error_in_a_step_is_named_with_its_traceback(tmp_path, capsy
 
 
 def test_steps_do_not_mutate_their_inputs():
-    from workbench.identify.steps import axis_model, identification_section, order_scan
+    from workbench.identify.steps import axis_model, order_scan
+    from workbench.report.identification import identification_section
     from workbench.ingest.steps import run_log
 
     log = run_log(DATASETS / "frf_y.mcap", salvage=False)
@@ -367,3 +370,23 @@ def test_html_report_renders_its_figures_in_headless_chromium(identify_report, t
     bare.write_text(re.sub(r"<svg.*?</svg>", "", (out / "index.html").read_text(), flags=re.S))
     img0 = _screenshot(browser, bare, tmp_path / "bare.png", tmp_path / "profile2")
     assert _colour_pixels(img0, (31, 119, 180)) < 50 and _colour_pixels(img0, (214, 39, 40)) < 50
+
+
+def test_frf_test_log_simulates_the_test_with_the_parts_asked_for():
+    from workbench.machine.steps import frf_test_log
+
+    run = frf_test_log(REPO / "datasets" / "machines" / "reference_machine.toml", axis="y", parts_off=("mode", "lag", "friction"), duration_s=2.0, seed=3)
+    assert run.meta.extra["parts"] == "cutting,accel_noise,accel_bias,clock_error,quantization" and run.meta.extra["seed"] == "3"
+    assert run.duration_s == pytest.approx(2.0, abs=0.01) and np.ptp(run.command_mm["y"]) > 0 and np.ptp(run.command_mm["x"]) == 0
+    nominal = frf_test_log(REPO / "datasets" / "machines" / "reference_machine.toml", axis="x", parts_off=("all",), duration_s=2.0, seed=0)
+    assert nominal.meta.extra["parts"] == "none"
+
+
+@pytest.mark.slow
+def test_identify_nominal_pipeline_gives_eq16_back(tmp_path):
+    result = run_pipeline(load_pipeline(REPO / "pipelines" / "identify_nominal.toml"), tmp_path / "r", cache_dir=tmp_path / "c")
+    doc = json.loads((result.out_dir / "metrics.json").read_text())
+    for axis in ("x", "y"):
+        m = doc["metrics"]["identification"][axis]
+        assert m["method"] == "sampled"
+        assert m["vs_reference"]["rel_err_max"] < 0.005  # issue 4: 0.08-0.46 % (x), 0.035-0.25 % (y) over 2-200 Hz, 8 seeds

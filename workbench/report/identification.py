@@ -1,0 +1,286 @@
+"""The report section of an identification (a pipeline step; see ``pipelines/README.md``).
+
+``identification_section`` makes: a summary table of the identified axes, the comparison with a
+reference model (the seed's Eq. 16) in words, Bode plots (measured H1, fitted, coherence,
+relative error) on scales shared by every axis, poles and zeros beside the reference's, the order
+scan (table and figure), and the model files.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from workbench.identify.steps import AxisOrderScan
+from workbench.pipeline.registry import step
+from workbench.pipeline.schema import Input, Param
+
+
+# ----------------------------------------------------------------------------------------------
+def _roots(roots) -> list[dict]:
+    return [
+        {"re": float(r.z.real), "im": float(r.z.imag), "f_hz": None if math.isnan(r.f_hz) else r.f_hz, "zeta": None if math.isnan(r.zeta) else r.zeta}
+        for r in roots
+    ]
+
+
+def _root_cells(r) -> tuple[str, str, str]:
+    z = f"{r.z.real:.5f} {'+' if r.z.imag >= 0 else '−'} {abs(r.z.imag):.5f}j" if abs(r.z.imag) > 0 else f"{r.z.real:.5f}"
+    if math.isnan(r.f_hz):
+        return z, "-", "-"
+    return z, f"{r.f_hz:.2f}", f"{r.zeta:.4f}"
+
+
+def _rel(g: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.abs(g - ref) / np.abs(ref)
+
+
+def _pct(v) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{v * 100:.2f} %"
+
+
+def _coherent_band(model) -> tuple[float, float] | None:
+    fit = model.frf_fit
+    if fit is None or model.frf is None or not fit.used.any():
+        return None
+    f = model.frf.f_hz[fit.used]
+    return float(f.min()), float(f.max())
+
+
+def _shared_limits(models, references) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Magnitude (dB) and frequency (Hz) limits common to every axis's Bode plot."""
+    lo_db, hi_db = np.inf, -np.inf
+    f_lo = min(max(0.5 * m.band_hz[0], 0.5) for m in models)
+    f_hi = max(0.5 / m.ts * 0.999 for m in models)
+    for m in models:
+        w = 2 * np.pi * np.geomspace(f_lo, 0.5 / m.ts * 0.999, 400)
+        curves = [m.response(w)] + [r.response(w) for r in references if r.axis == m.axis]
+        if m.frf is not None:
+            sel = (m.frf.f_hz >= f_lo) & (m.frf.coherence >= float(m.settings.get("min_coherence", 0.8)))
+            curves.append(m.frf.h1[sel])
+        for g in curves:
+            db = 20 * np.log10(np.abs(g[np.abs(g) > 0]))
+            if db.size:
+                lo_db, hi_db = min(lo_db, np.percentile(db, 0.5)), max(hi_db, db.max())
+    pad = 0.08 * (hi_db - lo_db) + 3
+    return (float(lo_db - pad), float(hi_db + pad)), (float(f_lo), float(f_hi))
+
+
+def _scan_figure(scans: list[AxisOrderScan]):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    for i, s in enumerate(scans):
+        for kind, marker, ls in (("(n-1, n)", "o", "-"), ("(n, n)", "s", "--")):
+            rows = [r for r in s.scan.rows if (r[0] == r[1] - 1) == (kind == "(n-1, n)")]
+            if rows:
+                ax.plot([r[1] for r in rows], [r[2] * 100 for r in rows], marker=marker, ls=ls, color=f"C{i}", label=f"axis {s.axis}, orders {kind}")
+    ax.set_yscale("log")
+    ax.set_xlabel("denominator order n")
+    ax.set_ylabel("relative error RMS (%)")
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("FRF fit against H1 over the coherent band, by model order", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+@step(
+    produces="section",
+    inputs={
+        "models": Input("axis_model", "the identified axes", many=True),
+        "scans": Input("order_scan", "order scans of those axes", many=True, optional=True),
+        "references": Input("transfer_function", "reference models to compare with (matched by axis), e.g. Eq. 16", many=True, optional=True),
+    },
+    params={
+        "title": Param("str", "the section's title", default="Identification of the axis models"),
+        "model_files": Param("bool", "write each model file model_<axis>.json into the report folder", default=True),
+    },
+)
+def identification_section(models, scans=(), references=(), *, title, model_files, progress=None):
+    """The report section of an identification: summary, Bode plots, poles/zeros, order scan, Eq. 16."""
+    from workbench.identify.model_io import model_to_dict
+    from workbench.identify.plot import bode_plot
+    from workbench.report.section import Section, Table, Text, svg_figure
+
+    axes = [m.axis for m in models]
+    if len(set(axes)) != len(axes):
+        from workbench.errors import IdentificationError
+
+        raise IdentificationError(f"models: one model per axis expected, found axes {axes}")
+    ref_of = {r.axis: r for r in references}
+    scan_of = {s.axis: s for s in scans}
+    blocks: list = []
+    metrics: dict = {}
+    files: dict[str, bytes] = {}
+    lines = []
+    for m in models:
+        lines.append(f"- axis **{m.axis}**: `{m.source}` (sha256 `{next(iter(m.sha256.values()), '')[:12]}…`)" if m.sha256 else f"- axis **{m.axis}**: `{m.source}`")
+    blocks.append(
+        Text(
+            "Each axis model Ĝ(z) at the controller period is identified from a swept-sine test: commanded acceleration in, "
+            "measured gantry acceleration out (accelerometer clock aligned to the controller's first), Welch H1 and coherence, "
+            "a Sanathanan–Koerner fit weighted by coherence inside the band, stable poles enforced; on drives whose acceleration "
+            "is impulsive at the control instants, a sampled-data refinement of the continuous model behind the ZOH. "
+            "Relative errors are |G − H1| / |H1| over the points of the band whose coherence passes the threshold.\n\n" + "\n".join(lines)
+        )
+    )
+    # summary
+    rows = []
+    for m in models:
+        cb = _coherent_band(m)
+        ref = ref_of.get(m.axis)
+        vs_ref = vs_ref_max = h1_vs_ref = None
+        if ref is not None and cb is not None and m.frf is not None:
+            sel = m.frf_fit.used
+            w = m.frf.omega[sel]
+            g_ref = ref.response(w)
+            e = _rel(m.response(w), g_ref)
+            vs_ref, vs_ref_max = float(np.sqrt(np.mean(e**2))), float(e.max())
+            eh = _rel(m.frf.h1[sel], g_ref)
+            h1_vs_ref = float(np.sqrt(np.mean(eh**2)))
+        enc = m.encoder_rms_mm.get(m.method)
+        rows.append(
+            (
+                m.axis,
+                f"{m.orders[0]},{m.orders[1]}",
+                m.method,
+                f"{cb[0]:.1f}–{cb[1]:.1f}" if cb else "-",
+                _pct(m.rel_err_rms),
+                _pct(m.rel_err_max),
+                f"{enc * 1e3:.2f}" if enc is not None else "-",
+                _pct(vs_ref),
+                _pct(h1_vs_ref),
+                f"{m.timings_s.get('total_s', float('nan')):.2f}",
+            )
+        )
+        metrics[m.axis] = {
+            "orders": list(m.orders),
+            "method": m.method,
+            "band_hz": list(m.band_hz),
+            "coherent_band_hz": list(cb) if cb else None,
+            "rel_err_rms_vs_h1": m.rel_err_rms,
+            "rel_err_max_vs_h1": m.rel_err_max,
+            "encoder_prediction_rms_mm": dict(m.encoder_rms_mm),
+            "num": [float(v) for v in m.num],
+            "den": [float(v) for v in m.den],
+            "poles": _roots(m.poles),
+            "zeros": _roots(m.zeros),
+            "vs_reference": None if ref is None else {"label": ref.label, "rel_err_rms": vs_ref, "rel_err_max": vs_ref_max, "h1_rel_err_rms": h1_vs_ref},
+            "warnings": list(m.frf_fit.warnings) if m.frf_fit is not None else [],
+            "sampled_rejected": m.sampled_rejected,
+            "timings_s": dict(m.timings_s),
+            "input_sha256": dict(m.sha256),
+        }
+    blocks.append(
+        Table(
+            ("axis", "orders", "method", "coherent band (Hz)", "vs H1 RMS", "vs H1 max", "encoder prediction RMS (µm)", "vs Eq. 16 RMS", "H1 vs Eq. 16 RMS", "time (s)"),
+            tuple(rows),
+            caption="Identified models (errors over the coherent points of the band)",
+        )
+    )
+    # what the comparison with the reference says, in words
+    said = []
+    for m in models:
+        v = metrics[m.axis]["vs_reference"]
+        cb = metrics[m.axis]["coherent_band_hz"]
+        if v is None or v["h1_rel_err_rms"] is None:
+            continue
+        band = f"{cb[0]:.1f}–{cb[1]:.1f} Hz"
+        if v["rel_err_rms"] < 0.01:
+            line = (
+                f"- axis {m.axis}: the identified model is within {_pct(v['rel_err_rms'])} RMS ({_pct(v['rel_err_max'])} max) of Eq. 16 "
+                f"over {band}"
+            )
+            if m.method == "sampled" and v["h1_rel_err_rms"] > 0.05:
+                line += (
+                    f"; the measured H1 is {_pct(v['h1_rel_err_rms'])} RMS off Eq. 16, as H1 aliases the acceleration's impulses at the "
+                    "control instants, which the sampled-data model accounts for"
+                )
+            said.append(line + ".")
+        elif v["h1_rel_err_rms"] > 3 * m.rel_err_rms:
+            said.append(
+                f"- axis {m.axis}: the measured H1 departs from Eq. 16 by {_pct(v['h1_rel_err_rms'])} RMS over {band}, the identified model "
+                f"from H1 by {_pct(m.rel_err_rms)}: the machine is not Eq. 16 there (whatever it adds to the nominal dynamics: on the "
+                f"reference machine a structural mode, a lag and friction), and the model follows the machine."
+            )
+        else:
+            said.append(
+                f"- axis {m.axis}: over {band} the identified model is {_pct(v['rel_err_rms'])} RMS off Eq. 16 and {_pct(m.rel_err_rms)} "
+                f"off the measured H1; H1 is {_pct(v['h1_rel_err_rms'])} off Eq. 16."
+            )
+    if said:
+        blocks.append(Text("Against the seed's Eq. 16 (the machine file's nominal model):\n\n" + "\n".join(said)))
+    notes = []
+    for m in models:
+        for w in m.frf_fit.warnings if m.frf_fit is not None else ():
+            notes.append(f"- axis {m.axis}: {w}")
+        if m.sampled_rejected:
+            notes.append(f"- axis {m.axis}: {m.sampled_rejected}")
+    if notes:
+        blocks.append(Text("What to know about these fits:\n\n" + "\n".join(notes)))
+    # Bode plots on shared scales
+    mag_lim, f_lim = _shared_limits(models, references)
+    for m in models:
+        if progress:
+            progress(f"Bode plot of {m.axis}")
+        ref = ref_of.get(m.axis)
+        fig = bode_plot(m, reference=(ref.label, ref.num, ref.den) if ref is not None else None, mag_lim_db=mag_lim, f_lim_hz=f_lim)
+        blocks.append(
+            svg_figure(
+                fig,
+                name=f"bode_{m.axis}",
+                caption=f"Axis {m.axis}: measured H1 (faint where the coherence is below the threshold), the identified model"
+                + (", the FRF fit alone" if m.frf_fit is not None and m.method != "frf" else "")
+                + (" and Eq. 16" if ref is not None else "")
+                + "; coherence; relative error against H1. Same scales for every axis.",
+            )
+        )
+    # poles and zeros beside the reference's
+    for m in models:
+        ref = ref_of.get(m.axis)
+        for what in ("poles", "zeros"):
+            mine = getattr(m, what)
+            theirs = getattr(ref, what) if ref is not None else []
+            n = max(len(mine), len(theirs))
+            trows = []
+            for i in range(n):
+                a = _root_cells(mine[i]) if i < len(mine) else ("", "", "")
+                b = _root_cells(theirs[i]) if i < len(theirs) else ("", "", "")
+                trows.append((*a, *b) if ref is not None else a)
+            cols = ("identified z", "f (Hz)", "ζ") + (("Eq. 16 z", "f (Hz)", "ζ") if ref is not None else ())
+            blocks.append(Table(cols, tuple(trows), caption=f"Axis {m.axis}: {what}" + (" beside Eq. 16's" if ref is not None else "")))
+    # order scan
+    if scans:
+        if progress:
+            progress("order scan figure")
+        orders = sorted({(r[0], r[1]) for s in scans for r in s.scan.rows}, key=lambda o: (o[1], o[0]))
+        cols = ["orders nb,na"]
+        for s in scans:
+            cols += [f"{s.axis} RMS", f"{s.axis} max"]
+        trows = []
+        for o in orders:
+            row = [f"{o[0]},{o[1]}"]
+            for s in scans:
+                r = next((r for r in s.scan.rows if (r[0], r[1]) == o), None)
+                row += [_pct(r[2]), _pct(r[3])] if r else ["-", "-"]
+            trows.append(tuple(row))
+        blocks.append(Table(tuple(cols), tuple(trows), caption="Order scan: FRF fit (SK + LM) against H1, relative error over the coherent band"))
+        blocks.append(svg_figure(_scan_figure(list(scans)), name="order_scan", caption="Fit error against model order (log scale); the extra order stops paying where the curve flattens."))
+        for s in scans:
+            metrics.setdefault(s.axis, {})["order_scan"] = [
+                {"nb": nb, "na": na, "rel_err_rms": rms, "rel_err_max": mx, "reflected_poles": refl} for nb, na, rms, mx, refl in s.scan.rows
+            ]
+    if model_files:
+        for m in models:
+            s = scan_of.get(m.axis)
+            doc = model_to_dict(m, order_scan=s.scan if s else None)
+            files[f"model_{m.axis}.json"] = (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode()
+        blocks.append(Text("Model files (load with `workbench.identify.model_io.load_model`): " + ", ".join(f"`model_{m.axis}.json`" for m in models)))
+    return Section(title=title, blocks=tuple(blocks), metrics=metrics, files=files)
