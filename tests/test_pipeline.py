@@ -111,6 +111,24 @@ def test_every_step_is_documented_and_the_readme_reference_is_current():
     assert between == step_reference().strip(), "pipelines/README.md's step reference is stale: paste `workbench steps` between its markers"
 
 
+def test_import_scan_finds_what_a_full_parse_finds():
+    import ast
+
+    from workbench.pipeline.registry import _import_statements
+
+    for f in sorted((REPO / "workbench").rglob("*.py")):
+        text = f.read_text()
+        full = sorted(ast.dump(n) for n in ast.walk(ast.parse(text)) if isinstance(n, ast.Import | ast.ImportFrom))
+        assert sorted(ast.dump(n) for n in _import_statements(text)) == full, f
+
+
+def test_part_names_of_the_machine_step_are_the_simulators():
+    from workbench.machine.simulator import Parts
+    from workbench.machine.steps import PART_NAMES
+
+    assert PART_NAMES == Parts.names()
+
+
 def test_code_version_covers_every_module_a_step_imports():
     mods = module_closure("workbench.identify.steps")
     for m in ("workbench.identify.axis", "workbench.identify.tffit", "workbench.identify.sampled", "workbench.ingest.clock"):

@@ -8,10 +8,32 @@ Public API::
     test, run = frf_test_run(spec, "x")         # the swept-sine FRF test of one axis
 """
 
-from workbench.machine.dynamics import ModalAxis, build_axis, inverse_zoh
-from workbench.machine.signals import FrfTestCommand, SimulatedRun, frf_test_command, frf_test_run, simulate_run
-from workbench.machine.simulator import MachineBatch, Parts, SimulatedMachine
-from workbench.machine.spec import REFERENCE_MACHINE, MachineSpec, load_machine, parse_machine
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported on first use (see __getattr__): loading a pipeline need not import scipy.signal
+    from workbench.machine.dynamics import ModalAxis, build_axis, inverse_zoh
+    from workbench.machine.signals import FrfTestCommand, SimulatedRun, frf_test_command, frf_test_run, simulate_run
+    from workbench.machine.simulator import MachineBatch, Parts, SimulatedMachine
+    from workbench.machine.spec import REFERENCE_MACHINE, MachineSpec, load_machine, parse_machine
+
+_WHERE = {
+    "dynamics": ("ModalAxis", "build_axis", "inverse_zoh"),
+    "signals": ("FrfTestCommand", "SimulatedRun", "frf_test_command", "frf_test_run", "simulate_run"),
+    "simulator": ("MachineBatch", "Parts", "SimulatedMachine"),
+    "spec": ("REFERENCE_MACHINE", "MachineSpec", "load_machine", "parse_machine"),
+}
+_MODULE_OF = {name: mod for mod, names in _WHERE.items() for name in names}
+
+
+def __getattr__(name: str):
+    if name in _MODULE_OF:
+        import importlib
+
+        value = getattr(importlib.import_module(f"workbench.machine.{_MODULE_OF[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'workbench.machine' has no attribute {name!r}")
+
 
 __all__ = [
     "REFERENCE_MACHINE",

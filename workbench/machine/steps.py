@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-from workbench.machine.simulator import Parts
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
+
+#: ``Parts.names()`` of the simulator, written out so that loading a pipeline does not import it
+#: (scipy.signal: 1 s); a test keeps the two equal.
+PART_NAMES = ("mode", "lag", "friction", "cutting", "accel_noise", "accel_bias", "clock_error", "quantization")
 
 
 @step(
@@ -18,7 +21,7 @@ from workbench.pipeline.schema import Input, Param
             "str[]",
             "non-nominal parts switched off; [\"all\"] leaves the nominal dynamics (Eq. 16) with ideal sensors",
             default=[],
-            choices=(*Parts.names(), "all"),
+            choices=(*PART_NAMES, "all"),
         ),
         "duration_s": Param("float", "test length (default: the machine file's frf_test.duration_s)", unit="s", optional=True, min=1.0),
         "seed": Param("int", "seed of the sensor noise", default=0, min=0),
@@ -29,6 +32,7 @@ def frf_test_log(machine, *, axis, parts_off, duration_s, seed, progress=None):
     from workbench.errors import SimulationInputError
     from workbench.ingest import from_simulated
     from workbench.machine import frf_test_run, load_machine
+    from workbench.machine.simulator import Parts
 
     spec = load_machine(machine)
     if axis not in spec.axes:

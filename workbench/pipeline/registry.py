@@ -12,7 +12,8 @@ The steps live beside the stage they belong to (``workbench/<stage>/steps.py``, 
 A step's **code version** (part of its cache key) is a hash of the source of its module and of
 every workbench module it imports, transitively (found by reading the import statements, without
 importing), together with the versions of the numerical packages: a change to any code a step can
-run invalidates its cached results, and nothing else does.
+run invalidates its cached results, and nothing else does. The pipeline machinery itself
+(``workbench.pipeline``) is left out: it runs steps but does not compute their results.
 """
 
 from __future__ import annotations
@@ -88,14 +89,36 @@ def _module_file(name: str) -> Path | None:
     return None
 
 
+def _import_statements(source: str):
+    """The import statements of a module's source, anywhere in it (also inside functions), as AST nodes.
+
+    Only the lines that start an import are parsed (continued while a parenthesis is open): a
+    whole-module parse costs ~20 ms a module, and a code version reads dozens of them.
+    """
+    lines = source.splitlines()
+    i = 0
+    while i < len(lines):
+        text = lines[i].strip()
+        if text.startswith("import ") or (text.startswith("from ") and " import" in text):
+            stmt = text
+            while stmt.count("(") > stmt.count(")") and i + 1 < len(lines):
+                i += 1
+                stmt += " " + lines[i].strip()
+            stmt = stmt.split("#", 1)[0].rstrip().rstrip("\\")
+            try:
+                yield from ast.parse(stmt).body
+            except SyntaxError:  # e.g. "import" inside a string: not a statement
+                pass
+        i += 1
+
+
 @lru_cache(maxsize=None)
 def _imports(name: str) -> tuple[str, ...]:
     """Workbench modules imported anywhere in module ``name`` (and the packages holding them)."""
     path = _module_file(name)
-    tree = ast.parse(path.read_text(encoding="utf-8"))
     is_pkg = path.name == "__init__.py"
     found: set[str] = set()
-    for node in ast.walk(tree):
+    for node in _import_statements(path.read_text(encoding="utf-8")):
         if isinstance(node, ast.Import):
             cands = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -118,13 +141,14 @@ def _imports(name: str) -> tuple[str, ...]:
 
 
 def module_closure(name: str) -> list[str]:
-    """``name`` and every workbench module it imports, transitively (sorted)."""
+    """``name`` and every workbench module it imports, transitively (sorted), less ``workbench.pipeline``
+    (the registry, the runner and the cache run steps; they do not compute their results)."""
     seen: set[str] = set()
     todo = [name]
     while todo:
         m = todo.pop()
-        if m in seen or _module_file(m) is None:
-            continue
+        if m in seen or _module_file(m) is None or m == "workbench.pipeline" or m.startswith("workbench.pipeline."):
+            continue  # the machinery that runs steps is not part of what they compute
         seen.add(m)
         todo.extend(_imports(m))
     return sorted(seen)
