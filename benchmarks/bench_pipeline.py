@@ -50,9 +50,10 @@ def main() -> None:
         report_kb = sum(p.stat().st_size for p in out.rglob("*") if p.is_file()) / 1e3
     base = rows[0][1]
     print(f"pipeline {args.pipeline}")
-    print(f"{'run':32s} {'wall':>8s} {'x cold':>8s} {'computed':>9s} {'runner overhead':>16s}")
+    print(f"{'run':38s} {'wall':>8s} {'x cold':>8s} {'computed':>9s} {'runner overhead':>16s}")
     for label, wall, computed, total, over in rows:
-        print(f"{label:32s} {wall:7.2f}s {wall / base:7.3f}x {computed:4d} of {total:<3d} {over:15.2f}s")
+        over_s = f"{over:15.2f}s" if over == over else f"{'-':>16s}"
+        print(f"{label:38s} {wall:7.2f}s {wall / base:7.3f}x {computed:4d} of {total:<3d} {over_s}")
     print(f"cache {cache_mb:.1f} MB, report {report_kb:.0f} kB")
 
 
