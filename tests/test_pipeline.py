@@ -408,3 +408,24 @@ def test_identify_nominal_pipeline_gives_eq16_back(tmp_path):
         m = doc["metrics"]["identification"][axis]
         assert m["method"] == "sampled"
         assert m["vs_reference"]["rel_err_max"] < 0.005  # issue 4: 0.08-0.46 % (x), 0.035-0.25 % (y) over 2-200 Hz, 8 seeds
+
+
+def test_a_report_that_fails_half_written_leaves_nothing(readme_pipeline, tmp_path, monkeypatch):
+    from workbench.report import render
+
+    out = tmp_path / "r"
+    plan = load_pipeline(readme_pipeline)
+    run_pipeline(plan, out, cache_dir=tmp_path / "c")
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    real = render.write_report
+
+    def half(dest, record, sections):
+        real(dest, record, sections)
+        (dest / "index.html").write_text("<html>HALF-WRITTEN")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(render, "write_report", half)
+    with pytest.raises(OSError, match="No space left"):
+        run_pipeline(plan, out, cache_dir=tmp_path / "c")
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "frf_y.mcap", "r", "y.toml"]
