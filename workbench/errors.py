@@ -86,3 +86,8 @@ class StepFailed(PipelineError):
         super().__init__(message)
         self.step = step
         self.internal = internal
+
+
+class TwinError(WorkbenchError, ValueError):
+    """The digital twin cannot be built or used as asked: bad hyperparameters, an unfitted model,
+    inputs of the wrong shape or with NaN, internal-model frequencies outside (0, π/Ts)."""

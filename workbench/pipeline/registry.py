@@ -27,7 +27,14 @@ from pathlib import Path
 from workbench.pipeline.schema import TYPES, Input, Param, StepSpec
 
 #: Modules that define steps, imported by :func:`registry`.
-STEP_MODULES = ("workbench.machine.steps", "workbench.ingest.steps", "workbench.identify.steps", "workbench.report.identification")
+STEP_MODULES = (
+    "workbench.machine.steps",
+    "workbench.ingest.steps",
+    "workbench.identify.steps",
+    "workbench.twin.steps",
+    "workbench.report.identification",
+    "workbench.report.twin",
+)
 
 _REGISTRY: dict[str, StepSpec] = {}
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # .../workbench

@@ -33,6 +33,8 @@ TYPES: dict[str, str] = {
     "axis_model": "an identified axis model Ĝ(z) (`AxisModel`: coefficients, measured FRF, fits, metrics)",
     "order_scan": "FRF-fit error against model order on one axis (`AxisOrderScan`)",
     "transfer_function": "a reference transfer function (`NominalModel`: num, den, Ts, label)",
+    "prediction_study": "one run of the seed's §3.1 study (`Sec31Result`: test-cycle signals, RMS prediction errors with and without the internal model)",
+    "twin_evaluation": "the twin's prediction errors on one axis of a run log (`TwinEvaluation`: physics-only, hybrid without and with the internal model)",
     "section": "a report section (`Section`: text, tables, figures, metrics, files)",
 }
 

@@ -1,0 +1,311 @@
+"""The data-driven half of the twin: the hybrid model of seed Eqs. 1-6 and 9.
+
+Per axis, the measured position x(t) is predicted from the physics-based prediction x̂ and the
+past prediction errors ``e = x - x̂`` by a linear model ``x̃(t) = ψ_t W`` with the row features
+
+    ψ_t = [1, x̂(t-n2) … x̂(t), e(t-n3) … e(t-1), ẽ(t-n3) … ẽ(t-1)]      (seed Eq. 2)
+
+where ``ẽ = L e`` is the error filtered by the internal model (:mod:`workbench.twin.internal_model`;
+that block is absent without one). ``W`` and its covariance ``P`` are initialized by ridge
+regression (λ) on a first batch (:meth:`HybridModel.fit`, Eq. 4) and updated sample by sample by
+recursive least squares with forgetting factor f0 (:meth:`HybridModel.partial_fit`, Eq. 5).
+:meth:`HybridModel.predict` predicts the next batch with the weights of the last update; lagged
+errors not measured yet are replaced by ``x̃ - x̂`` (Eq. 6), and ẽ is filtered from that sequence.
+
+Everything is linear, so over a batch ``x̃ = A x̂ + c`` exactly; :meth:`HybridModel.affine_map`
+builds A and c by propagating affine maps through the prediction recursion (not by holding the
+other features at a linearization point, as the seed's Eq. 9 does), and with the physics model's
+``x̂ = Π x_d + b`` gives ``x̃ = T x_d + T0`` (:func:`window_map`).
+
+Conventions: before the first sample the axis is at rest (x̂ lags equal x̂(0), e and ẽ lags are 0).
+Health: every update records trace and condition number of P and the RMS of the a-priori
+residuals (the innovations); a guard resets P to its value after :meth:`fit` when it winds up
+(trace or condition number over their limits) or turns non-finite, and samples with non-finite
+measurements are not learned from (their errors are replaced by Eq. 6); each such event is
+recorded in ``resets_``. A prediction is never NaN: non-finite x̂ is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.errors import TwinError
+from workbench.twin.internal_model import InternalModel
+
+
+@dataclass(frozen=True)
+class Health:
+    """One update: ``batch`` index, samples learned from, trace and condition number of P after it,
+    RMS of the a-priori residuals (mm), and the reset reason if the guard acted."""
+
+    batch: int
+    samples: int
+    trace_p: float
+    cond_p: float
+    innovation_rms_mm: float
+    reset: str | None = None
+
+
+def _as_batch(v, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim != 1 or a.size == 0:
+        raise TwinError(f"{name}: expected a non-empty 1-D array (one axis, samples at Ts), found shape {a.shape}")
+    return a
+
+
+class HybridModel:
+    """Hybrid servo-error model of one axis (scikit-learn style; see the module doc).
+
+    Parameters
+    ----------
+    n2 : past steps of x̂ in the features (plus the current one).
+    n3 : past steps of e (and of ẽ) in the features.
+    ridge_lambda : λ of the ridge initialization.
+    forgetting : RLS forgetting factor f0 in (0, 1].
+    internal_model_omegas : frequencies ωi (rad/s) of the internal model, or None for none.
+    ts : sample period (s); needed with an internal model.
+    max_trace, max_cond : the guard's limits on trace(P) and cond(P).
+    """
+
+    def __init__(
+        self,
+        n2: int = 2,
+        n3: int = 20,
+        *,
+        ridge_lambda: float = 0.01,
+        forgetting: float = 1.0,
+        internal_model_omegas=None,
+        ts: float | None = None,
+        max_trace: float = 1e8,
+        max_cond: float = 1e15,
+    ):
+        self.n2 = n2
+        self.n3 = n3
+        self.ridge_lambda = ridge_lambda
+        self.forgetting = forgetting
+        self.internal_model_omegas = internal_model_omegas
+        self.ts = ts
+        self.max_trace = max_trace
+        self.max_cond = max_cond
+
+    # ------------------------------------------------------------------ set-up
+    def _check_params(self) -> InternalModel | None:
+        if not (isinstance(self.n2, int) and self.n2 >= 0 and isinstance(self.n3, int) and self.n3 >= 1):
+            raise TwinError(f"n2 >= 0 and n3 >= 1 (integers) expected, found n2={self.n2!r}, n3={self.n3!r}")
+        if not (self.ridge_lambda > 0):
+            raise TwinError(f"ridge_lambda: expected > 0, found {self.ridge_lambda!r}")
+        if not (0 < self.forgetting <= 1):
+            raise TwinError(f"forgetting: expected a factor in (0, 1], found {self.forgetting!r}")
+        if self.internal_model_omegas is None or len(np.atleast_1d(self.internal_model_omegas)) == 0:
+            return None
+        if self.ts is None:
+            raise TwinError("an internal model needs ts (the sample period, s)")
+        return InternalModel.design(self.internal_model_omegas, self.ts)
+
+    @property
+    def n_features(self) -> int:
+        with_im = self.internal_model_omegas is not None and len(np.atleast_1d(self.internal_model_omegas)) > 0
+        return 1 + (self.n2 + 1) + self.n3 * (2 if with_im else 1)
+
+    def _require_fitted(self) -> None:
+        if not hasattr(self, "W_"):
+            raise TwinError("this HybridModel is not fitted yet: call fit(x_hat, x) on a first batch before predict or partial_fit")
+
+    def _features(self, x_hat: np.ndarray, e: np.ndarray, et: np.ndarray) -> np.ndarray:
+        """Rows ψ for a batch whose errors ``e`` (and ``et`` = L e) are known; uses the history."""
+        from numpy.lib.stride_tricks import sliding_window_view as win
+
+        n = x_hat.size
+        X = np.concatenate([self.xhat_hist_, x_hat])
+        E = np.concatenate([self.e_hist_, e])
+        cols = [np.ones((n, 1)), win(X, self.n2 + 1)[:n], win(E, self.n3)[:n]]
+        if self.im_ is not None:
+            cols.append(win(np.concatenate([self.et_hist_, et]), self.n3)[:n])
+        return np.hstack(cols)
+
+    def _advance(self, x_hat: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """Filter ``e`` through the internal model and move the history to the batch's end; returns ẽ."""
+        et = np.zeros(0)
+        if self.im_ is not None:
+            et, self.zi_ = self.im_.filter(e, self.zi_)
+            self.et_hist_ = np.concatenate([self.et_hist_, et])[-self.n3:]
+        self.xhat_hist_ = np.concatenate([self.xhat_hist_, x_hat])[len(x_hat):] if self.n2 else np.zeros(0)
+        self.e_hist_ = np.concatenate([self.e_hist_, e])[-self.n3:]
+        return et
+
+    def _health(self, batch: int, samples: int, innov: np.ndarray, reset: str | None) -> None:
+        tr = float(np.trace(self.P_))
+        try:
+            cond = float(np.linalg.cond(self.P_))
+        except np.linalg.LinAlgError:
+            cond = float("inf")
+        rms = float(np.sqrt(np.mean(innov**2))) if innov.size else float("nan")
+        self.health_.append(Health(batch, samples, tr, cond, rms, reset))
+
+    # ------------------------------------------------------------------ estimator API
+    def fit(self, x_hat, x) -> HybridModel:
+        """Ridge initialization (Eq. 4) on a first batch: ``x_hat`` physics prediction, ``x`` measured (mm)."""
+        self.im_ = self._check_params()
+        x_hat = _as_batch(x_hat, "x_hat")
+        x = _as_batch(x, "x")
+        if x.size != x_hat.size:
+            raise TwinError(f"x_hat and x: expected the same length, found {x_hat.size} and {x.size}")
+        if not (np.isfinite(x_hat).all() and np.isfinite(x).all()):
+            raise TwinError("fit: the first batch has non-finite samples (NaN or inf); initialize on clean data")
+        d = self.n_features
+        self.xhat_hist_ = np.full(self.n2, x_hat[0])
+        self.e_hist_ = np.zeros(self.n3)
+        self.et_hist_ = np.zeros(self.n3 if self.im_ is not None else 0)
+        self.zi_ = np.zeros(self.im_.order) if self.im_ is not None else np.zeros(0)
+        e = x - x_hat
+        et = self.im_.filter(e, self.zi_)[0] if self.im_ is not None else np.zeros(0)
+        Psi = self._features(x_hat, e, et)
+        G = self.ridge_lambda * np.eye(d) + Psi.T @ Psi
+        self.P_ = np.linalg.inv(G)
+        self.P_ = 0.5 * (self.P_ + self.P_.T)
+        self.W_ = np.linalg.solve(G, Psi.T @ x)
+        self.P_init_ = self.P_.copy()
+        self.health_: list[Health] = []
+        self.resets_: list[Health] = []
+        self.n_updates_ = 0
+        self._advance(x_hat, e)
+        self._health(0, x.size, x - Psi @ self.W_, None)
+        return self
+
+    def partial_fit(self, x_hat, x) -> HybridModel:
+        """RLS update (Eq. 5) over a measured batch (``x`` may hold NaN: those samples are not learned)."""
+        self._require_fitted()
+        x_hat = _as_batch(x_hat, "x_hat")
+        x = _as_batch(x, "x")
+        if x.size != x_hat.size:
+            raise TwinError(f"x_hat and x: expected the same length, found {x_hat.size} and {x.size}")
+        if not np.isfinite(x_hat).all():
+            raise TwinError("partial_fit: x_hat (the physics prediction) has non-finite samples")
+        batch = len(self.health_)
+        reasons = []
+        good = np.isfinite(x)
+        if not good.all():
+            x = np.where(good, x, self.predict(x_hat))  # Eq. 6 for what was not measured
+            reasons.append(f"{int((~good).sum())} non-finite measurements not learned from (first at sample {int(np.argmin(good))})")
+        e = x - x_hat
+        et = self.im_.filter(e, self.zi_)[0] if self.im_ is not None else np.zeros(0)
+        Psi = self._features(x_hat, e, et)
+        W0, P0 = self.W_.copy(), self.P_.copy()
+        W, P, f0 = self.W_, self.P_, self.forgetting
+        innov = np.empty(int(good.sum()))
+        i = 0
+        for row, y, ok in zip(Psi, x, good):
+            if not ok:
+                continue
+            Pr = P @ row
+            k = Pr / (f0 + row @ Pr)
+            r = y - row @ W
+            W = W + k * r
+            P = (P - np.outer(k, Pr)) / f0
+            innov[i] = r
+            i += 1
+        P = 0.5 * (P + P.T)
+        tr = np.trace(P)
+        if not (np.isfinite(W).all() and np.isfinite(P).all()):
+            reasons.append("non-finite weights or covariance: state before the batch kept, P reset")
+            W, P = W0, self.P_init_.copy()
+        elif tr > self.max_trace or np.linalg.cond(P) > self.max_cond:
+            reasons.append(f"covariance wind-up (trace {tr:.3g}, limit {self.max_trace:.3g}): P reset to its initial value")
+            P = self.P_init_.copy()
+        self.W_, self.P_ = W, P
+        self.n_updates_ += int(good.sum())
+        self._advance(x_hat, e)
+        self._health(batch, int(good.sum()), innov, "; ".join(reasons) or None)
+        if reasons:
+            self.resets_.append(self.health_[-1])
+        return self
+
+    def predict(self, x_hat) -> np.ndarray:
+        """x̃ for the next batch (after the last fit/partial_fit) from its physics prediction ``x_hat`` (mm)."""
+        self._require_fitted()
+        x_hat = _as_batch(x_hat, "x_hat")
+        if not np.isfinite(x_hat).all():
+            raise TwinError("predict: x_hat (the physics prediction) has non-finite samples")
+        n, n2, n3 = x_hat.size, self.n2, self.n3
+        W = self.W_
+        w0, wx, we = W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3]
+        wt = W[n2 + 2 + n3:]
+        X = np.concatenate([self.xhat_hist_, x_hat])
+        E = np.concatenate([self.e_hist_, np.zeros(n)])
+        ET = np.concatenate([self.et_hist_, np.zeros(n)]) if self.im_ is not None else None
+        if self.im_ is not None:
+            A, B, C, D = self.im_.state_space()
+            s = self.zi_.copy()
+        out = np.empty(n)
+        for k in range(n):
+            z = w0 + wx @ X[k: k + n2 + 1] + we @ E[k: k + n3]
+            if ET is not None:
+                z += wt @ ET[k: k + n3]
+            out[k] = z
+            e = z - x_hat[k]  # Eq. 6
+            E[n3 + k] = e
+            if ET is not None:
+                ET[n3 + k] = C @ s + D * e
+                s = A @ s + B * e
+        return out
+
+    def affine_map(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, c)`` with ``predict(x_hat) == A @ x_hat + c`` for every batch ``x_hat`` of length ``n``."""
+        self._require_fitted()
+        n2, n3 = self.n2, self.n3
+        W = self.W_
+        w0, wx, we = W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3]
+        wt = W[n2 + 2 + n3:]
+        # every quantity as (coefficients over x_hat (n,), constant)
+        Xc = np.vstack([np.zeros((n2, n)), np.eye(n)])
+        X0 = np.concatenate([self.xhat_hist_, np.zeros(n)])
+        Ec = np.zeros((n3 + n, n))
+        E0 = np.concatenate([self.e_hist_, np.zeros(n)])
+        im = self.im_ is not None
+        if im:
+            Am, Bm, Cm, Dm = self.im_.state_space()
+            Tc = np.zeros((n3 + n, n))
+            T0 = np.concatenate([self.et_hist_, np.zeros(n)])
+            sc = np.zeros((self.im_.order, n))
+            s0 = self.zi_.copy()
+        A = np.empty((n, n))
+        c = np.empty(n)
+        for k in range(n):
+            zc = wx @ Xc[k: k + n2 + 1] + we @ Ec[k: k + n3]
+            z0 = w0 + wx @ X0[k: k + n2 + 1] + we @ E0[k: k + n3]
+            if im:
+                zc = zc + wt @ Tc[k: k + n3]
+                z0 = z0 + wt @ T0[k: k + n3]
+            A[k], c[k] = zc, z0
+            ec = zc.copy()
+            ec[k] -= 1.0
+            Ec[n3 + k], E0[n3 + k] = ec, z0
+            if im:
+                Tc[n3 + k] = Cm @ sc + Dm * ec
+                T0[n3 + k] = Cm @ s0 + Dm * z0
+                sc = Am @ sc + np.outer(Bm, ec)
+                s0 = Am @ s0 + Bm * z0
+        return A, c
+
+
+def window_map(model: HybridModel, Pi: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, T0)`` with ``x̃ = T x_d + T0`` over a window whose physics prediction is ``x̂ = Π x_d + b`` (seed Eq. 9)."""
+    A, c = model.affine_map(Pi.shape[0])
+    return A @ Pi, A @ b + c
+
+
+def streamed_predictions(model: HybridModel, x_hat, x, n_w: int) -> np.ndarray:
+    """Run a fitted ``model`` on-line over ``x_hat``, ``x`` window by window (n_w samples): predict
+    the window with the weights so far, then learn from its measurements. Returns x̃ (same length)."""
+    x_hat = _as_batch(x_hat, "x_hat")
+    x = _as_batch(x, "x")
+    if n_w < 1:
+        raise TwinError(f"n_w: expected >= 1, found {n_w}")
+    out = np.empty_like(x_hat)
+    for j in range(0, x_hat.size, n_w):
+        sl = slice(j, j + n_w)
+        out[sl] = model.predict(x_hat[sl])
+        model.partial_fit(x_hat[sl], x[sl])
+    return out

@@ -1,0 +1,89 @@
+"""The internal model of the cutting-force harmonics: ``L(s) = Σ ωi² / (s² + ωi²)`` (seed Eq. 3).
+
+Each term is discretized on its own by the bilinear (Tustin) transform pre-warped at its ωi,
+``s = (ωi / tan(ωi Ts / 2)) (z - 1) / (z + 1)``, which puts its poles exactly at ``exp(±j ωi Ts)``
+(on the unit circle: the filter's gain is infinite at ωi, as in continuous time), and the terms
+are summed in parallel. The filter is kept as second-order sections in scipy's transposed direct
+form II, so that a whole batch is filtered by ``lfilter`` with carried state ``zi`` and the same
+state steps one sample at a time in the predictor (:meth:`InternalModel.state_space`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class InternalModel:
+    """``L(z)`` as parallel sections: ``b``, ``a`` of shape (m, 3) (a[:, 0] == 1), ``omegas`` in rad/s."""
+
+    omegas: tuple[float, ...]
+    ts: float
+    b: np.ndarray
+    a: np.ndarray
+
+    @classmethod
+    def design(cls, omegas, ts: float) -> InternalModel:
+        """Discretize ``L(s)`` for ``omegas`` (rad/s, each in (0, π/Ts))."""
+        from workbench.errors import TwinError
+
+        om = tuple(float(w) for w in np.atleast_1d(np.asarray(omegas, dtype=float)))
+        if not om:
+            raise TwinError("internal model: expected at least one frequency omega (rad/s)")
+        b, a = [], []
+        for w in om:
+            if not np.isfinite(w) or w <= 0 or w * ts >= np.pi:
+                raise TwinError(f"internal model: omega {w:g} rad/s is outside (0, pi/Ts) = (0, {np.pi / ts:.6g}) rad/s")
+            c = w / np.tan(w * ts / 2)  # pre-warped bilinear constant
+            # w^2 / (s^2 + w^2) with s = c (z - 1)/(z + 1):  w^2 (z + 1)^2 / (c^2 (z - 1)^2 + w^2 (z + 1)^2)
+            num = w**2 * np.array([1.0, 2.0, 1.0])
+            den = c**2 * np.array([1.0, -2.0, 1.0]) + w**2 * np.array([1.0, 2.0, 1.0])
+            b.append(num / den[0])
+            a.append(den / den[0])
+        return cls(omegas=om, ts=float(ts), b=np.array(b), a=np.array(a))
+
+    @property
+    def order(self) -> int:
+        """The number of states (2 per frequency)."""
+        return 2 * len(self.omegas)
+
+    def poles(self) -> np.ndarray:
+        """The discrete poles (2 per frequency), complex."""
+        return np.concatenate([np.roots(a) for a in self.a])
+
+    def filter(self, e: np.ndarray, zi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(L e, final state)`` of a batch; ``zi`` (order,) is the state carried from the previous batch."""
+        from scipy.signal import lfilter
+
+        e = np.asarray(e, dtype=float)
+        z = np.zeros(self.order) if zi is None else np.asarray(zi, dtype=float)
+        out = np.zeros_like(e)
+        zf = np.empty(self.order)
+        for i in range(len(self.omegas)):
+            y, zf[2 * i: 2 * i + 2] = lfilter(self.b[i], self.a[i], e, zi=z[2 * i: 2 * i + 2])
+            out += y
+        return out, zf
+
+    def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """``(A, B, C, D)`` on :meth:`filter`'s state: ``s' = A s + B e``, ``L e = C s + D e``."""
+        n = self.order
+        A = np.zeros((n, n))
+        B = np.zeros(n)
+        C = np.zeros(n)
+        D = 0.0
+        for i in range(len(self.omegas)):
+            b0, b1, b2 = self.b[i]
+            _, a1, a2 = self.a[i]
+            j = 2 * i
+            A[j: j + 2, j: j + 2] = [[-a1, 1.0], [-a2, 0.0]]
+            B[j: j + 2] = [b1 - a1 * b0, b2 - a2 * b0]
+            C[j] = 1.0
+            D += b0
+        return A, B, C, D
+
+    def response(self, omega: np.ndarray) -> np.ndarray:
+        """``L(exp(j omega Ts))`` (omega in rad/s), complex."""
+        z = np.exp(1j * np.asarray(omega, dtype=float) * self.ts)
+        return sum(np.polyval(b, z) / np.polyval(a, z) for b, a in zip(self.b, self.a))

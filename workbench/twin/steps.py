@@ -1,0 +1,42 @@
+"""Pipeline steps of the twin stage (see ``pipelines/README.md``)."""
+
+from __future__ import annotations
+
+from workbench.pipeline.registry import step
+from workbench.pipeline.schema import Param
+
+
+@step(
+    produces="prediction_study",
+    params={
+        "trajectory": Param("str", "the x-axis trajectory (Fig. 3 is not given: see workbench/twin/sec31.py)", default="trapezoid", choices=("trapezoid", "scurve", "sine")),
+        "travel_mm": Param("float", "travel out and back (trapezoid, scurve)", default=50.0, unit="mm", min=1e-3),
+        "dwell_s": Param("float", "rest at each end", default=0.1, unit="s", min=0.0),
+        "v_max_mm_s": Param("float", "maximum velocity", default=100.0, unit="mm/s", min=1e-3),
+        "a_max_m_s2": Param("float", "maximum acceleration", default=1.0, unit="m/s²", min=1e-3),
+        "ts": Param("float", "sample period", default=0.002, unit="s", min=1e-5),
+        "wn": Param("float", "ωn of the physics model Ĥ", default=157.0, unit="rad/s", min=1e-3),
+        "zeta": Param("float", "ζ of Ĥ", default=0.05, min=1e-4),
+        "wn_ratio": Param("float", "ωn' / ωn of the true servo H", default=1.1, min=1e-3),
+        "zeta_ratio": Param("float", "ζ' / ζ of H", default=0.9, min=1e-3),
+        "omega_f": Param("float", "cutting-force frequency ω_f", default=523.6, unit="rad/s", min=1e-3),
+        "x_f_gain_s": Param("float", "x_f = gain · ẋ_m · sin(ω_f t)", default=0.01, unit="s", min=0.0),
+        "n_w": Param("int", "window (batch) length", default=20, min=1),
+        "n2": Param("int", "past steps of x̂ in the features", default=2, min=0),
+        "n3": Param("int", "past steps of e and ẽ in the features", default=20, min=1),
+        "ridge_lambda": Param("float", "ridge λ of the initialization", default=0.01, min=1e-12),
+        "forgetting": Param("float", "RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
+        "omega_error": Param("float", "relative error of the internal model's ω (0.05: 5 % high)", default=0.0, min=-0.5, max=0.5),
+        "noise_mm": Param("float", "white measurement noise, standard deviation", default=0.0, unit="mm", min=0.0),
+        "seed": Param("int", "seed of the noise", default=0, min=0),
+    },
+)
+def sec31_run(*, trajectory, travel_mm, dwell_s, v_max_mm_s, a_max_m_s2, ts, wn, zeta, wn_ratio, zeta_ratio, omega_f, x_f_gain_s, n_w, n2, n3, ridge_lambda, forgetting, omega_error, noise_mm, seed):
+    """One run of the seed's §3.1 study: trained on one cycle, tested on the next, without and with the internal model."""
+    from workbench.twin.sec31 import run_sec31
+
+    return run_sec31(
+        trajectory_kind=trajectory, travel_mm=travel_mm, dwell_s=dwell_s, v_max_mm_s=v_max_mm_s, a_max_m_s2=a_max_m_s2, ts=ts, wn=wn, zeta=zeta,
+        wn_ratio=wn_ratio, zeta_ratio=zeta_ratio, omega_f=omega_f, x_f_gain_s=x_f_gain_s, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
+        forgetting=forgetting, omega_error=omega_error, noise_mm=noise_mm, seed=seed,
+    )  # fmt: skip
