@@ -104,3 +104,107 @@ def sec31_section(base, variants=(), *, title):
 
     metrics = {"paper_reduction_pct": PAPER_SEC31_REDUCTION_PCT, "base": summary(base), "variants": [summary(v) for v in variants]}
     return Section(title=title, blocks=tuple(blocks), metrics=metrics)
+
+
+# seed §3.3: how much the twin cuts the prediction error against the physics-based model
+PAPER_SEC33_REDUCTION_PCT = {("x", "air"): 47.3, ("x", "machining"): 45.7, ("y", "air"): 4.0, ("y", "machining"): 34.6}
+
+
+def _twin_figures(evals):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.signal import welch
+
+    n = len(evals)
+    fig, axes = plt.subplots(n, 1, figsize=(8.5, 2.2 * n + 0.6), sharex=True, squeeze=False)
+    lim = 1.05 * max(max(np.abs(e.err_hybrid_mm).max(), np.abs(e.err_hybrid_im_mm).max()) for e in evals) * 1e3
+    for ax, e in zip(axes[:, 0], evals):
+        t = e.t_s - e.t_s[0]
+        ax.plot(t, e.err_hybrid_mm * 1e3, color="C1", lw=0.6, label=f"hybrid, RMS {e.rms_hybrid_mm * 1e3:.2f} µm")
+        ax.plot(t, e.err_hybrid_im_mm * 1e3, color="C0", lw=0.6, label=f"hybrid + internal model, RMS {e.rms_hybrid_im_mm * 1e3:.2f} µm")
+        ax.set_ylim(-lim, lim)
+        ax.set_ylabel("error (µm)")
+        ax.set_title(f"axis {e.axis}, {e.scenario}, Ĝ {e.physics.split(',')[0]}: prediction error x − x̃ (physics only: RMS {e.rms_physics_mm * 1e3:.1f} µm, off this scale)", fontsize=8)
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time in the evaluated part (s)")
+    fig.tight_layout()
+    fig2, ax = plt.subplots(figsize=(8.5, 3.6))
+    for i, e in enumerate(evals):
+        fs = 1.0 / float(np.median(np.diff(e.t_s)))
+        f, p = welch(e.err_physics_mm, fs=fs, nperseg=min(e.err_physics_mm.size, int(4 * fs)), detrend="linear")
+        ax.semilogy(f, np.sqrt(p) * 1e3, lw=0.8, color=f"C{i}", label=f"{e.axis}, {e.scenario}")
+        for s in e.suggested:
+            ax.axvline(s.f_hz, color=f"C{i}", lw=0.6, ls=":")
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("ASD of x − x̂ (µm/√Hz)")
+    ax.set_title("physics-model error spectrum; dotted: internal-model frequencies suggested from the training part", fontsize=8)
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=7)
+    fig2.tight_layout()
+    return fig, fig2
+
+
+@step(
+    produces="section",
+    inputs={"evaluations": Input("twin_evaluation", "the evaluated axes and runs", many=True)},
+    params={"title": Param("str", "the section's title", default="The twin's prediction errors on recorded runs")},
+)
+def twin_section(evaluations, *, title):
+    """The twin on recorded runs: RMS prediction errors per axis and run, the seed's §3.3 figures beside, error plots, spectra."""
+    from workbench.report.section import Section, Table, Text, fmt, svg_figure
+
+    rows, metrics = [], {}
+    for e in evaluations:
+        paper = PAPER_SEC33_REDUCTION_PCT.get((e.axis, e.scenario))
+        freqs = ", ".join(f"{w / (2 * np.pi):.2f}" + (f" (×{s.harmonic})" if s is not None and s.harmonic else "") for w, s in zip(e.omegas, list(e.suggested) + [None] * len(e.omegas)))
+        rows.append(
+            (
+                f"{e.axis}, {e.scenario}",
+                e.physics,
+                fmt(e.rms_physics_mm * 1e3),
+                fmt(e.rms_hybrid_mm * 1e3),
+                fmt(e.rms_hybrid_im_mm * 1e3),
+                f"{e.reduction_pct('hybrid'):.1f} %",
+                f"{e.reduction_pct('im'):.1f} %",
+                f"{paper:g} %" if paper is not None else "-",
+                freqs or "-",
+            )
+        )
+        key = f"{e.axis}_{e.scenario}" + ("" if e.physics.startswith("identified") else "_nominal")
+        metrics[key] = {
+            "physics": e.physics,
+            "source": e.source,
+            "rms_physics_mm": e.rms_physics_mm,
+            "rms_hybrid_mm": e.rms_hybrid_mm,
+            "rms_hybrid_im_mm": e.rms_hybrid_im_mm,
+            "reduction_vs_physics_pct": e.reduction_pct("hybrid"),
+            "reduction_by_im_pct": e.reduction_pct("im"),
+            "paper_reduction_pct": paper,
+            "internal_model_hz": [w / (2 * np.pi) for w in e.omegas],
+            "suggested": [{"f_hz": s.f_hz, "strength_db": s.strength_db, "amplitude_mm": s.amplitude_mm, "harmonic": s.harmonic} for s in e.suggested],
+            "settings": e.settings,
+            "n_train": e.n_train,
+            "n_eval": e.n_eval,
+            "guard_resets": e.resets,
+        }
+    s0 = evaluations[0].settings
+    blocks = [
+        Text(
+            f"Each axis's physics model x̂ = Ĝ x_c runs on the logged commands; the hybrid model (n_w = {s0['n_w']}, n2 = {s0['n2']}, n3 = {s0['n3']}, "
+            f"λ = {s0['ridge_lambda']:g}, f0 = {s0['forgetting']:g}) is fitted on the first {s0['train_fraction']:.0%} of each log and then runs on-line "
+            "over the rest, window by window (predict, then learn). Errors are x − prediction over that rest. The seed's §3.3 column is its "
+            "reduction by the twin against the physics-based model (its own machine and models)."
+        ),
+        Table(
+            ("axis, run", "physics model Ĝ", "physics only (µm)", "hybrid (µm)", "hybrid + IM (µm)", "hybrid vs physics", "IM vs hybrid", "seed §3.3, twin vs physics", "internal model (Hz)"),
+            tuple(rows),
+            caption="RMS prediction error over the evaluated part of each log",
+        ),
+    ]
+    f1, f2 = _twin_figures(list(evaluations))
+    blocks.append(svg_figure(f1, name="twin_errors", caption="Prediction errors of the hybrid model without and with the internal model (same scale for every panel)."))
+    blocks.append(svg_figure(f2, name="twin_spectra", caption="Amplitude spectral density of the physics model's error, with the internal-model frequencies."))
+    return Section(title=title, blocks=tuple(blocks), metrics=metrics)

@@ -192,7 +192,7 @@ class HybridModel:
         e = x - x_hat
         et = self.im_.filter(e, self.zi_)[0] if self.im_ is not None else np.zeros(0)
         Psi = self._features(x_hat, e, et)
-        W0, P0 = self.W_.copy(), self.P_.copy()
+        W0 = self.W_.copy()
         W, P, f0 = self.W_, self.P_, self.forgetting
         innov = np.empty(int(good.sum()))
         i = 0

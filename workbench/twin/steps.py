@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from workbench.pipeline.registry import step
-from workbench.pipeline.schema import Param
+from workbench.pipeline.schema import Input, Param
 
 
 @step(
@@ -40,3 +40,49 @@ def sec31_run(*, trajectory, travel_mm, dwell_s, v_max_mm_s, a_max_m_s2, ts, wn,
         wn_ratio=wn_ratio, zeta_ratio=zeta_ratio, omega_f=omega_f, x_f_gain_s=x_f_gain_s, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
         forgetting=forgetting, omega_error=omega_error, noise_mm=noise_mm, seed=seed,
     )  # fmt: skip
+
+
+@step(
+    produces="twin_evaluation",
+    inputs={
+        "run": Input("run_log", "a recorded run (commands and encoders of the axis)"),
+        "model": Input("axis_model", "the physics model Ĝ as identified (give this or nominal)", optional=True),
+        "nominal": Input("transfer_function", "the physics model Ĝ as a reference model, e.g. Eq. 16 (give this or model)", optional=True),
+    },
+    params={
+        "axis": Param("str", "the axis"),
+        "n_w": Param("int", "window (batch) length", default=30, min=1),
+        "n2": Param("int", "past steps of x̂ in the features", default=2, min=0),
+        "n3": Param("int", "past steps of e and ẽ in the features", default=30, min=1),
+        "ridge_lambda": Param("float", "ridge λ of the initialization", default=0.01, min=1e-12),
+        "forgetting": Param("float", "RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
+        "train_fraction": Param("float", "part of the log the models are fitted on before running on-line over the rest", default=0.2, min=0.01, max=0.9),
+        "omegas_hz": Param("float[]", "internal-model frequencies (default: suggested from the training part's prediction error)", unit="Hz", optional=True, min=0.0),
+        "spindle_harmonics": Param("int[]", "internal model at these multiples of the log's spindle speed instead", optional=True, min=1),
+    },
+)
+def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_lambda, forgetting, train_fraction, omegas_hz, spindle_harmonics):
+    """The twin's RMS prediction errors on one axis of a run: physics only, hybrid, hybrid with internal model."""
+    import numpy as np
+
+    from workbench.errors import TwinError
+    from workbench.twin.evaluate import evaluate_twin
+
+    if (model is None) == (nominal is None):
+        raise TwinError("twin_evaluation: give exactly one physics model, inputs.model (identified) or inputs.nominal (reference)")
+    g = model if model is not None else nominal
+    if g.ts != run.ts:
+        raise TwinError(f"the physics model's Ts ({g.ts:g} s) is not the log's ({run.ts:g} s)")
+    omegas = None
+    if omegas_hz is not None and spindle_harmonics is not None:
+        raise TwinError("twin_evaluation: give omegas_hz or spindle_harmonics, not both")
+    if omegas_hz is not None:
+        omegas = [2 * np.pi * f for f in omegas_hz]
+    elif spindle_harmonics is not None:
+        if not run.meta.spindle_rpm:
+            raise TwinError(f"{run.source}: spindle_harmonics: the log has no spindle speed (air cutting?)")
+        omegas = [2 * np.pi * k * run.meta.spindle_rpm / 60.0 for k in spindle_harmonics]
+    from dataclasses import replace
+
+    ev = evaluate_twin(run, axis, g.num, g.den, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, train_fraction=train_fraction, omegas=omegas)
+    return replace(ev, physics=f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})" if model is not None else nominal.label)
