@@ -1,0 +1,243 @@
+"""The digital twin: RLS against batch ridge, the affine window map, the internal model's poles,
+the health guard, LPFBS against full-preview FBS, disturbance frequencies from data, §3.1."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from workbench.errors import TwinError
+from workbench.twin.hybrid import HybridModel, window_map
+from workbench.twin.internal_model import InternalModel
+
+REPO = Path(__file__).resolve().parent.parent
+TS = 0.002
+
+
+def _data(n=600, seed=0):
+    rng = np.random.default_rng(seed)
+    xh = np.cumsum(rng.normal(size=n)) * 0.1
+    x = xh + 0.05 * np.sin(np.arange(n) * 0.3) + 0.02 * np.sin(np.arange(n) * 1.05) + 0.01 * rng.normal(size=n)
+    return xh, x
+
+
+def _all_features(m: HybridModel, xh, x):
+    """Ψ of every sample from rest, built independently of fit/partial_fit's bookkeeping."""
+    n2, n3 = m.n2, m.n3
+    e = x - xh
+    rows = []
+    et = InternalModel.design(m.internal_model_omegas, TS).filter(e)[0] if m.internal_model_omegas else None
+    for k in range(xh.size):
+        xl = [xh[max(k - j, 0)] for j in range(n2, -1, -1)]
+        el = [e[k - j] if k - j >= 0 else 0.0 for j in range(n3, 0, -1)]
+        row = [1.0, *xl, *el]
+        if et is not None:
+            row += [et[k - j] if k - j >= 0 else 0.0 for j in range(n3, 0, -1)]
+        rows.append(row)
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("omegas", [None, [523.6, 1047.2]], ids=["no-im", "im"])
+@pytest.mark.parametrize("f0", [1.0, 0.99])
+def test_rls_equals_exponentially_weighted_batch_ridge(omegas, f0):
+    xh, x = _data()
+    n0, lam = 100, 0.01
+    m = HybridModel(2, 10, ridge_lambda=lam, forgetting=f0, internal_model_omegas=omegas, ts=TS).fit(xh[:n0], x[:n0])
+    for j in range(n0, xh.size, 37):  # batch boundaries do not matter
+        m.partial_fit(xh[j: j + 37], x[j: j + 37])
+    Psi = _all_features(m, xh, x)
+    n_rls = xh.size - n0
+    # f0^n_rls (λ‖W‖² + Σ_batch0 r²) + Σ_k f0^(n_rls - 1 - k) r_k²
+    w = np.concatenate([np.full(n0, f0**n_rls), f0 ** (n_rls - 1 - np.arange(n_rls))])
+    W = np.linalg.solve(f0**n_rls * lam * np.eye(Psi.shape[1]) + Psi.T @ (w[:, None] * Psi), Psi.T @ (w * x))
+    assert np.max(np.abs(m.W_ - W)) / np.max(np.abs(W)) < 1e-8
+    assert m.n_updates_ == n_rls and not m.resets_
+
+
+def test_rls_with_forgetting_one_equals_ridge_on_all_samples():
+    xh, x = _data(seed=1)
+    a = HybridModel(2, 20, ridge_lambda=0.01, internal_model_omegas=[523.6], ts=TS).fit(xh[:30], x[:30])
+    for j in range(30, xh.size, 30):
+        a.partial_fit(xh[j: j + 30], x[j: j + 30])
+    b = HybridModel(2, 20, ridge_lambda=0.01, internal_model_omegas=[523.6], ts=TS).fit(xh, x)
+    assert np.max(np.abs(a.W_ - b.W_)) / np.max(np.abs(b.W_)) < 1e-8
+    assert np.max(np.abs(a.P_ - b.P_)) / np.max(np.abs(b.P_)) < 1e-8
+
+
+@pytest.mark.parametrize("omegas", [None, [523.6]], ids=["no-im", "im"])
+def test_affine_window_map_equals_predict(omegas):
+    xh, x = _data(seed=2)
+    m = HybridModel(2, 30, internal_model_omegas=omegas, ts=TS).fit(xh[:300], x[:300]).partial_fit(xh[300:450], x[300:450])
+    rng = np.random.default_rng(5)
+    A, c = m.affine_map(30)
+    for _ in range(5):
+        xb = rng.normal(size=30) * 20
+        p = m.predict(xb)
+        assert np.max(np.abs(A @ xb + c - p)) <= 1e-9 * max(1.0, np.max(np.abs(p)))
+    # through a physics map x̂ = Π x_d + b (Eq. 9)
+    Pi, b = rng.normal(size=(30, 30)) * 0.1 + np.eye(30), rng.normal(size=30)
+    T, T0 = window_map(m, Pi, b)
+    xd = rng.normal(size=30) * 10
+    assert np.max(np.abs(T @ xd + T0 - m.predict(Pi @ xd + b))) <= 1e-9 * max(1.0, np.max(np.abs(T @ xd + T0)))
+
+
+@pytest.mark.parametrize("omegas", [[523.6], [100.0, 733.0, 1500.0], [0.95 * np.pi / TS]])
+def test_internal_model_poles_at_the_frequencies(omegas):
+    im = InternalModel.design(omegas, TS)
+    p = im.poles()
+    assert np.allclose(np.abs(p), 1.0, rtol=0, atol=1e-12)
+    got = np.sort(np.abs(np.angle(p))) / TS
+    want = np.sort(np.repeat(omegas, 2))
+    assert np.max(np.abs(got - want) / want) < 1e-6
+    # the gain is infinite at ωi and ~1 (one unit per term) near DC, like L(s)
+    assert abs(im.response(np.array([1e-3]))[0] - len(omegas)) < 1e-6
+    assert abs(im.response(np.array([omegas[0] * (1 + 1e-6)]))[0]) > 1e4
+    # batch filtering and the predictor's state space agree
+    e = np.random.default_rng(0).normal(size=200)
+    y, zf = im.filter(e[:120])
+    y2, _ = im.filter(e[120:], zf)
+    A, B, C, D = im.state_space()
+    s = np.zeros(im.order)
+    ys = []
+    for v in e:
+        ys.append(C @ s + D * v)
+        s = A @ s + B * v
+    assert np.allclose(np.concatenate([y, y2]), ys, atol=1e-10)
+
+
+def test_internal_model_frequency_outside_the_band_is_refused():
+    with pytest.raises(TwinError, match=r"omega 1600 rad/s is outside \(0, pi/Ts\) = \(0, 1570.8\) rad/s"):
+        InternalModel.design([1600.0], TS)
+
+
+def test_predict_refuses_an_unfitted_model_and_bad_input():
+    with pytest.raises(TwinError, match="not fitted yet"):
+        HybridModel().predict(np.zeros(5))
+    xh, x = _data()
+    m = HybridModel(2, 5).fit(xh[:100], x[:100])
+    with pytest.raises(TwinError, match="non-finite"):
+        m.predict(np.array([0.0, np.nan]))
+    with pytest.raises(TwinError, match="forgetting"):
+        HybridModel(forgetting=1.5).fit(xh[:100], x[:100])
+
+
+def test_health_guard_resets_on_wind_up_and_on_nan_and_never_predicts_nan():
+    xh, x = _data(seed=3)
+    m = HybridModel(2, 5, forgetting=0.7, max_trace=1e6).fit(xh[:100], x[:100])
+    const = np.full(60, xh[99])  # no excitation: P grows as f0^-n
+    for _ in range(4):
+        m.partial_fit(const, const)
+    wind = [h for h in m.resets_ if h.reset and "wind-up" in h.reset]
+    assert wind and wind[0].trace_p == pytest.approx(np.trace(m.P_init_))
+    assert all(h.trace_p <= 1e6 for h in m.health_)
+    # NaN measurements: not learned from, recorded, state finite, predictions finite
+    n_before = m.n_updates_
+    bad = x[100:160].copy()
+    bad[[3, 10, 11]] = np.nan
+    m.partial_fit(xh[100:160], bad)
+    assert m.n_updates_ == n_before + 57
+    assert "3 non-finite measurements not learned from (first at sample 3)" in m.resets_[-1].reset
+    assert np.isfinite(m.W_).all() and np.isfinite(m.P_).all()
+    assert np.isfinite(m.predict(xh[160:190])).all()
+    # a batch that makes the state non-finite: the state before it is kept, P reset
+    huge = np.full(30, 1e300)
+    m.partial_fit(huge, -huge)
+    assert "non-finite weights or covariance" in m.resets_[-1].reset
+    assert np.isfinite(m.predict(xh[190:220])).all()
+
+
+def test_health_records_every_update():
+    xh, x = _data()
+    m = HybridModel(2, 10).fit(xh[:100], x[:100])
+    for j in range(100, 400, 50):
+        m.partial_fit(xh[j: j + 50], x[j: j + 50])
+    assert len(m.health_) == 7 and all(np.isfinite(h.cond_p) and h.innovation_rms_mm > 0 for h in m.health_[1:])
+
+
+# ---------------------------------------------------------------------------------------------- LPFBS
+@pytest.fixture(scope="module")
+def butterfly_x():
+    from workbench.ingest import read_run
+    from workbench.machine import load_machine
+
+    spec = load_machine()
+    run = read_run(REPO / "datasets" / "butterfly_air.mcap")
+    return run.command_mm["x"], spec.axes["x"].nominal_num, spec.axes["x"].nominal_den
+
+
+def test_lpfbs_matches_full_preview_fbs_on_the_butterfly(butterfly_x):
+    from scipy.signal import lfilter
+
+    from workbench.twin.lpfbs import fbs_full, lpfbs_run
+
+    xd, num, den = butterfly_x
+    xc_f, xh_f = fbs_full(xd, num, den)
+    xc_l, xh_l = lpfbs_run(xd, num, den, TS)
+    assert np.max(np.abs(xh_l - xh_f)) < 1e-4  # mm: 0.018 µm measured
+    assert np.sqrt(np.mean((xd - xh_l) ** 2)) < 1e-3  # tracking 0.14 µm RMS (37 µm without pre-compensation)
+    # x̂ is Ĝ of the command (the truncated impulse response costs < 0.01 µm)
+    b = np.concatenate([np.zeros(len(den) - len(num)), num])
+    exact = lfilter(b, den, xc_l - xc_l[0]) + xc_l[0] * np.polyval(num, 1) / np.polyval(den, 1)
+    assert np.max(np.abs(exact - xh_l)) < 1e-4
+
+
+def test_lpfbs_window_map_equals_the_committed_window(butterfly_x):
+    from workbench.twin.lpfbs import Lpfbs
+
+    xd, num, den = butterfly_x
+    L = Lpfbs(num, den, TS, window=30).start(xd[0])
+    pad = np.concatenate([xd, np.full(1000, xd[-1])])
+    for _ in range(40):
+        L.step(pad[L.k: L.k + L.preview])
+    wm = L.window_map()
+    rng = np.random.default_rng(0)
+    xd_h = pad[L.k: L.k + L.preview] + rng.normal(0, 0.01, L.preview)
+    want = wm.Pi @ xd_h + wm.b
+    _, x_hat = L.step(xd_h)
+    assert np.max(np.abs(want[: L.window] - x_hat)) < 1e-9
+
+
+# ---------------------------------------------------------------------------------------------- from data
+def test_suggested_internal_model_is_the_spindle_harmonics_on_machining_and_nothing_in_air():
+    from workbench.ingest import read_run
+    from workbench.machine import load_machine
+    from workbench.twin.evaluate import suggest_internal_model
+
+    spec = load_machine()
+    f_sp = spec.cutting.spindle_rpm / 60
+    for axis in ("x", "y"):
+        num, den = spec.axes[axis].nominal_num, spec.axes[axis].nominal_den
+        mach = suggest_internal_model(read_run(REPO / "datasets" / "butterfly_machining.mcap"), axis, num, den)
+        assert sorted(s.harmonic for s in mach) == [1, 2]
+        for s in mach:
+            assert abs(s.f_hz - s.harmonic * f_sp) < 0.05 and s.strength_db > 30
+        assert suggest_internal_model(read_run(REPO / "datasets" / "butterfly_air.mcap"), axis, num, den) == []
+
+
+def test_twin_on_the_machining_log_beats_physics_only():
+    from workbench.ingest import read_run
+    from workbench.machine import load_machine
+    from workbench.twin.evaluate import evaluate_twin
+
+    spec = load_machine()
+    run = read_run(REPO / "datasets" / "butterfly_machining.mcap")
+    ev = evaluate_twin(run, "x", spec.axes["x"].nominal_num, spec.axes["x"].nominal_den)
+    assert ev.rms_hybrid_mm < 0.3 * ev.rms_physics_mm  # measured: 9.1 µm against 65.8 µm
+    assert ev.rms_hybrid_im_mm <= ev.rms_hybrid_mm  # the internal model at 116.7 and 233.3 Hz helps a little (1 %)
+    assert sorted(round(w / (2 * np.pi), 1) for w in ev.omegas) == [116.7, 233.3]
+
+
+def test_sec31_pipeline_runs_and_reports_ours_beside_the_paper(tmp_path):
+    from workbench.pipeline import load_pipeline, run_pipeline
+
+    plan = load_pipeline(REPO / "pipelines" / "sec31.toml", overrides=[])
+    result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
+    doc = json.loads((result.out_dir / "metrics.json").read_text())
+    m = doc["metrics"]["section"]
+    assert m["paper_reduction_pct"] == 27.7 and len(m["variants"]) == 12
+    base = m["base"]
+    assert base["rms_without_im_mm"] < 0.2 * base["rms_physics_mm"] and base["guard_resets"] == 0
+    assert "27.7 %" in (result.out_dir / "index.html").read_text()

@@ -1,0 +1,216 @@
+"""The physics-based model Ĥ = Ĝ·C: limited-preview filtered B-spline (LPFBS) pre-compensation.
+
+The command is a uniform B-spline ``x_c = u0 + N γ`` (degree ``degree``, a knot every
+``knot_spacing`` samples); each basis function passed through Ĝ (impulse response truncated at
+``n_trunc`` samples) gives the filtered basis ``Ñ``, so the predicted position is
+``x̂ = Ĝ(1) u0 + Ñ γ`` (``u0`` is the rest position the axis starts from). The coefficients
+minimize ``‖x_d - x̂‖² + ρ‖γ‖²``:
+
+- **full preview** (:func:`fbs_full`): over the whole trajectory at once (sparse normal equations);
+- **limited preview** (:class:`Lpfbs`): window by window (``window`` samples), over a horizon of
+  ``preview`` samples starting at the window; coefficients whose support starts before the
+  window's end are then committed (history ``γ_P``), the others are solved again with the next
+  window. Per window ``x̂ = Π x_d + b`` over the horizon (``Π = Ñ_C K``, ``K = (Ñ_CᵀÑ_C + ρI)⁻¹Ñ_Cᵀ``,
+  ``b = (I - Π)(Ĝ(1) u0 + Ñ_P γ_P)``): affine in x_d, which the feedrate LP needs
+  (:meth:`Lpfbs.window_map`).
+
+Coefficient i's basis function starts at sample ``s_i = (i - degree) · knot_spacing``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.errors import TwinError
+
+
+def bspline_samples(degree: int, spacing: int) -> np.ndarray:
+    """One uniform B-spline of ``degree`` with knots every ``spacing`` samples, at samples 0 .. (degree+1)·spacing."""
+    from scipy.interpolate import BSpline
+
+    knots = np.arange(degree + 2, dtype=float) * spacing
+    k = np.arange((degree + 1) * spacing + 1, dtype=float)
+    b = BSpline.basis_element(knots, extrapolate=False)(k)
+    return np.nan_to_num(b)
+
+
+def impulse_response(num, den, n: int) -> np.ndarray:
+    """The first ``n`` samples of the impulse response of ``num/den`` (descending powers of z)."""
+    from scipy.signal import lfilter
+
+    num = np.asarray(num, dtype=float)
+    den = np.asarray(den, dtype=float)
+    b = np.concatenate([np.zeros(den.size - num.size), num]) if num.size < den.size else num
+    u = np.zeros(n)
+    u[0] = 1.0
+    return lfilter(b, den, u)
+
+
+def truncation_length(num, den, *, tail: float = 1e-7, n_min: int = 20, n_max: int = 4000) -> int:
+    """The shortest impulse-response length whose tail beyond it holds < ``tail`` of ``Σ|g|``
+    (so a command of amplitude X is mispredicted by at most ``tail · Σ|g| · X`` by the truncation)."""
+    g = impulse_response(num, den, n_max)
+    e = np.cumsum(np.abs(g[::-1]))[::-1]  # sum of |g| from n on
+    if e[0] == 0 or not np.isfinite(e[0]):
+        raise TwinError("the physics model's impulse response is zero or not finite")
+    n = int(np.argmax(e / e[0] < tail)) if (e / e[0] < tail).any() else n_max
+    return max(n_min, n)
+
+
+@dataclass(frozen=True)
+class WindowMap:
+    """``x̂ = Pi @ x_d + b`` over the horizon (``preview`` samples from ``start``); the first
+    ``window`` rows are what the window commits."""
+
+    start: int
+    window: int
+    Pi: np.ndarray
+    b: np.ndarray
+
+
+class _Basis:
+    def __init__(self, num, den, degree: int, spacing: int, n_trunc: int):
+        if not (isinstance(degree, int) and 1 <= degree <= 9):
+            raise TwinError(f"degree: expected an integer in [1, 9], found {degree!r}")
+        if not (isinstance(spacing, int) and spacing >= 1):
+            raise TwinError(f"knot_spacing: expected an integer >= 1 (samples), found {spacing!r}")
+        self.degree, self.spacing = degree, spacing
+        self.b = bspline_samples(degree, spacing)
+        g = impulse_response(num, den, n_trunc)
+        self.f = np.convolve(self.b, g)[: self.b.size + n_trunc - 1]
+        self.dc = float(np.polyval(num, 1.0) / np.polyval(den, 1.0))
+
+    def start(self, i):
+        return (np.asarray(i) - self.degree) * self.spacing
+
+    def columns(self, rows: np.ndarray, coeffs: np.ndarray, filtered: bool = True) -> np.ndarray:
+        """The (filtered) basis matrix, rows = samples, columns = coefficients."""
+        shape = self.f if filtered else self.b
+        lag = rows[:, None] - self.start(coeffs)[None, :]
+        ok = (lag >= 0) & (lag < shape.size)
+        return np.where(ok, shape[np.clip(lag, 0, shape.size - 1)], 0.0)
+
+
+def fbs_full(x_d, num, den, *, degree: int = 5, knot_spacing: int = 8, n_trunc: int | None = None, ridge: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Full-preview FBS of a whole trajectory: ``(x_c, x̂)`` (mm), coefficients solved at once."""
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+
+    x_d = np.asarray(x_d, dtype=float)
+    n = x_d.size
+    nt = n_trunc or truncation_length(num, den)
+    B = _Basis(num, den, degree, knot_spacing, nt)
+    u0 = x_d[0]
+    m = int(np.ceil(n / knot_spacing)) + degree + 1
+    rows, cols, vals, vals_b = [], [], [], []
+    for i in range(m):
+        s = int(B.start(i))
+        k = np.arange(max(0, s), min(n, s + B.f.size))
+        rows.append(k)
+        cols.append(np.full(k.size, i))
+        vals.append(B.f[k - s])
+        vals_b.append(np.where(k - s < B.b.size, B.b[np.clip(k - s, 0, B.b.size - 1)], 0.0))
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    F = sparse.csr_matrix((np.concatenate(vals), (r, c)), shape=(n, m))
+    Nb = sparse.csr_matrix((np.concatenate(vals_b), (r, c)), shape=(n, m))
+    target = x_d - B.dc * u0
+    scale = max(1.0, float(F.multiply(F).sum() / m))
+    G = (F.T @ F + ridge * scale * sparse.identity(m)).tocsc()
+    gamma = spsolve(G, F.T @ target)
+    return u0 + Nb @ gamma, B.dc * u0 + F @ gamma
+
+
+class Lpfbs:
+    """Streaming LPFBS of one axis (see the module doc): :meth:`start` at rest, then per window
+    :meth:`window_map` (the affine map) and :meth:`step` (commit the window)."""
+
+    def __init__(self, num, den, ts: float, *, degree: int = 5, knot_spacing: int = 8, window: int = 30, preview: int | None = None, n_trunc: int | None = None, ridge: float = 1e-9):
+        self.num = np.asarray(num, dtype=float)
+        self.den = np.asarray(den, dtype=float)
+        self.ts = ts
+        self.n_trunc = n_trunc or truncation_length(self.num, self.den)
+        self.basis = _Basis(self.num, self.den, degree, knot_spacing, self.n_trunc)
+        if not (isinstance(window, int) and window >= 1):
+            raise TwinError(f"window: expected an integer >= 1, found {window!r}")
+        self.window = window
+        self.preview = preview if preview is not None else window + max(self.n_trunc, (degree + 1) * knot_spacing)
+        if self.preview < window:
+            raise TwinError(f"preview ({self.preview}) must be at least the window ({window})")
+        self.ridge = ridge
+        self._cache: dict = {}
+
+    def start(self, x0: float) -> Lpfbs:
+        """Start at rest at ``x0`` (mm) at sample 0."""
+        self.u0 = float(x0)
+        self.k = 0
+        self.gamma: list[float] = []  # committed coefficients, index 0 ..
+        return self
+
+    def _free(self, a: int) -> np.ndarray:
+        d, kappa = self.basis.degree, self.basis.spacing
+        first = len(self.gamma)
+        last = int(np.ceil((a + self.preview) / kappa)) + d  # s_i < a + preview
+        return np.arange(first, last)
+
+    def _history(self, rows: np.ndarray, filtered: bool = True) -> np.ndarray:
+        if not self.gamma:
+            return np.zeros(rows.size)
+        shape = self.basis.f if filtered else self.basis.b
+        i_lo = max(0, int(np.floor((rows[0] - shape.size) / self.basis.spacing)) + self.basis.degree)
+        idx = np.arange(i_lo, len(self.gamma))
+        return self.basis.columns(rows, idx, filtered) @ np.asarray(self.gamma)[idx]
+
+    def _solve_parts(self, a: int):
+        free = self._free(a)
+        key = tuple(self.basis.start(free) - a)
+        if key not in self._cache:
+            rows_rel = np.arange(self.preview)
+            F = self.basis.columns(rows_rel + a, free)
+            scale = max(1.0, float((F**2).sum() / max(1, free.size)))
+            K = np.linalg.solve(F.T @ F + self.ridge * scale * np.eye(free.size), F.T)
+            self._cache[key] = (F, K, F @ K)
+        return free, *self._cache[key]
+
+    def window_map(self) -> WindowMap:
+        """The affine map of the next window's horizon: ``x̂ = Pi @ x_d + b`` (see the module doc)."""
+        a = self.k
+        rows = np.arange(a, a + self.preview)
+        _, F, K, Pi = self._solve_parts(a)
+        base = self.basis.dc * self.u0 + self._history(rows)
+        return WindowMap(start=a, window=self.window, Pi=Pi, b=base - Pi @ base)
+
+    def step(self, x_d_horizon) -> tuple[np.ndarray, np.ndarray]:
+        """Solve the horizon for ``x_d_horizon`` (``preview`` samples, mm), commit the window and
+        return its ``(x_c, x̂)`` (``window`` samples each)."""
+        x_d_h = np.asarray(x_d_horizon, dtype=float)
+        if x_d_h.shape != (self.preview,):
+            raise TwinError(f"x_d over the horizon: expected {self.preview} samples, found shape {x_d_h.shape}")
+        a = self.k
+        rows = np.arange(a, a + self.preview)
+        free, F, K, _ = self._solve_parts(a)
+        base = self.basis.dc * self.u0 + self._history(rows)
+        g = K @ (x_d_h - base)
+        # commit the coefficients whose support starts before the window's end
+        n_commit = int(np.sum(self.basis.start(free) < a + self.window))
+        self.gamma.extend(g[:n_commit].tolist())
+        w = np.arange(a, a + self.window)
+        x_hat = base[: self.window] + F[: self.window] @ g
+        x_c = self.u0 + self._history(w, filtered=False)
+        self.k += self.window
+        return x_c, x_hat
+
+
+def lpfbs_run(x_d, num, den, ts: float, **kw) -> tuple[np.ndarray, np.ndarray]:
+    """Streaming LPFBS over a whole trajectory (the end padded with its last value): ``(x_c, x̂)``."""
+    x_d = np.asarray(x_d, dtype=float)
+    L = Lpfbs(num, den, ts, **kw).start(x_d[0])
+    n = x_d.size
+    pad = np.concatenate([x_d, np.full(L.preview + L.window, x_d[-1])])
+    xc, xh = [], []
+    while L.k < n:
+        c, h = L.step(pad[L.k: L.k + L.preview])
+        xc.append(c)
+        xh.append(h)
+    return np.concatenate(xc)[:n], np.concatenate(xh)[:n]
