@@ -102,7 +102,10 @@ def test_booleans_are_not_numbers_and_integers_are_floats():
 # ---------------------------------------------------------------------------------------------- registry, docs
 def test_every_step_is_documented_and_the_readme_reference_is_current():
     reg = registry()
-    assert list(reg) == ["frf_test_log", "run_log", "axis_model", "order_scan", "nominal_model", "identification_section"]
+    assert list(reg) == [
+        "frf_test_log", "run_log", "axis_model", "order_scan", "nominal_model", "sec31_run", "twin_evaluation",
+        "identification_section", "sec31_section", "twin_section",
+    ]  # fmt: skip
     for s in reg.values():
         assert s.doc, s.name
         assert all(p.doc for p in s.params.values()) and all(i.doc for i in s.inputs.values())

@@ -141,7 +141,8 @@ class HybridModel:
             cond = float(np.linalg.cond(self.P_))
         except np.linalg.LinAlgError:
             cond = float("inf")
-        rms = float(np.sqrt(np.mean(innov**2))) if innov.size else float("nan")
+        with np.errstate(over="ignore", invalid="ignore"):
+            rms = float(np.sqrt(np.mean(innov**2))) if innov.size else float("nan")
         self.health_.append(Health(batch, samples, tr, cond, rms, reset))
 
     # ------------------------------------------------------------------ estimator API
@@ -195,19 +196,11 @@ class HybridModel:
         W0 = self.W_.copy()
         W, P, f0 = self.W_, self.P_, self.forgetting
         innov = np.empty(int(good.sum()))
-        i = 0
-        for row, y, ok in zip(Psi, x, good):
-            if not ok:
-                continue
-            Pr = P @ row
-            k = Pr / (f0 + row @ Pr)
-            r = y - row @ W
-            W = W + k * r
-            P = (P - np.outer(k, Pr)) / f0
-            innov[i] = r
-            i += 1
+        with np.errstate(over="ignore", invalid="ignore"):  # the guard below handles what overflows
+            W, P, innov = self._rls(Psi, x, good, W, P, f0, innov)
         P = 0.5 * (P + P.T)
-        tr = np.trace(P)
+        with np.errstate(over="ignore", invalid="ignore"):
+            tr = np.trace(P)
         if not (np.isfinite(W).all() and np.isfinite(P).all()):
             reasons.append("non-finite weights or covariance: state before the batch kept, P reset")
             W, P = W0, self.P_init_.copy()
@@ -221,6 +214,22 @@ class HybridModel:
         if reasons:
             self.resets_.append(self.health_[-1])
         return self
+
+    @staticmethod
+    def _rls(Psi, x, good, W, P, f0, innov):
+        """Eq. 5 over the rows of ``Psi`` whose target is measured; returns ``(W, P, innovations)``."""
+        i = 0
+        for row, y, ok in zip(Psi, x, good):
+            if not ok:
+                continue
+            Pr = P @ row
+            k = Pr / (f0 + row @ Pr)
+            r = y - row @ W
+            W = W + k * r
+            P = (P - np.outer(k, Pr)) / f0
+            innov[i] = r
+            i += 1
+        return W, P, innov
 
     def predict(self, x_hat) -> np.ndarray:
         """x̃ for the next batch (after the last fit/partial_fit) from its physics prediction ``x_hat`` (mm)."""
