@@ -104,7 +104,7 @@ def test_every_step_is_documented_and_the_readme_reference_is_current():
     reg = registry()
     assert list(reg) == [
         "frf_test_log", "run_log", "axis_model", "order_scan", "nominal_model", "sec31_run", "twin_evaluation",
-        "identification_section", "sec31_section", "twin_section",
+        "precompensation_check", "identification_section", "sec31_section", "twin_section", "precompensation_section",
     ]  # fmt: skip
     for s in reg.values():
         assert s.doc, s.name

@@ -241,3 +241,31 @@ def test_sec31_pipeline_runs_and_reports_ours_beside_the_paper(tmp_path):
     base = m["base"]
     assert base["rms_without_im_mm"] < 0.2 * base["rms_physics_mm"] and base["guard_resets"] == 0
     assert "27.7 %" in (result.out_dir / "index.html").read_text()
+
+
+def test_twin_steps_refuse_ambiguous_physics_models_and_spindle_harmonics_without_a_spindle():
+    from workbench.identify.steps import nominal_model
+    from workbench.ingest.steps import run_log
+    from workbench.twin.steps import precompensation_check, twin_evaluation
+
+    air = run_log(REPO / "datasets" / "butterfly_air.mcap", salvage=False)
+    g = nominal_model(REPO / "datasets" / "machines" / "reference_machine.toml", axis="x")
+    kw = dict(axis="x", n_w=30, n2=2, n3=30, ridge_lambda=0.01, forgetting=1.0, train_fraction=0.2, omegas_hz=None, spindle_harmonics=None)
+    with pytest.raises(TwinError, match="give exactly one physics model"):
+        twin_evaluation(air, None, None, **kw)
+    with pytest.raises(TwinError, match="the log has no spindle speed"):
+        twin_evaluation(air, None, g, **dict(kw, spindle_harmonics=(1, 2)))
+    with pytest.raises(TwinError, match="no axis 'z'"):
+        precompensation_check(air, None, g, axis="z", degree=5, knot_spacing=8, window=30, preview=None, n_trunc=None)
+
+
+@pytest.mark.slow
+def test_twin_pipeline_on_the_butterfly_runs(tmp_path):
+    from workbench.pipeline import load_pipeline, run_pipeline
+
+    result = run_pipeline(load_pipeline(REPO / "pipelines" / "twin.toml"), tmp_path / "r", cache_dir=tmp_path / "c")
+    m = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]
+    for key in ("x_air", "y_air", "x_machining", "y_machining", "x_machining_nominal", "y_machining_nominal"):
+        assert m["section"][key]["rms_hybrid_mm"] < 0.3 * m["section"][key]["rms_physics_mm"]
+    assert m["section"]["x_air"]["internal_model_hz"] == [] and len(m["section"]["x_machining"]["internal_model_hz"]) == 2
+    assert m["precompensation"]["x_nominal"]["xhat_diff_max"] < 1e-4

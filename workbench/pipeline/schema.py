@@ -35,6 +35,7 @@ TYPES: dict[str, str] = {
     "transfer_function": "a reference transfer function (`NominalModel`: num, den, Ts, label)",
     "prediction_study": "one run of the seed's §3.1 study (`Sec31Result`: test-cycle signals, RMS prediction errors with and without the internal model)",
     "twin_evaluation": "the twin's prediction errors on one axis of a run log (`TwinEvaluation`: physics-only, hybrid without and with the internal model)",
+    "precompensation_check": "LPFBS against full-preview FBS on one axis of a path (`LpfbsCheck`)",
     "section": "a report section (`Section`: text, tables, figures, metrics, files)",
 }
 

@@ -16,6 +16,11 @@ from workbench.pipeline.schema import Input, Param
 PAPER_SEC31_REDUCTION_PCT = 27.7  # seed §3.1: "the RMS prediction error of x is reduced by 27.7 %"
 
 
+def _short(physics: str) -> str:
+    """A physics-model label for a figure title: "identified (frf, orders 3,4)" or "Eq. 16"."""
+    return "Eq. 16" if "Eq. 16" in physics else physics
+
+
 def _differences(base: dict, other: dict) -> str:
     diff = [f"{k} = {other[k]:g}" if isinstance(other[k], float) else f"{k} = {other[k]}" for k in other if other[k] != base.get(k)]
     return ", ".join(diff) or "(the base settings)"
@@ -126,7 +131,7 @@ def _twin_figures(evals):
         ax.plot(t, e.err_hybrid_im_mm * 1e3, color="C0", lw=0.6, label=f"hybrid + internal model, RMS {e.rms_hybrid_im_mm * 1e3:.2f} µm")
         ax.set_ylim(-lim, lim)
         ax.set_ylabel("error (µm)")
-        ax.set_title(f"axis {e.axis}, {e.scenario}, Ĝ {e.physics.split(',')[0]}: prediction error x − x̃ (physics only: RMS {e.rms_physics_mm * 1e3:.1f} µm, off this scale)", fontsize=8)
+        ax.set_title(f"axis {e.axis}, {e.scenario}, Ĝ {_short(e.physics)}: prediction error x − x̃ (physics only: RMS {e.rms_physics_mm * 1e3:.1f} µm, off this scale)", fontsize=8)
         ax.grid(True, lw=0.3)
         ax.legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("time in the evaluated part (s)")
@@ -144,7 +149,26 @@ def _twin_figures(evals):
     ax.grid(True, which="both", lw=0.3)
     ax.legend(fontsize=7)
     fig2.tight_layout()
-    return fig, fig2
+    fig3, (ax_i, ax_t) = plt.subplots(2, 1, figsize=(8.5, 4.8), sharex=True)
+    for i, e in enumerate(evals):
+        h = e.health.get("im") or e.health.get("hybrid") or []
+        if len(h) < 2:
+            continue
+        b = np.arange(1, len(h))
+        ax_i.semilogy(b, [x.innovation_rms_mm * 1e3 for x in h[1:]], lw=0.7, color=f"C{i}", label=f"{e.axis}, {e.scenario}, Ĝ {_short(e.physics)}")
+        ax_t.semilogy(b, [x.trace_p for x in h[1:]], lw=0.7, color=f"C{i}")
+        for x in h[1:]:
+            if x.reset:
+                ax_t.axvline(x.batch, color=f"C{i}", lw=0.8, ls="--")
+    ax_i.set_ylabel("innovation RMS (µm)")
+    ax_t.set_ylabel("trace of P")
+    ax_t.set_xlabel("update (window)")
+    ax_i.set_title("RLS health of the hybrid model with internal model, per update (dashed: guard resets)", fontsize=8)
+    for ax in (ax_i, ax_t):
+        ax.grid(True, which="both", lw=0.3)
+    ax_i.legend(fontsize=6, ncol=2)
+    fig3.tight_layout()
+    return fig, fig2, fig3
 
 
 @step(
@@ -189,6 +213,7 @@ def twin_section(evaluations, *, title):
             "n_train": e.n_train,
             "n_eval": e.n_eval,
             "guard_resets": e.resets,
+            "health_last": {k: {"trace_p": v[-1].trace_p, "cond_p": v[-1].cond_p, "innovation_rms_mm": v[-1].innovation_rms_mm} for k, v in e.health.items() if v},
         }
     s0 = evaluations[0].settings
     blocks = [
@@ -204,7 +229,71 @@ def twin_section(evaluations, *, title):
             caption="RMS prediction error over the evaluated part of each log",
         ),
     ]
-    f1, f2 = _twin_figures(list(evaluations))
+    f1, f2, f3 = _twin_figures(list(evaluations))
     blocks.append(svg_figure(f1, name="twin_errors", caption="Prediction errors of the hybrid model without and with the internal model (same scale for every panel)."))
     blocks.append(svg_figure(f2, name="twin_spectra", caption="Amplitude spectral density of the physics model's error, with the internal-model frequencies."))
+    blocks.append(svg_figure(f3, name="twin_health", caption="RLS health per update: a-priori residual RMS and trace of the covariance P."))
     return Section(title=title, blocks=tuple(blocks), metrics=metrics)
+
+
+@step(
+    produces="section",
+    inputs={"checks": Input("precompensation_check", "LPFBS checks (one per axis and physics model)", many=True)},
+    params={"title": Param("str", "the section's title", default="Pre-compensation: limited-preview against full-preview FBS")},
+)
+def precompensation_section(checks, *, title):
+    """LPFBS against full-preview FBS: tracking errors, their difference, the truncation's cost, and a figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from workbench.report.section import Section, Table, Text, fmt, svg_figure
+
+    rows, metrics = [], {}
+    for c in checks:
+        rows.append(
+            (
+                c.axis,
+                c.physics,
+                f"{c.window} / {c.preview} / {c.n_trunc}",
+                fmt(c.tracking_rms_uncompensated * 1e3),
+                fmt(c.tracking_rms_full * 1e3),
+                fmt(c.tracking_rms_limited * 1e3),
+                fmt(c.xhat_diff_max * 1e3),
+                fmt(c.truncation_max * 1e3),
+                f"{c.wall_limited_s:.2f}",
+            )
+        )
+        metrics[f"{c.axis}_{'identified' if c.physics.startswith('identified') else 'nominal'}"] = {
+            k: getattr(c, k)
+            for k in ("physics", "n_trunc", "window", "preview", "tracking_rms_uncompensated", "tracking_rms_full", "tracking_rms_limited", "tracking_max_limited",
+                      "xhat_diff_max", "xc_diff_max", "truncation_max", "wall_full_s", "wall_limited_s")
+        }  # fmt: skip
+    fig, axes = plt.subplots(len(checks), 1, figsize=(8.5, 2.0 * len(checks) + 0.6), sharex=True, squeeze=False)
+    for ax, c in zip(axes[:, 0], checks):
+        ax.plot(c.t_s, c.err_uncompensated * 1e3, color="0.6", lw=0.6, label="no pre-compensation (x_c = x_d)")
+        ax.plot(c.t_s, c.err_full * 1e3, color="C2", lw=0.8, label="full-preview FBS")
+        ax.plot(c.t_s, c.err_limited * 1e3, color="C0", lw=0.8, ls="--", label="LPFBS")
+        ax.set_ylabel("x_d − x̂ (µm)")
+        ax.set_yscale("symlog", linthresh=0.1)
+        ax.set_title(f"axis {c.axis}, Ĝ {_short(c.physics)} (symmetric log scale, linear within ±0.1 µm)", fontsize=8)
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    blocks = (
+        Text(
+            "The desired path of each axis (the logged butterfly commands) pre-compensated for the physics model Ĝ by filtered B-splines "
+            "(degree 5, a knot every 8 samples): solved at once over the whole path (full preview) and window by window (LPFBS: "
+            "window / preview / impulse-response length in samples). Tracking errors x_d − x̂ are predicted by Ĝ, so they measure the "
+            "pre-compensation, not the machine."
+        ),
+        Table(
+            ("axis", "Ĝ", "window / preview / n_trunc", "uncompensated RMS (µm)", "full FBS RMS (µm)", "LPFBS RMS (µm)", "max |x̂ LPFBS − x̂ FBS| (µm)", "truncation max (µm)", "LPFBS time (s)"),
+            tuple(rows),
+            caption="Predicted tracking error over the whole path",
+        ),
+        svg_figure(fig, name="lpfbs", caption="Predicted tracking error without pre-compensation, with full-preview FBS and with LPFBS."),
+    )
+    return Section(title=title, blocks=blocks, metrics=metrics)

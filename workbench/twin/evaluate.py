@@ -106,6 +106,7 @@ class TwinEvaluation:
     settings: dict = field(default_factory=dict)
     resets: int = 0
     physics: str = "Ĝ"
+    health: dict = field(default_factory=dict)  # "hybrid" / "im" -> list of Health, one per update
     t_s: np.ndarray | None = None
     err_physics_mm: np.ndarray | None = None
     err_hybrid_mm: np.ndarray | None = None
@@ -144,11 +145,13 @@ def evaluate_twin(run, axis: str, num, den, *, n_w: int = 30, n2: int = 2, n3: i
         omegas = [s.omega for s in suggested]
     omegas = tuple(float(w) for w in omegas)
     errs = {}
+    health = {}
     resets = 0
     for label, om in (("hybrid", None), ("im", list(omegas) or None)):
         m = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=om, ts=run.ts).fit(xh[:n1], x[:n1])
         errs[label] = x[n1:] - streamed_predictions(m, xh[n1:], x[n1:], n_w)
         resets += len(m.resets_)
+        health[label] = list(m.health_)
     e_phys = x[n1:] - xh[n1:]
 
     def rms(v):
@@ -167,6 +170,7 @@ def evaluate_twin(run, axis: str, num, den, *, n_w: int = 30, n2: int = 2, n3: i
         suggested=suggested,
         settings={"n_w": n_w, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "train_fraction": train_fraction},
         resets=resets,
+        health=health,
         t_s=run.t_s[n1:],
         err_physics_mm=e_phys,
         err_hybrid_mm=errs["hybrid"],

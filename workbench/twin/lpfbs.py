@@ -3,8 +3,9 @@
 The command is a uniform B-spline ``x_c = u0 + N γ`` (degree ``degree``, a knot every
 ``knot_spacing`` samples); each basis function passed through Ĝ (impulse response truncated at
 ``n_trunc`` samples) gives the filtered basis ``Ñ``, so the predicted position is
-``x̂ = Ĝ(1) u0 + Ñ γ`` (``u0`` is the rest position the axis starts from). The coefficients
-minimize ``‖x_d - x̂‖² + ρ‖γ‖²``:
+``x̂ = Ĝ(1) u0 + Ñ γ``. The coefficients
+minimize ``‖x_d - x̂‖² + ρ‖γ‖²``; at rest before sample 0 the command is
+``u0 = x_d(0) / Ĝ(1)`` (so that x̂ starts at x_d(0)):
 
 - **full preview** (:func:`fbs_full`): over the whole trajectory at once (sparse normal equations);
 - **limited preview** (:class:`Lpfbs`): window by window (``window`` samples), over a horizon of
@@ -102,7 +103,7 @@ def fbs_full(x_d, num, den, *, degree: int = 5, knot_spacing: int = 8, n_trunc: 
     n = x_d.size
     nt = n_trunc or truncation_length(num, den)
     B = _Basis(num, den, degree, knot_spacing, nt)
-    u0 = x_d[0]
+    u0 = x_d[0] / B.dc  # the rest command that holds x̂ at x_d(0)
     m = int(np.ceil(n / knot_spacing)) + degree + 1
     rows, cols, vals, vals_b = [], [], [], []
     for i in range(m):
@@ -142,8 +143,8 @@ class Lpfbs:
         self._cache: dict = {}
 
     def start(self, x0: float) -> Lpfbs:
-        """Start at rest at ``x0`` (mm) at sample 0."""
-        self.u0 = float(x0)
+        """Start at rest with x̂ at ``x0`` (mm) at sample 0 (the command at ``x0 / Ĝ(1)``)."""
+        self.u0 = float(x0) / self.basis.dc
         self.k = 0
         self.gamma: list[float] = []  # committed coefficients, index 0 ..
         return self
@@ -214,3 +215,76 @@ def lpfbs_run(x_d, num, den, ts: float, **kw) -> tuple[np.ndarray, np.ndarray]:
         xc.append(c)
         xh.append(h)
     return np.concatenate(xc)[:n], np.concatenate(xh)[:n]
+
+
+@dataclass(frozen=True)
+class LpfbsCheck:
+    """LPFBS against full-preview FBS on one trajectory (mm; ``*_rms``/``*_max`` of ``x_d - x̂``)."""
+
+    axis: str
+    physics: str
+    n_trunc: int
+    window: int
+    preview: int
+    tracking_rms_uncompensated: float
+    tracking_rms_full: float
+    tracking_rms_limited: float
+    tracking_max_limited: float
+    xhat_diff_max: float
+    xc_diff_max: float
+    truncation_max: float
+    wall_full_s: float
+    wall_limited_s: float
+    t_s: np.ndarray | None = None
+    err_uncompensated: np.ndarray | None = None
+    err_limited: np.ndarray | None = None
+    err_full: np.ndarray | None = None
+
+
+def check_lpfbs(x_d, num, den, ts: float, *, axis: str = "", physics: str = "", **kw) -> LpfbsCheck:
+    """Run LPFBS and full-preview FBS on ``x_d`` and compare (see :class:`LpfbsCheck`)."""
+    import time
+
+    from scipy.signal import lfilter
+
+    x_d = np.asarray(x_d, dtype=float)
+    L = Lpfbs(num, den, ts, **kw)
+    t0 = time.perf_counter()
+    xc_f, xh_f = fbs_full(x_d, num, den, degree=L.basis.degree, knot_spacing=L.basis.spacing, n_trunc=L.n_trunc, ridge=L.ridge)
+    t1 = time.perf_counter()
+    xc_l, xh_l = lpfbs_run(x_d, num, den, ts, **kw)
+    t2 = time.perf_counter()
+    num = np.asarray(num, dtype=float)
+    den = np.asarray(den, dtype=float)
+    b = np.concatenate([np.zeros(den.size - num.size), num]) if num.size < den.size else num
+    dc = L.basis.dc
+
+    u0 = x_d[0] / dc
+
+    def through_g(u):  # Ĝ u from rest at the command u0, untruncated
+        return lfilter(b, den, u - u0) + dc * u0
+
+    def rms(v):
+        return float(np.sqrt(np.mean(v**2)))
+
+    e_unc = x_d - (lfilter(b, den, x_d - x_d[0]) + dc * x_d[0])  # x_c = x_d, at rest at x_d(0)
+    return LpfbsCheck(
+        axis=axis,
+        physics=physics,
+        n_trunc=L.n_trunc,
+        window=L.window,
+        preview=L.preview,
+        tracking_rms_uncompensated=rms(e_unc),
+        tracking_rms_full=rms(x_d - xh_f),
+        tracking_rms_limited=rms(x_d - xh_l),
+        tracking_max_limited=float(np.max(np.abs(x_d - xh_l))),
+        xhat_diff_max=float(np.max(np.abs(xh_l - xh_f))),
+        xc_diff_max=float(np.max(np.abs(xc_l - xc_f))),
+        truncation_max=float(np.max(np.abs(through_g(xc_l) - xh_l))),
+        wall_full_s=t1 - t0,
+        wall_limited_s=t2 - t1,
+        t_s=np.arange(x_d.size) * ts,
+        err_uncompensated=e_unc,
+        err_limited=x_d - xh_l,
+        err_full=x_d - xh_f,
+    )

@@ -86,3 +86,33 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
 
     ev = evaluate_twin(run, axis, g.num, g.den, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, train_fraction=train_fraction, omegas=omegas)
     return replace(ev, physics=f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})" if model is not None else nominal.label)
+
+
+@step(
+    produces="precompensation_check",
+    inputs={
+        "run": Input("run_log", "a run whose commanded positions serve as the desired path x_d"),
+        "model": Input("axis_model", "the physics model Ĝ as identified (give this or nominal)", optional=True),
+        "nominal": Input("transfer_function", "the physics model Ĝ as a reference model, e.g. Eq. 16 (give this or model)", optional=True),
+    },
+    params={
+        "axis": Param("str", "the axis"),
+        "degree": Param("int", "B-spline degree of the command", default=5, min=1, max=9),
+        "knot_spacing": Param("int", "samples between knots", default=8, min=1),
+        "window": Param("int", "committed window", default=30, min=1),
+        "preview": Param("int", "horizon solved per window (default: window + impulse-response length)", optional=True, min=1),
+        "n_trunc": Param("int", "impulse-response truncation (default: where the tail of Σ|g| falls below 1e-7)", optional=True, min=2),
+    },
+)
+def precompensation_check(run, model=None, nominal=None, *, axis, degree, knot_spacing, window, preview, n_trunc):
+    """LPFBS (limited preview) against full-preview FBS on one axis of a run's path."""
+    from workbench.errors import TwinError
+    from workbench.twin.lpfbs import check_lpfbs
+
+    if (model is None) == (nominal is None):
+        raise TwinError("precompensation_check: give exactly one physics model, inputs.model or inputs.nominal")
+    if axis not in run.axes:
+        raise TwinError(f"{run.source}: no axis {axis!r} (axes: {', '.join(run.axes)})")
+    g = model if model is not None else nominal
+    label = f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})" if model is not None else nominal.label
+    return check_lpfbs(run.command_mm[axis], g.num, g.den, run.ts, axis=axis, physics=label, degree=degree, knot_spacing=knot_spacing, window=window, preview=preview, n_trunc=n_trunc)
