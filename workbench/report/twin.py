@@ -94,7 +94,16 @@ def sec31_section(base, variants=(), *, title):
     if variants:
         blocks.append(Table(("settings changed", "without IM (µm)", "with IM (µm)", "reduction", "guard resets"), tuple(rows), caption="Sensitivity"))
         reds = [v.reduction_pct for v in (base, *variants)]
-        blocks.append(Text(f"Across these {len(reds)} runs the internal model changes the RMS prediction error by {min(reds):.1f} % to {max(reds):.1f} % (the seed: {PAPER_SEC31_REDUCTION_PCT} %)."))
+        text = f"Across these {len(reds)} runs the internal model changes the RMS prediction error by {min(reds):.1f} % to {max(reds):.1f} % (the seed: {PAPER_SEC31_REDUCTION_PCT} %)."
+        one_lag = [v for v in variants if v.params.get("n3") == 1]
+        if abs(base.reduction_pct) < 5 and one_lag and one_lag[0].rms_without_im_mm > 3 * base.rms_without_im_mm:
+            text += (
+                f" Why it adds little here: with n3 ≥ 2 the error lags already form an autoregressive predictor that continues a sinusoid "
+                f"at ω_f (with one lag the hybrid model's error is {one_lag[0].rms_without_im_mm * 1e3:.0f} µm, with {p['n3']} lags "
+                f"{base.rms_without_im_mm * 1e3:.0f} µm); what is left is where the envelope ẋ_m changes (the accelerations, see the figure), "
+                "which neither block predicts linearly."
+            )
+        blocks.append(Text(text))
 
     def summary(r):
         return {
