@@ -85,7 +85,7 @@ def main() -> None:
     t_am, _ = best_of(max(args.repeat, 5), lambda: m.affine_map(30))
     t_lp, wm = best_of(max(args.repeat, 5), L.window_map)
     mp = HybridModel(2, 30, internal_model_omegas=oms, ts=ts).fit(xh[:n0], x[:n0])
-    Pi30, b30 = wm.Pi[:30, :30], wm.b[:30]
+    Pi30, b30 = wm.Pi[:30], wm.b[:30]  # the committed rows, over the whole horizon
     t_tw, _ = best_of(max(args.repeat, 5), lambda: window_map(mp, Pi30, b30))
     lines.append("window maps (n_w = 30):")
     lines.append(f"  HybridModel.affine_map(30)          {t_am * 1e3:7.2f} ms")

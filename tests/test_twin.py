@@ -78,9 +78,9 @@ def test_affine_window_map_equals_predict(omegas):
         p = m.predict(xb)
         assert np.max(np.abs(A @ xb + c - p)) <= 1e-9 * max(1.0, np.max(np.abs(p)))
     # through a physics map x̂ = Π x_d + b (Eq. 9)
-    Pi, b = rng.normal(size=(30, 30)) * 0.1 + np.eye(30), rng.normal(size=30)
+    Pi, b = rng.normal(size=(30, 50)) * 0.1 + np.eye(30, 50), rng.normal(size=30)  # 30 committed rows over a 50-sample horizon
     T, T0 = window_map(m, Pi, b)
-    xd = rng.normal(size=30) * 10
+    xd = rng.normal(size=50) * 10
     assert np.max(np.abs(T @ xd + T0 - m.predict(Pi @ xd + b))) <= 1e-9 * max(1.0, np.max(np.abs(T @ xd + T0)))
 
 

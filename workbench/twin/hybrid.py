@@ -300,7 +300,11 @@ class HybridModel:
 
 
 def window_map(model: HybridModel, Pi: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(T, T0)`` with ``x̃ = T x_d + T0`` over a window whose physics prediction is ``x̂ = Π x_d + b`` (seed Eq. 9)."""
+    """``(T, T0)`` with ``x̃ = T x_d + T0`` over a window whose physics prediction is ``x̂ = Π x_d + b`` (seed Eq. 9).
+
+    ``Π`` is (n, m): n window samples, m desired samples (e.g. the rows of :class:`~workbench.twin.lpfbs.WindowMap`
+    that the window commits, over the whole horizon).
+    """
     A, c = model.affine_map(Pi.shape[0])
     return A @ Pi, A @ b + c
 
