@@ -11,7 +11,8 @@ minimize ``‖x_d - x̂‖² + ρ‖γ‖²``; at rest before sample 0 the comma
 - **limited preview** (:class:`Lpfbs`): window by window (``window`` samples), over a horizon of
   ``preview`` samples starting at the window; coefficients whose support starts before the
   window's end are then committed (history ``γ_P``), the others are solved again with the next
-  window. Per window ``x̂ = Π x_d + b`` over the horizon (``Π = Ñ_C K``, ``K = (Ñ_CᵀÑ_C + ρI)⁻¹Ñ_Cᵀ``,
+  window (default preview: the window, plus the impulse-response length or the spline support,
+  plus what zeros outside the unit circle need, :func:`nmp_preview`). Per window ``x̂ = Π x_d + b`` over the horizon (``Π = Ñ_C K``, ``K = (Ñ_CᵀÑ_C + ρI)⁻¹Ñ_Cᵀ``,
   ``b = (I - Π)(Ĝ(1) u0 + Ñ_P γ_P)``): affine in x_d, which the feedrate LP needs
   (:meth:`Lpfbs.window_map`).
 
@@ -58,6 +59,16 @@ def truncation_length(num, den, *, tail: float = 1e-7, n_min: int = 20, n_max: i
         raise TwinError("the physics model's impulse response is zero or not finite")
     n = int(np.argmax(e / e[0] < tail)) if (e / e[0] < tail).any() else n_max
     return max(n_min, n)
+
+
+def nmp_preview(num, *, tail: float = 1e-9) -> int:
+    """Extra preview (samples) for zeros outside the unit circle: their stable inverse is
+    anti-causal and decays as ``|1/z|^n``; this is where it falls below ``tail`` (0 if none)."""
+    z = np.roots(np.trim_zeros(np.asarray(num, dtype=float), "f"))
+    r = np.abs(z[np.abs(z) > 1.0 + 1e-9])
+    if r.size == 0:
+        return 0
+    return int(np.ceil(np.log(tail) / np.log(1.0 / r.min())))
 
 
 @dataclass(frozen=True)
@@ -136,7 +147,7 @@ class Lpfbs:
         if not (isinstance(window, int) and window >= 1):
             raise TwinError(f"window: expected an integer >= 1, found {window!r}")
         self.window = window
-        self.preview = preview if preview is not None else window + max(self.n_trunc, (degree + 1) * knot_spacing)
+        self.preview = preview if preview is not None else window + max(self.n_trunc, (degree + 1) * knot_spacing) + nmp_preview(self.num)
         if self.preview < window:
             raise TwinError(f"preview ({self.preview}) must be at least the window ({window})")
         self.ridge = ridge
