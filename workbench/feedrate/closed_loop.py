@@ -1,0 +1,319 @@
+"""Feedrate optimization closed-loop on the simulated machine: conservative, physics-based, DT-based.
+
+For the optimizing methods, window by window (``n_w`` samples): the LP (:mod:`workbench.feedrate.lp`)
+plans ``p`` over a horizon of ``n_h = n_w + n_tail`` samples with the servo model's affine map
+(physics: the LPFBS map of Ĥ = Ĝ·C; DT: the hybrid model's map on top of it), re-linearized
+``n_relin`` times at its own solution; the window's desired positions ``f(p)`` go through LPFBS
+to commands, the machine runs them, the encoders come back and (DT) the hybrid model learns from
+them. A failed or non-optimal solve is recorded and the previous plan's tail (which ends at rest)
+is followed instead. The conservative method plans a jerk-limited trapezoidal feed under scaled
+limits, the scale found by bisection on the machine until the measured contour error meets the
+tolerance.
+
+Contour errors are measured: the distance from the encoder position to the path.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench.errors import WorkbenchError
+from workbench.feedrate.lp import Limits, MatrixLP, WindowData, WindowLP, audit
+
+
+class FeedrateError(WorkbenchError, ValueError):
+    """Settings the feedrate optimization cannot work with."""
+
+
+@dataclass
+class RunRecord:
+    """One method's run: signals on the controller grid (mm, s) and its events."""
+
+    method: str
+    t_s: np.ndarray
+    p: np.ndarray
+    x_d: np.ndarray  # (N, 2)
+    x_c: np.ndarray  # (N, 2)
+    x_enc: np.ndarray  # (N, 2)
+    x_pred: np.ndarray  # (N, 2) the servo model's prediction (x̂ or x̃)
+    contour_mm: np.ndarray  # (N,) measured
+    solve_ms: list = field(default_factory=list)
+    compute_s: float = 0.0
+    fallbacks: list = field(default_factory=list)
+    audit_failures: list = field(default_factory=list)
+    completed: bool = True
+    message: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+class PathDistance:
+    """Distance from points to a path (dense polyline, nearest segment)."""
+
+    def __init__(self, path, *, spacing_mm: float = 0.002):
+        from scipy.spatial import cKDTree
+
+        n = max(1000, int(np.ceil(path.length_mm / spacing_mm)))
+        self.pts = path.f(np.linspace(0, 1, n + 1))
+        self.tree = cKDTree(self.pts)
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        _, i = self.tree.query(xy)
+        best = np.full(len(xy), np.inf)
+        for j0 in (i - 1, i):
+            j0 = np.clip(j0, 0, len(self.pts) - 2)
+            a, b = self.pts[j0], self.pts[j0 + 1]
+            ab = b - a
+            t = np.clip(np.einsum("ij,ij->i", xy - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30), 0, 1)
+            d = np.linalg.norm(xy - (a + t[:, None] * ab), axis=1)
+            best = np.minimum(best, d)
+        return best
+
+
+def _extend(x: np.ndarray, n: int) -> np.ndarray:
+    return np.concatenate([x, np.full(n - x.size, x[-1])]) if n > x.size else x[:n]
+
+
+class ClosedLoop:
+    """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
+
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 8, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005):
+        from workbench.machine import Parts, SimulatedMachine
+        from workbench.twin.lpfbs import Lpfbs
+
+        self.path, self.spec, self.limits = path, spec, limits
+        self.ts = spec.ts
+        self.n_w, self.n_h, self.n_relin = n_w, n_w + n_tail, n_relin
+        if n_tail < 3:
+            raise FeedrateError(f"n_tail: expected >= 3 samples (the horizon ends at rest), found {n_tail}")
+        self.L = path.length_mm
+        x0 = path.f(np.array([0.0]))[0]
+        self.pre = {}
+        for i, a in enumerate(("x", "y")):
+            num, den = models[a]
+            pre = Lpfbs(num, den, self.ts, window=n_w)
+            if pre.preview < self.n_h:
+                pre = Lpfbs(num, den, self.ts, window=n_w, preview=self.n_h)
+            self.pre[a] = pre.start(x0[i])
+        self.twins = twins
+        self.machine = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
+        self.machine.reset({a: self.pre[a].u0 for a in ("x", "y")})
+        if solver not in ("highs", "cvxpy"):
+            raise FeedrateError(f"solver {solver!r}: expected highs (matrices to HiGHS) or cvxpy (the DPP model)")
+        # the LP aims at the limits less a margin (room for its linearization error on the true path)
+        # and may use a bounded slack up to the limits plus 1 % (the tolerance the true path is held to)
+        from dataclasses import replace
+
+        keep = 1.0 - margin
+        self.lp_limits = replace(
+            limits,
+            a_max_mm_s2=limits.a_max_mm_s2 * keep,
+            j_max_mm_s3=None if limits.j_max_mm_s3 is None else limits.j_max_mm_s3 * keep,
+            e_max_mm=limits.e_max_mm * keep,
+        )
+        self.lp = (MatrixLP if solver == "highs" else WindowLP)(self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0)
+        # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
+        self.E = {a: np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.pre[a].preview - self.n_h, 1))]) for a in ("x", "y")}
+
+    def _slp(self, j, p_hist, p_ref, maps, delta, iters, solve_ms, audits, audit_every, feasible_start=False):
+        """Sequential LP with a trust region from ``p_ref``: ``(plan or None, why)``. A solution that
+        fails on the true path shrinks the region; one that holds becomes the new reference."""
+        v_step = self.limits.v_max_mm_s * self.ts / self.L
+        sol, why = None, ""
+        for it in range(iters):
+            data = self.window_data(p_hist, p_ref, maps)
+            data.p_lo = np.maximum(p_ref - delta, p_hist[2])
+            data.p_hi = np.minimum(p_ref + delta, 1.0)
+            s = self.lp.solve(data)
+            solve_ms.append(s.solve_s * 1e3)
+            if s.status != "optimal":
+                why = f"LP {s.status} (iteration {it + 1})"
+                break
+            if audit_every:
+                bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack)
+                if bad:
+                    audits.append({"window": j, "violations": bad})
+            true_bad = self.true_violations(p_hist, s.p, maps)
+            if true_bad:
+                why = "; ".join(true_bad)
+                if not feasible_start and sol is None:
+                    break  # the quick try failed: leave it to the safe sequence
+                delta *= 0.25
+                continue
+            moved = np.max(np.abs(s.p - p_ref))
+            sol = p_ref = s.p
+            if moved < 0.02 * v_step:  # under 2 % of a sample's travel: the linearization has settled
+                break
+            delta = min(2 * delta, self.n_h * v_step)
+        return sol, why
+
+    def true_violations(self, p_hist, p, maps=None, tol: float = 0.01) -> list[str]:
+        """The plan on the true path ``f(p)`` (not the linearization): axis limits, and the predicted
+        contour error with the servo maps ``maps``."""
+        xs = self.path.f(np.concatenate([p_hist, p]))
+        acc = np.abs(np.diff(xs, 2, axis=0)[1:]) / self.ts**2
+        bad = []
+        if acc.max() > self.limits.a_max_mm_s2 * (1 + tol):
+            bad.append(f"true-path acceleration {acc.max():.0f} mm/s²")
+        if self.limits.j_max_mm_s3 is not None:
+            jerk = np.abs(np.diff(xs, 3, axis=0)) / self.ts**3
+            if jerk.max() > self.limits.j_max_mm_s3 * (1 + tol):
+                bad.append(f"true-path jerk {jerk.max():.0f} mm/s³")
+        if maps is not None and np.isfinite(self.limits.e_max_mm):
+            x = xs[3:]
+            th = self.path.theta(p)
+            eps = [x[:, i] - (maps[a][0] @ x[:, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
+            e = np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
+            if e.max() > self.limits.e_max_mm * (1 + tol):
+                bad.append(f"predicted contour error {e.max():.4f} mm")
+        return bad
+
+    def _servo_maps(self):
+        """Per axis ``(T, T0)``: the model's prediction over the horizon ``T x_d + T0``."""
+        out = {}
+        for a in ("x", "y"):
+            wm = self.pre[a].window_map()
+            T = (wm.Pi @ self.E[a])[: self.n_h]
+            T0 = wm.b[: self.n_h]
+            if self.twins is not None:
+                A, c = self.twins[a].affine_map(self.n_h)
+                T, T0 = A @ T, A @ T0 + c
+            out[a] = (T, T0)
+        return out
+
+    def window_data(self, p_hist, p_e, maps) -> WindowData:
+        fp = self.path.df(p_e)
+        fpe = self.path.f(p_e)
+        a = fpe - fp * p_e[:, None]
+        x_hist = self.path.f(p_hist)
+        C = d = None
+        if np.isfinite(self.limits.e_max_mm):
+            th = self.path.theta(p_e)
+            s, c = np.sin(th), np.cos(th)
+            rows = []
+            for i, ax in enumerate(("x", "y")):
+                T, T0 = maps[ax]
+                IT = np.eye(self.n_h) - T
+                rows.append((IT * fp[:, i][None, :], IT @ a[:, i] - T0))  # ε̃ = (I - T)(a + F p) - T0
+            C = -s[:, None] * rows[0][0] + c[:, None] * rows[1][0]
+            d = -s * rows[0][1] + c * rows[1][1]
+        return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d)
+
+    def run(self, method: str, *, max_windows: int = 100000, audit_every: bool = False, settle_s: float = 0.2) -> RunRecord:
+        ts, n_w, n_h = self.ts, self.n_w, self.n_h
+        v_step = self.limits.v_max_mm_s * ts / self.L
+        p_hist = np.zeros(3)
+        plan = None  # the last plan over its horizon (ends at rest)
+        logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
+        solve_ms, fallbacks, audits = [], [], []
+        compute = 0.0
+        stopped_windows = 0
+        settle = int(np.ceil(settle_s / ts / n_w))
+        done_at = None
+        completed, message = True, ""
+        for j in range(max_windows):
+            t0 = time.perf_counter()
+            maps = self._servo_maps() if np.isfinite(self.limits.e_max_mm) else None
+            # sequential LP with a trust region, always linearized at a plan that holds on the
+            # true path (first: the previous plan, then rest where it ends), so every LP is
+            # feasible at its own linearization point; a step that fails on the true path shrinks
+            # the region, one that holds is taken
+            p_ref = np.concatenate([plan[n_w:], np.full(n_w, plan[-1])]) if plan is not None else np.full(n_h, p_hist[2])
+            sol, why = None, ""
+            # first try: linearized where the window would go on at its entry speed, in a small
+            # trust region; if that holds on the true path and the region does not bind, done;
+            # if it holds but binds, it is a feasible reference for the sequence
+            v_in = p_hist[2] - p_hist[1]
+            p_x = np.minimum(p_hist[2] + v_in * np.arange(1, n_h + 1), 1.0)
+            q, _ = self._slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)
+            if q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
+                sol = q
+            else:
+                sol, why = self._slp(j, p_hist, q if q is not None else p_ref, maps, n_h * v_step, self.n_relin, solve_ms, audits, audit_every, feasible_start=True)
+                if sol is None and q is not None:
+                    sol = q
+            if sol is None:
+                fallbacks.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "reason": why})
+            if sol is None:  # fallback: follow the previous plan's tail (it ends at rest), else stay
+                sol = np.concatenate([plan[n_w:], np.full(n_w, plan[-1])]) if plan is not None else np.full(n_h, p_hist[2])
+            plan = np.clip(sol, p_hist[2], 1.0)
+            plan = np.maximum.accumulate(plan)
+            p_win = plan[:n_w]
+            xd_h = self.path.f(plan)  # the true desired positions, not the linearized ones
+            xc_w, xp_w = np.empty((n_w, 2)), np.empty((n_w, 2))
+            for i, a in enumerate(("x", "y")):
+                xc_w[:, i], xp_w[:, i] = self.pre[a].step(_extend(xd_h[:, i], self.pre[a].preview))
+            compute += time.perf_counter() - t0
+            batch = self.machine.step({"x": xc_w[:, 0], "y": xc_w[:, 1]})
+            xe_w = np.column_stack([batch.encoder_mm["x"], batch.encoder_mm["y"]])
+            t1 = time.perf_counter()
+            if self.twins is not None:
+                pred = np.empty((n_w, 2))
+                for i, a in enumerate(("x", "y")):
+                    pred[:, i] = self.twins[a].predict(xp_w[:, i])
+                    self.twins[a].partial_fit(xp_w[:, i], xe_w[:, i])
+                xp_w = pred
+            compute += time.perf_counter() - t1
+            for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_h[:n_w], xc_w, xe_w, xp_w)):
+                logs[k].append(v)
+            p_hist = np.concatenate([p_hist, p_win])[-3:]
+            moving = p_hist[2] - p_hist[0] > 0
+            stopped_windows = 0 if moving else stopped_windows + 1
+            if p_hist[2] >= 1.0 - 1e-12 and not moving:
+                done_at = done_at if done_at is not None else j
+                if j - done_at >= settle:
+                    break
+            elif stopped_windows > 200:
+                completed, message = False, f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the limits cannot be met from there; the machine was brought to rest"
+                break
+        else:
+            completed, message = False, f"max_windows ({max_windows}) reached at p = {p_hist[2]:.4f}"
+        cat = {k: np.concatenate(v) for k, v in logs.items()}
+        n = cat["p"].size
+        return RunRecord(
+            method=method,
+            t_s=np.arange(n) * ts,
+            p=cat["p"],
+            x_d=cat["xd"],
+            x_c=cat["xc"],
+            x_enc=cat["xe"],
+            x_pred=cat["xp"],
+            contour_mm=np.zeros(n),
+            solve_ms=solve_ms,
+            compute_s=compute,
+            fallbacks=fallbacks,
+            audit_failures=audits,
+            completed=completed,
+            message=message,
+        )
+
+
+def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: float, a_max_mm_s2: float, jerk_time_s: float = 0.02, seed: int = 0, parts=None, dwell_s: float = 0.2) -> RunRecord:
+    """A jerk-limited trapezoidal feed (curvature slow-downs) through LPFBS on the machine."""
+    from workbench.feedrate.profile import curvature_limited
+    from workbench.machine import Parts, SimulatedMachine
+    from workbench.twin.lpfbs import lpfbs_run
+
+    t0 = time.perf_counter()
+    prof = curvature_limited(path, ts=spec.ts, v_max_mm_s=v_max_mm_s, a_max_mm_s2=a_max_mm_s2, dwell_s=dwell_s)
+    p = prof.p
+    k = max(1, int(round(jerk_time_s / spec.ts)))
+    if k > 1:  # jerk limit: the speed smoothed by a k-sample average (trapezoidal acceleration)
+        dp = np.convolve(np.concatenate([np.diff(p), np.zeros(k)]), np.ones(k) / k)[: p.size - 1 + k]
+        p = np.minimum(np.concatenate([[0.0], np.cumsum(dp)]), 1.0)
+        p = np.concatenate([p, np.ones(int(round(dwell_s / spec.ts)))])
+    xd = path.f(p)
+    xc = np.empty_like(xd)
+    xh = np.empty_like(xd)
+    for i, a in enumerate(("x", "y")):
+        xc[:, i], xh[:, i] = lpfbs_run(xd[:, i], *models[a], spec.ts)
+    compute = time.perf_counter() - t0
+    m = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
+    from workbench.twin.lpfbs import Lpfbs
+
+    m.reset({a: Lpfbs(*models[a], spec.ts).start(xd[0, i]).u0 for i, a in enumerate(("x", "y"))})
+    b = m.step({"x": xc[:, 0], "y": xc[:, 1]})
+    xe = np.column_stack([b.encoder_mm["x"], b.encoder_mm["y"]])
+    return RunRecord(method="conservative", t_s=np.arange(p.size) * spec.ts, p=p, x_d=xd, x_c=xc, x_enc=xe, x_pred=xh, contour_mm=np.zeros(p.size), compute_s=compute)

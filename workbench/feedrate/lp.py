@@ -1,0 +1,317 @@
+"""The windowed feedrate LP (seed Eqs. 10-13), built once with cvxpy parameters and solved by HiGHS.
+
+Per window the decision is the path variable ``p`` over a horizon of ``n_h`` samples (the
+committed window of ``n_w`` and a tail); maximize ``Σ p`` subject to
+
+- monotonicity ``p(t-1) <= p(t) <= 1`` (from the last committed sample on);
+- feed ``D[p] <= V_max Ts / L``;
+- axis accelerations ``|D²[x_d]| <= A_max Ts²`` (and optionally jerk ``|D³[x_d]| <= J_max Ts³``)
+  with ``x_d = f(p_e) + f'(p_e)(p - p_e)`` (Eq. 10) continued from the committed history, so that
+  position, velocity and acceleration are continuous between windows;
+- contour error ``|-sin θ ε̃x + cos θ ε̃y| <= E_max`` (Eqs. 12-13) where the servo model's
+  affine map gives ``ε̃ = x_d - x̃ = M p + m`` per axis; ``E_max = inf`` leaves it out;
+- a trust region ``p_lo <= p <= p_hi`` around the linearization point (sequential LP);
+- terminal condition: the horizon ends at rest (its last three samples equal), so a plan can
+  always be followed to a stop: the fallback when a later solve fails.
+
+The axis-acceleration (and jerk) and contour rows have a bounded, heavily penalized slack of at
+most ``slack`` (1 %) of their limit: linearized at the previous plan (which held on the true
+path within that 1 %), the LP stays feasible where the exact limit would make it infeasible by a
+hair. The slack's bound is part of the audited constraint, and the limits' must-show tolerance.
+
+The formulation (:class:`WindowLP`) is kept apart from the data of a window
+(:class:`WindowData`); :func:`audit` re-checks a solution against every constraint
+independently of the solver.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Kinematic and contour limits (internal units: mm, s). ``e_max_mm = inf``: no contour limit."""
+
+    v_max_mm_s: float
+    a_max_mm_s2: float
+    j_max_mm_s3: float | None = None
+    e_max_mm: float = float("inf")
+
+
+@dataclass
+class WindowData:
+    """What one window's LP needs (arrays over the horizon ``n_h`` unless said otherwise).
+
+    ``p_hist``: the last three committed p (oldest first); ``x_hist``: (3, 2) their positions;
+    ``fp``: (n_h, 2) f'(p_e); ``a``: (n_h, 2) f(p_e) - f'(p_e) p_e; ``C``, ``d``: the contour rows
+    ``C p + d`` (None without a contour limit).
+    """
+
+    p_hist: np.ndarray
+    x_hist: np.ndarray
+    fp: np.ndarray
+    a: np.ndarray
+    C: np.ndarray | None = None
+    d: np.ndarray | None = None
+    p_lo: np.ndarray | None = None  # trust region (None: none)
+    p_hi: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Solution:
+    """An LP outcome: ``status`` is cvxpy's (``"optimal"`` or what went wrong), ``p`` the plan (None if none)."""
+
+    status: str
+    p: np.ndarray | None
+    solve_s: float
+
+
+class WindowLP:
+    """The LP of one window, built once (DPP); :meth:`solve` sets the parameters and solves."""
+
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01):
+        import cvxpy as cp
+
+        self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
+        self.has_contour = bool(np.isfinite(limits.e_max_mm))
+        p = cp.Variable(n_h, name="p")
+        self.p_hist = cp.Parameter(3, name="p_hist")
+        self.fp = [cp.Parameter(n_h, name=f"fp_{i}") for i in range(2)]
+        self.a = [cp.Parameter(n_h, name=f"a_{i}") for i in range(2)]
+        self.x_hist = [cp.Parameter(3, name=f"x_hist_{i}") for i in range(2)]
+        v_step = limits.v_max_mm_s * ts / length_mm
+        cons = {
+            "monotone_first": p[0] >= self.p_hist[2],
+            "monotone": cp.diff(p) >= 0,
+            "end": p <= 1,
+            "feed_first": p[0] - self.p_hist[2] <= v_step,
+            "feed": cp.diff(p) <= v_step,
+            "terminal": p[n_h - 3: n_h - 1] == p[n_h - 1],
+        }
+        a_lim = limits.a_max_mm_s2 * ts**2
+        penalty = 0
+        for i in range(2):
+            x = self.a[i] + cp.multiply(self.fp[i], p)
+            xs = cp.hstack([self.x_hist[i], x])  # n_h + 3
+            acc = xs[2:] - 2 * xs[1:-1] + xs[:-2]  # samples -1 .. n_h-1
+            sa = cp.Variable(n_h, nonneg=True, name=f"slack_accel_{i}")
+            cons[f"accel_{i}"] = cp.abs(acc[1:]) <= a_lim + sa
+            cons[f"accel_slack_{i}"] = sa <= slack * a_lim
+            penalty = penalty + cp.sum(sa) / (slack * a_lim)
+            if limits.j_max_mm_s3 is not None:
+                j_lim = limits.j_max_mm_s3 * ts**3
+                sj = cp.Variable(n_h, nonneg=True, name=f"slack_jerk_{i}")
+                jerk = xs[3:] - 3 * xs[2:-1] + 3 * xs[1:-2] - xs[:-3]
+                cons[f"jerk_{i}"] = cp.abs(jerk) <= j_lim + sj
+                cons[f"jerk_slack_{i}"] = sj <= slack * j_lim
+                penalty = penalty + cp.sum(sj) / (slack * j_lim)
+        if self.has_contour:
+            self.C = cp.Parameter((n_h, n_h), name="C")
+            self.d = cp.Parameter(n_h, name="d")
+            sc = cp.Variable(n_h, nonneg=True, name="slack_contour")
+            cons["contour"] = cp.abs(self.C @ p + self.d) <= limits.e_max_mm + sc
+            cons["contour_slack"] = sc <= slack * limits.e_max_mm
+            penalty = penalty + cp.sum(sc) / (slack * limits.e_max_mm)
+        self.p_lo = cp.Parameter(n_h, name="p_lo")
+        self.p_hi = cp.Parameter(n_h, name="p_hi")
+        cons["trust_lo"] = p >= self.p_lo
+        cons["trust_hi"] = p <= self.p_hi
+        self.constraints = cons
+        self.p = p
+        # a full slack on one row costs 1000: far more than the horizon's whole progress (< n_h)
+        self.problem = cp.Problem(cp.Maximize(cp.sum(p) - 1e3 * penalty), list(cons.values()))
+        if not self.problem.is_dpp():  # pragma: no cover - a formulation bug
+            raise RuntimeError("the window LP is not DPP")
+
+    def solve(self, data: WindowData) -> Solution:
+        import time
+
+        import cvxpy as cp
+
+        self.p_hist.value = np.asarray(data.p_hist, dtype=float)
+        for i in range(2):
+            self.fp[i].value = np.ascontiguousarray(data.fp[:, i])
+            self.a[i].value = np.ascontiguousarray(data.a[:, i])
+            self.x_hist[i].value = np.ascontiguousarray(data.x_hist[:, i])
+        if self.has_contour:
+            self.C.value = data.C
+            self.d.value = data.d
+        self.p_lo.value = np.full(self.n_h, -1.0) if data.p_lo is None else data.p_lo
+        self.p_hi.value = np.full(self.n_h, 2.0) if data.p_hi is None else data.p_hi
+        t0 = time.perf_counter()
+        try:
+            self.problem.solve(solver=cp.HIGHS, warm_start=True)
+            status = self.problem.status
+        except (cp.error.SolverError, ValueError) as exc:  # cvxpy raises ValueError on a solution it cannot unpack
+            status = f"solver error: {exc}"
+        dt = time.perf_counter() - t0
+        if status != cp.OPTIMAL or self.p.value is None:
+            return Solution(status=str(status), p=None, solve_s=dt)
+        return Solution(status="optimal", p=np.array(self.p.value, dtype=float), solve_s=dt)
+
+
+def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, tol: float = 1e-7) -> list[str]:
+    """Every constraint of the window LP re-checked on ``p`` with plain numpy (not the solver's word).
+
+    Acceleration, jerk and contour rows are held to their limit times ``1 + slack`` (the LP's
+    bounded slack). ``tol`` is the absolute tolerance of every row in its own units (HiGHS's
+    primal feasibility tolerance is 1e-7). Returns the violations (empty if none).
+    """
+    bad = []
+    p = np.asarray(p, dtype=float)
+    pp = np.concatenate([data.p_hist, p])
+    dp = np.diff(pp)[2:]  # steps from the last committed sample on
+    v_step = limits.v_max_mm_s * ts / length_mm
+    if (dp < -tol).any():
+        bad.append(f"monotonicity: p decreases by {-dp.min():.3g}")
+    if (p > 1 + tol).any():
+        bad.append(f"p beyond 1 by {p.max() - 1:.3g}")
+    if (dp > v_step + tol).any():
+        bad.append(f"feed: step {dp.max():.6g} > {v_step:.6g}")
+    if data.p_lo is not None and ((p < data.p_lo - tol).any() or (p > data.p_hi + tol).any()):
+        bad.append("trust region left")
+    if abs(p[-1] - p[-2]) > tol or abs(p[-1] - p[-3]) > tol:
+        bad.append("terminal: the horizon does not end at rest")
+    for i, name in enumerate("xy"):
+        x = data.a[:, i] + data.fp[:, i] * p
+        xs = np.concatenate([data.x_hist[:, i], x])
+        acc = (xs[2:] - 2 * xs[1:-1] + xs[:-2])[1:]
+        a_lim = limits.a_max_mm_s2 * ts**2
+        if (np.abs(acc) > a_lim * (1 + slack) + tol).any():
+            bad.append(f"acceleration {name}: {np.abs(acc).max() / ts**2:.6g} mm/s² > {limits.a_max_mm_s2:g}")
+        if limits.j_max_mm_s3 is not None:
+            jerk = xs[3:] - 3 * xs[2:-1] + 3 * xs[1:-2] - xs[:-3]
+            if (np.abs(jerk) > limits.j_max_mm_s3 * ts**3 * (1 + slack) + tol).any():
+                bad.append(f"jerk {name}: {np.abs(jerk).max() / ts**3:.6g} mm/s³ > {limits.j_max_mm_s3:g}")
+    if np.isfinite(limits.e_max_mm) and data.C is not None:
+        e = data.C @ p + data.d
+        if (np.abs(e) > limits.e_max_mm * (1 + slack) + tol).any():
+            bad.append(f"contour: {np.abs(e).max():.6g} mm > {limits.e_max_mm:g}")
+    return bad
+
+
+class MatrixLP:
+    """The same LP as :class:`WindowLP`, assembled as matrices and passed to HiGHS directly
+    (``highspy``; the time includes assembling): the modelling layer costs more than the solve at
+    this size (cvxpy: 7-15 ms a window, this: see ``benchmarks/bench_feedrate.py``). Variables ``[p, slack_accel_x, slack_accel_y, (slack_jerk_x, _y), (slack_contour)]``."""
+
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01):
+        from scipy import sparse
+
+        self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
+        self.has_contour = bool(np.isfinite(limits.e_max_mm))
+        self.has_jerk = limits.j_max_mm_s3 is not None
+        n = n_h
+        self.v_step = limits.v_max_mm_s * ts / length_mm
+        self.a_lim = limits.a_max_mm_s2 * ts**2
+        self.j_lim = limits.j_max_mm_s3 * ts**3 if self.has_jerk else None
+        blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else [])
+        self.cols = {b: slice(i * n, (i + 1) * n) for i, b in enumerate(blocks)}
+        self.n_var = n * len(blocks)
+        D1 = sparse.diags([np.ones(n), -np.ones(n - 1)], [0, -1], shape=(n, n))  # p_k - p_{k-1} (k=0 row: p_0)
+        self.D1 = D1.tocsr()
+        self.D2 = sparse.diags([np.ones(n), -2 * np.ones(n - 1), np.ones(n - 2)], [0, -1, -2], shape=(n, n)).tocsr()
+        self.D3 = sparse.diags([np.ones(n), -3 * np.ones(n - 1), 3 * np.ones(n - 2), -np.ones(n - 3)], [0, -1, -2, -3], shape=(n, n)).tocsr()
+        c = np.zeros(self.n_var)
+        c[self.cols["p"]] = -1.0
+        for b, lim in (("sa0", self.a_lim), ("sa1", self.a_lim), ("sj0", self.j_lim), ("sj1", self.j_lim), ("sc", limits.e_max_mm)):
+            if b in self.cols:
+                c[self.cols[b]] = 1e3 / (slack * lim)
+        self.c = c
+        A_eq = np.zeros((2, self.n_var))
+        A_eq[0, n - 1], A_eq[0, n - 2] = 1, -1
+        A_eq[1, n - 1], A_eq[1, n - 3] = 1, -1
+        self.A_eq = sparse.csr_matrix(A_eq)
+        self._A_eq_dense = A_eq
+
+    def _rows(self, data: WindowData):
+        """Dense ``A_ub``, ``b_ub`` (rows: monotone, feed, ±accel x, ±accel y, (±jerk), (±contour))."""
+        n, nv = self.n_h, self.n_var
+        ph = np.asarray(data.p_hist, dtype=float)
+        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_contour else 0)
+        A = np.zeros((n_blocks * n, nv))
+        b = np.empty(n_blocks * n)
+        P = self.cols["p"]
+        D1 = self.D1.toarray() if not hasattr(self, "_D") else None
+        if not hasattr(self, "_D"):
+            self._D = (D1, self.D2.toarray(), self.D3.toarray())
+        D1, D2, D3 = self._D
+        first = np.zeros(n)
+        first[0] = ph[2]
+        r = 0
+
+        def put(M, rhs, slack_block=None):
+            nonlocal r
+            A[r: r + n, P] = M
+            if slack_block is not None:
+                A[r: r + n, self.cols[slack_block]] = -np.eye(n)
+            b[r: r + n] = rhs
+            r += n
+
+        put(-D1, -first)
+        put(D1, self.v_step + first)
+        for i in range(2):
+            fp, a, xh = data.fp[:, i], data.a[:, i], data.x_hist[:, i]
+            a_ext = np.concatenate([xh, a])
+            G = D2 * fp[None, :]
+            const = a_ext[3:] - 2 * a_ext[2:-1] + a_ext[1:-2]
+            put(G, self.a_lim - const, f"sa{i}")
+            put(-G, self.a_lim + const, f"sa{i}")
+            if self.has_jerk:
+                J = D3 * fp[None, :]
+                cj = a_ext[3:] - 3 * a_ext[2:-1] + 3 * a_ext[1:-2] - a_ext[:-3]
+                put(J, self.j_lim - cj, f"sj{i}")
+                put(-J, self.j_lim + cj, f"sj{i}")
+        if self.has_contour:
+            put(data.C, self.limits.e_max_mm - data.d, "sc")
+            put(-data.C, self.limits.e_max_mm + data.d, "sc")
+        return A, b
+
+    def solve(self, data: WindowData) -> Solution:
+        import time
+
+        import highspy
+        from scipy import sparse
+
+        t0 = time.perf_counter()
+        A_ub, b_ub = self._rows(data)
+        n = self.n_h
+        lo = np.zeros(self.n_var)
+        hi = np.zeros(self.n_var)
+        lo[self.cols["p"]] = -1.0 if data.p_lo is None else data.p_lo
+        hi[self.cols["p"]] = 1.0 if data.p_hi is None else np.minimum(data.p_hi, 1.0)
+        for blk, lim in (("sa0", self.a_lim), ("sa1", self.a_lim), ("sj0", self.j_lim), ("sj1", self.j_lim), ("sc", self.limits.e_max_mm)):
+            if blk in self.cols:
+                hi[self.cols[blk]] = self.slack * lim
+        A = sparse.csc_matrix(np.vstack([A_ub, self._A_eq_dense]))
+        lp = highspy.HighsLp()
+        lp.num_col_ = self.n_var
+        lp.num_row_ = A.shape[0]
+        lp.col_cost_ = self.c
+        lp.col_lower_ = lo
+        lp.col_upper_ = hi
+        lp.row_lower_ = np.concatenate([np.full(b_ub.size, -highspy.kHighsInf), np.zeros(2)])
+        lp.row_upper_ = np.concatenate([b_ub, np.zeros(2)])
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = A.indptr
+        lp.a_matrix_.index_ = A.indices
+        lp.a_matrix_.value_ = A.data
+        if not hasattr(self, "_h"):
+            self._h = highspy.Highs()
+            self._h.setOptionValue("output_flag", False)
+            self._basis = None
+        h = self._h
+        h.passModel(lp)
+        if self._basis is not None:  # warm start: consecutive windows have the same structure
+            h.setBasis(self._basis)
+        h.run()
+        status = h.getModelStatus()
+        if status == highspy.HighsModelStatus.kOptimal:
+            self._basis = h.getBasis()
+        dt = time.perf_counter() - t0
+        if status != highspy.HighsModelStatus.kOptimal:
+            return Solution(status=h.modelStatusToString(status).lower(), p=None, solve_s=dt)
+        return Solution(status="optimal", p=np.array(h.getSolution().col_value[:n]), solve_s=dt)
