@@ -266,7 +266,11 @@ class ClosedLoop:
                 if j - done_at >= settle:
                     break
             elif stopped_windows > 200:
-                completed, message = False, f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the limits cannot be met from there; the machine was brought to rest"
+                last = fallbacks[-1]["reason"] if fallbacks else "no progress"
+                completed, message = False, (
+                    f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the limits cannot be met from there "
+                    f"(last: {last}); the machine was brought to rest"
+                )
                 break
         else:
             completed, message = False, f"max_windows ({max_windows}) reached at p = {p_hist[2]:.4f}"

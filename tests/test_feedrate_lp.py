@@ -1,0 +1,85 @@
+"""The windowed feedrate LP and its closed loop (issue 7, in progress): the LP against an
+independent audit of every constraint, the two solver paths against each other, kinematic limits at
+the servo rate, and an infeasible request that ends with the machine at rest."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from workbench.feedrate.lp import Limits, MatrixLP, WindowData, WindowLP, audit
+from workbench.path.shapes import Circle, line, square
+
+TS = 0.002
+
+
+@pytest.fixture(scope="module")
+def spec():
+    from workbench.machine import load_machine
+
+    return load_machine()
+
+
+def _models(spec):
+    return {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
+
+
+def _window(path, n, p0, rng, contour: bool):
+    vs = 30 * TS / path.length_mm
+    ph = np.array([p0 - vs, p0 - 0.5 * vs, p0])
+    pe = np.minimum(p0 + 0.5 * vs * np.arange(1, n + 1), 1.0)
+    fp = path.df(pe)
+    C = rng.normal(size=(n, n)) * 1e-3 if contour else None
+    d = rng.normal(size=n) * 0.01 if contour else None
+    return WindowData(p_hist=ph, x_hist=path.f(ph), fp=fp, a=path.f(pe) - fp * pe[:, None], C=C, d=d, p_lo=np.full(n, p0), p_hi=np.minimum(pe + 0.01, 1.0))
+
+
+@pytest.mark.parametrize("e_max", [np.inf, 0.12])
+@pytest.mark.parametrize("j_max", [None, 2e6])
+def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(e_max, j_max):
+    path = Circle(20.0)
+    lim = Limits(30.0, 1000.0, j_max_mm_s3=j_max, e_max_mm=e_max)
+    a, b = WindowLP(60, ts=TS, length_mm=path.length_mm, limits=lim), MatrixLP(60, ts=TS, length_mm=path.length_mm, limits=lim)
+    rng = np.random.default_rng(0)
+    for p0 in (0.1, 0.4, 0.7):
+        data = _window(path, 60, p0, rng, np.isfinite(e_max))
+        sa, sb = a.solve(data), b.solve(data)
+        assert sa.status == sb.status == "optimal"
+        assert np.max(np.abs(sa.p - sb.p)) < 1e-7
+        for s in (sa, sb):
+            assert audit(s.p, data, ts=TS, length_mm=path.length_mm, limits=lim) == []
+        # the audit is not a formality: it sees a plan that breaks the feed limit
+        fast = sb.p.copy()
+        fast[10:] += 1e-3
+        assert any("feed" in v for v in audit(fast, data, ts=TS, length_mm=path.length_mm, limits=lim))
+
+
+@pytest.mark.parametrize("path", [line(20.0), Circle(5.0), square(10.0)], ids=["line", "circle", "square"])
+def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_rate(path, spec):
+    from workbench.feedrate.closed_loop import ClosedLoop
+
+    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    r = ClosedLoop(path, spec, _models(spec), scenario="air", limits=lim).run("physics", audit_every=True, max_windows=2000)
+    assert r.completed and not r.fallbacks
+    assert r.audit_failures == []  # every LP solution, re-checked by audit()
+    assert r.p[-1] == pytest.approx(1.0)
+    v = np.linalg.norm(np.diff(r.x_d, axis=0), axis=1) / TS
+    acc = np.abs(np.diff(r.x_d, 2, axis=0)) / TS**2
+    assert v.max() <= 30.0 * 1.01 and acc.max() <= 1000.0 * 1.01  # on the true path f(p), not the linearization
+
+
+def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec):
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.twin.hybrid import HybridModel
+
+    path = square(10.0)
+    models = _models(spec)
+    # the twin learns the machine's errors on a physics-based cycle; 1 nm is below what it predicts even at rest
+    # (with 1 µm it finds a slow way round the square: 8.1 s instead of 2.0 s)
+    phys = ClosedLoop(path, spec, models, scenario="air", limits=Limits(30.0, 1000.0)).run("physics")
+    twins = {a: HybridModel(2, 30).fit(phys.x_pred[:, i], phys.x_enc[:, i]) for i, a in enumerate("xy")}
+    r = ClosedLoop(path, spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=1e-6), twins=twins).run("dt", max_windows=400)
+    assert not r.completed
+    assert "the limits cannot be met from there (last: " in r.message and r.message.endswith("the machine was brought to rest")
+    assert r.fallbacks and all("reason" in f for f in r.fallbacks)
+    assert np.ptp(r.x_c[-30:], axis=0).max() < 1e-9  # the last window holds the command: at rest
