@@ -79,7 +79,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ClosedLoop:
     """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 8, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005):
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005):
         from workbench.machine import Parts, SimulatedMachine
         from workbench.twin.lpfbs import Lpfbs
 
@@ -116,6 +116,19 @@ class ClosedLoop:
         self.lp = (MatrixLP if solver == "highs" else WindowLP)(self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0)
         # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
         self.E = {a: np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.pre[a].preview - self.n_h, 1))]) for a in ("x", "y")}
+
+    def _free_run(self, p_hist) -> np.ndarray:
+        """The horizon if only the feed limit and 90 % of the acceleration limit along the path
+        acted: accelerate over the window from the entry speed, then brake to rest (p per sample)."""
+        v_step = self.limits.v_max_mm_s * self.ts / self.L
+        a_p = 0.9 * self.limits.a_max_mm_s2 * self.ts**2 / self.L
+        v, p, out = p_hist[2] - p_hist[1], p_hist[2], np.empty(self.n_h)
+        for k in range(self.n_h):
+            v = min(v + a_p, v_step) if k < self.n_w else max(v - a_p, 0.0)
+            p = min(p + v, 1.0)
+            out[k] = p
+        out[-3:] = out[-1]
+        return out
 
     def _slp(self, j, p_hist, p_ref, maps, delta, iters, solve_ms, audits, audit_every, feasible_start=False):
         """Sequential LP with a trust region from ``p_ref``: ``(plan or None, why)``. A solution that
@@ -222,11 +235,11 @@ class ClosedLoop:
             # the region, one that holds is taken
             p_ref = np.concatenate([plan[n_w:], np.full(n_w, plan[-1])]) if plan is not None else np.full(n_h, p_hist[2])
             sol, why = None, ""
-            # first try: linearized where the window would go on at its entry speed, in a small
+            # first try: linearized where the axis would go if nothing but the feed and the path's
+            # acceleration limited it (accelerate over the window, brake to rest in the tail), in a small
             # trust region; if that holds on the true path and the region does not bind, done;
             # if it holds but binds, it is a feasible reference for the sequence
-            v_in = p_hist[2] - p_hist[1]
-            p_x = np.minimum(p_hist[2] + v_in * np.arange(1, n_h + 1), 1.0)
+            p_x = self._free_run(p_hist)
             q, _ = self._slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)
             if q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
                 sol = q
@@ -301,7 +314,7 @@ def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: flo
     from workbench.twin.lpfbs import lpfbs_run
 
     t0 = time.perf_counter()
-    prof = curvature_limited(path, ts=spec.ts, v_max_mm_s=v_max_mm_s, a_max_mm_s2=a_max_mm_s2, dwell_s=dwell_s)
+    prof = curvature_limited(path, ts=spec.ts, v_max_mm_s=v_max_mm_s, a_max_mm_s2=a_max_mm_s2, dwell_s=dwell_s, axis_a_max_mm_s2=0.99 * a_max_mm_s2)
     p = prof.p
     k = max(1, int(round(jerk_time_s / spec.ts)))
     if k > 1:  # jerk limit: the speed smoothed by a k-sample average (trapezoidal acceleration)

@@ -54,11 +54,16 @@ def curvature_limited(
     a_lat_mm_s2: float | None = None,
     ds_mm: float = 0.005,
     dwell_s: float = 0.2,
+    axis_a_max_mm_s2: float | None = None,
+    max_passes: int = 30,
 ) -> FeedProfile:
     """Trapezoidal (acceleration-limited) speed profile with curvature slow-downs.
 
     ``a_lat_mm_s2`` defaults to ``a_max_mm_s2``. ``dwell_s`` of rest is added before and after the
-    motion (the machine starts and ends at rest).
+    motion (the machine starts and ends at rest). With ``axis_a_max_mm_s2``, each axis's
+    acceleration is audited at the controller rate (second differences of the sampled positions,
+    where sharp corners turn within a sample or two) and the speed limit is lowered around every
+    violation until none is left (``max_passes`` at most).
     """
     for name, v in (("ts", ts), ("v_max_mm_s", v_max_mm_s), ("a_max_mm_s2", a_max_mm_s2), ("ds_mm", ds_mm)):
         if not (v > 0 and np.isfinite(v)):
@@ -70,7 +75,28 @@ def curvature_limited(
     ds = s[1] - s[0]
     kappa = path.curvature(s / L)
     v_lim = np.minimum(v_max_mm_s, np.sqrt(a_lat / np.maximum(kappa, 1e-12)))
-    v = v_lim.copy()
+    for _ in range(max_passes if axis_a_max_mm_s2 else 1):
+        s_all, feed, p = _plan(v_lim.copy(), s, a_max_mm_s2, ts, dwell_s, v_max_mm_s, L)
+        xy = path.f(p)
+        if not axis_a_max_mm_s2:
+            break
+        acc = np.abs(np.diff(xy, 2, axis=0)).max(axis=1) / ts**2
+        bad = np.flatnonzero(acc > axis_a_max_mm_s2)
+        if bad.size == 0:
+            break
+        for k in bad:  # lower the limit over the samples around the violation
+            lo, hi = s_all[max(k - 2, 0)], s_all[min(k + 3, s_all.size - 1)]
+            sel = (s >= lo - ds) & (s <= hi + ds)
+            v_lim[sel] *= max(0.5, min(0.9, np.sqrt(axis_a_max_mm_s2 / acc[k])))
+    t = np.arange(p.size) * ts
+    settings = {"v_max_mm_s": v_max_mm_s, "a_max_mm_s2": a_max_mm_s2, "a_lat_mm_s2": a_lat, "ds_mm": ds, "dwell_s": dwell_s, "axis_a_max_mm_s2": axis_a_max_mm_s2}
+    return FeedProfile(t_s=t, p=p, feed_mm_s=feed, x_d={"x": xy[:, 0], "y": xy[:, 1]}, settings=settings)
+
+
+def _plan(v, s, a_max_mm_s2, ts, dwell_s, v_max_mm_s, L):
+    """Forward/backward acceleration passes over the speed limit ``v`` on the grid ``s``, then time."""
+    n = s.size
+    ds = s[1] - s[0]
     v[0] = v[-1] = 0.0
     two_a_ds = 2.0 * a_max_mm_s2 * ds
     for i in range(1, n):  # forward: accelerate at most a_max
@@ -78,7 +104,7 @@ def curvature_limited(
     for i in range(n - 2, -1, -1):  # backward: decelerate at most a_max
         v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + two_a_ds))
     # time along the path: constant acceleration within each step ds
-    dt = 2.0 * ds / (v[:-1] + v[1:])
+    dt = 2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-12)
     t_path = np.concatenate(([0.0], np.cumsum(dt)))
     k_dwell = int(round(dwell_s / ts))
     n_move = int(np.ceil(t_path[-1] / ts))
@@ -93,7 +119,4 @@ def curvature_limited(
     s_all = np.concatenate((np.zeros(k_dwell), s_move, np.full(k_dwell, L)))
     feed = np.concatenate((np.zeros(k_dwell), feed_move, np.zeros(k_dwell)))
     p = np.maximum.accumulate(s_all / L)
-    xy = path.f(p)
-    t = np.arange(p.size) * ts
-    settings = {"v_max_mm_s": v_max_mm_s, "a_max_mm_s2": a_max_mm_s2, "a_lat_mm_s2": a_lat, "ds_mm": ds, "dwell_s": dwell_s}
-    return FeedProfile(t_s=t, p=p, feed_mm_s=feed, x_d={"x": xy[:, 0], "y": xy[:, 1]}, settings=settings)
+    return s_all, feed, p
