@@ -79,7 +79,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ClosedLoop:
     """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005):
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20):
         from workbench.machine import Parts, SimulatedMachine
         from workbench.twin.lpfbs import Lpfbs
 
@@ -98,6 +98,11 @@ class ClosedLoop:
                 pre = Lpfbs(num, den, self.ts, window=n_w, preview=self.n_h)
             self.pre[a] = pre.start(x0[i])
         self.twins = twins
+        # with ``tolerance_mm``: the contour limit of each window is also held below the tolerance
+        # less the largest recent miss of the contour prediction (measured after each window)
+        self.tolerance_mm = tolerance_mm
+        self.margin_windows = margin_windows
+        self.keep = 1.0 - margin
         self.machine = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
         self.machine.reset({a: self.pre[a].u0 for a in ("x", "y")})
         if solver not in ("highs", "cvxpy"):
@@ -179,7 +184,8 @@ class ClosedLoop:
             th = self.path.theta(p)
             eps = [x[:, i] - (maps[a][0] @ x[:, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
             e = np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
-            if e.max() > self.limits.e_max_mm * (1 + tol):
+            e_lim = self.limits.e_max_mm if self.e_window is None else self.e_window
+            if e.max() > e_lim * (1 + tol):
                 bad.append(f"predicted contour error {e.max():.4f} mm")
         return bad
 
@@ -212,13 +218,16 @@ class ClosedLoop:
                 rows.append((IT * fp[:, i][None, :], IT @ a[:, i] - T0))  # ε̃ = (I - T)(a + F p) - T0
             C = -s[:, None] * rows[0][0] + c[:, None] * rows[1][0]
             d = -s * rows[0][1] + c * rows[1][1]
-        return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d)
+        return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d, e_max_mm=None if self.e_window is None else self.e_window * self.keep)
 
     def run(self, method: str, *, max_windows: int = 100000, audit_every: bool = False, settle_s: float = 0.2) -> RunRecord:
         ts, n_w, n_h = self.ts, self.n_w, self.n_h
         v_step = self.limits.v_max_mm_s * ts / self.L
         p_hist = np.zeros(3)
         plan = None  # the last plan over its horizon (ends at rest)
+        self.e_window = None
+        misses: list[float] = []  # per window: the largest |measured - predicted| contour error (linear estimate)
+        e_windows = []
         logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
         solve_ms, fallbacks, audits = [], [], []
         compute = 0.0
@@ -269,6 +278,13 @@ class ClosedLoop:
                     self.twins[a].partial_fit(xp_w[:, i], xe_w[:, i])
                 xp_w = pred
             compute += time.perf_counter() - t1
+            if self.tolerance_mm is not None and np.isfinite(self.limits.e_max_mm):
+                th = self.path.theta(p_win)
+                lin = lambda xy: -np.sin(th) * xy[:, 0] + np.cos(th) * xy[:, 1]  # noqa: E731
+                misses.append(float(np.max(np.abs(lin(xd_h[:n_w] - xe_w) - lin(xd_h[:n_w] - xp_w)))))
+                q = max(misses[-self.margin_windows:])
+                self.e_window = float(np.clip(self.tolerance_mm - q, 0.25 * self.limits.e_max_mm, self.limits.e_max_mm))
+                e_windows.append(self.e_window)
             for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_h[:n_w], xc_w, xe_w, xp_w)):
                 logs[k].append(v)
             p_hist = np.concatenate([p_hist, p_win])[-3:]
@@ -304,6 +320,7 @@ class ClosedLoop:
             audit_failures=audits,
             completed=completed,
             message=message,
+            extra={"e_window_mm": {"min": min(e_windows), "median": float(np.median(e_windows))}} if e_windows else {},
         )
 
 

@@ -102,6 +102,7 @@ def run_comparison(
     jerk_time_s: float = 0.02,
     bisection_steps: int = 8,
     audit_every: bool = True,
+    adaptive_margin: bool = False,
     progress=None,
 ) -> Comparison:
     """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ."""
@@ -111,7 +112,7 @@ def run_comparison(
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting,
-                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s}  # fmt: skip
+                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "adaptive_margin": adaptive_margin}  # fmt: skip
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
     def measure(r):
@@ -129,7 +130,11 @@ def run_comparison(
         twins = {}
         for i, a in enumerate("xy"):
             twins[a] = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=omegas or None, ts=spec.ts).fit(phys.x_pred[:, i], phys.x_enc[:, i])
-        dt = measure(ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, twins=twins, seed=seed + 1).run("dt", audit_every=audit_every))
+        dt = measure(
+            ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, twins=twins, seed=seed + 1, tolerance_mm=tolerance_mm if adaptive_margin else None).run(
+                "dt", audit_every=audit_every
+            )
+        )
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         cmp.runs["dt"] = dt
     if "conservative" in methods:

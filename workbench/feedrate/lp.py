@@ -58,6 +58,7 @@ class WindowData:
     d: np.ndarray | None = None
     p_lo: np.ndarray | None = None  # trust region (None: none)
     p_hi: np.ndarray | None = None
+    e_max_mm: float | None = None  # this window's contour limit (None: the LP's own)
 
 
 @dataclass(frozen=True)
@@ -112,8 +113,9 @@ class WindowLP:
             self.C = cp.Parameter((n_h, n_h), name="C")
             self.d = cp.Parameter(n_h, name="d")
             sc = cp.Variable(n_h, nonneg=True, name="slack_contour")
-            cons["contour"] = cp.abs(self.C @ p + self.d) <= limits.e_max_mm + sc
-            cons["contour_slack"] = sc <= slack * limits.e_max_mm
+            self.e_max = cp.Parameter(nonneg=True, name="e_max")
+            cons["contour"] = cp.abs(self.C @ p + self.d) <= self.e_max + sc
+            cons["contour_slack"] = sc <= slack * self.e_max
             penalty = penalty + cp.sum(sc) / (slack * limits.e_max_mm)
         self.p_lo = cp.Parameter(n_h, name="p_lo")
         self.p_hi = cp.Parameter(n_h, name="p_hi")
@@ -139,6 +141,7 @@ class WindowLP:
         if self.has_contour:
             self.C.value = data.C
             self.d.value = data.d
+            self.e_max.value = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
         self.p_lo.value = np.full(self.n_h, -1.0) if data.p_lo is None else data.p_lo
         self.p_hi.value = np.full(self.n_h, 2.0) if data.p_hi is None else data.p_hi
         t0 = time.perf_counter()
@@ -188,8 +191,9 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
                 bad.append(f"jerk {name}: {np.abs(jerk).max() / ts**3:.6g} mm/s³ > {limits.j_max_mm_s3:g}")
     if np.isfinite(limits.e_max_mm) and data.C is not None:
         e = data.C @ p + data.d
-        if (np.abs(e) > limits.e_max_mm * (1 + slack) + tol).any():
-            bad.append(f"contour: {np.abs(e).max():.6g} mm > {limits.e_max_mm:g}")
+        e_lim = limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+        if (np.abs(e) > e_lim * (1 + slack) + tol).any():
+            bad.append(f"contour: {np.abs(e).max():.6g} mm > {e_lim:g}")
     return bad
 
 
@@ -266,8 +270,9 @@ class MatrixLP:
                 put(J, self.j_lim - cj, f"sj{i}")
                 put(-J, self.j_lim + cj, f"sj{i}")
         if self.has_contour:
-            put(data.C, self.limits.e_max_mm - data.d, "sc")
-            put(-data.C, self.limits.e_max_mm + data.d, "sc")
+            e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+            put(data.C, e - data.d, "sc")
+            put(-data.C, e + data.d, "sc")
         return A, b
 
     def solve(self, data: WindowData) -> Solution:
@@ -283,7 +288,8 @@ class MatrixLP:
         hi = np.zeros(self.n_var)
         lo[self.cols["p"]] = -1.0 if data.p_lo is None else data.p_lo
         hi[self.cols["p"]] = 1.0 if data.p_hi is None else np.minimum(data.p_hi, 1.0)
-        for blk, lim in (("sa0", self.a_lim), ("sa1", self.a_lim), ("sj0", self.j_lim), ("sj1", self.j_lim), ("sc", self.limits.e_max_mm)):
+        e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+        for blk, lim in (("sa0", self.a_lim), ("sa1", self.a_lim), ("sj0", self.j_lim), ("sj1", self.j_lim), ("sc", e)):
             if blk in self.cols:
                 hi[self.cols[blk]] = self.slack * lim
         A = sparse.csc_matrix(np.vstack([A_ub, self._A_eq_dense]))
@@ -309,6 +315,11 @@ class MatrixLP:
             h.setBasis(self._basis)
         h.run()
         status = h.getModelStatus()
+        if status != highspy.HighsModelStatus.kOptimal and self._basis is not None:  # once more, cold
+            self._basis = None
+            h.passModel(lp)
+            h.run()
+            status = h.getModelStatus()
         if status == highspy.HighsModelStatus.kOptimal:
             self._basis = h.getBasis()
         dt = time.perf_counter() - t0
