@@ -79,7 +79,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ClosedLoop:
     """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20):
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = 0.1):
         from workbench.machine import Parts, SimulatedMachine
         from workbench.twin.lpfbs import Lpfbs
 
@@ -118,7 +118,13 @@ class ClosedLoop:
             j_max_mm_s3=None if limits.j_max_mm_s3 is None else limits.j_max_mm_s3 * keep,
             e_max_mm=limits.e_max_mm * keep,
         )
-        self.lp = (MatrixLP if solver == "highs" else WindowLP)(self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0)
+        # the contour rows may be exceeded by up to ``contour_slack`` of E_max (penalized): the twin
+        # learns every window, so the previous plan can miss the new prediction by a little, and a
+        # plan close to it beats stopping; E_max itself keeps its margin to the tolerance
+        self.contour_slack = contour_slack
+        self.lp = (MatrixLP if solver == "highs" else WindowLP)(
+            self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0
+        )
         # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
         self.E = {a: np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.pre[a].preview - self.n_h, 1))]) for a in ("x", "y")}
 
@@ -150,7 +156,7 @@ class ClosedLoop:
                 why = f"LP {s.status} (iteration {it + 1})"
                 break
             if audit_every:
-                bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack)
+                bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack, contour_slack=self.lp.contour_slack)
                 if bad:
                     audits.append({"window": j, "violations": bad})
             true_bad = self.true_violations(p_hist, s.p, maps)
@@ -185,7 +191,7 @@ class ClosedLoop:
             eps = [x[:, i] - (maps[a][0] @ x[:, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
             e = np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
             e_lim = self.limits.e_max_mm if self.e_window is None else self.e_window
-            if e.max() > e_lim * (1 + tol):
+            if e.max() > e_lim * (1 + self.contour_slack):
                 bad.append(f"predicted contour error {e.max():.4f} mm")
         return bad
 

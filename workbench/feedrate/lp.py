@@ -73,10 +73,11 @@ class Solution:
 class WindowLP:
     """The LP of one window, built once (DPP); :meth:`solve` sets the parameters and solves."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None):
         import cvxpy as cp
 
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
+        self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
         p = cp.Variable(n_h, name="p")
         self.p_hist = cp.Parameter(3, name="p_hist")
@@ -115,8 +116,8 @@ class WindowLP:
             sc = cp.Variable(n_h, nonneg=True, name="slack_contour")
             self.e_max = cp.Parameter(nonneg=True, name="e_max")
             cons["contour"] = cp.abs(self.C @ p + self.d) <= self.e_max + sc
-            cons["contour_slack"] = sc <= slack * self.e_max
-            penalty = penalty + cp.sum(sc) / (slack * limits.e_max_mm)
+            cons["contour_slack"] = sc <= self.contour_slack * self.e_max
+            penalty = penalty + cp.sum(sc) / (self.contour_slack * limits.e_max_mm)
         self.p_lo = cp.Parameter(n_h, name="p_lo")
         self.p_hi = cp.Parameter(n_h, name="p_hi")
         cons["trust_lo"] = p >= self.p_lo
@@ -156,7 +157,7 @@ class WindowLP:
         return Solution(status="optimal", p=np.array(self.p.value, dtype=float), solve_s=dt)
 
 
-def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, tol: float = 1e-7) -> list[str]:
+def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, tol: float = 1e-7) -> list[str]:
     """Every constraint of the window LP re-checked on ``p`` with plain numpy (not the solver's word).
 
     Acceleration, jerk and contour rows are held to their limit times ``1 + slack`` (the LP's
@@ -192,7 +193,7 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
     if np.isfinite(limits.e_max_mm) and data.C is not None:
         e = data.C @ p + data.d
         e_lim = limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
-        if (np.abs(e) > e_lim * (1 + slack) + tol).any():
+        if (np.abs(e) > e_lim * (1 + (slack if contour_slack is None else contour_slack)) + tol).any():
             bad.append(f"contour: {np.abs(e).max():.6g} mm > {e_lim:g}")
     return bad
 
@@ -202,10 +203,11 @@ class MatrixLP:
     (``highspy``; the time includes assembling): the modelling layer costs more than the solve at
     this size (cvxpy: 7-15 ms a window, this: see ``benchmarks/bench_feedrate.py``). Variables ``[p, slack_accel_x, slack_accel_y, (slack_jerk_x, _y), (slack_contour)]``."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None):
         from scipy import sparse
 
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
+        self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
         self.has_jerk = limits.j_max_mm_s3 is not None
         n = n_h
@@ -221,9 +223,9 @@ class MatrixLP:
         self.D3 = sparse.diags([np.ones(n), -3 * np.ones(n - 1), 3 * np.ones(n - 2), -np.ones(n - 3)], [0, -1, -2, -3], shape=(n, n)).tocsr()
         c = np.zeros(self.n_var)
         c[self.cols["p"]] = -1.0
-        for b, lim in (("sa0", self.a_lim), ("sa1", self.a_lim), ("sj0", self.j_lim), ("sj1", self.j_lim), ("sc", limits.e_max_mm)):
+        for b, lim, frac in (("sa0", self.a_lim, slack), ("sa1", self.a_lim, slack), ("sj0", self.j_lim, slack), ("sj1", self.j_lim, slack), ("sc", limits.e_max_mm, self.contour_slack)):
             if b in self.cols:
-                c[self.cols[b]] = 1e3 / (slack * lim)
+                c[self.cols[b]] = 1e3 / (frac * lim)
         self.c = c
         A_eq = np.zeros((2, self.n_var))
         A_eq[0, n - 1], A_eq[0, n - 2] = 1, -1
@@ -289,9 +291,9 @@ class MatrixLP:
         lo[self.cols["p"]] = -1.0 if data.p_lo is None else data.p_lo
         hi[self.cols["p"]] = 1.0 if data.p_hi is None else np.minimum(data.p_hi, 1.0)
         e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
-        for blk, lim in (("sa0", self.a_lim), ("sa1", self.a_lim), ("sj0", self.j_lim), ("sj1", self.j_lim), ("sc", e)):
+        for blk, lim, frac in (("sa0", self.a_lim, self.slack), ("sa1", self.a_lim, self.slack), ("sj0", self.j_lim, self.slack), ("sj1", self.j_lim, self.slack), ("sc", e, self.contour_slack)):
             if blk in self.cols:
-                hi[self.cols[blk]] = self.slack * lim
+                hi[self.cols[blk]] = frac * lim
         A = sparse.csc_matrix(np.vstack([A_ub, self._A_eq_dense]))
         lp = highspy.HighsLp()
         lp.num_col_ = self.n_var
