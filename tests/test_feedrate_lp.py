@@ -83,3 +83,18 @@ def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec)
     assert "the limits cannot be met from there (last: " in r.message and r.message.endswith("the machine was brought to rest")
     assert r.fallbacks and all("reason" in f for f in r.fallbacks)
     assert np.ptp(r.x_c[-30:], axis=0).max() < 1e-9  # the last window holds the command: at rest
+
+
+def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
+    from workbench.feedrate.compare import run_comparison
+
+    c = run_comparison(square(10.0), spec, _models(spec), scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, bisection_steps=3)
+    assert set(c.metrics) == {"conservative", "physics", "dt"}
+    for m in c.metrics.values():
+        for key in ("cycle_time_s", "max_contour_error_mm", "p99_contour_error_mm", "rms_contour_error_mm", "tolerance_violation_samples",
+                    "rms_prediction_error_mm", "max_feed_mm_s", "max_axis_accel_mm_s2", "lp_solve_ms", "compute_time_s", "motion_time_s", "fallbacks"):  # fmt: skip
+            assert key in m
+        assert m["limits_within_1pct"] and m["audit_failures"] == 0 and m["cycle_time_s"] > 0
+    assert c.metrics["conservative"]["scale"] is not None and c.metrics["conservative"]["bisection"]
+    # the twin predicts the measured positions better than the physics model alone
+    assert max(c.metrics["dt"]["rms_prediction_error_mm"].values()) < max(c.metrics["physics"]["rms_prediction_error_mm"].values())
