@@ -98,3 +98,24 @@ def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
     assert c.metrics["conservative"]["scale"] is not None and c.metrics["conservative"]["bisection"]
     # the twin predicts the measured positions better than the physics model alone
     assert max(c.metrics["dt"]["rms_prediction_error_mm"].values()) < max(c.metrics["physics"]["rms_prediction_error_mm"].values())
+
+
+@pytest.mark.slow
+def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
+    import json
+    from pathlib import Path
+
+    from workbench.pipeline import load_pipeline, run_pipeline
+
+    repo = Path(__file__).resolve().parent.parent
+    result = run_pipeline(load_pipeline(repo / "pipelines" / "butterfly_air.toml"), tmp_path / "r", cache_dir=tmp_path / "c")
+    m = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]["report"]
+    assert m["tolerance_mm"] == 0.15 and m["e_max_mm"] == 0.12 and m["scenario"] == "air"
+    for method in ("conservative", "physics", "dt"):
+        d = m[method]
+        for key in ("cycle_time_s", "max_contour_error_mm", "p99_contour_error_mm", "rms_contour_error_mm", "tolerance_violation_samples",
+                    "rms_prediction_error_mm", "max_feed_mm_s", "max_axis_accel_mm_s2", "lp_solve_ms", "compute_time_s", "motion_time_s", "fallbacks"):  # fmt: skip
+            assert key in d
+        assert d["limits_within_1pct"] and d["audit_failures"] == 0
+    assert m["conservative"]["tolerance_violation_samples"] == 0  # the bisection's job
+    assert m["physics"]["tolerance_violation_samples"] > 0  # as in the seed: Ĥ alone does not see the machine's errors

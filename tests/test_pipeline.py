@@ -104,7 +104,8 @@ def test_every_step_is_documented_and_the_readme_reference_is_current():
     reg = registry()
     assert list(reg) == [
         "frf_test_log", "run_log", "axis_model", "order_scan", "nominal_model", "sec31_run", "twin_evaluation",
-        "precompensation_check", "identification_section", "sec31_section", "twin_section", "precompensation_section",
+        "precompensation_check", "feedrate_comparison", "identification_section", "sec31_section", "twin_section", "precompensation_section",
+        "feedrate_section",
     ]  # fmt: skip
     for s in reg.values():
         assert s.doc, s.name

@@ -32,8 +32,10 @@ STEP_MODULES = (
     "workbench.ingest.steps",
     "workbench.identify.steps",
     "workbench.twin.steps",
+    "workbench.feedrate.steps",
     "workbench.report.identification",
     "workbench.report.twin",
+    "workbench.report.feedrate",
 )
 
 _REGISTRY: dict[str, StepSpec] = {}

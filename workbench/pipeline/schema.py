@@ -36,6 +36,7 @@ TYPES: dict[str, str] = {
     "prediction_study": "one run of the seed's §3.1 study (`Sec31Result`: test-cycle signals, RMS prediction errors with and without the internal model)",
     "twin_evaluation": "the twin's prediction errors on one axis of a run log (`TwinEvaluation`: physics-only, hybrid without and with the internal model)",
     "precompensation_check": "LPFBS against full-preview FBS on one axis of a path (`LpfbsCheck`)",
+    "feedrate_comparison": "conservative vs physics-based vs DT-based on one toolpath (`Comparison`: runs, metrics, settings)",
     "section": "a report section (`Section`: text, tables, figures, metrics, files)",
 }
 
@@ -66,6 +67,7 @@ class Param:
     choices: tuple = ()
     min: float | None = None
     max: float | None = None
+    finite: bool = True  # False: a float may be inf (e.g. "no contour limit")
 
     def __post_init__(self):
         if not _KIND.match(self.kind):
@@ -110,7 +112,7 @@ class Param:
             raise SchemaViolation(f"expected {self.expected()}, found {_describe(v)}")
         if b == "float":
             v = float(v)
-            if not math.isfinite(v):
+            if math.isnan(v) or (self.finite and not math.isfinite(v)):
                 raise SchemaViolation(f"expected a finite number, found {v}")
         if b in ("int", "float"):
             if self.min is not None and v < self.min:

@@ -1,0 +1,62 @@
+"""Pipeline steps of the feedrate stage (see ``pipelines/README.md``)."""
+
+from __future__ import annotations
+
+from workbench.pipeline.registry import step
+from workbench.pipeline.schema import Input, Param
+
+
+@step(
+    produces="feedrate_comparison",
+    inputs={
+        "machine": Input("file", "the simulated machine (machine file)", default="datasets/machines/reference_machine.toml"),
+        "toolpath": Input("file", "the toolpath (NURBS JSON)", default="datasets/paths/butterfly_nurbs.json"),
+        "models": Input("axis_model", "identified Ĝx, Ĝy (default: the machine file's nominal Eq. 16)", many=True, optional=True),
+    },
+    params={
+        "scenario": Param("str", "air cutting or machining (cutting forces at the spindle harmonics)", default="air", choices=("air", "machining")),
+        "v_max_mm_s": Param("float", "feed limit", default=30.0, unit="mm/s", min=1e-3),
+        "a_max_m_s2": Param("float", "axis acceleration limit", default=1.0, unit="m/s²", min=1e-3),
+        "j_max_m_s3": Param("float", "axis jerk limit (none: no jerk rows)", unit="m/s³", optional=True, min=1e-3),
+        "tolerance_mm": Param("float", "contour tolerance the measured error is judged against", default=0.15, unit="mm", min=0.0),
+        "e_max_mm": Param("float", "contour limit of the LP (inf or left out: the purely kinematic optimum)", unit="mm", optional=True, min=0.0, finite=False),
+        "n_w": Param("int", "committed window", default=30, min=3),
+        "n_tail": Param("int", "horizon beyond the window (it ends at rest)", default=30, min=3),
+        "n2": Param("int", "twin: past steps of x̂", default=2, min=0),
+        "n3": Param("int", "twin: past steps of e and ẽ", default=30, min=1),
+        "ridge_lambda": Param("float", "twin: ridge λ", default=0.01, min=1e-12),
+        "forgetting": Param("float", "twin: RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
+        "spindle_harmonics": Param("int[]", "internal model at these multiples of the machine file's spindle speed (machining)", optional=True, min=1),
+        "methods": Param("str[]", "which methods run", default=["conservative", "physics", "dt"], choices=("conservative", "physics", "dt")),
+        "adaptive_margin": Param("bool", "DT: also hold each window below the tolerance less the largest recent miss of the contour prediction", default=False),
+        "bisection_steps": Param("int", "conservative: bisection steps of the limits' scale", default=8, min=1, max=20),
+        "seed": Param("int", "seed of the machine's sensor noise", default=0, min=0),
+    },
+)
+def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, adaptive_margin, bisection_steps, seed, progress=None):
+    """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
+    import numpy as np
+
+    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.lp import Limits
+    from workbench.machine import load_machine
+    from workbench.path.nurbs import ArcLengthPath, load_nurbs
+
+    spec = load_machine(machine)
+    path = ArcLengthPath.from_nurbs(load_nurbs(toolpath))
+    if models:
+        g = {m.axis: (np.asarray(m.num), np.asarray(m.den)) for m in models}
+    else:
+        g = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in ("x", "y")}
+    if set(g) != {"x", "y"}:
+        from workbench.feedrate.closed_loop import FeedrateError
+
+        raise FeedrateError(f"models: expected one model per axis x and y, found {sorted(g)}")
+    omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spindle_harmonics] if spindle_harmonics else None
+    limits = Limits(v_max_mm_s, a_max_m_s2 * 1e3, None if j_max_m_s3 is None else j_max_m_s3 * 1e3, float("inf") if e_max_mm is None else e_max_mm)
+    c = run_comparison(
+        path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
+        forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, bisection_steps=bisection_steps, adaptive_margin=adaptive_margin, progress=progress,
+    )  # fmt: skip
+    c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": str(toolpath), "length_mm": path.length_mm})
+    return c

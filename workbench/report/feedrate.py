@@ -1,0 +1,99 @@
+"""The report section of the feedrate comparison (a pipeline step; see ``pipelines/README.md``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workbench.pipeline.registry import step
+from workbench.pipeline.schema import Input, Param
+
+LABELS = {"conservative": "conservative", "physics": "physics-based", "dt": "DT-based"}
+COLORS = {"conservative": "0.45", "physics": "C3", "dt": "C0"}
+
+
+def _figures(c):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    L = c.settings.get("length_mm", 1.0)
+    ts = 0.002
+    fig, (ax_f, ax_e) = plt.subplots(2, 1, figsize=(9, 6.4), sharex=True)
+    for m, r in c.runs.items():
+        s = r.p * L
+        feed = np.concatenate([[0.0], np.diff(r.p)]) * L / ts
+        ax_f.plot(s, feed, lw=0.7, color=COLORS[m], label=LABELS[m])
+        ax_e.plot(s, r.contour_mm * 1e3, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: max {r.contour_mm.max() * 1e3:.0f} µm")
+    ax_e.axhline(c.tolerance_mm * 1e3, color="k", ls="--", lw=0.8, label=f"tolerance {c.tolerance_mm * 1e3:.0f} µm")
+    if np.isfinite(c.limits.e_max_mm):
+        ax_e.axhline(c.limits.e_max_mm * 1e3, color="k", ls=":", lw=0.8, label=f"E_max {c.limits.e_max_mm * 1e3:.0f} µm")
+    ax_f.set_ylabel("feed (mm/s)")
+    ax_e.set_ylabel("measured contour error (µm)")
+    ax_e.set_xlabel("position along the path (mm)")
+    for ax in (ax_f, ax_e):
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    ax_f.set_title(f"{c.scenario}: feed and measured contour error along the path", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+@step(
+    produces="section",
+    inputs={"comparison": Input("feedrate_comparison", "the three runs")},
+    params={"title": Param("str", "the section's title", default="Feedrate optimization: conservative vs physics-based vs DT-based")},
+)
+def feedrate_section(comparison, *, title):
+    """The comparison beside the seed's §3.3 figures: cycle times, contour errors, limits, compute; a feed and contour-error figure."""
+    from workbench.feedrate.compare import PAPER
+    from workbench.report.section import Section, Table, Text, fmt, svg_figure
+
+    c = comparison
+    base = c.metrics.get("conservative", {}).get("cycle_time_s")
+    rows = []
+    for m in ("conservative", "physics", "dt"):
+        if m not in c.metrics:
+            continue
+        d = c.metrics[m]
+        faster = f"{100 * (1 - d['cycle_time_s'] / base):.1f} %" if base and m != "conservative" else "-"
+        rows.append(
+            (
+                LABELS[m],
+                f"{d['cycle_time_s']:.2f}",
+                faster,
+                fmt(d["max_contour_error_mm"] * 1e3),
+                fmt(d["p99_contour_error_mm"] * 1e3),
+                str(d["tolerance_violation_samples"]),
+                f"{d['rms_prediction_error_mm']['x'] * 1e3:.1f} / {d['rms_prediction_error_mm']['y'] * 1e3:.1f}",
+                f"{d['max_axis_accel_mm_s2']['x']:.0f} / {d['max_axis_accel_mm_s2']['y']:.0f}",
+                "-" if not d["lp_solve_ms"]["solves"] else f"{d['lp_solve_ms']['median']:.1f} / {d['lp_solve_ms']['p99']:.1f}",
+                f"{d['compute_over_motion']:.3f}",
+                str(d["fallbacks"]),
+            )
+        )
+    paper = PAPER.get(c.scenario, {})
+    rows.append(("seed §3.3 (DT vs conservative)", "-", f"{paper.get('dt_faster_than_conservative_pct', float('nan')):g} %", "-", "-", "-", "-", "-", "-", "-", "-"))
+    cons = c.metrics.get("conservative", {})
+    text = (
+        f"Scenario **{c.scenario}**; limits {c.limits.v_max_mm_s:g} mm/s, {c.limits.a_max_mm_s2 / 1e3:g} m/s² per axis"
+        + (f", {c.limits.j_max_mm_s3 / 1e3:g} m/s³" if c.limits.j_max_mm_s3 else "")
+        + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
+        f"n2 {c.settings['n2']}, n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, internal model "
+        f"{', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz']) or 'none'} Hz. Contour errors are measured (encoders against the path). "
+        + (f"The conservative limits' scale found by bisection: {cons.get('scale')}; it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
+    )
+    blocks = [
+        Text(text),
+        Table(
+            ("method", "cycle time (s)", "faster than conservative", "max contour (µm)", "p99 contour (µm)", "samples over tolerance",
+             "RMS prediction x / y (µm)", "max accel x / y (mm/s²)", "LP median / p99 (ms)", "compute / motion", "fallbacks"),  # fmt: skip
+            tuple(rows),
+            caption="Measured on the simulated machine",
+        ),
+        svg_figure(_figures(c), name="feedrate", caption="Feed and measured contour error along the path, every method on the same scales."),
+    ]
+    metrics = {"tolerance_mm": c.tolerance_mm, "e_max_mm": c.limits.e_max_mm, "scenario": c.scenario, "paper": paper, "settings": c.settings}
+    for m, d in c.metrics.items():
+        metrics[m] = d
+    return Section(title=title, blocks=tuple(blocks), metrics=metrics)
