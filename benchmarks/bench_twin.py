@@ -14,18 +14,9 @@ Run:  python benchmarks/bench_twin.py [--samples 20000] [--repeat 3]
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
-
-
-def best_of(repeat, fn):
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+from bench_ingest import best_of  # same directory: run as `python benchmarks/bench_twin.py`
 
 
 def main() -> None:

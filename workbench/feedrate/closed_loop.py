@@ -262,9 +262,8 @@ class ClosedLoop:
                 sol, why = self._slp(j, p_hist, q if q is not None else p_ref, maps, n_h * v_step, self.n_relin, solve_ms, audits, audit_every, feasible_start=True)
                 if sol is None and q is not None:
                     sol = q
-            if sol is None:
-                fallbacks.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "reason": why})
             if sol is None:  # fallback: follow the previous plan's tail (it ends at rest), else stay
+                fallbacks.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "reason": why})
                 sol = np.concatenate([plan[n_w:], np.full(n_w, plan[-1])]) if plan is not None else np.full(n_h, p_hist[2])
             plan = np.clip(sol, p_hist[2], 1.0)
             plan = np.maximum.accumulate(plan)
@@ -351,9 +350,8 @@ def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: flo
         xc[:, i], xh[:, i] = lpfbs_run(xd[:, i], *models[a], spec.ts)
     compute = time.perf_counter() - t0
     m = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
-    from workbench.twin.lpfbs import Lpfbs
-
-    m.reset({a: Lpfbs(*models[a], spec.ts).start(xd[0, i]).u0 for i, a in enumerate(("x", "y"))})
+    # at rest under the command that holds x̂ at the path's start (LPFBS's u0 = x_d(0) / Ĝ(1))
+    m.reset({a: xd[0, i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0) for i, a in enumerate(("x", "y"))})
     b = m.step({"x": xc[:, 0], "y": xc[:, 1]})
     xe = np.column_stack([b.encoder_mm["x"], b.encoder_mm["y"]])
     return RunRecord(method="conservative", t_s=np.arange(p.size) * spec.ts, p=p, x_d=xd, x_c=xc, x_enc=xe, x_pred=xh, contour_mm=np.zeros(p.size), compute_s=compute)

@@ -144,7 +144,8 @@ def run_comparison(
 
         def attempt(scale):
             r = measure(conservative_run(path, spec, models, scenario=scenario, v_max_mm_s=limits.v_max_mm_s * scale, a_max_mm_s2=limits.a_max_mm_s2 * scale, jerk_time_s=jerk_time_s, seed=seed + 2))
-            trials.append({"scale": scale, "max_contour_error_mm": float(r.contour_mm.max()), "cycle_time_s": _motion_span(r.p)[1] * spec.ts - _motion_span(r.p)[0] * spec.ts})
+            i0, i1 = _motion_span(r.p)
+            trials.append({"scale": scale, "max_contour_error_mm": float(r.contour_mm.max()), "cycle_time_s": (i1 - i0) * spec.ts})
             return r
 
         best, best_scale = attempt(1.0), 1.0

@@ -201,11 +201,11 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
 class MatrixLP:
     """The same LP as :class:`WindowLP`, assembled as matrices and passed to HiGHS directly
     (``highspy``; the time includes assembling): the modelling layer costs more than the solve at
-    this size (cvxpy: 7-15 ms a window, this: see ``benchmarks/bench_feedrate.py``). Variables ``[p, slack_accel_x, slack_accel_y, (slack_jerk_x, _y), (slack_contour)]``."""
+    this size (measured on one window: cvxpy 7-15 ms, this 5-10 ms; in the closed loop 2.4 ms median
+    without contour rows, 5.8 ms with). Variables ``[p, slack_accel_x, slack_accel_y, (slack_jerk_x,
+    _y), (slack_contour)]``."""
 
     def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None):
-        from scipy import sparse
-
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
@@ -217,21 +217,19 @@ class MatrixLP:
         blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else [])
         self.cols = {b: slice(i * n, (i + 1) * n) for i, b in enumerate(blocks)}
         self.n_var = n * len(blocks)
-        D1 = sparse.diags([np.ones(n), -np.ones(n - 1)], [0, -1], shape=(n, n))  # p_k - p_{k-1} (k=0 row: p_0)
-        self.D1 = D1.tocsr()
-        self.D2 = sparse.diags([np.ones(n), -2 * np.ones(n - 1), np.ones(n - 2)], [0, -1, -2], shape=(n, n)).tocsr()
-        self.D3 = sparse.diags([np.ones(n), -3 * np.ones(n - 1), 3 * np.ones(n - 2), -np.ones(n - 3)], [0, -1, -2, -3], shape=(n, n)).tocsr()
+        # difference operators over the horizon (row k: p_k - p_{k-1}, etc.; the history enters the right-hand side)
+        self.D1 = np.eye(n) - np.eye(n, k=-1)
+        self.D2 = np.eye(n) - 2 * np.eye(n, k=-1) + np.eye(n, k=-2)
+        self.D3 = np.eye(n) - 3 * np.eye(n, k=-1) + 3 * np.eye(n, k=-2) - np.eye(n, k=-3)
         c = np.zeros(self.n_var)
         c[self.cols["p"]] = -1.0
         for b, lim, frac in (("sa0", self.a_lim, slack), ("sa1", self.a_lim, slack), ("sj0", self.j_lim, slack), ("sj1", self.j_lim, slack), ("sc", limits.e_max_mm, self.contour_slack)):
             if b in self.cols:
                 c[self.cols[b]] = 1e3 / (frac * lim)
         self.c = c
-        A_eq = np.zeros((2, self.n_var))
-        A_eq[0, n - 1], A_eq[0, n - 2] = 1, -1
-        A_eq[1, n - 1], A_eq[1, n - 3] = 1, -1
-        self.A_eq = sparse.csr_matrix(A_eq)
-        self._A_eq_dense = A_eq
+        self.A_eq = np.zeros((2, self.n_var))  # terminal: the horizon ends at rest
+        self.A_eq[0, n - 1], self.A_eq[0, n - 2] = 1, -1
+        self.A_eq[1, n - 1], self.A_eq[1, n - 3] = 1, -1
 
     def _rows(self, data: WindowData):
         """Dense ``A_ub``, ``b_ub`` (rows: monotone, feed, ±accel x, ±accel y, (±jerk), (±contour))."""
@@ -241,10 +239,7 @@ class MatrixLP:
         A = np.zeros((n_blocks * n, nv))
         b = np.empty(n_blocks * n)
         P = self.cols["p"]
-        D1 = self.D1.toarray() if not hasattr(self, "_D") else None
-        if not hasattr(self, "_D"):
-            self._D = (D1, self.D2.toarray(), self.D3.toarray())
-        D1, D2, D3 = self._D
+        D1, D2, D3 = self.D1, self.D2, self.D3
         first = np.zeros(n)
         first[0] = ph[2]
         r = 0
@@ -294,7 +289,7 @@ class MatrixLP:
         for blk, lim, frac in (("sa0", self.a_lim, self.slack), ("sa1", self.a_lim, self.slack), ("sj0", self.j_lim, self.slack), ("sj1", self.j_lim, self.slack), ("sc", e, self.contour_slack)):
             if blk in self.cols:
                 hi[self.cols[blk]] = frac * lim
-        A = sparse.csc_matrix(np.vstack([A_ub, self._A_eq_dense]))
+        A = sparse.csc_matrix(np.vstack([A_ub, self.A_eq]))
         lp = highspy.HighsLp()
         lp.num_col_ = self.n_var
         lp.num_row_ = A.shape[0]

@@ -29,7 +29,7 @@ import numpy as np
 from workbench.errors import IdentificationError
 from workbench.identify.frf import Frf, estimate_frf, second_difference
 from workbench.identify.sampled import RefinementNotNeeded, SampledData, SampledFit, continuous_from_discrete, refine_sampled
-from workbench.identify.tffit import DiscreteModel, TfFit, discrete_response, fit_tf
+from workbench.identify.tffit import DiscreteModel, TfFit, discrete_response, filter_from_rest, fit_tf
 
 METHODS = ("auto", "sampled", "frf")
 
@@ -85,16 +85,8 @@ class AxisModel(DiscreteModel):
 
 def encoder_prediction_rms(run, axis: str, num, den, *, skip_s: float = 0.1) -> float:
     """RMS of ``encoder - G(z) command`` (mm), with the model started at rest at the first command."""
-    from scipy.signal import lfilter, lfiltic
-
-    u = run.command_mm[axis]
+    pred = filter_from_rest(num, den, run.command_mm[axis])
     y = run.encoder_mm[axis]
-    num = np.asarray(num, dtype=float)
-    den = np.asarray(den, dtype=float)
-    b = np.concatenate((np.zeros(den.size - num.size), num))
-    dc = np.sum(b) / np.sum(den) if abs(np.sum(den)) > 1e-12 else 0.0
-    zi = lfiltic(b, den, y=np.full(den.size - 1, dc * u[0]), x=np.full(b.size - 1, u[0]))
-    pred, _ = lfilter(b, den, u, zi=zi)
     k0 = int(np.ceil(skip_s / run.ts))
     return float(np.sqrt(np.mean((y[k0:] - pred[k0:]) ** 2)))
 

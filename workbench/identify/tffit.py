@@ -44,6 +44,26 @@ class Root:
         return cls(z, float(wn / (2 * np.pi)), float(-s.real / wn) if wn > 0 else float("nan"))
 
 
+def padded_numerator(num, den) -> np.ndarray:
+    """``num`` padded with leading zeros to ``den``'s length: what ``scipy.signal.lfilter`` reads (powers of z⁻¹)."""
+    num = np.asarray(num, dtype=float)
+    den = np.asarray(den, dtype=float)
+    return np.concatenate([np.zeros(den.size - num.size), num]) if num.size < den.size else num
+
+
+def filter_from_rest(num, den, u, *, rest: float | None = None) -> np.ndarray:
+    """``num/den`` driven by ``u``, at rest before sample 0 under the held input ``rest`` (default ``u[0]``)."""
+    from scipy.signal import lfilter, lfiltic
+
+    u = np.asarray(u, dtype=float)
+    den = np.asarray(den, dtype=float)
+    b = padded_numerator(num, den)
+    u0 = float(u[0]) if rest is None else float(rest)
+    dc = np.sum(b) / np.sum(den) if abs(np.sum(den)) > 1e-12 else 0.0
+    zi = lfiltic(b, den, y=np.full(den.size - 1, dc * u0), x=np.full(b.size - 1, u0))
+    return lfilter(b, den, u, zi=zi)[0]
+
+
 def discrete_response(num, den, ts: float, omega) -> np.ndarray:
     """``num/den`` (descending powers of z) at ``z = exp(j omega ts)``, omega in rad/s: (F,) complex."""
     z = np.exp(1j * np.asarray(omega, dtype=float) * ts)

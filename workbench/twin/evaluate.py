@@ -31,17 +31,11 @@ class SuggestedFrequency:
 
 def physics_prediction(run, axis: str, num, den) -> np.ndarray:
     """``Ĝ x_c`` on the controller grid (mm), starting at rest at the first command."""
-    from scipy.signal import lfilter, lfiltic
+    from workbench.identify.tffit import filter_from_rest
 
     if axis not in run.axes:
         raise TwinError(f"{run.source}: no axis {axis!r} (axes: {', '.join(run.axes)})")
-    num = np.asarray(num, dtype=float)
-    den = np.asarray(den, dtype=float)
-    b = np.concatenate([np.zeros(den.size - num.size), num]) if num.size < den.size else num
-    xc = run.command_mm[axis]
-    gain = b.sum() / den.sum()
-    zi = lfiltic(b, den, np.full(den.size, xc[0] * gain), np.full(b.size, xc[0]))
-    return lfilter(b, den, xc, zi=zi)[0]
+    return filter_from_rest(num, den, run.command_mm[axis])
 
 
 def suggest_internal_model(run, axis: str, num, den, *, n_max: int = 4, min_strength_db: float = 15.0, f_min_hz: float = 5.0, segment_s: float = 4.0) -> list[SuggestedFrequency]:

@@ -231,6 +231,11 @@ class HybridModel:
             i += 1
         return W, P, innov
 
+    def _weight_blocks(self):
+        """``W_`` split as the features are: bias, x̂ lags, e lags, ẽ lags (empty without internal model)."""
+        n2, n3, W = self.n2, self.n3, self.W_
+        return W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3], W[n2 + 2 + n3:]
+
     def predict(self, x_hat) -> np.ndarray:
         """x̃ for the next batch (after the last fit/partial_fit) from its physics prediction ``x_hat`` (mm)."""
         self._require_fitted()
@@ -238,9 +243,7 @@ class HybridModel:
         if not np.isfinite(x_hat).all():
             raise TwinError("predict: x_hat (the physics prediction) has non-finite samples")
         n, n2, n3 = x_hat.size, self.n2, self.n3
-        W = self.W_
-        w0, wx, we = W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3]
-        wt = W[n2 + 2 + n3:]
+        w0, wx, we, wt = self._weight_blocks()
         X = np.concatenate([self.xhat_hist_, x_hat])
         E = np.concatenate([self.e_hist_, np.zeros(n)])
         ET = np.concatenate([self.et_hist_, np.zeros(n)]) if self.im_ is not None else None
@@ -264,9 +267,7 @@ class HybridModel:
         """``(A, c)`` with ``predict(x_hat) == A @ x_hat + c`` for every batch ``x_hat`` of length ``n``."""
         self._require_fitted()
         n2, n3 = self.n2, self.n3
-        W = self.W_
-        w0, wx, we = W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3]
-        wt = W[n2 + 2 + n3:]
+        w0, wx, we, wt = self._weight_blocks()
         # every quantity as (coefficients over x_hat (n,), constant)
         Xc = np.vstack([np.zeros((n2, n)), np.eye(n)])
         X0 = np.concatenate([self.xhat_hist_, np.zeros(n)])

@@ -42,12 +42,11 @@ def impulse_response(num, den, n: int) -> np.ndarray:
     """The first ``n`` samples of the impulse response of ``num/den`` (descending powers of z)."""
     from scipy.signal import lfilter
 
-    num = np.asarray(num, dtype=float)
-    den = np.asarray(den, dtype=float)
-    b = np.concatenate([np.zeros(den.size - num.size), num]) if num.size < den.size else num
+    from workbench.identify.tffit import padded_numerator
+
     u = np.zeros(n)
     u[0] = 1.0
-    return lfilter(b, den, u)
+    return lfilter(padded_numerator(num, den), np.asarray(den, dtype=float), u)
 
 
 def truncation_length(num, den, *, tail: float = 1e-7, n_min: int = 20, n_max: int = 4000) -> int:
@@ -256,7 +255,7 @@ def check_lpfbs(x_d, num, den, ts: float, *, axis: str = "", physics: str = "", 
     """Run LPFBS and full-preview FBS on ``x_d`` and compare (see :class:`LpfbsCheck`)."""
     import time
 
-    from scipy.signal import lfilter
+    from workbench.identify.tffit import filter_from_rest
 
     x_d = np.asarray(x_d, dtype=float)
     L = Lpfbs(num, den, ts, **kw)
@@ -265,20 +264,10 @@ def check_lpfbs(x_d, num, den, ts: float, *, axis: str = "", physics: str = "", 
     t1 = time.perf_counter()
     xc_l, xh_l = lpfbs_run(x_d, num, den, ts, **kw)
     t2 = time.perf_counter()
-    num = np.asarray(num, dtype=float)
-    den = np.asarray(den, dtype=float)
-    b = np.concatenate([np.zeros(den.size - num.size), num]) if num.size < den.size else num
-    dc = L.basis.dc
-
-    u0 = x_d[0] / dc
-
-    def through_g(u):  # Ĝ u from rest at the command u0, untruncated
-        return lfilter(b, den, u - u0) + dc * u0
-
     def rms(v):
         return float(np.sqrt(np.mean(v**2)))
 
-    e_unc = x_d - (lfilter(b, den, x_d - x_d[0]) + dc * x_d[0])  # x_c = x_d, at rest at x_d(0)
+    e_unc = x_d - filter_from_rest(num, den, x_d)  # x_c = x_d, at rest at x_d(0)
     return LpfbsCheck(
         axis=axis,
         physics=physics,
@@ -291,7 +280,7 @@ def check_lpfbs(x_d, num, den, ts: float, *, axis: str = "", physics: str = "", 
         tracking_max_limited=float(np.max(np.abs(x_d - xh_l))),
         xhat_diff_max=float(np.max(np.abs(xh_l - xh_f))),
         xc_diff_max=float(np.max(np.abs(xc_l - xc_f))),
-        truncation_max=float(np.max(np.abs(through_g(xc_l) - xh_l))),
+        truncation_max=float(np.max(np.abs(filter_from_rest(num, den, xc_l, rest=x_d[0] / L.basis.dc) - xh_l))),
         wall_full_s=t1 - t0,
         wall_limited_s=t2 - t1,
         t_s=np.arange(x_d.size) * ts,

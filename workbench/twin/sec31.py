@@ -57,7 +57,7 @@ def trajectory(kind: str, *, ts: float, v_max_mm_s: float = 100.0, a_max_m_s2: f
         k = max(1, int(round(jerk_time_s / ts)))
         vel_cycle = np.convolve(np.concatenate([vel_cycle, np.zeros(k)]), np.ones(k) / k)[: vel_cycle.size + k]
     x = np.concatenate([[0.0], np.cumsum(vel_cycle[:-1]) * ts])
-    return x - x[-1] * np.linspace(0, 1, x.size) * 0  # ends at rest, at 0 (out and back)
+    return x  # out and back: ends at rest at 0
 
 
 def second_order(wn: float, zeta: float, ts: float):

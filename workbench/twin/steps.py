@@ -42,12 +42,28 @@ def sec31_run(*, trajectory, travel_mm, dwell_s, v_max_mm_s, a_max_m_s2, ts, wn,
     )  # fmt: skip
 
 
+def _physics_model(step_name: str, model, nominal):
+    """The one physics model Ĝ a step was given (identified or reference) and its label."""
+    from workbench.errors import TwinError
+
+    if (model is None) == (nominal is None):
+        raise TwinError(f"{step_name}: give exactly one physics model, inputs.model (identified) or inputs.nominal (reference)")
+    if model is not None:
+        return model, f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})"
+    return nominal, nominal.label
+
+
+_PHYSICS_INPUTS = {
+    "model": Input("axis_model", "the physics model Ĝ as identified (give this or nominal)", optional=True),
+    "nominal": Input("transfer_function", "the physics model Ĝ as a reference model, e.g. Eq. 16 (give this or model)", optional=True),
+}
+
+
 @step(
     produces="twin_evaluation",
     inputs={
         "run": Input("run_log", "a recorded run (commands and encoders of the axis)"),
-        "model": Input("axis_model", "the physics model Ĝ as identified (give this or nominal)", optional=True),
-        "nominal": Input("transfer_function", "the physics model Ĝ as a reference model, e.g. Eq. 16 (give this or model)", optional=True),
+        **_PHYSICS_INPUTS,
     },
     params={
         "axis": Param("str", "the axis"),
@@ -68,9 +84,7 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
     from workbench.errors import TwinError
     from workbench.twin.evaluate import evaluate_twin
 
-    if (model is None) == (nominal is None):
-        raise TwinError("twin_evaluation: give exactly one physics model, inputs.model (identified) or inputs.nominal (reference)")
-    g = model if model is not None else nominal
+    g, label = _physics_model("twin_evaluation", model, nominal)
     if g.ts != run.ts:
         raise TwinError(f"the physics model's Ts ({g.ts:g} s) is not the log's ({run.ts:g} s)")
     omegas = None
@@ -85,15 +99,14 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
     from dataclasses import replace
 
     ev = evaluate_twin(run, axis, g.num, g.den, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, train_fraction=train_fraction, omegas=omegas)
-    return replace(ev, physics=f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})" if model is not None else nominal.label)
+    return replace(ev, physics=label)
 
 
 @step(
     produces="precompensation_check",
     inputs={
         "run": Input("run_log", "a run whose commanded positions serve as the desired path x_d"),
-        "model": Input("axis_model", "the physics model Ĝ as identified (give this or nominal)", optional=True),
-        "nominal": Input("transfer_function", "the physics model Ĝ as a reference model, e.g. Eq. 16 (give this or model)", optional=True),
+        **_PHYSICS_INPUTS,
     },
     params={
         "axis": Param("str", "the axis"),
@@ -109,10 +122,7 @@ def precompensation_check(run, model=None, nominal=None, *, axis, degree, knot_s
     from workbench.errors import TwinError
     from workbench.twin.lpfbs import check_lpfbs
 
-    if (model is None) == (nominal is None):
-        raise TwinError("precompensation_check: give exactly one physics model, inputs.model or inputs.nominal")
+    g, label = _physics_model("precompensation_check", model, nominal)
     if axis not in run.axes:
         raise TwinError(f"{run.source}: no axis {axis!r} (axes: {', '.join(run.axes)})")
-    g = model if model is not None else nominal
-    label = f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})" if model is not None else nominal.label
     return check_lpfbs(run.command_mm[axis], g.num, g.den, run.ts, axis=axis, physics=label, degree=degree, knot_spacing=knot_spacing, window=window, preview=preview, n_trunc=n_trunc)
