@@ -54,6 +54,53 @@ def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(e_max, j_max):
         assert any("feed" in v for v in audit(fast, data, ts=TS, length_mm=path.length_mm, limits=lim))
 
 
+def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_say():
+    path = Circle(20.0)
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    L = path.length_mm
+    rng = np.random.default_rng(1)
+    data = _window(path, 60, 0.3, rng, True)
+    data.p_lo, data.p_hi = np.full(60, 0.3), np.full(60, 1.0)
+
+    def jerk(p):
+        return np.abs(np.diff(np.concatenate([data.p_hist, p]), 3)).sum()
+
+    plans = {}
+    for sm in (0.0, 3.0):
+        for cs in (0.1, np.inf):
+            a = WindowLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=cs, smoothing=sm).solve(data)
+            b = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=cs, smoothing=sm).solve(data)
+            assert a.status == b.status == "optimal"
+            # the same optimum within a thousandth of a sample's travel at the feed limit (the smoothing cost makes it flat)
+            assert np.max(np.abs(a.p - b.p)) < 1e-3 * 30 * TS / L
+            assert audit(b.p, data, ts=TS, length_mm=L, limits=lim, contour_slack=cs) == []
+            plans[sm, cs] = b.p
+    # the feasible contour rows are held by the soft (exact-penalty) LP as by the hard one
+    assert np.max(np.abs(data.C @ plans[0.0, np.inf] + data.d)) <= 0.12 * 1.1 + 1e-9
+    # smoothing can only lower the path jerk, for a little progress
+    assert jerk(plans[3.0, np.inf]) <= jerk(plans[0.0, np.inf]) * (1 + 1e-9)
+    assert plans[3.0, np.inf].sum() > 0.99 * plans[0.0, np.inf].sum()
+    # contour rows nothing can hold: hard rows are infeasible, soft ones give the least violation
+    bad = WindowData(**{**data.__dict__, "d": data.d + 1.0})
+    assert MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.1).solve(bad).status != "optimal"
+    soft = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=np.inf).solve(bad)
+    assert soft.status == "optimal" and audit(soft.p, bad, ts=TS, length_mm=L, limits=lim, contour_slack=np.inf) == []
+
+
+def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
+    from workbench.feedrate.closed_loop import ClosedLoop
+
+    out = {}
+    for sm in (0.0, 3.0):
+        r = ClosedLoop(Circle(5.0), spec, _models(spec), scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.05), smoothing=sm).run("physics")
+        jerk = np.abs(np.diff(r.x_d, 3, axis=0)).max(axis=1) / TS**3
+        moving = np.flatnonzero(np.diff(r.p) > 0)
+        out[sm] = (np.percentile(jerk, 99), (moving[-1] - moving[0]) * TS)
+    # measured: p99 axis jerk 498 -> 14 m/s³, cycle 1.32 -> 1.08 s (the accelerations switched sign every sample)
+    assert out[3.0][0] < 0.1 * out[0.0][0]
+    assert out[3.0][1] <= out[0.0][1]
+
+
 @pytest.mark.parametrize("path", [line(20.0), Circle(5.0), square(10.0)], ids=["line", "circle", "square"])
 def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_rate(path, spec):
     from workbench.feedrate.closed_loop import ClosedLoop
@@ -68,21 +115,25 @@ def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_
     assert v.max() <= 30.0 * 1.01 and acc.max() <= 1000.0 * 1.01  # on the true path f(p), not the linearization
 
 
-def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec):
+@pytest.mark.parametrize("contour_slack", [float("inf"), 0.1], ids=["soft-contour-rows", "bounded-contour-slack"])
+def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec, contour_slack):
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.twin.hybrid import HybridModel
 
     path = square(10.0)
     models = _models(spec)
     # the twin learns the machine's errors on a physics-based cycle; 1 nm is below what it predicts even at rest
-    # (with 1 µm it finds a slow way round the square: 8.1 s instead of 2.0 s)
     phys = ClosedLoop(path, spec, models, scenario="air", limits=Limits(30.0, 1000.0)).run("physics")
     twins = {a: HybridModel(2, 30).fit(phys.x_pred[:, i], phys.x_enc[:, i]) for i, a in enumerate("xy")}
-    r = ClosedLoop(path, spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=1e-6), twins=twins).run("dt", max_windows=400)
-    assert not r.completed
-    assert "the limits cannot be met from there (last: " in r.message and r.message.endswith("the machine was brought to rest")
-    assert r.fallbacks and all("reason" in f for f in r.fallbacks)
-    assert np.ptp(r.x_c[-30:], axis=0).max() < 1e-9  # the last window holds the command: at rest
+    r = ClosedLoop(path, spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=1e-6), twins=twins, contour_slack=contour_slack).run("dt", max_windows=400)
+    assert not r.completed and r.message.startswith("stopped at p = ") and r.message.endswith("the machine was brought to rest")
+    assert "the contour limit 1e-06 mm cannot be met (predicted " in r.message
+    assert len(r.contour_exceeded) >= 10 and all(e["predicted_mm"] > e["limit_mm"] for e in r.contour_exceeded)
+    if np.isfinite(contour_slack):  # hard rows beyond the slack: the LP is infeasible, each fallback recorded with its reason
+        assert r.fallbacks and all(f["reason"].startswith("LP infeasible") for f in r.fallbacks)
+    assert r.p[-1] < 1.0 and np.ptp(r.p[-30:]) == 0
+    # at rest: over the last window the command moves by less than a tenth of the encoder's resolution
+    assert np.ptp(r.x_c[-30:], axis=0).max() < 0.1 * spec.encoder.resolution_mm
 
 
 def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
@@ -119,3 +170,4 @@ def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
         assert d["limits_within_1pct"] and d["audit_failures"] == 0
     assert m["conservative"]["tolerance_violation_samples"] == 0  # the bisection's job
     assert m["physics"]["tolerance_violation_samples"] > 0  # as in the seed: Ĥ alone does not see the machine's errors
+    assert m["dt"]["tolerance_violation_samples"] == 0  # the must-show (air): the DT-based run meets the tolerance at every sample

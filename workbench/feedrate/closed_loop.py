@@ -44,6 +44,7 @@ class RunRecord:
     compute_s: float = 0.0
     fallbacks: list = field(default_factory=list)
     audit_failures: list = field(default_factory=list)
+    contour_exceeded: list = field(default_factory=list)  # windows whose plan exceeds the contour limit in prediction
     completed: bool = True
     message: str = ""
     extra: dict = field(default_factory=dict)
@@ -79,7 +80,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ClosedLoop:
     """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = 0.1):
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10):
         from workbench.machine import Parts, SimulatedMachine
         from workbench.twin.lpfbs import Lpfbs
 
@@ -118,12 +119,19 @@ class ClosedLoop:
             j_max_mm_s3=None if limits.j_max_mm_s3 is None else limits.j_max_mm_s3 * keep,
             e_max_mm=limits.e_max_mm * keep,
         )
-        # the contour rows may be exceeded by up to ``contour_slack`` of E_max (penalized): the twin
-        # learns every window, so the previous plan can miss the new prediction by a little, and a
-        # plan close to it beats stopping; E_max itself keeps its margin to the tolerance
+        # the contour rows are soft (an exact penalty: a solution that can hold them does): the twin
+        # learns every window, so the previous plan can miss the new prediction, and the errors of
+        # the next few samples are already set by the past; a hard row made the LP infeasible there
+        # and the fallback (braking to rest) excited the errors it was meant to avoid. Where a plan
+        # exceeds the limit in prediction, it is recorded (``RunRecord.contour_exceeded``).
+        # ``contour_slack`` finite: the slack is bounded at that fraction of E_max (hard beyond).
+        # ``smoothing``: the LP's cost of path jerk (see ``lp._smoothing_cost``): without it the
+        # solutions are bang-bang at the sample rate and ring the axes' structural modes
         self.contour_slack = contour_slack
+        # a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)
+        self.infeasible_windows = infeasible_windows
         self.lp = (MatrixLP if solver == "highs" else WindowLP)(
-            self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0
+            self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing
         )
         # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
         self.E = {a: np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.pre[a].preview - self.n_h, 1))]) for a in ("x", "y")}
@@ -159,7 +167,8 @@ class ClosedLoop:
                 bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack, contour_slack=self.lp.contour_slack)
                 if bad:
                     audits.append({"window": j, "violations": bad})
-            true_bad = self.true_violations(p_hist, s.p, maps)
+            lin = float(np.abs(data.C @ s.p + data.d).max()) if data.C is not None else 0.0
+            true_bad = self.true_violations(p_hist, s.p, maps, lin_contour_mm=lin)
             if true_bad:
                 why = "; ".join(true_bad)
                 if not feasible_start and sol is None:
@@ -173,9 +182,11 @@ class ClosedLoop:
             delta = min(2 * delta, self.n_h * v_step)
         return sol, why
 
-    def true_violations(self, p_hist, p, maps=None, tol: float = 0.01) -> list[str]:
+    def true_violations(self, p_hist, p, maps=None, tol: float = 0.01, lin_contour_mm: float = 0.0) -> list[str]:
         """The plan on the true path ``f(p)`` (not the linearization): axis limits, and the predicted
-        contour error with the servo maps ``maps``."""
+        contour error with the servo maps ``maps`` (held to the contour limit with its bounded slack,
+        or, where the LP had to exceed it, to the LP's own predicted maximum ``lin_contour_mm``,
+        each plus 10 % of the limit for the linearization)."""
         xs = self.path.f(np.concatenate([p_hist, p]))
         acc = np.abs(np.diff(xs, 2, axis=0)[1:]) / self.ts**2
         bad = []
@@ -186,14 +197,19 @@ class ClosedLoop:
             if jerk.max() > self.limits.j_max_mm_s3 * (1 + tol):
                 bad.append(f"true-path jerk {jerk.max():.0f} mm/s³")
         if maps is not None and np.isfinite(self.limits.e_max_mm):
-            x = xs[3:]
-            th = self.path.theta(p)
-            eps = [x[:, i] - (maps[a][0] @ x[:, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
-            e = np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
+            e = self.predicted_contour(p, maps, xs[3:])
             e_lim = self.limits.e_max_mm if self.e_window is None else self.e_window
-            if e.max() > e_lim * (1 + self.contour_slack):
+            allowed = max(e_lim * (1 + (self.contour_slack if np.isfinite(self.contour_slack) else 0.1)), lin_contour_mm + 0.1 * e_lim)
+            if e.max() > allowed:
                 bad.append(f"predicted contour error {e.max():.4f} mm")
         return bad
+
+    def predicted_contour(self, p, maps, x=None) -> np.ndarray:
+        """|ε̃| of the plan ``p`` on the true path with the servo maps (linear contour estimate at θ(p)), mm."""
+        x = self.path.f(p) if x is None else x
+        th = self.path.theta(p)
+        eps = [x[:, i] - (maps[a][0] @ x[:, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
+        return np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
 
     def _servo_maps(self):
         """Per axis ``(T, T0)``: the model's prediction over the horizon ``T x_d + T0``."""
@@ -235,12 +251,13 @@ class ClosedLoop:
         misses: list[float] = []  # per window: the largest |measured - predicted| contour error (linear estimate)
         e_windows = []
         logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
-        solve_ms, fallbacks, audits = [], [], []
+        solve_ms, fallbacks, audits, exceeded = [], [], [], []
         compute = 0.0
         stopped_windows = 0
         settle = int(np.ceil(settle_s / ts / n_w))
         done_at = None
         completed, message = True, ""
+        over_run, abort = 0, False
         for j in range(max_windows):
             t0 = time.perf_counter()
             maps = self._servo_maps() if np.isfinite(self.limits.e_max_mm) else None
@@ -255,8 +272,10 @@ class ClosedLoop:
             # trust region; if that holds on the true path and the region does not bind, done;
             # if it holds but binds, it is a feasible reference for the sequence
             p_x = self._free_run(p_hist)
-            q, _ = self._slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)
-            if q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
+            q = None if abort else self._slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)[0]
+            if abort:  # the contour limit cannot be met: brake to rest along the last plan
+                sol = p_ref
+            elif q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
                 sol = q
             else:
                 sol, why = self._slp(j, p_hist, q if q is not None else p_ref, maps, n_h * v_step, self.n_relin, solve_ms, audits, audit_every, feasible_start=True)
@@ -267,6 +286,19 @@ class ClosedLoop:
                 sol = np.concatenate([plan[n_w:], np.full(n_w, plan[-1])]) if plan is not None else np.full(n_h, p_hist[2])
             plan = np.clip(sol, p_hist[2], 1.0)
             plan = np.maximum.accumulate(plan)
+            if maps is not None:  # the contour rows are soft: where the plan exceeds the limit, say so
+                e_lim = self.limits.e_max_mm if self.e_window is None else self.e_window
+                e_pred = float(self.predicted_contour(plan, maps).max())
+                if e_pred > e_lim * (1 + (self.contour_slack if np.isfinite(self.contour_slack) else 0.0)) + 1e-9:
+                    exceeded.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "predicted_mm": e_pred, "limit_mm": e_lim})
+                # far over the limit window after window: the request cannot be met (not a transient)
+                over_run = over_run + 1 if e_pred > 1.5 * e_lim + 1e-6 else 0
+                if over_run >= self.infeasible_windows and not abort:
+                    abort = True
+                    message = (
+                        f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the contour limit {e_lim:.4g} mm cannot be met "
+                        f"(predicted {e_pred:.4g} mm for {over_run} windows in a row); the machine was brought to rest"
+                    )
             p_win = plan[:n_w]
             xd_h = self.path.f(plan)  # the true desired positions, not the linearized ones
             xc_w, xp_w = np.empty((n_w, 2)), np.empty((n_w, 2))
@@ -295,12 +327,17 @@ class ClosedLoop:
             p_hist = np.concatenate([p_hist, p_win])[-3:]
             moving = p_hist[2] - p_hist[0] > 0
             stopped_windows = 0 if moving else stopped_windows + 1
-            if p_hist[2] >= 1.0 - 1e-12 and not moving:
+            if (abort or p_hist[2] >= 1.0 - 1e-12) and not moving:  # at rest: settle, then end
                 done_at = done_at if done_at is not None else j
                 if j - done_at >= settle:
+                    completed = completed and not abort
                     break
             elif stopped_windows > 200:
-                last = fallbacks[-1]["reason"] if fallbacks else "no progress"
+                last = "no progress"
+                if exceeded and (not fallbacks or exceeded[-1]["window"] > fallbacks[-1]["window"]):
+                    last = f"predicted contour error {exceeded[-1]['predicted_mm']:.4g} mm > limit {exceeded[-1]['limit_mm']:.4g} mm"
+                elif fallbacks:
+                    last = fallbacks[-1]["reason"]
                 completed, message = False, (
                     f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the limits cannot be met from there "
                     f"(last: {last}); the machine was brought to rest"
@@ -325,6 +362,7 @@ class ClosedLoop:
             audit_failures=audits,
             completed=completed,
             message=message,
+            contour_exceeded=exceeded,
             extra={"e_window_mm": {"min": min(e_windows), "median": float(np.median(e_windows))}} if e_windows else {},
         )
 

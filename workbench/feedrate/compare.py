@@ -64,6 +64,7 @@ def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits,
         "compute_over_motion": r.compute_s / (r.p.size * ts),
         "fallbacks": len(r.fallbacks),
         "fallback_events": r.fallbacks[:20],
+        "contour_limit_exceeded_windows": len(r.contour_exceeded),
         "audit_failures": len(r.audit_failures),
         **r.extra,
     }
@@ -103,6 +104,8 @@ def run_comparison(
     bisection_steps: int = 8,
     audit_every: bool = True,
     adaptive_margin: bool = False,
+    contour_slack: float = float("inf"),
+    smoothing: float = 3.0,
     progress=None,
 ) -> Comparison:
     """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ."""
@@ -112,7 +115,8 @@ def run_comparison(
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting,
-                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "adaptive_margin": adaptive_margin}  # fmt: skip
+                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "adaptive_margin": adaptive_margin,
+                    "smoothing": smoothing, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
     def measure(r):
@@ -122,7 +126,7 @@ def run_comparison(
     need_physics = "physics" in methods or "dt" in methods
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, seed=seed).run("physics", audit_every=audit_every))
+        phys = measure(ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, seed=seed, contour_slack=contour_slack, smoothing=smoothing).run("physics", audit_every=audit_every))
         if "physics" in methods:
             cmp.runs["physics"] = phys
     if "dt" in methods:
@@ -131,7 +135,7 @@ def run_comparison(
         for i, a in enumerate("xy"):
             twins[a] = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=omegas or None, ts=spec.ts).fit(phys.x_pred[:, i], phys.x_enc[:, i])
         dt = measure(
-            ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, twins=twins, seed=seed + 1, tolerance_mm=tolerance_mm if adaptive_margin else None).run(
+            ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, twins=twins, seed=seed + 1, contour_slack=contour_slack, smoothing=smoothing, tolerance_mm=tolerance_mm if adaptive_margin else None).run(
                 "dt", audit_every=audit_every
             )
         )

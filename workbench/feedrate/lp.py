@@ -14,10 +14,16 @@ committed window of ``n_w`` and a tail); maximize ``Σ p`` subject to
 - terminal condition: the horizon ends at rest (its last three samples equal), so a plan can
   always be followed to a stop: the fallback when a later solve fails.
 
-The axis-acceleration (and jerk) and contour rows have a bounded, heavily penalized slack of at
-most ``slack`` (1 %) of their limit: linearized at the previous plan (which held on the true
-path within that 1 %), the LP stays feasible where the exact limit would make it infeasible by a
-hair. The slack's bound is part of the audited constraint, and the limits' must-show tolerance.
+The axis-acceleration (and jerk) rows have a bounded, heavily penalized slack of at most
+``slack`` (1 %) of their limit: linearized at the previous plan (which held on the true path
+within that 1 %), the LP stays feasible where the exact limit would make it infeasible by a hair.
+The slack's bound is part of the audited constraint, and the limits' must-show tolerance. The
+contour rows' slack is bounded by ``contour_slack`` (a fraction of E_max), or unbounded
+(``contour_slack = inf``: soft rows, an exact penalty — a solution that can hold them does; the
+caller records where a plan exceeds them).
+
+``smoothing > 0`` subtracts a cost of the path jerk ``Σ|D³p|`` from the objective (see
+:func:`_smoothing_cost`): without it the optimum is bang-bang at the sample rate.
 
 The formulation (:class:`WindowLP`) is kept apart from the data of a window
 (:class:`WindowData`); :func:`audit` re-checks a solution against every constraint
@@ -29,6 +35,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+
+def _soft_fraction(contour_slack: float) -> float:
+    """The slack fraction a contour row's penalty is scaled by (an unbounded slack: as 10 %)."""
+    return contour_slack if np.isfinite(contour_slack) else 0.1
+
+
+def _smoothing_cost(smoothing: float, jerk_mm_s3: float, v_step: float, ts: float, length_mm: float) -> float:
+    """Cost per unit of ``|D³p|``: a path jerk of ``jerk_mm_s3`` for one sample costs ``smoothing``
+    samples of travel at the feed limit (the objective counts progress in p)."""
+    return smoothing * v_step / (jerk_mm_s3 * ts**3 / length_mm)
 
 
 @dataclass(frozen=True)
@@ -73,7 +90,7 @@ class Solution:
 class WindowLP:
     """The LP of one window, built once (DPP); :meth:`solve` sets the parameters and solves."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4):
         import cvxpy as cp
 
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
@@ -116,8 +133,9 @@ class WindowLP:
             sc = cp.Variable(n_h, nonneg=True, name="slack_contour")
             self.e_max = cp.Parameter(nonneg=True, name="e_max")
             cons["contour"] = cp.abs(self.C @ p + self.d) <= self.e_max + sc
-            cons["contour_slack"] = sc <= self.contour_slack * self.e_max
-            penalty = penalty + cp.sum(sc) / (self.contour_slack * limits.e_max_mm)
+            if np.isfinite(self.contour_slack):
+                cons["contour_slack"] = sc <= self.contour_slack * self.e_max
+            penalty = penalty + cp.sum(sc) / (_soft_fraction(self.contour_slack) * limits.e_max_mm)
         self.p_lo = cp.Parameter(n_h, name="p_lo")
         self.p_hi = cp.Parameter(n_h, name="p_hi")
         cons["trust_lo"] = p >= self.p_lo
@@ -125,7 +143,13 @@ class WindowLP:
         self.constraints = cons
         self.p = p
         # a full slack on one row costs 1000: far more than the horizon's whole progress (< n_h)
-        self.problem = cp.Problem(cp.Maximize(cp.sum(p) - 1e3 * penalty), list(cons.values()))
+        objective = cp.sum(p) - 1e3 * penalty
+        self.smoothing = smoothing
+        if smoothing > 0:
+            pp = cp.hstack([self.p_hist, p])
+            path_jerk = pp[3:] - 3 * pp[2:-1] + 3 * pp[1:-2] - pp[:-3]
+            objective = objective - _smoothing_cost(smoothing, smoothing_jerk_mm_s3, v_step, ts, length_mm) * cp.sum(cp.abs(path_jerk))
+        self.problem = cp.Problem(cp.Maximize(objective), list(cons.values()))
         if not self.problem.is_dpp():  # pragma: no cover - a formulation bug
             raise RuntimeError("the window LP is not DPP")
 
@@ -193,9 +217,30 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
     if np.isfinite(limits.e_max_mm) and data.C is not None:
         e = data.C @ p + data.d
         e_lim = limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
-        if (np.abs(e) > e_lim * (1 + (slack if contour_slack is None else contour_slack)) + tol).any():
+        cs = slack if contour_slack is None else contour_slack
+        if np.isfinite(cs) and (np.abs(e) > e_lim * (1 + cs) + tol).any():
             bad.append(f"contour: {np.abs(e).max():.6g} mm > {e_lim:g}")
     return bad
+
+
+def _quiet_highs():
+    """``highspy.Highs()`` without its banner (printed on C-level stdout by the constructor)."""
+    import os
+    import sys
+
+    import highspy
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            h = highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    h.setOptionValue("output_flag", False)
+    return h
 
 
 class MatrixLP:
@@ -205,7 +250,7 @@ class MatrixLP:
     without contour rows, 5.8 ms with). Variables ``[p, slack_accel_x, slack_accel_y, (slack_jerk_x,
     _y), (slack_contour)]``."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4):
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
@@ -214,7 +259,8 @@ class MatrixLP:
         self.v_step = limits.v_max_mm_s * ts / length_mm
         self.a_lim = limits.a_max_mm_s2 * ts**2
         self.j_lim = limits.j_max_mm_s3 * ts**3 if self.has_jerk else None
-        blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else [])
+        self.smoothing = smoothing
+        blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["w"] if smoothing > 0 else [])
         self.cols = {b: slice(i * n, (i + 1) * n) for i, b in enumerate(blocks)}
         self.n_var = n * len(blocks)
         # difference operators over the horizon (row k: p_k - p_{k-1}, etc.; the history enters the right-hand side)
@@ -223,7 +269,9 @@ class MatrixLP:
         self.D3 = np.eye(n) - 3 * np.eye(n, k=-1) + 3 * np.eye(n, k=-2) - np.eye(n, k=-3)
         c = np.zeros(self.n_var)
         c[self.cols["p"]] = -1.0
-        for b, lim, frac in (("sa0", self.a_lim, slack), ("sa1", self.a_lim, slack), ("sj0", self.j_lim, slack), ("sj1", self.j_lim, slack), ("sc", limits.e_max_mm, self.contour_slack)):
+        if smoothing > 0:  # w >= |D³p| (path jerk, the history in the right-hand side), penalized
+            c[self.cols["w"]] = _smoothing_cost(smoothing, smoothing_jerk_mm_s3, self.v_step, ts, length_mm)
+        for b, lim, frac in (("sa0", self.a_lim, slack), ("sa1", self.a_lim, slack), ("sj0", self.j_lim, slack), ("sj1", self.j_lim, slack), ("sc", limits.e_max_mm, _soft_fraction(self.contour_slack))):
             if b in self.cols:
                 c[self.cols[b]] = 1e3 / (frac * lim)
         self.c = c
@@ -235,7 +283,7 @@ class MatrixLP:
         """Dense ``A_ub``, ``b_ub`` (rows: monotone, feed, ±accel x, ±accel y, (±jerk), (±contour))."""
         n, nv = self.n_h, self.n_var
         ph = np.asarray(data.p_hist, dtype=float)
-        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_contour else 0)
+        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_contour else 0) + (2 if self.smoothing > 0 else 0)
         A = np.zeros((n_blocks * n, nv))
         b = np.empty(n_blocks * n)
         P = self.cols["p"]
@@ -254,6 +302,11 @@ class MatrixLP:
 
         put(-D1, -first)
         put(D1, self.v_step + first)
+        if self.smoothing > 0:
+            ph_ext = np.concatenate([ph, np.zeros(n)])
+            c3 = -(3 * ph_ext[2:-1] - 3 * ph_ext[1:-2] + ph_ext[:-3])[:n]  # D³ of the history part
+            put(D3, -c3, "w")
+            put(-D3, c3, "w")
         for i in range(2):
             fp, a, xh = data.fp[:, i], data.a[:, i], data.x_hist[:, i]
             a_ext = np.concatenate([xh, a])
@@ -289,6 +342,8 @@ class MatrixLP:
         for blk, lim, frac in (("sa0", self.a_lim, self.slack), ("sa1", self.a_lim, self.slack), ("sj0", self.j_lim, self.slack), ("sj1", self.j_lim, self.slack), ("sc", e, self.contour_slack)):
             if blk in self.cols:
                 hi[self.cols[blk]] = frac * lim
+        if "w" in self.cols:
+            hi[self.cols["w"]] = np.inf
         A = sparse.csc_matrix(np.vstack([A_ub, self.A_eq]))
         lp = highspy.HighsLp()
         lp.num_col_ = self.n_var
@@ -303,8 +358,7 @@ class MatrixLP:
         lp.a_matrix_.index_ = A.indices
         lp.a_matrix_.value_ = A.data
         if not hasattr(self, "_h"):
-            self._h = highspy.Highs()
-            self._h.setOptionValue("output_flag", False)
+            self._h = _quiet_highs()
             self._basis = None
         h = self._h
         h.passModel(lp)

@@ -83,8 +83,29 @@ def feedrate_section(comparison, *, title):
         f"{', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz']) or 'none'} Hz. Contour errors are measured (encoders against the path). "
         + (f"The conservative limits' scale found by bisection: {cons.get('scale')}; it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
     )
+    verdicts = []
+    for m in ("dt", "physics", "conservative"):
+        if m not in c.metrics:
+            continue
+        d = c.metrics[m]
+        ok = d["tolerance_violation_samples"] == 0
+        v = (f"**{LABELS[m]}**: " + ("meets the tolerance at every sample" if ok else f"**does not meet the tolerance**: {d['tolerance_violation_samples']} samples "
+             f"({d['tolerance_violation_length_mm']:.2f} mm of path) over {c.tolerance_mm:g} mm") + f", max {d['max_contour_error_mm'] * 1e3:.0f} µm")  # fmt: skip
+        if base and m != "conservative":
+            pct = 100 * (1 - d["cycle_time_s"] / base)
+            v += f"; {abs(pct):.1f} % {'faster' if pct >= 0 else 'slower'} than conservative ({d['cycle_time_s']:.2f} s against {base:.2f} s)"
+        if not d.get("completed", True):
+            v += f"; the run did not complete: {d['message']}"
+        if d.get("fallbacks") or d.get("contour_limit_exceeded_windows"):
+            v += f"; {d['fallbacks']} fallbacks, {d.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds E_max in prediction"
+        if m != "conservative" and d["lp_solve_ms"]["solves"]:
+            v += f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05), LP median {d['lp_solve_ms']['median']:.1f} ms (goal 3 ms)"
+        verdicts.append(v + ".")
+    if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
+        verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it.")
     blocks = [
         Text(text),
+        Text("\n".join(f"- {v}" for v in verdicts)),
         Table(
             ("method", "cycle time (s)", "faster than conservative", "max contour (µm)", "p99 contour (µm)", "samples over tolerance",
              "RMS prediction x / y (µm)", "max accel x / y (mm/s²)", "LP median / p99 (ms)", "compute / motion", "fallbacks"),  # fmt: skip
