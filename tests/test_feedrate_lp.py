@@ -36,9 +36,10 @@ def _window(path, n, p0, rng, contour: bool):
 
 @pytest.mark.parametrize("e_max", [np.inf, 0.12])
 @pytest.mark.parametrize("j_max", [None, 2e6])
-def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(e_max, j_max):
+@pytest.mark.parametrize("path_jerk", [None, 5e4])
+def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(e_max, j_max, path_jerk):
     path = Circle(20.0)
-    lim = Limits(30.0, 1000.0, j_max_mm_s3=j_max, e_max_mm=e_max)
+    lim = Limits(30.0, 1000.0, j_max_mm_s3=j_max, e_max_mm=e_max, path_jerk_mm_s3=path_jerk)
     a, b = WindowLP(60, ts=TS, length_mm=path.length_mm, limits=lim), MatrixLP(60, ts=TS, length_mm=path.length_mm, limits=lim)
     rng = np.random.default_rng(0)
     for p0 in (0.1, 0.4, 0.7):
@@ -52,6 +53,11 @@ def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(e_max, j_max):
         fast = sb.p.copy()
         fast[10:] += 1e-3
         assert any("feed" in v for v in audit(fast, data, ts=TS, length_mm=path.length_mm, limits=lim))
+        if path_jerk is not None:  # the path jerk rows hold exactly (linear in p) and the audit sees a kink
+            assert np.abs(np.diff(np.concatenate([data.p_hist, sb.p]), 3)).max() * path.length_mm / TS**3 <= path_jerk * (1 + 1e-6)
+            kink = sb.p.copy()
+            kink[20:] += 0.2 * (kink[20] - kink[19])
+            assert any("path jerk" in v for v in audit(kink, data, ts=TS, length_mm=path.length_mm, limits=lim))
 
 
 def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_say():

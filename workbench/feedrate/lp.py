@@ -50,12 +50,17 @@ def _smoothing_cost(smoothing: float, jerk_mm_s3: float, v_step: float, ts: floa
 
 @dataclass(frozen=True)
 class Limits:
-    """Kinematic and contour limits (internal units: mm, s). ``e_max_mm = inf``: no contour limit."""
+    """Kinematic and contour limits (internal units: mm, s). ``e_max_mm = inf``: no contour limit.
+
+    ``j_max_mm_s3``: per-axis jerk (rows on the linearized positions); ``path_jerk_mm_s3``: jerk
+    along the path, ``|D³p| L / Ts³`` (exact: linear in p, no linearization).
+    """
 
     v_max_mm_s: float
     a_max_mm_s2: float
     j_max_mm_s3: float | None = None
     e_max_mm: float = float("inf")
+    path_jerk_mm_s3: float | None = None
 
 
 @dataclass
@@ -145,9 +150,11 @@ class WindowLP:
         # a full slack on one row costs 1000: far more than the horizon's whole progress (< n_h)
         objective = cp.sum(p) - 1e3 * penalty
         self.smoothing = smoothing
+        pp = cp.hstack([self.p_hist, p])
+        path_jerk = pp[3:] - 3 * pp[2:-1] + 3 * pp[1:-2] - pp[:-3]
+        if limits.path_jerk_mm_s3 is not None:
+            cons["path_jerk"] = cp.abs(path_jerk) <= limits.path_jerk_mm_s3 * ts**3 / length_mm
         if smoothing > 0:
-            pp = cp.hstack([self.p_hist, p])
-            path_jerk = pp[3:] - 3 * pp[2:-1] + 3 * pp[1:-2] - pp[:-3]
             objective = objective - _smoothing_cost(smoothing, smoothing_jerk_mm_s3, v_step, ts, length_mm) * cp.sum(cp.abs(path_jerk))
         self.problem = cp.Problem(cp.Maximize(objective), list(cons.values()))
         if not self.problem.is_dpp():  # pragma: no cover - a formulation bug
@@ -197,6 +204,10 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
         bad.append(f"monotonicity: p decreases by {-dp.min():.3g}")
     if (p > 1 + tol).any():
         bad.append(f"p beyond 1 by {p.max() - 1:.3g}")
+    if limits.path_jerk_mm_s3 is not None:
+        pj = np.abs(np.diff(pp, 3)) * length_mm / ts**3
+        if (pj > limits.path_jerk_mm_s3 + tol * length_mm / ts**3).any():
+            bad.append(f"path jerk: {pj.max():.6g} mm/s³ > {limits.path_jerk_mm_s3:g}")
     if (dp > v_step + tol).any():
         bad.append(f"feed: step {dp.max():.6g} > {v_step:.6g}")
     if data.p_lo is not None and ((p < data.p_lo - tol).any() or (p > data.p_hi + tol).any()):
@@ -260,7 +271,8 @@ class MatrixLP:
         self.a_lim = limits.a_max_mm_s2 * ts**2
         self.j_lim = limits.j_max_mm_s3 * ts**3 if self.has_jerk else None
         self.smoothing = smoothing
-        blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["w"] if smoothing > 0 else [])
+        self.has_w = smoothing > 0 or limits.path_jerk_mm_s3 is not None  # w >= |D³p|: the path jerk's rows
+        blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["w"] if self.has_w else [])
         self.cols = {b: slice(i * n, (i + 1) * n) for i, b in enumerate(blocks)}
         self.n_var = n * len(blocks)
         # difference operators over the horizon (row k: p_k - p_{k-1}, etc.; the history enters the right-hand side)
@@ -283,7 +295,7 @@ class MatrixLP:
         """Dense ``A_ub``, ``b_ub`` (rows: monotone, feed, ±accel x, ±accel y, (±jerk), (±contour))."""
         n, nv = self.n_h, self.n_var
         ph = np.asarray(data.p_hist, dtype=float)
-        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_contour else 0) + (2 if self.smoothing > 0 else 0)
+        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_contour else 0) + (2 if self.has_w else 0)
         A = np.zeros((n_blocks * n, nv))
         b = np.empty(n_blocks * n)
         P = self.cols["p"]
@@ -302,7 +314,7 @@ class MatrixLP:
 
         put(-D1, -first)
         put(D1, self.v_step + first)
-        if self.smoothing > 0:
+        if self.has_w:
             ph_ext = np.concatenate([ph, np.zeros(n)])
             c3 = -(3 * ph_ext[2:-1] - 3 * ph_ext[1:-2] + ph_ext[:-3])[:n]  # D³ of the history part
             put(D3, -c3, "w")
@@ -342,8 +354,9 @@ class MatrixLP:
         for blk, lim, frac in (("sa0", self.a_lim, self.slack), ("sa1", self.a_lim, self.slack), ("sj0", self.j_lim, self.slack), ("sj1", self.j_lim, self.slack), ("sc", e, self.contour_slack)):
             if blk in self.cols:
                 hi[self.cols[blk]] = frac * lim
-        if "w" in self.cols:
-            hi[self.cols["w"]] = np.inf
+        if self.has_w:  # the path jerk's limit bounds w; smoothing prices it
+            pj = self.limits.path_jerk_mm_s3
+            hi[self.cols["w"]] = np.inf if pj is None else pj * self.ts**3 / self.length_mm
         A = sparse.csc_matrix(np.vstack([A_ub, self.A_eq]))
         lp = highspy.HighsLp()
         lp.num_col_ = self.n_var

@@ -18,6 +18,7 @@ from workbench.pipeline.schema import Input, Param
         "v_max_mm_s": Param("float", "feed limit", default=30.0, unit="mm/s", min=1e-3),
         "a_max_m_s2": Param("float", "axis acceleration limit", default=1.0, unit="m/s²", min=1e-3),
         "j_max_m_s3": Param("float", "axis jerk limit (none: no jerk rows)", unit="m/s³", optional=True, min=1e-3),
+        "path_jerk_m_s3": Param("float", "jerk limit along the path (none: no such rows; the conservative profile's 20 ms jerk time is about 50 m/s³ at 1 m/s²)", unit="m/s³", optional=True, min=1e-3),
         "tolerance_mm": Param("float", "contour tolerance the measured error is judged against", default=0.15, unit="mm", min=0.0),
         "e_max_mm": Param("float", "contour limit of the LP (inf or left out: the purely kinematic optimum)", unit="mm", optional=True, min=0.0, finite=False),
         "n_w": Param("int", "committed window", default=30, min=3),
@@ -34,7 +35,7 @@ from workbench.pipeline.schema import Input, Param
         "seed": Param("int", "seed of the machine's sensor noise", default=0, min=0),
     },
 )
-def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, adaptive_margin, bisection_steps, seed, progress=None):
+def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, adaptive_margin, bisection_steps, seed, progress=None):
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
     import numpy as np
 
@@ -54,7 +55,10 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
 
         raise FeedrateError(f"models: expected one model per axis x and y, found {sorted(g)}")
     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spindle_harmonics] if spindle_harmonics else None
-    limits = Limits(v_max_mm_s, a_max_m_s2 * 1e3, None if j_max_m_s3 is None else j_max_m_s3 * 1e3, float("inf") if e_max_mm is None else e_max_mm)
+    limits = Limits(
+        v_max_mm_s, a_max_m_s2 * 1e3, None if j_max_m_s3 is None else j_max_m_s3 * 1e3, float("inf") if e_max_mm is None else e_max_mm,
+        path_jerk_mm_s3=None if path_jerk_m_s3 is None else path_jerk_m_s3 * 1e3,
+    )
     c = run_comparison(
         path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
         forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, bisection_steps=bisection_steps, adaptive_margin=adaptive_margin, smoothing=smoothing, progress=progress,

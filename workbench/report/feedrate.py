@@ -78,9 +78,12 @@ def feedrate_section(comparison, *, title):
     text = (
         f"Scenario **{c.scenario}**; limits {c.limits.v_max_mm_s:g} mm/s, {c.limits.a_max_mm_s2 / 1e3:g} m/s² per axis"
         + (f", {c.limits.j_max_mm_s3 / 1e3:g} m/s³" if c.limits.j_max_mm_s3 else "")
+        + (f", {c.limits.path_jerk_mm_s3 / 1e3:g} m/s³ along the path" if getattr(c.limits, "path_jerk_mm_s3", None) else "")
+        + f"; LP smoothing {c.settings.get('smoothing', 0):g}"
         + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
-        f"n2 {c.settings['n2']}, n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, internal model "
-        f"{', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz']) or 'none'} Hz. Contour errors are measured (encoders against the path). "
+        f"n2 {c.settings['n2']}, n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, "
+        + (f"internal model at {', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz'])} Hz" if c.settings["internal_model_hz"] else "no internal model")
+        + ". Contour errors are measured (encoders against the path). "
         + (f"The conservative limits' scale found by bisection: {cons.get('scale')}; it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
     )
     verdicts = []
