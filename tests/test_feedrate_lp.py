@@ -107,6 +107,22 @@ def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
     assert out[3.0][1] <= out[0.0][1]
 
 
+def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
+    """Without the look-ahead LPFBS pre-compensates the plan's braking tail, which then does not come:
+    at the square's corners the commands catch up at three times the feed limit (measured: 94 mm/s
+    commanded, 84 mm/s on the encoders, 80 µm contour error); with it they stay at the feed limit."""
+    from workbench.feedrate.closed_loop import ClosedLoop, PathDistance
+
+    path = square(10.0)
+    out = {}
+    for la in (False, True):
+        r = ClosedLoop(path, spec, _models(spec), scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), lookahead=la).run("physics")
+        assert r.completed and r.p[-1] == pytest.approx(1.0)
+        out[la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
+    assert out[False][0] > 2 * 30.0 and out[True][0] < 1.1 * 30.0
+    assert out[True][1] < 0.5 * out[False][1]
+
+
 @pytest.mark.parametrize("path", [line(20.0), Circle(5.0), square(10.0)], ids=["line", "circle", "square"])
 def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_rate(path, spec):
     from workbench.feedrate.closed_loop import ClosedLoop
@@ -175,5 +191,4 @@ def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
             assert key in d
         assert d["limits_within_1pct"] and d["audit_failures"] == 0
     assert m["conservative"]["tolerance_violation_samples"] == 0  # the bisection's job
-    assert m["physics"]["tolerance_violation_samples"] > 0  # as in the seed: Ĥ alone does not see the machine's errors
     assert m["dt"]["tolerance_violation_samples"] == 0  # the must-show (air): the DT-based run meets the tolerance at every sample

@@ -80,7 +80,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ClosedLoop:
     """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10):
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True):
         from workbench.machine import Parts, SimulatedMachine
         from workbench.twin.lpfbs import Lpfbs
 
@@ -90,13 +90,18 @@ class ClosedLoop:
         if n_tail < 3:
             raise FeedrateError(f"n_tail: expected >= 3 samples (the horizon ends at rest), found {n_tail}")
         self.L = path.length_mm
+        # ``lookahead``: plan one window ahead of the machine, so that the pre-compensation of the
+        # window being run sees a committed window of its future before the plan's braking tail
+        # (without it, LPFBS pre-compensates a stop that then does not come, and the commands
+        # catch up in bursts that ring the axes' modes)
+        self.n_ahead = n_w if lookahead else 0
         x0 = path.f(np.array([0.0]))[0]
         self.pre = {}
         for i, a in enumerate(("x", "y")):
             num, den = models[a]
             pre = Lpfbs(num, den, self.ts, window=n_w)
-            if pre.preview < self.n_h:
-                pre = Lpfbs(num, den, self.ts, window=n_w, preview=self.n_h)
+            if pre.preview < self.n_ahead + self.n_h:
+                pre = Lpfbs(num, den, self.ts, window=n_w, preview=self.n_ahead + self.n_h)
             self.pre[a] = pre.start(x0[i])
         self.twins = twins
         # with ``tolerance_mm``: the contour limit of each window is also held below the tolerance
@@ -134,7 +139,8 @@ class ClosedLoop:
             self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing
         )
         # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
-        self.E = {a: np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.pre[a].preview - self.n_h, 1))]) for a in ("x", "y")}
+        n_k = self.n_ahead + self.n_h  # the known window (if any) and the horizon, extended by their last value
+        self.E = {a: np.vstack([np.eye(n_k), np.tile(np.eye(n_k)[-1], (self.pre[a].preview - n_k, 1))]) for a in ("x", "y")}
 
     def _free_run(self, p_hist) -> np.ndarray:
         """The horizon if only the feed limit and 90 % of the acceleration limit along the path
@@ -211,17 +217,21 @@ class ClosedLoop:
         eps = [x[:, i] - (maps[a][0] @ x[:, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
         return np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
 
-    def _servo_maps(self):
-        """Per axis ``(T, T0)``: the model's prediction over the horizon ``T x_d + T0``."""
+    def _servo_maps(self, x_known=None):
+        """Per axis ``(T, T0)``: the model's prediction over the horizon ``T x_d + T0``; with the
+        look-ahead, the horizon starts after the queued window whose positions ``x_known``
+        ((n_ahead, 2) mm) are known."""
         out = {}
-        for a in ("x", "y"):
+        k, n = self.n_ahead, self.n_ahead + self.n_h
+        for i, a in enumerate(("x", "y")):
             wm = self.pre[a].window_map()
-            T = (wm.Pi @ self.E[a])[: self.n_h]
-            T0 = wm.b[: self.n_h]
+            M = (wm.Pi @ self.E[a])[:n]
+            m0 = wm.b[:n]
             if self.twins is not None:
-                A, c = self.twins[a].affine_map(self.n_h)
-                T, T0 = A @ T, A @ T0 + c
-            out[a] = (T, T0)
+                A, c = self.twins[a].affine_map(n)
+                M, m0 = A @ M, A @ m0 + c
+            T0 = m0[k:] + (M[k:, :k] @ x_known[:, i] if k else 0.0)
+            out[a] = (M[k:, k:], T0)
         return out
 
     def window_data(self, p_hist, p_e, maps) -> WindowData:
@@ -245,7 +255,9 @@ class ClosedLoop:
     def run(self, method: str, *, max_windows: int = 100000, audit_every: bool = False, settle_s: float = 0.2) -> RunRecord:
         ts, n_w, n_h = self.ts, self.n_w, self.n_h
         v_step = self.limits.v_max_mm_s * ts / self.L
-        p_hist = np.zeros(3)
+        p_hist = np.zeros(3)  # the last three planned samples
+        queued = np.zeros(self.n_ahead)  # planned, run next (look-ahead)
+        exec_hist = np.zeros(3)  # the last three samples run
         plan = None  # the last plan over its horizon (ends at rest)
         self.e_window = None
         misses: list[float] = []  # per window: the largest |measured - predicted| contour error (linear estimate)
@@ -260,7 +272,8 @@ class ClosedLoop:
         over_run, abort = 0, False
         for j in range(max_windows):
             t0 = time.perf_counter()
-            maps = self._servo_maps() if np.isfinite(self.limits.e_max_mm) else None
+            x_queued = self.path.f(queued) if self.n_ahead else None
+            maps = self._servo_maps(x_queued) if np.isfinite(self.limits.e_max_mm) else None
             # sequential LP with a trust region, always linearized at a plan that holds on the
             # true path (first: the previous plan, then rest where it ends), so every LP is
             # feasible at its own linearization point; a step that fails on the true path shrinks
@@ -299,11 +312,16 @@ class ClosedLoop:
                         f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the contour limit {e_lim:.4g} mm cannot be met "
                         f"(predicted {e_pred:.4g} mm for {over_run} windows in a row); the machine was brought to rest"
                     )
-            p_win = plan[:n_w]
-            xd_h = self.path.f(plan)  # the true desired positions, not the linearized ones
+            # the window run now: the queued one (look-ahead) or the plan's first; LPFBS sees it and
+            # what follows it (the true desired positions, not the linearized ones)
+            p_win = queued if self.n_ahead else plan[:n_w]
+            xd_pre = self.path.f(np.concatenate([queued, plan]))
+            xd_win = xd_pre[:n_w]
             xc_w, xp_w = np.empty((n_w, 2)), np.empty((n_w, 2))
             for i, a in enumerate(("x", "y")):
-                xc_w[:, i], xp_w[:, i] = self.pre[a].step(_extend(xd_h[:, i], self.pre[a].preview))
+                xc_w[:, i], xp_w[:, i] = self.pre[a].step(_extend(xd_pre[:, i], self.pre[a].preview))
+            if self.n_ahead:
+                queued = plan[:n_w].copy()
             compute += time.perf_counter() - t0
             batch = self.machine.step({"x": xc_w[:, 0], "y": xc_w[:, 1]})
             xe_w = np.column_stack([batch.encoder_mm["x"], batch.encoder_mm["y"]])
@@ -318,16 +336,17 @@ class ClosedLoop:
             if self.tolerance_mm is not None and np.isfinite(self.limits.e_max_mm):
                 th = self.path.theta(p_win)
                 lin = lambda xy: -np.sin(th) * xy[:, 0] + np.cos(th) * xy[:, 1]  # noqa: E731
-                misses.append(float(np.max(np.abs(lin(xd_h[:n_w] - xe_w) - lin(xd_h[:n_w] - xp_w)))))
+                misses.append(float(np.max(np.abs(lin(xd_win - xe_w) - lin(xd_win - xp_w)))))
                 q = max(misses[-self.margin_windows:])
                 self.e_window = float(np.clip(self.tolerance_mm - q, 0.25 * self.limits.e_max_mm, self.limits.e_max_mm))
                 e_windows.append(self.e_window)
-            for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_h[:n_w], xc_w, xe_w, xp_w)):
+            for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_win, xc_w, xe_w, xp_w)):
                 logs[k].append(v)
-            p_hist = np.concatenate([p_hist, p_win])[-3:]
-            moving = p_hist[2] - p_hist[0] > 0
+            p_hist = np.concatenate([p_hist, plan[:n_w]])[-3:]
+            exec_hist = np.concatenate([exec_hist, p_win])[-3:]
+            moving = exec_hist[2] - exec_hist[0] > 0 or (self.n_ahead and np.ptp(np.concatenate([exec_hist, queued])) > 0)
             stopped_windows = 0 if moving else stopped_windows + 1
-            if (abort or p_hist[2] >= 1.0 - 1e-12) and not moving:  # at rest: settle, then end
+            if (abort or exec_hist[2] >= 1.0 - 1e-12) and not moving:  # at rest: settle, then end
                 done_at = done_at if done_at is not None else j
                 if j - done_at >= settle:
                     completed = completed and not abort

@@ -106,6 +106,7 @@ def run_comparison(
     adaptive_margin: bool = False,
     contour_slack: float = float("inf"),
     smoothing: float = 3.0,
+    lookahead: bool = True,
     progress=None,
 ) -> Comparison:
     """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ."""
@@ -116,7 +117,7 @@ def run_comparison(
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting,
                     "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "adaptive_margin": adaptive_margin,
-                    "smoothing": smoothing, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
+                    "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
     def measure(r):
@@ -126,7 +127,7 @@ def run_comparison(
     need_physics = "physics" in methods or "dt" in methods
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, seed=seed, contour_slack=contour_slack, smoothing=smoothing).run("physics", audit_every=audit_every))
+        phys = measure(ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, seed=seed, contour_slack=contour_slack, smoothing=smoothing, lookahead=lookahead).run("physics", audit_every=audit_every))
         if "physics" in methods:
             cmp.runs["physics"] = phys
     if "dt" in methods:
@@ -135,7 +136,7 @@ def run_comparison(
         for i, a in enumerate("xy"):
             twins[a] = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=omegas or None, ts=spec.ts).fit(phys.x_pred[:, i], phys.x_enc[:, i])
         dt = measure(
-            ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, twins=twins, seed=seed + 1, contour_slack=contour_slack, smoothing=smoothing, tolerance_mm=tolerance_mm if adaptive_margin else None).run(
+            ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, twins=twins, seed=seed + 1, contour_slack=contour_slack, smoothing=smoothing, lookahead=lookahead, tolerance_mm=tolerance_mm if adaptive_margin else None).run(
                 "dt", audit_every=audit_every
             )
         )

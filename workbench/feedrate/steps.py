@@ -30,12 +30,13 @@ from workbench.pipeline.schema import Input, Param
         "spindle_harmonics": Param("int[]", "internal model at these multiples of the machine file's spindle speed (machining)", optional=True, min=1),
         "methods": Param("str[]", "which methods run", default=["conservative", "physics", "dt"], choices=("conservative", "physics", "dt")),
         "smoothing": Param("float", "LP cost of path jerk: a jerk of 50 m/s³ for one sample costs this many samples of travel at the feed limit (0: none; the solutions are then bang-bang)", default=3.0, min=0.0),
+        "lookahead": Param("bool", "plan one window ahead of the machine, so that the pre-compensation sees a committed window of its future (without: command bursts at corners)", default=True),
         "adaptive_margin": Param("bool", "DT: also hold each window below the tolerance less the largest recent miss of the contour prediction", default=False),
         "bisection_steps": Param("int", "conservative: bisection steps of the limits' scale", default=8, min=1, max=20),
         "seed": Param("int", "seed of the machine's sensor noise", default=0, min=0),
     },
 )
-def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, adaptive_margin, bisection_steps, seed, progress=None):
+def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, adaptive_margin, bisection_steps, seed, progress=None):
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
     import numpy as np
 
@@ -61,7 +62,7 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     )
     c = run_comparison(
         path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
-        forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, bisection_steps=bisection_steps, adaptive_margin=adaptive_margin, smoothing=smoothing, progress=progress,
+        forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, bisection_steps=bisection_steps, adaptive_margin=adaptive_margin, smoothing=smoothing, lookahead=lookahead, progress=progress,
     )  # fmt: skip
     c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": str(toolpath), "length_mm": path.length_mm})
     return c
