@@ -16,14 +16,16 @@ def spec():
     return load_machine()
 
 
-# hypothesis: `HYPOTHESIS_PROFILE=thorough` multiplies the examples of every property test by 20
+# hypothesis: the default run is derandomized (the same examples every run: the README's test
+# command and CI are reproducible); `HYPOTHESIS_PROFILE=thorough` draws 2000 fresh random examples
+# per property test (where new failures are found: run it after touching the readers)
 try:
     import os
 
     from hypothesis import settings
 
-    settings.register_profile("thorough", max_examples=2000, deadline=None)
-    if os.environ.get("HYPOTHESIS_PROFILE"):
-        settings.load_profile(os.environ["HYPOTHESIS_PROFILE"])
+    settings.register_profile("reproducible", derandomize=True)
+    settings.register_profile("thorough", max_examples=2000, deadline=None, derandomize=False)
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "reproducible"))
 except ImportError:  # pragma: no cover
     pass

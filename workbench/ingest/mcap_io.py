@@ -31,7 +31,7 @@ import numpy as np
 
 from workbench import __version__
 from workbench.errors import CorruptLogError, LogFormatError, LogSchemaError, OutputError
-from workbench.ingest.files import MCAP_MAGIC, atomic_outputs, sha256_file
+from workbench.ingest.files import MCAP_MAGIC, atomic_outputs
 from workbench.ingest.schema import (
     INTERNAL_UNIT,
     METADATA_NAME,
@@ -210,15 +210,28 @@ def read_mcap(path: str | os.PathLike, *, salvage: bool = False) -> RunLog:
             damage = f"corrupt MCAP file: {type(exc).__name__} near byte {records.pos}: {str(exc)[:120]}"
         sha = digest.result()
     schemas, channels, messages, metadata, count = records.schemas, records.channels, records.messages, records.metadata, records.count
+    if damage is not None and damage.startswith("corrupt MCAP file: data-section CRC mismatch"):
+        # found only at the end, over the whole data section: the damage cannot be located (a
+        # flipped opcode can hide a chunk, so the chunks read are not a prefix): nothing to keep
+        raise CorruptLogError(f"{where}: {damage}; its place cannot be located, so nothing can be salvaged", messages_read=0)
     if damage is not None:
         if not salvage or not count:
             keep = "--salvage keeps them" if count else "nothing to salvage"
             raise CorruptLogError(f"{where}: {damage}; {count} messages were readable before it ({keep})", messages_read=count)
+    checked = METADATA_CRC_KEY in metadata.get(METADATA_NAME, {})
+    if damage is not None and not checked and not damage.startswith("truncated MCAP file"):
+        # damaged bytes (not a clean cut) and a metadata record that cannot vouch for itself: it may
+        # be damaged too (a flipped length can even swallow its crc32), so keep nothing. A file cut
+        # short keeps its metadata intact and is salvaged with a warning (third-party writers
+        # carry no crc32)
+        raise CorruptLogError(
+            f"{where}: {damage}, and the metadata record {METADATA_NAME} carries no crc32 to show it is intact: nothing salvaged",
+            messages_read=0,
+        )
     run = _assemble(where, schemas, channels, messages, metadata)
     run.format = "mcap"
     run.sha256 = {p.name: sha}
     if damage is not None:
-        checked = METADATA_CRC_KEY in metadata.get(METADATA_NAME, {})
         run.warnings.insert(
             0,
             f"salvaged: {damage}; kept the {count} messages before it ({run.duration_s:.3f} s of controller samples); "
@@ -254,8 +267,6 @@ class _Records:
         self.messages: dict[int, list[tuple[int, bytes]]] = {}
         self.count = 0
         self.pos = 0
-        self.unchecked = False  # a schema, channel or message record outside CRC-checked chunks
-        self.metadata_crc = False  # the run metadata record carries its crc32
 
     def _inner(self, op: int, body, where: str) -> None:
         from io import BytesIO
@@ -273,8 +284,6 @@ class _Records:
         elif op == 0x0C:
             rec = Metadata.read(stream)
             self.metadata.setdefault(rec.name, dict(rec.metadata))
-            if rec.name == METADATA_NAME and METADATA_CRC_KEY in rec.metadata:
-                self.metadata_crc = True
 
     def scan(self, data: bytes, pool) -> None:
         """Walk the records in order; chunks are inflated and checked in ``pool``, used in file order."""
@@ -317,10 +326,10 @@ class _Records:
                 off = end
         finally:
             self._use(items)  # what came before the damage (a damaged chunk stops it first)
-        # The data-section CRC guards the records outside the chunks. When everything used came
-        # from CRC-checked chunks and the metadata record carries its own crc32 (our writer's
-        # files), it would only re-check those bytes: skip it.
-        if crc_check is not None and (self.unchecked or not self.metadata_crc):
+        # The data-section CRC guards the records outside the chunks, and the record structure
+        # itself: a flipped opcode can turn a chunk into a record that is skipped, and every
+        # chunk read is still sound. Always checked (zlib: 0.35 ms per MB here).
+        if crc_check is not None:
             if zlib.crc32(memoryview(data)[: crc_check[1]]) != crc_check[0]:
                 raise _Damage("corrupt MCAP file: data-section CRC mismatch: a record outside the CRC-checked chunks is damaged")
 
@@ -332,16 +341,13 @@ class _Records:
                 _, ch, log_time, payload = item
                 self.messages.setdefault(ch, []).append((log_time, payload))
                 self.count += 1
-                self.unchecked = True
                 continue
             if item[0] == "record":
                 self._inner(item[1], item[2], "")
-                self.unchecked |= item[1] != 0x0C
                 continue
             _, at, future = item
             self.pos = at
-            out, checked = future.result()  # raises _Damage for a damaged chunk
-            self.unchecked |= not checked
+            out, _ = future.result()  # raises _Damage for a damaged chunk
             found: list[tuple[int, int, memoryview]] = []
             inner: list = []
             view = memoryview(out)  # message payloads are views into the chunk, not copies
