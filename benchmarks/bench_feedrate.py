@@ -47,9 +47,9 @@ def main() -> None:
         spent["LP solves"] += s.solve_s
         return s
 
-    def timed_maps():
+    def timed_maps(*args):
         t0 = time.perf_counter()
-        out = maps()
+        out = maps(*args)
         spent["servo maps"] += time.perf_counter() - t0
         return out
 

@@ -1,4 +1,4 @@
-"""The windowed feedrate LP and its closed loop (issue 7, in progress): the LP against an
+"""The windowed feedrate LP and its closed loop (issue 7): the LP against an
 independent audit of every constraint, the two solver paths against each other, kinematic limits at
 the servo rate, and an infeasible request that ends with the machine at rest."""
 

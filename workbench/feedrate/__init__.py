@@ -1,4 +1,4 @@
-"""Feedrate planning along a path: kinematic profiles (conservative baseline) and, later, the LP."""
+"""Feedrate planning along a path: kinematic profiles (the conservative baseline), the windowed LP (`lp`), the closed loop (`closed_loop`) and the comparison (`compare`)."""
 
 from workbench.feedrate.profile import FeedProfile, curvature_limited
 

@@ -20,7 +20,8 @@ def _figures(c):
     L = c.settings.get("length_mm", 1.0)
     ts = 0.002
     fig, (ax_f, ax_e) = plt.subplots(2, 1, figsize=(9, 6.4), sharex=True)
-    for m, r in c.runs.items():
+    for m in [m for m in ("conservative", "physics", "dt") if m in c.runs]:  # the DT-based run drawn last, on top
+        r = c.runs[m]
         s = r.p * L
         feed = np.concatenate([[0.0], np.diff(r.p)]) * L / ts
         ax_f.plot(s, feed, lw=0.7, color=COLORS[m], label=LABELS[m])
