@@ -83,3 +83,30 @@ def test_byte_flips(tmp_path, name, flips):
     for where, mask in flips:
         data[int(where * len(data))] ^= mask
     check(tmp_path, name, bytes(data), REFERENCES[name])
+
+
+def test_a_chunk_hidden_by_a_flipped_opcode_is_found(tmp_path):
+    """Found by the thorough profile: a chunk's opcode 0x06 flipped to 0x07 (message index) made the
+    reader skip the chunk while every chunk it read was sound, and return data with a gap."""
+    import struct
+
+    import pytest
+
+    from workbench.errors import CorruptLogError
+
+    data = bytearray(ORIGINALS["good_block.mcap"])
+    off, chunks = 8, []
+    while True:
+        op, length = struct.unpack_from("<BQ", data, off)
+        if op == 0x06:
+            chunks.append(off)
+        if op == 0x0F:
+            break
+        off += 9 + length
+    assert len(chunks) >= 3
+    data[chunks[1]] ^= 0x01  # 0x06 -> 0x07
+    path = tmp_path / "hidden_chunk.mcap"
+    path.write_bytes(bytes(data))
+    for salvage in (False, True):
+        with pytest.raises(CorruptLogError, match="data-section CRC mismatch.*nothing can be salvaged"):
+            read_run(path, salvage=salvage)
