@@ -40,6 +40,39 @@ def _figures(c):
     return fig
 
 
+def _path_figure(c):
+    """The toolpath and each method's measured positions colored by the measured contour error
+    (the color scale ends at the tolerance; samples over it are marked), on the same axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    methods = [m for m in ("conservative", "physics", "dt") if m in c.runs]
+    fig, axes = plt.subplots(1, len(methods), figsize=(3.6 * len(methods) + 1.0, 2.6), sharex=True, sharey=True, squeeze=False, layout="constrained")
+    norm = plt.Normalize(0.0, c.tolerance_mm * 1e3)
+    for ax, m in zip(axes[0], methods):
+        r = c.runs[m]
+        if c.path_points is not None:
+            ax.plot(c.path_points[:, 0], c.path_points[:, 1], color="0.8", lw=2.0, zorder=1)
+        xy = r.x_enc
+        segs = np.stack([xy[:-1], xy[1:]], axis=1)
+        lc = LineCollection(segs, cmap="viridis", norm=norm, lw=1.2, zorder=2, rasterized=True)
+        lc.set_array(r.contour_mm[1:] * 1e3)
+        ax.add_collection(lc)
+        over = r.contour_mm > c.tolerance_mm
+        if over.any():
+            ax.plot(xy[over, 0], xy[over, 1], "o", ms=3, mfc="none", color="C3", zorder=3)
+        ax.set_title(f"{LABELS[m]}: max {r.contour_mm.max() * 1e3:.0f} µm, {int(over.sum())} samples over", fontsize=8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+        ax.grid(True, lw=0.3)
+    axes[0][0].set_ylabel("y (mm)")
+    fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap="viridis"), ax=axes[0].tolist(), shrink=0.9, label="contour error (µm)")
+    return fig
+
+
 @step(
     produces="section",
     inputs={"comparison": Input("feedrate_comparison", "the three runs")},
@@ -85,7 +118,7 @@ def feedrate_section(comparison, *, title):
         f"n2 {c.settings['n2']}, n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, "
         + (f"internal model at {', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz'])} Hz" if c.settings["internal_model_hz"] else "no internal model")
         + ". Contour errors are measured (encoders against the path). "
-        + (f"The conservative limits' scale found by bisection: {cons.get('scale')}; it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
+        + (f"The conservative limits' scale found by bisection: {cons.get('scale') if cons.get('scale') is None else format(cons['scale'], '.4g')} ({len(cons.get('bisection') or [])} runs on the machine); it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
     )
     verdicts = []
     for m in ("dt", "physics", "conservative"):
@@ -117,7 +150,21 @@ def feedrate_section(comparison, *, title):
             caption="Measured on the simulated machine",
         ),
         svg_figure(_figures(c), name="feedrate", caption="Feed and measured contour error along the path, every method on the same scales."),
+        svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
     ]
+    trials = c.metrics.get("conservative", {}).get("bisection") or []
+    if trials:
+        blocks.append(
+            Table(
+                ("run", "scale of the limits", "feed limit (mm/s)", "acceleration limit (m/s²)", "max contour (µm)", "cycle time (s)", "meets the tolerance"),
+                tuple(
+                    (str(i + 1), f"{t['scale']:.4g}", f"{t['scale'] * c.limits.v_max_mm_s:.3g}", f"{t['scale'] * c.limits.a_max_mm_s2 / 1e3:.3g}",
+                     f"{t['max_contour_error_mm'] * 1e3:.1f}", f"{t['cycle_time_s']:.2f}", "yes" if t["max_contour_error_mm"] <= c.tolerance_mm else "no")  # fmt: skip
+                    for i, t in enumerate(trials)
+                ),
+                caption="Conservative: the runs of the bisection of the limits' scale on the machine",
+            )
+        )
     metrics = {"tolerance_mm": c.tolerance_mm, "e_max_mm": c.limits.e_max_mm, "scenario": c.scenario, "paper": paper, "settings": c.settings}
     for m, d in c.metrics.items():
         metrics[m] = d
