@@ -118,6 +118,7 @@ def run_comparison(
     cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting,
                     "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "adaptive_margin": adaptive_margin,
                     "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
+    cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm})
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
     def measure(r):

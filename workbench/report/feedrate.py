@@ -9,6 +9,7 @@ from workbench.pipeline.schema import Input, Param
 
 LABELS = {"conservative": "conservative", "physics": "physics-based", "dt": "DT-based"}
 COLORS = {"conservative": "0.45", "physics": "C3", "dt": "C0"}
+RRD_NAME = "comparison.rrd"
 
 
 def _figures(c):
@@ -18,7 +19,7 @@ def _figures(c):
     import matplotlib.pyplot as plt
 
     L = c.settings.get("length_mm", 1.0)
-    ts = 0.002
+    ts = c.settings["ts_s"]
     fig, (ax_f, ax_e) = plt.subplots(2, 1, figsize=(9, 6.4), sharex=True)
     for m in [m for m in ("conservative", "physics", "dt") if m in c.runs]:  # the DT-based run drawn last, on top
         r = c.runs[m]
@@ -165,7 +166,18 @@ def feedrate_section(comparison, *, title):
                 caption="Conservative: the runs of the bisection of the limits' scale on the machine",
             )
         )
-    metrics = {"tolerance_mm": c.tolerance_mm, "e_max_mm": c.limits.e_max_mm, "scenario": c.scenario, "paper": paper, "settings": c.settings}
+    from workbench.viz.recording import comparison_recording
+
+    rrd = comparison_recording(c, ts=c.settings["ts_s"], length_mm=c.settings["length_mm"])
+    blocks.insert(
+        1,
+        Text(
+            f"Rerun recording of the three runs: [{RRD_NAME}]({RRD_NAME}) ({len(rrd) / 1e6:.1f} MB; open it with `rerun {RRD_NAME}` in the report folder): "
+            "the toolpath with the measured positions colored by contour error, contour error, feed, tracking and prediction errors "
+            "on the timelines `time`, `sample` and `path_um` (arc length), events as text logs."
+        ),
+    )
+    metrics = {"tolerance_mm": c.tolerance_mm, "e_max_mm": c.limits.e_max_mm, "scenario": c.scenario, "paper": paper, "settings": c.settings, "recording": RRD_NAME}
     for m, d in c.metrics.items():
         metrics[m] = d
-    return Section(title=title, blocks=tuple(blocks), metrics=metrics)
+    return Section(title=title, blocks=tuple(blocks), metrics=metrics, files={RRD_NAME: rrd})

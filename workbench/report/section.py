@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class Text:
-    """Paragraphs in a small Markdown subset: blank-line paragraphs, ``- `` bullets, `code`, **bold**."""
+    """Paragraphs in a small Markdown subset: blank-line paragraphs, ``- `` bullets, `code`, **bold**,
+    and ``[text](file)`` links to files of the report folder (relative paths only)."""
 
     markdown: str
 

@@ -1,0 +1,104 @@
+"""Rerun recordings (issue 8, first part): a comparison recording read back with
+``rerun.chunk.RrdReader`` against its source arrays, and checked by ``rerun rrd verify``."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from workbench.path.shapes import square
+
+
+@pytest.fixture(scope="module")
+def comparison(tmp_path_factory):
+    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.lp import Limits
+    from workbench.machine import load_machine
+
+    spec = load_machine()
+    models = {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
+    c = run_comparison(square(10.0), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, bisection_steps=2)
+    return c
+
+
+@pytest.fixture(scope="module")
+def rrd(comparison, tmp_path_factory):
+    from workbench.viz.recording import comparison_recording
+
+    path = tmp_path_factory.mktemp("rrd") / "comparison.rrd"
+    path.write_bytes(comparison_recording(comparison, ts=comparison.settings["ts_s"], length_mm=comparison.settings["length_mm"]))
+    return path
+
+
+def _read(path: Path) -> dict:
+    """entity path -> list of record batches (recording store)."""
+    from rerun.chunk import RrdReader
+
+    out: dict = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        out.setdefault(chunk.entity_path, []).append(chunk)
+    return out
+
+
+def _scalars(chunks) -> tuple[np.ndarray, dict]:
+    """The Scalars column and the timelines of an entity's chunks, in sample order."""
+    vals, times = [], {}
+    for ch in chunks:
+        rb = ch.to_record_batch()
+        names = rb.schema.names
+        vals.append(np.array([v[0] for v in rb.column(names.index("Scalars:scalars")).to_pylist()]))
+        for tl in ("time", "sample", "path_um"):
+            if tl in names:
+                col = rb.column(names.index(tl))
+                times.setdefault(tl, []).append(col.cast("int64").to_numpy() if tl == "time" else col.to_numpy())
+    order = np.argsort(np.concatenate(times["sample"]), kind="stable")
+    return np.concatenate(vals)[order], {k: np.concatenate(v)[order] for k, v in times.items()}
+
+
+def test_the_comparison_recording_holds_every_signal_of_every_method(comparison, rrd):
+    ents = _read(rrd)
+    ts, L = comparison.settings["ts_s"], comparison.settings["length_mm"]
+    for m, r in comparison.runs.items():
+        n = r.p.size
+        checks = {
+            f"/{m}/contour_mm": r.contour_mm,
+            f"/{m}/feed_mm_s": np.concatenate([[0.0], np.diff(r.p)]) * L / ts,
+            f"/{m}/position_mm/x/measured": r.x_enc[:, 0],
+            f"/{m}/position_mm/y/command": r.x_c[:, 1],
+            f"/{m}/position_mm/x/predicted": r.x_pred[:, 0],
+            f"/{m}/error_mm/y": r.x_enc[:, 1] - r.x_d[:, 1],
+            f"/{m}/prediction_error_mm/x": r.x_enc[:, 0] - r.x_pred[:, 0],
+        }
+        for entity, truth in checks.items():
+            assert entity in ents, f"{entity} missing"
+            vals, tl = _scalars(ents[entity])
+            assert vals.size == n, entity
+            np.testing.assert_allclose(vals, truth, rtol=0, atol=1e-12, err_msg=entity)
+            assert set(tl) == {"time", "sample", "path_um"}
+            np.testing.assert_array_equal(tl["sample"], np.arange(n))
+            np.testing.assert_array_equal(tl["time"], np.round(np.arange(n) * ts * 1e9).astype(np.int64))
+            np.testing.assert_array_equal(tl["path_um"], np.round(r.p * L * 1e3).astype(np.int64))
+        # the measured path, one point per sample
+        assert sum(c.num_rows for c in ents[f"/{m}/path/measured"]) == n
+    assert "/path/desired" in ents and all(c.is_static for c in ents["/path/desired"])
+    assert "/limits/tolerance_mm" in ents
+
+
+def test_the_recording_stores_its_blueprint_and_passes_rerun_rrd_verify(rrd):
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(rrd))
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    blueprint = reader.stream(store=reader.blueprints()[0]).to_chunks()
+    assert any("view" in c.entity_path.lower() for c in blueprint)  # the views of the layout
+    exe = Path(sys.executable).parent / "rerun"
+    exe = str(exe) if exe.exists() else shutil.which("rerun")
+    assert exe, "the rerun CLI (shipped with rerun-sdk) is not installed"
+    out = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "verified without error" in (out.stdout + out.stderr)
