@@ -102,3 +102,60 @@ def test_the_recording_stores_its_blueprint_and_passes_rerun_rrd_verify(rrd):
     out = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "verified without error" in (out.stdout + out.stderr)
+
+
+def test_a_recorded_log_becomes_a_recording_with_its_channels(tmp_path):
+    """`workbench view LOG`: the example log's channels come back from the .rrd, on the controller
+    clock (accelerometer aligned), and the file passes `rerun rrd verify`; bad input is refused."""
+    from rerun.chunk import RrdReader
+
+    from workbench.cli import main
+    from workbench.ingest import read_run
+
+    repo = Path(__file__).resolve().parent.parent
+    src = tmp_path / "butterfly_air.mcap"
+    src.write_bytes((repo / "datasets" / "butterfly_air.mcap").read_bytes())
+    before = src.read_bytes()
+    assert main(["view", str(src)]) == 0
+    out = tmp_path / "butterfly_air.rrd"
+    assert out.exists() and src.read_bytes() == before  # the input is never modified
+    assert main(["view", str(src)]) == 2  # exists: refused without --force
+    assert main(["view", str(tmp_path / "missing.mcap")]) == 2 and not (tmp_path / "missing.rrd").exists()
+
+    run = read_run(src)
+    ents: dict = {}
+    for ch in RrdReader(str(out)).stream().to_chunks():
+        ents.setdefault(ch.entity_path, []).append(ch)
+    n = run.t_s.size
+    for a in run.axes:
+        rows = []
+        for ch in ents[f"/log/position_mm/{a}"]:
+            rb = ch.to_record_batch()
+            if "Scalars:scalars" in rb.schema.names:
+                assert {"time", "sample", "path_um"} <= set(rb.schema.names)
+                rows += rb.column(rb.schema.names.index("Scalars:scalars")).to_pylist()
+        v = np.array(rows)
+        assert v.shape == (n, 3)  # desired, command, measured
+        np.testing.assert_allclose(v[:, 0], run.desired_mm[a], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v[:, 2], run.encoder_mm[a], rtol=0, atol=1e-12)
+    acc = sum(ch.num_rows for ch in ents["/log/accel_m_s2"] if not ch.is_static)
+    assert acc == run.accel_t_dev_s.size
+    assert sum(ch.num_rows for ch in ents["/log/path/measured"]) == n
+    exe = Path(sys.executable).parent / "rerun"
+    exe = str(exe) if exe.exists() else shutil.which("rerun")
+    assert subprocess.run([exe, "rrd", "verify", str(out)], capture_output=True, timeout=120).returncode == 0
+
+
+def test_lagged_path_distance_against_the_exact_distance_to_a_circle():
+    from workbench.feedrate.closed_loop import lagged_path_distance
+
+    t = np.linspace(0, 2 * np.pi, 5001)
+    ref = np.column_stack([10 * np.cos(t), 10 * np.sin(t)])
+    lag = 7  # the measured point trails the desired one, off the path by a known radius error
+    r = 10 + 0.05 * np.sin(5 * t)
+    xy = np.column_stack([r * np.cos(t - 0.001 * lag), r * np.sin(t - 0.001 * lag)])
+    d = lagged_path_distance(xy, ref)
+    # the polyline's chords are within 10 (1 - cos(dt/2)) of the circle: 2e-6 mm here; the first
+    # `lag` points trail the polyline's start (nothing to project on before it)
+    np.testing.assert_allclose(d[lag:], np.abs(r - 10)[lag:], atol=5e-6)
+    assert d[lag:].max() > 0.049  # the radius error is seen, not the lag along the path (7 samples: 0.07 mm)

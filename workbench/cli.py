@@ -86,6 +86,22 @@ def _build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("--json", action="store_true", help="print one JSON document per log instead of text")
     inspect.set_defaults(func=_cmd_inspect)
 
+    view = sub.add_parser(
+        "view",
+        help="turn a run log into a Rerun recording (.rrd) with a ready layout",
+        description="Read a run log (MCAP, CSV, Parquet; validated), align the accelerometer clock, and write a Rerun "
+        "recording with a blueprint: the toolpath desired and measured (colored by contour error), positions, errors, "
+        "feed, accelerations, on the timelines time, sample and path_um. Written atomically; the input is never modified.",
+    )
+    view.add_argument("log", metavar="LOG", help="run log file")
+    view.add_argument("--save", metavar="FILE.rrd", help="output recording (default: beside the input, suffix .rrd)")
+    view.add_argument("--spawn", action="store_true", help="also open the Rerun viewer (needs a display)")
+    view.add_argument("--tolerance-mm", type=float, default=0.15, metavar="MM", help="contour error shown red from here on (default 0.15)")
+    view.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
+    view.add_argument("--salvage", action="store_true", help="keep the readable prefix of a truncated or damaged MCAP file")
+    view.add_argument("--force", action="store_true", help="replace an existing output file")
+    view.set_defaults(func=_cmd_view)
+
     convert = sub.add_parser(
         "convert",
         help="convert a run log to parquet, mcap or csv",
@@ -476,6 +492,49 @@ def _print_inspect(path, run, q_ctrl, q_acc, clock, clock_error, size) -> None:
         print("  metadata: " + ", ".join(f"{k}={v}" for k, v in extra.items()))
     for w in run.warnings:
         print(f"  warning: {w}")
+
+
+def _cmd_view(args) -> int:
+    import os
+    import shutil
+    import subprocess
+    import time
+    from pathlib import Path
+
+    from workbench.errors import ClockAlignmentError, OutputError
+    from workbench.ingest import read_run
+    from workbench.ingest.clock import estimate_clock
+    from workbench.ingest.files import atomic_outputs
+
+    t0 = time.perf_counter()
+    src = Path(args.log)
+    out = Path(args.save) if args.save else src.with_suffix(".rrd")
+    if out.suffix != ".rrd":
+        raise OutputError(f"{out}: a Rerun recording needs the suffix .rrd")
+    if out.exists() and not args.force:
+        raise OutputError(f"{out} exists: --force replaces it, --save FILE.rrd writes elsewhere")
+    if out.resolve() == src.resolve():
+        raise OutputError(f"{out}: the output would replace the input")
+    run = read_run(src, accel=args.accel, salvage=args.salvage)
+    clock = None
+    if run.has_accel:
+        try:
+            clock = estimate_clock(run)
+        except ClockAlignmentError as exc:
+            print(f"note: accelerometer left on its own clock: {exc}", file=sys.stderr)
+    from workbench.viz.recording import run_log_recording
+
+    with atomic_outputs(out) as (tmp,):
+        size = run_log_recording(run, tmp, clock=clock, tolerance_mm=args.tolerance_mm)
+    print(f"wrote {out} ({size / 1e6:.1f} MB, {run.duration_s:.1f} s of run, in {time.perf_counter() - t0:.1f} s); open it with: rerun {out}")
+    if args.spawn:
+        exe = Path(sys.executable).parent / "rerun"
+        exe = str(exe) if exe.exists() else shutil.which("rerun")
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or not exe:
+            print("note: no display (or no rerun viewer) here: open the file on a machine with one", file=sys.stderr)
+        else:
+            subprocess.Popen([exe, str(out)])
+    return 0
 
 
 def _cmd_convert(args) -> int:

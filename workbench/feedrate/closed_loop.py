@@ -412,3 +412,34 @@ def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: flo
     b = m.step({"x": xc[:, 0], "y": xc[:, 1]})
     xe = np.column_stack([b.encoder_mm["x"], b.encoder_mm["y"]])
     return RunRecord(method="conservative", t_s=np.arange(p.size) * spec.ts, p=p, x_d=xd, x_c=xc, x_enc=xe, x_pred=xh, contour_mm=np.zeros(p.size), compute_s=compute)
+
+
+def lagged_path_distance(xy: np.ndarray, ref: np.ndarray, *, window: int = 25) -> np.ndarray:
+    """Distance (N,) from each point ``xy[k]`` to the polyline ``ref`` (N, 2) near the same sample:
+    the nearest vertex ``ref[k+o]`` for ``|o| <= window`` (50 ms at 500 Hz: the servo lag), then
+    the exact distance to its two segments (the contour error of a recorded run whose desired
+    positions are logged; time-local, so a self-crossing path is not mistaken for the nearby
+    branch; O(N window))."""
+    xy = np.asarray(xy, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    n = len(xy)
+    if n < 2:
+        return np.zeros(n)
+    k = np.arange(n)
+    rx, ry, x, y = ref[:, 0], ref[:, 1], xy[:, 0], xy[:, 1]
+    best_d2 = np.full(n, np.inf)
+    best_j = k.copy()
+    for o in range(-window, window + 1):
+        j = np.clip(k + o, 0, n - 1)
+        d2 = (rx[j] - x) ** 2 + (ry[j] - y) ** 2
+        better = d2 < best_d2
+        best_d2[better] = d2[better]
+        best_j[better] = j[better]
+    out = np.sqrt(best_d2)
+    for j0 in (best_j - 1, best_j):  # the segments on either side of the nearest vertex
+        j0 = np.clip(j0, 0, n - 2)
+        a, ab = ref[j0], ref[j0 + 1] - ref[j0]
+        d = xy - a
+        t = np.clip(np.einsum("ij,ij->i", d, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30), 0.0, 1.0)
+        np.minimum(out, np.hypot(d[:, 0] - t * ab[:, 0], d[:, 1] - t * ab[:, 1]), out=out)
+    return out

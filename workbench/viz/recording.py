@@ -120,3 +120,104 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
         rec.flush()
         rec.disconnect()
         return path.read_bytes()
+
+
+def _log_blueprint(has_desired: bool, has_accel: bool, axes):
+    import rerun.blueprint as rrb
+
+    def series(name, contents):
+        return rrb.TimeSeriesView(name=name, origin="/", contents=contents)
+
+    rows = []
+    if has_desired:
+        rows.append(series("contour error from the desired path (mm)", ["/log/contour_mm"]))
+        rows.append(series("tracking error, measured − desired (mm)", ["/log/error_mm"]))
+    rows.append(series("feed (mm/s)", ["/log/feed_mm_s"]))
+    rows.append(rrb.Horizontal(*(series(f"position {a} (mm)", [f"/log/position_mm/{a}"]) for a in axes)))
+    if has_accel:
+        rows.append(series("gantry acceleration (m/s²)", ["/log/accel_m_s2"]))
+    side = rrb.Vertical(
+        rrb.Spatial2DView(name="toolpath: desired and measured", origin="/", contents=["/log/path/**"]),
+        rrb.TextDocumentView(name="run", origin="/log/run"),
+        row_shares=[3, 1],
+    )
+    return rrb.Blueprint(rrb.Horizontal(side, rrb.Vertical(*rows), column_shares=[2, 3]), collapse_panels=True)
+
+
+def _send_series(rec, entity: str, indexes, values: np.ndarray, names) -> None:
+    """Columns (N, k) as one entity with ``k`` named series (the index columns stored once)."""
+    import rerun as rr
+
+    v = np.asarray(values, dtype=float).reshape(len(values), -1)
+    rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
+    rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=v.ravel()).partition(lengths=[v.shape[1]] * v.shape[0]))
+
+
+def run_log_recording(run, out, *, clock=None, tolerance_mm: float = 0.15) -> int:
+    """Write a recorded run log (:class:`~workbench.ingest.schema.RunLog`) as an ``.rrd`` at
+    ``out`` (a path; the caller makes it atomic) and return its size in bytes.
+
+    Entities under ``log/`` (series of one entity share its index columns): ``path/desired``
+    (static, if logged) and ``path/measured`` (encoder positions, colored by the contour error,
+    red at ``tolerance_mm``); ``position_mm/A`` (series desired, command, measured);
+    ``error_mm`` (series per axis, measured − desired) and ``contour_mm`` (the distance to the
+    desired path near the same sample, :func:`~workbench.feedrate.closed_loop.lagged_path_distance`),
+    if desired positions are logged; ``feed_mm_s`` (of the desired positions, else of the
+    encoders); ``spindle_rpm``; ``accel_m_s2`` (series per axis, on the controller clock if
+    ``clock``, a :class:`~workbench.ingest.clock.ClockEstimate`, is given, else on the device
+    clock); ``run`` (static: metadata, source, warnings). Timelines ``time``, ``sample`` and
+    ``path_um`` (the accelerometer: ``time`` only).
+    """
+    import rerun as rr
+
+    axes = tuple(run.axes)
+    n = run.t_s.size
+    ts = run.ts
+    has_desired = all(a in run.desired_mm and run.desired_mm[a].size == n for a in axes)
+    ref = np.column_stack([(run.desired_mm if has_desired else run.encoder_mm)[a] for a in axes[:2]]) if len(axes) >= 2 else None
+    rec = rr.RecordingStream(APP_ID, recording_id=f"log:{Path(run.source).name or 'run'}")
+    path = Path(out)
+    rec.save(str(path), default_blueprint=_log_blueprint(has_desired, run.has_accel, axes))
+    doc = [f"# {Path(run.source).name or 'run'}", "", f"- format: {run.format}, {n} controller samples at {1 / ts:g} Hz ({run.duration_s:.1f} s)"]
+    doc += [f"- {k}: {v}" for k, v in run.meta.to_strings().items()]
+    doc += [f"- clock: {clock.summary()}" if clock is not None else "- clock: the accelerometer on its own (device) clock"] if run.has_accel else []
+    doc += [f"- warning: {w}" for w in run.warnings]
+    rec.log("log/run", rr.TextDocument("\n".join(doc), media_type=rr.MediaType.MARKDOWN), static=True)
+    t0 = run.t_s[0] if n else 0.0
+    step = np.linalg.norm(np.diff(ref, axis=0), axis=1) if ref is not None else np.zeros(max(n - 1, 0))
+    arc_mm = np.concatenate([[0.0], np.cumsum(step)])
+    idx = [
+        rr.TimeColumn("time", duration=np.round((run.t_s - t0) * 1e9).astype("timedelta64[ns]")),
+        rr.TimeColumn("sample", sequence=np.arange(n)),
+        rr.TimeColumn("path_um", sequence=np.round(arc_mm * 1e3).astype(np.int64)),
+    ]
+    for a in axes:
+        names = (["desired"] if has_desired else []) + ["command", "measured"]
+        cols = ([run.desired_mm[a]] if has_desired else []) + [run.command_mm[a], run.encoder_mm[a]]
+        _send_series(rec, f"log/position_mm/{a}", idx, np.column_stack(cols), names)
+    if has_desired:
+        _send_series(rec, "log/error_mm", idx, np.column_stack([run.encoder_mm[a] - run.desired_mm[a] for a in axes]), axes)
+    _send_series(rec, "log/feed_mm_s", idx, np.concatenate([[0.0], step / ts]), ["feed"])
+    if run.spindle_rpm is not None:
+        _send_series(rec, "log/spindle_rpm", idx, run.spindle_rpm, ["spindle"])
+    if ref is not None:
+        enc = np.column_stack([run.encoder_mm[a] for a in axes[:2]])
+        if has_desired:
+            from workbench.feedrate.closed_loop import lagged_path_distance
+
+            contour = lagged_path_distance(enc, ref)
+            _send_series(rec, "log/contour_mm", idx, contour, ["contour error"])
+            rec.log("log/path/desired", rr.LineStrips2D([ref], colors=[[150, 150, 150]], radii=[0.05]), static=True)
+            colors = _contour_colors(contour, tolerance_mm)
+        else:
+            colors = np.full((n, 3), 120, dtype=np.uint8)
+        rec.send_columns("log/path/measured", indexes=idx, columns=rr.Points2D.columns(positions=enc, colors=colors))
+    if run.has_accel:
+        t_dev = run.accel_t_dev_s
+        t_acc = clock.controller_time(t_dev) if clock is not None else t_dev
+        acc_idx = [rr.TimeColumn("time", duration=np.round((t_acc - t0) * 1e9).astype("timedelta64[ns]"))]
+        have = [a for a in axes if a in run.accel_m_s2]
+        _send_series(rec, "log/accel_m_s2", acc_idx, np.column_stack([run.accel_m_s2[a] for a in have]), have)
+    rec.flush()
+    rec.disconnect()
+    return path.stat().st_size
