@@ -51,6 +51,8 @@ def _scalars(chunks) -> tuple[np.ndarray, dict]:
     for ch in chunks:
         rb = ch.to_record_batch()
         names = rb.schema.names
+        if "Scalars:scalars" not in names:  # the static series style (name, color)
+            continue
         vals.append(np.array([v[0] for v in rb.column(names.index("Scalars:scalars")).to_pylist()]))
         for tl in ("time", "sample", "path_um"):
             if tl in names:

@@ -37,13 +37,25 @@ def _contour_colors(contour_mm: np.ndarray, tolerance_mm: float) -> np.ndarray:
     return (np.column_stack([r, g, np.zeros_like(f)]) * 230).astype(np.uint8)
 
 
+def _history_ranges():
+    """Visible ranges for the 2-D path views: everything up to the time cursor, on every timeline
+    (so the measured path is drawn up to where the run is)."""
+    import rerun.blueprint as rrb
+
+    return [rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()) for tl in ("time", "sample", "path_um")]
+
+
+#: series colors per method, as in the HTML report (conservative gray, physics-based red, DT-based blue)
+METHOD_COLORS = {"conservative": [140, 140, 140], "physics": [214, 39, 40], "dt": [31, 119, 180]}
+
+
 def _blueprint(methods):
     import rerun.blueprint as rrb
 
     def series(name, sub):
         return rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{m}/{sub}" for m in methods] + (["/limits/**"] if sub == "contour_mm" else []))
 
-    path_view = rrb.Spatial2DView(name="toolpath: desired and measured", origin="/", contents=["/path/**"] + [f"/{m}/path/**" for m in methods])
+    path_view = rrb.Spatial2DView(name="toolpath: desired and measured", origin="/", contents=["/path/**"] + [f"/{m}/path/**" for m in methods], time_ranges=_history_ranges())
     signals = rrb.Vertical(
         series("measured contour error (mm)", "contour_mm"),
         series("feed (mm/s)", "feed_mm_s"),
@@ -88,7 +100,8 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
                 rr.TimeColumn("path_um", sequence=np.round(r.p * length_mm * 1e3).astype(np.int64)),
             ]
 
-            def send(entity, values, _idx=idx):
+            def send(entity, values, _idx=idx, _m=m):
+                rec.log(entity, rr.SeriesLines(colors=[METHOD_COLORS[_m]], names=[f"{METHOD_LABELS[_m]}"]), static=True)
                 rec.send_columns(entity, indexes=_idx, columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)))
 
             rec.send_columns(
@@ -116,6 +129,7 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
                 )  # fmt: skip
         for name, value in (("tolerance_mm", cmp.tolerance_mm), ("e_max_mm", cmp.limits.e_max_mm)):
             if np.isfinite(value):
+                rec.log(f"limits/{name}", rr.SeriesLines(colors=[[255, 190, 0] if name == "tolerance_mm" else [170, 170, 170]], names=[name.replace("_mm", " (mm)")]), static=True)
                 rec.send_columns(f"limits/{name}", indexes=[rr.TimeColumn("time", duration=[0.0, t_end])], columns=rr.Scalars.columns(scalars=[value, value]))
         rec.flush()
         rec.disconnect()
@@ -137,7 +151,7 @@ def _log_blueprint(has_desired: bool, has_accel: bool, axes):
     if has_accel:
         rows.append(series("gantry acceleration (m/s²)", ["/log/accel_m_s2"]))
     side = rrb.Vertical(
-        rrb.Spatial2DView(name="toolpath: desired and measured", origin="/", contents=["/log/path/**"]),
+        rrb.Spatial2DView(name="toolpath: desired and measured", origin="/", contents=["/log/path/**"], time_ranges=_history_ranges()),
         rrb.TextDocumentView(name="run", origin="/log/run"),
         row_shares=[3, 1],
     )
@@ -149,7 +163,8 @@ def _send_series(rec, entity: str, indexes, values: np.ndarray, names) -> None:
     import rerun as rr
 
     v = np.asarray(values, dtype=float).reshape(len(values), -1)
-    rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
+    palette = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]]  # matplotlib's C0..C3, as in the reports
+    rec.log(entity, rr.SeriesLines(names=list(names), colors=palette[: v.shape[1]]), static=True)
     rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=v.ravel()).partition(lengths=[v.shape[1]] * v.shape[0]))
 
 
