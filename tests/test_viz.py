@@ -161,3 +161,34 @@ def test_lagged_path_distance_against_the_exact_distance_to_a_circle():
     # `lag` points trail the polyline's start (nothing to project on before it)
     np.testing.assert_allclose(d[lag:], np.abs(r - 10)[lag:], atol=5e-6)
     assert d[lag:].max() > 0.049  # the radius error is seen, not the lag along the path (7 samples: 0.07 mm)
+
+
+def _viewer_screenshot(rrd: Path, png: Path) -> str | None:
+    """Render ``rrd`` in the Rerun viewer (Xvfb + a Vulkan software driver) to ``png``; the reason if it cannot."""
+    exe = Path(sys.executable).parent / "rerun"
+    exe = str(exe) if exe.exists() else shutil.which("rerun")
+    if not shutil.which("xvfb-run") or not exe:
+        return "xvfb-run or the rerun viewer is not installed (.ci/run installs xvfb and mesa-vulkan-drivers)"
+    out = subprocess.run(
+        ["xvfb-run", "-a", "-s", "-screen 0 1600x1000x24", exe, "--renderer", "vulkan", "--window-size", "1600x1000", "--screenshot-to", str(png), str(rrd)],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    if out.returncode != 0 or not png.exists():
+        return f"the viewer could not render here: {(out.stderr or out.stdout).strip().splitlines()[-1:]}"
+    return None
+
+
+def test_the_recording_opens_in_the_viewer_on_its_layout(rrd, tmp_path):
+    """The viewer renders the blueprint: the three methods' series appear in their colors."""
+    from PIL import Image
+
+    from workbench.viz.recording import METHOD_COLORS
+
+    png = tmp_path / "viewer.png"
+    why = _viewer_screenshot(rrd, png)
+    if why:
+        pytest.skip(why)
+    im = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    for m, color in METHOD_COLORS.items():
+        pixels = int((np.abs(im - np.array(color)).sum(axis=2) < 30).sum())
+        assert pixels > 2000, f"{m}: {pixels} pixels of its series color: the layout did not show it"
