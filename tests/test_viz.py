@@ -87,6 +87,13 @@ def test_the_comparison_recording_holds_every_signal_of_every_method(comparison,
             np.testing.assert_array_equal(tl["path_um"], np.round(r.p * L * 1e3).astype(np.int64))
         # the measured path, one point per sample
         assert sum(c.num_rows for c in ents[f"/{m}/path/measured"]) == n
+    # the DT-based run's twin health, one row per window the twin learned from
+    for a in "xy":
+        hh = comparison.runs["dt"].twin_health[a]
+        assert len(hh) > 10
+        vals, tl = _scalars(ents[f"/dt/twin/innovation_rms_mm/{a}"])
+        np.testing.assert_allclose(vals, hh[:, 2], rtol=0, atol=1e-15)
+        assert set(tl) == {"time", "sample"} and np.all(np.diff(tl["sample"]) > 0)
     assert "/path/desired" in ents and all(c.is_static for c in ents["/path/desired"])
     assert "/limits/tolerance_mm" in ents
 
@@ -123,6 +130,9 @@ def test_a_recorded_log_becomes_a_recording_with_its_channels(tmp_path):
     assert out.exists() and src.read_bytes() == before  # the input is never modified
     assert main(["view", str(src)]) == 2  # exists: refused without --force
     assert main(["view", str(tmp_path / "missing.mcap")]) == 2 and not (tmp_path / "missing.rrd").exists()
+    assert main(["view", "nosuchrun"]) == 2
+    by_name = tmp_path / "by_name.rrd"
+    assert main(["view", "butterfly_air", "--save", str(by_name)]) == 0 and by_name.stat().st_size > 1e6  # a run of the catalogue
 
     run = read_run(src)
     ents: dict = {}

@@ -93,7 +93,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "recording with a blueprint: the toolpath desired and measured (colored by contour error), positions, errors, "
         "feed, accelerations, on the timelines time, sample and path_um. Written atomically; the input is never modified.",
     )
-    view.add_argument("log", metavar="LOG", help="run log file")
+    view.add_argument("log", metavar="RUN|LOG", help="run log file, or the name of a run of datasets/catalog.toml (e.g. butterfly_air)")
     view.add_argument("--save", metavar="FILE.rrd", help="output recording (default: beside the input, suffix .rrd)")
     view.add_argument("--spawn", action="store_true", help="also open the Rerun viewer (needs a display)")
     view.add_argument("--tolerance-mm", type=float, default=0.15, metavar="MM", help="contour error shown red from here on (default 0.15)")
@@ -508,6 +508,8 @@ def _cmd_view(args) -> int:
 
     t0 = time.perf_counter()
     src = Path(args.log)
+    if not src.exists() and src.suffix == "" and len(src.parts) == 1:  # a run of the catalogue by name
+        src = _catalog_run(args.log)
     out = Path(args.save) if args.save else src.with_suffix(".rrd")
     if out.suffix != ".rrd":
         raise OutputError(f"{out}: a Rerun recording needs the suffix .rrd")
@@ -535,6 +537,21 @@ def _cmd_view(args) -> int:
         else:
             subprocess.Popen([exe, str(out)])
     return 0
+
+
+def _catalog_run(name: str):
+    """The log file of the run ``name`` in datasets/catalog.toml (beside the package's repository)."""
+    import tomllib
+    from pathlib import Path
+
+    from workbench.errors import WorkbenchError
+
+    catalog = Path(__file__).resolve().parent.parent / "datasets" / "catalog.toml"
+    runs = {d["name"]: catalog.parent / d["file"] for d in tomllib.loads(catalog.read_text()).get("dataset", [])} if catalog.exists() else {}
+    if name not in runs:
+        known = ", ".join(sorted(runs)) or "none (no datasets/catalog.toml)"
+        raise WorkbenchError(f"{name}: no such file, and no run of that name in the catalogue (runs: {known})")
+    return runs[name]
 
 
 def _cmd_convert(args) -> int:

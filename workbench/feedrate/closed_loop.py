@@ -45,6 +45,7 @@ class RunRecord:
     fallbacks: list = field(default_factory=list)
     audit_failures: list = field(default_factory=list)
     contour_exceeded: list = field(default_factory=list)  # windows whose plan exceeds the contour limit in prediction
+    twin_health: dict = field(default_factory=dict)  # axis -> (windows, 3): trace P, cond P, innovation RMS (mm) after each window
     completed: bool = True
     message: str = ""
     extra: dict = field(default_factory=dict)
@@ -270,6 +271,7 @@ class ClosedLoop:
         done_at = None
         completed, message = True, ""
         over_run, abort = 0, False
+        health_from = {a: len(t.health_) for a, t in self.twins.items()} if self.twins is not None else {}
         for j in range(max_windows):
             t0 = time.perf_counter()
             x_queued = self.path.f(queued) if self.n_ahead else None
@@ -382,6 +384,7 @@ class ClosedLoop:
             completed=completed,
             message=message,
             contour_exceeded=exceeded,
+            twin_health={a: np.array([[h.trace_p, h.cond_p, h.innovation_rms_mm] for h in self.twins[a].health_[k:]]).reshape(-1, 3) for a, k in health_from.items()},
             extra={"e_window_mm": {"min": min(e_windows), "median": float(np.median(e_windows))}} if e_windows else {},
         )
 

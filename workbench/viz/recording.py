@@ -10,7 +10,9 @@ entity path, with a blueprint that shows the methods side by side on the same ax
   green at 0 to red at the tolerance), ``M/contour_mm``, ``M/feed_mm_s``, and per axis ``A``:
   ``M/position_mm/A/{desired,command,measured,predicted}``, ``M/error_mm/A`` (measured −
   desired), ``M/prediction_error_mm/A`` (measured − predicted), ``M/accel_mm_s2/A`` (desired);
-  ``M/events``: fallbacks and windows whose plan exceeds E_max in prediction, as text logs.
+  ``M/events``: fallbacks and windows whose plan exceeds E_max in prediction, as text logs;
+  ``M/twin/{trace_p,log10_cond_p,innovation_rms_mm}/A``: the twin's health after each window
+  (DT-based run; timelines ``time`` and ``sample``).
 
 Signals are sent with ``send_columns`` on three timelines: ``time`` (s, from the run's start),
 ``sample`` (controller samples) and ``path_um`` (arc length along the path in µm — Rerun
@@ -61,6 +63,10 @@ def _blueprint(methods):
         series("feed (mm/s)", "feed_mm_s"),
         rrb.Horizontal(*(series(f"tracking error {a} (mm)", f"error_mm/{a}") for a in AXES)),
         rrb.Horizontal(*(series(f"twin prediction error {a} (mm)", f"prediction_error_mm/{a}") for a in AXES)),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="twin health: innovation RMS (mm)", origin="/", contents=[f"/{m}/twin/innovation_rms_mm/**" for m in methods]),
+            rrb.TimeSeriesView(name="twin health: log10 cond(P)", origin="/", contents=[f"/{m}/twin/log10_cond_p/**" for m in methods]),
+        ),
     )
     side = rrb.Vertical(
         path_view,
@@ -117,6 +123,15 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
                 send(f"{m}/error_mm/{a}", r.x_enc[:, i] - r.x_d[:, i])
                 send(f"{m}/prediction_error_mm/{a}", r.x_enc[:, i] - r.x_pred[:, i])
                 send(f"{m}/accel_mm_s2/{a}", acc[:, i])
+            for a, hh in getattr(r, "twin_health", {}).items():  # after each window the twin learned from
+                if len(hh):
+                    t_w = (np.arange(1, len(hh) + 1) * (n / len(hh))).round().astype(np.int64)
+                    w_idx = [rr.TimeColumn("time", duration=(t_w * round(ts * 1e9)).astype("timedelta64[ns]")), rr.TimeColumn("sample", sequence=t_w)]
+                    for k, name in enumerate(("trace_p", "cond_p", "innovation_rms_mm")):
+                        v = np.log10(np.maximum(hh[:, k], 1e-300)) if name == "cond_p" else hh[:, k]
+                        entity = f"{m}/twin/{'log10_cond_p' if name == 'cond_p' else name}/{a}"
+                        rec.log(entity, rr.SeriesLines(names=[f"{a}"], colors=[[31, 119, 180] if a == "x" else [255, 127, 14]]), static=True)
+                        rec.send_columns(entity, indexes=w_idx, columns=rr.Scalars.columns(scalars=v))
             events = [(f["t_s"], f"fallback at p = {f['p']:.4f}: {f['reason']}", "WARN") for f in r.fallbacks]
             events += [(e["t_s"], f"plan exceeds the contour limit in prediction: {e['predicted_mm']:.4g} mm > {e['limit_mm']:.4g} mm", "INFO") for e in r.contour_exceeded]
             if r.message:
