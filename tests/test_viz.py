@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from workbench.path.shapes import square
+from workbench.viz.recording import rerun_executable
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +105,7 @@ def test_the_recording_stores_its_blueprint_and_passes_rerun_rrd_verify(rrd):
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     blueprint = reader.stream(store=reader.blueprints()[0]).to_chunks()
     assert any("view" in c.entity_path.lower() for c in blueprint)  # the views of the layout
-    exe = Path(sys.executable).parent / "rerun"
-    exe = str(exe) if exe.exists() else shutil.which("rerun")
+    exe = rerun_executable()
     assert exe, "the rerun CLI (shipped with rerun-sdk) is not installed"
     out = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -153,8 +152,7 @@ def test_a_recorded_log_becomes_a_recording_with_its_channels(tmp_path):
     acc = sum(ch.num_rows for ch in ents["/log/accel_m_s2"] if not ch.is_static)
     assert acc == run.accel_t_dev_s.size
     assert sum(ch.num_rows for ch in ents["/log/path/measured"]) == n
-    exe = Path(sys.executable).parent / "rerun"
-    exe = str(exe) if exe.exists() else shutil.which("rerun")
+    exe = rerun_executable()
     assert subprocess.run([exe, "rrd", "verify", str(out)], capture_output=True, timeout=120).returncode == 0
 
 
@@ -175,8 +173,7 @@ def test_lagged_path_distance_against_the_exact_distance_to_a_circle():
 
 def _viewer_screenshot(rrd: Path, png: Path) -> str | None:
     """Render ``rrd`` in the Rerun viewer (Xvfb + a Vulkan software driver) to ``png``; the reason if it cannot."""
-    exe = Path(sys.executable).parent / "rerun"
-    exe = str(exe) if exe.exists() else shutil.which("rerun")
+    exe = rerun_executable()
     if not shutil.which("xvfb-run") or not exe:
         return "xvfb-run or the rerun viewer is not installed (.ci/run installs xvfb and mesa-vulkan-drivers)"
     out = subprocess.run(

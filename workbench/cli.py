@@ -496,7 +496,6 @@ def _print_inspect(path, run, q_ctrl, q_acc, clock, clock_error, size) -> None:
 
 def _cmd_view(args) -> int:
     import os
-    import shutil
     import subprocess
     import time
     from pathlib import Path
@@ -530,8 +529,9 @@ def _cmd_view(args) -> int:
         size = run_log_recording(run, tmp, clock=clock, tolerance_mm=args.tolerance_mm)
     print(f"wrote {out} ({size / 1e6:.1f} MB, {run.duration_s:.1f} s of run, in {time.perf_counter() - t0:.1f} s); open it with: rerun {out}")
     if args.spawn:
-        exe = Path(sys.executable).parent / "rerun"
-        exe = str(exe) if exe.exists() else shutil.which("rerun")
+        from workbench.viz.recording import rerun_executable
+
+        exe = rerun_executable()
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or not exe:
             print("note: no display (or no rerun viewer) here: open the file on a machine with one", file=sys.stderr)
         else:
@@ -540,16 +540,13 @@ def _cmd_view(args) -> int:
 
 
 def _catalog_run(name: str):
-    """The log file of the run ``name`` in datasets/catalog.toml (beside the package's repository)."""
-    import tomllib
-    from pathlib import Path
-
+    """The log file of the run ``name`` in datasets/catalog.toml."""
     from workbench.errors import WorkbenchError
+    from workbench.ingest.catalog import DATASETS_DIR, load_catalog
 
-    catalog = Path(__file__).resolve().parent.parent / "datasets" / "catalog.toml"
-    runs = {d["name"]: catalog.parent / d["file"] for d in tomllib.loads(catalog.read_text()).get("dataset", [])} if catalog.exists() else {}
+    runs = {d["name"]: DATASETS_DIR / d["file"] for d in load_catalog().get("dataset", [])}
     if name not in runs:
-        known = ", ".join(sorted(runs)) or "none (no datasets/catalog.toml)"
+        known = ", ".join(sorted(runs)) or "none"
         raise WorkbenchError(f"{name}: no such file, and no run of that name in the catalogue (runs: {known})")
     return runs[name]
 

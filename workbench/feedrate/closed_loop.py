@@ -118,7 +118,7 @@ class ClosedLoop:
         # and may use a bounded slack up to the limits plus 1 % (the tolerance the true path is held to)
         from dataclasses import replace
 
-        keep = 1.0 - margin
+        keep = self.keep
         self.lp_limits = replace(
             limits,
             a_max_mm_s2=limits.a_max_mm_s2 * keep,

@@ -125,10 +125,12 @@ def run_comparison(
         r.contour_mm = dist(r.x_enc)
         return r
 
+    # the settings both optimizing methods share
+    loop = {"scenario": scenario, "limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "smoothing": smoothing, "lookahead": lookahead}
     need_physics = "physics" in methods or "dt" in methods
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, seed=seed, contour_slack=contour_slack, smoothing=smoothing, lookahead=lookahead).run("physics", audit_every=audit_every))
+        phys = measure(ClosedLoop(path, spec, models, seed=seed, **loop).run("physics", audit_every=audit_every))
         if "physics" in methods:
             cmp.runs["physics"] = phys
     if "dt" in methods:
@@ -137,7 +139,7 @@ def run_comparison(
         for i, a in enumerate("xy"):
             twins[a] = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=omegas or None, ts=spec.ts).fit(phys.x_pred[:, i], phys.x_enc[:, i])
         dt = measure(
-            ClosedLoop(path, spec, models, scenario=scenario, limits=limits, n_w=n_w, n_tail=n_tail, twins=twins, seed=seed + 1, contour_slack=contour_slack, smoothing=smoothing, lookahead=lookahead, tolerance_mm=tolerance_mm if adaptive_margin else None).run(
+            ClosedLoop(path, spec, models, twins=twins, seed=seed + 1, tolerance_mm=tolerance_mm if adaptive_margin else None, **loop).run(
                 "dt", audit_every=audit_every
             )
         )

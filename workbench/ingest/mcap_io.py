@@ -347,7 +347,7 @@ class _Records:
                 continue
             _, at, future = item
             self.pos = at
-            out, _ = future.result()  # raises _Damage for a damaged chunk
+            out = future.result()  # raises _Damage for a damaged chunk
             found: list[tuple[int, int, memoryview]] = []
             inner: list = []
             view = memoryview(out)  # message payloads are views into the chunk, not copies
@@ -410,7 +410,7 @@ def _inflate(body: memoryview, at: int) -> bytes:
         raise _Damage(f"corrupt MCAP file: chunk at byte {at} holds {len(out)} bytes, its header says {usize}")
     if ucrc and zlib.crc32(out) != ucrc:
         raise _Damage(f"corrupt MCAP file: CRC mismatch in the chunk at byte {at}")
-    return out, bool(ucrc)
+    return out
 
 
 def _assemble(where, schemas, channels, messages, metadata) -> RunLog:

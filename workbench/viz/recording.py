@@ -31,6 +31,15 @@ METHOD_LABELS = {"conservative": "conservative", "physics": "physics-based", "dt
 AXES = ("x", "y")
 
 
+def rerun_executable() -> str | None:
+    """The ``rerun`` CLI/viewer shipped with rerun-sdk: beside this Python's executable, else on PATH."""
+    import shutil
+    import sys
+
+    exe = Path(sys.executable).parent / "rerun"
+    return str(exe) if exe.exists() else shutil.which("rerun")
+
+
 def _contour_colors(contour_mm: np.ndarray, tolerance_mm: float) -> np.ndarray:
     """RGB (N, 3) uint8: green at 0, yellow at half the tolerance, red at and over it."""
     f = np.clip(contour_mm / max(tolerance_mm, 1e-12), 0.0, 1.0)
@@ -47,6 +56,8 @@ def _history_ranges():
     return [rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()) for tl in ("time", "sample", "path_um")]
 
 
+#: matplotlib's C0..C3 (series colors of the HTML reports)
+PALETTE = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]]
 #: series colors per method, as in the HTML report (conservative gray, physics-based red, DT-based blue)
 METHOD_COLORS = {"conservative": [140, 140, 140], "physics": [214, 39, 40], "dt": [31, 119, 180]}
 
@@ -107,8 +118,7 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
             ]
 
             def send(entity, values, _idx=idx, _m=m):
-                rec.log(entity, rr.SeriesLines(colors=[METHOD_COLORS[_m]], names=[f"{METHOD_LABELS[_m]}"]), static=True)
-                rec.send_columns(entity, indexes=_idx, columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)))
+                _send_series(rec, entity, _idx, values, [METHOD_LABELS[_m]], colors=[METHOD_COLORS[_m]])
 
             rec.send_columns(
                 f"{m}/path/measured", indexes=idx,
@@ -130,8 +140,7 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
                     for k, name in enumerate(("trace_p", "cond_p", "innovation_rms_mm")):
                         v = np.log10(np.maximum(hh[:, k], 1e-300)) if name == "cond_p" else hh[:, k]
                         entity = f"{m}/twin/{'log10_cond_p' if name == 'cond_p' else name}/{a}"
-                        rec.log(entity, rr.SeriesLines(names=[f"{a}"], colors=[[31, 119, 180] if a == "x" else [255, 127, 14]]), static=True)
-                        rec.send_columns(entity, indexes=w_idx, columns=rr.Scalars.columns(scalars=v))
+                        _send_series(rec, entity, w_idx, v, [a], colors=[PALETTE[AXES.index(a) % len(PALETTE)]])
             events = [(f["t_s"], f"fallback at p = {f['p']:.4f}: {f['reason']}", "WARN") for f in r.fallbacks]
             events += [(e["t_s"], f"plan exceeds the contour limit in prediction: {e['predicted_mm']:.4g} mm > {e['limit_mm']:.4g} mm", "INFO") for e in r.contour_exceeded]
             if r.message:
@@ -144,8 +153,8 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
                 )  # fmt: skip
         for name, value in (("tolerance_mm", cmp.tolerance_mm), ("e_max_mm", cmp.limits.e_max_mm)):
             if np.isfinite(value):
-                rec.log(f"limits/{name}", rr.SeriesLines(colors=[[255, 190, 0] if name == "tolerance_mm" else [170, 170, 170]], names=[name.replace("_mm", " (mm)")]), static=True)
-                rec.send_columns(f"limits/{name}", indexes=[rr.TimeColumn("time", duration=[0.0, t_end])], columns=rr.Scalars.columns(scalars=[value, value]))
+                color = [255, 190, 0] if name == "tolerance_mm" else [170, 170, 170]
+                _send_series(rec, f"limits/{name}", [rr.TimeColumn("time", duration=[0.0, t_end])], [value, value], [name.replace("_mm", " (mm)")], colors=[color])
         rec.flush()
         rec.disconnect()
         return path.read_bytes()
@@ -173,13 +182,13 @@ def _log_blueprint(has_desired: bool, has_accel: bool, axes):
     return rrb.Blueprint(rrb.Horizontal(side, rrb.Vertical(*rows), column_shares=[2, 3]), collapse_panels=True)
 
 
-def _send_series(rec, entity: str, indexes, values: np.ndarray, names) -> None:
-    """Columns (N, k) as one entity with ``k`` named series (the index columns stored once)."""
+def _send_series(rec, entity: str, indexes, values, names, *, colors=None) -> None:
+    """Columns (N, k) as one entity with ``k`` named series (the index columns stored once); colors
+    default to matplotlib's C0, C1, ... as in the HTML reports."""
     import rerun as rr
 
     v = np.asarray(values, dtype=float).reshape(len(values), -1)
-    palette = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]]  # matplotlib's C0..C3, as in the reports
-    rec.log(entity, rr.SeriesLines(names=list(names), colors=palette[: v.shape[1]]), static=True)
+    rec.log(entity, rr.SeriesLines(names=list(names), colors=colors or PALETTE[: v.shape[1]]), static=True)
     rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=v.ravel()).partition(lengths=[v.shape[1]] * v.shape[0]))
 
 
