@@ -53,7 +53,8 @@ def _scalars(chunks) -> tuple[np.ndarray, dict]:
         names = rb.schema.names
         if "Scalars:scalars" not in names:  # the static series style (name, color)
             continue
-        vals.append(np.array([v[0] for v in rb.column(names.index("Scalars:scalars")).to_pylist()]))
+        rows = rb.column(names.index("Scalars:scalars")).to_pylist()
+        vals.append(np.array([v[0] if len(v) == 1 else v for v in rows]))
         for tl in ("time", "sample", "path_um"):
             if tl in names:
                 col = rb.column(names.index(tl))
@@ -70,23 +71,22 @@ def test_the_comparison_recording_holds_every_signal_of_every_method(comparison,
         checks = {
             f"/{m}/contour_mm": r.contour_mm,
             f"/{m}/feed_mm_s": np.concatenate([[0.0], np.diff(r.p)]) * L / ts,
-            f"/{m}/position_mm/x/measured": r.x_enc[:, 0],
-            f"/{m}/position_mm/y/command": r.x_c[:, 1],
-            f"/{m}/position_mm/x/predicted": r.x_pred[:, 0],
-            f"/{m}/error_mm/y": r.x_enc[:, 1] - r.x_d[:, 1],
-            f"/{m}/prediction_error_mm/x": r.x_enc[:, 0] - r.x_pred[:, 0],
+            f"/{m}/position_mm": np.column_stack([s[:, i] for i in (0, 1) for s in (r.x_d, r.x_c, r.x_enc, r.x_pred)]),
+            f"/{m}/error_mm": r.x_enc - r.x_d,
+            f"/{m}/prediction_error_mm": r.x_enc - r.x_pred,
+            f"/{m}/accel_mm_s2": np.vstack([np.zeros((1, 2)), np.diff(r.x_d, 2, axis=0) / ts**2, np.zeros((1, 2))]),
         }
         for entity, truth in checks.items():
             assert entity in ents, f"{entity} missing"
             vals, tl = _scalars(ents[entity])
-            assert vals.size == n, entity
+            assert vals.shape == truth.shape and len(vals) == n, entity
             np.testing.assert_allclose(vals, truth, rtol=0, atol=1e-12, err_msg=entity)
             assert set(tl) == {"time", "sample", "path_um"}
             np.testing.assert_array_equal(tl["sample"], np.arange(n))
             np.testing.assert_array_equal(tl["time"], np.round(np.arange(n) * ts * 1e9).astype(np.int64))
             np.testing.assert_array_equal(tl["path_um"], np.round(r.p * L * 1e3).astype(np.int64))
         # the measured path, one point per sample
-        assert sum(c.num_rows for c in ents[f"/{m}/path/measured"]) == n
+        assert sum(c.num_rows for c in ents[f"/{m}/path/measured"] if not c.is_static) == n
     # the DT-based run's twin health, one row per window the twin learned from
     for a in "xy":
         hh = comparison.runs["dt"].twin_health[a]
@@ -199,3 +199,35 @@ def test_the_recording_opens_in_the_viewer_on_its_layout(rrd, tmp_path):
     for m, color in METHOD_COLORS.items():
         pixels = int((np.abs(im - np.array(color)).sum(axis=2) < 30).sum())
         assert pixels > 2000, f"{m}: {pixels} pixels of its series color: the layout did not show it"
+
+
+def test_the_report_writes_the_recording_whole_or_in_parts_per_method(comparison):
+    """feedrate_section: one .rrd, or one per method (parts of one recording: the same recording
+    id, the static data and blueprint in each, each method's entities in its own part only)."""
+    from rerun.chunk import RrdReader
+
+    from workbench.report.feedrate import feedrate_section
+
+    kw = {"title": "t", "recording_name": "air"}
+    whole = feedrate_section(comparison, recording="one", **kw)
+    parts = feedrate_section(comparison, recording="per_method", **kw)
+    assert set(whole.files) == {"air.rrd"} and whole.metrics["recording"] == ["air.rrd"]
+    assert set(parts.files) == {f"air_{m}.rrd" for m in ("conservative", "physics", "dt")}
+    assert "rerun air_conservative.rrd air_physics.rrd air_dt.rrd" in "".join(b.markdown for b in parts.blocks if hasattr(b, "markdown"))
+    assert feedrate_section(comparison, recording="none", **kw).files == {}
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ids, entities = set(), {}
+        for name, data in {**whole.files, **parts.files}.items():
+            f = Path(tmp) / name
+            f.write_bytes(data)
+            reader = RrdReader(str(f))
+            assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+            ids.add(str(reader.recordings()[0]))
+            entities[name] = {c.entity_path for c in reader.stream().to_chunks() if not c.is_static}
+        assert len(ids) == 1, ids  # one recording
+        for m in ("conservative", "physics", "dt"):
+            own = {e for e in entities[f"air_{m}.rrd"] if not e.startswith("/limits")}
+            assert own and all(e.startswith(f"/{m}/") for e in own)
+        assert set().union(*(entities[f"air_{m}.rrd"] for m in ("conservative", "physics", "dt"))) == entities["air.rrd"]

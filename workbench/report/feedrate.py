@@ -9,7 +9,6 @@ from workbench.pipeline.schema import Input, Param
 
 LABELS = {"conservative": "conservative", "physics": "physics-based", "dt": "DT-based"}
 COLORS = {"conservative": "0.45", "physics": "C3", "dt": "C0"}
-RRD_NAME = "comparison.rrd"
 
 
 def _figures(c):
@@ -77,9 +76,13 @@ def _path_figure(c):
 @step(
     produces="section",
     inputs={"comparison": Input("feedrate_comparison", "the three runs")},
-    params={"title": Param("str", "the section's title", default="Feedrate optimization: conservative vs physics-based vs DT-based")},
+    params={
+        "title": Param("str", "the section's title", default="Feedrate optimization: conservative vs physics-based vs DT-based"),
+        "recording": Param("str", "the Rerun recording: one file NAME.rrd, one file per method NAME_METHOD.rrd (parts of one recording, merged by the viewer; each a third of the size), or none", default="one", choices=("one", "per_method", "none")),
+        "recording_name": Param("str", "the recording's file name, without .rrd", default="comparison"),
+    },
 )
-def feedrate_section(comparison, *, title):
+def feedrate_section(comparison, *, title, recording, recording_name):
     """The comparison beside the seed's §3.3 figures: cycle times, contour errors, limits, compute; a feed and contour-error figure."""
     from workbench.feedrate.compare import PAPER
     from workbench.report.section import Section, Table, Text, fmt, svg_figure
@@ -166,18 +169,26 @@ def feedrate_section(comparison, *, title):
                 caption="Conservative: the runs of the bisection of the limits' scale on the machine",
             )
         )
-    from workbench.viz.recording import comparison_recording
-
-    rrd = comparison_recording(c, ts=c.settings["ts_s"], length_mm=c.settings["length_mm"])
-    blocks.insert(
-        1,
-        Text(
-            f"Rerun recording of the three runs: [{RRD_NAME}]({RRD_NAME}) ({len(rrd) / 1e6:.1f} MB; open it with `rerun {RRD_NAME}` in the report folder): "
-            "the toolpath with the measured positions colored by contour error, contour error, feed, tracking and prediction errors "
-            "on the timelines `time`, `sample` and `path_um` (arc length), events as text logs."
-        ),
-    )
-    metrics = {"tolerance_mm": c.tolerance_mm, "e_max_mm": c.limits.e_max_mm, "scenario": c.scenario, "paper": paper, "settings": c.settings, "recording": RRD_NAME}
+    files = _recordings(c, recording, recording_name)
+    if files:
+        what = ("the toolpath with the measured positions colored by contour error, contour error, feed, tracking and prediction errors, "
+                "axis accelerations and positions, the twin's health, on the timelines `time`, `sample` and `path_um` (arc length), events as text logs")  # fmt: skip
+        links = ", ".join(f"[{f}]({f}) ({len(b) / 1e6:.1f} MB)" for f, b in files.items())
+        how = f"`rerun {' '.join(files)}`" + (" (the parts of one recording: open them together)" if len(files) > 1 else "")
+        blocks.insert(1, Text(f"Rerun recording of the runs: {links}; open it with {how} in the report folder: {what}."))
+    metrics = {"tolerance_mm": c.tolerance_mm, "e_max_mm": c.limits.e_max_mm, "scenario": c.scenario, "paper": paper, "settings": c.settings, "recording": sorted(files)}
     for m, d in c.metrics.items():
         metrics[m] = d
-    return Section(title=title, blocks=tuple(blocks), metrics=metrics, files={RRD_NAME: rrd})
+    return Section(title=title, blocks=tuple(blocks), metrics=metrics, files=files)
+
+
+def _recordings(c, mode: str, name: str) -> dict[str, bytes]:
+    """The comparison's Rerun recording as report files (file name -> bytes)."""
+    if mode == "none":
+        return {}
+    from workbench.viz.recording import comparison_recording
+
+    kw = {"ts": c.settings["ts_s"], "length_mm": c.settings["length_mm"], "recording_id": f"feedrate_comparison:{name}"}
+    if mode == "one":
+        return {f"{name}.rrd": comparison_recording(c, **kw)}
+    return {f"{name}_{m}.rrd": comparison_recording(c, only=[m], **kw) for m in ("conservative", "physics", "dt") if m in c.runs}

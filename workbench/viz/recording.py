@@ -8,8 +8,9 @@ entity path, with a blueprint that shows the methods side by side on the same ax
   ``limits/tolerance_mm``, ``limits/e_max_mm``: the contour limits as lines;
 - per method ``M``: ``M/path/measured`` (encoder positions, colored by the measured contour error,
   green at 0 to red at the tolerance), ``M/contour_mm``, ``M/feed_mm_s``, and per axis ``A``:
-  ``M/position_mm/A/{desired,command,measured,predicted}``, ``M/error_mm/A`` (measured −
-  desired), ``M/prediction_error_mm/A`` (measured − predicted), ``M/accel_mm_s2/A`` (desired);
+  ``M/position_mm`` (series x desired, command, measured, predicted, then y), ``M/error_mm`` (series x, y:
+  measured − desired), ``M/prediction_error_mm`` (x, y: measured − predicted),
+  ``M/accel_mm_s2`` (x, y: of the desired positions);
   ``M/events``: fallbacks and windows whose plan exceeds E_max in prediction, as text logs;
   ``M/twin/{trace_p,log10_cond_p,innovation_rms_mm}/A``: the twin's health after each window
   (DT-based run; timelines ``time`` and ``sample``).
@@ -56,6 +57,16 @@ def _history_ranges():
     return [rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()) for tl in ("time", "sample", "path_um")]
 
 
+#: the series of ``M/position_mm/A``, in this order
+POSITION_SERIES = ("desired", "command", "measured", "predicted")
+
+
+def _shades(rgb, k: int) -> list[list[int]]:
+    """``k`` shades of one color, from dark to light (the series of one method)."""
+    c = np.asarray(rgb, dtype=float)
+    return [np.clip(c * (0.55 + 0.9 * j / max(k - 1, 1)), 0, 255).astype(int).tolist() for j in range(k)]
+
+
 #: matplotlib's C0..C3 (series colors of the HTML reports)
 PALETTE = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]]
 #: series colors per method, as in the HTML report (conservative gray, physics-based red, DT-based blue)
@@ -65,15 +76,26 @@ METHOD_COLORS = {"conservative": [140, 140, 140], "physics": [214, 39, 40], "dt"
 def _blueprint(methods):
     import rerun.blueprint as rrb
 
+    import rerun as rr
+
     def series(name, sub):
         return rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{m}/{sub}" for m in methods] + (["/limits/**"] if sub == "contour_mm" else []))
+
+    def per_axis(name, sub, a, k=1):
+        """One axis of the entities ``M/sub`` (``k`` series per axis, x first): the others hidden (they stay in the legend)."""
+        show = rr.SeriesLines.from_fields(visible_series=[b == a for b in AXES for _ in range(k)])
+        return rrb.TimeSeriesView(name=name, origin="/", contents=[f"/{m}/{sub}" for m in methods], overrides={f"/{m}/{sub}": show for m in methods})
 
     path_view = rrb.Spatial2DView(name="toolpath: desired and measured", origin="/", contents=["/path/**"] + [f"/{m}/path/**" for m in methods], time_ranges=_history_ranges())
     signals = rrb.Vertical(
         series("measured contour error (mm)", "contour_mm"),
         series("feed (mm/s)", "feed_mm_s"),
-        rrb.Horizontal(*(series(f"tracking error {a} (mm)", f"error_mm/{a}") for a in AXES)),
-        rrb.Horizontal(*(series(f"twin prediction error {a} (mm)", f"prediction_error_mm/{a}") for a in AXES)),
+        rrb.Tabs(
+            rrb.Horizontal(*(per_axis(f"tracking error {a} (mm)", "error_mm", a) for a in AXES), name="tracking error"),
+            rrb.Horizontal(*(per_axis(f"axis acceleration {a} (mm/s²)", "accel_mm_s2", a) for a in AXES), name="axis acceleration"),
+            rrb.Horizontal(*(per_axis(f"position {a} (mm)", "position_mm", a, len(POSITION_SERIES)) for a in AXES), name="positions"),
+        ),
+        rrb.Horizontal(*(per_axis(f"twin prediction error {a} (mm)", "prediction_error_mm", a) for a in AXES)),
         rrb.Horizontal(
             rrb.TimeSeriesView(name="twin health: innovation RMS (mm)", origin="/", contents=[f"/{m}/twin/innovation_rms_mm/**" for m in methods]),
             rrb.TimeSeriesView(name="twin health: log10 cond(P)", origin="/", contents=[f"/{m}/twin/log10_cond_p/**" for m in methods]),
@@ -88,10 +110,13 @@ def _blueprint(methods):
     return rrb.Blueprint(rrb.Horizontal(side, signals, column_shares=[2, 3]), collapse_panels=True)
 
 
-def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str = "feedrate_comparison") -> bytes:
+def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str = "feedrate_comparison", only=None) -> bytes:
     """The comparison as the bytes of an ``.rrd`` file (recording and blueprint; see the module doc).
 
     ``ts``: control period (s); ``length_mm``: the path's length (for the ``path_um`` timeline).
+    ``only``: log only these methods' runs (the static data and the blueprint of all of them are in
+    every part): parts of one recording (same ``recording_id``), which the viewer merges when they
+    are opened together (``rerun part1.rrd part2.rrd ...``), for files of a bounded size.
     """
     import rerun as rr
 
@@ -106,11 +131,10 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
                  f"- E_max: {cmp.limits.e_max_mm:g} mm", f"- V_max: {cmp.limits.v_max_mm_s:g} mm/s, A_max: {cmp.limits.a_max_mm_s2:g} mm/s²"]  # fmt: skip
         lines += [f"- {k}: {v}" for k, v in cmp.settings.items()]
         rec.log("settings", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
-        t_end = 0.0
-        for m in methods:
+        t_end = max(cmp.runs[m].p.size * ts for m in methods) if methods else 0.0
+        for m in [m for m in methods if only is None or m in only]:
             r = cmp.runs[m]
             n = r.p.size
-            t_end = max(t_end, n * ts)
             idx = [
                 rr.TimeColumn("time", duration=(np.arange(n) * round(ts * 1e9)).astype("timedelta64[ns]")),  # exact ns, not float seconds
                 rr.TimeColumn("sample", sequence=np.arange(n)),
@@ -120,19 +144,19 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
             def send(entity, values, _idx=idx, _m=m):
                 _send_series(rec, entity, _idx, values, [METHOD_LABELS[_m]], colors=[METHOD_COLORS[_m]])
 
-            rec.send_columns(
-                f"{m}/path/measured", indexes=idx,
-                columns=rr.Points2D.columns(positions=r.x_enc, colors=_contour_colors(r.contour_mm, cmp.tolerance_mm), radii=np.full(n, 0.08)),
-            )  # fmt: skip
+            rec.log(f"{m}/path/measured", rr.Points2D.from_fields(radii=[0.08]), static=True)
+            rec.send_columns(f"{m}/path/measured", indexes=idx, columns=rr.Points2D.columns(positions=r.x_enc, colors=_contour_colors(r.contour_mm, cmp.tolerance_mm)))
             send(f"{m}/contour_mm", r.contour_mm)
             send(f"{m}/feed_mm_s", np.concatenate([[0.0], np.diff(r.p)]) * length_mm / ts)
             acc = np.vstack([np.zeros((1, 2)), np.diff(r.x_d, 2, axis=0) / ts**2, np.zeros((1, 2))])
-            for i, a in enumerate(AXES):
-                for name, sig in (("desired", r.x_d), ("command", r.x_c), ("measured", r.x_enc), ("predicted", r.x_pred)):
-                    send(f"{m}/position_mm/{a}/{name}", sig[:, i])
-                send(f"{m}/error_mm/{a}", r.x_enc[:, i] - r.x_d[:, i])
-                send(f"{m}/prediction_error_mm/{a}", r.x_enc[:, i] - r.x_pred[:, i])
-                send(f"{m}/accel_mm_s2/{a}", acc[:, i])
+            label = METHOD_LABELS[m]
+            # x and y in one entity each (the index columns stored once: a file a third smaller)
+            pos = np.column_stack([sig[:, i] for i in range(len(AXES)) for sig in (r.x_d, r.x_c, r.x_enc, r.x_pred)])
+            names = [f"{label} {a} {k}" for a in AXES for k in POSITION_SERIES]
+            _send_series(rec, f"{m}/position_mm", idx, pos, names, colors=_shades(METHOD_COLORS[m], len(POSITION_SERIES)) * len(AXES))
+            axis_colors = _shades(METHOD_COLORS[m], 2)
+            for entity, sig in (("error_mm", r.x_enc - r.x_d), ("prediction_error_mm", r.x_enc - r.x_pred), ("accel_mm_s2", acc)):
+                _send_series(rec, f"{m}/{entity}", idx, sig, [f"{label} {a}" for a in AXES], colors=axis_colors)
             for a, hh in getattr(r, "twin_health", {}).items():  # after each window the twin learned from
                 if len(hh):
                     t_w = (np.arange(1, len(hh) + 1) * (n / len(hh))).round().astype(np.int64)
