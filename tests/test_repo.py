@@ -14,7 +14,7 @@ def readme_commands():
 def test_readme_has_the_two_set_up_commands():
     commands = readme_commands()
     assert len(commands) == 2
-    assert "workbench run pipelines/identify.toml" in commands[0]
+    assert "workbench run pipelines/paper.toml" in commands[0]
     assert "pytest" in commands[1]
 
 

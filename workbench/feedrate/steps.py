@@ -66,3 +66,26 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     )  # fmt: skip
     c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": str(toolpath), "length_mm": path.length_mm})
     return c
+
+
+@step(
+    produces="time_optimal_bound",
+    inputs={"toolpath": Input("file", "the toolpath (NURBS JSON)", default="datasets/paths/butterfly_nurbs.json")},
+    params={
+        "v_max_mm_s": Param("float", "feed limit", default=30.0, unit="mm/s", min=1e-3),
+        "a_max_m_s2": Param("float", "axis acceleration limit", default=1.0, unit="m/s²", min=1e-3),
+        "intervals": Param("int", "arc-length intervals of the grid (the bound changes by < 0.01 % from 4000 to 16000 on the butterfly)", default=8000, min=10, max=200_000),
+    },
+)
+def time_optimal_bound(toolpath, *, v_max_mm_s, a_max_m_s2, intervals):
+    """The purely kinematic time-optimal traversal of the path (feed and axis-acceleration limits only): the floor under every method."""
+    from workbench.feedrate.bound import BoundError, check_bound
+    from workbench.feedrate.bound import time_optimal_bound as solve
+    from workbench.path.nurbs import ArcLengthPath, load_nurbs
+
+    path = ArcLengthPath.from_nurbs(load_nurbs(toolpath))
+    sol = solve(path, v_max_mm_s=v_max_mm_s, a_max_mm_s2=a_max_m_s2 * 1e3, intervals=intervals)
+    bad = check_bound(path, sol)
+    if bad:
+        raise BoundError(f"time-optimal bound: the solution fails its own check: {'; '.join(bad)}")
+    return sol

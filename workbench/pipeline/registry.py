@@ -36,6 +36,7 @@ STEP_MODULES = (
     "workbench.report.identification",
     "workbench.report.twin",
     "workbench.report.feedrate",
+    "workbench.report.paper",
 )
 
 _REGISTRY: dict[str, StepSpec] = {}

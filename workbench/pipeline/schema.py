@@ -37,6 +37,7 @@ TYPES: dict[str, str] = {
     "twin_evaluation": "the twin's prediction errors on one axis of a run log (`TwinEvaluation`: physics-only, hybrid without and with the internal model)",
     "precompensation_check": "LPFBS against full-preview FBS on one axis of a path (`LpfbsCheck`)",
     "feedrate_comparison": "conservative vs physics-based vs DT-based on one toolpath (`Comparison`: runs, metrics, settings)",
+    "time_optimal_bound": "the purely kinematic time-optimal traversal of a path (`TimeOptimalBound`: speed along the path, axis accelerations, time)",
     "section": "a report section (`Section`: text, tables, figures, metrics, files)",
 }
 

@@ -12,6 +12,9 @@ COLORS = {"conservative": "0.45", "physics": "C3", "dt": "C0"}
 
 
 def _figures(c):
+    """The seed's Fig. 7/8 analog: feed, axis accelerations, measured contour error (with the
+    tolerance and E_max) and the prediction errors per axis, every method on the same scales,
+    along the path (so the methods line up at the same place)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -19,24 +22,91 @@ def _figures(c):
 
     L = c.settings.get("length_mm", 1.0)
     ts = c.settings["ts_s"]
-    fig, (ax_f, ax_e) = plt.subplots(2, 1, figsize=(9, 6.4), sharex=True)
+    fig, axes = plt.subplots(6, 1, figsize=(9, 11.5), sharex=True, layout="constrained", dpi=150)
+    ax_f, ax_ax, ax_ay, ax_e, ax_px, ax_py = axes
     for m in [m for m in ("conservative", "physics", "dt") if m in c.runs]:  # the DT-based run drawn last, on top
         r = c.runs[m]
         s = r.p * L
         feed = np.concatenate([[0.0], np.diff(r.p)]) * L / ts
-        ax_f.plot(s, feed, lw=0.7, color=COLORS[m], label=LABELS[m])
-        ax_e.plot(s, r.contour_mm * 1e3, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: max {r.contour_mm.max() * 1e3:.0f} µm")
+        acc = np.vstack([np.zeros((1, 2)), np.diff(r.x_d, 2, axis=0) / ts**2, np.zeros((1, 2))]) / 1e3
+        pred = (r.x_enc - r.x_pred) * 1e3
+        kw = {"lw": 0.6, "color": COLORS[m], "rasterized": True}  # dense lines as an image in the SVG (axes and text stay vector)
+        ax_f.plot(s, feed, label=LABELS[m], **kw)
+        ax_ax.plot(s, acc[:, 0], **kw)
+        ax_ay.plot(s, acc[:, 1], **kw)
+        ax_e.plot(s, r.contour_mm * 1e3, label=f"{LABELS[m]}: max {r.contour_mm.max() * 1e3:.0f} µm", **kw)
+        ax_px.plot(s, pred[:, 0], label=f"{LABELS[m]}: RMS {np.sqrt(np.mean(pred[:, 0] ** 2)):.1f} µm", **kw)
+        ax_py.plot(s, pred[:, 1], label=f"{LABELS[m]}: RMS {np.sqrt(np.mean(pred[:, 1] ** 2)):.1f} µm", **kw)
+    a_lim = c.limits.a_max_mm_s2 / 1e3
+    for ax in (ax_ax, ax_ay):
+        for sign in (1, -1):
+            ax.axhline(sign * a_lim, color="k", ls="--", lw=0.6)
+    ax_f.axhline(c.limits.v_max_mm_s, color="k", ls="--", lw=0.6)
     ax_e.axhline(c.tolerance_mm * 1e3, color="k", ls="--", lw=0.8, label=f"tolerance {c.tolerance_mm * 1e3:.0f} µm")
     if np.isfinite(c.limits.e_max_mm):
         ax_e.axhline(c.limits.e_max_mm * 1e3, color="k", ls=":", lw=0.8, label=f"E_max {c.limits.e_max_mm * 1e3:.0f} µm")
     ax_f.set_ylabel("feed (mm/s)")
-    ax_e.set_ylabel("measured contour error (µm)")
-    ax_e.set_xlabel("position along the path (mm)")
-    for ax in (ax_f, ax_e):
+    ax_ax.set_ylabel("accel. x (m/s²)")
+    ax_ay.set_ylabel("accel. y (m/s²)")
+    ax_e.set_ylabel("contour error (µm)")
+    ax_px.set_ylabel("pred. error x (µm)")
+    ax_py.set_ylabel("pred. error y (µm)")
+    lim = max((np.abs(c.runs[m].x_enc - c.runs[m].x_pred).max() for m in c.runs), default=0.0) * 1e3 * 1.05
+    for ax in (ax_px, ax_py):
+        if lim > 0:
+            ax.set_ylim(-lim, lim)  # one scale for both axes
+    ax_py.set_xlabel("position along the path (mm)")
+    for ax in axes:
         ax.grid(True, lw=0.3)
+    for ax in (ax_f, ax_e, ax_px, ax_py):
         ax.legend(fontsize=7, loc="upper right")
-    ax_f.set_title(f"{c.scenario}: feed and measured contour error along the path", fontsize=9)
-    fig.tight_layout()
+    ax_f.set_title(f"{c.scenario}: feed, axis accelerations (desired), measured contour error and prediction errors (measured − predicted)", fontsize=9)
+    return fig
+
+
+def _compute_figure(c):
+    """LP solve times (histogram per method) and, for the DT-based run, the twin's health after each window."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    dt = c.runs.get("dt")
+    health = getattr(dt, "twin_health", {}) if dt is not None else {}
+    ncol = 1 + (3 if health else 0)
+    fig, axes = plt.subplots(1, ncol, figsize=(3.1 * ncol + 0.5, 2.8), squeeze=False, layout="constrained")
+    ax = axes[0][0]
+    solves = {m: np.asarray(c.runs[m].solve_ms) for m in ("physics", "dt") if m in c.runs and c.runs[m].solve_ms}
+    if solves:
+        hi = max(v.max() for v in solves.values())
+        lo = max(min(v.min() for v in solves.values()), 1e-2)
+        bins = np.geomspace(lo, max(hi, lo * 1.01), 40)
+        for m, v in solves.items():
+            ax.hist(v, bins=bins, histtype="step", color=COLORS[m], label=f"{LABELS[m]}: median {np.median(v):.1f} ms, p99 {np.percentile(v, 99):.1f}")
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.axvline(3.0, color="k", ls="--", lw=0.7, label="goal 3 ms")
+        ax.legend(fontsize=6)
+    ax.set_xlabel("LP solve time (ms)")
+    ax.set_ylabel("windows")
+    ax.grid(True, lw=0.3)
+    if health:
+        ts = c.settings["ts_s"]
+        n = dt.p.size
+        for k, (name, log) in enumerate((("a-priori innovation RMS (µm)", False), ("log10 cond(P)", True), ("trace(P)", False))):
+            a_ = axes[0][k + 1]
+            for i, (axis, hh) in enumerate(sorted(health.items())):
+                t = np.arange(1, len(hh) + 1) * (n / max(len(hh), 1)) * ts
+                col = {0: 2, 1: 1, 2: 0}[k]
+                v = hh[:, col]
+                v = np.log10(np.maximum(v, 1e-300)) if log else (v * 1e3 if col == 2 else v)
+                a_.plot(t, v, lw=0.7, color=f"C{i}", label=axis)
+            a_.set_title(name, fontsize=8)
+            a_.set_xlabel("time (s)")
+            a_.grid(True, lw=0.3)
+            a_.legend(fontsize=6)
     return fig
 
 
@@ -153,8 +223,9 @@ def feedrate_section(comparison, *, title, recording, recording_name):
             tuple(rows),
             caption="Measured on the simulated machine",
         ),
-        svg_figure(_figures(c), name="feedrate", caption="Feed and measured contour error along the path, every method on the same scales."),
+        svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
         svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
+        svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goal is 3 ms). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []
     if trials:

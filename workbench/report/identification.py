@@ -38,6 +38,20 @@ def _rel(g: np.ndarray, ref: np.ndarray) -> np.ndarray:
         return np.abs(g - ref) / np.abs(ref)
 
 
+def vs_reference(model, ref) -> tuple[float | None, float | None, float | None]:
+    """The identified ``model`` against a reference model (e.g. Eq. 16) over the frequencies its fit
+    used: relative error RMS and max, and the measured H1's RMS relative error against the
+    reference (fractions); Nones if there is no reference or FRF."""
+    if ref is None or model.frf is None or model.frf_fit is None:
+        return None, None, None
+    sel = model.frf_fit.used
+    w = model.frf.omega[sel]
+    g_ref = ref.response(w)
+    e = _rel(model.response(w), g_ref)
+    eh = _rel(model.frf.h1[sel], g_ref)
+    return float(np.sqrt(np.mean(e**2))), float(e.max()), float(np.sqrt(np.mean(eh**2)))
+
+
 def _pct(v) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{v * 100:.2f} %"
 
@@ -136,15 +150,7 @@ def identification_section(models, scans=(), references=(), *, title, model_file
     for m in models:
         cb = _coherent_band(m)
         ref = ref_of.get(m.axis)
-        vs_ref = vs_ref_max = h1_vs_ref = None
-        if ref is not None and cb is not None and m.frf is not None:
-            sel = m.frf_fit.used
-            w = m.frf.omega[sel]
-            g_ref = ref.response(w)
-            e = _rel(m.response(w), g_ref)
-            vs_ref, vs_ref_max = float(np.sqrt(np.mean(e**2))), float(e.max())
-            eh = _rel(m.frf.h1[sel], g_ref)
-            h1_vs_ref = float(np.sqrt(np.mean(eh**2)))
+        vs_ref, vs_ref_max, h1_vs_ref = vs_reference(m, ref) if cb is not None else (None, None, None)
         enc = m.encoder_rms_mm.get(m.method)
         rows.append(
             (

@@ -132,12 +132,13 @@ def _twin_figures(evals):
     from scipy.signal import welch
 
     n = len(evals)
-    fig, axes = plt.subplots(n, 1, figsize=(8.5, 2.2 * n + 0.6), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 1, figsize=(8.5, 2.2 * n + 0.6), sharex=True, squeeze=False, dpi=150)
     lim = 1.05 * max(max(np.abs(e.err_hybrid_mm).max(), np.abs(e.err_hybrid_im_mm).max()) for e in evals) * 1e3
     for ax, e in zip(axes[:, 0], evals):
         t = e.t_s - e.t_s[0]
-        ax.plot(t, e.err_hybrid_mm * 1e3, color="C1", lw=0.6, label=f"hybrid, RMS {e.rms_hybrid_mm * 1e3:.2f} µm")
-        ax.plot(t, e.err_hybrid_im_mm * 1e3, color="C0", lw=0.6, label=f"hybrid + internal model, RMS {e.rms_hybrid_im_mm * 1e3:.2f} µm")
+        # dense lines drawn as an image inside the SVG (a tenth of the size; axes and text stay vector)
+        ax.plot(t, e.err_hybrid_mm * 1e3, color="C1", lw=0.6, label=f"hybrid, RMS {e.rms_hybrid_mm * 1e3:.2f} µm", rasterized=True)
+        ax.plot(t, e.err_hybrid_im_mm * 1e3, color="C0", lw=0.6, label=f"hybrid + internal model, RMS {e.rms_hybrid_im_mm * 1e3:.2f} µm", rasterized=True)
         ax.set_ylim(-lim, lim)
         ax.set_ylabel("error (µm)")
         ax.set_title(f"axis {e.axis}, {e.scenario}, Ĝ {_short(e.physics)}: prediction error x − x̃ (physics only: RMS {e.rms_physics_mm * 1e3:.1f} µm, off this scale)", fontsize=8)

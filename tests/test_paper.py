@@ -1,0 +1,195 @@
+"""The main job (issue 9): ``pipelines/paper.toml`` and its committed report ``reports/paper/``.
+
+The committed ``metrics.json`` must match what the pipeline produces now, so that the report a
+visitor reads cannot drift from the code: in CI the cheap parts are rerun (identification, the
+twin on the recorded logs, §3.1, the kinematic bounds); the whole pipeline is the ``slow`` case.
+Tolerances (``_close``): 1 % relative (or 1e-6 absolute) on every number, 2 samples (or 2 %) on
+counts, equality on text and flags; compute and wall times are not compared (they are the
+machine's, not the method's).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+REPORT = REPO / "reports" / "paper"
+#: keys whose values are the machine's speed, not the method's result
+TIMING = re.compile(r"(^|_)(wall|compute|solve|timings|created|computed)(_|$)|_ms$|^lp_solve_ms$|^compute_over_motion$|^solve_s$")
+#: keys that name files or places (they differ between a checkout and a temporary folder)
+PLACES = {"source", "toolpath", "input_sha256"}
+
+
+def _committed() -> dict:
+    return json.loads((REPORT / "metrics.json").read_text())
+
+
+def _close(now, then, where="metrics") -> list[str]:
+    """Differences between two metrics documents beyond the module's tolerances, with their paths."""
+    out = []
+    if isinstance(then, dict):
+        if not isinstance(now, dict):
+            return [f"{where}: {type(now).__name__} instead of a table"]
+        for k in then:
+            if TIMING.search(k) or k in PLACES:
+                continue
+            if k not in now:
+                out.append(f"{where}.{k}: missing now")
+            else:
+                out += _close(now[k], then[k], f"{where}.{k}")
+        out += [f"{where}.{k}: new" for k in now if k not in then and not TIMING.search(k) and k not in PLACES]
+    elif isinstance(then, list):
+        if not isinstance(now, list) or len(now) != len(then):
+            return [f"{where}: {len(now) if isinstance(now, list) else now!r} items instead of {len(then)}"]
+        for i, (a, b) in enumerate(zip(now, then)):
+            out += _close(a, b, f"{where}[{i}]")
+    elif isinstance(then, bool) or then is None or isinstance(then, str):
+        if now != then and not (isinstance(then, str) and isinstance(now, str) and _same_text(now, then)):
+            out.append(f"{where}: {now!r} instead of {then!r}")
+    elif isinstance(then, int) and isinstance(now, int):
+        if abs(now - then) > max(2, 0.02 * abs(then)):
+            out.append(f"{where}: {now} instead of {then}")
+    elif isinstance(then, (int, float)):
+        if not isinstance(now, (int, float)) or not abs(now - then) <= 1e-6 + 0.01 * abs(then):
+            out.append(f"{where}: {now!r} instead of {then!r}")
+    return out
+
+
+def _same_text(a: str, b: str) -> bool:
+    """Messages that differ only in their numbers, by the tolerance (e.g. 'stopped at p = 0.2834')."""
+    num = re.compile(r"-?\d+(?:\.\d+)?(?:e-?\d+)?")
+    if num.sub("#", a) != num.sub("#", b):
+        return False
+    return all(abs(float(x) - float(y)) <= 1e-6 + 0.01 * abs(float(y)) for x, y in zip(num.findall(a), num.findall(b)))
+
+
+def _subplan(names: set[str]):
+    """paper.toml reduced to ``names`` and everything upstream of them."""
+    from workbench.pipeline.plan import load_pipeline
+
+    plan = load_pipeline(REPO / "pipelines" / "paper.toml")
+    keep, todo = set(), list(names)
+    while todo:
+        n = todo.pop()
+        if n not in keep:
+            keep.add(n)
+            todo += plan.step(n).upstream()
+    return replace(plan, steps=[s for s in plan.steps if s.name in keep])
+
+
+def test_the_committed_report_is_complete_and_small():
+    doc = _committed()
+    assert doc["pipeline"]["name"] == "paper"
+    for section in ("summary", "identification", "air_report", "machining_report", "twin", "sec31", "sweep"):
+        assert section in doc["metrics"], section
+    files = [p for p in REPORT.rglob("*") if p.is_file()]
+    big = [f"{p.name}: {p.stat().st_size / 1e6:.1f} MB" for p in files if p.stat().st_size > 5e6]
+    assert not big, big
+    for sc in ("air", "machining"):
+        assert sorted(doc["metrics"][f"{sc}_report"]["recording"]) == sorted(f"{sc}_{m}.rrd" for m in ("conservative", "dt", "physics"))
+        for name in doc["metrics"][f"{sc}_report"]["recording"]:
+            assert (REPORT / name).is_file(), name
+    html = (REPORT / "index.html").read_text()
+    md = (REPORT / "report.md").read_text()
+    figures = sorted(p.name for p in (REPORT / "figures").glob("*.svg"))
+    assert len(figures) >= 20
+    assert html.count("<figure>") == len(figures) == len(re.findall(r"!\[[^\]]*\]\(figures/", md))
+    for f in figures:
+        assert f"(figures/{f})" in md
+    # every paper figure the issue names is in the summary's table
+    for seed in ("27.7 %", "47.3 %", "45.7 %", "4 %", "34.6 %", "35 %", "17.2 %", "2.04 s"):
+        assert seed in md, seed
+
+
+def test_the_committed_recordings_pass_rerun_rrd_verify():
+    from workbench.viz.recording import rerun_executable
+
+    exe = rerun_executable()
+    assert exe, "the rerun CLI (shipped with rerun-sdk) is not installed"
+    rrds = sorted(REPORT.glob("*.rrd"))
+    assert len(rrds) == 6
+    out = subprocess.run([exe, "rrd", "verify", *map(str, rrds)], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+
+
+def test_the_committed_metrics_match_the_cheap_parts_rerun_now(tmp_path):
+    """Identification, the twin on the recorded logs, §3.1 and the kinematic bounds, rerun now, against
+    the committed metrics.json (the closed-loop comparisons: the slow case below)."""
+    from workbench.pipeline.runner import run_pipeline
+
+    plan = _subplan({"identification", "twin", "sec31", "bound", "kinematic"})
+    result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
+    now = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]
+    then = _committed()["metrics"]
+    diffs = []
+    for section in ("identification", "twin", "sec31"):
+        diffs += _close(now[section], then[section], section)
+    assert not diffs, "\n".join(diffs[:30])
+    assert result.values["bound"].time_s == pytest.approx(then["sweep"]["time_optimal_bound_s"], rel=1e-4)
+    assert result.values["kinematic"].metrics["physics"]["cycle_time_s"] == pytest.approx(then["sweep"]["kinematic_optimum_s"], abs=0.02)
+
+
+@pytest.mark.slow
+def test_the_committed_metrics_match_the_whole_pipeline_rerun_now(tmp_path):
+    from workbench.pipeline.plan import load_pipeline
+    from workbench.pipeline.runner import run_pipeline
+
+    result = run_pipeline(load_pipeline(REPO / "pipelines" / "paper.toml"), tmp_path / "r", cache_dir=tmp_path / "c")
+    now = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]
+    diffs = _close(now, _committed()["metrics"])
+    assert not diffs, "\n".join(diffs[:40])
+
+
+def test_the_drift_check_sees_a_drift():
+    then = {"a": {"cycle_time_s": 13.0, "samples": 100, "ok": True, "compute_time_s": 5.0, "message": "stopped at p = 0.2834"}}
+    same = {"a": {"cycle_time_s": 13.05, "samples": 101, "ok": True, "compute_time_s": 50.0, "message": "stopped at p = 0.2836"}}
+    assert _close(same, then) == []
+    assert _close({"a": {**same["a"], "cycle_time_s": 13.5}}, then) == ["metrics.a.cycle_time_s: 13.5 instead of 13.0"]
+    assert _close({"a": {**same["a"], "ok": False}}, then) == ["metrics.a.ok: False instead of True"]
+    assert _close({"a": {**same["a"], "samples": 110}}, then) == ["metrics.a.samples: 110 instead of 100"]
+    assert _close({"a": {k: v for k, v in same["a"].items() if k != "samples"}}, then) == ["metrics.a.samples: missing now"]
+
+
+def test_the_report_renders_with_every_figure_in_headless_chromium(tmp_path):
+    browser = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if browser is None:
+        pytest.skip("headless Chromium not found (Debian package 'chromium', which .ci/run installs): the report's screenshot test did not run")
+    from tests.test_pipeline import _colour_pixels, _screenshot
+
+    html = (REPORT / "index.html").read_text()
+    # one page per figure: each figure alone on the report's page (its CSS), rendered, must show ink
+    head = html[: html.index("<main>") + len("<main>")]
+    figs = re.findall(r"<figure>.*?</figure>", html, flags=re.S)
+    assert len(figs) >= 20
+    blank = tmp_path / "blank.html"
+    blank.write_text(head + "</main></body></html>")
+    img0 = _screenshot(browser, blank, tmp_path / "blank.png", tmp_path / "p0")
+    empty = int((img0.sum(axis=-1) < 600).sum())
+    for i, fig in enumerate(figs):
+        page = tmp_path / f"fig{i}.html"
+        page.write_text(head + fig + "</main></body></html>")
+        img = _screenshot(browser, page, tmp_path / f"fig{i}.png", tmp_path / f"p{i + 1}")
+        ink = int((img.sum(axis=-1) < 600).sum()) - empty
+        assert ink > 2000, f"figure {i + 1} of {len(figs)} shows almost nothing ({ink} dark pixels)"
+    # the whole page: matplotlib's C0 and C3 are drawn
+    img = _screenshot(browser, REPORT / "index.html", tmp_path / "report.png", tmp_path / "pall")
+    assert _colour_pixels(img, (31, 119, 180)) > 1000 and _colour_pixels(img, (214, 39, 40)) > 300
+    assert np.isfinite(img).all()
+
+
+def test_agreement_words_follow_the_numbers():
+    from workbench.report.paper import _pct_agreement
+
+    assert _pct_agreement(30.0, 27.7) == "reproduced (close)"
+    assert _pct_agreement(86.6, 47.3) == "same direction, larger"
+    assert _pct_agreement(0.7, 35.0) == "same direction, smaller"
+    assert _pct_agreement(-0.4, 27.7) == "**not reproduced**"
+    assert _pct_agreement(float("nan"), 27.7) == "not measured"

@@ -1,0 +1,329 @@
+"""The report sections of the paper pipeline (``pipelines/paper.toml``): the summary against the
+seed's figures, and the tolerance sweep with the kinematic bounds (pipeline steps; see
+``pipelines/README.md``).
+
+Every sentence of the summary is computed from the results it summarizes: a figure that differs
+from the seed's is said to differ, with the reason where the results show one (e.g. the
+conservative profile already meeting the tolerance at the full kinematic limits).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workbench.pipeline.registry import step
+from workbench.pipeline.schema import Input, Param
+from workbench.report.feedrate import COLORS, LABELS
+
+#: the seed's figures (DESIGN.md, "Numbers from the paper")
+SEED = {
+    "sec31_im_reduction_pct": 27.7,
+    "twin_reduction_pct": {("x", "air"): 47.3, ("x", "machining"): 45.7, ("y", "air"): 4.0, ("y", "machining"): 34.6},
+    "dt_faster_pct": {"air": 35.0, "machining": 17.2},
+    "compute_s_machining": 2.04,
+}
+
+
+def _pct_agreement(ours: float, seed: float) -> str:
+    """How a percentage of ours compares with the seed's, in words (within 5 points or 25 %: close)."""
+    if not np.isfinite(ours):
+        return "not measured"
+    if abs(ours - seed) <= max(5.0, 0.25 * abs(seed)):
+        return "reproduced (close)"
+    if np.sign(ours) == np.sign(seed) and ours != 0:
+        return "same direction, " + ("larger" if abs(ours) > abs(seed) else "smaller")
+    return "**not reproduced**"
+
+
+def _faster(cmp, m: str) -> float:
+    base = cmp.metrics.get("conservative", {}).get("cycle_time_s")
+    t = cmp.metrics.get(m, {}).get("cycle_time_s")
+    return float("nan") if not base or t is None else 100.0 * (1.0 - t / base)
+
+
+def _pred_cut(cmp, axis: str) -> float:
+    """The DT-based run's RMS prediction error against the physics-based run's (closed loop, %)."""
+    try:
+        return 100.0 * (1.0 - cmp.metrics["dt"]["rms_prediction_error_mm"][axis] / cmp.metrics["physics"]["rms_prediction_error_mm"][axis])
+    except KeyError:
+        return float("nan")
+
+
+def _meets(cmp, m: str) -> bool | None:
+    d = cmp.metrics.get(m)
+    return None if d is None else bool(d["tolerance_violation_samples"] == 0 and d.get("completed", True))
+
+
+def _yes(v: bool | None) -> str:
+    return "-" if v is None else ("yes" if v else "no")
+
+
+@step(
+    produces="section",
+    inputs={
+        "air": Input("feedrate_comparison", "the air-cutting comparison at the seed's settings"),
+        "machining": Input("feedrate_comparison", "the machining comparison at the seed's settings"),
+        "sec31": Input("prediction_study", "the §3.1 study at the seed's settings", optional=True),
+        "twin": Input("twin_evaluation", "the twin on recorded runs (axis, scenario)", many=True, optional=True),
+        "models": Input("axis_model", "the identified Ĝx, Ĝy", many=True, optional=True),
+        "references": Input("transfer_function", "Eq. 16 per axis (matched by axis)", many=True, optional=True),
+        "sweep": Input("feedrate_comparison", "the tolerance sweep", many=True, optional=True),
+        "kinematic": Input("feedrate_comparison", "the LP without a contour limit", optional=True),
+        "bound": Input("time_optimal_bound", "the time-optimal bound on the path", optional=True),
+        "identified_loop": Input("feedrate_comparison", "the comparison with the identified Ĝ in the loop", optional=True),
+    },
+    params={"title": Param("str", "the section's title", default="Summary: what was reproduced, what was not, and why")},
+)
+def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, identified_loop=None, *, title):
+    """The plain-language summary and the table of the seed's figures beside ours (placed first in the report)."""
+    from workbench.report.identification import vs_reference
+    from workbench.report.section import Section, Table, Text
+
+    cmps = {"air": air, "machining": machining}
+    rows, facts, said = [], {}, []
+
+    # §3.3: feedrate
+    for sc, c in cmps.items():
+        ours = _faster(c, "dt")
+        seed = SEED["dt_faster_pct"][sc]
+        d_dt, d_cons = c.metrics.get("dt", {}), c.metrics.get("conservative", {})
+        rows.append((f"§3.3 {sc}: DT-based faster than conservative", f"{seed:g} %", f"{ours:.1f} % ({d_dt.get('cycle_time_s', float('nan')):.2f} s against {d_cons.get('cycle_time_s', float('nan')):.2f} s)", _pct_agreement(ours, seed)))
+        facts[f"dt_faster_than_conservative_pct_{sc}"] = {"seed": seed, "ours": ours}
+        for m, seed_meets in (("physics", False), ("dt", True)):
+            meets = _meets(c, m)
+            d = c.metrics.get(m, {})
+            detail = "meets it" if meets else f"violates it: {d.get('tolerance_violation_samples', 0)} samples over, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm"
+            rows.append((f"§3.3 {sc}: {LABELS[m]} within the tolerance {c.tolerance_mm:g} mm", _yes(seed_meets), f"{_yes(meets)} ({detail})", "reproduced" if meets == seed_meets else "**not reproduced**"))
+            facts[f"{m}_meets_tolerance_{sc}"] = {"seed": seed_meets, "ours": meets}
+    # §3.3: the twin's prediction, closed loop and on the recorded logs
+    logs = {(e.axis, e.scenario): e for e in twin}
+    for (axis, sc), seed in SEED["twin_reduction_pct"].items():
+        ours = _pred_cut(cmps[sc], axis)
+        pm = cmps[sc].metrics
+        rows.append(
+            (f"§3.3 {sc}, {axis}: twin's cut of the prediction error (closed loop, DT-based run against physics-based run)", f"{seed:g} %",
+             f"{ours:.1f} % ({pm['physics']['rms_prediction_error_mm'][axis] * 1e3:.1f} → {pm['dt']['rms_prediction_error_mm'][axis] * 1e3:.1f} µm RMS)", _pct_agreement(ours, seed))
+        )  # fmt: skip
+        facts[f"twin_cut_closed_loop_pct_{axis}_{sc}"] = {"seed": seed, "ours": ours}
+        e = logs.get((axis, sc))
+        if e is not None:
+            ours_log = 100.0 * (1 - e.rms_hybrid_im_mm / e.rms_physics_mm)  # hybrid (+ IM where it has one) against physics only
+            rows.append(
+                (f"§3.3 {sc}, {axis}: the same on the recorded log (hybrid{' + IM' if e.omegas else ''} against physics only)", f"{seed:g} %",
+                 f"{ours_log:.1f} % ({e.rms_physics_mm * 1e3:.0f} → {e.rms_hybrid_im_mm * 1e3:.1f} µm RMS)", _pct_agreement(ours_log, seed))
+            )  # fmt: skip
+            facts[f"twin_cut_log_pct_{axis}_{sc}"] = {"seed": seed, "ours": ours_log}
+    # compute
+    dtm = machining.metrics.get("dt", {})
+    if dtm:
+        rows.append(
+            ("§3.3 machining: compute for the whole trajectory (DT-based)", f"{SEED['compute_s_machining']:g} s",
+             f"{dtm['compute_time_s']:.2f} s for {dtm['motion_time_s']:.2f} s of motion (LP median {dtm['lp_solve_ms']['median']:.1f} ms)",
+             "reproduced (close)" if dtm["compute_time_s"] <= 1.25 * SEED["compute_s_machining"] else "**slower** than the seed's"),
+        )  # fmt: skip
+        facts["compute_s_machining"] = {"seed": SEED["compute_s_machining"], "ours": dtm["compute_time_s"]}
+    # §3.1
+    if sec31 is not None:
+        ours = sec31.reduction_pct
+        rows.append(("§3.1: the internal model's cut of the RMS prediction error (Fig. 4)", f"{SEED['sec31_im_reduction_pct']:g} %",
+                     f"{ours:.1f} % ({sec31.rms_without_im_mm * 1e3:.1f} → {sec31.rms_with_im_mm * 1e3:.1f} µm)", _pct_agreement(ours, SEED["sec31_im_reduction_pct"])))  # fmt: skip
+        facts["sec31_im_reduction_pct"] = {"seed": SEED["sec31_im_reduction_pct"], "ours": ours}
+    # identification against Eq. 16
+    ref_of = {r.axis: r for r in references}
+    for m in models:
+        rms, mx, h1 = vs_reference(m, ref_of.get(m.axis))
+        if rms is None:
+            continue
+        rows.append((f"§3.2 axis {m.axis}: identified Ĝ against Eq. 16 (RMS relative difference over the coherent band)", "Eq. 16 (identified on the seed's machine)",
+                     f"{100 * rms:.1f} % (the measured H1 itself: {100 * h1:.1f} %; the fit against H1: {100 * m.rel_err_rms:.1f} %)",
+                     "the model follows our machine, which is Eq. 16 with an unmodeled structural mode, lag and friction" if h1 > 0.05 else "reproduced (close)"))  # fmt: skip
+        facts[f"identified_vs_eq16_rms_{m.axis}"] = {"ours": rms, "h1_vs_eq16_rms": h1, "fit_vs_h1_rms": m.rel_err_rms}
+    gains = {m.axis: float(np.sum(m.num) / np.sum(m.den)) for m in models}
+    if identified_loop is not None:
+        for meth in ("physics", "dt"):
+            d = identified_loop.metrics.get(meth)
+            if d is None:
+                continue
+            ours = f"max contour error {d['max_contour_error_mm']:.3g} mm" + ("" if d.get("completed", True) else f"; {d['message']}")
+            rows.append((f"§3.3 air with the identified Ĝ in the loop: {LABELS[meth]}", "its identified Ĝ in its loop", ours,
+                         "**not reproduced**: our identified Ĝ cannot serve in the loop (static gain; see the summary)"))  # fmt: skip
+            facts[f"identified_loop_{meth}"] = {"max_contour_error_mm": d["max_contour_error_mm"], "completed": d.get("completed", True), "static_gain": gains}
+
+    # the plain-language summary
+    for sc, c in cmps.items():
+        cons = c.metrics.get("conservative", {})
+        dt = c.metrics.get("dt", {})
+        phys = c.metrics.get("physics", {})
+        if not (cons and dt and phys):
+            continue
+        s = (f"**{sc.capitalize()}**: the DT-based run takes {dt['cycle_time_s']:.2f} s, the physics-based {phys['cycle_time_s']:.2f} s and the conservative "
+             f"{cons['cycle_time_s']:.2f} s (its limits' scale {cons.get('scale', float('nan')):.3g}); DT-based is {abs(_faster(c, 'dt')):.1f} % "
+             f"{'faster' if _faster(c, 'dt') >= 0 else 'slower'} than conservative (seed: {SEED['dt_faster_pct'][sc]:g} % faster). ")  # fmt: skip
+        s += "The DT-based run " + ("stays within" if _meets(c, "dt") else "**exceeds**") + f" the {c.tolerance_mm:g} mm tolerance (max {dt['max_contour_error_mm'] * 1e3:.0f} µm); "
+        s += "the physics-based run " + ("also stays within it" if _meets(c, "physics") else "exceeds it") + f" (max {phys['max_contour_error_mm'] * 1e3:.0f} µm; seed: it violates it)."
+        if cons.get("scale") == 1.0 and cons.get("meets_tolerance"):
+            s += (" **Why the seed's gain does not appear:** on this machine the conservative profile meets the tolerance at the full kinematic limits "
+                  "(no scaling down is needed), so the kinematic limits, not the tolerance, set every method's cycle time")  # fmt: skip
+            if bound is not None:
+                s += f": the time-optimal bound on the path and limits is {bound.time_s:.2f} s, {100 * (1 - bound.time_s / cons['cycle_time_s']):.1f} % under the conservative run"
+            s += "."
+        if dt["cycle_time_s"] > phys["cycle_time_s"] * 1.01:
+            s += (f" The DT-based run is slower than the physics-based one: its prediction, closer to the measured error, reaches E_max "
+                  f"where Ĥ's does not ({dt.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds E_max in prediction, against "
+                  f"{phys.get('contour_limit_exceeded_windows', 0)}), and the LP slows down there.")  # fmt: skip
+        said.append(s)
+    cut_air = [_pred_cut(air, a) for a in "xy"]
+    cut_mach = [_pred_cut(machining, a) for a in "xy"]
+    said.append(
+        f"**The twin's prediction**: closed loop, the twin cuts the RMS prediction error of the physics model by {cut_air[0]:.0f} % / {cut_air[1]:.0f} % (x / y, air) and "
+        f"{cut_mach[0]:.0f} % / {cut_mach[1]:.0f} % (machining); the seed reports 47.3 % / 4.0 % and 45.7 % / 34.6 %. Ours are larger: the physics model Ĥ = Ĝ·C "
+        f"misses the reference machine's unmodeled dynamics by {air.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {air.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm RMS (air), "
+        "which the data-driven model learns."
+    )  # fmt: skip
+    if identified_loop is not None and gains and "physics" in identified_loop.metrics:
+        d = identified_loop.metrics["physics"]
+        said.append(
+            f"**Ĝ in the loop is Eq. 16, not the identified models**: with the identified Ĝx, Ĝy the physics-based run's contour error reaches "
+            f"{d['max_contour_error_mm']:.2g} mm" + ("" if "dt" not in identified_loop.metrics else (", and the DT-based run " + ("completes" if identified_loop.metrics["dt"].get("completed", True) else "is stopped by the contour limit")))
+            + f". Their static gains Ĝ(1) are {', '.join(f'{g:.3f} ({a})' for a, g in sorted(gains.items()))} where the machine's position loops have 1: "
+            "the swept-sine test measures acceleration from 2 Hz up, which does not fix the static gain, and the pre-compensation C inverts Ĝ, so a "
+            "few per cent of gain become millimetres of position error on the butterfly. The seed's Eq. 16 is its identified model; here it is the "
+            "machine file's nominal model, used as Ĝ by the comparison."
+        )  # fmt: skip
+    if sec31 is not None:
+        said.append(
+            f"**§3.1**: with the seed's settings the internal model changes the RMS prediction error by {-sec31.reduction_pct:+.1f} % (seed: −27.7 %): "
+            + ("reproduced." if _pct_agreement(sec31.reduction_pct, 27.7).startswith("reproduced") else
+               "not reproduced. The seed leaves the trajectory of Fig. 3, the features' units and the noise open; the §3.1 section's sensitivity table shows how the figure moves with them.")  # fmt: skip
+        )
+    if dtm:
+        said.append(
+            f"**Compute**: the DT-based machining run took {dtm['compute_time_s']:.1f} s of computation for {dtm['motion_time_s']:.1f} s of motion "
+            f"(seed: 2.04 s for the whole trajectory); the LP's median solve is {dtm['lp_solve_ms']['median']:.1f} ms per window."
+        )
+    if sweep:
+        pts = _sweep_points(sweep)
+        both = [p for p in pts if p["dt_meets"] and not p["physics_meets"]]
+        said.append(
+            "**Beyond the seed** (air, the tolerance swept with E_max at 80 % of it): "
+            + (f"at {', '.join(format(p['tolerance_mm'], 'g') for p in both)} mm the seed's pattern appears (physics-based violates the tolerance, DT-based meets it); " if both else "no tolerance shows the seed's pattern (physics-based violating, DT-based meeting); ")
+            + "; ".join(f"{p['tolerance_mm']:g} mm: DT {p['dt_s']:.2f} s ({'meets' if p['dt_meets'] else 'violates'}), physics {p['physics_s']:.2f} s ({'meets' if p['physics_meets'] else 'violates'})" for p in pts)
+            + (f". Kinematic optimum of the LP (no contour limit) {kinematic.metrics['physics']['cycle_time_s']:.2f} s" if kinematic is not None else "")
+            + (f"; time-optimal bound {bound.time_s:.2f} s." if bound is not None else ".")
+        )  # fmt: skip
+    blocks = (
+        Text("\n\n".join(said)),
+        Table(("the seed's figure", "seed", "ours (simulated reference machine)", "agreement"), tuple(rows), caption="The seed's figures beside ours, as measured by this run"),
+        Text("Agreement: *reproduced (close)* within 5 points or 25 % of the seed's figure; *same direction* when the sign agrees but not the size. "
+             "The machine is simulated (datasets/machines/reference_machine.toml: Eq. 16 with an unmodeled structural mode, a load-angle lag, friction, "
+             "cutting forces at the spindle harmonics, 1 µm encoders); the seed's figures come from its desktop CNC."),  # fmt: skip
+    )
+    return Section(title=title, blocks=blocks, metrics={"seed_vs_ours": facts})
+
+
+def _sweep_points(sweep) -> list[dict]:
+    pts = []
+    for c in sorted(sweep, key=lambda c: c.tolerance_mm):
+        p = {"tolerance_mm": c.tolerance_mm, "e_max_mm": c.limits.e_max_mm}
+        for m in ("physics", "dt"):
+            d = c.metrics.get(m)
+            if d is None:
+                continue
+            p[f"{m}_s"] = d["cycle_time_s"]
+            p[f"{m}_meets"] = _meets(c, m)
+            p[f"{m}_max_contour_mm"] = d["max_contour_error_mm"]
+            p[f"{m}_samples_over"] = d["tolerance_violation_samples"]
+            p[f"{m}_completed"] = d.get("completed", True)
+        pts.append(p)
+    return pts
+
+
+def _sweep_figure(pts, kinematic, bound, reference):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_t, ax_e) = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
+    tol = np.array([p["tolerance_mm"] for p in pts])
+    for m in ("physics", "dt"):
+        if not all(f"{m}_s" in p for p in pts):
+            continue
+        t = np.array([p[f"{m}_s"] for p in pts])
+        ok = np.array([bool(p[f"{m}_meets"]) for p in pts])
+        ax_t.plot(tol, t, "-", color=COLORS[m], lw=1.0, label=f"{LABELS[m]} (filled: meets the tolerance)")
+        ax_t.plot(tol[ok], t[ok], "o", color=COLORS[m])
+        ax_t.plot(tol[~ok], t[~ok], "o", mfc="white", color=COLORS[m])
+        e = np.array([p[f"{m}_max_contour_mm"] for p in pts])
+        ax_e.plot(tol, e * 1e3, "o-", color=COLORS[m], lw=1.0, label=LABELS[m])
+    if kinematic is not None:
+        ax_t.axhline(kinematic.metrics["physics"]["cycle_time_s"], color="k", ls="--", lw=0.8, label="kinematic optimum of the LP (no contour limit)")
+    if bound is not None:
+        ax_t.axhline(bound.time_s, color="k", ls=":", lw=0.8, label="time-optimal bound (path and limits)")
+    if reference is not None and "conservative" in reference.metrics:
+        d = reference.metrics["conservative"]
+        ax_t.plot([reference.tolerance_mm], [d["cycle_time_s"]], "s", color=COLORS["conservative"], label=f"conservative at {reference.tolerance_mm:g} mm")
+    ax_e.plot(tol, tol * 1e3, color="k", ls="--", lw=0.8, label="the tolerance")
+    ax_t.set_xlabel("contour tolerance (mm); E_max = 0.8 × tolerance")
+    ax_t.set_ylabel("cycle time (s)")
+    ax_e.set_xlabel("contour tolerance (mm)")
+    ax_e.set_ylabel("max measured contour error (µm)")
+    for ax in (ax_t, ax_e):
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7)
+    return fig
+
+
+@step(
+    produces="section",
+    inputs={
+        "comparisons": Input("feedrate_comparison", "the comparisons of the sweep (one per tolerance)", many=True),
+        "kinematic": Input("feedrate_comparison", "the LP without a contour limit (physics-based)", optional=True),
+        "bound": Input("time_optimal_bound", "the time-optimal bound on the path", optional=True),
+        "reference": Input("feedrate_comparison", "the comparison at the seed's settings (its conservative run is drawn)", optional=True),
+    },
+    params={"title": Param("str", "the section's title", default="Beyond the seed: cycle time against the tolerance, and the kinematic bounds")},
+)
+def tolerance_sweep_section(comparisons, kinematic=None, bound=None, reference=None, *, title):
+    """Cycle time and max contour error against the tolerance for the physics- and DT-based methods, with the kinematic optimum and the time-optimal bound."""
+    from workbench.report.section import Section, Table, Text, svg_figure
+
+    pts = _sweep_points(comparisons)
+    rows = []
+    for p in pts:
+        row = [f"{p['tolerance_mm']:g}", f"{p['e_max_mm']:g}"]
+        for m in ("physics", "dt"):
+            if f"{m}_s" in p:
+                flag = "" if p[f"{m}_completed"] else " (stopped)"
+                row += [f"{p[f'{m}_s']:.2f}{flag}", f"{p[f'{m}_max_contour_mm'] * 1e3:.0f}", str(p[f"{m}_samples_over"])]
+            else:
+                row += ["-", "-", "-"]
+        rows.append(tuple(row))
+    text = ("The tolerance swept on the air-cutting butterfly with E_max at 80 % of it (the seed's 25 % safety factor), every other setting the seed's. "
+            "The floor: the LP without a contour limit (the kinematic optimum of the windowed LP, with its rest-to-rest horizons and sampled time), "
+            "and the time-optimal bound on the same path and limits (feed and per-axis acceleration only, continuous time: "
+            "`workbench.feedrate.bound`, a convex program over the whole path, its solution checked against every constraint).")  # fmt: skip
+    lines = []
+    if kinematic is not None:
+        lines.append(f"- kinematic optimum of the LP: {kinematic.metrics['physics']['cycle_time_s']:.2f} s (max contour error {kinematic.metrics['physics']['max_contour_error_mm'] * 1e3:.0f} µm)")
+    if bound is not None:
+        lines.append(f"- time-optimal bound: {bound.time_s:.3f} s ({bound.intervals} intervals; solved in {bound.solve_s:.1f} s)")
+    if reference is not None and "conservative" in reference.metrics:
+        d = reference.metrics["conservative"]
+        lines.append(f"- conservative at the seed's tolerance {reference.tolerance_mm:g} mm: {d['cycle_time_s']:.2f} s (scale {d.get('scale', float('nan')):.3g})")
+    blocks = [
+        Text(text + ("\n\n" + "\n".join(lines) if lines else "")),
+        Table(
+            ("tolerance (mm)", "E_max (mm)", "physics: cycle (s)", "physics: max contour (µm)", "physics: samples over", "DT: cycle (s)", "DT: max contour (µm)", "DT: samples over"),
+            tuple(rows),
+            caption="Cycle time and measured contour error against the tolerance (air)",
+        ),
+        svg_figure(_sweep_figure(pts, kinematic, bound, reference), name="sweep", caption="Left: cycle time against the tolerance (open markers: the tolerance is violated); the dashed and dotted lines are the kinematic floors. Right: the largest measured contour error against the tolerance."),
+    ]
+    metrics = {
+        "points": pts,
+        "kinematic_optimum_s": kinematic.metrics["physics"]["cycle_time_s"] if kinematic is not None else None,
+        "time_optimal_bound_s": bound.time_s if bound is not None else None,
+        "bound_intervals": bound.intervals if bound is not None else None,
+    }
+    return Section(title=title, blocks=tuple(blocks), metrics=metrics)
