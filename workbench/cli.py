@@ -159,6 +159,26 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--check", action="store_true", help="validate the pipeline and print its steps in run order; run nothing")
     run.set_defaults(func=_cmd_run)
 
+    sweep = sub.add_parser(
+        "sweep",
+        help="run a pipeline over a grid of settings or a set of logs, as Dask tasks",
+        description="Run the pipeline of SWEEP.toml once per point of its [grid] (or per file of its [logs]) as Dask tasks, "
+        "on a local cluster (one worker per core) or on an existing one (--scheduler), through the same runner and step "
+        "cache: a failing point is recorded with its error, a sweep run again resumes from the cache. Writes "
+        "DIR/results.parquet (one row per point) and a summary report DIR/index.html, report.md, metrics.json. "
+        "Format: pipelines/README.md, \"Sweeps\".",
+    )
+    sweep.add_argument("sweep", metavar="SWEEP.toml", help="sweep file")
+    sweep.add_argument("--out", metavar="DIR", help="output folder (default reports/<sweep name>; a previous sweep's output there is replaced)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://host:8786 (default: a local cluster)")
+    sweep.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core)")
+    sweep.add_argument("--memory-limit", metavar="SIZE", help="memory per worker of the local cluster, e.g. 2GiB (default: the machine's memory shared out)")
+    sweep.add_argument("--serial", action="store_true", help="run the points one after the other in this process (no engine)")
+    sweep.add_argument("--no-cache", action="store_true", help="recompute every step of every point")
+    sweep.add_argument("--cache-dir", metavar="DIR", help="step cache (default $WORKBENCH_CACHE_DIR, else ~/.cache/feedrate-twin); on a cluster: storage every worker sees")
+    sweep.add_argument("--check", action="store_true", help="validate the sweep file and print its points; run nothing")
+    sweep.set_defaults(func=_cmd_sweep)
+
     steps = sub.add_parser(
         "steps",
         help="list the pipeline step functions, their inputs and parameters",
@@ -773,6 +793,35 @@ def _cmd_run(args) -> int:
         print(f"{len(ran)} of {n} steps computed ({', '.join(ran)}), {n - len(ran)} from the cache, in {result.wall_s:.1f} s")
     print(f"wrote {result.out_dir / 'index.html'}, report.md, metrics.json")
     return 0
+
+
+def _cmd_sweep(args) -> int:
+    from pathlib import Path
+
+    from workbench.pipeline.sweep import load_sweep, run_sweep
+
+    sw = load_sweep(args.sweep)
+    out = Path(args.out) if args.out else Path("reports") / sw.name
+    if args.check:
+        print(f"{args.sweep}: valid; pipeline {sw.pipeline.name}, {len(sw.points)} points over {', '.join(sw.axes)}:")
+        for pt in sw.points:
+            print(f"  {pt.id}  " + " ".join(f"--set {o}" for o in pt.overrides))
+        return 0
+    if args.workers is not None and args.workers < 1:
+        from workbench.errors import PipelineError
+
+        raise PipelineError(f"--workers {args.workers}: expected at least 1")
+    print(f"sweep {args.sweep}: {len(sw.points)} points of {sw.pipeline.name} -> {out}", file=sys.stderr)
+    res = run_sweep(
+        sw, out, scheduler=args.scheduler, workers=args.workers, serial=args.serial, memory_limit=args.memory_limit,
+        cache_dir=args.cache_dir, use_cache=not args.no_cache, progress=lambda m: print(m, file=sys.stderr, flush=True),
+    )  # fmt: skip
+    t = res.table
+    bad = int((t["status"] != "ok").sum())
+    print(f"{len(t)} points in {res.wall_s:.1f} s on {res.engine} ({res.workers} workers): {len(t) - bad} ok, {bad} failed; "
+          f"{int(t['steps_computed'].sum())} steps computed, {int(t['steps_cached'].sum())} from the cache")  # fmt: skip
+    print(f"wrote {res.out_dir / 'results.parquet'}, index.html, report.md, metrics.json")
+    return 0 if not bad else 1
 
 
 def _cmd_steps(args) -> int:
