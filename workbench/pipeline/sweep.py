@@ -350,7 +350,12 @@ def _write(res: SweepResult) -> list[Path]:
         "pipeline": {"name": res.sweep.name, "title": res.sweep.title, "description": res.sweep.description, "file": str(res.sweep.path), "sha256": res.sweep.sha256, "overrides": []},
         "provenance": provenance(),
         "inputs": [{"path": str(res.sweep.pipeline), "sha256": file_hash(res.sweep.pipeline), "steps": ["every point"]}],
-        "steps": {},
+        # the points as the report's "steps": from the cache when none of their steps was computed
+        "steps": {
+            row["point"]: {"function": "run_point", "produces": "metrics", "params": {"set": row["overrides"].split(" ") if row["overrides"] else []},
+                           "inputs": {}, "key": row["point"], "cached": row["status"] == "ok" and row["steps_computed"] == 0, "wall_s": row["wall_s"]}
+            for row in res.table.to_dict("records")
+        },  # fmt: skip
         "wall_s": res.wall_s,
     }
     return _write_atomically(out, record, sections)
