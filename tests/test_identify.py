@@ -89,6 +89,28 @@ def test_fit_recovers_eq16_from_its_exact_frf(axis):
     assert fit.rel_err_max < 1e-9 and fit.reflected == 0
 
 
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_a_held_static_gain_is_exact_and_costs_nothing_when_true(axis):
+    """Eq. 16 has G(1) = 1: holding it there gives Eq. 16 back; from a band whose low end does not
+    fix the gain (a 3 % error below 5 Hz), the free fit misses G(1) and the held one has it."""
+    num, den = eq16(axis)
+    g1 = np.sum(num) / np.sum(den)
+    fit = fit_tf(exact_frf(num, den), 3, 4, static_gain=g1)
+    np.testing.assert_allclose(fit.num, num, atol=1e-7)
+    np.testing.assert_allclose(fit.den, den, atol=1e-7)
+    assert fit.settings["static_gain"] == g1
+    frf = exact_frf(num, den)
+    f = frf.f_hz
+    bent = Frf(frf.omega, frf.h1 * np.where(f < 5.0, 0.97, 1.0), frf.h2, frf.coherence, TS)
+    free = fit_tf(bent, 3, 4, band_hz=(2.0, 200.0))
+    held = fit_tf(bent, 3, 4, band_hz=(2.0, 200.0), static_gain=g1)
+    assert abs(np.sum(held.num) / np.sum(held.den) - g1) < 1e-12
+    assert abs(np.sum(free.num) / np.sum(free.den) - g1) > 1e-3
+    assert held.rel_err_rms < 0.05  # the band is still fitted
+    with pytest.raises(IdentificationError, match="static_gain"):
+        fit_tf(frf, 3, 4, static_gain=0.0)
+
+
 def test_fitted_response_equals_control_frequency_response():
     """Independent check: our polyval response and python-control's evaluate the same model."""
     import control

@@ -177,6 +177,7 @@ def identify_axis(
     clock_drift_ppm: float | None = None,
     encoder_resolution_mm: float = 1e-3,
     max_gap_s: float = 0.0,
+    static_gain: float | None = None,
     progress=None,
 ) -> AxisModel:
     """Identify ``G_axis(z)`` of orders ``orders`` = (nb, na) from a swept-sine test log (see the module doc).
@@ -210,7 +211,7 @@ def identify_axis(
     t1 = time.perf_counter()
     timings["clock_s"] = t1 - t0
     frf = estimate_frf(u, y, run.ts, segment_s=segment_s, overlap=overlap, window=window)
-    fit = fit_tf(frf, nb, na, band_hz=band_hz, min_coherence=min_coherence, weighting=weighting)
+    fit = fit_tf(frf, nb, na, band_hz=band_hz, min_coherence=min_coherence, weighting=weighting, static_gain=static_gain)
     t2 = time.perf_counter()
     timings["frf_and_fit_s"] = t2 - t1
     say(f"{axis}: FRF fit, {fit.rel_err_rms * 100:.2f} % RMS relative error against H1")
@@ -274,6 +275,8 @@ def identify_axis(
         rejected = verdict
     else:
         rejected = skipped
+    if static_gain is not None and used_method == "sampled":  # the FRF fit holds it already; the refined model too
+        num = np.asarray(num, dtype=float) * (static_gain / (np.sum(num) / np.sum(den)))
     # the final model against the measured FRF
     g = discrete_response(num, den, run.ts, frf.omega)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -55,9 +55,10 @@ class NominalModel(DiscreteModel):
         "clock_drift_ppm": Param("float", "hold the accelerometer clock drift fixed instead of estimating it", unit="ppm", optional=True),
         "encoder_resolution_mm": Param("float", "encoder quantization step (its noise in the refinement)", default=1e-3, unit="mm", min=1e-9),
         "max_gap_s": Param("float", "longest gap allowed in either stream", default=0.0, unit="s", min=0.0),
+        "static_gain": Param("float", "hold the model's static gain Ĝ(1) at this value (1: a position loop with integral action; the acceleration FRF does not fix it); none: free", optional=True),
     },
 )
-def axis_model(run, *, axis, orders, band_hz, segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s, progress=None):
+def axis_model(run, *, axis, orders, band_hz, segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s, static_gain, progress=None):
     """The identified axis model Ĝ(z) at the controller period (`workbench identify` as a step)."""
     from workbench.identify.axis import identify_axis
 
@@ -75,6 +76,7 @@ def axis_model(run, *, axis, orders, band_hz, segment_s, overlap, window, min_co
         clock_drift_ppm=clock_drift_ppm,
         encoder_resolution_mm=encoder_resolution_mm,
         max_gap_s=max_gap_s,
+        static_gain=static_gain,
         progress=progress,
     )
 

@@ -181,6 +181,7 @@ def fit_tf(
     min_share: float = 0.05,
     weighting: str = "coherence",
     stabilize: str = "constrain",
+    static_gain: float | None = None,
 ) -> TfFit:
     """Fit ``G(z)`` of orders (``nb``, ``na``) to ``frf`` over ``band_hz`` (see the module doc).
 
@@ -189,6 +190,10 @@ def fit_tf(
     ``weighting``: ``"coherence"`` (gamma^2) or ``"inverse-variance"`` (gamma^2 / (1 - gamma^2)).
     ``stabilize``: ``"constrain"`` (reflect, then refine with the poles held inside the unit circle)
     or ``"reflect"`` (reflect and refit the numerator only).
+    ``static_gain``: hold ``G(1)`` at this value (e.g. 1 for a position loop with integral action,
+    which an acceleration FRF above its lowest frequency does not fix): a point at z = 1 carrying
+    the weight of the whole band in every stage of the fit, then the numerator scaled so that the
+    gain is exact. The metrics stay those of the measured points.
     """
     from scipy.optimize import least_squares
 
@@ -225,6 +230,13 @@ def fit_tf(
     w = coherence_weights(frf.coherence[ok], kind=weighting) / np.maximum(mag, 1e-3 * np.median(mag))
     zk = np.exp(1j * frf.omega[ok] * frf.ts)
     H = h[ok]
+    if static_gain is not None:
+        if not (np.isfinite(static_gain) and static_gain != 0):
+            raise IdentificationError(f"static_gain = {static_gain!r}: expected a finite, non-zero gain")
+        # the static gain as one more "measured" point, as heavy as the whole band
+        w = np.append(w, np.sqrt(np.sum(w**2)) / abs(static_gain))
+        zk = np.append(zk, 1.0 + 0j)
+        H = np.append(H, complex(static_gain))
     zinv = 1.0 / zk
     # columns: b_i z^-(na - nb + i), i = 0..nb ; a_i (-H z^-i), i = 1..na ; rhs H  (all divided by z^na)
     Pb = np.stack([zinv ** (na - nb + i) for i in range(nb + 1)], axis=1)
@@ -334,6 +346,11 @@ def fit_tf(
             num, den = best[1], best[2]
     num_full = np.asarray(num, dtype=float)
     fit_den = den
+    if static_gain is not None:
+        g1 = np.sum(num_full) / np.sum(fit_den)
+        if not np.isfinite(g1) or g1 == 0:
+            raise IdentificationError(f"static_gain: the fit's gain at z = 1 is {g1!r}; the gain cannot be held")
+        num_full = num_full * (static_gain / g1)
     # metrics on the whole grid
     g_all = discrete_response(num_full, fit_den, frf.ts, frf.omega)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -351,7 +368,7 @@ def fit_tf(
         used=ok,
         reflected=reflected,
         iterations=iterations,
-        settings={"min_coherence": min_coherence, "estimator": estimator, "refine": refine, "weighting": weighting, "stabilize": stabilize},
+        settings={"min_coherence": min_coherence, "estimator": estimator, "refine": refine, "weighting": weighting, "stabilize": stabilize, "static_gain": static_gain},
         warnings=tuple(warnings),
     )
 

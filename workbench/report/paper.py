@@ -70,11 +70,12 @@ def _yes(v: bool | None) -> str:
         "sweep": Input("feedrate_comparison", "the tolerance sweep", many=True, optional=True),
         "kinematic": Input("feedrate_comparison", "the LP without a contour limit", optional=True),
         "bound": Input("time_optimal_bound", "the time-optimal bound on the path", optional=True),
-        "identified_loop": Input("feedrate_comparison", "the comparison with the identified Ĝ in the loop", optional=True),
+        "free_gain_loop": Input("feedrate_comparison", "the comparison with the identified Ĝ, static gain left free, in the loop", optional=True),
+        "free_models": Input("axis_model", "the identified Ĝx, Ĝy with their static gain left free", many=True, optional=True),
     },
     params={"title": Param("str", "the section's title", default="Summary: what was reproduced, what was not, and why")},
 )
-def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, identified_loop=None, *, title):
+def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, free_gain_loop=None, free_models=(), *, title):
     """The plain-language summary and the table of the seed's figures beside ours (placed first in the report)."""
     from workbench.report.identification import vs_reference
     from workbench.report.section import Section, Table, Text
@@ -138,16 +139,16 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
                      f"{100 * rms:.1f} % (the measured H1 itself: {100 * h1:.1f} %; the fit against H1: {100 * m.rel_err_rms:.1f} %)",
                      "the model follows our machine, which is Eq. 16 with an unmodeled structural mode, lag and friction" if h1 > 0.05 else "reproduced (close)"))  # fmt: skip
         facts[f"identified_vs_eq16_rms_{m.axis}"] = {"ours": rms, "h1_vs_eq16_rms": h1, "fit_vs_h1_rms": m.rel_err_rms}
-    gains = {m.axis: float(np.sum(m.num) / np.sum(m.den)) for m in models}
-    if identified_loop is not None:
+    gains = {m.axis: float(np.sum(m.num) / np.sum(m.den)) for m in free_models}
+    if free_gain_loop is not None:
         for meth in ("physics", "dt"):
-            d = identified_loop.metrics.get(meth)
+            d = free_gain_loop.metrics.get(meth)
             if d is None:
                 continue
             ours = f"max contour error {d['max_contour_error_mm']:.3g} mm" + ("" if d.get("completed", True) else f"; {d['message']}")
-            rows.append((f"§3.3 air with the identified Ĝ in the loop: {LABELS[meth]}", "its identified Ĝ in its loop", ours,
-                         "**not reproduced**: our identified Ĝ cannot serve in the loop (static gain; see the summary)"))  # fmt: skip
-            facts[f"identified_loop_{meth}"] = {"max_contour_error_mm": d["max_contour_error_mm"], "completed": d.get("completed", True), "static_gain": gains}
+            rows.append((f"§3.3 air, the identified Ĝ with its static gain left free: {LABELS[meth]}", "(the seed's identified Ĝ serves in its loop)", ours,
+                         "a free static gain cannot serve in the loop; held at 1 it does (the rows above)"))  # fmt: skip
+            facts[f"free_gain_loop_{meth}"] = {"max_contour_error_mm": d["max_contour_error_mm"], "completed": d.get("completed", True), "static_gain": gains}
 
     # the plain-language summary
     for sc, c in cmps.items():
@@ -176,20 +177,23 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
     cut_mach = [_pred_cut(machining, a) for a in "xy"]
     said.append(
         f"**The twin's prediction**: closed loop, the twin cuts the RMS prediction error of the physics model by {cut_air[0]:.0f} % / {cut_air[1]:.0f} % (x / y, air) and "
-        f"{cut_mach[0]:.0f} % / {cut_mach[1]:.0f} % (machining); the seed reports 47.3 % / 4.0 % and 45.7 % / 34.6 %. Ours are larger: the physics model Ĥ = Ĝ·C "
-        f"misses the reference machine's unmodeled dynamics by {air.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {air.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm RMS (air), "
-        "which the data-driven model learns."
+        f"{cut_mach[0]:.0f} % / {cut_mach[1]:.0f} % (machining); the seed reports 47.3 % / 4.0 % and 45.7 % / 34.6 %. The physics model Ĥ = Ĝ·C "
+        f"misses the reference machine by {air.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {air.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm RMS (air; friction, "
+        "the lag and what the fit leaves out), which the data-driven model learns."
     )  # fmt: skip
-    if identified_loop is not None and gains and "physics" in identified_loop.metrics:
-        d = identified_loop.metrics["physics"]
-        said.append(
-            f"**Ĝ in the loop is Eq. 16, not the identified models**: with the identified Ĝx, Ĝy the physics-based run's contour error reaches "
-            f"{d['max_contour_error_mm']:.2g} mm" + ("" if "dt" not in identified_loop.metrics else (", and the DT-based run " + ("completes" if identified_loop.metrics["dt"].get("completed", True) else "is stopped by the contour limit")))
-            + f". Their static gains Ĝ(1) are {', '.join(f'{g:.3f} ({a})' for a, g in sorted(gains.items()))} where the machine's position loops have 1: "
-            "the swept-sine test measures acceleration from 2 Hz up, which does not fix the static gain, and the pre-compensation C inverts Ĝ, so a "
-            "few per cent of gain become millimetres of position error on the butterfly. The seed's Eq. 16 is its identified model; here it is the "
-            "machine file's nominal model, used as Ĝ by the comparison."
-        )  # fmt: skip
+    if free_gain_loop is not None and gains and "physics" in free_gain_loop.metrics:
+        d = free_gain_loop.metrics["physics"]
+        eq16 = next((c for c in sweep if abs(c.tolerance_mm - air.tolerance_mm) < 1e-9 and "physics" in c.metrics), None)
+        s = (f"**Ĝ in the loop: the identified models, their static gain held at 1.** Left free, the fit gives Ĝ(1) = "
+             f"{', '.join(f'{g:.3f} ({a})' for a, g in sorted(gains.items()))} where the machine's position loops have 1 (the swept-sine test "
+             "measures acceleration from 2 Hz up, which does not fix the static gain), and the pre-compensation C inverts Ĝ: a few per cent of gain "
+             f"become millimetres of position error on the butterfly (the physics-based run's contour error reaches {d['max_contour_error_mm']:.2g} mm"
+             + ("" if "dt" not in free_gain_loop.metrics else ("; the DT-based run " + ("completes" if free_gain_loop.metrics["dt"].get("completed", True) else "is stopped by the contour limit")))
+             + "). Held at 1 (the integral action), the identified models follow the machine: the physics-based run's RMS prediction error is "
+             f"{air.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {air.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm (x / y, air)")  # fmt: skip
+        if eq16 is not None:
+            s += f", against {eq16.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {eq16.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm with Eq. 16 as Ĝ (the sweep's {eq16.tolerance_mm:g} mm point)"
+        said.append(s + ".")
     if sec31 is not None:
         said.append(
             f"**§3.1**: with the seed's settings the internal model changes the RMS prediction error by {-sec31.reduction_pct:+.1f} % (seed: −27.7 %): "
@@ -299,7 +303,9 @@ def tolerance_sweep_section(comparisons, kinematic=None, bound=None, reference=N
             else:
                 row += ["-", "-", "-"]
         rows.append(tuple(row))
-    text = ("The tolerance swept on the air-cutting butterfly with E_max at 80 % of it (the seed's 25 % safety factor), every other setting the seed's. "
+    models = comparisons[0].settings.get("models", "") if comparisons else ""
+    text = ("The tolerance swept on the air-cutting butterfly with E_max at 80 % of it (the seed's 25 % safety factor), every other setting the seed's"
+            + (f"; Ĝ: {models}" if models else "") + ". "
             "The floor: the LP without a contour limit (the kinematic optimum of the windowed LP, with its rest-to-rest horizons and sampled time), "
             "and the time-optimal bound on the same path and limits (feed and per-axis acceleration only, continuous time: "
             "`workbench.feedrate.bound`, a convex program over the whole path, its solution checked against every constraint).")  # fmt: skip
