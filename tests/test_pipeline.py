@@ -41,7 +41,7 @@ BROKEN = {
     "missing_input": f"steps.frf.inputs.path: no such file: ../../../datasets/frf_z.mcap (looked for {DATASETS / 'frf_z.mcap'})",
     "bad_type": "steps.model.params.orders: expected a list of 2 integers, found '3,4'",
     "unknown_param": "steps.model.params.oders: unknown parameter of axis_model (did you mean 'orders'?); expected one of axis, orders, band_hz, "
-    "segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s",
+    "segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s, static_gain",
     "wrong_input_type": "steps.scan.inputs.model: step 'frf' produces run_log; this input of order_scan takes axis_model",
     "unknown_reference": "steps.model.inputs.run: no step named 'frf_x' in this pipeline",
     "missing_param": 'steps.model.params.axis: missing; axis_model needs a string: the axis to identify, e.g. "x"',
@@ -69,7 +69,7 @@ def test_broken_pipeline_is_refused_with_its_exact_error(name, tmp_path, capsys)
         ("model.orders=[3]", "--set model.orders=[3]: expected a list of 2 integers, found [3]"),
         ("modl.axis=x", "--set modl.axis=x: no step 'modl' in {f} (did you mean 'model'?)"),
         ("model.axes=x", "--set model.axes=x: step model (axis_model) has no parameter or input 'axes' (did you mean 'axis'?); it has axis, orders, band_hz, "
-         "segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s, run"),
+         "segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s, static_gain, run"),
         ("model.method=fast", "--set model.method=fast: expected one of auto, sampled, frf; found 'fast'"),
         ("model", "--set model: expected STEP.KEY=VALUE (e.g. --set model_x.orders=[5,6])"),
         ("frf.path=nowhere.mcap", "--set frf.path=nowhere.mcap: no such file: nowhere.mcap (looked for {cwd}/nowhere.mcap)"),
