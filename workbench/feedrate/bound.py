@@ -58,6 +58,11 @@ def _geometry(path, n: int):
     return s, t, dtheta[:, None] * nrm
 
 
+def _axis_accel(t: np.ndarray, q2: np.ndarray, b: np.ndarray, ds: np.ndarray | float) -> np.ndarray:
+    """(n, 2) axis accelerations at the midpoints from ``b = ṡ²`` at the grid points (mm/s²)."""
+    return q2 * ((b[1:] + b[:-1]) / 2)[:, None] + t * (np.diff(b) / (2 * ds))[:, None]
+
+
 def time_optimal_bound(path, *, v_max_mm_s: float, a_max_mm_s2: float, intervals: int = 4000) -> TimeOptimalBound:
     """The time-optimal traversal of ``path`` (interface of :class:`~workbench.path.nurbs.ArcLengthPath`)
     from rest to rest under a feed limit and per-axis acceleration limits (see the module doc)."""
@@ -95,7 +100,7 @@ def time_optimal_bound(path, *, v_max_mm_s: float, a_max_mm_s2: float, intervals
     bv[0] = bv[-1] = 0.0
     v = np.sqrt(bv)
     s_ddot = np.diff(bv) / (2 * ds)
-    acc = q2 * ((bv[1:] + bv[:-1]) / 2)[:, None] + t * s_ddot[:, None]
+    acc = _axis_accel(t, q2, bv, ds)
     return TimeOptimalBound(
         s_mm=s, v_mm_s=v, s_ddot_mm_s2=s_ddot, a_axis_mm_s2=acc, time_s=traversal_time(s, v), v_max_mm_s=v_max_mm_s, a_max_mm_s2=a_max_mm_s2,
         intervals=n, solve_s=time.perf_counter() - t0,
@@ -119,9 +124,7 @@ def check_bound(path, sol: TimeOptimalBound, *, rtol: float = 1e-3) -> list[str]
         bad.append(f"feed {v.max():.6g} mm/s over {sol.v_max_mm_s:g}")
     if v[0] > 1e-6 or v[-1] > 1e-6:
         bad.append(f"not at rest at the ends ({v[0]:.3g}, {v[-1]:.3g} mm/s)")
-    b = v**2
-    ds = np.diff(s)
-    acc = q2 * ((b[1:] + b[:-1]) / 2)[:, None] + t * (np.diff(b) / (2 * ds))[:, None]
+    acc = _axis_accel(t, q2, v**2, np.diff(s))
     worst = np.abs(acc).max()
     if worst > sol.a_max_mm_s2 * (1 + rtol):
         k = int(np.argmax(np.abs(acc).max(axis=1)))

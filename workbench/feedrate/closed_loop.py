@@ -50,6 +50,15 @@ class RunRecord:
     message: str = ""
     extra: dict = field(default_factory=dict)
 
+    def feed_mm_s(self, length_mm: float, ts: float) -> np.ndarray:
+        """(N,) feed along the path, a backward difference of ``p`` (0 at the first sample)."""
+        return np.concatenate([[0.0], np.diff(self.p)]) * length_mm / ts
+
+    def axis_accel_mm_s2(self, ts: float) -> np.ndarray:
+        """(N, 2) axis accelerations of the desired positions, a central second difference (0 at both ends)."""
+        zero = np.zeros((1, self.x_d.shape[1]))
+        return np.vstack([zero, np.diff(self.x_d, 2, axis=0) / ts**2, zero])
+
 
 class PathDistance:
     """Distance from points to a path (dense polyline, nearest segment)."""

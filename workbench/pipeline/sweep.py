@@ -305,7 +305,7 @@ def run_sweep(
 
         client, cluster = _client(scheduler, workers, processes, memory_limit)
         try:
-            nworkers = len(client.scheduler_info(n_workers=-1)["workers"]) if hasattr(client, "scheduler_info") else (workers or 1)
+            nworkers = len(client.nthreads())
             engine = f"dask {scheduler or 'local cluster'}"
             say(f"{n} points on {nworkers} Dask workers ({scheduler or 'local cluster'})")
             futures = {

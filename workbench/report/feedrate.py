@@ -27,8 +27,8 @@ def _figures(c):
     for m in [m for m in ("conservative", "physics", "dt") if m in c.runs]:  # the DT-based run drawn last, on top
         r = c.runs[m]
         s = r.p * L
-        feed = np.concatenate([[0.0], np.diff(r.p)]) * L / ts
-        acc = np.vstack([np.zeros((1, 2)), np.diff(r.x_d, 2, axis=0) / ts**2, np.zeros((1, 2))]) / 1e3
+        feed = r.feed_mm_s(L, ts)
+        acc = r.axis_accel_mm_s2(ts) / 1e3
         pred = (r.x_enc - r.x_pred) * 1e3
         kw = {"lw": 0.6, "color": COLORS[m], "rasterized": True}  # dense lines as an image in the SVG (axes and text stay vector)
         ax_f.plot(s, feed, label=LABELS[m], **kw)
@@ -95,14 +95,12 @@ def _compute_figure(c):
     if health:
         ts = c.settings["ts_s"]
         n = dt.p.size
-        for k, (name, log) in enumerate((("a-priori innovation RMS (µm)", False), ("log10 cond(P)", True), ("trace(P)", False))):
-            a_ = axes[0][k + 1]
+        # columns of twin_health: trace P, cond P, innovation RMS (mm)
+        panels = (("a-priori innovation RMS (µm)", lambda h: h[:, 2] * 1e3), ("log10 cond(P)", lambda h: np.log10(np.maximum(h[:, 1], 1e-300))), ("trace(P)", lambda h: h[:, 0]))
+        for a_, (name, value) in zip(axes[0][1:], panels):
             for i, (axis, hh) in enumerate(sorted(health.items())):
                 t = np.arange(1, len(hh) + 1) * (n / max(len(hh), 1)) * ts
-                col = {0: 2, 1: 1, 2: 0}[k]
-                v = hh[:, col]
-                v = np.log10(np.maximum(v, 1e-300)) if log else (v * 1e3 if col == 2 else v)
-                a_.plot(t, v, lw=0.7, color=f"C{i}", label=axis)
+                a_.plot(t, value(hh), lw=0.7, color=f"C{i}", label=axis)
             a_.set_title(name, fontsize=8)
             a_.set_xlabel("time (s)")
             a_.grid(True, lw=0.3)

@@ -147,8 +147,8 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
             rec.log(f"{m}/path/measured", rr.Points2D.from_fields(radii=[0.08]), static=True)
             rec.send_columns(f"{m}/path/measured", indexes=idx, columns=rr.Points2D.columns(positions=r.x_enc, colors=_contour_colors(r.contour_mm, cmp.tolerance_mm)))
             send(f"{m}/contour_mm", r.contour_mm)
-            send(f"{m}/feed_mm_s", np.concatenate([[0.0], np.diff(r.p)]) * length_mm / ts)
-            acc = np.vstack([np.zeros((1, 2)), np.diff(r.x_d, 2, axis=0) / ts**2, np.zeros((1, 2))])
+            send(f"{m}/feed_mm_s", r.feed_mm_s(length_mm, ts))
+            acc = r.axis_accel_mm_s2(ts)
             label = METHOD_LABELS[m]
             # x and y in one entity each (the index columns stored once: a file a third smaller)
             pos = np.column_stack([sig[:, i] for i in range(len(AXES)) for sig in (r.x_d, r.x_c, r.x_enc, r.x_pred)])
