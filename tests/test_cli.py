@@ -36,7 +36,7 @@ def test_help_lists_only_working_commands():
 def test_machine_check_reference():
     proc = run_cli("machine", "check")
     assert proc.returncode == 0, proc.stderr
-    assert "valid machine file 'reference-desktop-cnc'" in proc.stdout
+    assert "valid machine file 'reference-desktop-cnc-v2'" in proc.stdout
     assert "74.7 Hz (zeta 0.218)" in proc.stdout  # x's resonant pair, Eq. 16 made continuous
 
 

@@ -1,7 +1,7 @@
 """datasets/: the example logs match their catalog and are regenerated deterministically."""
 
 from workbench.ingest import read_run
-from workbench.ingest.catalog import DATASETS_DIR, EXAMPLES, MAX_BYTES, build, check, content_hash, load_catalog
+from workbench.ingest.catalog import DATASETS_DIR, EXAMPLES, MAX_BYTES, REGEN_ATOL, build, check, content_hash, diff_runs, load_catalog
 
 
 def test_catalog_lists_every_example_and_files_match():
@@ -20,12 +20,25 @@ def test_examples_are_what_the_catalog_says():
     assert m.meta.tolerance_mm == 0.15
 
 
-def test_regeneration_is_deterministic(tmp_path):
+def test_regeneration_gives_the_committed_logs(tmp_path):
+    """The generator still makes the committed logs: every decoded array within REGEN_ATOL (the
+    content hash cannot tolerate last-bit drift between machines: 8.7e-14 mm seen on a fresh clone)."""
     entries = build(tmp_path)
-    cat = {e["name"]: e for e in load_catalog()["dataset"]}
     for e in entries:
-        assert e["content_sha256"] == cat[e["name"]]["content_sha256"], e["name"]
-    assert check(tmp_path) == []
+        assert diff_runs(read_run(tmp_path / e["file"]), read_run(DATASETS_DIR / e["file"])) == [], e["name"]
+    assert check(tmp_path) == []  # the freshly built folder is consistent with its own catalog
+
+
+def test_diff_runs_sees_a_micrometre_and_ignores_float_drift():
+    run = read_run(DATASETS_DIR / "frf_x.mcap")
+    drift = read_run(DATASETS_DIR / "frf_x.mcap")
+    drift.command_mm["x"] = drift.command_mm["x"] * (1 + 1e-15)
+    assert diff_runs(run, drift) == []
+    moved = read_run(DATASETS_DIR / "frf_x.mcap")
+    moved.encoder_mm["y"] = moved.encoder_mm["y"].copy()
+    moved.encoder_mm["y"][123] += 0.001
+    (problem,) = diff_runs(run, moved)
+    assert problem.startswith("y_enc: 1 samples differ") and "sample 123" in problem and REGEN_ATOL < 0.001
 
 
 def test_check_finds_a_changed_file(tmp_path):

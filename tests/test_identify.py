@@ -321,7 +321,11 @@ def test_accelerometer_not_on_the_axis(short_x_run):
     rng = np.random.default_rng(0)
     noise = {a: rng.standard_normal(v.size) for a, v in short_x_run.accel_m_s2.items()}
     run = short_x_run.with_accel(short_x_run.accel_t_dev_s, noise, {}, short_x_run.source)
-    with pytest.raises(IdentificationError, match="coherence too low"):
+    # refused with what is wrong: either the clock cannot be aligned on it (no motion seen; since
+    # reference machine v2) or, aligned by chance, the coherence is too low
+    from workbench.errors import WorkbenchError
+
+    with pytest.raises(WorkbenchError, match="coherence too low|too little motion in 1-100 Hz to align the accelerometer clock"):
         identify_axis(run, "x", method="frf", clock_drift_ppm=20.0)
 
 

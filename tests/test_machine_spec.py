@@ -17,7 +17,10 @@ SHARED_COPY = Path(__file__).resolve().parents[2] / "shared" / "data" / "referen
 
 
 def test_reference_machine_values(spec):
-    assert spec.name == "reference-desktop-cnc"
+    assert spec.name == "reference-desktop-cnc-v2"
+    # version 2: the structural modes of the seed's regime (x at 12 Hz, zero 20 Hz; y at 30 / 38 Hz)
+    assert (spec.axes["x"].mode_pole_hz, spec.axes["x"].mode_zero_hz) == (12.0, 20.0)
+    assert (spec.axes["y"].mode_pole_hz, spec.axes["y"].mode_zero_hz) == (30.0, 38.0)
     assert spec.ts == 0.002
     assert list(spec.axes) == ["x", "y"]
     # seed Eq. 16

@@ -3,7 +3,10 @@
 Every example log is simulated on the reference machine, deterministically (fixed seeds), by
 ``workbench datasets build``; ``workbench datasets check`` verifies the files against the catalog.
 The catalog records each file's size and sha256, and a **content hash** (sha256 of the metadata
-and of the arrays, independent of the MCAP/zstd library versions that wrote the bytes).
+and of the arrays, independent of the MCAP/zstd library versions that wrote the bytes). The
+hashes say the committed files are intact; whether the generator still makes them is checked by
+:func:`diff_runs` on the decoded arrays within :data:`REGEN_ATOL` (the simulation's last bits
+differ between machines, which no hash of floats can tolerate).
 """
 
 from __future__ import annotations
@@ -55,6 +58,35 @@ def content_hash(run: RunLog) -> str:
         h.update(name.encode())
         h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
     return h.hexdigest()
+
+
+#: how far a regenerated example may drift from the committed one: last-bit floating-point
+#: differences between machines (BLAS, libm) reach about 1e-13 mm on the commands; anything a
+#: user could see (a changed sample, a µm of the encoders) is many orders above this
+REGEN_ATOL = 1e-9
+
+
+def diff_runs(a: RunLog, b: RunLog, *, atol: float = REGEN_ATOL) -> list[str]:
+    """What differs between two runs beyond ``atol`` (internal units): metadata exactly, then every
+    stream sample by sample. Empty list: the same run up to floating-point drift."""
+    out = []
+    if a.meta.to_strings() != b.meta.to_strings():
+        keys = sorted(k for k in set(a.meta.to_strings()) | set(b.meta.to_strings()) if a.meta.to_strings().get(k) != b.meta.to_strings().get(k))
+        out.append(f"metadata differs: {', '.join(keys)}")
+    sa = {"t_s": a.t_s, **a.controller_columns(), **({"t_dev_s": a.accel_t_dev_s, **a.accel_columns()} if a.has_accel else {})}
+    sb = {"t_s": b.t_s, **b.controller_columns(), **({"t_dev_s": b.accel_t_dev_s, **b.accel_columns()} if b.has_accel else {})}
+    if set(sa) != set(sb):
+        out.append(f"streams differ: {sorted(set(sa) ^ set(sb))}")
+    for k in sorted(set(sa) & set(sb)):
+        x, y = np.asarray(sa[k], dtype=float), np.asarray(sb[k], dtype=float)
+        if x.shape != y.shape:
+            out.append(f"{k}: {x.size} samples against {y.size}")
+            continue
+        d = np.abs(x - y)
+        if d.size and not (d.max() <= atol):
+            i = int(np.nanargmax(d)) if np.isfinite(d).any() else 0
+            out.append(f"{k}: {int((~(d <= atol)).sum())} samples differ by more than {atol:g} (max {d.max():.3g} at sample {i})")
+    return out
 
 
 def _frf(axis: str) -> Callable[[], RunLog]:
