@@ -227,7 +227,12 @@ def test_twin_on_the_machining_log_beats_physics_only():
     ev = evaluate_twin(run, "x", spec.axes["x"].nominal_num, spec.axes["x"].nominal_den)
     assert ev.rms_hybrid_mm < 0.3 * ev.rms_physics_mm  # measured: 9.1 µm against 65.8 µm
     assert ev.rms_hybrid_im_mm <= ev.rms_hybrid_mm  # the internal model at 116.7 and 233.3 Hz helps a little (1 %)
-    assert sorted(round(w / (2 * np.pi), 1) for w in ev.omegas) == [116.7, 233.3]
+    # the spindle's harmonics, labelled; on reference machine v2 also x's 12 Hz structural mode,
+    # which rings through the error at its own frequency (a peak of the spectrum, no harmonic)
+    labelled = sorted((round(s.f_hz, 1), s.harmonic) for s in ev.suggested if s.harmonic is not None)
+    assert labelled == [(116.7, 1), (233.3, 2)]
+    others = [s.f_hz for s in ev.suggested if s.harmonic is None]
+    assert all(abs(f - spec.axes["x"].mode_pole_hz) < 0.5 for f in others)
 
 
 def test_sec31_pipeline_runs_and_reports_ours_beside_the_paper(tmp_path):

@@ -46,6 +46,7 @@ class RunRecord:
     audit_failures: list = field(default_factory=list)
     contour_exceeded: list = field(default_factory=list)  # windows whose plan exceeds the contour limit in prediction
     twin_health: dict = field(default_factory=dict)  # axis -> (windows, 3): trace P, cond P, innovation RMS (mm) after each window
+    contour_miss_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (windows run after the first, x n_w) measured distance - planned |ε̃| (adaptive margin)
     completed: bool = True
     message: str = ""
     extra: dict = field(default_factory=dict)
@@ -90,7 +91,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ClosedLoop:
     """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True):
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None):
         from workbench.machine import Parts, SimulatedMachine
         from workbench.twin.lpfbs import Lpfbs
 
@@ -107,17 +108,31 @@ class ClosedLoop:
         self.n_ahead = n_w if lookahead else 0
         x0 = path.f(np.array([0.0]))[0]
         self.pre = {}
+        # ``plant_models`` (the oracle): the servo prediction goes through these models (the
+        # machine's true linear dynamics) while the pre-compensation C stays LPFBS from ``models``
         for i, a in enumerate(("x", "y")):
             num, den = models[a]
-            pre = Lpfbs(num, den, self.ts, window=n_w)
+            plant = None if plant_models is None else plant_models[a]
+            pre = Lpfbs(num, den, self.ts, window=n_w, plant=plant)
             if pre.preview < self.n_ahead + self.n_h:
-                pre = Lpfbs(num, den, self.ts, window=n_w, preview=self.n_ahead + self.n_h)
+                pre = Lpfbs(num, den, self.ts, window=n_w, preview=self.n_ahead + self.n_h, plant=plant)
             self.pre[a] = pre.start(x0[i])
         self.twins = twins
-        # with ``tolerance_mm``: the contour limit of each window is also held below the tolerance
-        # less the largest recent miss of the contour prediction (measured after each window)
+        # with ``tolerance_mm`` (the adaptive margin): the contour limit of each window is the
+        # tolerance less an upper quantile (``margin_quantile``; 1: the largest) of the recent misses
+        # of the contour prediction over ``margin_windows`` windows; a miss is the measured distance
+        # from the encoders to the path less the |ε̃| that the plan predicted for that sample when
+        # it was planned (so it covers the twin's error and Eq. 13's linear estimate alike).
+        # Until the first window is measured the limit is the fixed E_max.
         self.tolerance_mm = tolerance_mm
         self.margin_windows = margin_windows
+        self.margin_quantile = margin_quantile
+        if tolerance_mm is not None and not (0.0 < margin_quantile <= 1.0):
+            raise FeedrateError(f"margin_quantile: expected a quantile in (0, 1], found {margin_quantile!r}")
+        self.distance = PathDistance(path) if np.isfinite(limits.e_max_mm) else None  # the misses are measured either way (reported)
+        # ``calibration_misses``: misses measured before the run (e.g. the twin's validation on its
+        # pre-training cycle), taken as the history of one window until the run has its own
+        self.calibration = None if calibration_misses is None or not np.size(calibration_misses) else np.asarray(calibration_misses, dtype=float)
         self.keep = 1.0 - margin
         self.machine = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
         self.machine.reset({a: self.pre[a].u0 for a in ("x", "y")})
@@ -151,6 +166,16 @@ class ClosedLoop:
         # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
         n_k = self.n_ahead + self.n_h  # the known window (if any) and the horizon, extended by their last value
         self.E = {a: np.vstack([np.eye(n_k), np.tile(np.eye(n_k)[-1], (self.pre[a].preview - n_k, 1))]) for a in ("x", "y")}
+
+    def _margin_limit(self, misses: list) -> float | None:
+        """The adaptive margin's contour limit: the tolerance less the ``margin_quantile`` of the
+        misses of the last ``margin_windows`` windows (the calibration counting as one), within
+        [0.25, 1] × the tolerance; the fixed E_max while there is no history."""
+        history = ([self.calibration] if self.calibration is not None else []) + misses
+        if not history:
+            return self.limits.e_max_mm
+        q = float(np.quantile(np.concatenate(history[-self.margin_windows:]), self.margin_quantile))
+        return float(np.clip(self.tolerance_mm - max(q, 0.0), 0.25 * self.tolerance_mm, self.tolerance_mm))
 
     def _free_run(self, p_hist) -> np.ndarray:
         """The horizon if only the feed limit and 90 % of the acceleration limit along the path
@@ -269,8 +294,9 @@ class ClosedLoop:
         queued = np.zeros(self.n_ahead)  # planned, run next (look-ahead)
         exec_hist = np.zeros(3)  # the last three samples run
         plan = None  # the last plan over its horizon (ends at rest)
-        self.e_window = None
-        misses: list[float] = []  # per window: the largest |measured - predicted| contour error (linear estimate)
+        misses: list[np.ndarray] = []  # per window run: measured distance to the path - the plan's predicted |ε̃|, per sample (mm)
+        pred_queued = np.zeros(self.n_ahead)  # the plan's predicted |ε̃| of the queued window, when it was planned
+        self.e_window = None if self.tolerance_mm is None else self._margin_limit(misses)
         e_windows = []
         logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
         solve_ms, fallbacks, audits, exceeded = [], [], [], []
@@ -312,7 +338,8 @@ class ClosedLoop:
             plan = np.maximum.accumulate(plan)
             if maps is not None:  # the contour rows are soft: where the plan exceeds the limit, say so
                 e_lim = self.limits.e_max_mm if self.e_window is None else self.e_window
-                e_pred = float(self.predicted_contour(plan, maps).max())
+                e_plan = self.predicted_contour(plan, maps)
+                e_pred = float(e_plan.max())
                 if e_pred > e_lim * (1 + (self.contour_slack if np.isfinite(self.contour_slack) else 0.0)) + 1e-9:
                     exceeded.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "predicted_mm": e_pred, "limit_mm": e_lim})
                 # far over the limit window after window: the request cannot be met (not a transient)
@@ -331,8 +358,10 @@ class ClosedLoop:
             xc_w, xp_w = np.empty((n_w, 2)), np.empty((n_w, 2))
             for i, a in enumerate(("x", "y")):
                 xc_w[:, i], xp_w[:, i] = self.pre[a].step(_extend(xd_pre[:, i], self.pre[a].preview))
+            pred_win = pred_queued if self.n_ahead else (e_plan[:n_w] if maps is not None else None)
             if self.n_ahead:
                 queued = plan[:n_w].copy()
+                pred_queued = e_plan[:n_w] if maps is not None else np.zeros(n_w)
             compute += time.perf_counter() - t0
             batch = self.machine.step({"x": xc_w[:, 0], "y": xc_w[:, 1]})
             xe_w = np.column_stack([batch.encoder_mm["x"], batch.encoder_mm["y"]])
@@ -344,12 +373,10 @@ class ClosedLoop:
                     self.twins[a].partial_fit(xp_w[:, i], xe_w[:, i])
                 xp_w = pred
             compute += time.perf_counter() - t1
-            if self.tolerance_mm is not None and np.isfinite(self.limits.e_max_mm):
-                th = self.path.theta(p_win)
-                lin = lambda xy: -np.sin(th) * xy[:, 0] + np.cos(th) * xy[:, 1]  # noqa: E731
-                misses.append(float(np.max(np.abs(lin(xd_win - xe_w) - lin(xd_win - xp_w)))))
-                q = max(misses[-self.margin_windows:])
-                self.e_window = float(np.clip(self.tolerance_mm - q, 0.25 * self.limits.e_max_mm, self.limits.e_max_mm))
+            if self.distance is not None and j > 0:
+                misses.append(self.distance(xe_w) - pred_win)
+            if self.tolerance_mm is not None:
+                self.e_window = self._margin_limit(misses)
                 e_windows.append(self.e_window)
             for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_win, xc_w, xe_w, xp_w)):
                 logs[k].append(v)
@@ -394,7 +421,8 @@ class ClosedLoop:
             message=message,
             contour_exceeded=exceeded,
             twin_health={a: np.array([[h.trace_p, h.cond_p, h.innovation_rms_mm] for h in self.twins[a].health_[k:]]).reshape(-1, 3) for a, k in health_from.items()},
-            extra={"e_window_mm": {"min": min(e_windows), "median": float(np.median(e_windows))}} if e_windows else {},
+            extra={"e_window_mm": {"min": min(e_windows), "median": float(np.median(e_windows)), "max": max(e_windows)}} if e_windows else {},
+            contour_miss_mm=np.concatenate(misses) if misses else np.zeros(0),
         )
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from workbench.feedrate.closed_loop import ClosedLoop, PathDistance, RunRecord, conservative_run
 from workbench.feedrate.lp import Limits
 
-METHODS = ("conservative", "physics", "dt")
+METHODS = ("conservative", "physics", "dt", "oracle")
 #: seed §3.3: DT-based cycle time against the conservative method's, and the physics-based verdict
 PAPER = {"air": {"dt_faster_than_conservative_pct": 35.0}, "machining": {"dt_faster_than_conservative_pct": 17.2}, "compute_s_machining": 2.04}
 
@@ -41,6 +41,7 @@ def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits,
     pred = r.x_enc - r.x_pred
     sel = slice(i0, max(i1, i0 + 1))
     solve = np.asarray(r.solve_ms) if r.solve_ms else np.array([np.nan])
+    feed = r.feed_mm_s(length_mm, ts)
     return {
         "cycle_time_s": (i1 - i0) * ts,
         "completed": r.completed,
@@ -62,6 +63,10 @@ def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits,
         "compute_time_s": r.compute_s,
         "motion_time_s": r.p.size * ts,
         "compute_over_motion": r.compute_s / (r.p.size * ts),
+        "feed_total_variation_mm_s": float(np.abs(np.diff(feed[sel])).sum()),
+        "path_jerk_p99_m_s3": float(np.percentile(np.abs(np.diff(r.p[sel], 3)), 99) * length_mm / ts**3 / 1e3) if i1 - i0 > 3 else 0.0,
+        **({"predicted_minus_measured_contour_mm": {q: float(np.percentile(-r.contour_miss_mm, v)) for q, v in (("min", 0), ("p1", 1), ("p50", 50), ("p99", 99), ("max", 100))},
+            "contour_miss_rms_mm": float(np.sqrt(np.mean(r.contour_miss_mm**2)))} if r.contour_miss_mm.size else {}),
         "fallbacks": len(r.fallbacks),
         "fallback_events": r.fallbacks[:20],
         "contour_limit_exceeded_windows": len(r.contour_exceeded),
@@ -81,6 +86,51 @@ class Comparison:
     metrics: dict = field(default_factory=dict)  # method -> dict
     settings: dict = field(default_factory=dict)
     path_points: np.ndarray | None = None
+
+
+def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: int, n3: int, ridge_lambda: float, forgetting: float, omegas, lags: str, lead: int, n_w: int) -> tuple[dict, dict]:
+    """Per axis a hybrid model fitted (ridge) on a recorded cycle (``x_pred``: the servo model's
+    prediction, ``x_enc``: the encoders, (N, 2) mm), the DT's pre-training (seed §3.3). With
+    ``lags = "validated"`` each axis's n2 is chosen by :func:`~workbench.twin.hybrid.select_n2` on
+    that cycle (``lead``-sample predictions every ``n_w``); with ``"fixed"`` it is ``n2``.
+    Returns ``(twins, lag_choices)`` (the choices as plain dicts for the metrics)."""
+    from workbench.feedrate.closed_loop import FeedrateError
+    from workbench.twin.hybrid import N2_CANDIDATES, HybridModel, select_n2
+
+    if lags not in ("validated", "fixed"):
+        raise FeedrateError(f"twin_lags {lags!r}: expected validated or fixed")
+    kw = {"ridge_lambda": ridge_lambda, "forgetting": forgetting, "internal_model_omegas": omegas or None, "ts": ts}
+    twins, choices = {}, {}
+    for i, a in enumerate("xy"):
+        ch = select_n2(x_pred[:, i], x_enc[:, i], n3=n3, lead=lead, n_w=n_w, candidates=N2_CANDIDATES if lags == "validated" else (n2,), **kw)
+        choices[a] = {"n2": ch.n2, "rule": "one standard error" if lags == "validated" else "fixed", "lead_samples": ch.lead, "windows": ch.windows,
+                      "rms_mm": {str(k): v for k, v in ch.rms_mm.items()}, "se_mm": {str(k): v for k, v in ch.se_mm.items()}, "_validation": ch}  # fmt: skip
+        twins[a] = HybridModel(ch.n2, n3, **kw).fit(x_pred[:, i], x_enc[:, i])
+    return twins, choices
+
+
+def calibration_misses(path, run: RunRecord, choices: dict, *, lead: tuple[int, int], distance) -> np.ndarray:
+    """The contour misses of the twins' validation predictions on the pre-training cycle ``run``
+    (measured distance to the path less the predicted |ε̃| of Eq. 13, mm), at the leads
+    ``lead = (first, end)`` the closed loop's plans have when they run: the adaptive margin's
+    starting history (a conformal calibration set), before the run has measured its own."""
+    vx, vy = choices["x"]["_validation"], choices["y"]["_validation"]
+    k = (vx.starts[:, None] + np.arange(lead[0], lead[1])).ravel()
+    xp = np.column_stack([vx.predictions[:, lead[0]: lead[1]].ravel(), vy.predictions[:, lead[0]: lead[1]].ravel()])
+    th = path.theta(run.p[k])
+    eps = run.x_d[k] - xp
+    return distance(run.x_enc[k]) - np.abs(-np.sin(th) * eps[:, 0] + np.cos(th) * eps[:, 1])
+
+
+def _public(choices: dict) -> dict:
+    return {a: {k: v for k, v in c.items() if not k.startswith("_")} for a, c in choices.items()}
+
+
+def true_linear_models(spec) -> dict:
+    """Axis -> (num, den) of the machine's true linear dynamics (the oracle's physics model)."""
+    from workbench.machine import true_linear_model
+
+    return {a: true_linear_model(spec.axes[a], spec.ts) for a in ("x", "y")}
 
 
 def run_comparison(
@@ -103,21 +153,35 @@ def run_comparison(
     jerk_time_s: float = 0.02,
     bisection_steps: int = 8,
     audit_every: bool = True,
-    adaptive_margin: bool = False,
+    margin: str = "adaptive",
+    margin_quantile: float = 1.0,
+    twin_lags: str = "validated",
     contour_slack: float = float("inf"),
     smoothing: float = 3.0,
     lookahead: bool = True,
     progress=None,
 ) -> Comparison:
-    """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ."""
-    from workbench.twin.hybrid import HybridModel
+    """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ.
 
+    ``margin``: ``"adaptive"`` holds each window of the DT-based and oracle runs below the
+    tolerance less the recent misses of their contour prediction (``margin_quantile`` of them over
+    20 windows), starting at ``limits.e_max_mm``; ``"fixed"`` keeps ``limits.e_max_mm`` throughout
+    (the seed's 25 % safety factor). ``twin_lags``: see :func:`pretrained_twins`.
+    """
+    from workbench.feedrate.closed_loop import FeedrateError
+    from workbench.identify.tffit import filter_from_rest
+
+    if margin not in ("adaptive", "fixed"):
+        raise FeedrateError(f"margin {margin!r}: expected adaptive or fixed")
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise FeedrateError(f"methods: unknown {unknown[0]!r}; expected some of {', '.join(METHODS)}")
     say = progress or (lambda m: None)
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting,
-                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "adaptive_margin": adaptive_margin,
-                    "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
+                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "margin": margin,
+                    "margin_quantile": margin_quantile, "twin_lags": twin_lags, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
     cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm})
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
@@ -125,9 +189,14 @@ def run_comparison(
         r.contour_mm = dist(r.x_enc)
         return r
 
-    # the settings both optimizing methods share
+    # the settings the optimizing methods share
     loop = {"scenario": scenario, "limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "smoothing": smoothing, "lookahead": lookahead}
-    need_physics = "physics" in methods or "dt" in methods
+    twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "omegas": omegas, "lags": twin_lags,
+               "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
+    adaptive = {"tolerance_mm": tolerance_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}
+    n_ahead = n_w if lookahead else 0
+    lead = (n_ahead, n_ahead + n_w)  # a plan's committed samples run this far after the twin's last measurement
+    need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
     if need_physics:
         say("physics-based closed loop")
         phys = measure(ClosedLoop(path, spec, models, seed=seed, **loop).run("physics", audit_every=audit_every))
@@ -135,16 +204,26 @@ def run_comparison(
             cmp.runs["physics"] = phys
     if "dt" in methods:
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
-        twins = {}
-        for i, a in enumerate("xy"):
-            twins[a] = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=omegas or None, ts=spec.ts).fit(phys.x_pred[:, i], phys.x_enc[:, i])
-        dt = measure(
-            ClosedLoop(path, spec, models, twins=twins, seed=seed + 1, tolerance_mm=tolerance_mm if adaptive_margin else None, **loop).run(
-                "dt", audit_every=audit_every
-            )
-        )
+        twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, **twin_kw)
+        calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
+        dt = measure(ClosedLoop(path, spec, models, twins=twins, seed=seed + 1, calibration_misses=calib, **adaptive, **loop).run("dt", audit_every=audit_every))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
+        dt.extra["twin_lags"] = _public(lags)
         cmp.runs["dt"] = dt
+    if "oracle" in methods:
+        # the DT-based loop with the machine's true linear dynamics as its physics model: the same
+        # C (LPFBS from Ĝ), its prediction through the true plant, the twin pre-trained on that
+        # prediction of the physics-based cycle (it still has friction and cutting to learn)
+        say("oracle closed loop (the DT-based loop on the true linear dynamics)")
+        true = true_linear_models(spec)
+        x0 = phys.x_d[0]
+        x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
+        twins, lags = pretrained_twins(x_true, phys.x_enc, **twin_kw)
+        calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
+        orc = measure(ClosedLoop(path, spec, models, twins=twins, plant_models=true, seed=seed + 1, calibration_misses=calib, **adaptive, **loop).run("oracle", audit_every=audit_every))
+        orc.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
+        orc.extra["twin_lags"] = _public(lags)
+        cmp.runs["oracle"] = orc
     if "conservative" in methods:
         say("conservative: bisection of the limits' scale on the machine")
         t0 = time.perf_counter()
@@ -173,6 +252,7 @@ def run_comparison(
         best.extra["scale"] = best_scale
         best.extra["meets_tolerance"] = bool(best.contour_mm.max() <= tolerance_mm)
         cmp.runs["conservative"] = best
-    for m, r in cmp.runs.items():
-        cmp.metrics[m] = run_metrics(r, ts=spec.ts, tolerance_mm=tolerance_mm, limits=limits, length_mm=path.length_mm)
+    for m in METHODS:  # in the order of METHODS, whatever order they ran in
+        if m in cmp.runs:
+            cmp.metrics[m] = run_metrics(cmp.runs[m], ts=spec.ts, tolerance_mm=tolerance_mm, limits=limits, length_mm=path.length_mm)
     return cmp

@@ -18,25 +18,27 @@ from workbench.pipeline.schema import Input, Param
         "v_max_mm_s": Param("float", "feed limit", default=30.0, unit="mm/s", min=1e-3),
         "a_max_m_s2": Param("float", "axis acceleration limit", default=1.0, unit="m/s²", min=1e-3),
         "j_max_m_s3": Param("float", "axis jerk limit (none: no jerk rows)", unit="m/s³", optional=True, min=1e-3),
-        "path_jerk_m_s3": Param("float", "jerk limit along the path (none: no such rows; the conservative profile's 20 ms jerk time is about 50 m/s³ at 1 m/s²)", unit="m/s³", optional=True, min=1e-3),
+        "path_jerk_m_s3": Param("float", "jerk limit along the path for the LP methods (default: the conservative profile's, A_max over its 20 ms jerk time: 50 m/s³ at 1 m/s², so every method runs under the same kinematic limits; inf: no such rows)", unit="m/s³", optional=True, min=1e-3, finite=False),
         "tolerance_mm": Param("float", "contour tolerance the measured error is judged against", default=0.15, unit="mm", min=0.0),
         "e_max_mm": Param("float", "contour limit of the LP (inf or left out: the purely kinematic optimum)", unit="mm", optional=True, min=0.0, finite=False),
         "n_w": Param("int", "committed window", default=30, min=3),
         "n_tail": Param("int", "horizon beyond the window (it ends at rest)", default=30, min=3),
-        "n2": Param("int", "twin: past steps of x̂", default=2, min=0),
+        "n2": Param("int", "twin: past steps of x̂ (with twin_lags = fixed; the seed's 2)", default=2, min=0),
         "n3": Param("int", "twin: past steps of e and ẽ", default=30, min=1),
         "ridge_lambda": Param("float", "twin: ridge λ", default=0.01, min=1e-12),
         "forgetting": Param("float", "twin: RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
         "spindle_harmonics": Param("int[]", "internal model at these multiples of the machine file's spindle speed (machining)", optional=True, min=1),
-        "methods": Param("str[]", "which methods run", default=["conservative", "physics", "dt"], choices=("conservative", "physics", "dt")),
+        "methods": Param("str[]", "which methods run (oracle: the DT-based loop whose physics model is the machine's true linear dynamics, the ceiling of a perfect physics model with this C)", default=["conservative", "physics", "dt", "oracle"], choices=("conservative", "physics", "dt", "oracle")),
         "smoothing": Param("float", "LP cost of path jerk: a jerk of 50 m/s³ for one sample costs this many samples of travel at the feed limit (0: none; the solutions are then bang-bang)", default=3.0, min=0.0),
         "lookahead": Param("bool", "plan one window ahead of the machine, so that the pre-compensation sees a committed window of its future (without: command bursts at corners)", default=True),
-        "adaptive_margin": Param("bool", "DT: also hold each window below the tolerance less the largest recent miss of the contour prediction", default=False),
+        "margin": Param("str", "DT and oracle: adaptive holds each window below the tolerance less the recent misses of the contour prediction (measured distance to the path minus the planned |ε̃|), starting at e_max_mm; fixed keeps e_max_mm (the seed's 25 % safety factor)", default="adaptive", choices=("adaptive", "fixed")),
+        "margin_quantile": Param("float", "adaptive margin: the quantile of the misses over the last 20 windows taken off the tolerance (1: the largest)", default=1.0, min=0.5, max=1.0),
+        "twin_lags": Param("str", "DT and oracle: validated chooses each axis's n2 by the one-standard-error rule on the horizon-long prediction error over the second half of the pre-training cycle (among 1, 2, 3, 4, 6, 8, 12, 16); fixed uses n2", default="validated", choices=("validated", "fixed")),
         "bisection_steps": Param("int", "conservative: bisection steps of the limits' scale", default=8, min=1, max=20),
         "seed": Param("int", "seed of the machine's sensor noise", default=0, min=0),
     },
 )
-def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, adaptive_margin, bisection_steps, seed, progress=None):
+def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, margin, margin_quantile, twin_lags, bisection_steps, seed, progress=None):
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
     import numpy as np
 
@@ -56,13 +58,18 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
 
         raise FeedrateError(f"models: expected one model per axis x and y, found {sorted(g)}")
     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spindle_harmonics] if spindle_harmonics else None
+    jerk_time_s = 0.02  # the conservative profile's (run_comparison's default)
+    if path_jerk_m_s3 is None:
+        path_jerk_mm_s3 = a_max_m_s2 * 1e3 / jerk_time_s
+    else:
+        path_jerk_mm_s3 = None if np.isinf(path_jerk_m_s3) else path_jerk_m_s3 * 1e3
     limits = Limits(
         v_max_mm_s, a_max_m_s2 * 1e3, None if j_max_m_s3 is None else j_max_m_s3 * 1e3, float("inf") if e_max_mm is None else e_max_mm,
-        path_jerk_mm_s3=None if path_jerk_m_s3 is None else path_jerk_m_s3 * 1e3,
+        path_jerk_mm_s3=path_jerk_mm_s3,
     )
     c = run_comparison(
         path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
-        forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, bisection_steps=bisection_steps, adaptive_margin=adaptive_margin, smoothing=smoothing, lookahead=lookahead, progress=progress,
+        forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, smoothing=smoothing, lookahead=lookahead, progress=progress,
     )  # fmt: skip
     c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": str(toolpath), "length_mm": path.length_mm})
     return c

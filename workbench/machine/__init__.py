@@ -11,13 +11,13 @@ Public API::
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # imported on first use (see __getattr__): loading a pipeline need not import scipy.signal
-    from workbench.machine.dynamics import ModalAxis, build_axis, inverse_zoh
+    from workbench.machine.dynamics import ModalAxis, build_axis, inverse_zoh, true_linear_model
     from workbench.machine.signals import FrfTestCommand, SimulatedRun, frf_test_command, frf_test_run, simulate_run
     from workbench.machine.simulator import MachineBatch, Parts, SimulatedMachine
     from workbench.machine.spec import REFERENCE_MACHINE, MachineSpec, load_machine, parse_machine
 
 _WHERE = {
-    "dynamics": ("ModalAxis", "build_axis", "inverse_zoh"),
+    "dynamics": ("ModalAxis", "build_axis", "inverse_zoh", "true_linear_model"),
     "signals": ("FrfTestCommand", "SimulatedRun", "frf_test_command", "frf_test_run", "simulate_run"),
     "simulator": ("MachineBatch", "Parts", "SimulatedMachine"),
     "spec": ("REFERENCE_MACHINE", "MachineSpec", "load_machine", "parse_machine"),
@@ -36,6 +36,7 @@ def __getattr__(name: str):
 
 
 __all__ = [
+    "true_linear_model",
     "REFERENCE_MACHINE",
     "FrfTestCommand",
     "MachineBatch",

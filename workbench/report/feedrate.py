@@ -7,8 +7,10 @@ import numpy as np
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
 
-LABELS = {"conservative": "conservative", "physics": "physics-based", "dt": "DT-based"}
-COLORS = {"conservative": "0.45", "physics": "C3", "dt": "C0"}
+LABELS = {"conservative": "conservative", "physics": "physics-based", "dt": "DT-based", "oracle": "oracle"}
+COLORS = {"conservative": "0.45", "physics": "C3", "dt": "C0", "oracle": "C2"}
+#: the order methods are drawn in (the DT-based run last, on top)
+DRAW_ORDER = ("conservative", "physics", "oracle", "dt")
 
 
 def _figures(c):
@@ -24,7 +26,7 @@ def _figures(c):
     ts = c.settings["ts_s"]
     fig, axes = plt.subplots(6, 1, figsize=(9, 11.5), sharex=True, layout="constrained", dpi=150)
     ax_f, ax_ax, ax_ay, ax_e, ax_px, ax_py = axes
-    for m in [m for m in ("conservative", "physics", "dt") if m in c.runs]:  # the DT-based run drawn last, on top
+    for m in [m for m in DRAW_ORDER if m in c.runs]:  # the DT-based run drawn last, on top
         r = c.runs[m]
         s = r.p * L
         feed = r.feed_mm_s(L, ts)
@@ -77,7 +79,7 @@ def _compute_figure(c):
     ncol = 1 + (3 if health else 0)
     fig, axes = plt.subplots(1, ncol, figsize=(3.1 * ncol + 0.5, 2.8), squeeze=False, layout="constrained")
     ax = axes[0][0]
-    solves = {m: np.asarray(c.runs[m].solve_ms) for m in ("physics", "dt") if m in c.runs and c.runs[m].solve_ms}
+    solves = {m: np.asarray(c.runs[m].solve_ms) for m in ("physics", "dt", "oracle") if m in c.runs and c.runs[m].solve_ms}
     if solves:
         hi = max(v.max() for v in solves.values())
         lo = max(min(v.min() for v in solves.values()), 1e-2)
@@ -108,6 +110,34 @@ def _compute_figure(c):
     return fig
 
 
+def _miss_figure(c):
+    """Per method that planned with a contour limit: the distribution of the predicted minus the
+    measured contour error (the planned |ε̃| of each sample against the measured distance to the
+    path; negative: the prediction was short), and the window's contour limit along the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = [m for m in ("physics", "dt", "oracle") if m in c.runs and c.runs[m].contour_miss_mm.size]
+    if not methods:
+        return None
+    fig, ax = plt.subplots(1, 1, figsize=(6.5, 2.6), layout="constrained")
+    lo = min(float(np.min(-c.runs[m].contour_miss_mm)) for m in methods) * 1e3
+    hi = max(float(np.max(-c.runs[m].contour_miss_mm)) for m in methods) * 1e3
+    bins = np.linspace(lo, max(hi, lo + 1.0), 80)
+    for m in methods:
+        v = -c.runs[m].contour_miss_mm * 1e3
+        ax.hist(v, bins=bins, histtype="step", color=COLORS[m], label=f"{LABELS[m]}: p1 {np.percentile(v, 1):.0f}, median {np.median(v):.0f}, p99 {np.percentile(v, 99):.0f} µm")
+    ax.axvline(0.0, color="k", lw=0.6)
+    ax.set_yscale("log")
+    ax.set_xlabel("predicted − measured contour error (µm)")
+    ax.set_ylabel("samples")
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=6)
+    return fig
+
+
 def _path_figure(c):
     """The toolpath and each method's measured positions colored by the measured contour error
     (the color scale ends at the tolerance; samples over it are marked), on the same axes."""
@@ -117,8 +147,8 @@ def _path_figure(c):
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
 
-    methods = [m for m in ("conservative", "physics", "dt") if m in c.runs]
-    fig, axes = plt.subplots(1, len(methods), figsize=(3.6 * len(methods) + 1.0, 2.6), sharex=True, sharey=True, squeeze=False, layout="constrained")
+    methods = [m for m in ("conservative", "physics", "dt", "oracle") if m in c.runs]
+    fig, axes = plt.subplots(1, len(methods), figsize=(3.4 * len(methods) + 1.0, 2.6), sharex=True, sharey=True, squeeze=False, layout="constrained")
     norm = plt.Normalize(0.0, c.tolerance_mm * 1e3)
     for ax, m in zip(axes[0], methods):
         r = c.runs[m]
@@ -145,7 +175,7 @@ def _path_figure(c):
     produces="section",
     inputs={"comparison": Input("feedrate_comparison", "the three runs")},
     params={
-        "title": Param("str", "the section's title", default="Feedrate optimization: conservative vs physics-based vs DT-based"),
+        "title": Param("str", "the section's title", default="Feedrate optimization: conservative vs physics-based vs DT-based vs oracle"),
         "recording": Param("str", "the Rerun recording: one file NAME.rrd, one file per method NAME_METHOD.rrd (parts of one recording, merged by the viewer; each a third of the size), or none", default="one", choices=("one", "per_method", "none")),
         "recording_name": Param("str", "the recording's file name, without .rrd", default="comparison"),
     },
@@ -157,43 +187,52 @@ def feedrate_section(comparison, *, title, recording, recording_name):
 
     c = comparison
     base = c.metrics.get("conservative", {}).get("cycle_time_s")
+    oracle_t = c.metrics.get("oracle", {}).get("cycle_time_s")
     rows = []
-    for m in ("conservative", "physics", "dt"):
+    for m in ("conservative", "physics", "dt", "oracle"):
         if m not in c.metrics:
             continue
         d = c.metrics[m]
         faster = f"{100 * (1 - d['cycle_time_s'] / base):.1f} %" if base and m != "conservative" else "-"
+        lags = c.runs[m].extra.get("twin_lags") if m in c.runs else None
+        miss = d.get("predicted_minus_measured_contour_mm")
         rows.append(
             (
                 LABELS[m],
                 f"{d['cycle_time_s']:.2f}",
                 faster,
+                f"{d['cycle_time_s'] / oracle_t:.3f}" if oracle_t else "-",
                 fmt(d["max_contour_error_mm"] * 1e3),
-                fmt(d["p99_contour_error_mm"] * 1e3),
                 str(d["tolerance_violation_samples"]),
                 f"{d['rms_prediction_error_mm']['x'] * 1e3:.1f} / {d['rms_prediction_error_mm']['y'] * 1e3:.1f}",
-                f"{d['max_axis_accel_mm_s2']['x']:.0f} / {d['max_axis_accel_mm_s2']['y']:.0f}",
-                "-" if not d["lp_solve_ms"]["solves"] else f"{d['lp_solve_ms']['median']:.1f} / {d['lp_solve_ms']['p99']:.1f}",
+                "-" if miss is None else f"{miss['p1'] * 1e3:.0f} / {miss['min'] * 1e3:.0f}",
+                "-" if "e_window_mm" not in d else f"{d['e_window_mm']['median'] * 1e3:.0f} ({d['e_window_mm']['min'] * 1e3:.0f}-{d['e_window_mm']['max'] * 1e3:.0f})",
+                "-" if not lags else " / ".join(str(lags[a]["n2"]) for a in ("x", "y")),
+                f"{d['feed_total_variation_mm_s']:.0f}",
+                f"{d['path_jerk_p99_m_s3']:.0f}",
+                "yes" if d["limits_within_1pct"] else "**no**",
                 f"{d['compute_over_motion']:.3f}",
-                str(d["fallbacks"]),
             )
         )
     paper = PAPER.get(c.scenario, {})
-    rows.append(("seed §3.3 (DT vs conservative)", "-", f"{paper.get('dt_faster_than_conservative_pct', float('nan')):g} %", "-", "-", "-", "-", "-", "-", "-", "-"))
+    rows.append(("seed §3.3 (DT vs conservative)", "-", f"{paper.get('dt_faster_than_conservative_pct', float('nan')):g} %", *("-",) * 11))
     cons = c.metrics.get("conservative", {})
     text = (
         f"Scenario **{c.scenario}**; limits {c.limits.v_max_mm_s:g} mm/s, {c.limits.a_max_mm_s2 / 1e3:g} m/s² per axis"
         + (f", {c.limits.j_max_mm_s3 / 1e3:g} m/s³" if c.limits.j_max_mm_s3 else "")
         + (f", {c.limits.path_jerk_mm_s3 / 1e3:g} m/s³ along the path" if getattr(c.limits, "path_jerk_mm_s3", None) else "")
         + f"; LP smoothing {c.settings.get('smoothing', 0):g}"
-        + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
-        f"n2 {c.settings['n2']}, n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, "
+        + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm"
+        + (f" at the start, then the tolerance less the largest recent miss of the contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over 20 windows, calibrated on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
+        + f"; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
+        + (f"n2 per axis by validation on the pre-training cycle (the seed's {c.settings['n2']} among the candidates), " if c.settings.get("twin_lags") == "validated" else f"n2 {c.settings['n2']}, ")
+        + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, "
         + (f"internal model at {', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz'])} Hz" if c.settings["internal_model_hz"] else "no internal model")
         + ". Contour errors are measured (encoders against the path). "
         + (f"The conservative limits' scale found by bisection: {cons.get('scale') if cons.get('scale') is None else format(cons['scale'], '.4g')} ({len(cons.get('bisection') or [])} runs on the machine); it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
     )
     verdicts = []
-    for m in ("dt", "physics", "conservative"):
+    for m in ("dt", "oracle", "physics", "conservative"):
         if m not in c.metrics:
             continue
         d = c.metrics[m]
@@ -207,22 +246,27 @@ def feedrate_section(comparison, *, title, recording, recording_name):
             v += f"; the run did not complete: {d['message']}"
         if d.get("fallbacks") or d.get("contour_limit_exceeded_windows"):
             v += f"; {d['fallbacks']} fallbacks, {d.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds E_max in prediction"
+        if oracle_t and m in ("dt", "physics"):
+            v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
         if m != "conservative" and d["lp_solve_ms"]["solves"]:
             v += f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05), LP median {d['lp_solve_ms']['median']:.1f} ms (goal 3 ms)"
         verdicts.append(v + ".")
     if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
         verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it.")
+    miss_fig = _miss_figure(c)
     blocks = [
         Text(text),
         Text("\n".join(f"- {v}" for v in verdicts)),
         Table(
-            ("method", "cycle time (s)", "faster than conservative", "max contour (µm)", "p99 contour (µm)", "samples over tolerance",
-             "RMS prediction x / y (µm)", "max accel x / y (mm/s²)", "LP median / p99 (ms)", "compute / motion", "fallbacks"),  # fmt: skip
+            ("method", "cycle time (s)", "faster than conservative", "× oracle", "max contour (µm)", "samples over tolerance",
+             "RMS prediction x / y (µm)", "predicted − measured contour, p1 / min (µm)", "contour limit, median (range) (µm)", "twin n2 x / y",
+             "feed total variation (mm/s)", "path jerk p99 (m/s³)", "limits within 1 %", "compute / motion"),  # fmt: skip
             tuple(rows),
             caption="Measured on the simulated machine",
         ),
         svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
         svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
+        *([svg_figure(miss_fig, name="feedrate-miss", caption="The contour prediction's misses: per sample, the |ε̃| the plan predicted when it was planned minus the measured distance to the path (negative: the prediction fell short; the adaptive margin takes the largest recent shortfall off the tolerance).")] if miss_fig is not None else []),
         svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goal is 3 ms). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []
@@ -260,4 +304,4 @@ def _recordings(c, mode: str, name: str) -> dict[str, bytes]:
     kw = {"ts": c.settings["ts_s"], "length_mm": c.settings["length_mm"], "recording_id": f"feedrate_comparison:{name}"}
     if mode == "one":
         return {f"{name}.rrd": comparison_recording(c, **kw)}
-    return {f"{name}_{m}.rrd": comparison_recording(c, only=[m], **kw) for m in ("conservative", "physics", "dt") if m in c.runs}
+    return {f"{name}_{m}.rrd": comparison_recording(c, only=[m], **kw) for m in ("conservative", "physics", "dt", "oracle") if m in c.runs}

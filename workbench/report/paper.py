@@ -72,15 +72,19 @@ def _yes(v: bool | None) -> str:
         "bound": Input("time_optimal_bound", "the time-optimal bound on the path", optional=True),
         "free_gain_loop": Input("feedrate_comparison", "the comparison with the identified Ĝ, static gain left free, in the loop", optional=True),
         "free_models": Input("axis_model", "the identified Ĝx, Ĝy with their static gain left free", many=True, optional=True),
+        "identified": Input("feedrate_comparison", "the comparisons with the identified Ĝ (static gain 1), air and machining (matched by scenario)", many=True, optional=True),
+        "seed_margin": Input("feedrate_comparison", "the comparisons at the seed's fixed margin and n2 = 2 (matched by scenario)", many=True, optional=True),
     },
     params={"title": Param("str", "the section's title", default="Summary: what was reproduced, what was not, and why")},
 )
-def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, free_gain_loop=None, free_models=(), *, title):
+def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, free_gain_loop=None, free_models=(), identified=(), seed_margin=(), *, title):
     """The plain-language summary and the table of the seed's figures beside ours (placed first in the report)."""
     from workbench.report.identification import vs_reference
     from workbench.report.section import Section, Table, Text
 
     cmps = {"air": air, "machining": machining}
+    ident = {c.scenario: c for c in identified}
+    seedm = {c.scenario: c for c in seed_margin}
     rows, facts, said = [], {}, []
 
     # §3.3: feedrate
@@ -96,6 +100,19 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             detail = "meets it" if meets else f"violates it: {d.get('tolerance_violation_samples', 0)} samples over, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm"
             rows.append((f"§3.3 {sc}: {LABELS[m]} within the tolerance {c.tolerance_mm:g} mm", _yes(seed_meets), f"{_yes(meets)} ({detail})", "reproduced" if meets == seed_meets else "**not reproduced**"))
             facts[f"{m}_meets_tolerance_{sc}"] = {"seed": seed_meets, "ours": meets}
+        if "oracle" in c.metrics and d_dt:
+            d_o = c.metrics["oracle"]
+            ratio = d_dt["cycle_time_s"] / d_o["cycle_time_s"]
+            rows.append((f"§3.3 {sc}: DT-based cycle time against the oracle's (ours: the DT loop on the machine's true linear dynamics)", "-",
+                         f"{ratio:.3f} ({d_dt['cycle_time_s']:.2f} s against {d_o['cycle_time_s']:.2f} s; the oracle {'meets' if _meets(c, 'oracle') else 'violates'} the tolerance)", "goal ≤ 1.05: " + ("met" if ratio <= 1.05 else "**not met**")))  # fmt: skip
+            facts[f"dt_over_oracle_{sc}"] = {"ours": ratio, "goal": 1.05, "oracle_meets": _meets(c, "oracle")}
+        for label, other in (("the identified Ĝ (static gain 1)", ident.get(sc)), ("the seed's fixed margin (E_max 0.8 × tolerance) and n2 = 2", seedm.get(sc))):
+            if other is None or "dt" not in other.metrics:
+                continue
+            d = other.metrics["dt"]
+            rows.append((f"§3.3 {sc}, with {label}: DT-based", "meets the tolerance",
+                         f"{d['cycle_time_s']:.2f} s, max {d['max_contour_error_mm'] * 1e3:.0f} µm, {d['tolerance_violation_samples']} samples over" + ("" if d.get("completed", True) else " (stopped)"),
+                         "second comparison (see its section)"))  # fmt: skip
     # §3.3: the twin's prediction, closed loop and on the recorded logs
     logs = {(e.axis, e.scenario): e for e in twin}
     for (axis, sc), seed in SEED["twin_reduction_pct"].items():
@@ -151,6 +168,12 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             facts[f"free_gain_loop_{meth}"] = {"max_contour_error_mm": d["max_contour_error_mm"], "completed": d.get("completed", True), "static_gain": gains}
 
     # the plain-language summary
+    said.append(
+        "**Which Ĝ.** The headline comparisons use the seed's physics model, Eq. 16, as Ĝ: in the seed Ĝ *is* Eq. 16 and the machine departs "
+        "from it, as the reference machine (v2) does with its structural modes (x at 12 Hz), lags and friction. The identified Ĝ (static gain held at 1) "
+        "is the second comparison, in its own sections. The **oracle** is ours, not the seed's: the DT-based loop whose servo prediction goes through the "
+        "machine's true linear dynamics (same C, same data-driven part on top), the ceiling a perfect physics model gives with this pre-compensation."
+    )
     for sc, c in cmps.items():
         cons = c.metrics.get("conservative", {})
         dt = c.metrics.get("dt", {})
@@ -162,6 +185,18 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
              f"{'faster' if _faster(c, 'dt') >= 0 else 'slower'} than conservative (seed: {SEED['dt_faster_pct'][sc]:g} % faster). ")  # fmt: skip
         s += "The DT-based run " + ("stays within" if _meets(c, "dt") else "**exceeds**") + f" the {c.tolerance_mm:g} mm tolerance (max {dt['max_contour_error_mm'] * 1e3:.0f} µm); "
         s += "the physics-based run " + ("also stays within it" if _meets(c, "physics") else "exceeds it") + f" (max {phys['max_contour_error_mm'] * 1e3:.0f} µm; seed: it violates it)."
+        orc = c.metrics.get("oracle")
+        if orc:
+            s += (f" The oracle takes {orc['cycle_time_s']:.2f} s and " + ("meets" if _meets(c, "oracle") else "**exceeds**") + " the tolerance"
+                  f" (max {orc['max_contour_error_mm'] * 1e3:.0f} µm): the DT-based run takes {dt['cycle_time_s'] / orc['cycle_time_s']:.3f} × its time (goal ≤ 1.05).")  # fmt: skip
+        lags = (c.runs.get("dt").extra.get("twin_lags") or {}) if c.runs.get("dt") is not None else {}
+        if lags:
+            s += " The twin's n2 (past x̂ steps), chosen per axis on the pre-training cycle: " + ", ".join(f"{a} {v['n2']}" for a, v in sorted(lags.items())) + "."
+        sm = seedm.get(sc)
+        if sm is not None and "dt" in sm.metrics:
+            d = sm.metrics["dt"]
+            s += (f" At the seed's fixed margin (E_max {sm.limits.e_max_mm:g} mm) with n2 = {sm.settings['n2']}, the DT-based run takes {d['cycle_time_s']:.2f} s and "
+                  + ("meets" if _meets(sm, "dt") else f"**exceeds** the tolerance on {d['tolerance_violation_samples']} samples (max {d['max_contour_error_mm'] * 1e3:.0f} µm): two past x̂ steps cannot carry the structural mode's response over the LP's horizon, and a fixed 30 µm margin is less than the twin's misses") + ".")  # fmt: skip
         if cons.get("scale") == 1.0 and cons.get("meets_tolerance"):
             s += (" **Why the seed's gain does not appear:** on this machine the conservative profile meets the tolerance at the full kinematic limits "
                   "(no scaling down is needed), so the kinematic limits, not the tolerance, set every method's cycle time")  # fmt: skip
@@ -181,18 +216,18 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         f"misses the reference machine by {air.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {air.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm RMS (air; friction, "
         "the lag and what the fit leaves out), which the data-driven model learns."
     )  # fmt: skip
-    if free_gain_loop is not None and gains and "physics" in free_gain_loop.metrics:
+    idair = ident.get("air")
+    if free_gain_loop is not None and gains and "physics" in free_gain_loop.metrics and idair is not None:
         d = free_gain_loop.metrics["physics"]
-        eq16 = next((c for c in sweep if abs(c.tolerance_mm - air.tolerance_mm) < 1e-9 and "physics" in c.metrics), None)
+        eq16 = air
         s = (f"**Ĝ in the loop: the identified models, their static gain held at 1.** Left free, the fit gives Ĝ(1) = "
              f"{', '.join(f'{g:.3f} ({a})' for a, g in sorted(gains.items()))} where the machine's position loops have 1 (the swept-sine test "
              "measures acceleration from 2 Hz up, which does not fix the static gain), and the pre-compensation C inverts Ĝ: a few per cent of gain "
              f"become millimetres of position error on the butterfly (the physics-based run's contour error reaches {d['max_contour_error_mm']:.2g} mm"
              + ("" if "dt" not in free_gain_loop.metrics else ("; the DT-based run " + ("completes" if free_gain_loop.metrics["dt"].get("completed", True) else "is stopped by the contour limit")))
              + "). Held at 1 (the integral action), the identified models follow the machine: the physics-based run's RMS prediction error is "
-             f"{air.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {air.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm (x / y, air)")  # fmt: skip
-        if eq16 is not None:
-            s += f", against {eq16.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {eq16.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm with Eq. 16 as Ĝ (the sweep's {eq16.tolerance_mm:g} mm point)"
+             f"{idair.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {idair.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm (x / y, air)")  # fmt: skip
+        s += f", against {eq16.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {eq16.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm with Eq. 16 as Ĝ (the headline comparison)"
         said.append(s + ".")
     if sec31 is not None:
         said.append(
@@ -225,11 +260,14 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
     return Section(title=title, blocks=blocks, metrics={"seed_vs_ours": facts})
 
 
+SWEEP_METHODS = ("conservative", "physics", "dt", "oracle")
+
+
 def _sweep_points(sweep) -> list[dict]:
     pts = []
     for c in sorted(sweep, key=lambda c: c.tolerance_mm):
         p = {"tolerance_mm": c.tolerance_mm, "e_max_mm": c.limits.e_max_mm}
-        for m in ("physics", "dt"):
+        for m in SWEEP_METHODS:
             d = c.metrics.get(m)
             if d is None:
                 continue
@@ -250,7 +288,7 @@ def _sweep_figure(pts, kinematic, bound, reference):
 
     fig, (ax_t, ax_e) = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
     tol = np.array([p["tolerance_mm"] for p in pts])
-    for m in ("physics", "dt"):
+    for m in SWEEP_METHODS:
         if not all(f"{m}_s" in p for p in pts):
             continue
         t = np.array([p[f"{m}_s"] for p in pts])
@@ -294,9 +332,10 @@ def tolerance_sweep_section(comparisons, kinematic=None, bound=None, reference=N
 
     pts = _sweep_points(comparisons)
     rows = []
+    shown = [m for m in SWEEP_METHODS if any(f"{m}_s" in p for p in pts)]
     for p in pts:
         row = [f"{p['tolerance_mm']:g}", f"{p['e_max_mm']:g}"]
-        for m in ("physics", "dt"):
+        for m in shown:
             if f"{m}_s" in p:
                 flag = "" if p[f"{m}_completed"] else " (stopped)"
                 row += [f"{p[f'{m}_s']:.2f}{flag}", f"{p[f'{m}_max_contour_mm'] * 1e3:.0f}", str(p[f"{m}_samples_over"])]
@@ -320,13 +359,17 @@ def tolerance_sweep_section(comparisons, kinematic=None, bound=None, reference=N
     blocks = [
         Text(text + ("\n\n" + "\n".join(lines) if lines else "")),
         Table(
-            ("tolerance (mm)", "E_max (mm)", "physics: cycle (s)", "physics: max contour (µm)", "physics: samples over", "DT: cycle (s)", "DT: max contour (µm)", "DT: samples over"),
+            ("tolerance (mm)", "E_max at the start (mm)", *(f"{LABELS[m]}: {what}" for m in shown for what in ("cycle (s)", "max contour (µm)", "samples over"))),
             tuple(rows),
             caption="Cycle time and measured contour error against the tolerance (air)",
         ),
         svg_figure(_sweep_figure(pts, kinematic, bound, reference), name="sweep", caption="Left: cycle time against the tolerance (open markers: the tolerance is violated); the dashed and dotted lines are the kinematic floors. Right: the largest measured contour error against the tolerance."),
     ]
+    miss = [p["tolerance_mm"] for p in pts if p.get("oracle_meets") and p.get("dt_meets") is False]
+    if any("oracle_meets" in p for p in pts):
+        blocks.insert(1, Text("At every tolerance where the oracle meets it, the DT-based run " + ("meets it too." if not miss else f"**does not** at {', '.join(format(t, 'g') for t in miss)} mm.")))
     metrics = {
+        "dt_misses_where_oracle_meets_mm": miss,
         "points": pts,
         "kinematic_optimum_s": kinematic.metrics["physics"]["cycle_time_s"] if kinematic is not None else None,
         "time_optimal_bound_s": bound.time_s if bound is not None else None,

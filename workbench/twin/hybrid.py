@@ -67,7 +67,14 @@ class HybridModel:
     internal_model_omegas : frequencies ωi (rad/s) of the internal model, or None for none.
     ts : sample period (s); needed with an internal model.
     max_trace, max_cond : the guard's limits on trace(P) and cond(P).
+    feature_unit : the length unit the regression works in, ``"mm"`` or ``"m"`` (the API is in mm
+        either way). The regression is not scale-free: λ, the bias column "1" and P's initial size
+        weigh the position features differently in each unit; the seed's SI implementation
+        regressed in metres.
     """
+
+    #: mm per unit of the regression's features
+    UNITS = {"mm": 1.0, "m": 1e3}
 
     def __init__(
         self,
@@ -80,6 +87,7 @@ class HybridModel:
         ts: float | None = None,
         max_trace: float = 1e8,
         max_cond: float = 1e15,
+        feature_unit: str = "mm",
     ):
         self.n2 = n2
         self.n3 = n3
@@ -89,6 +97,12 @@ class HybridModel:
         self.ts = ts
         self.max_trace = max_trace
         self.max_cond = max_cond
+        self.feature_unit = feature_unit
+
+    @property
+    def _k(self) -> float:
+        """Feature units per mm."""
+        return 1.0 / self.UNITS[self.feature_unit]
 
     # ------------------------------------------------------------------ set-up
     def _check_params(self) -> InternalModel | None:
@@ -98,6 +112,8 @@ class HybridModel:
             raise TwinError(f"ridge_lambda: expected > 0, found {self.ridge_lambda!r}")
         if not (0 < self.forgetting <= 1):
             raise TwinError(f"forgetting: expected a factor in (0, 1], found {self.forgetting!r}")
+        if self.feature_unit not in self.UNITS:
+            raise TwinError(f"feature_unit: expected one of {', '.join(self.UNITS)}, found {self.feature_unit!r}")
         if self.internal_model_omegas is None or len(np.atleast_1d(self.internal_model_omegas)) == 0:
             return None
         if self.ts is None:
@@ -142,7 +158,7 @@ class HybridModel:
         except np.linalg.LinAlgError:
             cond = float("inf")
         with np.errstate(over="ignore", invalid="ignore"):
-            rms = float(np.sqrt(np.mean(innov**2))) if innov.size else float("nan")
+            rms = float(np.sqrt(np.mean(innov**2))) / self._k if innov.size else float("nan")  # mm
         self.health_.append(Health(batch, samples, tr, cond, rms, reset))
 
     # ------------------------------------------------------------------ estimator API
@@ -155,6 +171,7 @@ class HybridModel:
             raise TwinError(f"x_hat and x: expected the same length, found {x_hat.size} and {x.size}")
         if not (np.isfinite(x_hat).all() and np.isfinite(x).all()):
             raise TwinError("fit: the first batch has non-finite samples (NaN or inf); initialize on clean data")
+        x_hat, x = x_hat * self._k, x * self._k
         d = self.n_features
         self.xhat_hist_ = np.full(self.n2, x_hat[0])
         self.e_hist_ = np.zeros(self.n3)
@@ -190,6 +207,7 @@ class HybridModel:
         if not good.all():
             x = np.where(good, x, self.predict(x_hat))  # Eq. 6 for what was not measured
             reasons.append(f"{int((~good).sum())} non-finite measurements not learned from (first at sample {int(np.argmin(good))})")
+        x_hat, x = x_hat * self._k, x * self._k
         e = x - x_hat
         et = self.im_.filter(e, self.zi_)[0] if self.im_ is not None else np.zeros(0)
         Psi = self._features(x_hat, e, et)
@@ -242,6 +260,7 @@ class HybridModel:
         x_hat = _as_batch(x_hat, "x_hat")
         if not np.isfinite(x_hat).all():
             raise TwinError("predict: x_hat (the physics prediction) has non-finite samples")
+        x_hat = x_hat * self._k
         n, n2, n3 = x_hat.size, self.n2, self.n3
         w0, wx, we, wt = self._weight_blocks()
         X = np.concatenate([self.xhat_hist_, x_hat])
@@ -261,7 +280,7 @@ class HybridModel:
             if ET is not None:
                 ET[n3 + k] = C @ s + D * e
                 s = A @ s + B * e
-        return out
+        return out / self._k
 
     def affine_map(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``(A, c)`` with ``predict(x_hat) == A @ x_hat + c`` for every batch ``x_hat`` of length ``n``."""
@@ -297,7 +316,7 @@ class HybridModel:
                 T0[n3 + k] = Cm @ s0 + Dm * z0
                 sc = Am @ sc + np.outer(Bm, ec)
                 s0 = Am @ s0 + Bm * z0
-        return A, c
+        return A, c / self._k  # A is unit-free; the constant back in mm
 
 
 def window_map(model: HybridModel, Pi: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -323,3 +342,61 @@ def streamed_predictions(model: HybridModel, x_hat, x, n_w: int) -> np.ndarray:
         out[sl] = model.predict(x_hat[sl])
         model.partial_fit(x_hat[sl], x[sl])
     return out
+
+
+#: the numbers of past x̂ steps :func:`select_n2` chooses from (the seed's 2 among them)
+N2_CANDIDATES = (1, 2, 3, 4, 6, 8, 12, 16)
+
+
+@dataclass(frozen=True)
+class LagChoice:
+    """:func:`select_n2`'s outcome: the chosen ``n2`` and, per candidate, the RMS of the
+    multi-step prediction error (mm) and its standard error over the validation windows."""
+
+    n2: int
+    rms_mm: dict
+    se_mm: dict
+    lead: int
+    windows: int
+    starts: np.ndarray | None = None  # (windows,) the first sample of each validation prediction
+    predictions: np.ndarray | None = None  # (windows, lead) the chosen n2's predictions (mm)
+
+
+def select_n2(x_hat, x, *, n3: int, lead: int, n_w: int, candidates=N2_CANDIDATES, train_fraction: float = 0.5, **model_kw) -> LagChoice:
+    """The number of past x̂ steps ``n2`` by validation on a recorded cycle (e.g. the pre-training one).
+
+    Each candidate is fitted (ridge) on the first ``train_fraction`` of ``x_hat``, ``x`` (mm), then
+    run on-line over the rest as the closed loop runs it: every ``n_w`` samples it predicts the next
+    ``lead`` samples (Eq. 6, what the feedrate LP's horizon needs) and then learns from the window.
+    The score is the mean squared error over those predictions; the choice is the smallest ``n2``
+    within one standard error of the best (the one-standard-error rule of cross-validation).
+
+    Why: the x̂ lags are the model's only input; the structural dynamics Ĝ leaves out act on x̂
+    over several samples, which two lags cannot represent over a horizon even when they predict
+    one step ahead well (measured on reference machine v2: 29 µm RMS over 90 samples with n2 = 2
+    against 14 µm with 6).
+    """
+    x_hat = _as_batch(x_hat, "x_hat")
+    x = _as_batch(x, "x")
+    n1 = int(round(train_fraction * x_hat.size))
+    if n1 < n3 + max(candidates) + 1 or x_hat.size - n1 < lead + n_w:
+        raise TwinError(f"select_n2: {x_hat.size} samples are too few to fit on {train_fraction:.0%} and validate {lead}-sample predictions on the rest")
+    mse: dict = {}
+    preds: dict = {}
+    starts = np.arange(n1, x_hat.size - lead + 1, n_w)
+    for n2 in candidates:
+        m = HybridModel(n2, n3, **model_kw).fit(x_hat[:n1], x[:n1])
+        preds[n2] = np.empty((starts.size, lead))
+        for w, k in enumerate(starts):
+            preds[n2][w] = m.predict(x_hat[k: k + lead])
+            m.partial_fit(x_hat[k: k + n_w], x[k: k + n_w])
+        mse[n2] = np.mean((preds[n2] - x[starts[:, None] + np.arange(lead)]) ** 2, axis=1)
+    mean = {n2: float(v.mean()) for n2, v in mse.items()}
+    se = {n2: float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0 for n2, v in mse.items()}
+    best = min(mean, key=mean.get)
+    chosen = min(n2 for n2 in candidates if mean[n2] <= mean[best] + se[best])
+    rms = {n2: float(np.sqrt(v)) for n2, v in mean.items()}
+    return LagChoice(
+        n2=chosen, rms_mm=rms, se_mm={n2: se[n2] / (2 * np.sqrt(mean[n2])) if mean[n2] > 0 else 0.0 for n2 in candidates}, lead=lead, windows=int(starts.size),
+        starts=starts, predictions=preds[chosen],
+    )

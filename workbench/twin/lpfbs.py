@@ -17,6 +17,12 @@ minimize ``‖x_d - x̂‖² + ρ‖γ‖²``; at rest before sample 0 the comma
   (:meth:`Lpfbs.window_map`).
 
 Coefficient i's basis function starts at sample ``s_i = (i - degree) · knot_spacing``.
+
+``plant=(num, den)``: the same pre-compensation C (from Ĝ), but the prediction goes through
+another model G_p (the oracle's: the machine's true linear dynamics). The coefficients stay
+``γ = K (x_d - base)``; the prediction is ``x̂_p = base_p + F_p γ`` with ``F_p`` the basis filtered
+by G_p and ``base_p`` G_p's response to the committed command (carried in a filter state, exact
+however long G_p rings), so the map stays affine: ``Π_p = F_p K``, ``b_p = base_p - Π_p base``.
 """
 
 from __future__ import annotations
@@ -137,7 +143,7 @@ class Lpfbs:
     """Streaming LPFBS of one axis (see the module doc): :meth:`start` at rest, then per window
     :meth:`window_map` (the affine map) and :meth:`step` (commit the window)."""
 
-    def __init__(self, num, den, ts: float, *, degree: int = 5, knot_spacing: int = 8, window: int = 30, preview: int | None = None, n_trunc: int | None = None, ridge: float = 1e-9):
+    def __init__(self, num, den, ts: float, *, degree: int = 5, knot_spacing: int = 8, window: int = 30, preview: int | None = None, n_trunc: int | None = None, ridge: float = 1e-9, plant=None):
         self.num = np.asarray(num, dtype=float)
         self.den = np.asarray(den, dtype=float)
         self.ts = ts
@@ -151,13 +157,36 @@ class Lpfbs:
             raise TwinError(f"preview ({self.preview}) must be at least the window ({window})")
         self.ridge = ridge
         self._cache: dict = {}
+        self.plant = None
+        if plant is not None:  # predict through G_p (see the module doc); lags up to the preview plus a support suffice for F_p
+            from workbench.identify.tffit import padded_numerator
+
+            p_num, p_den = (np.asarray(v, dtype=float) for v in plant)
+            self.plant = (padded_numerator(p_num, p_den), p_den)
+            self.plant_basis = _Basis(p_num, p_den, degree, knot_spacing, self.preview + self.basis.b.size)
 
     def start(self, x0: float) -> Lpfbs:
         """Start at rest with x̂ at ``x0`` (mm) at sample 0 (the command at ``x0 / Ĝ(1)``)."""
         self.u0 = float(x0) / self.basis.dc
         self.k = 0
         self.gamma: list[float] = []  # committed coefficients, index 0 ..
+        if self.plant is not None:
+            from scipy.signal import lfilter_zi
+
+            self.plant_zi = lfilter_zi(*self.plant) * self.u0  # G_p at rest under u0
         return self
+
+    def _plant_base(self, rows: np.ndarray) -> np.ndarray:
+        """G_p's response over ``rows`` to the committed command (u0 and the committed coefficients)."""
+        from scipy.signal import lfilter
+
+        return lfilter(*self.plant, self.u0 + self._history(rows, filtered=False), zi=self.plant_zi)[0]
+
+    def _plant_columns(self, a: int, free: np.ndarray) -> np.ndarray:
+        key = ("plant", *(self.basis.start(free) - a))
+        if key not in self._cache:
+            self._cache[key] = self.plant_basis.columns(np.arange(self.preview) + a, free)
+        return self._cache[key]
 
     def _free(self, a: int) -> np.ndarray:
         d, kappa = self.basis.degree, self.basis.spacing
@@ -188,8 +217,11 @@ class Lpfbs:
         """The affine map of the next window's horizon: ``x̂ = Pi @ x_d + b`` (see the module doc)."""
         a = self.k
         rows = np.arange(a, a + self.preview)
-        _, F, K, Pi = self._solve_parts(a)
+        free, F, K, Pi = self._solve_parts(a)
         base = self.basis.dc * self.u0 + self._history(rows)
+        if self.plant is not None:
+            Pi_p = self._plant_columns(a, free) @ K
+            return WindowMap(start=a, window=self.window, Pi=Pi_p, b=self._plant_base(rows) - Pi_p @ base)
         return WindowMap(start=a, window=self.window, Pi=Pi, b=base - Pi @ base)
 
     def step(self, x_d_horizon) -> tuple[np.ndarray, np.ndarray]:
@@ -209,6 +241,10 @@ class Lpfbs:
         w = np.arange(a, a + self.window)
         x_hat = base[: self.window] + F[: self.window] @ g
         x_c = self.u0 + self._history(w, filtered=False)
+        if self.plant is not None:  # the prediction through G_p: its response to the commands run
+            from scipy.signal import lfilter
+
+            x_hat, self.plant_zi = lfilter(*self.plant, x_c, zi=self.plant_zi)
         self.k += self.window
         return x_c, x_hat
 

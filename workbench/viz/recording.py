@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 APP_ID = "feedrate_twin"
-METHOD_LABELS = {"conservative": "conservative", "physics": "physics-based", "dt": "DT-based"}
+METHOD_LABELS = {"conservative": "conservative", "physics": "physics-based", "dt": "DT-based", "oracle": "oracle"}
 AXES = ("x", "y")
 
 
@@ -70,7 +70,7 @@ def _shades(rgb, k: int) -> list[list[int]]:
 #: matplotlib's C0..C3 (series colors of the HTML reports)
 PALETTE = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]]
 #: series colors per method, as in the HTML report (conservative gray, physics-based red, DT-based blue)
-METHOD_COLORS = {"conservative": [140, 140, 140], "physics": [214, 39, 40], "dt": [31, 119, 180]}
+METHOD_COLORS = {"conservative": [140, 140, 140], "physics": [214, 39, 40], "dt": [31, 119, 180], "oracle": [44, 160, 44]}
 
 
 def _blueprint(methods):
@@ -120,7 +120,7 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
     """
     import rerun as rr
 
-    methods = [m for m in ("conservative", "physics", "dt") if m in cmp.runs]
+    methods = [m for m in ("conservative", "physics", "dt", "oracle") if m in cmp.runs]
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "recording.rrd"
