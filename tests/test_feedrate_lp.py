@@ -162,15 +162,22 @@ def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
     from workbench.feedrate.compare import run_comparison
 
     c = run_comparison(square(10.0), spec, _models(spec), scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, bisection_steps=3)
-    assert set(c.metrics) == {"conservative", "physics", "dt"}
+    assert list(c.metrics) == ["conservative", "physics", "dt", "oracle"]
     for m in c.metrics.values():
         for key in ("cycle_time_s", "max_contour_error_mm", "p99_contour_error_mm", "rms_contour_error_mm", "tolerance_violation_samples",
-                    "rms_prediction_error_mm", "max_feed_mm_s", "max_axis_accel_mm_s2", "lp_solve_ms", "compute_time_s", "motion_time_s", "fallbacks"):  # fmt: skip
+                    "rms_prediction_error_mm", "max_feed_mm_s", "max_axis_accel_mm_s2", "lp_solve_ms", "compute_time_s", "motion_time_s", "fallbacks",
+                    "feed_total_variation_mm_s", "path_jerk_p99_m_s3"):  # fmt: skip
             assert key in m
         assert m["limits_within_1pct"] and m["audit_failures"] == 0 and m["cycle_time_s"] > 0
     assert c.metrics["conservative"]["scale"] is not None and c.metrics["conservative"]["bisection"]
-    # the twin predicts the measured positions better than the physics model alone
+    # the twin predicts the measured positions better than the physics model alone, the oracle's
+    # (the true linear dynamics under it) better still; the misses of every planned contour prediction are recorded
     assert max(c.metrics["dt"]["rms_prediction_error_mm"].values()) < max(c.metrics["physics"]["rms_prediction_error_mm"].values())
+    assert max(c.metrics["oracle"]["rms_prediction_error_mm"].values()) < max(c.metrics["dt"]["rms_prediction_error_mm"].values())
+    for m in ("physics", "dt", "oracle"):
+        assert c.runs[m].contour_miss_mm.size == c.runs[m].p.size - 30  # every window run after the first
+        assert set(c.metrics[m]["predicted_minus_measured_contour_mm"]) == {"min", "p1", "p50", "p99", "max"}
+    assert {a: v["n2"] for a, v in c.runs["dt"].extra["twin_lags"].items()}.keys() == {"x", "y"}
 
 
 @pytest.mark.slow

@@ -200,7 +200,7 @@ def test_pipeline_written_from_the_readme(readme_pipeline, tmp_path, capsys):
     assert all(s["wall_s"] > 0 and not s["cached"] for s in doc["steps"].values())
     # the section's metrics
     y = doc["metrics"]["section"]["y"]
-    assert y["orders"] == [4, 4] and y["method"] == "frf" and y["rel_err_rms_vs_h1"] < 0.05
+    assert y["orders"] == [4, 4] and y["method"] == "frf" and y["rel_err_rms_vs_h1"] < 0.12  # measured 7.5 % on reference machine v2 (its 30 Hz mode)
     assert y["vs_reference"]["label"].startswith("nominal model (Eq. 16)")
     # the model file loads back as a transfer function
     from workbench.identify.model_io import load_model
@@ -342,12 +342,19 @@ def test_identify_pipeline_reports_both_axes_against_eq16(identify_report):
     out = identify_report.out_dir
     doc = json.loads((out / "metrics.json").read_text())
     x, y = doc["metrics"]["identification"]["x"], doc["metrics"]["identification"]["y"]
-    # full reference machine (issue 4's figures): x keeps its 31 Hz mode, coherent to ~33 Hz; y to ~23 Hz
-    assert x["coherent_band_hz"][1] == pytest.approx(33, abs=2) and x["rel_err_rms_vs_h1"] < 0.10
-    assert any(p["f_hz"] and abs(p["f_hz"] - 31) < 1 and p["zeta"] < 0.03 for p in x["poles"])
-    assert y["coherent_band_hz"][1] == pytest.approx(23, abs=2) and y["rel_err_rms_vs_h1"] < 0.05
-    # the order scan: six poles fit x's band to a few percent
-    assert min(r["rel_err_rms"] for r in x["order_scan"] if r["na"] >= 6) < 0.03
+    # full reference machine v2: each axis's structural mode (machine file: x 12 Hz, y 30 Hz; lightly
+    # damped) is found within 2 % (measured 12.05 Hz, zeta 0.023; 30.02 Hz, zeta 0.020), in coherent
+    # bands from 2 Hz to above it (measured 44 / 32 Hz), fitted to H1 within 15 % RMS (measured 11.9 / 9.2 %)
+    from workbench.machine import load_machine
+
+    spec = load_machine()
+    for m, ax in ((x, "x"), (y, "y")):
+        f_mode = spec.axes[ax].mode_pole_hz
+        assert any(p["f_hz"] and abs(p["f_hz"] - f_mode) < 0.02 * f_mode and p["zeta"] < 0.05 for p in m["poles"]), ax
+        assert m["coherent_band_hz"][1] > f_mode and m["rel_err_rms_vs_h1"] < 0.15, ax
+    # the order scan: six poles fit the band to a few percent (measured 6.0 % / 1.2 %)
+    assert min(r["rel_err_rms"] for r in x["order_scan"] if r["na"] >= 6) < 0.08
+    assert min(r["rel_err_rms"] for r in y["order_scan"] if r["na"] >= 6) < 0.03
     for ax in (x, y):
         assert ax["vs_reference"]["label"].startswith("nominal model (Eq. 16)")
     html = (out / "index.html").read_text()

@@ -212,8 +212,8 @@ def test_the_report_writes_the_recording_whole_or_in_parts_per_method(comparison
     whole = feedrate_section(comparison, recording="one", **kw)
     parts = feedrate_section(comparison, recording="per_method", **kw)
     assert set(whole.files) == {"air.rrd"} and whole.metrics["recording"] == ["air.rrd"]
-    assert set(parts.files) == {f"air_{m}.rrd" for m in ("conservative", "physics", "dt")}
-    assert "rerun air_conservative.rrd air_physics.rrd air_dt.rrd" in "".join(b.markdown for b in parts.blocks if hasattr(b, "markdown"))
+    assert set(parts.files) == {f"air_{m}.rrd" for m in ("conservative", "physics", "dt", "oracle")}
+    assert "rerun air_conservative.rrd air_physics.rrd air_dt.rrd air_oracle.rrd" in "".join(b.markdown for b in parts.blocks if hasattr(b, "markdown"))
     assert feedrate_section(comparison, recording="none", **kw).files == {}
     import tempfile
 
@@ -227,7 +227,7 @@ def test_the_report_writes_the_recording_whole_or_in_parts_per_method(comparison
             ids.add(str(reader.recordings()[0]))
             entities[name] = {c.entity_path for c in reader.stream().to_chunks() if not c.is_static}
         assert len(ids) == 1, ids  # one recording
-        for m in ("conservative", "physics", "dt"):
+        for m in ("conservative", "physics", "dt", "oracle"):
             own = {e for e in entities[f"air_{m}.rrd"] if not e.startswith("/limits")}
             assert own and all(e.startswith(f"/{m}/") for e in own)
-        assert set().union(*(entities[f"air_{m}.rrd"] for m in ("conservative", "physics", "dt"))) == entities["air.rrd"]
+        assert set().union(*(entities[f"air_{m}.rrd"] for m in ("conservative", "physics", "dt", "oracle"))) == entities["air.rrd"]

@@ -1,0 +1,99 @@
+"""The DT-based method's targets (issue 17) on several noise seeds and on a machine that is not the reference.
+
+For each case (machine file, scenario, noise seed) the feedrate comparison runs at the seed's
+settings with the product's defaults (adaptive margin, the twin's n2 validated on the
+pre-training cycle, the conservative profile's path jerk), Eq. 16 as Ĝ: physics-based, DT-based,
+oracle, and (``--conservative``) the conservative bisection. Printed per case: cycle time,
+samples over the tolerance and max contour error of each method, DT / oracle, and the targets:
+
+- DT-based: 0 samples over the tolerance, completed, every kinematic limit within 1 %;
+- DT-based cycle time <= 1.05 x the oracle's;
+- physics-based violates the tolerance (information: the seed's pattern).
+
+Run:  python benchmarks/bench_dt_targets.py [--seeds 0,1,2] [--machines reference,other]
+      [--scenarios air,machining] [--conservative] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+MACHINES = {"reference": REPO / "datasets" / "machines" / "reference_machine.toml", "other": REPO / "tests" / "fixtures" / "machines" / "other_machine.toml"}
+#: the seed's settings (DESIGN.md); the internal model at the machine's own cutting harmonics
+SETTINGS = {"v_max_mm_s": 30.0, "a_max_m_s2": 1.0, "tolerance_mm": 0.15, "e_max_mm": 0.12, "n_w": 30, "n2": 2, "n3": 30, "ridge_lambda": 0.01, "forgetting": 1.0}
+
+
+def run_case(machine: str, scenario: str, seed: int, conservative: bool) -> dict:
+    """One comparison through the pipeline step (the defaults a user gets); its metrics per method."""
+    from workbench.feedrate.steps import feedrate_comparison
+    from workbench.machine import load_machine
+
+    spec = load_machine(MACHINES[machine])
+    harmonics = [int(h) for h in spec.cutting.harmonics] if scenario == "machining" else None
+    methods = (["conservative"] if conservative else []) + ["physics", "dt", "oracle"]
+    t0 = time.perf_counter()
+    c = feedrate_comparison(
+        MACHINES[machine], REPO / "datasets" / "paths" / "butterfly_nurbs.json", scenario=scenario, j_max_m_s3=None, path_jerk_m_s3=None,
+        spindle_harmonics=harmonics, methods=methods, smoothing=3.0, lookahead=True, margin="adaptive", margin_quantile=1.0, twin_lags="validated",
+        bisection_steps=8, seed=seed, n_tail=30, **SETTINGS,
+    )  # fmt: skip
+    out = {"machine": machine, "scenario": scenario, "seed": seed, "wall_s": time.perf_counter() - t0, "metrics": c.metrics,
+           "lags": {m: {a: v["n2"] for a, v in r.extra.get("twin_lags", {}).items()} for m, r in c.runs.items()}}  # fmt: skip
+    return out
+
+
+def verdicts(case: dict) -> dict:
+    m = case["metrics"]
+    dt, orc, phys = m["dt"], m["oracle"], m["physics"]
+    return {
+        "dt_holds": dt["tolerance_violation_samples"] == 0 and dt["completed"] and dt["limits_within_1pct"],
+        "dt_within_1.05_oracle": dt["cycle_time_s"] <= 1.05 * orc["cycle_time_s"],
+        "physics_violates": phys["tolerance_violation_samples"] > 0,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0,1,2", help="noise seeds (comma-separated)")
+    ap.add_argument("--machines", default="reference,other", help=f"machine files among {', '.join(MACHINES)}")
+    ap.add_argument("--scenarios", default="air,machining")
+    ap.add_argument("--conservative", action="store_true", help="also the conservative bisection (its gain over conservative)")
+    ap.add_argument("--jobs", type=int, default=2, help="cases run in parallel (processes)")
+    args = ap.parse_args()
+    cases = [(mc, sc, int(s)) for mc in args.machines.split(",") for sc in args.scenarios.split(",") for s in args.seeds.split(",")]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases)))
+    print(f"{len(results)} cases in {time.perf_counter() - t0:.0f} s ({args.jobs} processes)")
+    head = f"{'machine':10s} {'scenario':10s} {'seed':>4s} | {'physics s / over / µm':>22s} | {'DT s / over / µm':>20s} | {'oracle s / over / µm':>21s} | {'DT/oracle':>9s} | {'n2 DT x,y':>9s} | {'TV DT/phys':>10s} | targets"
+    print(head)
+    print("-" * len(head))
+    fails = 0
+    for r in results:
+        m = r["metrics"]
+
+        def cell(k):
+            d = m[k]
+            return f"{d['cycle_time_s']:6.2f} {d['tolerance_violation_samples']:4d} {d['max_contour_error_mm'] * 1e3:5.0f}"
+
+        v = verdicts(r)
+        ok = v["dt_holds"] and v["dt_within_1.05_oracle"]
+        fails += not ok
+        lags = r["lags"].get("dt", {})
+        tv = m["dt"]["feed_total_variation_mm_s"] / m["physics"]["feed_total_variation_mm_s"]
+        extra = f" | {100 * (1 - m['dt']['cycle_time_s'] / m['conservative']['cycle_time_s']):.1f} % faster than conservative" if "conservative" in m else ""
+        print(f"{r['machine']:10s} {r['scenario']:10s} {r['seed']:4d} | {cell('physics'):>22s} | {cell('dt'):>20s} | {cell('oracle'):>21s} | "
+              f"{m['dt']['cycle_time_s'] / m['oracle']['cycle_time_s']:9.3f} | {lags.get('x', '-')!s:>4s},{lags.get('y', '-')!s:<4s} | {tv:10.2f} | "
+              + ", ".join(f"{k} {'yes' if val else 'NO'}" for k, val in v.items()) + extra)  # fmt: skip
+    print(f"DT targets (holds the tolerance, within 1.05 x the oracle) met in {len(results) - fails} of {len(results)} cases")
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
