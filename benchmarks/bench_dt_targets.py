@@ -24,7 +24,11 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-MACHINES = {"reference": REPO / "datasets" / "machines" / "reference_machine.toml", "other": REPO / "tests" / "fixtures" / "machines" / "other_machine.toml"}
+MACHINES = {
+    "reference": REPO / "datasets" / "machines" / "reference_machine.toml",
+    "other": REPO / "tests" / "fixtures" / "machines" / "other_machine.toml",
+    "soft": REPO / "tests" / "fixtures" / "machines" / "soft_machine.toml",
+}
 #: the seed's settings (DESIGN.md); the internal model at the machine's own cutting harmonics
 SETTINGS = {"v_max_mm_s": 30.0, "a_max_m_s2": 1.0, "tolerance_mm": 0.15, "e_max_mm": 0.12, "n_w": 30, "n2": 2, "n3": 30, "ridge_lambda": 0.01, "forgetting": 1.0}
 

@@ -60,6 +60,26 @@ def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(e_max, j_max, pat
             assert any("path jerk" in v for v in audit(kink, data, ts=TS, length_mm=path.length_mm, limits=lim))
 
 
+def test_contour_rows_over_the_rest_after_the_horizon_agree_between_solvers():
+    """Contour rows beyond the horizon (``n_contour`` > n_h: the error at rest after the plan's stop)
+    in both formulations: the same optimum, audited, and binding rows there do change the plan."""
+    path = Circle(20.0)
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    L = path.length_mm
+    rng = np.random.default_rng(2)
+    data = _window(path, 60, 0.3, rng, True)
+    free = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5).solve(data)
+    # rows at rest that hold the progress: |Σp - target| <= E_max (1 + slack), the target between the trust region's floor and the free plan's
+    target = 0.5 * (free.p.sum() + data.p_lo.sum())
+    rest = WindowData(**{**data.__dict__, "C": np.vstack([data.C, np.ones((30, 60))]), "d": np.concatenate([data.d, np.full(30, -target)])})
+    a = WindowLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5, n_contour=90).solve(rest)
+    b = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5, n_contour=90).solve(rest)
+    assert a.status == b.status == "optimal" and np.max(np.abs(a.p - b.p)) < 1e-7
+    assert audit(b.p, rest, ts=TS, length_mm=L, limits=lim, contour_slack=0.5) == []
+    assert np.abs(rest.C[60:] @ free.p + rest.d[60:]).max() > 0.12 * 1.5  # without the rest rows the plan breaks them
+    assert b.p.sum() < free.p.sum()
+
+
 def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_say():
     path = Circle(20.0)
     lim = Limits(30.0, 1000.0, e_max_mm=0.12)

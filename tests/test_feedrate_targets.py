@@ -122,12 +122,17 @@ def test_dt_holds_the_tolerance_on_a_machine_that_is_not_the_reference():
     _assert_dt_targets(_targets(OTHER, "air", 0, methods=("physics", "dt")))
 
 
+SOFT = REPO / "tests" / "fixtures" / "machines" / "soft_machine.toml"
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("machine", [REPO / "datasets" / "machines" / "reference_machine.toml", OTHER], ids=["reference", "other"])
+@pytest.mark.parametrize("machine", [REPO / "datasets" / "machines" / "reference_machine.toml", OTHER, SOFT], ids=["reference", "other", "soft"])
 @pytest.mark.parametrize("scenario", ["air", "machining"])
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_dt_targets_on_noise_seeds_and_machines(machine, scenario, seed):
-    m = _targets(machine, scenario, seed)
+def test_dt_targets_on_machines(machine, scenario):
+    """The targets on every machine file and scenario. The noise seed is not a dimension: the
+    closed loop reads the encoders, which the machine files model without noise (1 µm
+    quantization), so seeds 0-2 give the same runs to the last digit (benchmarks/bench_dt_targets.py)."""
+    m = _targets(machine, scenario, 0)
     _assert_dt_targets(m)
-    if machine != OTHER:  # the seed's pattern on the reference machine: the physics-based plan violates
+    if machine not in (OTHER,):  # the seed's pattern where the modes are soft enough: the physics-based plan violates
         assert m["physics"]["tolerance_violation_samples"] > 0

@@ -91,7 +91,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ClosedLoop:
     """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None):
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
         from workbench.machine import Parts, SimulatedMachine
         from workbench.twin.lpfbs import Lpfbs
 
@@ -106,6 +106,14 @@ class ClosedLoop:
         # (without it, LPFBS pre-compensates a stop that then does not come, and the commands
         # catch up in bursts that ring the axes' modes)
         self.n_ahead = n_w if lookahead else 0
+        # ``n_rest`` (default: the tail's length): the contour rows continue over this many samples
+        # at rest after the horizon, so a plan is feasible only if the error its stop leaves (a
+        # lightly damped mode rings on) also stays within the limit: the terminal set is "at rest
+        # with the error settling", not only "at rest"
+        self.n_rest = n_tail if n_rest is None else n_rest
+        if self.n_rest < 0:
+            raise FeedrateError(f"n_rest: expected >= 0 samples, found {self.n_rest}")
+        n_pred = self.n_ahead + self.n_h + self.n_rest  # the servo maps' rows
         x0 = path.f(np.array([0.0]))[0]
         self.pre = {}
         # ``plant_models`` (the oracle): the servo prediction goes through these models (the
@@ -114,8 +122,8 @@ class ClosedLoop:
             num, den = models[a]
             plant = None if plant_models is None else plant_models[a]
             pre = Lpfbs(num, den, self.ts, window=n_w, plant=plant)
-            if pre.preview < self.n_ahead + self.n_h:
-                pre = Lpfbs(num, den, self.ts, window=n_w, preview=self.n_ahead + self.n_h, plant=plant)
+            if pre.preview < n_pred:
+                pre = Lpfbs(num, den, self.ts, window=n_w, preview=n_pred, plant=plant)
             self.pre[a] = pre.start(x0[i])
         self.twins = twins
         # with ``tolerance_mm`` (the adaptive margin): the contour limit of each window is the
@@ -161,8 +169,11 @@ class ClosedLoop:
         # a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)
         self.infeasible_windows = infeasible_windows
         self.lp = (MatrixLP if solver == "highs" else WindowLP)(
-            self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing
+            self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing,
+            n_contour=self.n_h + self.n_rest,
         )
+        # S: the horizon's desired positions, then its last one held over the rest samples
+        self.S = np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.n_rest, 1))])
         # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
         n_k = self.n_ahead + self.n_h  # the known window (if any) and the horizon, extended by their last value
         self.E = {a: np.vstack([np.eye(n_k), np.tile(np.eye(n_k)[-1], (self.pre[a].preview - n_k, 1))]) for a in ("x", "y")}
@@ -246,10 +257,11 @@ class ClosedLoop:
         return bad
 
     def predicted_contour(self, p, maps, x=None) -> np.ndarray:
-        """|ε̃| of the plan ``p`` on the true path with the servo maps (linear contour estimate at θ(p)), mm."""
-        x = self.path.f(p) if x is None else x
-        th = self.path.theta(p)
-        eps = [x[:, i] - (maps[a][0] @ x[:, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
+        """|ε̃| of the plan ``p`` (n_h) on the true path with the servo maps (linear contour estimate
+        at θ(p)), over the horizon and the rest samples after it (n_h + n_rest), mm."""
+        x = self.S @ (self.path.f(p) if x is None else x)
+        th = self.path.theta(self.S @ p)
+        eps = [x[:, i] - (maps[a][0] @ x[: self.n_h, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
         return np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
 
     def _servo_maps(self, x_known=None):
@@ -257,7 +269,7 @@ class ClosedLoop:
         look-ahead, the horizon starts after the queued window whose positions ``x_known``
         ((n_ahead, 2) mm) are known."""
         out = {}
-        k, n = self.n_ahead, self.n_ahead + self.n_h
+        k, n = self.n_ahead, self.n_ahead + self.n_h + self.n_rest
         for i, a in enumerate(("x", "y")):
             wm = self.pre[a].window_map()
             M = (wm.Pi @ self.E[a])[:n]
@@ -266,7 +278,7 @@ class ClosedLoop:
                 A, c = self.twins[a].affine_map(n)
                 M, m0 = A @ M, A @ m0 + c
             T0 = m0[k:] + (M[k:, :k] @ x_known[:, i] if k else 0.0)
-            out[a] = (M[k:, k:], T0)
+            out[a] = (M[k:, k: k + self.n_h], T0)  # (n_h + n_rest, n_h): the rest samples hold the horizon's last position (E)
         return out
 
     def window_data(self, p_hist, p_e, maps) -> WindowData:
@@ -276,13 +288,13 @@ class ClosedLoop:
         x_hist = self.path.f(p_hist)
         C = d = None
         if np.isfinite(self.limits.e_max_mm):
-            th = self.path.theta(p_e)
+            th = self.path.theta(self.S @ p_e)
             s, c = np.sin(th), np.cos(th)
             rows = []
             for i, ax in enumerate(("x", "y")):
                 T, T0 = maps[ax]
-                IT = np.eye(self.n_h) - T
-                rows.append((IT * fp[:, i][None, :], IT @ a[:, i] - T0))  # ε̃ = (I - T)(a + F p) - T0
+                IT = self.S - T
+                rows.append((IT * fp[:, i][None, :], IT @ a[:, i] - T0))  # ε̃ = (S - T)(a + F p) - T0
             C = -s[:, None] * rows[0][0] + c[:, None] * rows[1][0]
             d = -s * rows[0][1] + c * rows[1][1]
         return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d, e_max_mm=None if self.e_window is None else self.e_window * self.keep)

@@ -12,7 +12,9 @@ committed window of ``n_w`` and a tail); maximize ``Σ p`` subject to
   affine map gives ``ε̃ = x_d - x̃ = M p + m`` per axis; ``E_max = inf`` leaves it out;
 - a trust region ``p_lo <= p <= p_hi`` around the linearization point (sequential LP);
 - terminal condition: the horizon ends at rest (its last three samples equal), so a plan can
-  always be followed to a stop: the fallback when a later solve fails.
+  always be followed to a stop: the fallback when a later solve fails. The contour rows may go on
+  past the horizon (``n_contour`` > ``n_h`` rows of ``C``): the caller's rows for samples at rest
+  after it, so that the error the stop leaves behind (a lightly damped mode rings on) is held too.
 
 The axis-acceleration (and jerk) rows have a bounded, heavily penalized slack of at most
 ``slack`` (1 %) of their limit: linearized at the previous plan (which held on the true path
@@ -69,7 +71,8 @@ class WindowData:
 
     ``p_hist``: the last three committed p (oldest first); ``x_hist``: (3, 2) their positions;
     ``fp``: (n_h, 2) f'(p_e); ``a``: (n_h, 2) f(p_e) - f'(p_e) p_e; ``C``, ``d``: the contour rows
-    ``C p + d`` (None without a contour limit).
+    ``C p + d`` ((n_c, n_h) and (n_c,): the horizon's samples, then those at rest after it; None
+    without a contour limit).
     """
 
     p_hist: np.ndarray
@@ -95,7 +98,7 @@ class Solution:
 class WindowLP:
     """The LP of one window, built once (DPP); :meth:`solve` sets the parameters and solves."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None):
         import cvxpy as cp
 
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
@@ -133,9 +136,10 @@ class WindowLP:
                 cons[f"jerk_slack_{i}"] = sj <= slack * j_lim
                 penalty = penalty + cp.sum(sj) / (slack * j_lim)
         if self.has_contour:
-            self.C = cp.Parameter((n_h, n_h), name="C")
-            self.d = cp.Parameter(n_h, name="d")
-            sc = cp.Variable(n_h, nonneg=True, name="slack_contour")
+            n_c = n_h if n_contour is None else n_contour  # the horizon's rows and the rest after it
+            self.C = cp.Parameter((n_c, n_h), name="C")
+            self.d = cp.Parameter(n_c, name="d")
+            sc = cp.Variable(n_c, nonneg=True, name="slack_contour")
             self.e_max = cp.Parameter(nonneg=True, name="e_max")
             cons["contour"] = cp.abs(self.C @ p + self.d) <= self.e_max + sc
             if np.isfinite(self.contour_slack):
@@ -261,11 +265,12 @@ class MatrixLP:
     without contour rows, 5.8 ms with). Variables ``[p, slack_accel_x, slack_accel_y, (slack_jerk_x,
     _y), (slack_contour)]``."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None):
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
         self.has_jerk = limits.j_max_mm_s3 is not None
+        self.n_contour = n_h if n_contour is None else n_contour  # contour rows: the horizon, and the rest after it
         n = n_h
         self.v_step = limits.v_max_mm_s * ts / length_mm
         self.a_lim = limits.a_max_mm_s2 * ts**2
@@ -273,8 +278,10 @@ class MatrixLP:
         self.smoothing = smoothing
         self.has_w = smoothing > 0 or limits.path_jerk_mm_s3 is not None  # w >= |D³p|: the path jerk's rows
         blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["w"] if self.has_w else [])
-        self.cols = {b: slice(i * n, (i + 1) * n) for i, b in enumerate(blocks)}
-        self.n_var = n * len(blocks)
+        sizes = [self.n_contour if b == "sc" else n for b in blocks]
+        starts = np.concatenate([[0], np.cumsum(sizes)])
+        self.cols = {b: slice(int(starts[i]), int(starts[i + 1])) for i, b in enumerate(blocks)}
+        self.n_var = int(starts[-1])
         # difference operators over the horizon (row k: p_k - p_{k-1}, etc.; the history enters the right-hand side)
         self.D1 = np.eye(n) - np.eye(n, k=-1)
         self.D2 = np.eye(n) - 2 * np.eye(n, k=-1) + np.eye(n, k=-2)
@@ -295,9 +302,10 @@ class MatrixLP:
         """Dense ``A_ub``, ``b_ub`` (rows: monotone, feed, ±accel x, ±accel y, (±jerk), (±contour))."""
         n, nv = self.n_h, self.n_var
         ph = np.asarray(data.p_hist, dtype=float)
-        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_contour else 0) + (2 if self.has_w else 0)
-        A = np.zeros((n_blocks * n, nv))
-        b = np.empty(n_blocks * n)
+        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_w else 0)
+        n_rows = n_blocks * n + (2 * self.n_contour if self.has_contour else 0)
+        A = np.zeros((n_rows, nv))
+        b = np.empty(n_rows)
         P = self.cols["p"]
         D1, D2, D3 = self.D1, self.D2, self.D3
         first = np.zeros(n)
@@ -306,11 +314,12 @@ class MatrixLP:
 
         def put(M, rhs, slack_block=None):
             nonlocal r
-            A[r: r + n, P] = M
+            k = M.shape[0]
+            A[r: r + k, P] = M
             if slack_block is not None:
-                A[r: r + n, self.cols[slack_block]] = -np.eye(n)
-            b[r: r + n] = rhs
-            r += n
+                A[r: r + k, self.cols[slack_block]] = -np.eye(k)
+            b[r: r + k] = rhs
+            r += k
 
         put(-D1, -first)
         put(D1, self.v_step + first)
