@@ -86,6 +86,13 @@ def _subplan(names: set[str]):
     return replace(plan, steps=[s for s in plan.steps if s.name in keep])
 
 
+def test_the_committed_report_names_no_folder_of_the_machine_that_wrote_it():
+    """Every file of the committed report names files relative to the repository."""
+    leaks = re.compile(rb"(/tmp/|/root/|/work/|/home/)[A-Za-z0-9_.-]+/")
+    found = {p.name: leaks.search(p.read_bytes()).group(0).decode() for p in REPORT.rglob("*") if p.is_file() and leaks.search(p.read_bytes())}
+    assert not found, found
+
+
 def test_the_committed_report_is_complete_and_small():
     doc = _committed()
     assert doc["pipeline"]["name"] == "paper"
@@ -95,7 +102,7 @@ def test_the_committed_report_is_complete_and_small():
     big = [f"{p.name}: {p.stat().st_size / 1e6:.1f} MB" for p in files if p.stat().st_size > 5e6]
     assert not big, big
     for sc in ("air", "machining"):
-        assert sorted(doc["metrics"][f"{sc}_report"]["recording"]) == sorted(f"{sc}_{m}.rrd" for m in ("conservative", "dt", "physics"))
+        assert sorted(doc["metrics"][f"{sc}_report"]["recording"]) == sorted(f"{sc}_{m}.rrd" for m in ("conservative", "dt", "oracle", "physics"))
         for name in doc["metrics"][f"{sc}_report"]["recording"]:
             assert (REPORT / name).is_file(), name
     html = (REPORT / "index.html").read_text()
@@ -116,7 +123,7 @@ def test_the_committed_recordings_pass_rerun_rrd_verify():
     exe = rerun_executable()
     assert exe, "the rerun CLI (shipped with rerun-sdk) is not installed"
     rrds = sorted(REPORT.glob("*.rrd"))
-    assert len(rrds) == 6
+    assert len(rrds) == 8  # four methods, air and machining
     out = subprocess.run([exe, "rrd", "verify", *map(str, rrds)], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
 

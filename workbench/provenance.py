@@ -18,6 +18,16 @@ PACKAGES = ("numpy", "scipy", "pandas", "control", "cvxpy", "rerun-sdk", "mcap",
 _REPO = Path(__file__).resolve().parent.parent
 
 
+def repo_path(path) -> str:
+    """``path`` as outputs name it: relative to the workbench's checkout when inside it (so a
+    committed report names no folder of the machine that wrote it), else absolute."""
+    p = Path(path)
+    try:
+        return p.resolve().relative_to(_REPO).as_posix()
+    except ValueError:
+        return str(p)
+
+
 def git_commit(repo: Path = _REPO) -> str:
     """``HEAD``'s commit of the workbench's checkout, with ``+dirty`` if tracked files changed; ``"unknown"`` outside git."""
     try:

@@ -71,7 +71,9 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
         path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
         forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, smoothing=smoothing, lookahead=lookahead, progress=progress,
     )  # fmt: skip
-    c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": str(toolpath), "length_mm": path.length_mm})
+    from workbench.provenance import repo_path
+
+    c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": repo_path(toolpath), "length_mm": path.length_mm})
     return c
 
 

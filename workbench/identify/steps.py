@@ -122,6 +122,8 @@ def nominal_model(machine, *, axis):
     spec = load_machine(machine)
     if axis not in spec.axes:
         raise MachineFileError(f"{machine}: no axis {axis!r} (axes: {', '.join(spec.axes)})")
+    from workbench.provenance import repo_path
+
     ax = spec.axes[axis]
     return NominalModel(
         num=np.asarray(ax.nominal_num, dtype=float),
@@ -129,5 +131,5 @@ def nominal_model(machine, *, axis):
         ts=spec.ts,
         axis=axis,
         label=f"nominal model (Eq. 16), {spec.name}",
-        source=str(machine),
+        source=repo_path(machine),
     )

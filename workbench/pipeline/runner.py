@@ -19,6 +19,13 @@ from typing import Any, Protocol
 
 from workbench.errors import OutputError, StepFailed, WorkbenchError
 from workbench.pipeline.cache import StepCache, default_cache_dir, file_hash, step_key
+
+
+def _named(v) -> str:
+    """A step input as the report names it: a file relative to the checkout, a step by its name."""
+    from workbench.provenance import repo_path
+
+    return repo_path(v) if isinstance(v, Path) else str(v)
 from workbench.pipeline.plan import Plan, PlannedStep
 
 
@@ -101,7 +108,7 @@ def run_pipeline(
     to ``out_dir``.
     """
     from workbench.pipeline.registry import code_version
-    from workbench.provenance import provenance
+    from workbench.provenance import provenance, repo_path
 
     out = Path(out_dir).resolve()
     check_out_dir(out, plan)
@@ -166,18 +173,18 @@ def run_pipeline(
             "name": plan.name,
             "title": plan.title,
             "description": plan.description,
-            "file": str(plan.path),
+            "file": repo_path(plan.path),
             "sha256": plan.sha256,
             "overrides": list(plan.overrides),
         },
         "provenance": provenance(),
-        "inputs": [{"path": str(f), "sha256": file_hash(f), "steps": names} for f, names in input_files.items()],
+        "inputs": [{"path": repo_path(f), "sha256": file_hash(f), "steps": names} for f, names in input_files.items()],
         "steps": {
             o.name: {
                 "function": o.function,
                 "produces": plan.step(o.name).spec.produces,
                 "params": plan.step(o.name).params,
-                "inputs": {k: (list(map(str, v)) if isinstance(v, tuple) else (str(v) if v is not None else None)) for k, v in plan.step(o.name).inputs.items()},
+                "inputs": {k: (list(map(_named, v)) if isinstance(v, tuple) else (_named(v) if v is not None else None)) for k, v in plan.step(o.name).inputs.items()},
                 "key": o.key,
                 "cached": o.cached,
                 "wall_s": o.wall_s,

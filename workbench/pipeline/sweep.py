@@ -338,7 +338,7 @@ def _write(res: SweepResult) -> list[Path]:
     from workbench.errors import OutputError
     from workbench.pipeline.cache import file_hash
     from workbench.pipeline.runner import _write_atomically
-    from workbench.provenance import provenance
+    from workbench.provenance import provenance, repo_path
 
     out = res.out_dir
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "results.parquet").is_file())):
@@ -349,7 +349,7 @@ def _write(res: SweepResult) -> list[Path]:
         "version": 1,
         "pipeline": {"name": res.sweep.name, "title": res.sweep.title, "description": res.sweep.description, "file": str(res.sweep.path), "sha256": res.sweep.sha256, "overrides": []},
         "provenance": provenance(),
-        "inputs": [{"path": str(res.sweep.pipeline), "sha256": file_hash(res.sweep.pipeline), "steps": ["every point"]}],
+        "inputs": [{"path": repo_path(res.sweep.pipeline), "sha256": file_hash(res.sweep.pipeline), "steps": ["every point"]}],
         # the points as the report's "steps": from the cache when none of their steps was computed
         "steps": {
             row["point"]: {"function": "run_point", "produces": "metrics", "params": {"set": row["overrides"].split(" ") if row["overrides"] else []},

@@ -178,9 +178,10 @@ def _path_figure(c):
         "title": Param("str", "the section's title", default="Feedrate optimization: conservative vs physics-based vs DT-based vs oracle"),
         "recording": Param("str", "the Rerun recording: one file NAME.rrd, one file per method NAME_METHOD.rrd (parts of one recording, merged by the viewer; each a third of the size), or none", default="one", choices=("one", "per_method", "none")),
         "recording_name": Param("str", "the recording's file name, without .rrd", default="comparison"),
+        "figures": Param("str", "all: the Fig. 7/8 analog, the toolpath, the misses and the compute figure; none: the text and tables only (for secondary comparisons in a long report)", default="all", choices=("all", "none")),
     },
 )
-def feedrate_section(comparison, *, title, recording, recording_name):
+def feedrate_section(comparison, *, title, recording, recording_name, figures="all"):
     """The comparison beside the seed's §3.3 figures: cycle times, contour errors, limits, compute; a feed and contour-error figure."""
     from workbench.feedrate.compare import PAPER
     from workbench.report.section import Section, Table, Text, fmt, svg_figure
@@ -253,7 +254,7 @@ def feedrate_section(comparison, *, title, recording, recording_name):
         verdicts.append(v + ".")
     if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
         verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it.")
-    miss_fig = _miss_figure(c)
+    miss_fig = _miss_figure(c) if figures == "all" else None
     blocks = [
         Text(text),
         Text("\n".join(f"- {v}" for v in verdicts)),
@@ -264,10 +265,11 @@ def feedrate_section(comparison, *, title, recording, recording_name):
             tuple(rows),
             caption="Measured on the simulated machine",
         ),
-        svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
+        *([] if figures == "none" else [svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
         svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
         *([svg_figure(miss_fig, name="feedrate-miss", caption="The contour prediction's misses: per sample, the |ε̃| the plan predicted when it was planned minus the measured distance to the path (negative: the prediction fell short; the adaptive margin takes the largest recent shortfall off the tolerance).")] if miss_fig is not None else []),
         svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goal is 3 ms). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
+        ]),
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []
     if trials:
