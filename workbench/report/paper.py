@@ -229,6 +229,19 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
              f"{idair.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {idair.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm (x / y, air)")  # fmt: skip
         s += f", against {eq16.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {eq16.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm with Eq. 16 as Ĝ (the headline comparison)"
         said.append(s + ".")
+    if ident:
+        parts = []
+        for sc, c in sorted(ident.items()):
+            ph, dt = c.metrics.get("physics", {}), c.metrics.get("dt", {})
+            if ph and dt:
+                parts.append(f"{sc}: physics-based max {ph['max_contour_error_mm']:.2g} mm (RMS prediction error {ph['rms_prediction_error_mm']['x'] * 1e3:.0f} / {ph['rms_prediction_error_mm']['y'] * 1e3:.0f} µm, x / y), "
+                             f"DT-based {dt['cycle_time_s']:.2f} s, max {dt['max_contour_error_mm'] * 1e3:.0f} µm" + ("" if dt.get("completed", True) else f" (stopped: {dt['message']})"))  # fmt: skip
+        if parts:
+            s = ("**With the identified Ĝ** (static gain held at 1; the second comparison): " + "; ".join(parts)
+                 + ". The swept-sine test on the full machine fits x's 12 Hz mode but also a spurious, nearly undamped pole pair, and its band stops where friction takes over: as a physics model it is worse than Eq. 16 here (identification on a machine with friction: issue 20).")  # fmt: skip
+            if gains and free_gain_loop is None:
+                s += " Left free, the fit's static gain is " + ", ".join(f"{g:.3f} ({a})" for a, g in sorted(gains.items())) + " where the machine's position loops have 1."
+            said.append(s)
     if sec31 is not None:
         said.append(
             f"**§3.1**: with the seed's settings the internal model changes the RMS prediction error by {-sec31.reduction_pct:+.1f} % (seed: −27.7 %): "
