@@ -547,7 +547,13 @@ def _cmd_view(args) -> int:
 
     with atomic_outputs(out) as (tmp,):
         size = run_log_recording(run, tmp, clock=clock, tolerance_mm=args.tolerance_mm)
-    print(f"wrote {out} ({size / 1e6:.1f} MB, {run.duration_s:.1f} s of run, in {time.perf_counter() - t0:.1f} s); open it with: rerun {out}")
+    import shutil
+
+    from workbench.viz.recording import rerun_executable
+
+    exe = rerun_executable()
+    viewer = "rerun" if exe is None or shutil.which("rerun") == exe else exe  # the venv's viewer when it is not on PATH
+    print(f"wrote {out} ({size / 1e6:.1f} MB, {run.duration_s:.1f} s of run, in {time.perf_counter() - t0:.1f} s); open it with: {viewer} {out}")
     if args.spawn:
         from workbench.viz.recording import rerun_executable
 

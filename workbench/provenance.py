@@ -21,9 +21,9 @@ _REPO = Path(__file__).resolve().parent.parent
 def repo_path(path) -> str:
     """``path`` as outputs name it: relative to the workbench's checkout when inside it (so a
     committed report names no folder of the machine that wrote it), else absolute."""
-    p = Path(path)
+    p = Path(path).resolve()
     try:
-        return p.resolve().relative_to(_REPO).as_posix()
+        return p.relative_to(_REPO).as_posix()
     except ValueError:
         return str(p)
 

@@ -131,7 +131,8 @@ class ClosedLoop:
         # of the contour prediction over ``margin_windows`` windows; a miss is the measured distance
         # from the encoders to the path less the |ε̃| that the plan predicted for that sample when
         # it was planned (so it covers the twin's error and Eq. 13's linear estimate alike).
-        # Until the first window is measured the limit is the fixed E_max.
+        # Its history starts with ``calibration_misses`` where given; without any, the limit is
+        # the fixed E_max until the first window is measured.
         self.tolerance_mm = tolerance_mm
         self.margin_windows = margin_windows
         self.margin_quantile = margin_quantile
@@ -385,7 +386,7 @@ class ClosedLoop:
                     self.twins[a].partial_fit(xp_w[:, i], xe_w[:, i])
                 xp_w = pred
             compute += time.perf_counter() - t1
-            if self.distance is not None and j > 0:
+            if self.distance is not None and (j > 0 or not self.n_ahead):  # with the look-ahead, window 0 runs the rest it started at
                 misses.append(self.distance(xe_w) - pred_win)
             if self.tolerance_mm is not None:
                 self.e_window = self._margin_limit(misses)

@@ -94,6 +94,7 @@ def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: in
     ``lags = "validated"`` each axis's n2 is chosen by :func:`~workbench.twin.hybrid.select_n2` on
     that cycle (``lead``-sample predictions every ``n_w``); with ``"fixed"`` it is ``n2``.
     Returns ``(twins, lag_choices)`` (the choices as plain dicts for the metrics)."""
+    from workbench.errors import TwinError
     from workbench.feedrate.closed_loop import FeedrateError
     from workbench.twin.hybrid import N2_CANDIDATES, HybridModel, select_n2
 
@@ -102,7 +103,12 @@ def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: in
     kw = {"ridge_lambda": ridge_lambda, "forgetting": forgetting, "internal_model_omegas": omegas or None, "ts": ts}
     twins, choices = {}, {}
     for i, a in enumerate("xy"):
-        ch = select_n2(x_pred[:, i], x_enc[:, i], n3=n3, lead=lead, n_w=n_w, candidates=N2_CANDIDATES if lags == "validated" else (n2,), **kw)
+        try:
+            ch = select_n2(x_pred[:, i], x_enc[:, i], n3=n3, lead=lead, n_w=n_w, candidates=N2_CANDIDATES if lags == "validated" else (n2,), **kw)
+        except TwinError as exc:  # a cycle too short to validate on (a short toolpath): the given n2, no calibration
+            choices[a] = {"n2": n2, "rule": f"fixed ({exc})"}
+            twins[a] = HybridModel(n2, n3, **kw).fit(x_pred[:, i], x_enc[:, i])
+            continue
         choices[a] = {"n2": ch.n2, "rule": "one standard error" if lags == "validated" else "fixed", "lead_samples": ch.lead, "windows": ch.windows,
                       "rms_mm": {str(k): v for k, v in ch.rms_mm.items()}, "se_mm": {str(k): v for k, v in ch.se_mm.items()}, "_validation": ch}  # fmt: skip
         twins[a] = HybridModel(ch.n2, n3, **kw).fit(x_pred[:, i], x_enc[:, i])
@@ -113,7 +119,10 @@ def calibration_misses(path, run: RunRecord, choices: dict, *, lead: tuple[int, 
     """The contour misses of the twins' validation predictions on the pre-training cycle ``run``
     (measured distance to the path less the predicted |ε̃| of Eq. 13, mm), at the leads
     ``lead = (first, end)`` the closed loop's plans have when they run: the adaptive margin's
-    starting history (a conformal calibration set), before the run has measured its own."""
+    starting history (a conformal calibration set), before the run has measured its own. None
+    where an axis could not be validated (too short a cycle)."""
+    if not all("_validation" in choices[a] for a in ("x", "y")):
+        return None
     vx, vy = choices["x"]["_validation"], choices["y"]["_validation"]
     k = (vx.starts[:, None] + np.arange(lead[0], lead[1])).ravel()
     xp = np.column_stack([vx.predictions[:, lead[0]: lead[1]].ravel(), vy.predictions[:, lead[0]: lead[1]].ravel()])
@@ -165,8 +174,9 @@ def run_comparison(
 
     ``margin``: ``"adaptive"`` holds each window of the DT-based and oracle runs below the
     tolerance less the recent misses of their contour prediction (``margin_quantile`` of them over
-    20 windows), starting at ``limits.e_max_mm``; ``"fixed"`` keeps ``limits.e_max_mm`` throughout
-    (the seed's 25 % safety factor). ``twin_lags``: see :func:`pretrained_twins`.
+    20 windows), starting from the misses of the twin's validation on the pre-training cycle
+    (``limits.e_max_mm`` only where there are none); ``"fixed"`` keeps ``limits.e_max_mm``
+    throughout (the seed's 25 % safety factor). ``twin_lags``: see :func:`pretrained_twins`.
     """
     from workbench.feedrate.closed_loop import FeedrateError
     from workbench.identify.tffit import filter_from_rest

@@ -347,7 +347,7 @@ def _write(res: SweepResult) -> list[Path]:
     record = {
         "format": "feedrate-twin.sweep",
         "version": 1,
-        "pipeline": {"name": res.sweep.name, "title": res.sweep.title, "description": res.sweep.description, "file": str(res.sweep.path), "sha256": res.sweep.sha256, "overrides": []},
+        "pipeline": {"name": res.sweep.name, "title": res.sweep.title, "description": res.sweep.description, "file": repo_path(res.sweep.path), "sha256": res.sweep.sha256, "overrides": []},
         "provenance": provenance(),
         "inputs": [{"path": repo_path(res.sweep.pipeline), "sha256": file_hash(res.sweep.pipeline), "steps": ["every point"]}],
         # the points as the report's "steps": from the cache when none of their steps was computed

@@ -224,7 +224,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         + (f", {c.limits.path_jerk_mm_s3 / 1e3:g} m/s³ along the path" if getattr(c.limits, "path_jerk_mm_s3", None) else "")
         + f"; LP smoothing {c.settings.get('smoothing', 0):g}"
         + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm"
-        + (f" at the start, then the tolerance less the largest recent miss of the contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over 20 windows, calibrated on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
+        + (f" for the physics-based run; the DT-based and oracle runs hold each window below the tolerance less the largest recent miss of their contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over 20 windows, starting from the misses of the twin's validation on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
         + f"; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
         + (f"n2 per axis by validation on the pre-training cycle (the seed's {c.settings['n2']} among the candidates), " if c.settings.get("twin_lags") == "validated" else f"n2 {c.settings['n2']}, ")
         + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, "

@@ -104,7 +104,8 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             d_o = c.metrics["oracle"]
             ratio = d_dt["cycle_time_s"] / d_o["cycle_time_s"]
             rows.append((f"§3.3 {sc}: DT-based cycle time against the oracle's (ours: the DT loop on the machine's true linear dynamics)", "-",
-                         f"{ratio:.3f} ({d_dt['cycle_time_s']:.2f} s against {d_o['cycle_time_s']:.2f} s; the oracle {'meets' if _meets(c, 'oracle') else 'violates'} the tolerance)", "goal ≤ 1.05: " + ("met" if ratio <= 1.05 else "**not met**")))  # fmt: skip
+                         f"{ratio:.3f} ({d_dt['cycle_time_s']:.2f} s against {d_o['cycle_time_s']:.2f} s; the oracle {'meets' if _meets(c, 'oracle') else 'violates'} the tolerance)",
+                         "goal ≤ 1.05 with the tolerance held: " + ("met" if ratio <= 1.05 and _meets(c, "dt") else ("**not met** (the DT-based run violates the tolerance)" if ratio <= 1.05 else "**not met**"))))  # fmt: skip
             facts[f"dt_over_oracle_{sc}"] = {"ours": ratio, "goal": 1.05, "oracle_meets": _meets(c, "oracle")}
         for label, other in (("the identified Ĝ (static gain 1)", ident.get(sc)), ("the seed's fixed margin (E_max 0.8 × tolerance) and n2 = 2", seedm.get(sc))):
             if other is None or "dt" not in other.metrics:
@@ -196,7 +197,9 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         if sm is not None and "dt" in sm.metrics:
             d = sm.metrics["dt"]
             s += (f" At the seed's fixed margin (E_max {sm.limits.e_max_mm:g} mm) with n2 = {sm.settings['n2']}, the DT-based run takes {d['cycle_time_s']:.2f} s and "
-                  + ("meets" if _meets(sm, "dt") else f"**exceeds** the tolerance on {d['tolerance_violation_samples']} samples (max {d['max_contour_error_mm'] * 1e3:.0f} µm): two past x̂ steps cannot carry the structural mode's response over the LP's horizon, and a fixed 30 µm margin is less than the twin's misses") + ".")  # fmt: skip
+                  + ("meets the tolerance" if _meets(sm, "dt") else f"**exceeds** the tolerance on {d['tolerance_violation_samples']} samples (max {d['max_contour_error_mm'] * 1e3:.0f} µm): "
+                     f"{sm.settings['n2']} past x̂ steps cannot carry the structural mode's response over the LP's horizon, and a fixed {(sm.tolerance_mm - sm.limits.e_max_mm) * 1e3:.0f} µm margin "
+                     f"is less than the twin's misses") + ".")  # fmt: skip
         if cons.get("scale") == 1.0 and cons.get("meets_tolerance"):
             s += (" **Why the seed's gain does not appear:** on this machine the conservative profile meets the tolerance at the full kinematic limits "
                   "(no scaling down is needed), so the kinematic limits, not the tolerance, set every method's cycle time")  # fmt: skip
@@ -319,7 +322,7 @@ def _sweep_figure(pts, kinematic, bound, reference):
         d = reference.metrics["conservative"]
         ax_t.plot([reference.tolerance_mm], [d["cycle_time_s"]], "s", color=COLORS["conservative"], label=f"conservative at {reference.tolerance_mm:g} mm")
     ax_e.plot(tol, tol * 1e3, color="k", ls="--", lw=0.8, label="the tolerance")
-    ax_t.set_xlabel("contour tolerance (mm); E_max = 0.8 × tolerance")
+    ax_t.set_xlabel("contour tolerance (mm); physics-based E_max = 0.8 × tolerance, DT and oracle: the adaptive margin")
     ax_t.set_ylabel("cycle time (s)")
     ax_e.set_xlabel("contour tolerance (mm)")
     ax_e.set_ylabel("max measured contour error (µm)")
@@ -372,7 +375,7 @@ def tolerance_sweep_section(comparisons, kinematic=None, bound=None, reference=N
     blocks = [
         Text(text + ("\n\n" + "\n".join(lines) if lines else "")),
         Table(
-            ("tolerance (mm)", "E_max at the start (mm)", *(f"{LABELS[m]}: {what}" for m in shown for what in ("cycle (s)", "max contour (µm)", "samples over"))),
+            ("tolerance (mm)", "E_max (mm; physics-based throughout, DT and oracle only without calibration)", *(f"{LABELS[m]}: {what}" for m in shown for what in ("cycle (s)", "max contour (µm)", "samples over"))),
             tuple(rows),
             caption="Cycle time and measured contour error against the tolerance (air)",
         ),
