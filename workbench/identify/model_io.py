@@ -33,6 +33,19 @@ FORMAT = "feedrate-twin.axis-model"
 VERSION = 1
 
 
+
+def source_name(source: str) -> str:
+    """A run's or model's ``source`` as outputs name it: an existing file relative to the checkout
+    (:func:`workbench.provenance.repo_path`), anything else ("simulation", a description) as it is."""
+    from pathlib import Path
+
+    from workbench.provenance import repo_path
+
+    try:
+        return repo_path(source) if source and Path(source).exists() else source
+    except OSError:  # a description too long or odd to be a file name
+        return source
+
 def _roots_json(roots) -> list[dict]:
     return [
         {"re": float(r.z.real), "im": float(r.z.imag), "f_hz": None if math.isnan(r.f_hz) else r.f_hz, "zeta": None if math.isnan(r.zeta) else r.zeta}
@@ -108,7 +121,7 @@ def model_to_dict(model: AxisModel, *, order_scan=None, input_format: str = "") 
         out["order_scan"] = [
             {"nb": nb, "na": na, "rel_err_rms": rms, "rel_err_max": mx, "reflected_poles": refl} for nb, na, rms, mx, refl in order_scan.rows
         ]
-    out["input"] = {"path": model.source, "sha256": model.sha256, "format": input_format}
+    out["input"] = {"path": source_name(model.source), "sha256": model.sha256, "format": input_format}
     out["settings"] = model.settings
     out["timings_s"] = model.timings_s
     out["provenance"] = provenance()

@@ -119,7 +119,7 @@ def _scan_figure(scans: list[AxisOrderScan]):
 )
 def identification_section(models, scans=(), references=(), *, title, model_files, progress=None):
     """The report section of an identification: summary, Bode plots, poles/zeros, order scan, Eq. 16."""
-    from workbench.identify.model_io import model_to_dict
+    from workbench.identify.model_io import model_to_dict, source_name
     from workbench.identify.plot import bode_plot
     from workbench.report.section import Section, Table, Text, svg_figure
 
@@ -135,7 +135,8 @@ def identification_section(models, scans=(), references=(), *, title, model_file
     files: dict[str, bytes] = {}
     lines = []
     for m in models:
-        lines.append(f"- axis **{m.axis}**: `{m.source}` (sha256 `{next(iter(m.sha256.values()), '')[:12]}…`)" if m.sha256 else f"- axis **{m.axis}**: `{m.source}`")
+        src = source_name(m.source)
+        lines.append(f"- axis **{m.axis}**: `{src}` (sha256 `{next(iter(m.sha256.values()), '')[:12]}…`)" if m.sha256 else f"- axis **{m.axis}**: `{src}`")
     blocks.append(
         Text(
             "Each axis model Ĝ(z) at the controller period is identified from a swept-sine test: commanded acceleration in, "

@@ -188,6 +188,7 @@ def _twin_figures(evals):
 )
 def twin_section(evaluations, *, title):
     """The twin on recorded runs: RMS prediction errors per axis and run, the seed's §3.3 figures beside, error plots, spectra."""
+    from workbench.identify.model_io import source_name
     from workbench.report.section import Section, Table, Text, fmt, svg_figure
 
     rows, metrics = [], {}
@@ -210,7 +211,7 @@ def twin_section(evaluations, *, title):
         key = f"{e.axis}_{e.scenario}" + ("" if e.physics.startswith("identified") else "_nominal")
         metrics[key] = {
             "physics": e.physics,
-            "source": e.source,
+            "source": source_name(e.source),
             "rms_physics_mm": e.rms_physics_mm,
             "rms_hybrid_mm": e.rms_hybrid_mm,
             "rms_hybrid_im_mm": e.rms_hybrid_im_mm,
