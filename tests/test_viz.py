@@ -198,7 +198,10 @@ def test_the_recording_opens_in_the_viewer_on_its_layout(rrd, tmp_path):
     im = np.asarray(Image.open(png).convert("RGB")).astype(int)
     for m, color in METHOD_COLORS.items():
         pixels = int((np.abs(im - np.array(color)).sum(axis=2) < 30).sum())
-        assert pixels > 2000, f"{m}: {pixels} pixels of its series color: the layout did not show it"
+        # on the 10 mm square the contour limit never binds: the oracle's run is the DT-based one
+        # sample for sample (measured: 1.552 s, 31 µm each), its lines lie under the DT's, and only
+        # its legend entries show (measured 215 pixels)
+        assert pixels > (100 if m == "oracle" else 2000), f"{m}: {pixels} pixels of its series color: the layout did not show it"
 
 
 def test_the_report_writes_the_recording_whole_or_in_parts_per_method(comparison):

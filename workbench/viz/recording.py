@@ -127,7 +127,7 @@ def comparison_recording(cmp, *, ts: float, length_mm: float, recording_id: str 
         rec.save(str(path), default_blueprint=_blueprint(methods))
         if cmp.path_points is not None:
             rec.log("path/desired", rr.LineStrips2D([cmp.path_points], colors=[[150, 150, 150]], radii=[0.05]), static=True)
-        lines = [f"# {cmp.scenario}: conservative vs physics-based vs DT-based", "", f"- tolerance: {cmp.tolerance_mm:g} mm",
+        lines = [f"# {cmp.scenario}: " + " vs ".join(METHOD_LABELS[m] for m in methods), "", f"- tolerance: {cmp.tolerance_mm:g} mm",
                  f"- E_max: {cmp.limits.e_max_mm:g} mm", f"- V_max: {cmp.limits.v_max_mm_s:g} mm/s, A_max: {cmp.limits.a_max_mm_s2:g} mm/s²"]  # fmt: skip
         lines += [f"- {k}: {v}" for k, v in cmp.settings.items()]
         rec.log("settings", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
