@@ -173,7 +173,10 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         "**Which Ĝ.** The headline comparisons use the seed's physics model, Eq. 16, as Ĝ: in the seed Ĝ *is* Eq. 16 and the machine departs "
         "from it, as the reference machine (v2) does with its structural modes (x at 12 Hz), lags and friction. The identified Ĝ (static gain held at 1) "
         "is the second comparison, in its own sections. The **oracle** is ours, not the seed's: the DT-based loop whose servo prediction goes through the "
-        "machine's true linear dynamics (same C, same data-driven part on top), the ceiling a perfect physics model gives with this pre-compensation."
+        "machine's true linear dynamics (same C, same data-driven part on top), meant as what a perfect physics model gives with this pre-compensation; "
+        "its twin and adaptive margin are its own, so it is no strict ceiling"
+        + (f" (here it is slower than the DT-based run in {' and '.join(slower)})" if (slower := [sc for sc, c in cmps.items() if "oracle" in c.metrics and "dt" in c.metrics and c.metrics["oracle"]["cycle_time_s"] > c.metrics["dt"]["cycle_time_s"]]) else "")
+        + "."
     )
     for sc, c in cmps.items():
         cons = c.metrics.get("conservative", {})
