@@ -175,6 +175,7 @@ class ClosedLoop:
         )
         # S: the horizon's desired positions, then its last one held over the rest samples
         self.S = np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.n_rest, 1))])
+        self.S_idx = np.concatenate([np.arange(self.n_h), np.full(self.n_rest, self.n_h - 1)])  # S as rows picked: S @ v == v[S_idx]
         # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
         n_k = self.n_ahead + self.n_h  # the known window (if any) and the horizon, extended by their last value
         self.E = {a: np.vstack([np.eye(n_k), np.tile(np.eye(n_k)[-1], (self.pre[a].preview - n_k, 1))]) for a in ("x", "y")}
@@ -260,8 +261,12 @@ class ClosedLoop:
     def predicted_contour(self, p, maps, x=None) -> np.ndarray:
         """|ε̃| of the plan ``p`` (n_h) on the true path with the servo maps (linear contour estimate
         at θ(p)), over the horizon and the rest samples after it (n_h + n_rest), mm."""
-        x = self.S @ (self.path.f(p) if x is None else x)
-        th = self.path.theta(self.S @ p)
+        if x is None:
+            x, fp = self.path.f_df(p)
+        else:
+            fp = self.path.df(p)
+        x = x[self.S_idx]
+        th = np.arctan2(fp[:, 1], fp[:, 0])[self.S_idx]
         eps = [x[:, i] - (maps[a][0] @ x[: self.n_h, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
         return np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
 
@@ -283,13 +288,12 @@ class ClosedLoop:
         return out
 
     def window_data(self, p_hist, p_e, maps) -> WindowData:
-        fp = self.path.df(p_e)
-        fpe = self.path.f(p_e)
+        fpe, fp = self.path.f_df(p_e)
         a = fpe - fp * p_e[:, None]
         x_hist = self.path.f(p_hist)
         C = d = None
         if np.isfinite(self.limits.e_max_mm):
-            th = self.path.theta(self.S @ p_e)
+            th = np.arctan2(fp[:, 1], fp[:, 0])[self.S_idx]  # θ(p_e), the rest samples at the horizon's last
             s, c = np.sin(th), np.cos(th)
             rows = []
             for i, ax in enumerate(("x", "y")):

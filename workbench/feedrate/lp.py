@@ -297,15 +297,32 @@ class MatrixLP:
         self.A_eq = np.zeros((2, self.n_var))  # terminal: the horizon ends at rest
         self.A_eq[0, n - 1], self.A_eq[0, n - 2] = 1, -1
         self.A_eq[1, n - 1], self.A_eq[1, n - 3] = 1, -1
+        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_w else 0)
+        self.n_ub = n_blocks * n + (2 * self.n_contour if self.has_contour else 0)
+        # sparse assembly: the rows are written into one dense buffer (the entries outside the
+        # blocks' patterns stay zero) and gathered into the constraint matrix's fixed column-wise
+        # pattern, found once from a window whose every structural entry is non-zero (a zero that
+        # a window has in that pattern is passed as an explicit zero, which HiGHS drops)
+        self._A = np.zeros((self.n_ub + 2, self.n_var))
+        self._A[self.n_ub:] = self.A_eq
+        ones = np.ones((n, 2))
+        template = WindowData(p_hist=np.zeros(3), x_hist=np.zeros((3, 2)), fp=ones, a=np.zeros((n, 2)),
+                              C=np.ones((self.n_contour, n)) if self.has_contour else None, d=np.zeros(self.n_contour) if self.has_contour else None)  # fmt: skip
+        self._rows(template)
+        from scipy import sparse
+
+        pattern = sparse.csc_matrix(self._A != 0)
+        self._indptr, self._indices = pattern.indptr.astype(np.int32), pattern.indices.astype(np.int32)
+        cols = np.repeat(np.arange(self.n_var), np.diff(pattern.indptr))
+        self._flat = pattern.indices.astype(np.int64) * self.n_var + cols  # C-order positions in the buffer
 
     def _rows(self, data: WindowData):
-        """Dense ``A_ub``, ``b_ub`` (rows: monotone, feed, ±accel x, ±accel y, (±jerk), (±contour))."""
-        n, nv = self.n_h, self.n_var
+        """``A_ub`` (a view of the dense buffer), ``b_ub`` (rows: monotone, feed, (±path jerk),
+        ±accel x, ±accel y, (±jerk), (±contour)); the buffer's last two rows are the terminal rows."""
+        n = self.n_h
         ph = np.asarray(data.p_hist, dtype=float)
-        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_w else 0)
-        n_rows = n_blocks * n + (2 * self.n_contour if self.has_contour else 0)
-        A = np.zeros((n_rows, nv))
-        b = np.empty(n_rows)
+        A = self._A
+        b = np.empty(self.n_ub)
         P = self.cols["p"]
         D1, D2, D3 = self.D1, self.D2, self.D3
         first = np.zeros(n)
@@ -344,16 +361,15 @@ class MatrixLP:
             e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
             put(data.C, e - data.d, "sc")
             put(-data.C, e + data.d, "sc")
-        return A, b
+        return A[: self.n_ub], b
 
     def solve(self, data: WindowData) -> Solution:
         import time
 
         import highspy
-        from scipy import sparse
 
         t0 = time.perf_counter()
-        A_ub, b_ub = self._rows(data)
+        _, b_ub = self._rows(data)
         n = self.n_h
         lo = np.zeros(self.n_var)
         hi = np.zeros(self.n_var)
@@ -366,19 +382,18 @@ class MatrixLP:
         if self.has_w:  # the path jerk's limit bounds w; smoothing prices it
             pj = self.limits.path_jerk_mm_s3
             hi[self.cols["w"]] = np.inf if pj is None else pj * self.ts**3 / self.length_mm
-        A = sparse.csc_matrix(np.vstack([A_ub, self.A_eq]))
         lp = highspy.HighsLp()
         lp.num_col_ = self.n_var
-        lp.num_row_ = A.shape[0]
+        lp.num_row_ = self.n_ub + 2
         lp.col_cost_ = self.c
         lp.col_lower_ = lo
         lp.col_upper_ = hi
         lp.row_lower_ = np.concatenate([np.full(b_ub.size, -highspy.kHighsInf), np.zeros(2)])
         lp.row_upper_ = np.concatenate([b_ub, np.zeros(2)])
         lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = A.indptr
-        lp.a_matrix_.index_ = A.indices
-        lp.a_matrix_.value_ = A.data
+        lp.a_matrix_.start_ = self._indptr
+        lp.a_matrix_.index_ = self._indices
+        lp.a_matrix_.value_ = self._A.ravel()[self._flat]
         if not hasattr(self, "_h"):
             self._h = _quiet_highs()
             self._basis = None

@@ -43,11 +43,18 @@ class Nurbs:
     weights: np.ndarray
     knots: np.ndarray
 
-    def _splines(self):
+    def _splines(self, order: int = 0) -> list:
+        """The homogeneous spline and its derivatives up to ``order``, built once (a hot path: the
+        feedrate LP evaluates the path several times per window)."""
         from scipy.interpolate import BSpline
 
-        c = np.column_stack((self.control_points * self.weights[:, None], self.weights))
-        return BSpline(self.knots, c, self.degree, extrapolate=False)
+        cache = self.__dict__.setdefault("_spline_cache", [])
+        if not cache:
+            c = np.column_stack((self.control_points * self.weights[:, None], self.weights))
+            cache.append(BSpline(self.knots, c, self.degree, extrapolate=False))
+        while len(cache) <= order:
+            cache.append(cache[0].derivative(len(cache)))
+        return cache[: order + 1]
 
     @property
     def domain(self) -> tuple[float, float]:
@@ -55,9 +62,8 @@ class Nurbs:
 
     def derivatives(self, u: np.ndarray, order: int = 2) -> list[np.ndarray]:
         """[C(u), C'(u), C''(u)] (each (len(u), 2), mm and mm per unit u) up to ``order``."""
-        spl = self._splines()
         u = np.clip(np.asarray(u, dtype=float), *self.domain)
-        h = [spl(u)] + [spl.derivative(k)(u) for k in range(1, order + 1)]
+        h = [spl(u) for spl in self._splines(order)]
         A = [d[:, :2] for d in h]
         w = [d[:, 2:] for d in h]
         C = A[0] / w[0]
@@ -145,6 +151,11 @@ class ArcLengthPath:
         """(len(p), 2) ``df/dp = L * unit tangent`` (mm per unit p)."""
         d1 = self.nurbs.derivatives(self.u_of_p(p), order=1)[1]
         return self.length_mm * d1 / np.linalg.norm(d1, axis=1, keepdims=True)
+
+    def f_df(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(f(p), df/dp)`` in one evaluation of the curve (the same values as :meth:`f`, :meth:`df`)."""
+        c, d1 = self.nurbs.derivatives(self.u_of_p(p), order=1)
+        return c, self.length_mm * d1 / np.linalg.norm(d1, axis=1, keepdims=True)
 
     def theta(self, p: np.ndarray) -> np.ndarray:
         """Inclination of the tangent (rad)."""
