@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from workbench.feedrate.lp import Limits, MatrixLP, WindowData, WindowLP, audit
+from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit, spline_basis
 from workbench.path.shapes import Circle, line, square
 
 TS = 0.002
@@ -34,19 +34,33 @@ def _window(path, n, p0, rng, contour: bool):
     return WindowData(p_hist=ph, x_hist=path.f(ph), fp=fp, a=path.f(pe) - fp * pe[:, None], C=C, d=d, p_lo=np.full(n, p0), p_hi=np.minimum(pe + 0.01, 1.0))
 
 
+def _pair(form, n_h, **kw):
+    """(the cvxpy reference, the HiGHS formulation) of ``form``: per sample or B-spline coefficients."""
+    if form == "samples":
+        return WindowLP(n_h, **kw), MatrixLP(n_h, **kw)
+    return WindowLP(n_h, knot_spacing=5, **kw), SplineLP(n_h, knot_spacing=5, **kw)
+
+
+FORMS = ["samples", "spline"]
+
+
+@pytest.mark.parametrize("form", FORMS)
 @pytest.mark.parametrize("e_max", [np.inf, 0.12])
 @pytest.mark.parametrize("j_max", [None, 2e6])
 @pytest.mark.parametrize("path_jerk", [None, 5e4])
-def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(e_max, j_max, path_jerk):
+def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(form, e_max, j_max, path_jerk):
     path = Circle(20.0)
     lim = Limits(30.0, 1000.0, j_max_mm_s3=j_max, e_max_mm=e_max, path_jerk_mm_s3=path_jerk)
-    a, b = WindowLP(60, ts=TS, length_mm=path.length_mm, limits=lim), MatrixLP(60, ts=TS, length_mm=path.length_mm, limits=lim)
+    a, b = _pair(form, 60, ts=TS, length_mm=path.length_mm, limits=lim)
     rng = np.random.default_rng(0)
     for p0 in (0.1, 0.4, 0.7):
         data = _window(path, 60, p0, rng, np.isfinite(e_max))
         sa, sb = a.solve(data), b.solve(data)
         assert sa.status == sb.status == "optimal"
-        assert np.max(np.abs(sa.p - sb.p)) < 1e-7
+        # per sample: the same vertex; B-spline coefficients: the same optimum within HiGHS's
+        # tolerances (the cost's range, 5 per coefficient to 8e4 per slack unit, leaves differences
+        # of up to 2e-6 in p either way between the two models, measured)
+        assert np.max(np.abs(sa.p - sb.p)) < (1e-7 if form == "samples" else 1e-2 * 30 * TS / path.length_mm)
         for s in (sa, sb):
             assert audit(s.p, data, ts=TS, length_mm=path.length_mm, limits=lim) == []
         # the audit is not a formality: it sees a plan that breaks the feed limit
@@ -60,7 +74,8 @@ def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(e_max, j_max, pat
             assert any("path jerk" in v for v in audit(kink, data, ts=TS, length_mm=path.length_mm, limits=lim))
 
 
-def test_contour_rows_over_the_rest_after_the_horizon_agree_between_solvers():
+@pytest.mark.parametrize("form", FORMS)
+def test_contour_rows_over_the_rest_after_the_horizon_agree_between_solvers(form):
     """Contour rows beyond the horizon (``n_contour`` > n_h: the error at rest after the plan's stop)
     in both formulations: the same optimum, audited, and binding rows there do change the plan."""
     path = Circle(20.0)
@@ -72,15 +87,16 @@ def test_contour_rows_over_the_rest_after_the_horizon_agree_between_solvers():
     # rows at rest that hold the progress: |Σp - target| <= E_max (1 + slack), the target between the trust region's floor and the free plan's
     target = 0.5 * (free.p.sum() + data.p_lo.sum())
     rest = WindowData(**{**data.__dict__, "C": np.vstack([data.C, np.ones((30, 60))]), "d": np.concatenate([data.d, np.full(30, -target)])})
-    a = WindowLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5, n_contour=90).solve(rest)
-    b = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5, n_contour=90).solve(rest)
-    assert a.status == b.status == "optimal" and np.max(np.abs(a.p - b.p)) < 1e-7
+    ra, rb = _pair(form, 60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5, n_contour=90)
+    a, b = ra.solve(rest), rb.solve(rest)
+    assert a.status == b.status == "optimal" and np.max(np.abs(a.p - b.p)) < (1e-7 if form == "samples" else 1e-2 * 30 * TS / L)
     assert audit(b.p, rest, ts=TS, length_mm=L, limits=lim, contour_slack=0.5) == []
     assert np.abs(rest.C[60:] @ free.p + rest.d[60:]).max() > 0.12 * 1.5  # without the rest rows the plan breaks them
     assert b.p.sum() < free.p.sum()
 
 
-def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_say():
+@pytest.mark.parametrize("form", FORMS)
+def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_say(form):
     path = Circle(20.0)
     lim = Limits(30.0, 1000.0, e_max_mm=0.12)
     L = path.length_mm
@@ -94,8 +110,8 @@ def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_
     plans = {}
     for sm in (0.0, 3.0):
         for cs in (0.1, np.inf):
-            a = WindowLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=cs, smoothing=sm).solve(data)
-            b = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=cs, smoothing=sm).solve(data)
+            ra, rb = _pair(form, 60, ts=TS, length_mm=L, limits=lim, contour_slack=cs, smoothing=sm)
+            a, b = ra.solve(data), rb.solve(data)
             assert a.status == b.status == "optimal"
             # the same optimum within a thousandth of a sample's travel at the feed limit (the smoothing cost makes it flat)
             assert np.max(np.abs(a.p - b.p)) < 1e-3 * 30 * TS / L
@@ -108,9 +124,44 @@ def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_
     assert plans[3.0, np.inf].sum() > 0.99 * plans[0.0, np.inf].sum()
     # contour rows nothing can hold: hard rows are infeasible, soft ones give the least violation
     bad = WindowData(**{**data.__dict__, "d": data.d + 1.0})
-    assert MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.1).solve(bad).status != "optimal"
-    soft = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=np.inf).solve(bad)
+    assert _pair(form, 60, ts=TS, length_mm=L, limits=lim, contour_slack=0.1)[1].solve(bad).status != "optimal"
+    soft = _pair(form, 60, ts=TS, length_mm=L, limits=lim, contour_slack=np.inf)[1].solve(bad)
     assert soft.status == "optimal" and audit(soft.p, bad, ts=TS, length_mm=L, limits=lim, contour_slack=np.inf) == []
+
+
+def test_spline_basis_is_a_partition_of_unity_that_reproduces_cubics():
+    """The B-spline basis over the horizon: rows sum to 1 (a constant p is a plan), and any cubic
+    in the sample index is reproduced exactly (its third difference, the path jerk, is free)."""
+    for n_h, h in ((60, 5), (60, 7), (17, 3)):
+        B = spline_basis(n_h, h)
+        assert B.shape == (n_h, 3 + int(np.ceil((n_h - 1) / h)))
+        assert np.allclose(B.sum(axis=1), 1.0, atol=1e-12)
+        k = np.arange(n_h, dtype=float)
+        cubic = 0.3 + 0.01 * k - 2e-4 * k**2 + 3e-6 * k**3
+        c, *_ = np.linalg.lstsq(B, cubic, rcond=None)
+        assert np.max(np.abs(B @ c - cubic)) < 1e-10
+    with pytest.raises(ValueError, match="knot_spacing"):
+        spline_basis(60, 0)
+
+
+def test_spline_lp_is_close_to_the_per_sample_lp():
+    """The B-spline LP gives up little progress against the LP over every sample (its feasible set
+    is a subset: every solution passes the per-sample audit)."""
+    path = Circle(20.0)
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+    L = path.length_mm
+    vs = 30 * TS / L  # p per sample at the feed limit
+    rng = np.random.default_rng(3)
+    samples, spline = MatrixLP(60, ts=TS, length_mm=L, limits=lim, smoothing=3.0), SplineLP(60, ts=TS, length_mm=L, limits=lim, smoothing=3.0)
+    for p0 in (0.1, 0.4, 0.7):
+        data = _window(path, 60, p0, rng, True)
+        a, b = samples.solve(data), spline.solve(data)
+        assert a.status == b.status == "optimal"
+        assert audit(b.p, data, ts=TS, length_mm=L, limits=lim) == []
+        assert b.p.sum() <= a.p.sum() + 1e-9  # a subset of the plans
+        progress = (a.p - data.p_hist[2]).sum()
+        assert a.p.sum() - b.p.sum() < 0.02 * progress  # under 2 % of the horizon's progress (measured: 0.9 % at most here)
+        assert progress > 10 * vs
 
 
 def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import WorkbenchError
-from workbench.feedrate.lp import Limits, MatrixLP, WindowData, WindowLP, audit
+from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit
 
 
 class FeedrateError(WorkbenchError, ValueError):
@@ -91,7 +91,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ClosedLoop:
     """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
+    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", knot_spacing: int = 5, margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
         from workbench.machine import Parts, SimulatedMachine
         from workbench.twin.lpfbs import Lpfbs
 
@@ -145,8 +145,8 @@ class ClosedLoop:
         self.keep = 1.0 - margin
         self.machine = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
         self.machine.reset({a: self.pre[a].u0 for a in ("x", "y")})
-        if solver not in ("highs", "cvxpy"):
-            raise FeedrateError(f"solver {solver!r}: expected highs (matrices to HiGHS) or cvxpy (the DPP model)")
+        if solver not in ("spline", "highs", "cvxpy"):
+            raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
         # the LP aims at the limits less a margin (room for its linearization error on the true path)
         # and may use a bounded slack up to the limits plus 1 % (the tolerance the true path is held to)
         from dataclasses import replace
@@ -169,9 +169,10 @@ class ClosedLoop:
         self.contour_slack = contour_slack
         # a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)
         self.infeasible_windows = infeasible_windows
-        self.lp = (MatrixLP if solver == "highs" else WindowLP)(
+        lp_kw = {"knot_spacing": knot_spacing} if solver == "spline" else {}
+        self.lp = {"spline": SplineLP, "highs": MatrixLP, "cvxpy": WindowLP}[solver](
             self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing,
-            n_contour=self.n_h + self.n_rest,
+            n_contour=self.n_h + self.n_rest, **lp_kw,
         )
         # S: the horizon's desired positions, then its last one held over the rest samples
         self.S = np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.n_rest, 1))])

@@ -168,6 +168,7 @@ def run_comparison(
     contour_slack: float = float("inf"),
     smoothing: float = 3.0,
     lookahead: bool = True,
+    solver: str = "highs",
     progress=None,
 ) -> Comparison:
     """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ.
@@ -200,7 +201,7 @@ def run_comparison(
         return r
 
     # the settings the optimizing methods share
-    loop = {"scenario": scenario, "limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "smoothing": smoothing, "lookahead": lookahead}
+    loop = {"scenario": scenario, "limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "smoothing": smoothing, "lookahead": lookahead, "solver": solver}
     twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "omegas": omegas, "lags": twin_lags,
                "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
     adaptive = {"tolerance_mm": tolerance_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}

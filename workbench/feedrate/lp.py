@@ -98,13 +98,22 @@ class Solution:
 class WindowLP:
     """The LP of one window, built once (DPP); :meth:`solve` sets the parameters and solves."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int | None = None):
         import cvxpy as cp
 
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
-        p = cp.Variable(n_h, name="p")
+        # ``knot_spacing``: the LP of :class:`SplineLP` (p = B c, one slack per acceleration and jerk
+        # row block, the path-jerk cost bounded per knot span), its reference
+        self.knot_spacing = knot_spacing
+        if knot_spacing is None:
+            p = cp.Variable(n_h, name="p")
+        else:
+            B = spline_basis(n_h, knot_spacing)
+            self.coef = cp.Variable(B.shape[1], name="c")
+            p = B @ self.coef
+        per = n_h if knot_spacing is None else 1  # slack variables per acceleration or jerk row block
         self.p_hist = cp.Parameter(3, name="p_hist")
         self.fp = [cp.Parameter(n_h, name=f"fp_{i}") for i in range(2)]
         self.a = [cp.Parameter(n_h, name=f"a_{i}") for i in range(2)]
@@ -124,13 +133,13 @@ class WindowLP:
             x = self.a[i] + cp.multiply(self.fp[i], p)
             xs = cp.hstack([self.x_hist[i], x])  # n_h + 3
             acc = xs[2:] - 2 * xs[1:-1] + xs[:-2]  # samples -1 .. n_h-1
-            sa = cp.Variable(n_h, nonneg=True, name=f"slack_accel_{i}")
+            sa = cp.Variable(per, nonneg=True, name=f"slack_accel_{i}")
             cons[f"accel_{i}"] = cp.abs(acc[1:]) <= a_lim + sa
             cons[f"accel_slack_{i}"] = sa <= slack * a_lim
             penalty = penalty + cp.sum(sa) / (slack * a_lim)
             if limits.j_max_mm_s3 is not None:
                 j_lim = limits.j_max_mm_s3 * ts**3
-                sj = cp.Variable(n_h, nonneg=True, name=f"slack_jerk_{i}")
+                sj = cp.Variable(per, nonneg=True, name=f"slack_jerk_{i}")
                 jerk = xs[3:] - 3 * xs[2:-1] + 3 * xs[1:-2] - xs[:-3]
                 cons[f"jerk_{i}"] = cp.abs(jerk) <= j_lim + sj
                 cons[f"jerk_slack_{i}"] = sj <= slack * j_lim
@@ -159,7 +168,14 @@ class WindowLP:
         if limits.path_jerk_mm_s3 is not None:
             cons["path_jerk"] = cp.abs(path_jerk) <= limits.path_jerk_mm_s3 * ts**3 / length_mm
         if smoothing > 0:
-            objective = objective - _smoothing_cost(smoothing, smoothing_jerk_mm_s3, v_step, ts, length_mm) * cp.sum(cp.abs(path_jerk))
+            cost = _smoothing_cost(smoothing, smoothing_jerk_mm_s3, v_step, ts, length_mm)
+            if knot_spacing is None:
+                objective = objective - cost * cp.sum(cp.abs(path_jerk))
+            else:  # one bound per knot span (as SplineLP)
+                span = np.minimum(np.arange(n_h) // knot_spacing, B.shape[1] - 4)
+                w = cp.Variable(int(span.max()) + 1, nonneg=True, name="w")
+                cons["path_jerk_span"] = cp.abs(path_jerk) <= w[span]
+                objective = objective - cost * (np.bincount(span) @ w)
         self.problem = cp.Problem(cp.Maximize(objective), list(cons.values()))
         if not self.problem.is_dpp():  # pragma: no cover - a formulation bug
             raise RuntimeError("the window LP is not DPP")
@@ -189,7 +205,7 @@ class WindowLP:
         dt = time.perf_counter() - t0
         if status != cp.OPTIMAL or self.p.value is None:
             return Solution(status=str(status), p=None, solve_s=dt)
-        return Solution(status="optimal", p=np.array(self.p.value, dtype=float), solve_s=dt)
+        return Solution(status="optimal", p=np.array(self.p.value, dtype=float).reshape(-1), solve_s=dt)
 
 
 def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, tol: float = 1e-7) -> list[str]:
@@ -256,6 +272,16 @@ def _quiet_highs():
         os.close(saved)
     h.setOptionValue("output_flag", False)
     return h
+
+
+def _pass_arrays(h, cost, col_lo, col_up, row_lo, row_up, indptr, indices, values) -> None:
+    """A column-wise LP (minimize) into the ``highspy.Highs`` ``h`` from numpy arrays as they are:
+    passing a ``HighsLp`` converts each array element by element (measured: 0.7 ms per solve at
+    this size, more than HiGHS's own work); HiGHS's infinity is ``inf``."""
+    import highspy
+
+    h.passModel(int(cost.size), int(row_lo.size), int(values.size), int(highspy.MatrixFormat.kColwise), int(highspy.ObjSense.kMinimize), 0.0,
+                cost, col_lo, col_up, row_lo, row_up, indptr[:-1], indices, values, np.zeros(cost.size, dtype=np.int32))  # fmt: skip
 
 
 class MatrixLP:
@@ -382,30 +408,25 @@ class MatrixLP:
         if self.has_w:  # the path jerk's limit bounds w; smoothing prices it
             pj = self.limits.path_jerk_mm_s3
             hi[self.cols["w"]] = np.inf if pj is None else pj * self.ts**3 / self.length_mm
-        lp = highspy.HighsLp()
-        lp.num_col_ = self.n_var
-        lp.num_row_ = self.n_ub + 2
-        lp.col_cost_ = self.c
-        lp.col_lower_ = lo
-        lp.col_upper_ = hi
-        lp.row_lower_ = np.concatenate([np.full(b_ub.size, -highspy.kHighsInf), np.zeros(2)])
-        lp.row_upper_ = np.concatenate([b_ub, np.zeros(2)])
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = self._indptr
-        lp.a_matrix_.index_ = self._indices
-        lp.a_matrix_.value_ = self._A.ravel()[self._flat]
+        row_lo = np.concatenate([np.full(b_ub.size, -np.inf), np.zeros(2)])
+        row_up = np.concatenate([b_ub, np.zeros(2)])
+        values = self._A.ravel()[self._flat]
         if not hasattr(self, "_h"):
             self._h = _quiet_highs()
             self._basis = None
         h = self._h
-        h.passModel(lp)
+
+        def load():
+            _pass_arrays(h, self.c, lo, hi, row_lo, row_up, self._indptr, self._indices, values)
+
+        load()
         if self._basis is not None:  # warm start: consecutive windows have the same structure
             h.setBasis(self._basis)
         h.run()
         status = h.getModelStatus()
         if status != highspy.HighsModelStatus.kOptimal and self._basis is not None:  # once more, cold
             self._basis = None
-            h.passModel(lp)
+            load()
             h.run()
             status = h.getModelStatus()
         if status == highspy.HighsModelStatus.kOptimal:
@@ -414,3 +435,216 @@ class MatrixLP:
         if status != highspy.HighsModelStatus.kOptimal:
             return Solution(status=h.modelStatusToString(status).lower(), p=None, solve_s=dt)
         return Solution(status="optimal", p=np.array(h.getSolution().col_value[:n]), solve_s=dt)
+
+
+def spline_basis(n_h: int, knot_spacing: int) -> np.ndarray:
+    """(n_h, n_c) uniform cubic B-spline basis sampled at the horizon's samples 0 .. n_h-1:
+    coefficient i's basis function starts at sample ``(i - 3) · knot_spacing``, and
+    ``n_c = 3 + ceil((n_h - 1) / knot_spacing)`` of them cover the horizon."""
+    from scipy.interpolate import BSpline
+
+    h = int(knot_spacing)
+    if h < 1:
+        raise ValueError(f"knot_spacing: expected an integer >= 1 (samples), found {knot_spacing!r}")
+    n_c = 3 + int(np.ceil((n_h - 1) / h))
+    t = (np.arange(n_c + 4) - 3.0) * h
+    return BSpline.design_matrix(np.arange(n_h, dtype=float), t, 3).toarray()
+
+
+class SplineLP:
+    """The window LP with ``p`` over the horizon as cubic B-spline coefficients (``p = B c``), to
+    HiGHS directly: the same objective and rows as :class:`MatrixLP`, each sampled exactly at every
+    sample of the horizon (monotonicity and feed, ``p <= 1`` and the trust region as ranged rows on
+    ``B c``; accelerations, jerks and contour rows as ``M B c``; the terminal rows on the last three
+    samples), so :func:`audit` holds its solutions as it holds :class:`MatrixLP`'s.
+
+    Smaller than :class:`MatrixLP` in its columns: ``n_c`` coefficients (15 for 60 samples every 5)
+    instead of ``n_h`` samples; one bounded slack per acceleration (and jerk) row block instead of
+    one per row (an L∞ penalty: the limits may be exceeded by up to ``slack`` on the rows of a block
+    together); the contour rows keep one slack per row (so an error already committed above the
+    limit relaxes its own row only); the path-jerk cost ``Σ|D³p|`` is bounded above by one variable
+    per knot span (the jerk of a cubic is constant inside a span). Variables ``[c, sa_x, sa_y,
+    (sj_x, sj_y), (sc: n_contour), (w: spans)]``.
+    """
+
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int = 5):
+        self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
+        self.contour_slack = slack if contour_slack is None else contour_slack
+        self.has_contour = bool(np.isfinite(limits.e_max_mm))
+        self.has_jerk = limits.j_max_mm_s3 is not None
+        self.n_contour = n_h if n_contour is None else n_contour
+        self.knot_spacing = int(knot_spacing)
+        self.B = spline_basis(n_h, self.knot_spacing)
+        n, nc = n_h, self.B.shape[1]
+        self.n_coef = nc
+        self.v_step = limits.v_max_mm_s * ts / length_mm
+        self.a_lim = limits.a_max_mm_s2 * ts**2
+        self.j_lim = limits.j_max_mm_s3 * ts**3 if self.has_jerk else None
+        self.smoothing = smoothing
+        self.has_w = smoothing > 0
+        # the span of each sample's D³ stencil (its last sample's span): one w per span
+        self.span = np.minimum(np.arange(n) // self.knot_spacing, nc - 4)
+        n_span = int(self.span.max()) + 1
+        blocks = ["c", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["w"] if self.has_w else [])
+        sizes = {"c": nc, "sc": self.n_contour, "w": n_span}
+        starts = np.concatenate([[0], np.cumsum([sizes.get(b, 1) for b in blocks])])
+        self.cols = {b: slice(int(starts[i]), int(starts[i + 1])) for i, b in enumerate(blocks)}
+        self.n_var = int(starts[-1])
+        D1 = np.eye(n) - np.eye(n, k=-1)
+        self.D2 = np.eye(n) - 2 * np.eye(n, k=-1) + np.eye(n, k=-2)
+        self.D3 = np.eye(n) - 3 * np.eye(n, k=-1) + 3 * np.eye(n, k=-2) - np.eye(n, k=-3)
+        self.D1B, self.D2B, self.D3B = D1 @ self.B, self.D2 @ self.B, self.D3 @ self.B
+        cost = np.zeros(self.n_var)
+        cost[self.cols["c"]] = -self.B.sum(axis=0)  # maximize Σ p = 1ᵀ B c
+        if self.has_w:
+            cost[self.cols["w"]] = _smoothing_cost(smoothing, smoothing_jerk_mm_s3, self.v_step, ts, length_mm) * np.bincount(self.span, minlength=n_span)
+        for b, lim, frac in (("sa0", self.a_lim, slack), ("sa1", self.a_lim, slack), ("sj0", self.j_lim, slack), ("sj1", self.j_lim, slack), ("sc", limits.e_max_mm, _soft_fraction(self.contour_slack))):
+            if b in self.cols:
+                cost[self.cols[b]] = 1e3 / (frac * lim)
+        self.c = cost
+        # rows: [ranged: D1 B c (feed, monotone), B c (p <= 1, trust region), (D3 B c: path-jerk limit
+        # without smoothing)], [path jerk ± w], [accel ±, per axis], [jerk ±], [contour ±], [terminal]
+        self._ranged = 2 + (1 if limits.path_jerk_mm_s3 is not None and not self.has_w else 0)
+        self.n_rows = self._ranged * n + (2 * n if self.has_w else 0) + 4 * n + (4 * n if self.has_jerk else 0) + (2 * self.n_contour if self.has_contour else 0) + 2
+        self._A = np.zeros((self.n_rows, self.n_var))
+        C = self.cols["c"]
+        A = self._A
+        A[0:n, C] = self.D1B
+        A[n: 2 * n, C] = self.B
+        r = 2 * n
+        if self._ranged == 3:
+            A[r: r + n, C] = self.D3B
+            r += n
+        if self.has_w:
+            W = np.zeros((n, n_span))
+            W[np.arange(n), self.span] = -1.0
+            A[r: r + n, C], A[r: r + n, self.cols["w"]] = self.D3B, W
+            A[r + n: r + 2 * n, C], A[r + n: r + 2 * n, self.cols["w"]] = -self.D3B, W
+            r += 2 * n
+        self._r_var = r  # the rows that change with the window start here
+        A[-2, C] = self.B[-1] - self.B[-2]
+        A[-1, C] = self.B[-1] - self.B[-3]
+        # the slack columns of the row blocks (fixed)
+        r = self._r_var
+        for i in range(2):
+            A[r: r + 2 * n, self.cols[f"sa{i}"]] = -1.0
+            r += 2 * n
+            if self.has_jerk:
+                A[r: r + 2 * n, self.cols[f"sj{i}"]] = -1.0
+                r += 2 * n
+        if self.has_contour:
+            k = self.n_contour
+            A[r: r + k, self.cols["sc"]] = -np.eye(k)
+            A[r + k: r + 2 * k, self.cols["sc"]] = -np.eye(k)
+        # the fixed sparsity pattern (every entry of the changing blocks is structurally non-zero)
+        from scipy import sparse
+
+        ones = np.ones((n, 2))
+        self._fill(WindowData(p_hist=np.zeros(3), x_hist=np.zeros((3, 2)), fp=ones, a=np.zeros((n, 2)),
+                              C=np.ones((self.n_contour, n)) if self.has_contour else None, d=np.zeros(self.n_contour) if self.has_contour else None))  # fmt: skip
+        pat = A != 0
+        for rows, D in self._varying:  # the acceleration and jerk rows: D diag(f') B, structurally |D| B (no cancellation)
+            pat[rows, C] |= (np.abs(D) @ self.B) > 0
+        pattern = sparse.csc_matrix(pat)
+        self._indptr, self._indices = pattern.indptr.astype(np.int32), pattern.indices.astype(np.int32)
+        cols = np.repeat(np.arange(self.n_var), np.diff(pattern.indptr))
+        self._flat = pattern.indices.astype(np.int64) * self.n_var + cols
+        self._h = None
+        self._basis = None
+
+    def _history(self, data: WindowData):
+        """The difference operators' history terms (the committed samples before the horizon)."""
+        n = self.n_h
+        ph = np.asarray(data.p_hist, dtype=float)
+        ext = np.concatenate([ph, np.zeros(n)])
+        first = np.zeros(n)
+        first[0] = ph[2]
+        c3 = -(3 * ext[2:-1] - 3 * ext[1:-2] + ext[:-3])[:n]
+        return first, c3
+
+    def _fill(self, data: WindowData):
+        """The window's rows into the buffer; returns ``(row_lower, row_upper, col_lower, col_upper)``."""
+        n, A, C = self.n_h, self._A, self.cols["c"]
+        inf = np.inf
+        first, c3 = self._history(data)
+        lo_r, up_r = np.full(self.n_rows, -inf), np.empty(self.n_rows)
+        lo_r[0:n], up_r[0:n] = first, self.v_step + first
+        lo_r[n: 2 * n] = -1.0 if data.p_lo is None else data.p_lo
+        up_r[n: 2 * n] = 1.0 if data.p_hi is None else np.minimum(data.p_hi, 1.0)
+        r = 2 * n
+        pj = self.limits.path_jerk_mm_s3
+        pj_lim = None if pj is None else pj * self.ts**3 / self.length_mm
+        varying = []
+        if self._ranged == 3:
+            lo_r[r: r + n], up_r[r: r + n] = -pj_lim - c3, pj_lim - c3
+            r += n
+        if self.has_w:
+            up_r[r: r + n], up_r[r + n: r + 2 * n] = -c3, c3
+            r += 2 * n
+        for i in range(2):
+            fp, a, xh = data.fp[:, i], data.a[:, i], data.x_hist[:, i]
+            a_ext = np.concatenate([xh, a])
+            GB = (self.D2 * fp[None, :]) @ self.B
+            const = a_ext[3:] - 2 * a_ext[2:-1] + a_ext[1:-2]
+            A[r: r + n, C], A[r + n: r + 2 * n, C] = GB, -GB
+            up_r[r: r + n], up_r[r + n: r + 2 * n] = self.a_lim - const, self.a_lim + const
+            varying.append((slice(r, r + 2 * n), np.vstack([self.D2, self.D2])))
+            r += 2 * n
+            if self.has_jerk:
+                JB = (self.D3 * fp[None, :]) @ self.B
+                cj = a_ext[3:] - 3 * a_ext[2:-1] + 3 * a_ext[1:-2] - a_ext[:-3]
+                A[r: r + n, C], A[r + n: r + 2 * n, C] = JB, -JB
+                up_r[r: r + n], up_r[r + n: r + 2 * n] = self.j_lim - cj, self.j_lim + cj
+                varying.append((slice(r, r + 2 * n), np.vstack([self.D3, self.D3])))
+                r += 2 * n
+        if self.has_contour:
+            k = self.n_contour
+            e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+            CB = data.C @ self.B
+            A[r: r + k, C], A[r + k: r + 2 * k, C] = CB, -CB
+            up_r[r: r + k], up_r[r + k: r + 2 * k] = e - data.d, e + data.d
+            r += 2 * k
+        lo_r[-2:], up_r[-2:] = 0.0, 0.0
+        self._varying = varying
+        lo_c, up_c = np.zeros(self.n_var), np.zeros(self.n_var)
+        lo_c[C], up_c[C] = -inf, inf
+        e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+        for blk, lim, frac in (("sa0", self.a_lim, self.slack), ("sa1", self.a_lim, self.slack), ("sj0", self.j_lim, self.slack), ("sj1", self.j_lim, self.slack), ("sc", e, self.contour_slack)):
+            if blk in self.cols:
+                up_c[self.cols[blk]] = frac * lim
+        if self.has_w:
+            up_c[self.cols["w"]] = inf if pj_lim is None else pj_lim
+        return lo_r, up_r, lo_c, up_c
+
+    def solve(self, data: WindowData) -> Solution:
+        import time
+
+        import highspy
+
+        t0 = time.perf_counter()
+        lo_r, up_r, lo_c, up_c = self._fill(data)
+        values = self._A.ravel()[self._flat]
+        if self._h is None:
+            self._h = _quiet_highs()
+        h = self._h
+
+        def load():
+            _pass_arrays(h, self.c, lo_c, up_c, lo_r, up_r, self._indptr, self._indices, values)
+
+        load()
+        if self._basis is not None:
+            h.setBasis(self._basis)
+        h.run()
+        status = h.getModelStatus()
+        if status != highspy.HighsModelStatus.kOptimal and self._basis is not None:  # once more, cold
+            self._basis = None
+            load()
+            h.run()
+            status = h.getModelStatus()
+        if status == highspy.HighsModelStatus.kOptimal:
+            self._basis = h.getBasis()
+        dt = time.perf_counter() - t0
+        if status != highspy.HighsModelStatus.kOptimal:
+            return Solution(status=h.modelStatusToString(status).lower(), p=None, solve_s=dt)
+        coef = np.array(h.getSolution().col_value[: self.n_coef])
+        return Solution(status="optimal", p=self.B @ coef, solve_s=dt)
