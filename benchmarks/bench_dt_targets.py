@@ -33,7 +33,7 @@ MACHINES = {
 SETTINGS = {"v_max_mm_s": 30.0, "a_max_m_s2": 1.0, "tolerance_mm": 0.15, "e_max_mm": 0.12, "n_w": 30, "n2": 2, "n3": 30, "ridge_lambda": 0.01, "forgetting": 1.0}
 
 
-def run_case(machine: str, scenario: str, seed: int, conservative: bool) -> dict:
+def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str = "spline") -> dict:
     """One comparison through the pipeline step (the defaults a user gets); its metrics per method."""
     from workbench.feedrate.steps import feedrate_comparison
     from workbench.machine import load_machine
@@ -44,7 +44,7 @@ def run_case(machine: str, scenario: str, seed: int, conservative: bool) -> dict
     t0 = time.perf_counter()
     c = feedrate_comparison(
         MACHINES[machine], REPO / "datasets" / "paths" / "butterfly_nurbs.json", scenario=scenario, j_max_m_s3=None, path_jerk_m_s3=None,
-        spindle_harmonics=harmonics, methods=methods, smoothing=3.0, lookahead=True, margin="adaptive", margin_quantile=1.0, twin_lags="validated",
+        spindle_harmonics=harmonics, methods=methods, smoothing=3.0, lookahead=True, margin="adaptive", margin_quantile=1.0, twin_lags="validated", lp=lp, knot_spacing=5,
         bisection_steps=8, seed=seed, n_tail=30, **SETTINGS,
     )  # fmt: skip
     out = {"machine": machine, "scenario": scenario, "seed": seed, "wall_s": time.perf_counter() - t0, "metrics": c.metrics,
@@ -69,12 +69,13 @@ def main() -> None:
     ap.add_argument("--scenarios", default="air,machining")
     ap.add_argument("--conservative", action="store_true", help="also the conservative bisection (its gain over conservative)")
     ap.add_argument("--jobs", type=int, default=2, help="cases run in parallel (processes)")
+    ap.add_argument("--lp", default="spline", choices=("spline", "samples"), help="the window LP's formulation")
     args = ap.parse_args()
     cases = [(mc, sc, int(s)) for mc in args.machines.split(",") for sc in args.scenarios.split(",") for s in args.seeds.split(",")]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases)))
-    print(f"{len(results)} cases in {time.perf_counter() - t0:.0f} s ({args.jobs} processes)")
+        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases), [args.lp] * len(cases)))
+    print(f"{len(results)} cases in {time.perf_counter() - t0:.0f} s ({args.jobs} processes), lp = {args.lp}")
     head = f"{'machine':10s} {'scenario':10s} {'seed':>4s} | {'physics s / over / µm':>22s} | {'DT s / over / µm':>20s} | {'oracle s / over / µm':>21s} | {'DT/oracle':>9s} | {'n2 DT x,y':>9s} | {'TV DT/phys':>10s} | targets"
     print(head)
     print("-" * len(head))

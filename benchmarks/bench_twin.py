@@ -1,7 +1,8 @@
 """Speed of the twin's on-line parts (issue 6).
 
 - RLS updates per second of ``HybridModel.partial_fit`` (n2 = 2, n3 = 30, with an internal model
-  at two frequencies: 65 features), batches of 30, feature construction included, next to
+  at two frequencies: 65 features), batches of 30, feature construction included (the exact block
+  update, and the sample-by-sample recursion it replaced), next to
   padasip's ``FilterRLS`` of the same size (forgetting mu = 1) on the same feature rows and targets
   in the same process (padasip is installed for this benchmark only: ``pip install padasip``);
   both runs' weights are compared at the end.
@@ -45,6 +46,13 @@ def main() -> None:
         return m
 
     t_ours, m = best_of(args.repeat, ours)
+    # the same updates sample by sample (Eq. 5 as written: the recursion the block update replaced)
+    block = HybridModel._rls
+    HybridModel._rls = classmethod(lambda cls, Psi, x, good, W, P, f0, innov: cls._rls_sequential(Psi, x, good, W, P, f0, innov))
+    try:
+        t_seq, m_seq = best_of(args.repeat, ours)
+    finally:
+        HybridModel._rls = block
     d = m.n_features
     # the same rows for padasip, built once (not timed)
     m0 = HybridModel(2, 30, internal_model_omegas=oms, ts=ts).fit(xh[:n0], x[:n0])
@@ -53,7 +61,8 @@ def main() -> None:
     m0.xhat_hist_, m0.e_hist_, m0.et_hist_ = np.full(2, xh[0]), np.zeros(30), np.zeros(30)
     Psi = m0._features(xh, e, et)[n0:]
     lines = [f"RLS, {d} features, {n - n0} updates in batches of 30 (best of {args.repeat}):"]
-    lines.append(f"  workbench HybridModel.partial_fit   {t_ours:7.3f} s   {(n - n0) / t_ours:10.0f} updates/s   (features built per batch, guard and health included)")
+    lines.append(f"  workbench HybridModel.partial_fit   {t_ours:7.3f} s   {(n - n0) / t_ours:10.0f} updates/s   (exact block update per batch; features built per batch, guard and health included)")
+    lines.append(f"  the same, sample by sample          {t_seq:7.3f} s   {(n - n0) / t_seq:10.0f} updates/s   ({t_seq / t_ours:.2f}x the block update's time; weights differ by {np.max(np.abs(m.W_ - m_seq.W_)) / np.max(np.abs(m.W_)):.1e} relative)")
     try:
         from padasip.filters import FilterRLS
 

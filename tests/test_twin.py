@@ -57,6 +57,30 @@ def test_rls_equals_exponentially_weighted_batch_ridge(omegas, f0):
     assert m.n_updates_ == n_rls and not m.resets_
 
 
+@pytest.mark.parametrize("f0", [1.0, 0.98])
+@pytest.mark.parametrize("batch", [1, 30, 64, 200])
+def test_block_rls_equals_the_sample_by_sample_recursion(f0, batch):
+    """The exact block update (Woodbury) against Eq. 5 sample by sample: weights, covariance and
+    every a-priori error to 1e-9 (relative), unmeasured samples skipped alike, across block and
+    batch boundaries."""
+    rng = np.random.default_rng(7)
+    d, n = 24, 400
+    R = rng.normal(size=(n, d)) * np.geomspace(1, 1e-2, d)  # feature scales as unequal as the twin's
+    y = R @ rng.normal(size=d) + 0.01 * rng.normal(size=n)
+    good = rng.random(n) > 0.05
+    W0, P0 = rng.normal(size=d) * 0.1, np.eye(d) * 100.0
+    ws, ps, es = HybridModel._rls_sequential(R, y, good, W0.copy(), P0.copy(), f0, np.empty(int(good.sum())))
+    wb, pb, eb, i = W0.copy(), P0.copy(), np.empty(int(good.sum())), 0
+    for j in range(0, n, batch):
+        k = int(good[j: j + batch].sum())
+        wb, pb, e = HybridModel._rls(R[j: j + batch], y[j: j + batch], good[j: j + batch], wb, pb, f0, np.empty(k))
+        eb[i: i + k] = e
+        i += k
+    assert np.max(np.abs(wb - ws)) <= 1e-9 * np.max(np.abs(ws))
+    assert np.max(np.abs(pb - ps)) <= 1e-9 * np.max(np.abs(ps))
+    assert np.max(np.abs(eb - es)) <= 1e-9 * np.max(np.abs(es))
+
+
 def test_rls_with_forgetting_one_equals_ridge_on_all_samples():
     xh, x = _data(seed=1)
     a = HybridModel(2, 20, ridge_lambda=0.01, internal_model_omegas=[523.6], ts=TS).fit(xh[:30], x[:30])

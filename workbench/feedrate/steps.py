@@ -34,11 +34,13 @@ from workbench.pipeline.schema import Input, Param
         "margin": Param("str", "DT and oracle: adaptive holds each window below the tolerance less the recent misses of the contour prediction (measured distance to the path minus the planned magnitude of ε̃), starting from the misses of the twin's validation on the pre-training cycle; fixed keeps e_max_mm (the seed's 25 % safety factor)", default="adaptive", choices=("adaptive", "fixed")),
         "margin_quantile": Param("float", "adaptive margin: the quantile of the misses over the last 20 windows taken off the tolerance (1: the largest)", default=1.0, min=0.5, max=1.0),
         "twin_lags": Param("str", "DT and oracle: validated chooses each axis's n2 by the one-standard-error rule on the horizon-long prediction error over the second half of the pre-training cycle (among 1, 2, 3, 4, 6, 8, 12, 16); fixed uses n2", default="validated", choices=("validated", "fixed")),
+        "lp": Param("str", "the window LP's decision variable: spline, the path variable as cubic B-spline coefficients (every knot_spacing samples; every row still sampled at every sample); samples, one per sample (the issue-7 formulation, about 3x the solve time)", default="spline", choices=("spline", "samples")),
+        "knot_spacing": Param("int", "lp = spline: samples between knots (5: 15 coefficients over the 60-sample horizon, half the conservative profile's 20 ms jerk time)", default=5, min=1, max=30),
         "bisection_steps": Param("int", "conservative: bisection steps of the limits' scale", default=8, min=1, max=20),
         "seed": Param("int", "seed of the machine's sensor noise", default=0, min=0),
     },
 )
-def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, margin, margin_quantile, twin_lags, bisection_steps, seed, progress=None):
+def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, margin, margin_quantile, twin_lags, lp, knot_spacing, bisection_steps, seed, progress=None):
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
     import numpy as np
 
@@ -69,7 +71,8 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     )
     c = run_comparison(
         path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
-        forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, smoothing=smoothing, lookahead=lookahead, progress=progress,
+        forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, smoothing=smoothing, lookahead=lookahead,
+        solver="spline" if lp == "spline" else "highs", knot_spacing=knot_spacing, progress=progress,
     )  # fmt: skip
     from workbench.provenance import repo_path
 

@@ -55,6 +55,16 @@ def _as_batch(v, name: str) -> np.ndarray:
     return a
 
 
+def _cond_sym(P: np.ndarray) -> float:
+    """The 2-norm condition number of a symmetric matrix (from its eigenvalues: a third of an SVD's
+    time at 64 features); inf where singular or not finite."""
+    try:
+        lam = np.abs(np.linalg.eigvalsh(P))
+    except np.linalg.LinAlgError:
+        return float("inf")
+    return float(lam.max() / lam.min()) if lam.min() > 0 else float("inf")
+
+
 class HybridModel:
     """Hybrid servo-error model of one axis (scikit-learn style; see the module doc).
 
@@ -151,12 +161,9 @@ class HybridModel:
         self.e_hist_ = np.concatenate([self.e_hist_, e])[-self.n3:]
         return et
 
-    def _health(self, batch: int, samples: int, innov: np.ndarray, reset: str | None) -> None:
+    def _health(self, batch: int, samples: int, innov: np.ndarray, reset: str | None, cond: float | None = None) -> None:
         tr = float(np.trace(self.P_))
-        try:
-            cond = float(np.linalg.cond(self.P_))
-        except np.linalg.LinAlgError:
-            cond = float("inf")
+        cond = _cond_sym(self.P_) if cond is None else cond
         with np.errstate(over="ignore", invalid="ignore"):
             rms = float(np.sqrt(np.mean(innov**2))) / self._k if innov.size else float("nan")  # mm
         self.health_.append(Health(batch, samples, tr, cond, rms, reset))
@@ -222,20 +229,71 @@ class HybridModel:
         if not (np.isfinite(W).all() and np.isfinite(P).all()):
             reasons.append("non-finite weights or covariance: state before the batch kept, P reset")
             W, P = W0, self.P_init_.copy()
-        elif tr > self.max_trace or np.linalg.cond(P) > self.max_cond:
+        elif tr > self.max_trace or (cond := _cond_sym(P)) > self.max_cond:
             reasons.append(f"covariance wind-up (trace {tr:.3g}, limit {self.max_trace:.3g}): P reset to its initial value")
             P = self.P_init_.copy()
+            cond = None
         self.W_, self.P_ = W, P
         self.n_updates_ += int(good.sum())
         self._advance(x_hat, e)
-        self._health(batch, int(good.sum()), innov, "; ".join(reasons) or None)
+        self._health(batch, int(good.sum()), innov, "; ".join(reasons) or None, cond=None if reasons else cond)
         if reasons:
             self.resets_.append(self.health_[-1])
         return self
 
+    #: rows per exact block update (the block's Gram matrix is this size squared)
+    RLS_BLOCK = 64
+
+    @classmethod
+    def _rls(cls, Psi, x, good, W, P, f0, innov):
+        """Eq. 5 over the rows of ``Psi`` whose target is measured; returns ``(W, P, innovations)``.
+
+        Exact block updates of up to :attr:`RLS_BLOCK` rows (see :meth:`_rls_block`); where a block's
+        Gram matrix is not positive definite (non-finite or overflowing state), the sample-by-sample
+        recursion :meth:`_rls_sequential` (and then the guard in :meth:`partial_fit`)."""
+        R, y = Psi[good], x[good]
+        i = 0
+        for j in range(0, y.size, cls.RLS_BLOCK):
+            Rb, yb = R[j: j + cls.RLS_BLOCK], y[j: j + cls.RLS_BLOCK]
+            try:
+                W, P, e = cls._rls_block(Rb, yb, W, P, f0)
+            except np.linalg.LinAlgError:
+                e = np.empty(yb.size)
+                W, P, e = cls._rls_sequential(Rb, yb, np.ones(yb.size, dtype=bool), W, P, f0, e)
+            innov[i: i + e.size] = e
+            i += e.size
+        return W, P, innov
+
     @staticmethod
-    def _rls(Psi, x, good, W, P, f0, innov):
-        """Eq. 5 over the rows of ``Psi`` whose target is measured; returns ``(W, P, innovations)``."""
+    def _rls_block(R, y, W, P, f0):
+        """``n`` sequential RLS steps (Eq. 5, forgetting ``f0``) at once, exactly: they are the
+        posterior of the weights under the prior ``(W, P)`` with sample ``i``'s noise variance
+        ``f0^i`` (i = 1..n), so with ``S = R P Rᵀ + diag(f0^i) = G Gᵀ`` (Cholesky),
+        ``W' = W + P Rᵀ S⁻¹ (y - R W)``, ``P' = f0⁻ⁿ (P - P Rᵀ S⁻¹ R P)`` (Woodbury), and the
+        sequential a-priori errors are the innovations ``diag(G) G⁻¹ (y - R W)``.
+        ``R``: (n, d) feature rows, ``y``: (n,); returns ``(W', P', innovations (n,))``."""
+        from scipy.linalg import solve_triangular
+
+        n = y.size
+        if n == 0:
+            return W, P, np.zeros(0)
+        Q = P @ R.T  # (d, n)
+        S = R @ Q
+        S[np.diag_indices(n)] += f0 ** np.arange(1, n + 1) if f0 != 1.0 else 1.0
+        if not np.isfinite(S).all():  # overflowing features: the recursion (and the guard) decide
+            raise np.linalg.LinAlgError("non-finite Gram matrix")
+        G = np.linalg.cholesky(S)  # LinAlgError where S is not positive definite
+        Z = solve_triangular(G, Q.T, lower=True, check_finite=False)  # (n, d) = G⁻¹ R P
+        u = solve_triangular(G, y - R @ W, lower=True, check_finite=False)
+        W = W + Z.T @ u
+        P = P - Z.T @ Z
+        if f0 != 1.0:
+            P = P / f0**n
+        return W, P, np.diag(G) * u
+
+    @staticmethod
+    def _rls_sequential(Psi, x, good, W, P, f0, innov):
+        """Eq. 5 sample by sample (the reference the block update is held to)."""
         i = 0
         for row, y, ok in zip(Psi, x, good):
             if not ok:
