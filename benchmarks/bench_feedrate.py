@@ -1,86 +1,150 @@
-"""Speed of the feedrate optimization (issue 7): LP solve time per window and compute against motion.
+"""Speed of the feedrate optimization (issue 18): the DT closed loop's compute against motion, by
+part, with the window LP on B-spline coefficients (``lp = spline``, the default) and on every
+sample (``samples``, the issue-7 formulation), both in this process.
 
-- The DT-based closed loop on the butterfly (air, Eq. 16 as Ĝ, the twin pre-trained on a
-  physics-based cycle, paper settings), ``--windows`` windows: compute time split by part (LP
-  solves, the servo model's affine maps, the rest) against the motion time (goal: compute /
-  motion <= 0.05 on this 2-core machine; the seed's whole machining trajectory took 2.04 s).
-- Every LP of that run is kept and solved again, in the same process, by :class:`MatrixLP`
-  (matrices to HiGHS, warm basis) and by :class:`WindowLP` (the cvxpy DPP model, the baseline):
-  median / p99 solve time (goal: median <= 3 ms) and the largest difference of their optima.
+- The comparison's DT-based run (the seed's settings on reference machine v2, the product's
+  defaults: adaptive margin, validated lags; Eq. 16 as Ĝ; the twin pre-trained on the physics-based
+  cycle) on the butterfly, air and machining, once per formulation. Printed per run: compute /
+  motion (goal <= 0.05; the seed's whole machining trajectory took 2.04 s, about 0.1 of its motion),
+  split into the parts of the loop (LP rows and solve, the servo maps, LPFBS commands, the twin's
+  prediction and RLS, the true-path checks, the rest), solves per window (goal: about 1), LP
+  median / p99 (goal <= 1 ms / 3 ms), cycle time, samples over the tolerance, max contour error.
+  The machine's own simulation is not compute (it stands for the real machine) and is printed apart.
+- Every LP of the spline run's air cycle solved again (a sample of 300): by ``SplineLP`` and by the
+  cvxpy model of the same LP (the reference the tests hold it to), and every LP of the samples run
+  by ``MatrixLP`` and the per-sample cvxpy model: median / p99 solve time and the largest difference
+  of the optima (in samples of travel at the feed limit).
 
-Run:  python benchmarks/bench_feedrate.py [--windows 120]
+Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline,samples]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections import defaultdict
 
 import numpy as np
+
+PARTS = {  # (class path, method) -> part
+    ("workbench.feedrate.lp", "SplineLP", "_fill"): "LP rows",
+    ("workbench.feedrate.lp", "MatrixLP", "_rows"): "LP rows",
+    ("workbench.feedrate.lp", "SplineLP", "solve"): "LP solve",
+    ("workbench.feedrate.lp", "MatrixLP", "solve"): "LP solve",
+    ("workbench.feedrate.planner", "WindowPlanner", "window_data"): "LP data (linearization, contour rows)",
+    ("workbench.feedrate.planner", "WindowPlanner", "true_violations"): "true-path checks",
+    ("workbench.feedrate.servo", "ServoPredictor", "maps"): "servo maps",
+    ("workbench.feedrate.servo", "ServoPredictor", "commands"): "LPFBS commands",
+    ("workbench.feedrate.servo", "ServoPredictor", "learn"): "twin: prediction and RLS",
+    ("workbench.feedrate.plant", "SimulatedPlant", "step"): "machine (simulation, not compute)",
+}
+
+
+def instrument(spent: dict, kept: dict, state: dict):
+    """Wrap the loop's parts with timers (accumulated per running method in ``spent``)."""
+    import importlib
+
+    from workbench.feedrate.closed_loop import ClosedLoop
+
+    for (mod, cls, meth), part in PARTS.items():
+        klass = getattr(importlib.import_module(mod), cls)
+        orig = getattr(klass, meth)
+
+        def timed(self, *a, _orig=orig, _part=part, _meth=meth, **k):
+            if not state["method"]:  # not inside a closed-loop run
+                return _orig(self, *a, **k)
+            t0 = time.perf_counter()
+            out = _orig(self, *a, **k)
+            spent[state["method"]][_part] += time.perf_counter() - t0
+            if _meth == "solve":
+                kept[state["method"]].append(a[0])
+            return out
+
+        setattr(klass, meth, timed)
+    run = ClosedLoop.run
+
+    def run_timed(self, method, **k):
+        state["method"] = f"{state['tag']} {method}"
+        try:
+            return run(self, method, **k)
+        finally:
+            state["method"] = ""
+
+    ClosedLoop.run = run_timed
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--windows", type=int, default=120, help="closed-loop windows of 60 ms (the butterfly takes about 230)")
+    ap.add_argument("--scenarios", default="air,machining")
+    ap.add_argument("--forms", default="spline,samples", help="LP formulations (spline, samples)")
+    ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
     args = ap.parse_args()
 
-    from workbench.feedrate.closed_loop import ClosedLoop
-    from workbench.feedrate.lp import Limits, MatrixLP, WindowLP
+    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowLP
     from workbench.machine import load_machine
     from workbench.path.nurbs import butterfly
-    from workbench.twin.hybrid import HybridModel
 
     spec = load_machine()
     path = butterfly()
     models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
-    limits = Limits(30.0, 1000.0, e_max_mm=0.12)
-    phys = ClosedLoop(path, spec, models, scenario="air", limits=limits).run("physics", max_windows=args.windows)
-    twins = {a: HybridModel(2, 30, ridge_lambda=0.01).fit(phys.x_pred[:, i], phys.x_enc[:, i]) for i, a in enumerate("xy")}
-    cl = ClosedLoop(path, spec, models, scenario="air", limits=limits, twins=twins, seed=1)
+    limits = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)  # the seed's, the conservative profile's path jerk
+    spent, kept, state = defaultdict(lambda: defaultdict(float)), defaultdict(list), {"method": "", "tag": ""}
+    instrument(spent, kept, state)
+    results = {}
+    for form in args.forms.split(","):
+        for sc in args.scenarios.split(","):
+            state["tag"] = f"{form} {sc}"
+            omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
+            t0 = time.perf_counter()
+            c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"), solver="spline" if form == "spline" else "highs")
+            results[form, sc] = (c, time.perf_counter() - t0)
+    print("DT-based closed loop, butterfly, reference machine v2, the seed's settings (compute / motion by part)")
+    for (form, sc), (c, wall) in results.items():
+        r, m = c.runs["dt"], c.metrics["dt"]
+        motion = r.p.size * spec.ts
+        parts = spent[f"{form} {sc} dt"]
+        windows = r.p.size // 30
+        print(f"\n{form:8s} {sc:10s} {m['cycle_time_s']:.2f} s cycle, {m['tolerance_violation_samples']} samples over, max {m['max_contour_error_mm'] * 1e3:.0f} µm; "
+              f"{m['lp_solve_ms']['solves']} solves in {windows} windows ({m['lp_solve_ms']['solves'] / windows:.1f} per window); "
+              f"LP median {m['lp_solve_ms']['median']:.2f} ms, p99 {m['lp_solve_ms']['p99']:.2f} ms; comparison (physics + DT) {wall:.0f} s wall")  # fmt: skip
+        print(f"  {'part':<40s}{'s':>8s}{'/ motion':>10s}")
+        solve, rows = parts.get("LP solve", 0.0), parts.get("LP rows", 0.0)
+        shown = {"LP rows (assembly, inside the solve)": rows, "LP solve (HiGHS and its interface)": solve - rows}
+        shown.update({k: v for k, v in parts.items() if k not in ("LP solve", "LP rows", "machine (simulation, not compute)")})
+        shown["the rest of the loop"] = r.compute_s - sum(shown.values())
+        for k, v in shown.items():
+            print(f"  {k:<40s}{v:8.3f}{v / motion:10.3f}")
+        print(f"  {'total compute':<40s}{r.compute_s:8.3f}{r.compute_s / motion:10.3f}   (goal <= 0.05)")
+        mach = parts.get("machine (simulation, not compute)", 0.0)
+        print(f"  {'machine simulation (not compute)':<40s}{mach:8.3f}{mach / motion:10.3f}")
+    if args.resolve:
+        print("\nThe runs' LPs solved again, in this process (air, the DT run)")
+        print(f"  {'formulation':<44s}{'median ms':>10s}{'p99 ms':>9s}{'x cvxpy':>9s}   largest difference of the optima")
+        for form in args.forms.split(","):
+            datas = kept.get(f"{form} air dt", [])
+            if not datas:
+                continue
+            sample = datas[:: max(1, len(datas) // args.resolve)][: args.resolve]
+            c = results[form, "air"][0]
+            kw = {"ts": spec.ts, "length_mm": path.length_mm, "slack": 1.01 / 0.995 - 1.0, "contour_slack": np.inf, "smoothing": 3.0, "n_contour": 90}
+            from dataclasses import replace
 
-    kept, spent = [], {"LP solves": 0.0, "servo maps": 0.0}
-    solve, maps = cl.lp.solve, cl._servo_maps
-
-    def timed_solve(data):
-        s = solve(data)
-        kept.append(data)
-        spent["LP solves"] += s.solve_s
-        return s
-
-    def timed_maps(*args):
-        t0 = time.perf_counter()
-        out = maps(*args)
-        spent["servo maps"] += time.perf_counter() - t0
-        return out
-
-    cl.lp.solve, cl._servo_maps = timed_solve, timed_maps
-    r = cl.run("dt", max_windows=args.windows)
-    motion = r.p.size * spec.ts
-    print(f"DT-based closed loop, butterfly air, {r.p.size // cl.n_w} windows ({motion:.2f} s of motion, p = {r.p[-1]:.3f}), {len(kept)} LP solves")
-    print(f"  {'part':<28}{'compute (s)':>12}{'/ motion':>10}")
-    rest = r.compute_s - sum(spent.values())
-    for name, sec in (*spent.items(), ("the rest (LPFBS, twin, checks)", rest), ("total", r.compute_s)):
-        print(f"  {name:<28}{sec:>12.3f}{sec / motion:>10.3f}")
-    print(f"  goal: total / motion <= 0.05; solves per window {len(kept) / max(1, r.p.size // cl.n_w):.1f}")
-
-    lp_m = MatrixLP(cl.n_h, ts=cl.ts, length_mm=cl.L, limits=cl.lp_limits, slack=cl.lp.slack, contour_slack=cl.lp.contour_slack, smoothing=cl.lp.smoothing)
-    lp_c = WindowLP(cl.n_h, ts=cl.ts, length_mm=cl.L, limits=cl.lp_limits, slack=cl.lp.slack, contour_slack=cl.lp.contour_slack, smoothing=cl.lp.smoothing)
-    sample = kept[:: max(1, len(kept) // 200)]
-    times = {"MatrixLP (HiGHS direct)": [], "WindowLP (cvxpy, baseline)": []}
-    diff = 0.0
-    v_step = limits.v_max_mm_s * cl.ts / cl.L
-    for data in sample:
-        a, b = lp_m.solve(data), lp_c.solve(data)
-        times["MatrixLP (HiGHS direct)"].append(a.solve_s * 1e3)
-        times["WindowLP (cvxpy, baseline)"].append(b.solve_s * 1e3)
-        if a.p is not None and b.p is not None:
-            diff = max(diff, float(np.max(np.abs(a.p - b.p))) / v_step)
-    base = np.median(times["WindowLP (cvxpy, baseline)"])
-    print(f"\nThe run's LPs solved again ({len(sample)} of {len(kept)}; {cl.n_h} samples, contour and smoothing rows)")
-    print(f"  {'solver':<28}{'median ms':>10}{'p99 ms':>9}{'x baseline':>11}")
-    for name, t in times.items():
-        print(f"  {name:<28}{np.median(t):>10.2f}{np.percentile(t, 99):>9.2f}{np.median(t) / base:>11.3f}")
-    print(f"  largest difference of the optima: {diff:.2e} samples of travel at the feed limit; goal: median <= 3 ms")
+            lim = replace(limits, a_max_mm_s2=limits.a_max_mm_s2 * 0.995, e_max_mm=limits.e_max_mm * 0.995)
+            fast = SplineLP(60, limits=lim, knot_spacing=5, **kw) if form == "spline" else MatrixLP(60, limits=lim, **kw)
+            ref = WindowLP(60, limits=lim, knot_spacing=5 if form == "spline" else None, **kw)
+            t_f, t_r, diff = [], [], 0.0
+            v_step = limits.v_max_mm_s * spec.ts / path.length_mm
+            for d in sample:
+                a, b = fast.solve(d), ref.solve(d)
+                t_f.append(a.solve_s * 1e3)
+                t_r.append(b.solve_s * 1e3)
+                if a.p is not None and b.p is not None:
+                    diff = max(diff, float(np.max(np.abs(a.p - b.p))) / v_step)
+            name = f"{type(fast).__name__} ({fast.n_var} columns x {getattr(fast, 'n_rows', getattr(fast, 'n_ub', 0) + 2)} rows)"
+            print(f"  {name:<44s}{np.median(t_f):10.2f}{np.percentile(t_f, 99):9.2f}{np.median(t_f) / np.median(t_r):9.3f}   {diff:.1e} samples of travel ({len(sample)} LPs)")
+            print(f"  {'  cvxpy, the same LP (reference)':<44s}{np.median(t_r):10.2f}{np.percentile(t_r, 99):9.2f}{1.0:9.3f}")
+            del c
 
 
 if __name__ == "__main__":

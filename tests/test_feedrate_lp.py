@@ -166,10 +166,11 @@ def test_spline_lp_is_close_to_the_per_sample_lp():
 
 def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
     from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.plant import SimulatedPlant
 
     out = {}
     for sm in (0.0, 3.0):
-        r = ClosedLoop(Circle(5.0), spec, _models(spec), scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.05), smoothing=sm).run("physics")
+        r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05), smoothing=sm).run("physics")
         jerk = np.abs(np.diff(r.x_d, 3, axis=0)).max(axis=1) / TS**3
         moving = np.flatnonzero(np.diff(r.p) > 0)
         out[sm] = (np.percentile(jerk, 99), (moving[-1] - moving[0]) * TS)
@@ -183,11 +184,12 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
     at the square's corners the commands catch up at three times the feed limit (measured: 94 mm/s
     commanded, 84 mm/s on the encoders, 80 µm contour error); with it they stay at the feed limit."""
     from workbench.feedrate.closed_loop import ClosedLoop, PathDistance
+    from workbench.feedrate.plant import SimulatedPlant
 
     path = square(10.0)
     out = {}
     for la in (False, True):
-        r = ClosedLoop(path, spec, _models(spec), scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), lookahead=la).run("physics")
+        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.12), lookahead=la).run("physics")
         assert r.completed and r.p[-1] == pytest.approx(1.0)
         out[la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
     assert out[False][0] > 2 * 30.0 and out[True][0] < 1.1 * 30.0
@@ -197,9 +199,10 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
 @pytest.mark.parametrize("path", [line(20.0), Circle(5.0), square(10.0)], ids=["line", "circle", "square"])
 def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_rate(path, spec):
     from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.plant import SimulatedPlant
 
     lim = Limits(30.0, 1000.0, e_max_mm=0.05)
-    r = ClosedLoop(path, spec, _models(spec), scenario="air", limits=lim).run("physics", audit_every=True, max_windows=2000)
+    r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim).run("physics", audit_every=True, max_windows=2000)
     assert r.completed and not r.fallbacks
     assert r.audit_failures == []  # every LP solution, re-checked by audit()
     assert r.p[-1] == pytest.approx(1.0)
@@ -211,14 +214,15 @@ def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_
 @pytest.mark.parametrize("contour_slack", [float("inf"), 0.1], ids=["soft-contour-rows", "bounded-contour-slack"])
 def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec, contour_slack):
     from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.plant import SimulatedPlant
     from workbench.twin.hybrid import HybridModel
 
     path = square(10.0)
     models = _models(spec)
     # the twin learns the machine's errors on a physics-based cycle; 1 nm is below what it predicts even at rest
-    phys = ClosedLoop(path, spec, models, scenario="air", limits=Limits(30.0, 1000.0)).run("physics")
+    phys = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0)).run("physics")
     twins = {a: HybridModel(2, 30).fit(phys.x_pred[:, i], phys.x_enc[:, i]) for i, a in enumerate("xy")}
-    r = ClosedLoop(path, spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=1e-6), twins=twins, contour_slack=contour_slack).run("dt", max_windows=400)
+    r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=1e-6), twins=twins, contour_slack=contour_slack).run("dt", max_windows=400)
     assert not r.completed and r.message.startswith("stopped at p = ") and r.message.endswith("the machine was brought to rest")
     assert "the contour limit 1e-06 mm cannot be met (predicted " in r.message
     assert len(r.contour_exceeded) >= 10 and all(e["predicted_mm"] > e["limit_mm"] for e in r.contour_exceeded)

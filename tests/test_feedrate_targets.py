@@ -81,19 +81,22 @@ def test_select_n2_finds_the_lags_a_known_system_needs():
 
 
 def test_adaptive_margin_follows_the_misses():
-    from workbench.feedrate.closed_loop import ClosedLoop
-    from workbench.feedrate.lp import Limits
-    from workbench.path.nurbs import butterfly
+    from workbench.feedrate.margin import ContourMargin
 
-    spec = load_machine()
-    models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
-    cl = ClosedLoop(butterfly(), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, calibration_misses=np.array([0.01, 0.04, -0.02]))
-    assert cl._margin_limit([]) == pytest.approx(0.11)  # the calibration: tolerance - its largest miss
-    assert cl._margin_limit([np.array([0.07])]) == pytest.approx(0.08)
-    assert cl._margin_limit([np.array([0.5])]) == pytest.approx(0.25 * 0.15)  # never below a quarter of the tolerance
-    assert cl._margin_limit([np.array([-0.3])] * 25) == pytest.approx(0.15)  # the calibration out of the memory; never above the tolerance
-    bare = ClosedLoop(butterfly(), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15)
-    assert bare._margin_limit([]) == 0.12  # no history: the fixed E_max
+    def limit(misses, **kw):
+        m = ContourMargin(0.12, tolerance_mm=0.15, **kw)
+        for w in misses:
+            m.record(w)
+        return m.limit()
+
+    calib = np.array([0.01, 0.04, -0.02])
+    assert limit([], calibration=calib) == pytest.approx(0.11)  # the calibration: tolerance - its largest miss
+    assert limit([np.array([0.07])], calibration=calib) == pytest.approx(0.08)
+    assert limit([np.array([0.5])], calibration=calib) == pytest.approx(0.25 * 0.15)  # never below a quarter of the tolerance
+    assert limit([np.array([-0.3])] * 25, calibration=calib) == pytest.approx(0.15)  # the calibration out of the memory; never above the tolerance
+    assert limit([]) == 0.12  # no history: the fixed E_max
+    assert limit([np.array([0.0, 0.02, 0.04, 0.06])], quantile=0.5) == pytest.approx(0.15 - 0.03)  # a quantile of the misses
+    assert ContourMargin(0.12).limit() is None  # fixed: the LP's own E_max
 
 
 def _targets(machine, scenario, seed, methods=("physics", "dt", "oracle")):
@@ -104,7 +107,7 @@ def _targets(machine, scenario, seed, methods=("physics", "dt", "oracle")):
         machine, REPO / "datasets" / "paths" / "butterfly_nurbs.json", scenario=scenario, v_max_mm_s=30.0, a_max_m_s2=1.0, j_max_m_s3=None, path_jerk_m_s3=None,
         tolerance_mm=0.15, e_max_mm=0.12, n_w=30, n_tail=30, n2=2, n3=30, ridge_lambda=0.01, forgetting=1.0,
         spindle_harmonics=[int(h) for h in spec.cutting.harmonics] if scenario == "machining" else None, methods=list(methods), smoothing=3.0,
-        lookahead=True, margin="adaptive", margin_quantile=1.0, twin_lags="validated", bisection_steps=8, seed=seed,
+        lookahead=True, margin="adaptive", margin_quantile=1.0, twin_lags="validated", lp="spline", knot_spacing=5, bisection_steps=8, seed=seed,
     ).metrics  # fmt: skip
 
 

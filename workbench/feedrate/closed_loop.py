@@ -1,14 +1,22 @@
-"""Feedrate optimization closed-loop on the simulated machine: conservative, physics-based, DT-based.
+"""Feedrate optimization closed-loop: conservative, physics-based, DT-based (seed §3.3).
 
-For the optimizing methods, window by window (``n_w`` samples): the LP (:mod:`workbench.feedrate.lp`)
-plans ``p`` over a horizon of ``n_h = n_w + n_tail`` samples with the servo model's affine map
-(physics: the LPFBS map of Ĥ = Ĝ·C; DT: the hybrid model's map on top of it), re-linearized
-``n_relin`` times at its own solution; the window's desired positions ``f(p)`` go through LPFBS
-to commands, the machine runs them, the encoders come back and (DT) the hybrid model learns from
-them. A failed or non-optimal solve is recorded and the previous plan's tail (which ends at rest)
-is followed instead. The conservative method plans a jerk-limited trapezoidal feed under scaled
-limits, the scale found by bisection on the machine until the measured contour error meets the
-tolerance.
+For the optimizing methods, window by window (``n_w`` samples), :class:`ClosedLoop` runs its parts:
+
+    planner (window LP, linearization) ──► servo model: LPFBS commands ──► plant ──► encoders
+        ▲                                                                            │
+        └──── servo maps (physics, or the twin on top) ◄── twin learns (RLS) ◄───────┘
+                  contour limit (fixed, or tolerance − recent misses) ◄── measured misses
+
+- :class:`~workbench.feedrate.planner.WindowPlanner`: the LP over a horizon of ``n_h = n_w +
+  n_tail`` samples with the servo model's affine map, linearized sequentially, held to the true
+  path; a failed solve is recorded and the previous plan's tail (which ends at rest) followed;
+- :class:`~workbench.feedrate.servo.ServoPredictor`: LPFBS (Ĥ = Ĝ·C) and the hybrid model;
+- :class:`~workbench.feedrate.margin.ContourMargin`: each window's contour limit;
+- a :class:`~workbench.feedrate.plant.Plant` (the simulated machine: ``SimulatedPlant``).
+
+The conservative method (:func:`conservative_run`) plans a jerk-limited trapezoidal feed under
+scaled limits, the scale found by bisection on the machine until the measured contour error meets
+the tolerance (:func:`workbench.feedrate.compare.run_comparison`).
 
 Contour errors are measured: the distance from the encoder position to the path.
 """
@@ -21,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import WorkbenchError
-from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit
+from workbench.feedrate.lp import Limits
 
 
 class FeedrateError(WorkbenchError, ValueError):
@@ -84,20 +92,27 @@ class PathDistance:
         return best
 
 
-def _extend(x: np.ndarray, n: int) -> np.ndarray:
-    return np.concatenate([x, np.full(n - x.size, x[-1])]) if n > x.size else x[:n]
-
-
 class ClosedLoop:
-    """The machine, the pre-compensation and (optionally) the twin of both axes, window by window."""
+    """The planner, the servo model (pre-compensation and twin) and a plant, window by window.
 
-    def __init__(self, path, spec, models: dict, *, scenario: str, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, seed: int = 0, parts=None, solver: str = "highs", knot_spacing: int = 5, margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
-        from workbench.machine import Parts, SimulatedMachine
-        from workbench.twin.lpfbs import Lpfbs
+    Parts (issue 18): :class:`~workbench.feedrate.planner.WindowPlanner` (the window LP and its
+    linearization), :class:`~workbench.feedrate.servo.ServoPredictor` (LPFBS and the twin),
+    :class:`~workbench.feedrate.margin.ContourMargin` (each window's contour limit) and the
+    ``plant`` (:class:`~workbench.feedrate.plant.Plant`: the simulated machine, or anything that
+    takes a window of commands and returns the encoders; the loop never builds one).
+    """
 
-        self.path, self.spec, self.limits = path, spec, limits
-        self.ts = spec.ts
-        self.n_w, self.n_h, self.n_relin = n_w, n_w + n_tail, n_relin
+    def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, solver: str = "highs", knot_spacing: int = 5, margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
+        from workbench.feedrate.margin import ContourMargin
+        from workbench.feedrate.plant import Plant
+        from workbench.feedrate.planner import WindowPlanner
+        from workbench.feedrate.servo import ServoPredictor
+
+        if not isinstance(plant, Plant):
+            raise FeedrateError(f"plant: expected a Plant (ts, reset, step), found {type(plant).__name__}")
+        self.path, self.limits, self.plant = path, limits, plant
+        self.ts = plant.ts
+        self.n_w, self.n_h = n_w, n_w + n_tail
         if n_tail < 3:
             raise FeedrateError(f"n_tail: expected >= 3 samples (the horizon ends at rest), found {n_tail}")
         self.L = path.length_mm
@@ -113,208 +128,30 @@ class ClosedLoop:
         self.n_rest = n_tail if n_rest is None else n_rest
         if self.n_rest < 0:
             raise FeedrateError(f"n_rest: expected >= 0 samples, found {self.n_rest}")
-        n_pred = self.n_ahead + self.n_h + self.n_rest  # the servo maps' rows
         x0 = path.f(np.array([0.0]))[0]
-        self.pre = {}
-        # ``plant_models`` (the oracle): the servo prediction goes through these models (the
-        # machine's true linear dynamics) while the pre-compensation C stays LPFBS from ``models``
-        for i, a in enumerate(("x", "y")):
-            num, den = models[a]
-            plant = None if plant_models is None else plant_models[a]
-            pre = Lpfbs(num, den, self.ts, window=n_w, plant=plant)
-            if pre.preview < n_pred:
-                pre = Lpfbs(num, den, self.ts, window=n_w, preview=n_pred, plant=plant)
-            self.pre[a] = pre.start(x0[i])
+        self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models)
         self.twins = twins
-        # with ``tolerance_mm`` (the adaptive margin): the contour limit of each window is the
-        # tolerance less an upper quantile (``margin_quantile``; 1: the largest) of the recent misses
-        # of the contour prediction over ``margin_windows`` windows; a miss is the measured distance
-        # from the encoders to the path less the |ε̃| that the plan predicted for that sample when
-        # it was planned (so it covers the twin's error and Eq. 13's linear estimate alike).
-        # Its history starts with ``calibration_misses`` where given; without any, the limit is
-        # the fixed E_max until the first window is measured.
-        self.tolerance_mm = tolerance_mm
-        self.margin_windows = margin_windows
-        self.margin_quantile = margin_quantile
-        if tolerance_mm is not None and not (0.0 < margin_quantile <= 1.0):
-            raise FeedrateError(f"margin_quantile: expected a quantile in (0, 1], found {margin_quantile!r}")
+        self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_tail=n_tail, n_rest=self.n_rest, n_relin=n_relin, solver=solver, knot_spacing=knot_spacing,
+                                     margin=margin, contour_slack=contour_slack, smoothing=smoothing)  # fmt: skip
+        self.lp = self.planner.lp
+        self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=margin_windows, quantile=margin_quantile, calibration=calibration_misses)
         self.distance = PathDistance(path) if np.isfinite(limits.e_max_mm) else None  # the misses are measured either way (reported)
-        # ``calibration_misses``: misses measured before the run (e.g. the twin's validation on its
-        # pre-training cycle), taken as the history of one window until the run has its own
-        self.calibration = None if calibration_misses is None or not np.size(calibration_misses) else np.asarray(calibration_misses, dtype=float)
-        self.keep = 1.0 - margin
-        self.machine = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
-        self.machine.reset({a: self.pre[a].u0 for a in ("x", "y")})
-        if solver not in ("spline", "highs", "cvxpy"):
-            raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
-        # the LP aims at the limits less a margin (room for its linearization error on the true path)
-        # and may use a bounded slack up to the limits plus 1 % (the tolerance the true path is held to)
-        from dataclasses import replace
-
-        keep = self.keep
-        self.lp_limits = replace(
-            limits,
-            a_max_mm_s2=limits.a_max_mm_s2 * keep,
-            j_max_mm_s3=None if limits.j_max_mm_s3 is None else limits.j_max_mm_s3 * keep,
-            e_max_mm=limits.e_max_mm * keep,
-        )
-        # the contour rows are soft (an exact penalty: a solution that can hold them does): the twin
-        # learns every window, so the previous plan can miss the new prediction, and the errors of
-        # the next few samples are already set by the past; a hard row made the LP infeasible there
-        # and the fallback (braking to rest) excited the errors it was meant to avoid. Where a plan
-        # exceeds the limit in prediction, it is recorded (``RunRecord.contour_exceeded``).
-        # ``contour_slack`` finite: the slack is bounded at that fraction of E_max (hard beyond).
-        # ``smoothing``: the LP's cost of path jerk (see ``lp._smoothing_cost``): without it the
-        # solutions are bang-bang at the sample rate and ring the axes' structural modes
         self.contour_slack = contour_slack
         # a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)
         self.infeasible_windows = infeasible_windows
-        lp_kw = {"knot_spacing": knot_spacing} if solver == "spline" else {}
-        self.lp = {"spline": SplineLP, "highs": MatrixLP, "cvxpy": WindowLP}[solver](
-            self.n_h, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing,
-            n_contour=self.n_h + self.n_rest, **lp_kw,
-        )
-        # S: the horizon's desired positions, then its last one held over the rest samples
-        self.S = np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.n_rest, 1))])
-        self.S_idx = np.concatenate([np.arange(self.n_h), np.full(self.n_rest, self.n_h - 1)])  # S as rows picked: S @ v == v[S_idx]
-        # the path's speed limit in p per sample; the horizon's extension matrix for LPFBS
-        n_k = self.n_ahead + self.n_h  # the known window (if any) and the horizon, extended by their last value
-        self.E = {a: np.vstack([np.eye(n_k), np.tile(np.eye(n_k)[-1], (self.pre[a].preview - n_k, 1))]) for a in ("x", "y")}
-
-    def _margin_limit(self, misses: list) -> float | None:
-        """The adaptive margin's contour limit: the tolerance less the ``margin_quantile`` of the
-        misses of the last ``margin_windows`` windows (the calibration counting as one), within
-        [0.25, 1] × the tolerance; the fixed E_max while there is no history."""
-        history = ([self.calibration] if self.calibration is not None else []) + misses
-        if not history:
-            return self.limits.e_max_mm
-        q = float(np.quantile(np.concatenate(history[-self.margin_windows:]), self.margin_quantile))
-        return float(np.clip(self.tolerance_mm - max(q, 0.0), 0.25 * self.tolerance_mm, self.tolerance_mm))
-
-    def _free_run(self, p_hist) -> np.ndarray:
-        """The horizon if only the feed limit and 90 % of the acceleration limit along the path
-        acted: accelerate over the window from the entry speed, then brake to rest (p per sample)."""
-        v_step = self.limits.v_max_mm_s * self.ts / self.L
-        a_p = 0.9 * self.limits.a_max_mm_s2 * self.ts**2 / self.L
-        v, p, out = p_hist[2] - p_hist[1], p_hist[2], np.empty(self.n_h)
-        for k in range(self.n_h):
-            v = min(v + a_p, v_step) if k < self.n_w else max(v - a_p, 0.0)
-            p = min(p + v, 1.0)
-            out[k] = p
-        out[-3:] = out[-1]
-        return out
-
-    def _slp(self, j, p_hist, p_ref, maps, delta, iters, solve_ms, audits, audit_every, feasible_start=False):
-        """Sequential LP with a trust region from ``p_ref``: ``(plan or None, why)``. A solution that
-        fails on the true path shrinks the region; one that holds becomes the new reference."""
-        v_step = self.limits.v_max_mm_s * self.ts / self.L
-        sol, why = None, ""
-        for it in range(iters):
-            data = self.window_data(p_hist, p_ref, maps)
-            data.p_lo = np.maximum(p_ref - delta, p_hist[2])
-            data.p_hi = np.minimum(p_ref + delta, 1.0)
-            s = self.lp.solve(data)
-            solve_ms.append(s.solve_s * 1e3)
-            if s.status != "optimal":
-                why = f"LP {s.status} (iteration {it + 1})"
-                break
-            if audit_every:
-                bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack, contour_slack=self.lp.contour_slack)
-                if bad:
-                    audits.append({"window": j, "violations": bad})
-            lin = float(np.abs(data.C @ s.p + data.d).max()) if data.C is not None else 0.0
-            true_bad = self.true_violations(p_hist, s.p, maps, lin_contour_mm=lin)
-            if true_bad:
-                why = "; ".join(true_bad)
-                if not feasible_start and sol is None:
-                    break  # the quick try failed: leave it to the safe sequence
-                delta *= 0.25
-                continue
-            moved = np.max(np.abs(s.p - p_ref))
-            sol = p_ref = s.p
-            if moved < 0.02 * v_step:  # under 2 % of a sample's travel: the linearization has settled
-                break
-            delta = min(2 * delta, self.n_h * v_step)
-        return sol, why
-
-    def true_violations(self, p_hist, p, maps=None, tol: float = 0.01, lin_contour_mm: float = 0.0) -> list[str]:
-        """The plan on the true path ``f(p)`` (not the linearization): axis limits, and the predicted
-        contour error with the servo maps ``maps`` (held to the contour limit with its bounded slack,
-        or, where the LP had to exceed it, to the LP's own predicted maximum ``lin_contour_mm``,
-        each plus 10 % of the limit for the linearization)."""
-        xs = self.path.f(np.concatenate([p_hist, p]))
-        acc = np.abs(np.diff(xs, 2, axis=0)[1:]) / self.ts**2
-        bad = []
-        if acc.max() > self.limits.a_max_mm_s2 * (1 + tol):
-            bad.append(f"true-path acceleration {acc.max():.0f} mm/s²")
-        if self.limits.j_max_mm_s3 is not None:
-            jerk = np.abs(np.diff(xs, 3, axis=0)) / self.ts**3
-            if jerk.max() > self.limits.j_max_mm_s3 * (1 + tol):
-                bad.append(f"true-path jerk {jerk.max():.0f} mm/s³")
-        if maps is not None and np.isfinite(self.limits.e_max_mm):
-            e = self.predicted_contour(p, maps, xs[3:])
-            e_lim = self.limits.e_max_mm if self.e_window is None else self.e_window
-            allowed = max(e_lim * (1 + (self.contour_slack if np.isfinite(self.contour_slack) else 0.1)), lin_contour_mm + 0.1 * e_lim)
-            if e.max() > allowed:
-                bad.append(f"predicted contour error {e.max():.4f} mm")
-        return bad
-
-    def predicted_contour(self, p, maps, x=None) -> np.ndarray:
-        """|ε̃| of the plan ``p`` (n_h) on the true path with the servo maps (linear contour estimate
-        at θ(p)), over the horizon and the rest samples after it (n_h + n_rest), mm."""
-        if x is None:
-            x, fp = self.path.f_df(p)
-        else:
-            fp = self.path.df(p)
-        x = x[self.S_idx]
-        th = np.arctan2(fp[:, 1], fp[:, 0])[self.S_idx]
-        eps = [x[:, i] - (maps[a][0] @ x[: self.n_h, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
-        return np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
-
-    def _servo_maps(self, x_known=None):
-        """Per axis ``(T, T0)``: the model's prediction over the horizon ``T x_d + T0``; with the
-        look-ahead, the horizon starts after the queued window whose positions ``x_known``
-        ((n_ahead, 2) mm) are known."""
-        out = {}
-        k, n = self.n_ahead, self.n_ahead + self.n_h + self.n_rest
-        for i, a in enumerate(("x", "y")):
-            wm = self.pre[a].window_map()
-            M = (wm.Pi @ self.E[a])[:n]
-            m0 = wm.b[:n]
-            if self.twins is not None:
-                A, c = self.twins[a].affine_map(n)
-                M, m0 = A @ M, A @ m0 + c
-            T0 = m0[k:] + (M[k:, :k] @ x_known[:, i] if k else 0.0)
-            out[a] = (M[k:, k: k + self.n_h], T0)  # (n_h + n_rest, n_h): the rest samples hold the horizon's last position (E)
-        return out
-
-    def window_data(self, p_hist, p_e, maps) -> WindowData:
-        fpe, fp = self.path.f_df(p_e)
-        a = fpe - fp * p_e[:, None]
-        x_hist = self.path.f(p_hist)
-        C = d = None
-        if np.isfinite(self.limits.e_max_mm):
-            th = np.arctan2(fp[:, 1], fp[:, 0])[self.S_idx]  # θ(p_e), the rest samples at the horizon's last
-            s, c = np.sin(th), np.cos(th)
-            rows = []
-            for i, ax in enumerate(("x", "y")):
-                T, T0 = maps[ax]
-                IT = self.S - T
-                rows.append((IT * fp[:, i][None, :], IT @ a[:, i] - T0))  # ε̃ = (S - T)(a + F p) - T0
-            C = -s[:, None] * rows[0][0] + c[:, None] * rows[1][0]
-            d = -s * rows[0][1] + c * rows[1][1]
-        return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d, e_max_mm=None if self.e_window is None else self.e_window * self.keep)
+        self.plant.reset(self.servo.rest_commands)
 
     def run(self, method: str, *, max_windows: int = 100000, audit_every: bool = False, settle_s: float = 0.2) -> RunRecord:
-        ts, n_w, n_h = self.ts, self.n_w, self.n_h
-        v_step = self.limits.v_max_mm_s * ts / self.L
+        """Window by window until the path's end is reached and the axes have settled (or the run
+        is stopped: the limits cannot be met, see ``RunRecord.message``)."""
+        ts, n_w = self.ts, self.n_w
+        planner, servo, margin = self.planner, self.servo, self.margin
         p_hist = np.zeros(3)  # the last three planned samples
         queued = np.zeros(self.n_ahead)  # planned, run next (look-ahead)
         exec_hist = np.zeros(3)  # the last three samples run
         plan = None  # the last plan over its horizon (ends at rest)
-        misses: list[np.ndarray] = []  # per window run: measured distance to the path - the plan's predicted |ε̃|, per sample (mm)
         pred_queued = np.zeros(self.n_ahead)  # the plan's predicted |ε̃| of the queued window, when it was planned
-        self.e_window = None if self.tolerance_mm is None else self._margin_limit(misses)
+        planner.e_window = margin.limit()
         e_windows = []
         logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
         solve_ms, fallbacks, audits, exceeded = [], [], [], []
@@ -324,39 +161,21 @@ class ClosedLoop:
         done_at = None
         completed, message = True, ""
         over_run, abort = 0, False
+        margin.misses = []  # each run measures its own (the calibration stays)
         health_from = {a: len(t.health_) for a, t in self.twins.items()} if self.twins is not None else {}
         for j in range(max_windows):
             t0 = time.perf_counter()
             x_queued = self.path.f(queued) if self.n_ahead else None
-            maps = self._servo_maps(x_queued) if np.isfinite(self.limits.e_max_mm) else None
-            # sequential LP with a trust region, always linearized at a plan that holds on the
-            # true path (first: the previous plan, then rest where it ends), so every LP is
-            # feasible at its own linearization point; a step that fails on the true path shrinks
-            # the region, one that holds is taken
-            p_ref = np.concatenate([plan[n_w:], np.full(n_w, plan[-1])]) if plan is not None else np.full(n_h, p_hist[2])
-            sol, why = None, ""
-            # first try: linearized where the axis would go if nothing but the feed and the path's
-            # acceleration limited it (accelerate over the window, brake to rest in the tail), in a small
-            # trust region; if that holds on the true path and the region does not bind, done;
-            # if it holds but binds, it is a feasible reference for the sequence
-            p_x = self._free_run(p_hist)
-            q = None if abort else self._slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)[0]
+            maps = servo.maps(x_queued) if np.isfinite(self.limits.e_max_mm) else None
             if abort:  # the contour limit cannot be met: brake to rest along the last plan
-                sol = p_ref
-            elif q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
-                sol = q
+                plan = planner.monotone(planner.tail(plan, p_hist), p_hist)
             else:
-                sol, why = self._slp(j, p_hist, q if q is not None else p_ref, maps, n_h * v_step, self.n_relin, solve_ms, audits, audit_every, feasible_start=True)
-                if sol is None and q is not None:
-                    sol = q
-            if sol is None:  # fallback: follow the previous plan's tail (it ends at rest), else stay
-                fallbacks.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "reason": why})
-                sol = np.concatenate([plan[n_w:], np.full(n_w, plan[-1])]) if plan is not None else np.full(n_h, p_hist[2])
-            plan = np.clip(sol, p_hist[2], 1.0)
-            plan = np.maximum.accumulate(plan)
+                plan, why = planner.plan(j, p_hist, plan, maps, solve_ms=solve_ms, audits=audits, audit_every=audit_every)
+                if why is not None:
+                    fallbacks.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "reason": why})
             if maps is not None:  # the contour rows are soft: where the plan exceeds the limit, say so
-                e_lim = self.limits.e_max_mm if self.e_window is None else self.e_window
-                e_plan = self.predicted_contour(plan, maps)
+                e_lim = planner.e_limit
+                e_plan = planner.predicted_contour(plan, maps)
                 e_pred = float(e_plan.max())
                 if e_pred > e_lim * (1 + (self.contour_slack if np.isfinite(self.contour_slack) else 0.0)) + 1e-9:
                     exceeded.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "predicted_mm": e_pred, "limit_mm": e_lim})
@@ -373,29 +192,22 @@ class ClosedLoop:
             p_win = queued if self.n_ahead else plan[:n_w]
             xd_pre = self.path.f(np.concatenate([queued, plan]))
             xd_win = xd_pre[:n_w]
-            xc_w, xp_w = np.empty((n_w, 2)), np.empty((n_w, 2))
-            for i, a in enumerate(("x", "y")):
-                xc_w[:, i], xp_w[:, i] = self.pre[a].step(_extend(xd_pre[:, i], self.pre[a].preview))
+            xc_w, xp_w = servo.commands(xd_pre)
             pred_win = pred_queued if self.n_ahead else (e_plan[:n_w] if maps is not None else None)
             if self.n_ahead:
                 queued = plan[:n_w].copy()
                 pred_queued = e_plan[:n_w] if maps is not None else np.zeros(n_w)
             compute += time.perf_counter() - t0
-            batch = self.machine.step({"x": xc_w[:, 0], "y": xc_w[:, 1]})
-            xe_w = np.column_stack([batch.encoder_mm["x"], batch.encoder_mm["y"]])
+            enc = self.plant.step({"x": xc_w[:, 0], "y": xc_w[:, 1]})
+            xe_w = np.column_stack([enc["x"], enc["y"]])
             t1 = time.perf_counter()
-            if self.twins is not None:
-                pred = np.empty((n_w, 2))
-                for i, a in enumerate(("x", "y")):
-                    pred[:, i] = self.twins[a].predict(xp_w[:, i])
-                    self.twins[a].partial_fit(xp_w[:, i], xe_w[:, i])
-                xp_w = pred
+            xp_w = servo.learn(xp_w, xe_w)
             compute += time.perf_counter() - t1
             if self.distance is not None and (j > 0 or not self.n_ahead):  # with the look-ahead, window 0 runs the rest it started at
-                misses.append(self.distance(xe_w) - pred_win)
-            if self.tolerance_mm is not None:
-                self.e_window = self._margin_limit(misses)
-                e_windows.append(self.e_window)
+                margin.record(self.distance(xe_w) - pred_win)
+            if margin.adaptive:
+                planner.e_window = margin.limit()
+                e_windows.append(planner.e_window)
             for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_win, xc_w, xe_w, xp_w)):
                 logs[k].append(v)
             p_hist = np.concatenate([p_hist, plan[:n_w]])[-3:]
@@ -422,6 +234,7 @@ class ClosedLoop:
             completed, message = False, f"max_windows ({max_windows}) reached at p = {p_hist[2]:.4f}"
         cat = {k: np.concatenate(v) for k, v in logs.items()}
         n = cat["p"].size
+        misses = margin.misses
         return RunRecord(
             method=method,
             t_s=np.arange(n) * ts,

@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.feedrate.closed_loop import ClosedLoop, PathDistance, RunRecord, conservative_run
+from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
+from workbench.feedrate.plant import SimulatedPlant
 
 METHODS = ("conservative", "physics", "dt", "oracle")
 #: seed §3.3: DT-based cycle time against the conservative method's, and the physics-based verdict
@@ -35,9 +37,7 @@ def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits,
     ce = r.contour_mm
     over = ce > tolerance_mm
     ds = np.concatenate([[0.0], np.abs(np.diff(r.p))]) * length_mm
-    v = np.diff(r.x_d, axis=0) / ts
-    a = np.diff(r.x_d, 2, axis=0) / ts**2
-    jrk = np.diff(r.x_d, 3, axis=0) / ts**3
+    km = kinematic_maxima(r.x_d, ts)
     pred = r.x_enc - r.x_pred
     sel = slice(i0, max(i1, i0 + 1))
     solve = np.asarray(r.solve_ms) if r.solve_ms else np.array([np.nan])
@@ -52,13 +52,10 @@ def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits,
         "tolerance_violation_samples": int(over.sum()),
         "tolerance_violation_length_mm": float(ds[over].sum()),
         "rms_prediction_error_mm": {ax: float(np.sqrt(np.mean(pred[sel, i] ** 2))) for i, ax in enumerate("xy")},
-        "max_feed_mm_s": float(np.linalg.norm(v, axis=1).max()),
-        "max_axis_accel_mm_s2": {ax: float(np.abs(a[:, i]).max()) for i, ax in enumerate("xy")},
-        "max_axis_jerk_mm_s3": {ax: float(np.abs(jrk[:, i]).max()) for i, ax in enumerate("xy")},
-        "limits_within_1pct": bool(
-            np.linalg.norm(v, axis=1).max() <= limits.v_max_mm_s * 1.01 and np.abs(a).max() <= limits.a_max_mm_s2 * 1.01
-            and (limits.j_max_mm_s3 is None or np.abs(jrk).max() <= limits.j_max_mm_s3 * 1.01)
-        ),
+        "max_feed_mm_s": km["feed"],
+        "max_axis_accel_mm_s2": km["acceleration"],
+        "max_axis_jerk_mm_s3": km["jerk"],
+        "limits_within_1pct": bool(within(km, limits, rtol=0.01)),
         "lp_solve_ms": {"median": float(np.median(solve)), "p99": float(np.percentile(solve, 99)), "max": float(np.max(solve)), "solves": len(r.solve_ms)},
         "compute_time_s": r.compute_s,
         "motion_time_s": r.p.size * ts,
@@ -202,7 +199,7 @@ def run_comparison(
         return r
 
     # the settings the optimizing methods share
-    loop = {"scenario": scenario, "limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing}
+    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing}
     twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "omegas": omegas, "lags": twin_lags,
                "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
     adaptive = {"tolerance_mm": tolerance_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}
@@ -211,14 +208,14 @@ def run_comparison(
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, spec, models, seed=seed, **loop).run("physics", audit_every=audit_every))
+        phys = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed), **loop).run("physics", audit_every=audit_every))
         if "physics" in methods:
             cmp.runs["physics"] = phys
     if "dt" in methods:
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
         twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
-        dt = measure(ClosedLoop(path, spec, models, twins=twins, seed=seed + 1, calibration_misses=calib, **adaptive, **loop).run("dt", audit_every=audit_every))
+        dt = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, calibration_misses=calib, **adaptive, **loop).run("dt", audit_every=audit_every))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         dt.extra["twin_lags"] = _public(lags)
         cmp.runs["dt"] = dt
@@ -232,7 +229,7 @@ def run_comparison(
         x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
         twins, lags = pretrained_twins(x_true, phys.x_enc, **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
-        orc = measure(ClosedLoop(path, spec, models, twins=twins, plant_models=true, seed=seed + 1, calibration_misses=calib, **adaptive, **loop).run("oracle", audit_every=audit_every))
+        orc = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **adaptive, **loop).run("oracle", audit_every=audit_every))
         orc.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         orc.extra["twin_lags"] = _public(lags)
         cmp.runs["oracle"] = orc

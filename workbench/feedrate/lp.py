@@ -215,36 +215,37 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
     bounded slack). ``tol`` is the absolute tolerance of every row in its own units (HiGHS's
     primal feasibility tolerance is 1e-7). Returns the violations (empty if none).
     """
+    from workbench.feedrate.constraints import difference
+
     bad = []
     p = np.asarray(p, dtype=float)
     pp = np.concatenate([data.p_hist, p])
     dp = np.diff(pp)[2:]  # steps from the last committed sample on
-    v_step = limits.v_max_mm_s * ts / length_mm
     if (dp < -tol).any():
         bad.append(f"monotonicity: p decreases by {-dp.min():.3g}")
     if (p > 1 + tol).any():
         bad.append(f"p beyond 1 by {p.max() - 1:.3g}")
+    s = pp * length_mm  # the path position (mm): the feed and the path jerk are its differences
     if limits.path_jerk_mm_s3 is not None:
-        pj = np.abs(np.diff(pp, 3)) * length_mm / ts**3
+        pj = np.abs(difference(s, 3, ts))
         if (pj > limits.path_jerk_mm_s3 + tol * length_mm / ts**3).any():
             bad.append(f"path jerk: {pj.max():.6g} mm/s³ > {limits.path_jerk_mm_s3:g}")
-    if (dp > v_step + tol).any():
-        bad.append(f"feed: step {dp.max():.6g} > {v_step:.6g}")
+    feed = difference(s, 1, ts)[2:]
+    if (feed > limits.v_max_mm_s + tol * length_mm / ts).any():
+        bad.append(f"feed: {feed.max():.6g} mm/s > {limits.v_max_mm_s:g}")
     if data.p_lo is not None and ((p < data.p_lo - tol).any() or (p > data.p_hi + tol).any()):
         bad.append("trust region left")
     if abs(p[-1] - p[-2]) > tol or abs(p[-1] - p[-3]) > tol:
         bad.append("terminal: the horizon does not end at rest")
-    for i, name in enumerate("xy"):
-        x = data.a[:, i] + data.fp[:, i] * p
-        xs = np.concatenate([data.x_hist[:, i], x])
-        acc = (xs[2:] - 2 * xs[1:-1] + xs[:-2])[1:]
-        a_lim = limits.a_max_mm_s2 * ts**2
-        if (np.abs(acc) > a_lim * (1 + slack) + tol).any():
-            bad.append(f"acceleration {name}: {np.abs(acc).max() / ts**2:.6g} mm/s² > {limits.a_max_mm_s2:g}")
+    for i, name in enumerate("xy"):  # the linearized positions (Eq. 10) continued from the committed ones
+        xs = np.concatenate([data.x_hist[:, i], data.a[:, i] + data.fp[:, i] * p])
+        acc = np.abs(difference(xs, 2, ts)[1:])
+        if (acc > limits.a_max_mm_s2 * (1 + slack) + tol / ts**2).any():
+            bad.append(f"acceleration {name}: {acc.max():.6g} mm/s² > {limits.a_max_mm_s2:g}")
         if limits.j_max_mm_s3 is not None:
-            jerk = xs[3:] - 3 * xs[2:-1] + 3 * xs[1:-2] - xs[:-3]
-            if (np.abs(jerk) > limits.j_max_mm_s3 * ts**3 * (1 + slack) + tol).any():
-                bad.append(f"jerk {name}: {np.abs(jerk).max() / ts**3:.6g} mm/s³ > {limits.j_max_mm_s3:g}")
+            jerk = np.abs(difference(xs, 3, ts))
+            if (jerk > limits.j_max_mm_s3 * (1 + slack) + tol / ts**3).any():
+                bad.append(f"jerk {name}: {jerk.max():.6g} mm/s³ > {limits.j_max_mm_s3:g}")
     if np.isfinite(limits.e_max_mm) and data.C is not None:
         e = data.C @ p + data.d
         e_lim = limits.e_max_mm if data.e_max_mm is None else data.e_max_mm

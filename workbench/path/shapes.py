@@ -42,6 +42,10 @@ class Polyline:
         d = self.points[k + 1] - self.points[k]
         return self.length_mm * d / np.linalg.norm(d, axis=1, keepdims=True)
 
+    def f_df(self, p):
+        """``(f(p), df/dp)`` (the interface of :meth:`workbench.path.nurbs.ArcLengthPath.f_df`)."""
+        return self.f(p), self.df(p)
+
     def theta(self, p):
         d = self.df(p)
         return np.arctan2(d[:, 1], d[:, 0])
@@ -68,6 +72,10 @@ class Circle:
     def df(self, p):
         a = 2 * np.pi * np.clip(np.asarray(p, dtype=float), 0, 1)
         return self.length_mm * np.column_stack([-np.sin(a), np.cos(a)])
+
+    def f_df(self, p):
+        """``(f(p), df/dp)`` (the interface of :meth:`workbench.path.nurbs.ArcLengthPath.f_df`)."""
+        return self.f(p), self.df(p)
 
     def theta(self, p):
         d = self.df(p)

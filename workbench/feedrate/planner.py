@@ -1,0 +1,212 @@
+"""The planner of the closed loop: the window LP and its linearization strategy (issue 18).
+
+:class:`WindowPlanner` turns, once per window, the committed history and the servo model's
+affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, ending at rest):
+
+1. a quick solve linearized at the free run (accelerate over the window, brake in the tail) in a
+   small trust region: taken if it holds on the true path and the region does not bind;
+2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
+   true path (the quick solve's, else the previous plan's tail), re-linearized up to ``n_relin``
+   times until a step moves the plan by under 2 % of a sample's travel; a step that fails on the
+   true path shrinks the region;
+3. where nothing holds: the previous plan's tail (it ends at rest), recorded as a fallback.
+
+The LP (:mod:`workbench.feedrate.lp`: :class:`~workbench.feedrate.lp.SplineLP`,
+:class:`~workbench.feedrate.lp.MatrixLP` or the cvxpy reference
+:class:`~workbench.feedrate.lp.WindowLP`) aims at the limits less ``margin`` and may use a
+bounded slack up to the limits plus 1 %: the tolerance the true path is held to
+(:func:`workbench.feedrate.constraints.true_path_violations`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from workbench.feedrate.constraints import true_path_violations
+from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit
+
+SOLVERS = {"spline": SplineLP, "highs": MatrixLP, "cvxpy": WindowLP}
+
+
+class WindowPlanner:
+    """The window LP over a path and its sequential linearization (see the module doc).
+
+    ``e_window``: the contour limit of the window being planned (mm; None: ``limits.e_max_mm``),
+    set by the loop before each :meth:`plan` (the adaptive margin's).
+    """
+
+    def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = 12, solver: str = "highs", knot_spacing: int = 5,
+                 margin: float = 0.005, contour_slack: float = float("inf"), smoothing: float = 3.0):  # fmt: skip
+        from workbench.feedrate.closed_loop import FeedrateError
+
+        if solver not in SOLVERS:
+            raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
+        self.path, self.ts, self.limits = path, ts, limits
+        self.L = path.length_mm
+        self.n_w, self.n_h, self.n_rest, self.n_relin = n_w, n_w + n_tail, n_rest, n_relin
+        self.keep = 1.0 - margin
+        keep = self.keep
+        self.lp_limits = replace(
+            limits,
+            a_max_mm_s2=limits.a_max_mm_s2 * keep,
+            j_max_mm_s3=None if limits.j_max_mm_s3 is None else limits.j_max_mm_s3 * keep,
+            e_max_mm=limits.e_max_mm * keep,
+        )
+        # the contour rows are soft (an exact penalty: a solution that can hold them does): the twin
+        # learns every window, so the previous plan can miss the new prediction, and the errors of
+        # the next few samples are already set by the past; a hard row made the LP infeasible there
+        # and the fallback (braking to rest) excited the errors it was meant to avoid. Where a plan
+        # exceeds the limit in prediction, the loop records it (``RunRecord.contour_exceeded``).
+        # ``contour_slack`` finite: the slack is bounded at that fraction of E_max (hard beyond).
+        # ``smoothing``: the LP's cost of path jerk (see ``lp._smoothing_cost``): without it the
+        # solutions are bang-bang at the sample rate and ring the axes' structural modes
+        self.contour_slack = contour_slack
+        lp_kw = {"knot_spacing": knot_spacing} if solver == "spline" else {}
+        self.lp = SOLVERS[solver](
+            self.n_h, ts=ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing,
+            n_contour=self.n_h + self.n_rest, **lp_kw,
+        )
+        # S: the horizon's desired positions, then its last one held over the rest samples
+        self.S = np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.n_rest, 1))])
+        self.S_idx = np.concatenate([np.arange(self.n_h), np.full(self.n_rest, self.n_h - 1)])  # S as rows picked: S @ v == v[S_idx]
+        self.e_window = None
+        self.has_contour = bool(np.isfinite(limits.e_max_mm))
+
+    @property
+    def e_limit(self) -> float:
+        """This window's contour limit (mm)."""
+        return self.limits.e_max_mm if self.e_window is None else self.e_window
+
+    def plan(self, j: int, p_hist, previous, maps, *, solve_ms: list, audits: list, audit_every: bool) -> tuple[np.ndarray, str | None]:
+        """The plan of window ``j`` (n_h samples, monotone, from ``p_hist[2]``) and, where no LP
+        solution held, the reason for following ``previous``'s tail (None otherwise).
+
+        ``p_hist``: the last three planned samples; ``previous``: the last plan (None at the
+        start); ``maps``: the servo maps (:meth:`ServoPredictor.maps`, None without a contour
+        limit). LP solve times (ms) and audit failures are appended to ``solve_ms``, ``audits``."""
+        n_w, n_h = self.n_w, self.n_h
+        v_step = self.limits.v_max_mm_s * self.ts / self.L
+        # sequential LP with a trust region, always linearized at a plan that holds on the
+        # true path (first: the previous plan, then rest where it ends), so every LP is
+        # feasible at its own linearization point; a step that fails on the true path shrinks
+        # the region, one that holds is taken
+        p_ref = self.tail(previous, p_hist)
+        why = ""
+        # first try: linearized where the axis would go if nothing but the feed and the path's
+        # acceleration limited it (accelerate over the window, brake to rest in the tail), in a small
+        # trust region; if that holds on the true path and the region does not bind, done;
+        # if it holds but binds, it is a feasible reference for the sequence
+        p_x = self.free_run(p_hist)
+        q = self.slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)[0]
+        if q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
+            sol = q
+        else:
+            sol, why = self.slp(j, p_hist, q if q is not None else p_ref, maps, n_h * v_step, self.n_relin, solve_ms, audits, audit_every, feasible_start=True)
+            if sol is None and q is not None:
+                sol = q
+        fallback = None
+        if sol is None:  # fallback: follow the previous plan's tail (it ends at rest), else stay
+            fallback = why
+            sol = p_ref
+        return self.monotone(sol, p_hist), fallback
+
+    def tail(self, previous, p_hist) -> np.ndarray:
+        """The previous plan's tail held at its end over a window (the plan that is always there)."""
+        n_w = self.n_w
+        return np.concatenate([previous[n_w:], np.full(n_w, previous[-1])]) if previous is not None else np.full(self.n_h, p_hist[2])
+
+    @staticmethod
+    def monotone(p, p_hist) -> np.ndarray:
+        """``p`` clipped to ``[p_hist[2], 1]`` and made non-decreasing."""
+        return np.maximum.accumulate(np.clip(p, p_hist[2], 1.0))
+
+    def free_run(self, p_hist) -> np.ndarray:
+        """The horizon if only the feed limit and 90 % of the acceleration limit along the path
+        acted: accelerate over the window from the entry speed, then brake to rest (p per sample)."""
+        v_step = self.limits.v_max_mm_s * self.ts / self.L
+        a_p = 0.9 * self.limits.a_max_mm_s2 * self.ts**2 / self.L
+        v, p, out = p_hist[2] - p_hist[1], p_hist[2], np.empty(self.n_h)
+        for k in range(self.n_h):
+            v = min(v + a_p, v_step) if k < self.n_w else max(v - a_p, 0.0)
+            p = min(p + v, 1.0)
+            out[k] = p
+        out[-3:] = out[-1]
+        return out
+
+    def slp(self, j, p_hist, p_ref, maps, delta, iters, solve_ms, audits, audit_every, feasible_start=False):
+        """Sequential LP with a trust region from ``p_ref``: ``(plan or None, why)``. A solution that
+        fails on the true path shrinks the region; one that holds becomes the new reference."""
+        v_step = self.limits.v_max_mm_s * self.ts / self.L
+        sol, why = None, ""
+        for it in range(iters):
+            data = self.window_data(p_hist, p_ref, maps)
+            data.p_lo = np.maximum(p_ref - delta, p_hist[2])
+            data.p_hi = np.minimum(p_ref + delta, 1.0)
+            s = self.lp.solve(data)
+            solve_ms.append(s.solve_s * 1e3)
+            if s.status != "optimal":
+                why = f"LP {s.status} (iteration {it + 1})"
+                break
+            if audit_every:
+                bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack, contour_slack=self.lp.contour_slack)
+                if bad:
+                    audits.append({"window": j, "violations": bad})
+            lin = float(np.abs(data.C @ s.p + data.d).max()) if data.C is not None else 0.0
+            true_bad = self.true_violations(p_hist, s.p, maps, lin_contour_mm=lin)
+            if true_bad:
+                why = "; ".join(true_bad)
+                if not feasible_start and sol is None:
+                    break  # the quick try failed: leave it to the safe sequence
+                delta *= 0.25
+                continue
+            moved = np.max(np.abs(s.p - p_ref))
+            sol = p_ref = s.p
+            if moved < 0.02 * v_step:  # under 2 % of a sample's travel: the linearization has settled
+                break
+            delta = min(2 * delta, self.n_h * v_step)
+        return sol, why
+
+    def true_violations(self, p_hist, p, maps=None, tol: float = 0.01, lin_contour_mm: float = 0.0) -> list[str]:
+        """The plan on the true path ``f(p)`` (not the linearization): axis limits, and the predicted
+        contour error with the servo maps ``maps`` (held to the contour limit with its bounded slack,
+        or, where the LP had to exceed it, to the LP's own predicted maximum ``lin_contour_mm``,
+        each plus 10 % of the limit for the linearization)."""
+        xs = self.path.f(np.concatenate([p_hist, p]))
+        contour = allowed = None
+        if maps is not None and self.has_contour:
+            contour = self.predicted_contour(p, maps, xs[3:])
+            e_lim = self.e_limit
+            allowed = max(e_lim * (1 + (self.contour_slack if np.isfinite(self.contour_slack) else 0.1)), lin_contour_mm + 0.1 * e_lim)
+        return true_path_violations(xs, self.limits, self.ts, tol=tol, contour_mm=contour, contour_allowed_mm=allowed)
+
+    def predicted_contour(self, p, maps, x=None) -> np.ndarray:
+        """|ε̃| of the plan ``p`` (n_h) on the true path with the servo maps (linear contour estimate
+        at θ(p)), over the horizon and the rest samples after it (n_h + n_rest), mm."""
+        if x is None:
+            x, fp = self.path.f_df(p)
+        else:
+            fp = self.path.df(p)
+        x = x[self.S_idx]
+        th = np.arctan2(fp[:, 1], fp[:, 0])[self.S_idx]
+        eps = [x[:, i] - (maps[a][0] @ x[: self.n_h, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
+        return np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
+
+    def window_data(self, p_hist, p_e, maps) -> WindowData:
+        """The LP's data linearized at ``p_e`` (Eq. 10), its contour rows from the servo maps (Eqs. 12-13)."""
+        fpe, fp = self.path.f_df(p_e)
+        a = fpe - fp * p_e[:, None]
+        x_hist = self.path.f(p_hist)
+        C = d = None
+        if self.has_contour:
+            th = np.arctan2(fp[:, 1], fp[:, 0])[self.S_idx]  # θ(p_e), the rest samples at the horizon's last
+            s, c = np.sin(th), np.cos(th)
+            rows = []
+            for i, ax in enumerate(("x", "y")):
+                T, T0 = maps[ax]
+                IT = self.S - T
+                rows.append((IT * fp[:, i][None, :], IT @ a[:, i] - T0))  # ε̃ = (S - T)(a + F p) - T0
+            C = -s[:, None] * rows[0][0] + c[:, None] * rows[1][0]
+            d = -s * rows[0][1] + c * rows[1][1]
+        return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d, e_max_mm=None if self.e_window is None else self.e_window * self.keep)

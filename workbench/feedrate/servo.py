@@ -1,0 +1,93 @@
+"""The closed loop's servo model: the pre-compensation C and the prediction the LP plans with.
+
+:class:`ServoPredictor` holds, per axis, the LPFBS pre-compensation (Ĥ = Ĝ·C, seed Eqs. 7-8;
+:class:`~workbench.twin.lpfbs.Lpfbs`) and optionally the twin (the hybrid model, seed Eqs. 1-6):
+
+- :meth:`maps`: the prediction over the horizon as an affine map of the desired positions
+  (``T x_d + T0``; physics: LPFBS's, DT: the twin's on top of it, seed Eq. 9);
+- :meth:`commands`: one window's commands ``x_c`` and physics prediction ``x̂``;
+- :meth:`learn`: the twin's prediction ``x̃`` of the window just run, then its RLS update from
+  the encoders.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+AXES = ("x", "y")
+
+
+def _extend(x: np.ndarray, n: int) -> np.ndarray:
+    return np.concatenate([x, np.full(n - x.size, x[-1])]) if n > x.size else x[:n]
+
+
+class ServoPredictor:
+    """Pre-compensation and prediction of both axes (see the module doc).
+
+    ``models``: axis -> (num, den) of Ĝ; ``plant_models`` (the oracle): the prediction goes through
+    these instead (the machine's true linear dynamics) while C stays LPFBS from ``models``;
+    ``twins``: axis -> fitted :class:`~workbench.twin.hybrid.HybridModel` (None: physics only).
+    ``n_ahead``: samples queued before the horizon (the look-ahead); the maps have
+    ``n_ahead + n_h + n_rest`` rows (the rest samples hold the horizon's last position).
+    """
+
+    def __init__(self, models: dict, *, ts: float, x0_mm, n_w: int, n_h: int, n_rest: int, n_ahead: int, twins: dict | None = None, plant_models: dict | None = None):
+        from workbench.twin.lpfbs import Lpfbs
+
+        self.n_w, self.n_h, self.n_rest, self.n_ahead = n_w, n_h, n_rest, n_ahead
+        n_pred = n_ahead + n_h + n_rest  # the servo maps' rows
+        self.pre = {}
+        for i, a in enumerate(AXES):
+            num, den = models[a]
+            plant = None if plant_models is None else plant_models[a]
+            pre = Lpfbs(num, den, ts, window=n_w, plant=plant)
+            if pre.preview < n_pred:
+                pre = Lpfbs(num, den, ts, window=n_w, preview=n_pred, plant=plant)
+            self.pre[a] = pre.start(x0_mm[i])
+        self.twins = twins
+        # the horizon's extension matrix for LPFBS: the known window (if any) and the horizon,
+        # extended by their last value over the rest of the preview
+        n_k = n_ahead + n_h
+        self.E = {a: np.vstack([np.eye(n_k), np.tile(np.eye(n_k)[-1], (self.pre[a].preview - n_k, 1))]) for a in AXES}
+
+    @property
+    def rest_commands(self) -> dict:
+        """axis -> the command that holds the prediction at the path's start (the plant's reset)."""
+        return {a: self.pre[a].u0 for a in AXES}
+
+    def maps(self, x_known=None) -> dict:
+        """Per axis ``(T, T0)``: the model's prediction over the horizon ``T x_d + T0``; with the
+        look-ahead, the horizon starts after the queued window whose positions ``x_known``
+        ((n_ahead, 2) mm) are known. ``T``: (n_h + n_rest, n_h)."""
+        out = {}
+        k, n = self.n_ahead, self.n_ahead + self.n_h + self.n_rest
+        for i, a in enumerate(AXES):
+            wm = self.pre[a].window_map()
+            M = (wm.Pi @ self.E[a])[:n]
+            m0 = wm.b[:n]
+            if self.twins is not None:
+                A, c = self.twins[a].affine_map(n)
+                M, m0 = A @ M, A @ m0 + c
+            T0 = m0[k:] + (M[k:, :k] @ x_known[:, i] if k else 0.0)
+            out[a] = (M[k:, k: k + self.n_h], T0)  # the rest samples hold the horizon's last position (E)
+        return out
+
+    def commands(self, xd_pre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The window's commands and physics prediction ((n_w, 2) each, mm) from the desired
+        positions of the queued window and the plan (``xd_pre``, (n, 2) mm; LPFBS sees them, and
+        their last value held over the rest of its preview)."""
+        xc_w, xp_w = np.empty((self.n_w, 2)), np.empty((self.n_w, 2))
+        for i, a in enumerate(AXES):
+            xc_w[:, i], xp_w[:, i] = self.pre[a].step(_extend(xd_pre[:, i], self.pre[a].preview))
+        return xc_w, xp_w
+
+    def learn(self, xp_w: np.ndarray, xe_w: np.ndarray) -> np.ndarray:
+        """The prediction of the window just run ((n_w, 2) mm): the twin's ``x̃`` (before it learns
+        from the encoders ``xe_w``, then RLS), or the physics prediction ``xp_w`` without a twin."""
+        if self.twins is None:
+            return xp_w
+        pred = np.empty_like(xp_w)
+        for i, a in enumerate(AXES):
+            pred[:, i] = self.twins[a].predict(xp_w[:, i])
+            self.twins[a].partial_fit(xp_w[:, i], xe_w[:, i])
+        return pred
