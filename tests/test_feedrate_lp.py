@@ -169,14 +169,19 @@ def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
     from workbench.feedrate.plant import SimulatedPlant
 
     out = {}
-    for sm in (0.0, 3.0):
-        r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05), smoothing=sm).run("physics")
-        jerk = np.abs(np.diff(r.x_d, 3, axis=0)).max(axis=1) / TS**3
-        moving = np.flatnonzero(np.diff(r.p) > 0)
-        out[sm] = (np.percentile(jerk, 99), (moving[-1] - moving[0]) * TS)
-    # measured: p99 axis jerk 498 -> 14 m/s³, cycle 1.32 -> 1.08 s (the accelerations switched sign every sample)
-    assert out[3.0][0] < 0.1 * out[0.0][0]
-    assert out[3.0][1] <= out[0.0][1]
+    for solver in ("highs", "spline"):
+        for sm in (0.0, 3.0):
+            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05), smoothing=sm, solver=solver).run("physics")
+            jerk = np.abs(np.diff(r.x_d, 3, axis=0)).max(axis=1) / TS**3
+            moving = np.flatnonzero(np.diff(r.p) > 0)
+            out[solver, sm] = (np.percentile(jerk, 99), (moving[-1] - moving[0]) * TS)
+    # per sample, measured: p99 axis jerk 498 -> 14 m/s³, cycle 1.32 -> 1.08 s (the accelerations switched sign every sample)
+    assert out["highs", 3.0][0] < 0.1 * out["highs", 0.0][0]
+    assert out["highs", 3.0][1] <= out["highs", 0.0][1]
+    # on B-spline coefficients the plan cannot switch every sample even without the cost
+    # (measured: 82 m/s³, 0.16 of the per-sample LP's), and the cost still lowers it (49 m/s³)
+    assert out["spline", 0.0][0] < 0.25 * out["highs", 0.0][0]
+    assert out["spline", 3.0][0] < out["spline", 0.0][0]
 
 
 def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
@@ -188,12 +193,15 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
 
     path = square(10.0)
     out = {}
-    for la in (False, True):
-        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.12), lookahead=la).run("physics")
-        assert r.completed and r.p[-1] == pytest.approx(1.0)
-        out[la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
-    assert out[False][0] > 2 * 30.0 and out[True][0] < 1.1 * 30.0
-    assert out[True][1] < 0.5 * out[False][1]
+    for solver in ("highs", "spline"):
+        for la in (False, True):
+            r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.12), lookahead=la, solver=solver).run("physics")
+            assert r.completed and r.p[-1] == pytest.approx(1.0)
+            out[solver, la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
+    assert out["highs", False][0] > 2 * 30.0 and out["highs", True][0] < 1.1 * 30.0
+    assert out["highs", True][1] < 0.5 * out["highs", False][1]
+    # on B-spline coefficients the bursts are smaller (measured: 50 mm/s) but there all the same
+    assert out["spline", False][0] > 1.5 * 30.0 and out["spline", True][0] < 1.1 * 30.0
 
 
 @pytest.mark.parametrize("path", [line(20.0), Circle(5.0), square(10.0)], ids=["line", "circle", "square"])

@@ -129,16 +129,14 @@ SOFT = REPO / "tests" / "fixtures" / "machines" / "soft_machine.toml"
 
 
 REFERENCE = REPO / "datasets" / "machines" / "reference_machine.toml"
-#: measured misses of the targets (benchmarks/bench_dt_targets.py): in machining the twin's prediction
-#: of already committed error jumps by tens of µm in one window, after the adaptive margin had relaxed
-#: over 20 quiet windows (reference: 2 samples over, max 168 µm; soft: 9 over, 172 µm). Strict: a fix shows.
-_MISSED = pytest.mark.xfail(strict=True, reason="machining: the committed error's prediction jumps after the margin relaxed")
 
 
+# measured (benchmarks/bench_dt_targets.py, the B-spline LP, BLAS on one thread): met in all six;
+# the per-sample LP missed in machining on both soft machines (2-12 samples over)
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "machine, scenario",
-    [(REFERENCE, "air"), pytest.param(REFERENCE, "machining", marks=_MISSED), (OTHER, "air"), (OTHER, "machining"), (SOFT, "air"), pytest.param(SOFT, "machining", marks=_MISSED)],
+    [(REFERENCE, "air"), (REFERENCE, "machining"), (OTHER, "air"), (OTHER, "machining"), (SOFT, "air"), (SOFT, "machining")],
     ids=["reference-air", "reference-machining", "other-air", "other-machining", "soft-air", "soft-machining"],
 )
 def test_dt_targets_on_machines(machine, scenario):

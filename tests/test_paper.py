@@ -1,4 +1,4 @@
-"""The main job (issue 9): ``pipelines/paper.toml`` and its committed report ``reports/paper/``.
+"""The main job (issue 9): ``pipelines/paper.toml`` and its committed report ``reports/committed/paper/``.
 
 The committed ``metrics.json`` must match what the pipeline produces now, so that the report a
 visitor reads cannot drift from the code: in CI the cheap parts are rerun (identification, the
@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-REPORT = REPO / "reports" / "paper"
+REPORT = REPO / "reports" / "committed" / "paper"
 #: keys whose values are the machine's speed, not the method's result
 TIMING = re.compile(r"(^|_)(wall|compute|solve|timings|created|computed)(_|$)|_ms$|^lp_solve_ms$|^compute_over_motion$|^solve_s$")
 #: keys that name files or places (they differ between a checkout and a temporary folder)
@@ -84,6 +84,24 @@ def _subplan(names: set[str]):
             keep.add(n)
             todo += plan.step(n).upstream()
     return replace(plan, steps=[s for s in plan.steps if s.name in keep])
+
+
+def test_the_main_job_leaves_the_tree_clean():
+    """The README's main command writes ``reports/<name>/`` in the checkout: git ignores it and
+    tracks nothing there, so a run modifies no tracked file; the committed report lives apart."""
+    import shutil
+    import subprocess
+
+    from workbench.pipeline.plan import load_pipeline
+
+    if shutil.which("git") is None or not (REPO / ".git").exists():
+        pytest.skip("not a git checkout")
+    out = Path("reports") / load_pipeline(REPO / "pipelines" / "paper.toml").name
+    tracked = subprocess.run(["git", "-C", str(REPO), "ls-files", "--", str(out)], capture_output=True, text=True, check=True).stdout
+    assert tracked == "", f"tracked files where the main job writes: {tracked.split()[:3]}"
+    for name in ("index.html", "metrics.json", "air_dt.rrd", "figures/x.svg"):
+        assert subprocess.run(["git", "-C", str(REPO), "check-ignore", "-q", str(out / name)]).returncode == 0, f"{out / name} is not ignored"
+    assert REPO / out != REPORT and (REPORT / "index.html").is_file()
 
 
 def test_the_committed_report_names_no_folder_of_the_machine_that_wrote_it():

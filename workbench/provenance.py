@@ -13,7 +13,7 @@ from importlib import metadata
 from pathlib import Path
 
 #: Distributions whose versions an output records.
-PACKAGES = ("numpy", "scipy", "pandas", "control", "cvxpy", "rerun-sdk", "mcap", "matplotlib")
+PACKAGES = ("numpy", "scipy", "pandas", "control", "cvxpy", "highspy", "rerun-sdk", "mcap", "matplotlib")
 
 _REPO = Path(__file__).resolve().parent.parent
 
@@ -53,10 +53,41 @@ def package_versions(packages: tuple[str, ...] = PACKAGES) -> dict[str, str]:
     return out
 
 
+#: the tested environment's exact versions (issue 23)
+CONSTRAINTS = _REPO / "constraints.txt"
+
+
+def environment(constraints: Path = CONSTRAINTS) -> dict:
+    """The tested environment against the installed one: ``{"constraints": file, "sha256",
+    "pinned": n, "differs": {name: "installed X, pinned Y"}}`` (``differs`` empty: the environment
+    CI tests); ``{"constraints": None}`` where the file is missing (an install outside the checkout)."""
+    import hashlib
+
+    if not constraints.is_file():
+        return {"constraints": None}
+    text = constraints.read_text()
+    pins = {}
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if "==" in line:
+            name, version = (x.strip() for x in line.split("==", 1))
+            pins[name] = version
+    differs = {}
+    for name, version in pins.items():
+        try:
+            have = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            have = "not installed"
+        if have != version:
+            differs[name] = f"installed {have}, pinned {version}"
+    return {"constraints": repo_path(constraints), "sha256": hashlib.sha256(text.encode()).hexdigest(), "pinned": len(pins), "differs": differs}
+
+
 def provenance() -> dict:
-    """``{"created_utc", "git_commit", "versions"}`` for an output's header."""
+    """``{"created_utc", "git_commit", "versions", "environment"}`` for an output's header."""
     return {
         "created_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
         "git_commit": git_commit(),
         "versions": package_versions(),
+        "environment": environment(),
     }

@@ -102,7 +102,7 @@ class ClosedLoop:
     takes a window of commands and returns the encoders; the loop never builds one).
     """
 
-    def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, solver: str = "highs", knot_spacing: int = 5, margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
+    def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, solver: str = "spline", knot_spacing: int = 5, margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
         from workbench.feedrate.margin import ContourMargin
         from workbench.feedrate.plant import Plant
         from workbench.feedrate.planner import WindowPlanner
@@ -141,10 +141,24 @@ class ClosedLoop:
         self.infeasible_windows = infeasible_windows
         self.plant.reset(self.servo.rest_commands)
 
-    def run(self, method: str, *, max_windows: int = 100000, audit_every: bool = False, settle_s: float = 0.2) -> RunRecord:
+    def run(self, method: str, *, max_windows: int = 100000, audit_every: bool = False, settle_s: float = 0.2, progress=None, every_s: float = 2.0) -> RunRecord:
         """Window by window until the path's end is reached and the axes have settled (or the run
-        is stopped: the limits cannot be met, see ``RunRecord.message``)."""
+        is stopped: the limits cannot be met, see ``RunRecord.message``).
+
+        BLAS runs on one thread meanwhile: the loop's matrices are small (at most a few hundred
+        rows), and more threads only add synchronization (measured on 2 cores: compute / motion
+        0.28 on one thread, 0.46 on two), and one thread makes the runs the same on any core count.
+
+        ``progress``: called with a line every ``every_s`` seconds of wall time (windows done, p,
+        the windows to expect at the pace so far)."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._run(method, max_windows=max_windows, audit_every=audit_every, settle_s=settle_s, progress=progress, every_s=every_s)
+
+    def _run(self, method: str, *, max_windows: int, audit_every: bool, settle_s: float, progress, every_s: float) -> RunRecord:
         ts, n_w = self.ts, self.n_w
+        t_start = t_said = time.perf_counter()
         planner, servo, margin = self.planner, self.servo, self.margin
         p_hist = np.zeros(3)  # the last three planned samples
         queued = np.zeros(self.n_ahead)  # planned, run next (look-ahead)
@@ -212,6 +226,10 @@ class ClosedLoop:
                 logs[k].append(v)
             p_hist = np.concatenate([p_hist, plan[:n_w]])[-3:]
             exec_hist = np.concatenate([exec_hist, p_win])[-3:]
+            if progress is not None and time.perf_counter() - t_said >= every_s:
+                t_said = time.perf_counter()
+                pace = f", about {int(np.ceil((j + 1) / exec_hist[2]))} windows in all" if exec_hist[2] > 0.02 else ""
+                progress(f"{method}: window {j + 1}, p = {exec_hist[2]:.3f}{pace}; {t_said - t_start:.0f} s")
             moving = exec_hist[2] - exec_hist[0] > 0 or (self.n_ahead and np.ptp(np.concatenate([exec_hist, queued])) > 0)
             stopped_windows = 0 if moving else stopped_windows + 1
             if (abort or exec_hist[2] >= 1.0 - 1e-12) and not moving:  # at rest: settle, then end

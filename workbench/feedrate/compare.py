@@ -177,6 +177,17 @@ def run_comparison(
     (``limits.e_max_mm`` only where there are none); ``"fixed"`` keeps ``limits.e_max_mm``
     throughout (the seed's 25 % safety factor). ``twin_lags``: see :func:`pretrained_twins`.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):  # small matrices throughout (see ClosedLoop.run)
+        return _run_comparison(path, spec, models, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
+                               forgetting=forgetting, omegas=omegas, methods=methods, seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, audit_every=audit_every,
+                               margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, contour_slack=contour_slack, smoothing=smoothing, lookahead=lookahead,
+                               solver=solver, knot_spacing=knot_spacing, progress=progress)  # fmt: skip
+
+
+def _run_comparison(path, spec, models, *, scenario, limits, tolerance_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, omegas, methods, seed, jerk_time_s, bisection_steps,
+                    audit_every, margin, margin_quantile, twin_lags, contour_slack, smoothing, lookahead, solver, knot_spacing, progress) -> Comparison:  # fmt: skip
     from workbench.feedrate.closed_loop import FeedrateError
     from workbench.identify.tffit import filter_from_rest
 
@@ -208,14 +219,14 @@ def run_comparison(
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed), **loop).run("physics", audit_every=audit_every))
+        phys = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed), **loop).run("physics", audit_every=audit_every, progress=say))
         if "physics" in methods:
             cmp.runs["physics"] = phys
     if "dt" in methods:
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
         twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
-        dt = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, calibration_misses=calib, **adaptive, **loop).run("dt", audit_every=audit_every))
+        dt = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, calibration_misses=calib, **adaptive, **loop).run("dt", audit_every=audit_every, progress=say))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         dt.extra["twin_lags"] = _public(lags)
         cmp.runs["dt"] = dt
@@ -229,7 +240,7 @@ def run_comparison(
         x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
         twins, lags = pretrained_twins(x_true, phys.x_enc, **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
-        orc = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **adaptive, **loop).run("oracle", audit_every=audit_every))
+        orc = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **adaptive, **loop).run("oracle", audit_every=audit_every, progress=say))
         orc.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         orc.extra["twin_lags"] = _public(lags)
         cmp.runs["oracle"] = orc
@@ -242,6 +253,7 @@ def run_comparison(
             r = measure(conservative_run(path, spec, models, scenario=scenario, v_max_mm_s=limits.v_max_mm_s * scale, a_max_mm_s2=limits.a_max_mm_s2 * scale, jerk_time_s=jerk_time_s, seed=seed + 2))
             i0, i1 = _motion_span(r.p)
             trials.append({"scale": scale, "max_contour_error_mm": float(r.contour_mm.max()), "cycle_time_s": (i1 - i0) * spec.ts})
+            say(f"conservative: run {len(trials)} of at most {bisection_steps + 1}, scale {scale:.4f}: max contour error {1e3 * trials[-1]['max_contour_error_mm']:.0f} µm")
             return r
 
         best, best_scale = attempt(1.0), 1.0

@@ -37,7 +37,7 @@ class WindowPlanner:
     set by the loop before each :meth:`plan` (the adaptive margin's).
     """
 
-    def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = 12, solver: str = "highs", knot_spacing: int = 5,
+    def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = 12, solver: str = "spline", knot_spacing: int = 5,
                  margin: float = 0.005, contour_slack: float = float("inf"), smoothing: float = 3.0):  # fmt: skip
         from workbench.feedrate.closed_loop import FeedrateError
 
