@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pickle
 import re
 import shutil
+import stat
 import subprocess
 from pathlib import Path
 
@@ -195,6 +197,12 @@ def test_pipeline_written_from_the_readme(readme_pipeline, tmp_path, capsys):
     assert {i["path"]: i["sha256"] for i in doc["inputs"]}[str(tmp_path / "frf_y.mcap")] == log_sha
     assert doc["provenance"]["git_commit"] and re.match(r"\d{4}-\d\d-\d\dT", doc["provenance"]["created_utc"])
     assert {"numpy", "scipy", "control", "matplotlib", "python"} <= set(doc["provenance"]["versions"])
+    env = doc["provenance"]["environment"]  # the tested environment: its file, hash and what differs from it
+    assert env["constraints"] == "constraints.txt" and len(env["sha256"]) == 64 and env["pinned"] > 20 and isinstance(env["differs"], dict)
+    # the report folder gets the user's umask (mkdtemp alone made it owner-only)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o777 & ~umask
     assert list(doc["steps"]) == ["log", "model", "eq16", "section"]
     assert doc["steps"]["model"]["params"]["orders"] == [4, 4] and doc["steps"]["model"]["params"]["segment_s"] == 4.0
     assert all(s["wall_s"] > 0 and not s["cached"] for s in doc["steps"].values())

@@ -36,3 +36,13 @@ def test_module_map_lists_every_module():
 def test_top_level_folders_exist():
     for name in ("workbench", "datasets", "pipelines", "tests", "reports", "benchmarks", "docs"):
         assert (ROOT / name).is_dir()
+
+
+def test_the_readme_results_are_the_committed_reports():
+    """The README's results block is what ``python -m workbench.report.readme`` writes from the
+    committed report's metrics.json: they cannot drift apart."""
+    from workbench.report.readme import committed_block, readme_block
+
+    assert readme_block((ROOT / "README.md").read_text()) == committed_block().strip(), (
+        "README.md's results block differs from reports/committed/paper/metrics.json: run `python -m workbench.report.readme`"
+    )

@@ -62,9 +62,9 @@ class ServoPredictor:
         out = {}
         k, n = self.n_ahead, self.n_ahead + self.n_h + self.n_rest
         for i, a in enumerate(AXES):
-            wm = self.pre[a].window_map()
-            M = (wm.Pi @ self.E[a])[:n]
-            m0 = wm.b[:n]
+            wm = self.pre[a].window_map(n)
+            M = wm.Pi @ self.E[a]
+            m0 = wm.b
             if self.twins is not None:
                 A, c = self.twins[a].affine_map(n)
                 M, m0 = A @ M, A @ m0 + c

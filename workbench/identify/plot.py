@@ -1,7 +1,7 @@
 """Bode figure of an identification: measured H1 against the fitted model(s), coherence, residual.
 
 Four panels sharing a log-frequency axis: magnitude (dB), phase (deg), coherence, relative error
-``|G - H1| / |H1|`` (%). The fitted band is shaded; points below the coherence threshold are drawn
+``|G - H1| / |H1|`` (%). The frequencies fitted are shaded (the band asked for lighter); points below the coherence threshold are drawn
 faint. :func:`bode_plot` builds the figure; :func:`bode_figure` writes it as SVG or PNG (by the
 file's suffix), atomically.
 """
@@ -95,8 +95,19 @@ def bode_plot(
         g = resp(w_model)
         ax_m.plot(f_model, 20 * np.log10(np.abs(g)), color=color, ls=ls, lw=1.4, label=label)
         ax_p.plot(f_model, np.degrees(np.angle(g)), color=color, ls=ls, lw=1.4)
+    # shaded: the frequencies the fit used (the band's points with coherence over the threshold),
+    # one span per run of them; the band asked for (wider where the coherence dropped) is lighter
+    spans = [tuple(model.band_hz)]
+    used = None
+    if frf is not None:
+        used = good & (f >= model.band_hz[0]) & (f <= model.band_hz[1])
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], used.astype(int), [0]])))
+        spans = [(f[a], f[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
     for ax in axes:
-        ax.axvspan(model.band_hz[0], model.band_hz[1], color="0.93", zorder=0)
+        if used is not None:
+            ax.axvspan(model.band_hz[0], model.band_hz[1], color="0.97", zorder=0)
+        for lo, hi in spans:
+            ax.axvspan(lo, hi, color="0.90", zorder=0)
         ax.grid(True, which="both", lw=0.3)
     ax_m.set_xscale("log")
     ax_m.set_ylabel("magnitude (dB)")
@@ -113,7 +124,7 @@ def bode_plot(
     note = ""
     if model.method == "sampled":
         note = "\nH1 aliases this drive's impulsive acceleration; the identified model comes from the samples themselves (sampled-data fit)"
-    fig.suptitle(title or f"axis {model.axis}: measured vs identified (shaded: fitted band)\npoles {poles}{note}", fontsize=9)
+    fig.suptitle(title or f"axis {model.axis}: measured vs identified (shaded: the points fitted{'' if frf is None else ', ' + ' + '.join(f'{lo:.0f}-{hi:.0f} Hz' for lo, hi in spans[:4])}; lighter: the band asked for)\npoles {poles}{note}", fontsize=9)
     if mag_lim_db is not None:
         ax_m.set_ylim(*mag_lim_db)
     if f_lim_hz is not None:

@@ -207,6 +207,9 @@ def _write_atomically(out: Path, record: dict, sections) -> list[Path]:
     except OSError as exc:
         raise OutputError(f"{out}: cannot create its folder: {exc.strerror}") from None
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it owner-only; the report folder gets the user's umask, as any folder would
     old = None
     try:
         written = write_report(tmp, record, sections)

@@ -33,8 +33,8 @@ body{font:15px/1.5 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0
 main{max-width:1000px;margin:0 auto;padding:24px 28px 60px}
 h1{font-size:26px;margin:8px 0 4px}h2{font-size:20px;margin:36px 0 8px;border-bottom:1px solid #d8dee4;padding-bottom:4px}
 .meta{color:#57606a;font-size:13px}
-table{border-collapse:collapse;margin:8px 0 18px;font-size:13px}
-th,td{border:1px solid #d0d7de;padding:3px 8px;text-align:left;vertical-align:top}
+table{border-collapse:collapse;margin:8px 0 18px;font-size:13px;max-width:100%}
+th,td{border:1px solid #d0d7de;padding:3px 8px;text-align:left;vertical-align:top;overflow-wrap:anywhere}
 th{background:#f6f8fa}td.num{text-align:right;font-variant-numeric:tabular-nums}
 caption{text-align:left;font-weight:600;padding:4px 0;font-size:13px}
 figure{margin:10px 0 24px}figure svg{max-width:100%;height:auto;display:block}
@@ -137,13 +137,19 @@ def provenance_tables(record: dict) -> list[Table]:
                 s["function"],
                 "from cache" if s["cached"] else "computed",
                 f"{s['wall_s']:.3f}" + (f" (computed in {s['computed_wall_s']:.3f})" if s["cached"] and s.get("computed_wall_s") is not None else ""),
-                ", ".join(f"{k}={json.dumps(v)}" for k, v in s["params"].items()) or "-",
+                ", ".join(f"{k}={json.dumps(v, ensure_ascii=False)}" for k, v in s["params"].items()) or "-",
             )
             for name, s in record["steps"].items()
         ),
         caption="Steps, in run order",
     )
     versions = Table(("package", "version"), tuple(prov["versions"].items()), caption="Package versions")
+    env = prov.get("environment") or {}
+    if env.get("constraints"):
+        differs = env.get("differs") or {}
+        rows = (("constraints file", env["constraints"]), ("its sha256", env["sha256"]), ("pinned versions", str(env["pinned"])),
+                ("installed versions that differ", "; ".join(f"{k}: {v}" for k, v in differs.items()) or "none: the tested environment"))  # fmt: skip
+        return [head, inputs, steps, versions, Table(("what", "value"), rows, caption="Environment (the tested one: constraints.txt)")]
     return [head, inputs, steps, versions]
 
 

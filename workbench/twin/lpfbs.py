@@ -213,16 +213,22 @@ class Lpfbs:
             self._cache[key] = (F, K, F @ K)
         return free, *self._cache[key]
 
-    def window_map(self) -> WindowMap:
-        """The affine map of the next window's horizon: ``x̂ = Pi @ x_d + b`` (see the module doc)."""
+    def window_map(self, rows: int | None = None) -> WindowMap:
+        """The affine map of the next window's horizon: ``x̂ = Pi @ x_d + b`` (see the module doc).
+
+        ``rows``: only the first ``rows`` samples of the prediction (``Pi``: (rows, preview)); the
+        closed loop needs the horizon's, and a long preview (a lightly damped identified model:
+        4000 samples) would otherwise cost a preview² product per window."""
         a = self.k
-        rows = np.arange(a, a + self.preview)
+        n = self.preview if rows is None else min(int(rows), self.preview)
+        idx = np.arange(a, a + self.preview)
         free, F, K, Pi = self._solve_parts(a)
-        base = self.basis.dc * self.u0 + self._history(rows)
+        base = self.basis.dc * self.u0 + self._history(idx)
         if self.plant is not None:
-            Pi_p = self._plant_columns(a, free) @ K
-            return WindowMap(start=a, window=self.window, Pi=Pi_p, b=self._plant_base(rows) - Pi_p @ base)
-        return WindowMap(start=a, window=self.window, Pi=Pi, b=base - Pi @ base)
+            Pi_p = self._plant_columns(a, free)[:n] @ K
+            return WindowMap(start=a, window=self.window, Pi=Pi_p, b=self._plant_base(idx[:n]) - Pi_p @ base)
+        Pi = Pi[:n]
+        return WindowMap(start=a, window=self.window, Pi=Pi, b=base[:n] - Pi @ base)
 
     def step(self, x_d_horizon) -> tuple[np.ndarray, np.ndarray]:
         """Solve the horizon for ``x_d_horizon`` (``preview`` samples, mm), commit the window and
