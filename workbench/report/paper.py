@@ -54,6 +54,23 @@ def _meets(cmp, m: str) -> bool | None:
     return None if d is None else bool(d["tolerance_violation_samples"] == 0 and d.get("completed", True))
 
 
+#: how far a closed-loop run's peak contour error moves under last-bit changes (measured, issue 23:
+#: reference and soft machine, three variants each (BLAS threads, RLS block update): 8-11 µm on the
+#: DT-based runs, 0-3 samples over); a verdict whose peak lies this close to the tolerance is marginal
+MARGINAL_MM = 0.012
+
+
+def _marginal(cmp, m: str) -> bool:
+    """Whether ``m``'s verdict on the tolerance rests on a margin smaller than the measured variation."""
+    d = cmp.metrics.get(m)
+    return d is not None and abs(d["max_contour_error_mm"] - cmp.tolerance_mm) < MARGINAL_MM
+
+
+def _verdict(cmp, m: str) -> str:
+    """``meets`` / ``violates``, with ``(marginal)`` where the peak is within :data:`MARGINAL_MM` of the tolerance."""
+    return ("meets" if _meets(cmp, m) else "violates") + (" (marginal)" if _marginal(cmp, m) else "")
+
+
 def _yes(v: bool | None) -> str:
     return "-" if v is None else ("yes" if v else "no")
 
@@ -97,9 +114,13 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         for m, seed_meets in (("physics", False), ("dt", True)):
             meets = _meets(c, m)
             d = c.metrics.get(m, {})
-            detail = "meets it" if meets else f"violates it: {d.get('tolerance_violation_samples', 0)} samples over, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm"
-            rows.append((f"§3.3 {sc}: {LABELS[m]} within the tolerance {c.tolerance_mm:g} mm", _yes(seed_meets), f"{_yes(meets)} ({detail})", "reproduced" if meets == seed_meets else "**not reproduced**"))
-            facts[f"{m}_meets_tolerance_{sc}"] = {"seed": seed_meets, "ours": meets}
+            detail = f"meets it, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm" if meets else f"violates it: {d.get('tolerance_violation_samples', 0)} samples over, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm"
+            marginal = _marginal(c, m)
+            if marginal:
+                detail += f"; marginal: within {MARGINAL_MM * 1e3:.0f} µm of the tolerance, the peak's measured variation under last-bit changes"
+            agreement = ("reproduced" if meets == seed_meets else "**not reproduced**") + (" (marginal)" if marginal else "")
+            rows.append((f"§3.3 {sc}: {LABELS[m]} within the tolerance {c.tolerance_mm:g} mm", _yes(seed_meets), f"{_yes(meets)} ({detail})", agreement))
+            facts[f"{m}_meets_tolerance_{sc}"] = {"seed": seed_meets, "ours": meets, "marginal": marginal}
         if "oracle" in c.metrics and d_dt:
             d_o = c.metrics["oracle"]
             ratio = d_dt["cycle_time_s"] / d_o["cycle_time_s"]
@@ -262,10 +283,17 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
     if sweep:
         pts = _sweep_points(sweep)
         both = [p for p in pts if p["dt_meets"] and not p["physics_meets"]]
+        firm = [p for p in both if not (p.get("dt_marginal") or p.get("physics_marginal"))]
+
+        def tag(p, m):
+            return ("meets" if p[f"{m}_meets"] else "violates") + (", marginal" if p.get(f"{m}_marginal") else "")
+
         said.append(
             "**Beyond the seed** (air, the tolerance swept with E_max at 80 % of it): "
-            + (f"at {', '.join(format(p['tolerance_mm'], 'g') for p in both)} mm the seed's pattern appears (physics-based violates the tolerance, DT-based meets it); " if both else "no tolerance shows the seed's pattern (physics-based violating, DT-based meeting); ")
-            + "; ".join(f"{p['tolerance_mm']:g} mm: DT {p['dt_s']:.2f} s ({'meets' if p['dt_meets'] else 'violates'}), physics {p['physics_s']:.2f} s ({'meets' if p['physics_meets'] else 'violates'})" for p in pts)
+            + (f"at {', '.join(format(p['tolerance_mm'], 'g') for p in both)} mm the seed's pattern appears (physics-based violates the tolerance, DT-based meets it"
+               + ("" if len(firm) == len(both) else f"; marginal at {', '.join(format(p['tolerance_mm'], 'g') for p in both if p not in firm)} mm: a peak within {MARGINAL_MM * 1e3:.0f} µm of the tolerance, the variation last-bit changes give") + "); "
+               if both else "no tolerance shows the seed's pattern (physics-based violating, DT-based meeting); ")
+            + "; ".join(f"{p['tolerance_mm']:g} mm: DT {p['dt_s']:.2f} s ({tag(p, 'dt')}), physics {p['physics_s']:.2f} s ({tag(p, 'physics')})" for p in pts)
             + (f". Kinematic optimum of the LP (no contour limit) {kinematic.metrics['physics']['cycle_time_s']:.2f} s" if kinematic is not None else "")
             + (f"; time-optimal bound {bound.time_s:.2f} s." if bound is not None else ".")
         )  # fmt: skip
@@ -292,6 +320,7 @@ def _sweep_points(sweep) -> list[dict]:
                 continue
             p[f"{m}_s"] = d["cycle_time_s"]
             p[f"{m}_meets"] = _meets(c, m)
+            p[f"{m}_marginal"] = _marginal(c, m)
             p[f"{m}_max_contour_mm"] = d["max_contour_error_mm"]
             p[f"{m}_samples_over"] = d["tolerance_violation_samples"]
             p[f"{m}_completed"] = d.get("completed", True)

@@ -210,8 +210,16 @@ class Lpfbs:
             F = self.basis.columns(rows_rel + a, free)
             scale = max(1.0, float((F**2).sum() / max(1, free.size)))
             K = np.linalg.solve(F.T @ F + self.ridge * scale * np.eye(free.size), F.T)
-            self._cache[key] = (F, K, F @ K)
+            self._cache[key] = (F, K)
         return free, *self._cache[key]
+
+    def _pi_rows(self, a: int, free, F, K, n: int) -> np.ndarray:
+        """The first ``n`` rows of ``Π = F K`` for this knot phase, cached: the whole ``Π`` is
+        preview² (a 9000-sample preview: 650 MB and 90 GFLOP per phase), the loop needs its horizon's rows."""
+        key = ("pi", n, *(self.basis.start(free) - a))
+        if key not in self._cache:
+            self._cache[key] = F[:n] @ K
+        return self._cache[key]
 
     def window_map(self, rows: int | None = None) -> WindowMap:
         """The affine map of the next window's horizon: ``x̂ = Pi @ x_d + b`` (see the module doc).
@@ -222,12 +230,12 @@ class Lpfbs:
         a = self.k
         n = self.preview if rows is None else min(int(rows), self.preview)
         idx = np.arange(a, a + self.preview)
-        free, F, K, Pi = self._solve_parts(a)
+        free, F, K = self._solve_parts(a)
         base = self.basis.dc * self.u0 + self._history(idx)
         if self.plant is not None:
             Pi_p = self._plant_columns(a, free)[:n] @ K
             return WindowMap(start=a, window=self.window, Pi=Pi_p, b=self._plant_base(idx[:n]) - Pi_p @ base)
-        Pi = Pi[:n]
+        Pi = self._pi_rows(a, free, F, K, n)
         return WindowMap(start=a, window=self.window, Pi=Pi, b=base[:n] - Pi @ base)
 
     def step(self, x_d_horizon) -> tuple[np.ndarray, np.ndarray]:
@@ -238,7 +246,7 @@ class Lpfbs:
             raise TwinError(f"x_d over the horizon: expected {self.preview} samples, found shape {x_d_h.shape}")
         a = self.k
         rows = np.arange(a, a + self.preview)
-        free, F, K, _ = self._solve_parts(a)
+        free, F, K = self._solve_parts(a)
         base = self.basis.dc * self.u0 + self._history(rows)
         g = K @ (x_d_h - base)
         # commit the coefficients whose support starts before the window's end
