@@ -298,3 +298,52 @@ def test_twin_pipeline_on_the_butterfly_runs(tmp_path):
         assert m["section"][key]["rms_hybrid_mm"] < 0.3 * m["section"][key]["rms_physics_mm"]
     assert m["section"]["x_air"]["internal_model_hz"] == [] and len(m["section"]["x_machining"]["internal_model_hz"]) == 2
     assert m["precompensation"]["x_nominal"]["xhat_diff_max"] < 1e-4
+
+
+def test_lpfbs_without_explicit_matrices_equals_the_explicit_ones(monkeypatch):
+    """A long preview (a lightly damped model) switches LPFBS to slice sums and a Cholesky factor;
+    on the same model both give the same commands, predictions and window maps (to 1e-9)."""
+    import workbench.twin.lpfbs as lp
+    from scipy import signal
+
+    wn, zeta = 2 * np.pi * 12.0, 0.02  # a 12 Hz mode at ζ 0.02: a preview of about 2000 samples
+    num, den = signal.cont2discrete(([wn**2], [1, 2 * zeta * wn, wn**2]), TS, method="zoh")[:2]
+    num = np.ravel(num)
+    t = np.arange(600) * TS
+    x_d = 5.0 * (1 - np.cos(2 * np.pi * 1.5 * t))
+    out = {}
+    for name, long in (("explicit", 10**12), ("factored", 0)):
+        monkeypatch.setattr(lp, "LONG", long)
+        L = lp.Lpfbs(num, den, TS, window=30).start(x_d[0])
+        xc, xh, maps = [], [], []
+        for j in range(0, 300, 30):
+            wm = L.window_map(90)
+            maps.append((wm.Pi, wm.b))
+            h = np.concatenate([x_d[j:], np.full(max(0, j + L.preview - x_d.size), x_d[-1])])[: L.preview]
+            c, p = L.step(h)
+            xc.append(c)
+            xh.append(p)
+        out[name] = (np.concatenate(xc), np.concatenate(xh), maps)
+    assert L.preview > 1000
+    a, b = out["explicit"], out["factored"]
+    for u, v in ((a[0], b[0]), (a[1], b[1])):
+        assert np.max(np.abs(u - v)) <= 1e-9 * np.max(np.abs(u))
+    for (pa, ba), (pb, bb) in zip(a[2], b[2]):
+        assert np.max(np.abs(pa - pb)) <= 1e-9 * np.max(np.abs(pa)) and np.max(np.abs(ba - bb)) <= 1e-9 * max(1.0, np.max(np.abs(ba)))
+
+
+def test_servo_maps_of_a_long_preview_equal_the_explicit_product(monkeypatch):
+    """The closed loop's servo maps: with a long preview the horizon's extension is summed instead
+    of multiplied (``servo.LONG``); the same maps to 1e-12."""
+    import workbench.feedrate.servo as sv
+
+    spec_axes = {a: (np.array([0.0, 0.05, 0.04]), np.array([1.0, -1.6, 0.69])) for a in "xy"}
+    out = []
+    for long in (10**12, 0):
+        monkeypatch.setattr(sv, "LONG", long)
+        s = sv.ServoPredictor(spec_axes, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30)
+        xk = np.column_stack([np.linspace(0, 1, 30), np.linspace(0, -1, 30)])
+        out.append(s.maps(xk))
+    for a in "xy":
+        (T1, t1), (T2, t2) = out[0][a], out[1][a]
+        assert np.max(np.abs(T1 - T2)) <= 1e-12 * max(1.0, np.max(np.abs(T1))) and np.max(np.abs(t1 - t2)) <= 1e-12 * max(1.0, np.max(np.abs(t1)))

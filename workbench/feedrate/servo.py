@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 AXES = ("x", "y")
+LONG = 1_000_000  # entries of Π above which the horizon's extension is summed, not multiplied (as in lpfbs.LONG)
 
 
 def _extend(x: np.ndarray, n: int) -> np.ndarray:
@@ -63,7 +64,11 @@ class ServoPredictor:
         k, n = self.n_ahead, self.n_ahead + self.n_h + self.n_rest
         for i, a in enumerate(AXES):
             wm = self.pre[a].window_map(n)
-            M = wm.Pi @ self.E[a]
+            if wm.Pi.size > LONG:  # a long preview: E only holds the horizon's last value, so sum those columns
+                n_k = self.n_ahead + self.n_h
+                M = np.concatenate([wm.Pi[:, : n_k - 1], wm.Pi[:, n_k - 1:].sum(axis=1, keepdims=True)], axis=1)
+            else:
+                M = wm.Pi @ self.E[a]
             m0 = wm.b
             if self.twins is not None:
                 A, c = self.twins[a].affine_map(n)

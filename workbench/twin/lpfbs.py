@@ -105,7 +105,17 @@ class _Basis:
     def columns(self, rows: np.ndarray, coeffs: np.ndarray, filtered: bool = True) -> np.ndarray:
         """The (filtered) basis matrix, rows = samples, columns = coefficients."""
         shape = self.f if filtered else self.b
-        lag = rows[:, None] - self.start(coeffs)[None, :]
+        rows = np.asarray(rows)
+        starts = np.atleast_1d(self.start(coeffs))
+        if rows.size > 1 and np.all(np.diff(rows) == 1):  # contiguous rows: each column is the shape shifted (slices, no index arrays)
+            out = np.zeros((rows.size, starts.size))
+            r0 = int(rows[0])
+            for j, st in enumerate(starts):
+                lo, hi = max(int(st), r0), min(int(st) + shape.size, r0 + rows.size)
+                if hi > lo:
+                    out[lo - r0: hi - r0, j] = shape[lo - st: hi - st]
+            return out
+        lag = rows[:, None] - starts[None, :]
         ok = (lag >= 0) & (lag < shape.size)
         return np.where(ok, shape[np.clip(lag, 0, shape.size - 1)], 0.0)
 
@@ -137,6 +147,42 @@ def fbs_full(x_d, num, den, *, degree: int = 5, knot_spacing: int = 8, n_trunc: 
     G = (F.T @ F + ridge * scale * sparse.identity(m)).tocsc()
     gamma = spsolve(G, F.T @ target)
     return u0 + Nb @ gamma, B.dc * u0 + F @ gamma
+
+
+#: above this many entries of a basis matrix (samples × coefficients), LPFBS works without explicit
+#: matrices: slice sums for the committed history, a Cholesky factor for the least squares (a
+#: lightly damped identified model: 9000 samples × 1100 coefficients); below, the explicit matrices
+LONG = 1_000_000
+
+
+class _Gain:
+    """``K = (FᵀF + λ I)⁻¹ Fᵀ`` of one knot phase: explicit, or (``long``) as the Cholesky factor
+    of ``FᵀF + λ I`` (K is coefficients × preview: 80 MB and a 9000-column solve per phase there)."""
+
+    def __init__(self, F: np.ndarray, ridge: float, *, long: bool):
+        A = F.T @ F + ridge * np.eye(F.shape[1])
+        if long:
+            from scipy.linalg import cho_factor
+
+            self.K, self.F, self.cho = None, F, cho_factor(A)
+        else:
+            self.K = np.linalg.solve(A, F.T)
+
+    def apply(self, v: np.ndarray) -> np.ndarray:
+        """``K v``: the coefficients for a horizon's desired positions (less the base)."""
+        if self.K is not None:
+            return self.K @ v
+        from scipy.linalg import cho_solve
+
+        return cho_solve(self.cho, self.F.T @ v)
+
+    def rows(self, G: np.ndarray) -> np.ndarray:
+        """``G K`` for a few rows ``G`` (n, coefficients): rows of Π (or of the plant's Π)."""
+        if self.K is not None:
+            return G @ self.K
+        from scipy.linalg import cho_solve
+
+        return cho_solve(self.cho, G.T).T @ self.F.T
 
 
 class Lpfbs:
@@ -183,7 +229,7 @@ class Lpfbs:
         return lfilter(*self.plant, self.u0 + self._history(rows, filtered=False), zi=self.plant_zi)[0]
 
     def _plant_columns(self, a: int, free: np.ndarray) -> np.ndarray:
-        key = ("plant", *(self.basis.start(free) - a))
+        key = ("plant", (self.basis.start(free) - a).tobytes())
         if key not in self._cache:
             self._cache[key] = self.plant_basis.columns(np.arange(self.preview) + a, free)
         return self._cache[key]
@@ -195,30 +241,40 @@ class Lpfbs:
         return np.arange(first, last)
 
     def _history(self, rows: np.ndarray, filtered: bool = True) -> np.ndarray:
+        """The committed coefficients' contribution over ``rows`` (contiguous samples)."""
         if not self.gamma:
             return np.zeros(rows.size)
         shape = self.basis.f if filtered else self.basis.b
         i_lo = max(0, int(np.floor((rows[0] - shape.size) / self.basis.spacing)) + self.basis.degree)
         idx = np.arange(i_lo, len(self.gamma))
-        return self.basis.columns(rows, idx, filtered) @ np.asarray(self.gamma)[idx]
+        g = np.asarray(self.gamma)
+        if rows.size * idx.size <= LONG:
+            return self.basis.columns(rows, idx, filtered) @ g[idx]
+        out = np.zeros(rows.size)  # a long preview: the shifted shapes summed slice by slice (no rows × coefficients matrix)
+        r0, r1 = int(rows[0]), int(rows[-1]) + 1
+        for i, st in zip(idx, self.basis.start(idx)):
+            lo, hi = max(int(st), r0), min(int(st) + shape.size, r1)
+            if hi > lo:
+                out[lo - r0: hi - r0] += g[i] * shape[lo - st: hi - st]
+        return out
 
     def _solve_parts(self, a: int):
+        """``(free, F, gain)`` of the window starting at ``a`` (cached per knot phase)."""
         free = self._free(a)
-        key = tuple(self.basis.start(free) - a)
+        key = (self.basis.start(free) - a).tobytes()  # the knot phase (bytes: a thousand coefficients hash fast)
         if key not in self._cache:
             rows_rel = np.arange(self.preview)
             F = self.basis.columns(rows_rel + a, free)
             scale = max(1.0, float((F**2).sum() / max(1, free.size)))
-            K = np.linalg.solve(F.T @ F + self.ridge * scale * np.eye(free.size), F.T)
-            self._cache[key] = (F, K)
+            self._cache[key] = (F, _Gain(F, self.ridge * scale, long=F.size > LONG))
         return free, *self._cache[key]
 
-    def _pi_rows(self, a: int, free, F, K, n: int) -> np.ndarray:
+    def _pi_rows(self, a: int, free, F, gain, n: int) -> np.ndarray:
         """The first ``n`` rows of ``Π = F K`` for this knot phase, cached: the whole ``Π`` is
         preview² (a 9000-sample preview: 650 MB and 90 GFLOP per phase), the loop needs its horizon's rows."""
-        key = ("pi", n, *(self.basis.start(free) - a))
+        key = ("pi", n, (self.basis.start(free) - a).tobytes())
         if key not in self._cache:
-            self._cache[key] = F[:n] @ K
+            self._cache[key] = gain.rows(F[:n])
         return self._cache[key]
 
     def window_map(self, rows: int | None = None) -> WindowMap:
@@ -230,12 +286,12 @@ class Lpfbs:
         a = self.k
         n = self.preview if rows is None else min(int(rows), self.preview)
         idx = np.arange(a, a + self.preview)
-        free, F, K = self._solve_parts(a)
+        free, F, gain = self._solve_parts(a)
         base = self.basis.dc * self.u0 + self._history(idx)
         if self.plant is not None:
-            Pi_p = self._plant_columns(a, free)[:n] @ K
+            Pi_p = gain.rows(self._plant_columns(a, free)[:n])
             return WindowMap(start=a, window=self.window, Pi=Pi_p, b=self._plant_base(idx[:n]) - Pi_p @ base)
-        Pi = self._pi_rows(a, free, F, K, n)
+        Pi = self._pi_rows(a, free, F, gain, n)
         return WindowMap(start=a, window=self.window, Pi=Pi, b=base[:n] - Pi @ base)
 
     def step(self, x_d_horizon) -> tuple[np.ndarray, np.ndarray]:
@@ -246,9 +302,9 @@ class Lpfbs:
             raise TwinError(f"x_d over the horizon: expected {self.preview} samples, found shape {x_d_h.shape}")
         a = self.k
         rows = np.arange(a, a + self.preview)
-        free, F, K = self._solve_parts(a)
+        free, F, gain = self._solve_parts(a)
         base = self.basis.dc * self.u0 + self._history(rows)
-        g = K @ (x_d_h - base)
+        g = gain.apply(x_d_h - base)
         # commit the coefficients whose support starts before the window's end
         n_commit = int(np.sum(self.basis.start(free) < a + self.window))
         self.gamma.extend(g[:n_commit].tolist())
