@@ -198,7 +198,7 @@ def test_pipeline_written_from_the_readme(readme_pipeline, tmp_path, capsys):
     assert doc["provenance"]["git_commit"] and re.match(r"\d{4}-\d\d-\d\dT", doc["provenance"]["created_utc"])
     assert {"numpy", "scipy", "control", "matplotlib", "python"} <= set(doc["provenance"]["versions"])
     env = doc["provenance"]["environment"]  # the tested environment: its file, hash and what differs from it
-    assert env["constraints"] == "constraints.txt" and len(env["sha256"]) == 64 and env["pinned"] > 20 and isinstance(env["differs"], dict)
+    assert env["constraints"] == "constraints.txt" and len(env["sha256"]) == 64 and env["pinned"] > 20 and isinstance(env["differs"], dict) and isinstance(env["not_installed"], list)
     # the report folder gets the user's umask (mkdtemp alone made it owner-only)
     umask = os.umask(0)
     os.umask(umask)

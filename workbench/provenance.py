@@ -59,8 +59,9 @@ CONSTRAINTS = _REPO / "constraints.txt"
 
 def environment(constraints: Path = CONSTRAINTS) -> dict:
     """The tested environment against the installed one: ``{"constraints": file, "sha256",
-    "pinned": n, "differs": {name: "installed X, pinned Y"}}`` (``differs`` empty: the environment
-    CI tests); ``{"constraints": None}`` where the file is missing (an install outside the checkout)."""
+    "pinned": n, "differs": {name: "installed X, pinned Y"}, "not_installed": [names]}``
+    (``differs`` empty: the versions CI tests; ``not_installed``: pinned but absent, e.g. the test
+    extras); ``{"constraints": None}`` where the file is missing (an install outside the checkout)."""
     import hashlib
 
     if not constraints.is_file():
@@ -72,15 +73,16 @@ def environment(constraints: Path = CONSTRAINTS) -> dict:
         if "==" in line:
             name, version = (x.strip() for x in line.split("==", 1))
             pins[name] = version
-    differs = {}
+    differs, missing = {}, []
     for name, version in pins.items():
         try:
             have = metadata.version(name)
         except metadata.PackageNotFoundError:
-            have = "not installed"
+            missing.append(name)  # e.g. the test extras in an environment that only runs
+            continue
         if have != version:
             differs[name] = f"installed {have}, pinned {version}"
-    return {"constraints": repo_path(constraints), "sha256": hashlib.sha256(text.encode()).hexdigest(), "pinned": len(pins), "differs": differs}
+    return {"constraints": repo_path(constraints), "sha256": hashlib.sha256(text.encode()).hexdigest(), "pinned": len(pins), "differs": differs, "not_installed": missing}
 
 
 def provenance() -> dict:

@@ -148,7 +148,8 @@ def provenance_tables(record: dict) -> list[Table]:
     if env.get("constraints"):
         differs = env.get("differs") or {}
         rows = (("constraints file", env["constraints"]), ("its sha256", env["sha256"]), ("pinned versions", str(env["pinned"])),
-                ("installed versions that differ", "; ".join(f"{k}: {v}" for k, v in differs.items()) or "none: the tested environment"))  # fmt: skip
+                ("installed versions that differ", "; ".join(f"{k}: {v}" for k, v in differs.items()) or "none: the versions CI tests"),
+                ("pinned, not installed", ", ".join(env.get("not_installed") or []) or "none"))  # fmt: skip
         return [head, inputs, steps, versions, Table(("what", "value"), rows, caption="Environment (the tested one: constraints.txt)")]
     return [head, inputs, steps, versions]
 
