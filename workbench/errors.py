@@ -91,3 +91,7 @@ class StepFailed(PipelineError):
 class TwinError(WorkbenchError, ValueError):
     """The digital twin cannot be built or used as asked: bad hyperparameters, an unfitted model,
     inputs of the wrong shape or with NaN, internal-model frequencies outside (0, π/Ts)."""
+
+
+class FeedrateError(WorkbenchError, ValueError):
+    """Settings the feedrate optimization cannot work with."""

@@ -28,12 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from workbench.errors import WorkbenchError
+from workbench.errors import FeedrateError  # noqa: F401  (raised here; its home is workbench.errors, below every feedrate module)
 from workbench.feedrate.lp import Limits
-
-
-class FeedrateError(WorkbenchError, ValueError):
-    """Settings the feedrate optimization cannot work with."""
 
 
 @dataclass

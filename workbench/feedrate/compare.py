@@ -92,7 +92,7 @@ def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: in
     that cycle (``lead``-sample predictions every ``n_w``); with ``"fixed"`` it is ``n2``.
     Returns ``(twins, lag_choices)`` (the choices as plain dicts for the metrics)."""
     from workbench.errors import TwinError
-    from workbench.feedrate.closed_loop import FeedrateError
+    from workbench.errors import FeedrateError
     from workbench.twin.hybrid import N2_CANDIDATES, HybridModel, select_n2
 
     if lags not in ("validated", "fixed"):
@@ -188,7 +188,7 @@ def run_comparison(
 
 def _run_comparison(path, spec, models, *, scenario, limits, tolerance_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, omegas, methods, seed, jerk_time_s, bisection_steps,
                     audit_every, margin, margin_quantile, twin_lags, contour_slack, smoothing, lookahead, solver, knot_spacing, progress) -> Comparison:  # fmt: skip
-    from workbench.feedrate.closed_loop import FeedrateError
+    from workbench.errors import FeedrateError
     from workbench.identify.tffit import filter_from_rest
 
     if margin not in ("adaptive", "fixed"):

@@ -19,7 +19,7 @@ class ContourMargin:
     """The contour limit (mm) window by window; :meth:`record` adds a window's misses."""
 
     def __init__(self, e_max_mm: float, *, tolerance_mm: float | None = None, windows: int = 20, quantile: float = 1.0, calibration: np.ndarray | None = None):
-        from workbench.feedrate.closed_loop import FeedrateError
+        from workbench.errors import FeedrateError
 
         if tolerance_mm is not None and not (0.0 < quantile <= 1.0):
             raise FeedrateError(f"margin_quantile: expected a quantile in (0, 1], found {quantile!r}")

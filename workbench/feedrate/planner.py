@@ -39,7 +39,7 @@ class WindowPlanner:
 
     def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = 12, solver: str = "spline", knot_spacing: int = 5,
                  margin: float = 0.005, contour_slack: float = float("inf"), smoothing: float = 3.0):  # fmt: skip
-        from workbench.feedrate.closed_loop import FeedrateError
+        from workbench.errors import FeedrateError
 
         if solver not in SOLVERS:
             raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")

@@ -56,7 +56,7 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     else:
         g = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in ("x", "y")}
     if set(g) != {"x", "y"}:
-        from workbench.feedrate.closed_loop import FeedrateError
+        from workbench.errors import FeedrateError
 
         raise FeedrateError(f"models: expected one model per axis x and y, found {sorted(g)}")
     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spindle_harmonics] if spindle_harmonics else None
