@@ -9,6 +9,8 @@
 - The window's affine map: ``HybridModel.affine_map(30)``, ``Lpfbs.window_map()`` (n_w = 30) and
   the twin's ``x̃ = T x_d + T0`` (:func:`workbench.twin.hybrid.window_map`).
 
+BLAS runs on one thread for all of it, as in the closed loop.
+
 Run:  python benchmarks/bench_twin.py [--samples 20000] [--repeat 3]
 """
 
@@ -95,4 +97,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):  # as the closed loop runs (BLAS on one thread: small matrices), both sides alike
+        main()
