@@ -28,6 +28,13 @@ TIMING = re.compile(r"(^|_)(wall|compute|solve|timings|created|computed)(_|$)|_m
 PLACES = {"source", "toolpath", "input_sha256"}
 
 
+#: a closed-loop run under last-bit changes (measured, issue 23: the BLAS thread count and the RLS
+#: block update on the reference and the soft machine): cycle times move by up to 4.8 %, peaks by up
+#: to 7 %, samples over by up to 3; the comparisons' figures are held to that, not to 1 %
+CLOSED_LOOP = re.compile(r"\.(air|machining|sweep_\d+|\w+_report|sweep|summary)\b")
+CLOSED_LOOP_RTOL, CLOSED_LOOP_COUNT = 0.08, 3
+
+
 def _committed() -> dict:
     return json.loads((REPORT / "metrics.json").read_text())
 
@@ -43,6 +50,8 @@ def _close(now, then, where="metrics") -> list[str]:
                 continue
             if k not in now:
                 out.append(f"{where}.{k}: missing now")
+            elif isinstance(then[k], bool) and (k == "marginal" or k.endswith("_marginal") or _marginal_sibling(k, now, then)):
+                continue  # a verdict the summary calls marginal may go either way (and so may the flag: the peak is compared as a number)
             else:
                 out += _close(now[k], then[k], f"{where}.{k}")
         out += [f"{where}.{k}: new" for k in now if k not in then and not TIMING.search(k) and k not in PLACES]
@@ -55,13 +64,20 @@ def _close(now, then, where="metrics") -> list[str]:
         if now != then and not (isinstance(then, str) and isinstance(now, str) and _same_text(now, then)):
             out.append(f"{where}: {now!r} instead of {then!r}")
     elif isinstance(then, int) and isinstance(now, int):
-        if abs(now - then) > max(2, 0.02 * abs(then)):
+        loop = bool(CLOSED_LOOP.search(where))
+        if abs(now - then) > max(CLOSED_LOOP_COUNT if loop else 2, (CLOSED_LOOP_RTOL if loop else 0.02) * abs(then)):
             out.append(f"{where}: {now} instead of {then}")
     elif isinstance(then, (int, float)):
-        rtol = 0.25 if ".order_scan[" in where else 0.01  # fits up to order 8: ill-conditioned, they move with the BLAS
+        rtol = 0.25 if ".order_scan[" in where else (CLOSED_LOOP_RTOL if CLOSED_LOOP.search(where) else 0.01)  # order scans: fits up to order 8, ill-conditioned, they move with the BLAS
         if not isinstance(now, (int, float)) or not abs(now - then) <= 1e-6 + rtol * abs(then):
             out.append(f"{where}: {now!r} instead of {then!r}")
     return out
+
+
+def _marginal_sibling(key: str, now: dict, then: dict) -> bool:
+    """Whether the verdict ``key`` (e.g. ``ours`` or ``dt_meets``) has a ``marginal`` sibling set in either document."""
+    names = ("marginal", key.replace("_meets", "_marginal")) if key.endswith("_meets") else ("marginal",)
+    return any(bool(d.get(n)) for d in (now, then) for n in names if n != key)
 
 
 def _same_text(a: str, b: str) -> bool:
@@ -182,6 +198,12 @@ def test_the_drift_check_sees_a_drift():
     assert _close({"a": {**same["a"], "ok": False}}, then) == ["metrics.a.ok: False instead of True"]
     assert _close({"a": {**same["a"], "samples": 110}}, then) == ["metrics.a.samples: 110 instead of 100"]
     assert _close({"a": {k: v for k, v in same["a"].items() if k != "samples"}}, then) == ["metrics.a.samples: missing now"]
+    # the comparisons' figures: held to the measured closed-loop variation (8 %, 3 samples), marginal verdicts free
+    loop = {"air_report": {"dt": {"cycle_time_s": 14.09, "tolerance_violation_samples": 0}}, "summary": {"x": {"ours": True, "marginal": True}}}
+    moved = {"air_report": {"dt": {"cycle_time_s": 14.9, "tolerance_violation_samples": 3}}, "summary": {"x": {"ours": False, "marginal": False}}}
+    assert _close(moved, loop) == []
+    far = {"air_report": {"dt": {"cycle_time_s": 15.5, "tolerance_violation_samples": 9}}, "summary": {"x": {"ours": False, "marginal": False}}}
+    assert _close(far, loop) == ["metrics.air_report.dt.cycle_time_s: 15.5 instead of 14.09", "metrics.air_report.dt.tolerance_violation_samples: 9 instead of 0"]
 
 
 def test_the_report_renders_with_every_figure_in_headless_chromium(tmp_path):
