@@ -10,8 +10,11 @@ samples over the tolerance and max contour error of each method, DT / oracle, an
 - DT-based cycle time <= 1.05 x the oracle's;
 - physics-based violates the tolerance (information: the seed's pattern).
 
+With ``--true-c``, as information: the physics-based plan whose C (LPFBS) and prediction both come
+from the machine's true linear dynamics (what a perfect identification would buy).
+
 Run:  python benchmarks/bench_dt_targets.py [--seeds 0,1,2] [--machines reference,other]
-      [--scenarios air,machining] [--conservative] [--jobs 2]
+      [--scenarios air,machining] [--conservative] [--true-c] [--jobs 2]
 """
 
 from __future__ import annotations
@@ -33,7 +36,26 @@ MACHINES = {
 SETTINGS = {"v_max_mm_s": 30.0, "a_max_m_s2": 1.0, "tolerance_mm": 0.15, "e_max_mm": 0.12, "n_w": 30, "n2": 2, "n3": 30, "ridge_lambda": 0.01, "forgetting": 1.0}
 
 
-def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str = "spline") -> dict:
+def true_c_run(machine: str, scenario: str, seed: int, lp: str) -> dict:
+    """Information (issue 17, item 3): the physics-based plan whose C and prediction both come from
+    the machine's true linear dynamics (what a perfect identification would buy): its metrics."""
+    from workbench.feedrate.closed_loop import ClosedLoop, PathDistance
+    from workbench.feedrate.compare import run_metrics, true_linear_models
+    from workbench.feedrate.lp import Limits
+    from workbench.feedrate.plant import SimulatedPlant
+    from workbench.machine import load_machine
+    from workbench.path.nurbs import ArcLengthPath, load_nurbs
+
+    spec = load_machine(MACHINES[machine])
+    path = ArcLengthPath.from_nurbs(load_nurbs(REPO / "datasets" / "paths" / "butterfly_nurbs.json"))
+    lim = Limits(SETTINGS["v_max_mm_s"], SETTINGS["a_max_m_s2"] * 1e3, e_max_mm=SETTINGS["e_max_mm"], path_jerk_mm_s3=SETTINGS["a_max_m_s2"] * 1e3 / 0.02)
+    cl = ClosedLoop(path, true_linear_models(spec), plant=SimulatedPlant(spec, scenario=scenario, seed=seed), limits=lim, solver="spline" if lp == "spline" else "highs")
+    r = cl.run("physics_true_c", audit_every=True)
+    r.contour_mm = PathDistance(path)(r.x_enc)
+    return run_metrics(r, ts=spec.ts, tolerance_mm=SETTINGS["tolerance_mm"], limits=lim, length_mm=path.length_mm)
+
+
+def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str = "spline", true_c: bool = False) -> dict:
     """One comparison through the pipeline step (the defaults a user gets); its metrics per method."""
     from workbench.feedrate.steps import feedrate_comparison
     from workbench.machine import load_machine
@@ -47,7 +69,10 @@ def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str
         spindle_harmonics=harmonics, methods=methods, smoothing=3.0, lookahead=True, margin="adaptive", margin_quantile=1.0, twin_lags="validated", lp=lp, knot_spacing=5,
         bisection_steps=8, seed=seed, n_tail=30, **SETTINGS,
     )  # fmt: skip
-    out = {"machine": machine, "scenario": scenario, "seed": seed, "wall_s": time.perf_counter() - t0, "metrics": c.metrics,
+    metrics = dict(c.metrics)
+    if true_c:
+        metrics["physics_true_c"] = true_c_run(machine, scenario, seed, lp)
+    out = {"machine": machine, "scenario": scenario, "seed": seed, "wall_s": time.perf_counter() - t0, "metrics": metrics,
            "lags": {m: {a: v["n2"] for a, v in r.extra.get("twin_lags", {}).items()} for m, r in c.runs.items()}}  # fmt: skip
     return out
 
@@ -70,11 +95,12 @@ def main() -> None:
     ap.add_argument("--conservative", action="store_true", help="also the conservative bisection (its gain over conservative)")
     ap.add_argument("--jobs", type=int, default=2, help="cases run in parallel (processes)")
     ap.add_argument("--lp", default="spline", choices=("spline", "samples"), help="the window LP's formulation")
+    ap.add_argument("--true-c", action="store_true", help="also, as information, the physics-based plan with C and prediction from the machine's true linear dynamics")
     args = ap.parse_args()
     cases = [(mc, sc, int(s)) for mc in args.machines.split(",") for sc in args.scenarios.split(",") for s in args.seeds.split(",")]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases), [args.lp] * len(cases)))
+        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases), [args.lp] * len(cases), [args.true_c] * len(cases)))
     print(f"{len(results)} cases in {time.perf_counter() - t0:.0f} s ({args.jobs} processes), lp = {args.lp}")
     head = f"{'machine':10s} {'scenario':10s} {'seed':>4s} | {'physics s / over / µm':>22s} | {'DT s / over / µm':>20s} | {'oracle s / over / µm':>21s} | {'DT/oracle':>9s} | {'n2 DT x,y':>9s} | {'TV DT/phys':>10s} | targets"
     print(head)
@@ -93,6 +119,8 @@ def main() -> None:
         lags = r["lags"].get("dt", {})
         tv = m["dt"]["feed_total_variation_mm_s"] / m["physics"]["feed_total_variation_mm_s"]
         extra = f" | {100 * (1 - m['dt']['cycle_time_s'] / m['conservative']['cycle_time_s']):.1f} % faster than conservative" if "conservative" in m else ""
+        if "physics_true_c" in m:
+            extra += f" | physics with C from the true dynamics: {cell('physics_true_c')}"
         print(f"{r['machine']:10s} {r['scenario']:10s} {r['seed']:4d} | {cell('physics'):>22s} | {cell('dt'):>20s} | {cell('oracle'):>21s} | "
               f"{m['dt']['cycle_time_s'] / m['oracle']['cycle_time_s']:9.3f} | {lags.get('x', '-')!s:>4s},{lags.get('y', '-')!s:<4s} | {tv:10.2f} | "
               + ", ".join(f"{k} {'yes' if val else 'NO'}" for k, val in v.items()) + extra)  # fmt: skip
