@@ -147,8 +147,12 @@ def test_the_committed_report_is_complete_and_small():
     for f in figures:
         assert f"(figures/{f})" in md
     # every paper figure the issue names is in the summary's table
-    for seed in ("27.7 %", "47.3 %", "45.7 %", "4 %", "34.6 %", "35 %", "17.2 %", "2.04 s"):
-        assert seed in md, seed
+    from workbench import seed
+
+    figures_of_the_seed = [f"{seed.SEC31_IM_REDUCTION_PCT:g} %", *(f"{v:g} %" for v in seed.SEC33_TWIN_REDUCTION_PCT.values()),
+                           *(f"{v:g} %" for v in seed.SEC33_DT_FASTER_PCT.values()), f"{seed.SEC33_COMPUTE_S_MACHINING:g} s"]  # fmt: skip
+    for text in figures_of_the_seed:
+        assert text in md, text
 
 
 def test_the_committed_recordings_pass_rerun_rrd_verify():

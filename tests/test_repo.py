@@ -46,3 +46,22 @@ def test_the_readme_results_are_the_committed_reports():
     assert readme_block((ROOT / "README.md").read_text()) == committed_block().strip(), (
         "README.md's results block differs from reports/committed/paper/metrics.json: run `python -m workbench.report.readme`"
     )
+
+
+def test_the_seed_figures_have_one_home():
+    """The seed's numbers are code only in ``workbench/seed.py``: no numeric literal with their
+    values anywhere else in the package (words in docstrings and comments may quote them)."""
+    import io
+    import tokenize
+
+    from workbench import seed
+
+    values = {seed.SEC31_IM_REDUCTION_PCT, seed.SEC33_COMPUTE_S_MACHINING, *seed.SEC33_DT_FASTER_PCT.values(), *seed.SEC33_TWIN_REDUCTION_PCT.values()} - {4.0}
+    found = []
+    for path in sorted((ROOT / "workbench").rglob("*.py")):
+        if path.name == "seed.py":
+            continue
+        for tok in tokenize.generate_tokens(io.StringIO(path.read_text()).readline):
+            if tok.type == tokenize.NUMBER and complex(eval(tok.string)).real in values:  # a literal's value (hex, complex, underscores)
+                found.append(f"{path.relative_to(ROOT)}:{tok.start[0]}: {tok.string}")
+    assert not found, "the seed's figures outside workbench/seed.py: " + "; ".join(found)

@@ -266,7 +266,9 @@ def test_sec31_pipeline_runs_and_reports_ours_beside_the_paper(tmp_path):
     result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
     doc = json.loads((result.out_dir / "metrics.json").read_text())
     m = doc["metrics"]["section"]
-    assert m["paper_reduction_pct"] == 27.7 and len(m["variants"]) == 14
+    from workbench import seed
+
+    assert m["paper_reduction_pct"] == seed.SEC31_IM_REDUCTION_PCT and len(m["variants"]) == 14
     base = m["base"]
     assert base["rms_without_im_mm"] < 0.2 * base["rms_physics_mm"] and base["guard_resets"] == 0
     assert "27.7 %" in (result.out_dir / "index.html").read_text()

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench import seed as _seed
 from workbench.feedrate.closed_loop import ClosedLoop, PathDistance, RunRecord, conservative_run
 from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
@@ -21,7 +22,7 @@ from workbench.feedrate.plant import SimulatedPlant
 
 METHODS = ("conservative", "physics", "dt", "oracle")
 #: seed §3.3: DT-based cycle time against the conservative method's, and the physics-based verdict
-PAPER = {"air": {"dt_faster_than_conservative_pct": 35.0}, "machining": {"dt_faster_than_conservative_pct": 17.2}, "compute_s_machining": 2.04}
+PAPER = {**{sc: {"dt_faster_than_conservative_pct": pct} for sc, pct in _seed.SEC33_DT_FASTER_PCT.items()}, "compute_s_machining": _seed.SEC33_COMPUTE_S_MACHINING}
 
 
 def _motion_span(p: np.ndarray) -> tuple[int, int]:

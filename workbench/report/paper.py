@@ -11,17 +11,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench import seed as _seed
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
 from workbench.report.feedrate import COLORS, LABELS
 
-#: the seed's figures (DESIGN.md, "Numbers from the paper")
+#: the seed's figures (their home: :mod:`workbench.seed`)
 SEED = {
-    "sec31_im_reduction_pct": 27.7,
-    "twin_reduction_pct": {("x", "air"): 47.3, ("x", "machining"): 45.7, ("y", "air"): 4.0, ("y", "machining"): 34.6},
-    "dt_faster_pct": {"air": 35.0, "machining": 17.2},
-    "compute_s_machining": 2.04,
+    "sec31_im_reduction_pct": _seed.SEC31_IM_REDUCTION_PCT,
+    "twin_reduction_pct": _seed.SEC33_TWIN_REDUCTION_PCT,
+    "dt_faster_pct": _seed.SEC33_DT_FASTER_PCT,
+    "compute_s_machining": _seed.SEC33_COMPUTE_S_MACHINING,
 }
+_T = _seed.SEC33_TWIN_REDUCTION_PCT
 
 
 def _pct_agreement(ours: float, seed: float) -> str:
@@ -111,7 +113,7 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         d_dt, d_cons = c.metrics.get("dt", {}), c.metrics.get("conservative", {})
         rows.append((f"§3.3 {sc}: DT-based faster than conservative", f"{seed:g} %", f"{ours:.1f} % ({d_dt.get('cycle_time_s', float('nan')):.2f} s against {d_cons.get('cycle_time_s', float('nan')):.2f} s)", _pct_agreement(ours, seed)))
         facts[f"dt_faster_than_conservative_pct_{sc}"] = {"seed": seed, "ours": ours}
-        for m, seed_meets in (("physics", False), ("dt", True)):
+        for m, seed_meets in _seed.SEC33_MEETS_TOLERANCE.items():
             meets = _meets(c, m)
             d = c.metrics.get(m, {})
             detail = f"meets it, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm" if meets else f"violates it: {d.get('tolerance_violation_samples', 0)} samples over, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm"
@@ -239,7 +241,7 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
     cut_mach = [_pred_cut(machining, a) for a in "xy"]
     said.append(
         f"**The twin's prediction**: closed loop, the twin cuts the RMS prediction error of the physics model by {cut_air[0]:.0f} % / {cut_air[1]:.0f} % (x / y, air) and "
-        f"{cut_mach[0]:.0f} % / {cut_mach[1]:.0f} % (machining); the seed reports 47.3 % / 4.0 % and 45.7 % / 34.6 %. The physics model Ĥ = Ĝ·C "
+        f"{cut_mach[0]:.0f} % / {cut_mach[1]:.0f} % (machining); the seed reports {_T['x', 'air']:.1f} % / {_T['y', 'air']:.1f} % and {_T['x', 'machining']:.1f} % / {_T['y', 'machining']:.1f} %. The physics model Ĥ = Ĝ·C "
         f"misses the reference machine by {air.metrics['physics']['rms_prediction_error_mm']['x'] * 1e3:.0f} / {air.metrics['physics']['rms_prediction_error_mm']['y'] * 1e3:.0f} µm RMS (air; friction, "
         "the lag and what the fit leaves out), which the data-driven model learns."
     )  # fmt: skip
@@ -271,14 +273,14 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             said.append(s)
     if sec31 is not None:
         said.append(
-            f"**§3.1**: with the seed's settings the internal model changes the RMS prediction error by {-sec31.reduction_pct:+.1f} % (seed: −27.7 %): "
-            + ("reproduced." if _pct_agreement(sec31.reduction_pct, 27.7).startswith("reproduced") else
+            f"**§3.1**: with the seed's settings the internal model changes the RMS prediction error by {-sec31.reduction_pct:+.1f} % (seed: −{_seed.SEC31_IM_REDUCTION_PCT:g} %): "
+            + ("reproduced." if _pct_agreement(sec31.reduction_pct, _seed.SEC31_IM_REDUCTION_PCT).startswith("reproduced") else
                "not reproduced. The seed leaves the trajectory of Fig. 3, the features' units and the noise open; the §3.1 section's sensitivity table shows how the figure moves with them.")  # fmt: skip
         )
     if dtm:
         said.append(
             f"**Compute**: the DT-based machining run took {dtm['compute_time_s']:.1f} s of computation for {dtm['motion_time_s']:.1f} s of motion "
-            f"(seed: 2.04 s for the whole trajectory); the LP's median solve is {dtm['lp_solve_ms']['median']:.1f} ms per window."
+            f"(seed: {_seed.SEC33_COMPUTE_S_MACHINING:g} s for the whole trajectory); the LP's median solve is {dtm['lp_solve_ms']['median']:.1f} ms per window."
         )
     if sweep:
         pts = _sweep_points(sweep)

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench import seed as _seed
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
 
-PAPER_SEC31_REDUCTION_PCT = 27.7  # seed §3.1: "the RMS prediction error of x is reduced by 27.7 %"
+PAPER_SEC31_REDUCTION_PCT = _seed.SEC31_IM_REDUCTION_PCT  # seed §3.1: "the RMS prediction error of x is reduced by 27.7 %"
 
 
 def _short(physics: str) -> str:
@@ -121,7 +122,7 @@ def sec31_section(base, variants=(), *, title):
 
 
 # seed §3.3: how much the twin cuts the prediction error against the physics-based model
-PAPER_SEC33_REDUCTION_PCT = {("x", "air"): 47.3, ("x", "machining"): 45.7, ("y", "air"): 4.0, ("y", "machining"): 34.6}
+PAPER_SEC33_REDUCTION_PCT = _seed.SEC33_TWIN_REDUCTION_PCT
 
 
 def _twin_figures(evals):
