@@ -60,6 +60,18 @@ def test_a_failing_point_is_recorded_and_the_sweep_finishes(tmp_path):
     assert (tmp_path / "cli" / "results.parquet").is_file()
 
 
+@pytest.mark.parametrize("grid", ['"base.n3" = [5, 0, "abc"]', '"base.n3" = [5, true]'], ids=["int-and-text", "int-and-bool"])
+def test_a_grid_of_mixed_types_keeps_every_point_row(tmp_path, grid):
+    """Settings that cannot share a column type are stored as text: every point's row is written
+    (a mixed column made the Parquet writer fail after every point had run)."""
+    f = _sweep_file(tmp_path, grid)
+    res = run_sweep(load_sweep(f), tmp_path / "out", serial=True, cache_dir=tmp_path / "c")
+    back = pd.read_parquet(tmp_path / "out" / "results.parquet")
+    assert len(back) == len(res.table) == len(load_sweep(f).points)
+    assert list(back["status"])[0] == "ok" and (back["status"][1:] == "failed").all()
+    assert back["axis.base.n3"].map(type).eq(str).all() and back["axis.base.n3"].iloc[0] == "5"
+
+
 def test_an_interrupted_sweep_resumes_without_redoing_finished_points(tmp_path):
     f = _sweep_file(tmp_path, '"base.n3" = [3, 6, 9, 12, 15, 18]')
     sw = load_sweep(f)

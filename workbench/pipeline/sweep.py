@@ -322,9 +322,9 @@ def run_sweep(
             client.close()
             if cluster is not None:
                 cluster.close()
-    table = pd.DataFrame(
+    table = _uniform_columns(pd.DataFrame(
         [{"point": pt.id, **{f"axis.{k}": v for k, v in pt.label.items()}, "overrides": " ".join(pt.overrides), **rows[pt.index]} for pt in sweep.points]
-    )
+    ))  # fmt: skip
     wall = time.perf_counter() - t0
     result = SweepResult(sweep=sweep, table=table, out_dir=None, wall_s=wall, engine=engine, workers=nworkers)
     if out_dir is not None:
@@ -396,6 +396,19 @@ def _section(res: SweepResult):
     metrics = {"points": len(t), "ok": int(len(ok)), "failed": int(len(failed)), "wall_s": res.wall_s, "engine": res.engine, "workers": res.workers,
                "failures": [{"point": r.point, "error": r.error} for r in failed.itertuples()]}  # fmt: skip
     return Section(title=res.sweep.title, blocks=tuple(blocks), metrics=metrics, files={"results.parquet": _parquet(res.table)})
+
+
+def _uniform_columns(table):
+    """The table with every column of mixed Python types (a grid of ``[5, 0, "abc"]``, or
+    ``[5, true]``) stored as text (JSON for what is not a string), so that every point's row can be
+    written (Parquet columns have one type; a mixed one failed the whole sweep's output)."""
+    for col in table.columns:
+        if table[col].dtype != object:
+            continue
+        kinds = {type(v) for v in table[col] if v is not None and not (isinstance(v, float) and math.isnan(v))}
+        if len(kinds) > 1:
+            table[col] = [v if v is None or isinstance(v, str) or (isinstance(v, float) and math.isnan(v)) else json.dumps(v) for v in table[col]]
+    return table
 
 
 def _parquet(table) -> bytes:
