@@ -159,3 +159,30 @@ def test_output_format_errors(tmp_path):
         write_run(run, tmp_path / "nowhere" / "x.mcap")
     shutil.copy(LOGS / "good.csv", tmp_path / "g.csv")
     assert read_run(tmp_path / "g.csv").t_s.size == 250
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_a_table_with_its_header_but_no_rows_is_one_line(tmp_path, fmt, capsys):
+    """A run log whose table has its columns but no samples (issue 21: an IndexError traceback, exit 1)."""
+    from workbench.cli import main
+
+    run = read_run(LOGS / "good.csv")
+    full = tmp_path / f"full.{fmt}"
+    write_run(run, full)
+    empty = tmp_path / f"empty.{fmt}"
+    if fmt == "csv":
+        lines = full.read_text().splitlines(keepends=True)
+        head = [ln for ln in lines if ln.startswith("#")]
+        empty.write_text("".join(head) + lines[len(head)])  # the metadata and the column names, no row
+    else:
+        import pyarrow.parquet as pq
+
+        t = pq.read_table(full)
+        pq.write_table(t.slice(0, 0), empty)
+    before = sha256_file(empty)
+    with pytest.raises(LogDataError, match=r": no samples: the table has \d+ columns but no rows$"):
+        read_run(empty)
+    assert main(["inspect", str(empty)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no samples" in err and "Traceback" not in err
+    assert sha256_file(empty) == before

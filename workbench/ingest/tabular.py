@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.errors import LogFormatError, LogSchemaError
+from workbench.errors import LogDataError, LogFormatError, LogSchemaError
 from workbench.ingest.files import atomic_outputs, sha256_file
 from workbench.ingest.schema import (
     COLUMN_TOKENS,
@@ -145,6 +145,8 @@ def _table_channels(where: str, columns: dict[str, np.ndarray], known, time_col:
 
 
 def _numeric(where: str, df) -> dict[str, np.ndarray]:
+    if len(df) == 0:
+        raise LogDataError(f"{where}: no samples: the table has {len(df.columns)} columns but no rows")
     cols = {}
     for name in df.columns:
         s = df[name]
@@ -196,6 +198,8 @@ def _read_parquet_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarra
             meta = {str(k): str(v) for k, v in json.loads(raw).items()}
         except (ValueError, AttributeError):
             raise LogSchemaError(f"{path}: Parquet metadata {METADATA_NAME}: not a JSON object of strings") from None
+    if table.num_rows == 0:
+        raise LogDataError(f"{path}: no samples: the table has {table.num_columns} columns but no rows")
     cols = {}
     for name in table.column_names:
         col = table.column(name)
