@@ -186,3 +186,17 @@ def test_a_table_with_its_header_but_no_rows_is_one_line(tmp_path, fmt, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no samples" in err and "Traceback" not in err
     assert sha256_file(empty) == before
+
+
+@pytest.mark.parametrize("name", ["../elsewhere/run.accel.csv", "sub/run.accel.csv", ".."])
+def test_an_accel_file_outside_the_folder_is_one_line(tmp_path, name):
+    """The metadata key naming the accelerometer table must name a file beside the log (issue 21: a
+    ValueError traceback from Path.with_name)."""
+    full = tmp_path / "run.csv"
+    write_run(read_run(LOGS / "good.csv"), full)
+    lines = [ln for ln in full.read_text().splitlines(keepends=True) if not ln.startswith("# accel_file")]
+    bad = tmp_path / "bad.csv"
+    bad.write_text(lines[0] + f"# accel_file = {name}\n" + "".join(lines[1:]))
+    with pytest.raises(LogSchemaError) as info:
+        read_run(bad)
+    assert str(info.value) == f"{bad}: metadata accel_file = {name!r}: expected the name of a file beside it (no folders)"

@@ -225,6 +225,8 @@ def read_table_run(path: str | os.PathLike, kind: str) -> RunLog:
     hashes = {path.name: sha256_file(path)}
     t_a = acc = None
     if accel_name:
+        if accel_name in (".", "..") or "/" in accel_name or "\\" in accel_name or "\0" in accel_name:
+            raise LogSchemaError(f"{where}: metadata {ACCEL_FILE_KEY} = {accel_name!r}: expected the name of a file beside it (no folders)")
         apath = path.with_name(accel_name)
         if not apath.exists():
             raise LogSchemaError(f"{where}: its accelerometer table {accel_name} is missing (expected beside it)")
