@@ -200,3 +200,21 @@ def test_an_accel_file_outside_the_folder_is_one_line(tmp_path, name):
     with pytest.raises(LogSchemaError) as info:
         read_run(bad)
     assert str(info.value) == f"{bad}: metadata accel_file = {name!r}: expected the name of a file beside it (no folders)"
+
+
+def test_outputs_the_file_system_refuses_are_one_line(tmp_path, capsys):
+    """An output that is a folder (with --force) and a file name over the system's limit: one line,
+    exit 2, nothing written (issue 21: IsADirectoryError and ENAMETOOLONG tracebacks)."""
+    from workbench.cli import main
+
+    src = tmp_path / "run.csv"
+    write_run(read_run(LOGS / "good.csv"), src)
+    folder = tmp_path / "out"
+    folder.mkdir()
+    assert main(["convert", str(src), "--to", "mcap", "--out", str(folder), "--force"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"error: {folder}: is a folder; the output is a file (give its name)"
+    assert main(["convert", str(src), "--to", "mcap", "--out", str(tmp_path / ("a" * 300 + ".mcap"))]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: ") and err[-1].endswith(": File name too long") and "Traceback" not in "\n".join(err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "run.csv"] and not any(folder.iterdir())

@@ -226,6 +226,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a file or folder the user named that the system refuses: one line
+        import errno
+
+        if exc.errno not in (errno.EACCES, errno.EPERM, errno.ENOENT, errno.EISDIR, errno.ENOTDIR, errno.ENAMETOOLONG, errno.EROFS, errno.ENOSPC, errno.EEXIST):
+            raise
+        name = str(exc.filename) if exc.filename is not None else ""
+        print(f"error: {name[:120] + '…' if len(name) > 120 else name}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except BrokenPipeError:  # e.g. `workbench inspect LOG | head`: stop quietly
         import os
 

@@ -24,11 +24,16 @@ def atomic_outputs(*paths: str | os.PathLike) -> Iterator[list[Path]]:
     for p in finals:
         if not p.parent.is_dir():
             raise OutputError(f"{p}: directory {p.parent} does not exist")
+        if p.is_dir():
+            raise OutputError(f"{p}: is a folder; the output is a file (give its name)")
     temps = [p.with_name(f".{p.name}.tmp-{os.getpid()}") for p in finals]
     try:
         yield temps
         for t, p in zip(temps, finals):
             os.replace(t, p)
+    except OSError as exc:  # the file system refused (permissions, a name too long, a full disk): nothing was written
+        name = next((str(p) for t, p in zip(temps, finals) if exc.filename in (str(t), t.name)), exc.filename or finals[0])
+        raise OutputError(f"{name}: cannot write it: {exc.strerror or exc}") from None
     finally:
         for t in temps:
             if t.exists():
