@@ -86,6 +86,12 @@ def test_bad_override_is_refused(override, message, tmp_path, capsys, monkeypatc
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_setting_past_its_range_is_refused_by_the_check(capsys):
+    """The twin's lags have an upper bound (issue 21: n3 = 2**63 - 1 passed --check and failed at run)."""
+    rc, _, err = run(["run", REPO / "pipelines" / "butterfly_air.toml", "--check", "--set", f"comparison.n3={2**63 - 1}"], capsys)
+    assert rc == 2 and err.strip() == f"error: --set comparison.n3={2**63 - 1}: expected an integer <= 1000, found {2**63 - 1}"
+
+
 def test_override_values_are_toml_or_bare_strings():
     p = load_pipeline(FIX / "no_excitation.toml", overrides=["model.orders=[5, 6]", "model.method=sampled", "model.min_coherence=0.7", "model.axis='x'"])
     m = p.step("model")

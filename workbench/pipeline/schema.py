@@ -117,9 +117,9 @@ class Param:
                 raise SchemaViolation(f"expected a finite number, found {v}")
         if b in ("int", "float"):
             if self.min is not None and v < self.min:
-                raise SchemaViolation(f"expected {self.expected()} >= {self.min:g}, found {v:g}")
+                raise SchemaViolation(f"expected {self.expected()} >= {self.min:g}, found {v if isinstance(v, int) else format(v, 'g')}")
             if self.max is not None and v > self.max:
-                raise SchemaViolation(f"expected {self.expected()} <= {self.max:g}, found {v:g}")
+                raise SchemaViolation(f"expected {self.expected()} <= {self.max:g}, found {v if isinstance(v, int) else format(v, 'g')}")
         if self.choices and v not in self.choices:
             raise SchemaViolation(f"expected one of {', '.join(map(str, self.choices))}; found {_describe(v)}")
         return v
