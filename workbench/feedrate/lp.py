@@ -285,6 +285,59 @@ def _pass_arrays(h, cost, col_lo, col_up, row_lo, row_up, indptr, indices, value
                 cost, col_lo, col_up, row_lo, row_up, indptr[:-1], indices, values, np.zeros(cost.size, dtype=np.int32))  # fmt: skip
 
 
+def _template(n: int, n_contour: int, has_contour: bool) -> WindowData:
+    """A window whose every structural entry is non-zero (f' = 1, contour rows of ones): the rows'
+    fixed sparsity pattern is read off it once."""
+    return WindowData(p_hist=np.zeros(3), x_hist=np.zeros((3, 2)), fp=np.ones((n, 2)), a=np.zeros((n, 2)),
+                      C=np.ones((n_contour, n)) if has_contour else None, d=np.zeros(n_contour) if has_contour else None)  # fmt: skip
+
+
+def _gather_pattern(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The column-wise pattern of ``mask`` (rows, columns): ``(indptr, indices, flat)``, ``flat`` the
+    C-order positions of its entries in a dense buffer of that shape (``buffer.ravel()[flat]`` are
+    the values, column by column)."""
+    from scipy import sparse
+
+    pattern = sparse.csc_matrix(mask)
+    cols = np.repeat(np.arange(mask.shape[1]), np.diff(pattern.indptr))
+    return pattern.indptr.astype(np.int32), pattern.indices.astype(np.int32), pattern.indices.astype(np.int64) * mask.shape[1] + cols
+
+
+class _WarmHighs:
+    """One HiGHS instance for a sequence of LPs of the same structure: each solve starts from the
+    previous optimal basis (consecutive windows differ little) and, where that fails, once more cold."""
+
+    def __init__(self):
+        self.h = None
+        self.basis = None
+
+    def solve(self, cost, col_lo, col_up, row_lo, row_up, indptr, indices, values, n_out: int) -> tuple[str, np.ndarray | None]:
+        """``("optimal", the first n_out columns' values)`` or ``(HiGHS's status in words, None)``."""
+        import highspy
+
+        if self.h is None:
+            self.h = _quiet_highs()
+        h = self.h
+
+        def load():
+            _pass_arrays(h, cost, col_lo, col_up, row_lo, row_up, indptr, indices, values)
+
+        load()
+        if self.basis is not None:
+            h.setBasis(self.basis)
+        h.run()
+        status = h.getModelStatus()
+        if status != highspy.HighsModelStatus.kOptimal and self.basis is not None:  # once more, cold
+            self.basis = None
+            load()
+            h.run()
+            status = h.getModelStatus()
+        if status != highspy.HighsModelStatus.kOptimal:
+            return h.modelStatusToString(status).lower(), None
+        self.basis = h.getBasis()
+        return "optimal", np.array(h.getSolution().col_value[:n_out])
+
+
 class MatrixLP:
     """The same LP as :class:`WindowLP`, assembled as matrices and passed to HiGHS directly
     (``highspy``; the time includes assembling): the modelling layer costs more than the solve at
@@ -332,16 +385,9 @@ class MatrixLP:
         # a window has in that pattern is passed as an explicit zero, which HiGHS drops)
         self._A = np.zeros((self.n_ub + 2, self.n_var))
         self._A[self.n_ub:] = self.A_eq
-        ones = np.ones((n, 2))
-        template = WindowData(p_hist=np.zeros(3), x_hist=np.zeros((3, 2)), fp=ones, a=np.zeros((n, 2)),
-                              C=np.ones((self.n_contour, n)) if self.has_contour else None, d=np.zeros(self.n_contour) if self.has_contour else None)  # fmt: skip
-        self._rows(template)
-        from scipy import sparse
-
-        pattern = sparse.csc_matrix(self._A != 0)
-        self._indptr, self._indices = pattern.indptr.astype(np.int32), pattern.indices.astype(np.int32)
-        cols = np.repeat(np.arange(self.n_var), np.diff(pattern.indptr))
-        self._flat = pattern.indices.astype(np.int64) * self.n_var + cols  # C-order positions in the buffer
+        self._rows(_template(n, self.n_contour, self.has_contour))
+        self._indptr, self._indices, self._flat = _gather_pattern(self._A != 0)
+        self._highs = _WarmHighs()
 
     def _rows(self, data: WindowData):
         """``A_ub`` (a view of the dense buffer), ``b_ub`` (rows: monotone, feed, (±path jerk),
@@ -393,8 +439,6 @@ class MatrixLP:
     def solve(self, data: WindowData) -> Solution:
         import time
 
-        import highspy
-
         t0 = time.perf_counter()
         _, b_ub = self._rows(data)
         n = self.n_h
@@ -411,31 +455,8 @@ class MatrixLP:
             hi[self.cols["w"]] = np.inf if pj is None else pj * self.ts**3 / self.length_mm
         row_lo = np.concatenate([np.full(b_ub.size, -np.inf), np.zeros(2)])
         row_up = np.concatenate([b_ub, np.zeros(2)])
-        values = self._A.ravel()[self._flat]
-        if not hasattr(self, "_h"):
-            self._h = _quiet_highs()
-            self._basis = None
-        h = self._h
-
-        def load():
-            _pass_arrays(h, self.c, lo, hi, row_lo, row_up, self._indptr, self._indices, values)
-
-        load()
-        if self._basis is not None:  # warm start: consecutive windows have the same structure
-            h.setBasis(self._basis)
-        h.run()
-        status = h.getModelStatus()
-        if status != highspy.HighsModelStatus.kOptimal and self._basis is not None:  # once more, cold
-            self._basis = None
-            load()
-            h.run()
-            status = h.getModelStatus()
-        if status == highspy.HighsModelStatus.kOptimal:
-            self._basis = h.getBasis()
-        dt = time.perf_counter() - t0
-        if status != highspy.HighsModelStatus.kOptimal:
-            return Solution(status=h.modelStatusToString(status).lower(), p=None, solve_s=dt)
-        return Solution(status="optimal", p=np.array(h.getSolution().col_value[:n]), solve_s=dt)
+        status, x = self._highs.solve(self.c, lo, hi, row_lo, row_up, self._indptr, self._indices, self._A.ravel()[self._flat], n)
+        return Solution(status=status, p=x, solve_s=time.perf_counter() - t0)
 
 
 def spline_basis(n_h: int, knot_spacing: int) -> np.ndarray:
@@ -538,20 +559,12 @@ class SplineLP:
             A[r: r + k, self.cols["sc"]] = -np.eye(k)
             A[r + k: r + 2 * k, self.cols["sc"]] = -np.eye(k)
         # the fixed sparsity pattern (every entry of the changing blocks is structurally non-zero)
-        from scipy import sparse
-
-        ones = np.ones((n, 2))
-        self._fill(WindowData(p_hist=np.zeros(3), x_hist=np.zeros((3, 2)), fp=ones, a=np.zeros((n, 2)),
-                              C=np.ones((self.n_contour, n)) if self.has_contour else None, d=np.zeros(self.n_contour) if self.has_contour else None))  # fmt: skip
+        self._fill(_template(n, self.n_contour, self.has_contour))
         pat = A != 0
         for rows, D in self._varying:  # the acceleration and jerk rows: D diag(f') B, structurally |D| B (no cancellation)
             pat[rows, C] |= (np.abs(D) @ self.B) > 0
-        pattern = sparse.csc_matrix(pat)
-        self._indptr, self._indices = pattern.indptr.astype(np.int32), pattern.indices.astype(np.int32)
-        cols = np.repeat(np.arange(self.n_var), np.diff(pattern.indptr))
-        self._flat = pattern.indices.astype(np.int64) * self.n_var + cols
-        self._h = None
-        self._basis = None
+        self._indptr, self._indices, self._flat = _gather_pattern(pat)
+        self._highs = _WarmHighs()
 
     def _history(self, data: WindowData):
         """The difference operators' history terms (the committed samples before the horizon)."""
@@ -620,32 +633,7 @@ class SplineLP:
     def solve(self, data: WindowData) -> Solution:
         import time
 
-        import highspy
-
         t0 = time.perf_counter()
         lo_r, up_r, lo_c, up_c = self._fill(data)
-        values = self._A.ravel()[self._flat]
-        if self._h is None:
-            self._h = _quiet_highs()
-        h = self._h
-
-        def load():
-            _pass_arrays(h, self.c, lo_c, up_c, lo_r, up_r, self._indptr, self._indices, values)
-
-        load()
-        if self._basis is not None:
-            h.setBasis(self._basis)
-        h.run()
-        status = h.getModelStatus()
-        if status != highspy.HighsModelStatus.kOptimal and self._basis is not None:  # once more, cold
-            self._basis = None
-            load()
-            h.run()
-            status = h.getModelStatus()
-        if status == highspy.HighsModelStatus.kOptimal:
-            self._basis = h.getBasis()
-        dt = time.perf_counter() - t0
-        if status != highspy.HighsModelStatus.kOptimal:
-            return Solution(status=h.modelStatusToString(status).lower(), p=None, solve_s=dt)
-        coef = np.array(h.getSolution().col_value[: self.n_coef])
-        return Solution(status="optimal", p=self.B @ coef, solve_s=dt)
+        status, coef = self._highs.solve(self.c, lo_c, up_c, lo_r, up_r, self._indptr, self._indices, self._A.ravel()[self._flat], self.n_coef)
+        return Solution(status=status, p=None if coef is None else self.B @ coef, solve_s=time.perf_counter() - t0)
