@@ -88,6 +88,21 @@ class PathDistance:
         return best
 
 
+def one_blas_thread(fn):
+    """``fn`` run with BLAS on one thread (``threadpoolctl``): the loop's matrices are small, and more
+    threads only add synchronization; one thread also makes the runs the same on any core count."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
 class ClosedLoop:
     """The planner, the servo model (pre-compensation and twin) and a plant, window by window.
 
@@ -137,6 +152,7 @@ class ClosedLoop:
         self.infeasible_windows = infeasible_windows
         self.plant.reset(self.servo.rest_commands)
 
+    @one_blas_thread
     def run(self, method: str, *, max_windows: int = 100000, audit_every: bool = False, settle_s: float = 0.2, progress=None, every_s: float = 2.0) -> RunRecord:
         """Window by window until the path's end is reached and the axes have settled (or the run
         is stopped: the limits cannot be met, see ``RunRecord.message``).
@@ -147,12 +163,6 @@ class ClosedLoop:
 
         ``progress``: called with a line every ``every_s`` seconds of wall time (windows done, p,
         the windows to expect at the pace so far)."""
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1, user_api="blas"):
-            return self._run(method, max_windows=max_windows, audit_every=audit_every, settle_s=settle_s, progress=progress, every_s=every_s)
-
-    def _run(self, method: str, *, max_windows: int, audit_every: bool, settle_s: float, progress, every_s: float) -> RunRecord:
         ts, n_w = self.ts, self.n_w
         t_start = t_said = time.perf_counter()
         planner, servo, margin = self.planner, self.servo, self.margin

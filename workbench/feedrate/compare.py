@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import seed as _seed
-from workbench.feedrate.closed_loop import ClosedLoop, PathDistance, RunRecord, conservative_run
+from workbench.feedrate.closed_loop import ClosedLoop, PathDistance, RunRecord, conservative_run, one_blas_thread
 from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
 from workbench.feedrate.plant import SimulatedPlant
@@ -140,6 +140,7 @@ def true_linear_models(spec) -> dict:
     return {a: true_linear_model(spec.axes[a], spec.ts) for a in ("x", "y")}
 
 
+@one_blas_thread  # small matrices throughout (see ClosedLoop.run)
 def run_comparison(
     path,
     spec,
@@ -178,17 +179,6 @@ def run_comparison(
     (``limits.e_max_mm`` only where there are none); ``"fixed"`` keeps ``limits.e_max_mm``
     throughout (the seed's 25 % safety factor). ``twin_lags``: see :func:`pretrained_twins`.
     """
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):  # small matrices throughout (see ClosedLoop.run)
-        return _run_comparison(path, spec, models, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
-                               forgetting=forgetting, omegas=omegas, methods=methods, seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, audit_every=audit_every,
-                               margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, contour_slack=contour_slack, smoothing=smoothing, lookahead=lookahead,
-                               solver=solver, knot_spacing=knot_spacing, progress=progress)  # fmt: skip
-
-
-def _run_comparison(path, spec, models, *, scenario, limits, tolerance_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, omegas, methods, seed, jerk_time_s, bisection_steps,
-                    audit_every, margin, margin_quantile, twin_lags, contour_slack, smoothing, lookahead, solver, knot_spacing, progress) -> Comparison:  # fmt: skip
     from workbench.errors import FeedrateError
     from workbench.identify.tffit import filter_from_rest
 

@@ -2,8 +2,8 @@
 
 A limit is a bound on a backward difference of a sampled signal: the feed (first difference of
 the path position ``p L``), the axis accelerations and jerks (second and third differences of the
-desired positions per axis), the path jerk (third difference of ``p L``). :data:`KINEMATIC`
-names them; :func:`difference` evaluates any of them; the LP rows
+desired positions per axis), the path jerk (third difference of ``p L``). :func:`difference`
+evaluates any of them; the LP rows
 (:mod:`workbench.feedrate.lp`) are the same differences linearized in ``p``, and its
 :func:`~workbench.feedrate.lp.audit`, the planner's true-path check
 (:func:`true_path_violations`) and the run metrics (:func:`kinematic_maxima`) all evaluate them
@@ -14,31 +14,7 @@ Units: mm, s (``ts``: the control period); positions (N, axes) mm; ``p`` dimensi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-
-
-@dataclass(frozen=True)
-class Kinematic:
-    """One limit: the ``order``-th backward difference of ``signal`` ("axes": each axis of the
-    desired positions; "path": the path position ``p L``), over ``ts**order``, bounded in
-    magnitude by the :class:`~workbench.feedrate.lp.Limits` field ``field`` (``unit``)."""
-
-    name: str
-    order: int
-    signal: str
-    field: str
-    unit: str
-
-
-#: the kinematic limits of the method (seed Eqs. 10-11 and the optional jerk rows)
-KINEMATIC = (
-    Kinematic("feed", 1, "path", "v_max_mm_s", "mm/s"),
-    Kinematic("acceleration", 2, "axes", "a_max_mm_s2", "mm/s²"),
-    Kinematic("jerk", 3, "axes", "j_max_mm_s3", "mm/s³"),
-    Kinematic("path jerk", 3, "path", "path_jerk_mm_s3", "mm/s³"),
-)
 
 
 def difference(x: np.ndarray, order: int, ts: float) -> np.ndarray:

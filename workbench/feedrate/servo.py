@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench.twin.lpfbs import LONG  # entries of Π above which the horizon's extension is summed, not multiplied
+
 AXES = ("x", "y")
-LONG = 1_000_000  # entries of Π above which the horizon's extension is summed, not multiplied (as in lpfbs.LONG)
 
 
 def _extend(x: np.ndarray, n: int) -> np.ndarray:
