@@ -144,7 +144,6 @@ class ClosedLoop:
         self.twins = twins
         self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_tail=n_tail, n_rest=self.n_rest, n_relin=n_relin, solver=solver, knot_spacing=knot_spacing,
                                      margin=margin, contour_slack=contour_slack, smoothing=smoothing)  # fmt: skip
-        self.lp = self.planner.lp
         self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=margin_windows, quantile=margin_quantile, calibration=calibration_misses)
         self.distance = PathDistance(path) if np.isfinite(limits.e_max_mm) else None  # the misses are measured either way (reported)
         self.contour_slack = contour_slack
