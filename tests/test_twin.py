@@ -91,6 +91,44 @@ def test_rls_with_forgetting_one_equals_ridge_on_all_samples():
     assert np.max(np.abs(a.P_ - b.P_)) / np.max(np.abs(b.P_)) < 1e-8
 
 
+def _predict_by_recursion(m: HybridModel, x_hat) -> np.ndarray:
+    """Eqs. 2 and 6 sample by sample (the reference ``predict``'s filter form is held to): each
+    sample's features from the lags, its error appended, ẽ stepped through the internal model."""
+    x_hat = np.asarray(x_hat, dtype=float) * m._k
+    n, n2, n3 = x_hat.size, m.n2, m.n3
+    w0, wx, we, wt = m._weight_blocks()
+    X = np.concatenate([m.xhat_hist_, x_hat])
+    E = np.concatenate([m.e_hist_, np.zeros(n)])
+    ET = np.concatenate([m.et_hist_, np.zeros(n)])
+    if m.im_ is not None:
+        A, B, C, D = m.im_.state_space()
+        s = m.zi_.copy()
+    out = np.empty(n)
+    for k in range(n):
+        z = w0 + wx @ X[k: k + n2 + 1] + we @ E[k: k + n3] + (wt @ ET[k: k + n3] if m.im_ is not None else 0.0)
+        out[k] = z
+        E[n3 + k] = e = z - x_hat[k]
+        if m.im_ is not None:
+            ET[n3 + k] = C @ s + D * e
+            s = A @ s + B * e
+    return out / m._k
+
+
+@pytest.mark.parametrize("lags", [(2, 20), (0, 1), (7, 45)], ids=["2-20", "0-1", "7-45"])
+@pytest.mark.parametrize("omegas", [None, [523.6], [100.0, 733.0, 1500.0]], ids=["no-im", "im", "im3"])
+def test_predict_as_one_filter_equals_the_recursion(omegas, lags):
+    xh, x = _data(seed=3)
+    m = HybridModel(*lags, internal_model_omegas=omegas, ts=TS).fit(xh[:200], x[:200])
+    for j in range(200, 440, 30):
+        m.partial_fit(xh[j: j + 30], x[j: j + 30])
+    for n in (1, 30, 150):
+        xb = xh[440: 440 + n] + 0.3
+        ref = _predict_by_recursion(m, xb)
+        assert np.max(np.abs(m.predict(xb) - ref)) <= 1e-9 * max(1.0, np.max(np.abs(ref)))
+        A, c = m.affine_map(n)
+        assert np.max(np.abs(A @ xb + c - ref)) <= 1e-9 * max(1.0, np.max(np.abs(ref)))
+
+
 @pytest.mark.parametrize("omegas", [None, [523.6]], ids=["no-im", "im"])
 def test_affine_window_map_equals_predict(omegas):
     xh, x = _data(seed=2)

@@ -12,10 +12,12 @@ recursive least squares with forgetting factor f0 (:meth:`HybridModel.partial_fi
 :meth:`HybridModel.predict` predicts the next batch with the weights of the last update; lagged
 errors not measured yet are replaced by ``x̃ - x̂`` (Eq. 6), and ẽ is filtered from that sequence.
 
-Everything is linear, so over a batch ``x̃ = A x̂ + c`` exactly; :meth:`HybridModel.affine_map`
-builds A and c by propagating affine maps through the prediction recursion (not by holding the
-other features at a linearization point, as the seed's Eq. 9 does), and with the physics model's
-``x̂ = Π x_d + b`` gives ``x̃ = T x_d + T0`` (:func:`window_map`).
+Everything is linear, so over a batch ``x̃ = A x̂ + c`` exactly: the recursion of Eqs. 2 and 6 is
+one rational filter of the current weights (the internal model's too), run by ``lfilter`` in
+:meth:`HybridModel.predict`, and :meth:`HybridModel.affine_map` gives A (its impulse response as
+a Toeplitz matrix) and c (its response to the history), not by holding the other features at a
+linearization point as the seed's Eq. 9 does; with the physics model's ``x̂ = Π x_d + b`` it gives
+``x̃ = T x_d + T0`` (:func:`window_map`).
 
 Conventions: before the first sample the axis is at rest (x̂ lags equal x̂(0), e and ẽ lags are 0).
 Health: every update records trace and condition number of P and the RMS of the a-priori
@@ -312,69 +314,70 @@ class HybridModel:
         n2, n3, W = self.n2, self.n3, self.W_
         return W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3], W[n2 + 2 + n3:]
 
+    def _filter(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The prediction recursion (Eqs. 2 and 6) as one rational filter of the current weights.
+
+        Over a batch, ``e = x̃ - x̂`` obeys ``e = u + W_e e + W_t L e`` where ``W_e``, ``W_t`` are the
+        strictly causal FIR filters of the e and ẽ lags and ``u`` (:meth:`_drive`) holds the bias, the
+        x̂ lags, ``-x̂`` and everything the history sets; with ``L = N / D`` (the internal model),
+        ``e = lfilter(D, a, u)``, ``a = D (1 - W_e) - W_t N``. Returns ``(wx_d, D, a)``, ``wx_d``
+        the x̂ lags as a filter (delay 0 .. n2)."""
+        _, wx, we, wt = self._weight_blocks()
+        lag_e = np.concatenate([[1.0], -we[::-1]])  # 1 - W_e (delays 0 .. n3)
+        if self.im_ is None:
+            return wx[::-1], np.array([1.0]), lag_e
+        num, den = self.im_.transfer_function()
+        one = np.convolve(den, lag_e)
+        two = np.convolve(np.concatenate([[0.0], wt[::-1]]), num)
+        a = np.zeros(max(one.size, two.size))
+        a[: one.size] += one
+        a[: two.size] -= two
+        return wx[::-1], den, a
+
+    def _drive(self, x_hat: np.ndarray) -> np.ndarray:
+        """``u`` of :meth:`_filter` for a batch ``x_hat`` (feature units): bias, x̂ lags and ``-x̂``, the
+        e and ẽ lags of the history, and the internal model's response to its state (the batch's e
+        not included: the filter adds it)."""
+        from numpy.lib.stride_tricks import sliding_window_view as win
+
+        n, n2, n3 = x_hat.size, self.n2, self.n3
+        w0, wx, we, wt = self._weight_blocks()
+        u = w0 + win(np.concatenate([self.xhat_hist_, x_hat]), n2 + 1)[:n] @ wx - x_hat
+        u += win(np.concatenate([self.e_hist_, np.zeros(n)]), n3)[:n] @ we
+        if self.im_ is not None:
+            et_free = self.im_.filter(np.zeros(n), self.zi_)[0]  # L's response to its state alone
+            u += win(np.concatenate([self.et_hist_, et_free]), n3)[:n] @ wt
+        return u
+
     def predict(self, x_hat) -> np.ndarray:
         """x̃ for the next batch (after the last fit/partial_fit) from its physics prediction ``x_hat`` (mm)."""
+        from scipy.signal import lfilter
+
         self._require_fitted()
         x_hat = _as_batch(x_hat, "x_hat")
         if not np.isfinite(x_hat).all():
             raise TwinError("predict: x_hat (the physics prediction) has non-finite samples")
         x_hat = x_hat * self._k
-        n, n2, n3 = x_hat.size, self.n2, self.n3
-        w0, wx, we, wt = self._weight_blocks()
-        X = np.concatenate([self.xhat_hist_, x_hat])
-        E = np.concatenate([self.e_hist_, np.zeros(n)])
-        ET = np.concatenate([self.et_hist_, np.zeros(n)]) if self.im_ is not None else None
-        if self.im_ is not None:
-            A, B, C, D = self.im_.state_space()
-            s = self.zi_.copy()
-        out = np.empty(n)
-        for k in range(n):
-            z = w0 + wx @ X[k: k + n2 + 1] + we @ E[k: k + n3]
-            if ET is not None:
-                z += wt @ ET[k: k + n3]
-            out[k] = z
-            e = z - x_hat[k]  # Eq. 6
-            E[n3 + k] = e
-            if ET is not None:
-                ET[n3 + k] = C @ s + D * e
-                s = A @ s + B * e
-        return out / self._k
+        _, den, a = self._filter()
+        return (x_hat + lfilter(den, a, self._drive(x_hat))) / self._k
 
     def affine_map(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(A, c)`` with ``predict(x_hat) == A @ x_hat + c`` for every batch ``x_hat`` of length ``n``."""
+        """``(A, c)`` with ``predict(x_hat) == A @ x_hat + c`` for every batch ``x_hat`` of length ``n``:
+        ``A`` (n, n) the lower-triangular Toeplitz matrix of the recursion's impulse response (its
+        weights are constant over a batch), ``c`` (n,) its response to the history alone (mm)."""
+        from scipy.linalg import toeplitz
+        from scipy.signal import lfilter
+
         self._require_fitted()
-        n2, n3 = self.n2, self.n3
-        w0, wx, we, wt = self._weight_blocks()
-        # every quantity as (coefficients over x_hat (n,), constant)
-        Xc = np.vstack([np.zeros((n2, n)), np.eye(n)])
-        X0 = np.concatenate([self.xhat_hist_, np.zeros(n)])
-        Ec = np.zeros((n3 + n, n))
-        E0 = np.concatenate([self.e_hist_, np.zeros(n)])
-        im = self.im_ is not None
-        if im:
-            Am, Bm, Cm, Dm = self.im_.state_space()
-            Tc = np.zeros((n3 + n, n))
-            T0 = np.concatenate([self.et_hist_, np.zeros(n)])
-            sc = np.zeros((self.im_.order, n))
-            s0 = self.zi_.copy()
-        A = np.empty((n, n))
-        c = np.empty(n)
-        for k in range(n):
-            zc = wx @ Xc[k: k + n2 + 1] + we @ Ec[k: k + n3]
-            z0 = w0 + wx @ X0[k: k + n2 + 1] + we @ E0[k: k + n3]
-            if im:
-                zc = zc + wt @ Tc[k: k + n3]
-                z0 = z0 + wt @ T0[k: k + n3]
-            A[k], c[k] = zc, z0
-            ec = zc.copy()
-            ec[k] -= 1.0
-            Ec[n3 + k], E0[n3 + k] = ec, z0
-            if im:
-                Tc[n3 + k] = Cm @ sc + Dm * ec
-                T0[n3 + k] = Cm @ s0 + Dm * z0
-                sc = Am @ sc + np.outer(Bm, ec)
-                s0 = Am @ s0 + Bm * z0
-        return A, c / self._k  # A is unit-free; the constant back in mm
+        wx_d, den, a = self._filter()
+        u = np.zeros(n)
+        m = min(n, wx_d.size)
+        u[:m] = wx_d[:m]
+        u[0] -= 1.0
+        h = lfilter(den, a, u)
+        h[0] += 1.0
+        c = lfilter(den, a, self._drive(np.zeros(n)))
+        return toeplitz(h, np.zeros(n)), c / self._k  # A is unit-free; the constant back in mm
 
 
 def window_map(model: HybridModel, Pi: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -83,6 +83,21 @@ class InternalModel:
             D += b0
         return A, B, C, D
 
+    def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(num, den)`` of ``L`` as one rational filter in ``z⁻¹`` (``lfilter``'s convention, den[0] == 1):
+        the parallel sections over their common denominator."""
+        den = np.array([1.0])
+        for a in self.a:
+            den = np.convolve(den, a)
+        num = np.zeros(den.size)
+        for i, b in enumerate(self.b):
+            t = b
+            for j, a in enumerate(self.a):
+                if j != i:
+                    t = np.convolve(t, a)
+            num[: t.size] += t
+        return num, den
+
     def response(self, omega: np.ndarray) -> np.ndarray:
         """``L(exp(j omega Ts))`` (omega in rad/s), complex."""
         z = np.exp(1j * np.asarray(omega, dtype=float) * self.ts)
