@@ -1,10 +1,12 @@
 """Speed of the feedrate optimization (issue 18): the DT closed loop's compute against motion, by
-part, with the window LP on B-spline coefficients (``lp = spline``, the default) and on every
-sample (``samples``, the issue-7 formulation), both in this process.
+part, in this process for each pair of LP formulation / linearization: the window LP on B-spline
+coefficients (``spline``, the default) or on every sample (``samples``, the issue-7 formulation);
+linearized once at the free run and taken where that holds (``free``, the default) or by the
+sequence alone (``sequential``, the planner before it: about 4 solves per window).
 
 - The comparison's DT-based run (the seed's settings on reference machine v2, the product's
   defaults: adaptive margin, validated lags; Eq. 16 as Ĝ; the twin pre-trained on the physics-based
-  cycle) on the butterfly, air and machining, once per formulation. Printed per run: compute /
+  cycle) on the butterfly, air and machining, once per pair. Printed per run: compute /
   motion (goal <= 0.05; the seed's whole machining trajectory took 2.04 s, about 0.1 of its motion),
   split into the parts of the loop (LP rows and solve, the servo maps, LPFBS commands, the twin's
   prediction and RLS, the true-path checks, the rest), solves per window (goal: about 1), LP
@@ -15,7 +17,7 @@ sample (``samples``, the issue-7 formulation), both in this process.
   by ``MatrixLP`` and the per-sample cvxpy model: median / p99 solve time and the largest difference
   of the optima (in samples of travel at the feed limit).
 
-Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline,samples]
+Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/free,spline/sequential,samples/sequential]
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ def instrument(spent: dict, kept: dict, state: dict):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", default="air,machining")
-    ap.add_argument("--forms", default="spline,samples", help="LP formulations (spline, samples)")
+    ap.add_argument("--forms", default="spline/free,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / free or sequential)")
     ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
     args = ap.parse_args()
 
@@ -92,20 +94,21 @@ def main() -> None:
     spent, kept, state = defaultdict(lambda: defaultdict(float)), defaultdict(list), {"method": "", "tag": ""}
     instrument(spent, kept, state)
     results = {}
-    for form in args.forms.split(","):
+    for fl in args.forms.split(","):
+        form, lin = fl.split("/") if "/" in fl else (fl, "free")
         for sc in args.scenarios.split(","):
-            state["tag"] = f"{form} {sc}"
+            state["tag"] = f"{fl} {sc}"
             omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
             t0 = time.perf_counter()
-            c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"), solver="spline" if form == "spline" else "highs")
-            results[form, sc] = (c, time.perf_counter() - t0)
+            c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"), solver="spline" if form == "spline" else "highs", linearization=lin)
+            results[fl, sc] = (c, time.perf_counter() - t0)
     print("DT-based closed loop, butterfly, reference machine v2, the seed's settings (compute / motion by part)")
     for (form, sc), (c, wall) in results.items():
         r, m = c.runs["dt"], c.metrics["dt"]
         motion = r.p.size * spec.ts
         parts = spent[f"{form} {sc} dt"]
         windows = r.p.size // 30
-        print(f"\n{form:8s} {sc:10s} {m['cycle_time_s']:.2f} s cycle, {m['tolerance_violation_samples']} samples over, max {m['max_contour_error_mm'] * 1e3:.0f} µm; "
+        print(f"\n{form:18s} {sc:10s} {m['cycle_time_s']:.2f} s cycle, {m['tolerance_violation_samples']} samples over, max {m['max_contour_error_mm'] * 1e3:.0f} µm; "
               f"{m['lp_solve_ms']['solves']} solves in {windows} windows ({m['lp_solve_ms']['solves'] / windows:.1f} per window); "
               f"LP median {m['lp_solve_ms']['median']:.2f} ms, p99 {m['lp_solve_ms']['p99']:.2f} ms; comparison (physics + DT) {wall:.0f} s wall")  # fmt: skip
         print(f"  {'part':<40s}{'s':>8s}{'/ motion':>10s}")
@@ -121,12 +124,13 @@ def main() -> None:
     if args.resolve:
         print("\nThe runs' LPs solved again, in this process (air, the DT run)")
         print(f"  {'formulation':<44s}{'median ms':>10s}{'p99 ms':>9s}{'x cvxpy':>9s}   largest difference of the optima")
-        for form in args.forms.split(","):
-            datas = kept.get(f"{form} air dt", [])
+        for fl in args.forms.split(","):
+            datas = kept.get(f"{fl} air dt", [])
             if not datas:
                 continue
+            form = fl.split("/")[0]
             sample = datas[:: max(1, len(datas) // args.resolve)][: args.resolve]
-            c = results[form, "air"][0]
+            c = results[fl, "air"][0]
             kw = {"ts": spec.ts, "length_mm": path.length_mm, "slack": 1.01 / 0.995 - 1.0, "contour_slack": np.inf, "smoothing": 3.0, "n_contour": 90}
             from dataclasses import replace
 
@@ -141,7 +145,7 @@ def main() -> None:
                 t_r.append(b.solve_s * 1e3)
                 if a.p is not None and b.p is not None:
                     diff = max(diff, float(np.max(np.abs(a.p - b.p))) / v_step)
-            name = f"{type(fast).__name__} ({fast.n_var} columns x {getattr(fast, 'n_rows', getattr(fast, 'n_ub', 0) + 2)} rows)"
+            name = f"{fl}: {type(fast).__name__} ({fast.n_var} columns x {getattr(fast, 'n_rows', getattr(fast, 'n_ub', 0) + 2)} rows)"
             print(f"  {name:<44s}{np.median(t_f):10.2f}{np.percentile(t_f, 99):9.2f}{np.median(t_f) / np.median(t_r):9.3f}   {diff:.1e} samples of travel ({len(sample)} LPs)")
             print(f"  {'  cvxpy, the same LP (reference)':<44s}{np.median(t_r):10.2f}{np.percentile(t_r, 99):9.2f}{1.0:9.3f}")
             del c

@@ -89,7 +89,10 @@ def test_contour_rows_over_the_rest_after_the_horizon_agree_between_solvers(form
     rest = WindowData(**{**data.__dict__, "C": np.vstack([data.C, np.ones((30, 60))]), "d": np.concatenate([data.d, np.full(30, -target)])})
     ra, rb = _pair(form, 60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5, n_contour=90)
     a, b = ra.solve(rest), rb.solve(rest)
-    assert a.status == b.status == "optimal" and np.max(np.abs(a.p - b.p)) < (1e-7 if form == "samples" else 1e-2 * 30 * TS / L)
+    assert a.status == b.status == "optimal"
+    # the rest rows fix only Σp here: the optimum is not unique, its value is
+    assert abs(a.p.sum() - b.p.sum()) < 1e-7
+    assert audit(a.p, rest, ts=TS, length_mm=L, limits=lim, contour_slack=0.5) == []
     assert audit(b.p, rest, ts=TS, length_mm=L, limits=lim, contour_slack=0.5) == []
     assert np.abs(rest.C[60:] @ free.p + rest.d[60:]).max() > 0.12 * 1.5  # without the rest rows the plan breaks them
     assert b.p.sum() < free.p.sum()

@@ -272,6 +272,10 @@ def _quiet_highs():
         os.dup2(saved, 1)
         os.close(saved)
     h.setOptionValue("output_flag", False)
+    # a warm-started window LP is solved from its basis: presolve would only rebuild the model it
+    # then hands back (measured on the butterfly's window LPs: median 1.85 ms off, 2.51 ms on, the
+    # same optima to 3e-7 of a sample's travel where degenerate)
+    h.setOptionValue("presolve", "off")
     return h
 
 

@@ -3,8 +3,13 @@
 :class:`WindowPlanner` turns, once per window, the committed history and the servo model's
 affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, ending at rest):
 
-1. a quick solve linearized at the free run (accelerate over the window, brake in the tail) in a
-   small trust region: taken if it holds on the true path and the region does not bind;
+0. (``linearization = "free"``, the default) one solve linearized at the free run (accelerate
+   over the window, brake in the tail) over the whole horizon: taken if it holds on the true path
+   (the check, not a trust region, keeps the linearization honest). On the butterfly this is the
+   plan in about 4 windows of 5 (issue 18: one solve per window in steady state); where it does
+   not hold, the sequence below (``"sequential"``: the sequence alone, the planner before issue 18);
+1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
+   true path and the region does not bind;
 2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
    true path (the quick solve's, else the previous plan's tail), re-linearized up to ``n_relin``
    times until a step moves the plan by under 2 % of a sample's travel; a step that fails on the
@@ -28,6 +33,7 @@ from workbench.feedrate.constraints import true_path_violations
 from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit
 
 SOLVERS = {"spline": SplineLP, "highs": MatrixLP, "cvxpy": WindowLP}
+LINEARIZATIONS = ("free", "sequential")
 
 
 class WindowPlanner:
@@ -38,11 +44,14 @@ class WindowPlanner:
     """
 
     def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = 12, solver: str = "spline", knot_spacing: int = 5,
-                 margin: float = 0.005, contour_slack: float = float("inf"), smoothing: float = 3.0):  # fmt: skip
+                 linearization: str = "free", margin: float = 0.005, contour_slack: float = float("inf"), smoothing: float = 3.0):  # fmt: skip
         from workbench.errors import FeedrateError
 
         if solver not in SOLVERS:
             raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
+        if linearization not in LINEARIZATIONS:
+            raise FeedrateError(f"linearization {linearization!r}: expected free (one solve at the free run, then the sequence where it fails) or sequential (the sequence alone)")
+        self.linearization = linearization
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
         self.n_w, self.n_h, self.n_rest, self.n_relin = n_w, n_w + n_tail, n_rest, n_relin
@@ -99,6 +108,10 @@ class WindowPlanner:
         # trust region; if that holds on the true path and the region does not bind, done;
         # if it holds but binds, it is a feasible reference for the sequence
         p_x = self.free_run(p_hist)
+        if self.linearization == "free":  # one solve over the whole horizon: taken where it holds
+            q = self.slp(j, p_hist, p_x, maps, n_h * v_step, 1, solve_ms, audits, audit_every)[0]
+            if q is not None:
+                return self.monotone(q, p_hist), None
         q = self.slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)[0]
         if q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
             sol = q

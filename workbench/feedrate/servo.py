@@ -70,12 +70,12 @@ class ServoPredictor:
                 M = np.concatenate([wm.Pi[:, : n_k - 1], wm.Pi[:, n_k - 1:].sum(axis=1, keepdims=True)], axis=1)
             else:
                 M = wm.Pi @ self.E[a]
-            m0 = wm.b
-            if self.twins is not None:
+            m0 = wm.b + (M[:, :k] @ x_known[:, i] if k else 0.0)  # the queued window's part is known
+            T = M[k:, k: k + self.n_h]  # the rest samples hold the horizon's last position (E)
+            if self.twins is not None:  # the twin on top: only the rows and columns the LP needs
                 A, c = self.twins[a].affine_map(n)
-                M, m0 = A @ M, A @ m0 + c
-            T0 = m0[k:] + (M[k:, :k] @ x_known[:, i] if k else 0.0)
-            out[a] = (M[k:, k: k + self.n_h], T0)  # the rest samples hold the horizon's last position (E)
+                T, m0 = A[k:] @ M[:, k: k + self.n_h], A @ m0 + c
+            out[a] = (T, m0[k:])
         return out
 
     def commands(self, xd_pre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -36,11 +36,12 @@ from workbench.pipeline.schema import Input, Param
         "twin_lags": Param("str", "DT and oracle: validated chooses each axis's n2 by the one-standard-error rule on the horizon-long prediction error over the second half of the pre-training cycle (among 1, 2, 3, 4, 6, 8, 12, 16); fixed uses n2", default="validated", choices=("validated", "fixed")),
         "lp": Param("str", "the window LP's decision variable: spline, the path variable as cubic B-spline coefficients (every knot_spacing samples; every row still sampled at every sample); samples, one per sample (the issue-7 formulation, about 3x the solve time)", default="spline", choices=("spline", "samples")),
         "knot_spacing": Param("int", "lp = spline: samples between knots (5: 15 coefficients over the 60-sample horizon, half the conservative profile's 20 ms jerk time)", default=5, min=1, max=30),
+        "linearization": Param("str", "where each window's LP is linearized: free, one solve at the free run (accelerate over the window, brake in the tail) over the whole horizon, taken where it holds on the true path, else the sequence; sequential, the sequence alone (a quick solve there in a small trust region, then re-linearized at the plan until it settles: about 4 solves per window)", default="free", choices=("free", "sequential")),
         "bisection_steps": Param("int", "conservative: bisection steps of the limits' scale", default=8, min=1, max=20),
         "seed": Param("int", "seed of the machine's sensor noise", default=0, min=0),
     },
 )
-def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, margin, margin_quantile, twin_lags, lp, knot_spacing, bisection_steps, seed, progress=None):
+def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, margin, margin_quantile, twin_lags, lp, knot_spacing, linearization, bisection_steps, seed, progress=None):
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
     import numpy as np
 
@@ -72,7 +73,7 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     c = run_comparison(
         path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
         forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, smoothing=smoothing, lookahead=lookahead,
-        solver="spline" if lp == "spline" else "highs", knot_spacing=knot_spacing, progress=progress,
+        solver="spline" if lp == "spline" else "highs", knot_spacing=knot_spacing, linearization=linearization, progress=progress,
     )  # fmt: skip
     from workbench.provenance import repo_path
 
