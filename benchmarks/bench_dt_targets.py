@@ -55,19 +55,18 @@ def true_c_run(machine: str, scenario: str, seed: int, lp: str) -> dict:
     return run_metrics(r, ts=spec.ts, tolerance_mm=SETTINGS["tolerance_mm"], limits=lim, length_mm=path.length_mm)
 
 
-def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str = "spline", true_c: bool = False) -> dict:
+def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str = "spline", true_c: bool = False, linearization: str = "sequential") -> dict:
     """One comparison through the pipeline step (the defaults a user gets); its metrics per method."""
-    from workbench.feedrate.steps import feedrate_comparison
     from workbench.machine import load_machine
+    from workbench.pipeline.registry import call_step
 
     spec = load_machine(MACHINES[machine])
     harmonics = [int(h) for h in spec.cutting.harmonics] if scenario == "machining" else None
     methods = (["conservative"] if conservative else []) + ["physics", "dt", "oracle"]
     t0 = time.perf_counter()
-    c = feedrate_comparison(
-        MACHINES[machine], REPO / "datasets" / "paths" / "butterfly_nurbs.json", scenario=scenario, j_max_m_s3=None, path_jerk_m_s3=None,
-        spindle_harmonics=harmonics, methods=methods, smoothing=3.0, lookahead=True, margin="adaptive", margin_quantile=1.0, twin_lags="validated", lp=lp, knot_spacing=5,
-        bisection_steps=8, seed=seed, n_tail=30, **SETTINGS,
+    c = call_step(  # the step's defaults (a user's), at the seed's settings
+        "feedrate_comparison", MACHINES[machine], REPO / "datasets" / "paths" / "butterfly_nurbs.json", scenario=scenario,
+        spindle_harmonics=harmonics, methods=methods, lp=lp, linearization=linearization, seed=seed, **SETTINGS,
     )  # fmt: skip
     metrics = dict(c.metrics)
     if true_c:
@@ -95,12 +94,13 @@ def main() -> None:
     ap.add_argument("--conservative", action="store_true", help="also the conservative bisection (its gain over conservative)")
     ap.add_argument("--jobs", type=int, default=2, help="cases run in parallel (processes)")
     ap.add_argument("--lp", default="spline", choices=("spline", "samples"), help="the window LP's formulation")
+    ap.add_argument("--linearization", default="sequential", choices=("free", "sequential"), help="where each window's LP is linearized")
     ap.add_argument("--true-c", action="store_true", help="also, as information, the physics-based plan with C and prediction from the machine's true linear dynamics")
     args = ap.parse_args()
     cases = [(mc, sc, int(s)) for mc in args.machines.split(",") for sc in args.scenarios.split(",") for s in args.seeds.split(",")]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases), [args.lp] * len(cases), [args.true_c] * len(cases)))
+        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases), [args.lp] * len(cases), [args.true_c] * len(cases), [args.linearization] * len(cases)))
     print(f"{len(results)} cases in {time.perf_counter() - t0:.0f} s ({args.jobs} processes), lp = {args.lp}")
     head = f"{'machine':10s} {'scenario':10s} {'seed':>4s} | {'physics s / over / µm':>22s} | {'DT s / over / µm':>20s} | {'oracle s / over / µm':>21s} | {'DT/oracle':>9s} | {'n2 DT x,y':>9s} | {'TV DT/phys':>10s} | targets"
     print(head)

@@ -1,8 +1,8 @@
 """Speed of the feedrate optimization (issue 18): the DT closed loop's compute against motion, by
 part, in this process for each pair of LP formulation / linearization: the window LP on B-spline
 coefficients (``spline``, the default) or on every sample (``samples``, the issue-7 formulation);
-linearized once at the free run and taken where that holds (``free``, the default) or by the
-sequence alone (``sequential``, the planner before it: about 4 solves per window).
+linearized by the sequence (``sequential``, the default: about 4 solves per window) or first once
+at the free run over the whole horizon, taken where that holds (``free``: about 2).
 
 - The comparison's DT-based run (the seed's settings on reference machine v2, the product's
   defaults: adaptive margin, validated lags; Eq. 16 as Ĝ; the twin pre-trained on the physics-based
@@ -17,7 +17,7 @@ sequence alone (``sequential``, the planner before it: about 4 solves per window
   by ``MatrixLP`` and the per-sample cvxpy model: median / p99 solve time and the largest difference
   of the optima (in samples of travel at the feed limit).
 
-Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/free,spline/sequential,samples/sequential]
+Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/sequential,spline/free,samples/sequential]
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def instrument(spent: dict, kept: dict, state: dict):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", default="air,machining")
-    ap.add_argument("--forms", default="spline/free,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / free or sequential)")
+    ap.add_argument("--forms", default="spline/sequential,spline/free,samples/sequential", help="LP formulation / linearization pairs (spline or samples / free or sequential)")
     ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
     args = ap.parse_args()
 
@@ -95,7 +95,7 @@ def main() -> None:
     instrument(spent, kept, state)
     results = {}
     for fl in args.forms.split(","):
-        form, lin = fl.split("/") if "/" in fl else (fl, "free")
+        form, lin = fl.split("/") if "/" in fl else (fl, "sequential")
         for sc in args.scenarios.split(","):
             state["tag"] = f"{fl} {sc}"
             omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None

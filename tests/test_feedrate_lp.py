@@ -285,3 +285,29 @@ def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
         assert d["limits_within_1pct"] and d["audit_failures"] == 0
     assert m["conservative"]["tolerance_violation_samples"] == 0  # the bisection's job
     assert m["dt"]["tolerance_violation_samples"] == 0  # the must-show (air): the DT-based run meets the tolerance at every sample
+
+
+def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spec):
+    """linearization = free: the one solve over the whole horizon is taken where it holds on the
+    true path, so fewer solves per window than the sequence alone, every solution audited, the
+    limits held on the true path, and the cycle within a few percent of the sequence's."""
+    from workbench.errors import FeedrateError
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.plant import SimulatedPlant
+
+    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    out = {}
+    for name, path in (("line", line(20.0)), ("square", square(10.0))):
+        for lin in ("free", "sequential"):
+            r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=lin).run("physics", audit_every=True, max_windows=2000)
+            assert r.completed and not r.fallbacks and r.audit_failures == []
+            v = np.linalg.norm(np.diff(r.x_d, axis=0), axis=1) / TS
+            assert v.max() <= 30.0 * 1.01 and (np.abs(np.diff(r.x_d, 2, axis=0)) / TS**2).max() <= 1000.0 * 1.01
+            out[name, lin] = (len(r.solve_ms) / (r.p.size // 30), r.p.size)
+    # a line: the linearization is exact, one solve per window, the sequence's plan (measured: 1.0 against 2.1)
+    assert out["line", "free"][0] == 1.0 and out["line", "free"][1] == out["line", "sequential"][1]
+    # a square's corners: the one solve fails there more often (measured: 2.9 against 3.8), the cycle as long
+    assert out["square", "free"][0] < out["square", "sequential"][0] and out["square", "free"][1] <= 1.02 * out["square", "sequential"][1]
+    path = line(20.0)
+    with pytest.raises(FeedrateError, match="linearization 'newton': expected free"):
+        ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization="newton")

@@ -454,3 +454,19 @@ def test_a_report_that_fails_half_written_leaves_nothing(readme_pipeline, tmp_pa
         run_pipeline(plan, out, cache_dir=tmp_path / "c")
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "frf_y.mcap", "r", "y.toml"]
+
+
+def test_call_step_fills_the_declared_defaults_and_refuses_unknown_parameters():
+    from workbench.pipeline.registry import call_step, registry
+
+    spec = registry()["feedrate_comparison"]
+    seen = {}
+    orig = spec.func
+    try:
+        object.__setattr__(spec, "func", lambda *a, **k: seen.update(k) or "ran")
+        assert call_step("feedrate_comparison", "m.toml", "p.json", seed=3) == "ran"
+    finally:
+        object.__setattr__(spec, "func", orig)
+    assert seen["seed"] == 3 and seen["linearization"] == spec.params["linearization"].default and seen["e_max_mm"] is None
+    with pytest.raises(TypeError, match=r"unknown parameters \['sede'\]"):
+        call_step("feedrate_comparison", "m.toml", "p.json", sede=3)

@@ -113,7 +113,7 @@ class ClosedLoop:
     takes a window of commands and returns the encoders; the loop never builds one).
     """
 
-    def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, solver: str = "spline", knot_spacing: int = 5, linearization: str = "free", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
+    def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, solver: str = "spline", knot_spacing: int = 5, linearization: str = "sequential", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
         from workbench.feedrate.margin import ContourMargin
         from workbench.feedrate.plant import Plant
         from workbench.feedrate.planner import WindowPlanner

@@ -169,7 +169,7 @@ def run_comparison(
     lookahead: bool = True,
     solver: str = "spline",
     knot_spacing: int = 5,
-    linearization: str = "free",
+    linearization: str = "sequential",
     progress=None,
 ) -> Comparison:
     """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ.

@@ -3,11 +3,12 @@
 :class:`WindowPlanner` turns, once per window, the committed history and the servo model's
 affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, ending at rest):
 
-0. (``linearization = "free"``, the default) one solve linearized at the free run (accelerate
+0. (``linearization = "free"``; not the default) one solve linearized at the free run (accelerate
    over the window, brake in the tail) over the whole horizon: taken if it holds on the true path
-   (the check, not a trust region, keeps the linearization honest). On the butterfly this is the
-   plan in about 4 windows of 5 (issue 18: one solve per window in steady state); where it does
-   not hold, the sequence below (``"sequential"``: the sequence alone, the planner before issue 18);
+   (the check, not a trust region, keeps the linearization honest), else the sequence below. On
+   the butterfly: about 2 solves per window instead of 4, half the compute, but the tolerance held
+   in 3 of 6 machine/scenario cases against 5 of 6 for the sequence alone (``"sequential"``, the
+   default), and one cycle 8 % longer (``benchmarks/bench_dt_targets.py --linearization``);
 1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
    true path and the region does not bind;
 2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
@@ -44,7 +45,7 @@ class WindowPlanner:
     """
 
     def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = 12, solver: str = "spline", knot_spacing: int = 5,
-                 linearization: str = "free", margin: float = 0.005, contour_slack: float = float("inf"), smoothing: float = 3.0):  # fmt: skip
+                 linearization: str = "sequential", margin: float = 0.005, contour_slack: float = float("inf"), smoothing: float = 3.0):  # fmt: skip
         from workbench.errors import FeedrateError
 
         if solver not in SOLVERS:
@@ -132,8 +133,12 @@ class WindowPlanner:
 
     @staticmethod
     def monotone(p, p_hist) -> np.ndarray:
-        """``p`` clipped to ``[p_hist[2], 1]`` and made non-decreasing."""
-        return np.maximum.accumulate(np.clip(p, p_hist[2], 1.0))
+        """``p`` clipped to ``[p_hist[2], 1]`` and made non-decreasing; within 1e-7 of the end
+        (HiGHS's feasibility tolerance), at the end (an LP's rounding there would otherwise creep on
+        at rest, window after window, and the run would not end)."""
+        p = np.maximum.accumulate(np.clip(p, p_hist[2], 1.0))
+        p[p >= 1.0 - 1e-7] = 1.0
+        return p
 
     def free_run(self, p_hist) -> np.ndarray:
         """The horizon if only the feed limit and 90 % of the acceleration limit along the path

@@ -87,6 +87,22 @@ def registry() -> dict[str, StepSpec]:
     return {s.name: s for s in sorted(_REGISTRY.values(), key=place)}
 
 
+def call_step(name: str, *inputs, **params):
+    """Run step ``name`` as a pipeline file would: its declared defaults (optional parameters
+    ``None``), overridden by ``params`` (benchmarks and tests call steps this way, so that a new
+    parameter reaches them with its default instead of a copied list of every value)."""
+    spec = registry()[name]
+    unknown = sorted(set(params) - set(spec.params))
+    if unknown:
+        raise TypeError(f"step {name}: unknown parameters {unknown}")
+    missing = sorted(k for k, p in spec.params.items() if p.required and k not in params)
+    if missing:
+        raise TypeError(f"step {name}: required parameters not given: {missing}")
+    kw = {k: p.default for k, p in spec.params.items()}
+    kw.update(params)
+    return spec.func(*inputs, **kw)
+
+
 def _module_file(name: str) -> Path | None:
     """The source file of workbench module ``name`` (``None`` if ``name`` is not a module, e.g. a function)."""
     parts = name.split(".")
