@@ -57,7 +57,7 @@ def test_simulate_bad_options_exit_2():
     for argv, message in [
         (("simulate", "frf", "--without", "spindle"), "error: unknown machine part 'spindle'; known parts: mode, lag"),
         (("simulate", "frf", "--axis", "z", "--duration-s", "1"), "error: --axis z: not an axis of reference_machine.toml"),
-        (("simulate", "frf", "--duration-s", "0"), "error: duration_s: expected a positive number, found 0.0"),
+        (("simulate", "frf", "--duration-s", "0"), "error: --duration-s 0: expected a test length in (0, 14400] s"),
     ]:
         proc = run_cli(*argv)
         assert proc.returncode == 2

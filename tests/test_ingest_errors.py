@@ -170,15 +170,21 @@ def test_a_table_with_its_header_but_no_rows_is_one_line(tmp_path, fmt, capsys):
     full = tmp_path / f"full.{fmt}"
     write_run(run, full)
     empty = tmp_path / f"empty.{fmt}"
+    cut = tmp_path / f"cut.{fmt}"
     if fmt == "csv":
         lines = full.read_text().splitlines(keepends=True)
         head = [ln for ln in lines if ln.startswith("#")]
-        empty.write_text("".join(head) + lines[len(head)])  # the metadata and the column names, no row
+        cut.write_text("".join(head) + lines[len(head)])  # the metadata and the column names, no row
+        empty.write_text("".join(ln for ln in head if not ln.startswith("# table_check")) + lines[len(head)])  # as another tool writes it
     else:
         import pyarrow.parquet as pq
 
         t = pq.read_table(full)
-        pq.write_table(t.slice(0, 0), empty)
+        pq.write_table(t.slice(0, 0), cut)
+        meta = {k: v for k, v in t.schema.metadata.items() if k != b"feedrate_twin.check"}
+        pq.write_table(t.slice(0, 0).replace_schema_metadata(meta), empty)
+    with pytest.raises(CorruptLogError, match=r"cut\.\w+: truncated: 0 of the \d+ rows its integrity record counts"):
+        read_run(cut)  # what the workbench wrote: its record counts the rows
     before = sha256_file(empty)
     with pytest.raises(LogDataError, match=r": no samples: the table has \d+ columns but no rows$"):
         read_run(empty)
@@ -194,7 +200,7 @@ def test_an_accel_file_outside_the_folder_is_one_line(tmp_path, name):
     ValueError traceback from Path.with_name)."""
     full = tmp_path / "run.csv"
     write_run(read_run(LOGS / "good.csv"), full)
-    lines = [ln for ln in full.read_text().splitlines(keepends=True) if not ln.startswith("# accel_file")]
+    lines = [ln for ln in full.read_text().splitlines(keepends=True) if not ln.startswith(("# accel_file", "# table_check"))]  # edited: as another tool writes it
     bad = tmp_path / "bad.csv"
     bad.write_text(lines[0] + f"# accel_file = {name}\n" + "".join(lines[1:]))
     with pytest.raises(LogSchemaError) as info:

@@ -110,3 +110,72 @@ def test_a_chunk_hidden_by_a_flipped_opcode_is_found(tmp_path):
     for salvage in (False, True):
         with pytest.raises(CorruptLogError, match="data-section CRC mismatch.*nothing can be salvaged"):
             read_run(path, salvage=salvage)
+
+
+# ---- the tables the workbench writes (issue 21): CSV and Parquet, the controller table and its companion
+TABLES = {}
+for _fmt in ("csv", "parquet"):
+    import tempfile
+    from pathlib import Path
+
+    from workbench.ingest import write_run
+
+    _dir = Path(tempfile.mkdtemp(prefix="fuzz_tables_"))
+    _files = write_run(REFERENCES["good_block.mcap"], _dir / f"run.{_fmt}")
+    TABLES[_fmt] = ({f.name: f.read_bytes() for f in _files}, read_run(_files[0]))
+
+
+def same_run(run, ref) -> bool:
+    return run.meta == ref.meta and run.t_s.size == ref.t_s.size and is_prefix(run, ref) and run.accel_t_dev_s.size == ref.accel_t_dev_s.size
+
+
+def check_table(tmp_path, fmt: str, target: str, data: bytes):
+    """One mutated file of a written table (the other as written): a LogError (and the input not
+    modified), or exactly the original run (a mutation the format does not see, e.g. in padding)."""
+    files, ref = TABLES[fmt]
+    for name, original in files.items():
+        (tmp_path / name).write_bytes(data if name == target else original)
+    path = tmp_path / f"run.{fmt}"
+    with time_limit(20):
+        try:
+            run = read_run(path)
+        except LogError:
+            assert (tmp_path / target).read_bytes() == data  # never modified
+            return
+    assert same_run(run, ref), f"a damaged {target} was read without an error and with different data"
+
+
+@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(fmt=st.sampled_from(["csv", "parquet"]), accel=st.booleans(), cut=st.floats(0.0, 1.0, exclude_max=True))
+def test_table_truncation(tmp_path, fmt, accel, cut):
+    target = f"run.accel.{fmt}" if accel else f"run.{fmt}"
+    data = TABLES[fmt][0][target]
+    check_table(tmp_path, fmt, target, data[: int(cut * len(data))])
+
+
+@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    fmt=st.sampled_from(["csv", "parquet"]),
+    accel=st.booleans(),
+    flips=st.lists(st.tuples(st.floats(0.0, 1.0, exclude_max=True), st.integers(1, 255)), min_size=1, max_size=4),
+)
+def test_table_byte_flips(tmp_path, fmt, accel, flips):
+    target = f"run.accel.{fmt}" if accel else f"run.{fmt}"
+    data = bytearray(TABLES[fmt][0][target])
+    for where, mask in flips:
+        data[int(where * len(data))] ^= mask
+    check_table(tmp_path, fmt, target, bytes(data))
+
+
+@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(accel=st.booleans(), row=st.floats(0.0, 1.0, exclude_max=True), digit=st.integers(0, 9))
+def test_csv_digit_edits(tmp_path, accel, row, digit):
+    """The silent corruptions of issue 21: one digit of one value changed to another digit."""
+    target = "run.accel.csv" if accel else "run.csv"
+    text = bytearray(TABLES["csv"][0][target])
+    digits = [i for i, c in enumerate(text) if 48 <= c <= 57]
+    i = digits[int(row * len(digits))]
+    if text[i] == 48 + digit:
+        digit = (digit + 1) % 10
+    text[i] = 48 + digit
+    check_table(tmp_path, "csv", target, bytes(text))

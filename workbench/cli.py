@@ -226,6 +226,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `workbench inspect LOG | head`: stop quietly (before OSError: it is one)
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except OSError as exc:  # a file or folder the user named that the system refuses: one line
         import errno
 
@@ -234,12 +240,6 @@ def main(argv: list[str] | None = None) -> int:
         name = str(exc.filename) if exc.filename is not None else ""
         print(f"error: {name[:120] + '…' if len(name) > 120 else name}: {exc.strerror or exc}", file=sys.stderr)
         return 2
-    except BrokenPipeError:  # e.g. `workbench inspect LOG | head`: stop quietly
-        import os
-
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return 0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -313,6 +313,10 @@ def _cmd_simulate_frf(args) -> int:
             raise SimulationInputError(f"--axis {a}: not an axis of {spec.source} (axes: {', '.join(spec.axes)})")
     frf = spec.frf_test
     duration = frf.duration_s if args.duration_s is None else args.duration_s
+    from workbench.machine.spec import MAX_TEST_S
+
+    if not (0 < duration <= MAX_TEST_S):  # before anything is printed or simulated
+        raise SimulationInputError(f"--duration-s {duration:g}: expected a test length in (0, {MAX_TEST_S:g}] s (at most four hours: its samples are held in memory)")
     print(f"machine {spec.name!r} ({spec.source}, sha256 {spec.sha256[:12]}), Ts = {spec.ts * 1e3:g} ms")
     print(f"parts on: {', '.join(parts.enabled()) or 'none (nominal only)'}")
     print(

@@ -33,10 +33,10 @@ class LogFormatError(LogError):
 
 
 class CorruptLogError(LogError):
-    """An MCAP file is truncated or damaged.
+    """A run log is truncated or damaged (an MCAP file, or a CSV/Parquet table held to its integrity record).
 
     ``messages_read`` is how many messages were readable before the damage; reading again with
-    ``salvage=True`` (CLI ``--salvage``) keeps that valid prefix.
+    ``salvage=True`` (CLI ``--salvage``) keeps that valid prefix (MCAP only: a damaged table is refused).
     """
 
     def __init__(self, message: str, *, messages_read: int = 0):

@@ -43,14 +43,15 @@ def join_accel(run: RunLog, path: str | os.PathLike) -> RunLog:
     """Replace the accelerometer stream of ``run`` by the one in ``path`` (Klipper CSV or accel table)."""
     from workbench.ingest.files import sha256_file
     from workbench.ingest.schema import accel_channels
-    from workbench.ingest.tabular import _read_csv_table, _read_parquet_table, _table_channels, read_klipper
+    from workbench.ingest.tabular import _table_channels, read_klipper, read_table
 
     fmt = sniff_format(path)
     where = str(path)
+    warnings = []
     if fmt == "klipper":
         t, acc, units = read_klipper(path, run.axes)
     elif fmt in ("csv", "parquet"):
-        _, cols = (_read_csv_table if fmt == "csv" else _read_parquet_table)(Path(path))
+        _, cols, warnings = read_table(path, fmt)
         t, chans, units, _ = _table_channels(where, cols, accel_channels(run.axes), "t_dev_s")
         acc = {a: chans[f"accel_{a}"] for a in run.axes if f"accel_{a}" in chans}
     else:
@@ -60,6 +61,7 @@ def join_accel(run: RunLog, path: str | os.PathLike) -> RunLog:
         raise LogSchemaError(f"{where}: no accelerometer channel for axis {', '.join(missing)}")
     out = run.with_accel(np.asarray(t, dtype=np.float64), acc, units, where)
     out.sha256 = {**run.sha256, Path(path).name: sha256_file(path)}
+    out.warnings = warnings + out.warnings
     return out
 
 

@@ -231,6 +231,10 @@ def read_mcap(path: str | os.PathLike, *, salvage: bool = False) -> RunLog:
     run = _assemble(where, schemas, channels, messages, metadata)
     run.format = "mcap"
     run.sha256 = {p.name: sha}
+    if damage is None and not checked and not records.data_crc:
+        # neither the record's own crc32 nor a data-section CRC covers the metadata (the mcap
+        # library's writer stores neither by default): a flipped byte there reads as other values
+        run.warnings.insert(0, f"the metadata record {METADATA_NAME} carries no crc32 and the file no data-section CRC: its values could not be verified (check them)")
     if damage is not None:
         run.warnings.insert(
             0,
@@ -263,6 +267,7 @@ class _Records:
     def __init__(self) -> None:
         self.schemas: dict = {}
         self.channels: dict = {}
+        self.data_crc = False  # the data-section CRC was present and matched
         self.metadata: dict[str, dict[str, str]] = {}
         self.messages: dict[int, list[tuple[int, bytes]]] = {}
         self.count = 0
@@ -332,6 +337,7 @@ class _Records:
         if crc_check is not None:
             if zlib.crc32(memoryview(data)[: crc_check[1]]) != crc_check[0]:
                 raise _Damage("corrupt MCAP file: data-section CRC mismatch: a record outside the CRC-checked chunks is damaged")
+            self.data_crc = True
 
     def _use(self, items: list) -> None:
         head = struct.Struct("<BQ").unpack_from
@@ -491,13 +497,18 @@ def _decode_json(where, topic, msgs) -> tuple[np.ndarray, dict[str, np.ndarray]]
     cols: dict[str, np.ndarray] = {}
     for name in names:
         try:
-            cols[name] = np.array([r[name] for r in rows], dtype=np.float64)
+            vals = [r[name] for r in rows]
         except KeyError:
             i = next(i for i, r in enumerate(rows) if name not in r)
             raise LogSchemaError(f"{where}: {topic} message {i} (t = {_stamp(msgs[i]):.6f} s): field {name} missing") from None
-        except (TypeError, ValueError):
-            i = next(i for i, r in enumerate(rows) if not isinstance(r[name], (int, float)) or isinstance(r[name], bool))
-            raise LogSchemaError(f"{where}: {topic} message {i} field {name}: expected a number, found {rows[i][name]!r}") from None
+        if not set(map(type, vals)) <= {int, float}:  # JSON numbers only: not "1.0", true or null (numpy would take them)
+            i = next(i for i, v in enumerate(vals) if type(v) not in (int, float))
+            raise LogSchemaError(f"{where}: {topic} message {i} field {name}: expected a number, found {json.dumps(vals[i])}")
+        try:
+            cols[name] = np.array(vals, dtype=np.float64)
+        except OverflowError:
+            i = next(i for i, v in enumerate(vals) if abs(v) > 1.7e308)
+            raise LogSchemaError(f"{where}: {topic} message {i} field {name}: {str(vals[i])[:20]}... is out of a float's range") from None
     extra = [i for i, r in enumerate(rows) if len(r) != len(names)]
     if extra:
         raise LogSchemaError(f"{where}: {topic} message {extra[0]}: fields {sorted(rows[extra[0]])} differ from the first message's {sorted(names)}")

@@ -7,6 +7,14 @@ A tabular run is one table per stream: the controller table ``<name>.csv`` / ``<
 :data:`~workbench.ingest.schema.COLUMN_TOKENS`). Metadata: CSV header lines ``# key = value``;
 Parquet schema metadata ``feedrate_twin.run`` (a JSON object of strings).
 
+Integrity: every table the workbench writes carries a record of what it wrote (CSV: a header line
+``# table_check = ...``; Parquet: schema metadata ``feedrate_twin.check``): its row count and a
+crc32 of the metadata and of each block of rows (:data:`BLOCK_LINES` lines of CSV text,
+:data:`BLOCK_ROWS` values of each Parquet column). The reader checks it: a table cut short, an
+edited value or metadata line is a :class:`~workbench.errors.CorruptLogError` naming the file and
+the rows; a table without the record (written by another tool) is read with a warning that its
+contents could not be verified.
+
 Klipper's raw accelerometer dumps (``#time,accel_x,accel_y,accel_z``; seconds, mm/s²) are read
 as an accelerometer stream to join to a run (:func:`read_klipper`).
 """
@@ -15,11 +23,12 @@ from __future__ import annotations
 
 import json
 import os
+import zlib
 from pathlib import Path
 
 import numpy as np
 
-from workbench.errors import LogDataError, LogFormatError, LogSchemaError
+from workbench.errors import CorruptLogError, LogDataError, LogFormatError, LogSchemaError
 from workbench.ingest.files import atomic_outputs, sha256_file
 from workbench.ingest.schema import (
     COLUMN_TOKENS,
@@ -34,6 +43,11 @@ from workbench.ingest.schema import (
 )
 
 ACCEL_FILE_KEY = "accel_file"  # metadata key naming the companion table (tabular layer only)
+CHECK_KEY = "table_check"  # CSV header key of the integrity record
+CHECK_NAME = "feedrate_twin.check"  # Parquet schema metadata key of the integrity record
+BLOCK_LINES = 4096  # CSV: lines (the column names, then rows) per crc32
+BLOCK_ROWS = 65536  # Parquet: values of a column per crc32
+UNVERIFIED = "no integrity record ({}): written by another tool? its contents could not be verified"
 
 
 def _csv_exact() -> dict:
@@ -68,19 +82,56 @@ def write_csv(run: RunLog, path: str | os.PathLike) -> list[Path]:
     meta = run.meta.to_strings()
     if run.has_accel:
         meta[ACCEL_FILE_KEY] = companion(path).name
+    bad = [k for k, v in meta.items() if "\n" in v or "\r" in v or "\n" in k or "\r" in k or " = " in k or k.startswith(" ")]
+    if bad:
+        raise LogSchemaError(f"{path}: metadata {bad[0]!r}: a line break (or ' = ' in a key) cannot be written to a CSV header line; write MCAP or Parquet, or change the value")
     with atomic_outputs(*outs) as temps:
         for key, tmp in zip(("controller", "accel"), temps):
             t_name, t, cols = _columns_out(run, key)
-            with open(tmp, "w", newline="") as f:
-                if key == "controller":
-                    for k, v in meta.items():
-                        f.write(f"# {k} = {_one_line(v)}\n")
-                pd.DataFrame({t_name: t, **cols}).to_csv(f, index=False, float_format="%.17g")
+            head = "".join(f"# {k} = {v}\n" for k, v in meta.items()).encode() if key == "controller" else b""
+            body = pd.DataFrame({t_name: t, **cols}).to_csv(index=False, float_format="%.17g", lineterminator="\n").encode()
+            rows, crcs = _line_blocks(body)
+            record = f"# {CHECK_KEY} = rows {rows - 1}; header {zlib.crc32(head):08x}; crc32 per {BLOCK_LINES} lines {','.join(f'{c:08x}' for c in crcs)}\n"
+            with open(tmp, "wb") as f:
+                f.write(head + record.encode() + body)
     return outs
 
 
-def _one_line(v: str) -> str:
-    return v.replace("\r", " ").replace("\n", " ")
+def _line_blocks(body: bytes) -> tuple[int, list[int]]:
+    """``(lines, crc32 of each block of BLOCK_LINES lines)`` of CSV text (the last line may lack its newline)."""
+    ends = np.flatnonzero(np.frombuffer(body, dtype=np.uint8) == 10) + 1
+    if body and not body.endswith(b"\n"):
+        ends = np.append(ends, len(body))
+    cuts = np.concatenate([[0], ends[BLOCK_LINES - 1:: BLOCK_LINES], [] if ends.size % BLOCK_LINES == 0 else [ends[-1]]]).astype(np.int64) if ends.size else np.zeros(1, dtype=np.int64)
+    view = memoryview(body)
+    return int(ends.size), [zlib.crc32(view[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+def _check_csv(path: Path, head: bytes, record: str | None, body: bytes) -> list[str]:
+    """Hold the text against its integrity record; the warnings (none, or: no record)."""
+    if record is None:
+        return [f"{path}: " + UNVERIFIED.format(f"a '# {CHECK_KEY} = ...' header line")]
+    try:
+        parts = dict(p.strip().split(" ", 1) if not p.strip().startswith("crc32") else ("crc32", p.strip().rsplit(" ", 1)[1]) for p in record.split(";"))
+        rows, header = int(parts["rows"]), int(parts["header"], 16)
+        crcs = [int(c, 16) for c in parts["crc32"].split(",") if c]
+    except (ValueError, KeyError, IndexError):
+        raise CorruptLogError(f"{path}: its integrity record ({CHECK_KEY}) is damaged: the table cannot be verified") from None
+    if zlib.crc32(head) != header:
+        raise CorruptLogError(f"{path}: the metadata header lines were changed or damaged (their crc32 does not match the integrity record)")
+    lines, got = _line_blocks(body)
+    if lines - 1 < rows:
+        raise CorruptLogError(f"{path}: truncated: {max(lines - 1, 0)} of the {rows} rows its integrity record counts (the last one read may be cut short)")
+    if lines - 1 > rows:
+        raise CorruptLogError(f"{path}: {lines - 1} rows where its integrity record counts {rows}: rows were added or split")
+    for i, (a, b) in enumerate(zip(crcs, got)):
+        if a != b:
+            lo = max(0, i * BLOCK_LINES - 1)
+            hi = min(rows, (i + 1) * BLOCK_LINES - 1) - 1
+            raise CorruptLogError(f"{path}: " + ("the column names were" if i == 0 and hi < 0 else f"rows {lo} to {hi} were") + " changed or damaged (their crc32 does not match the integrity record)")
+    if len(crcs) != len(got):
+        raise CorruptLogError(f"{path}: its integrity record ({CHECK_KEY}) is damaged: the table cannot be verified")
+    return []
 
 
 def write_parquet(run: RunLog, path: str | os.PathLike) -> list[Path]:
@@ -97,10 +148,45 @@ def write_parquet(run: RunLog, path: str | os.PathLike) -> list[Path]:
         for key, tmp in zip(("controller", "accel"), temps):
             t_name, t, cols = _columns_out(run, key)
             table = pa.table({t_name: t, **cols})
-            if key == "controller":
-                table = table.replace_schema_metadata({METADATA_NAME: json.dumps(meta)})
+            schema_meta = {METADATA_NAME: json.dumps(meta)} if key == "controller" else {}
+            check = {"rows": table.num_rows, "block_rows": BLOCK_ROWS, "metadata_crc32": zlib.crc32(schema_meta.get(METADATA_NAME, "").encode()),
+                     "columns": {n: _column_blocks(np.asarray(v, dtype=np.float64)) for n, v in {t_name: t, **cols}.items()}}  # fmt: skip
+            table = table.replace_schema_metadata({**schema_meta, CHECK_NAME: json.dumps(check)})
             pq.write_table(table, tmp, compression="zstd")
     return outs
+
+
+def _column_blocks(v: np.ndarray) -> list[int]:
+    """crc32 of each block of BLOCK_ROWS values of a float64 column."""
+    b = memoryview(np.ascontiguousarray(v, dtype=np.float64)).cast("B")
+    step = BLOCK_ROWS * 8
+    return [zlib.crc32(b[i: i + step]) for i in range(0, max(len(b), 1), step)]
+
+
+def _check_parquet(path: Path, schema_meta: dict, cols: dict[str, np.ndarray]) -> list[str]:
+    """Hold the columns and metadata against the integrity record; the warnings (none, or: no record)."""
+    raw = schema_meta.get(CHECK_NAME.encode())
+    if raw is None:
+        return [f"{path}: " + UNVERIFIED.format(f"schema metadata {CHECK_NAME}")]
+    try:
+        check = json.loads(raw)
+        rows, block, meta_crc, crcs = int(check["rows"]), int(check["block_rows"]), int(check["metadata_crc32"]), dict(check["columns"])
+    except (ValueError, KeyError, TypeError):
+        raise CorruptLogError(f"{path}: its integrity record ({CHECK_NAME}) is damaged: the table cannot be verified") from None
+    if zlib.crc32(schema_meta.get(METADATA_NAME.encode(), b"")) != meta_crc:
+        raise CorruptLogError(f"{path}: the run metadata ({METADATA_NAME}) was changed or damaged (its crc32 does not match the integrity record)")
+    n = len(next(iter(cols.values()))) if cols else 0
+    if n < rows:
+        raise CorruptLogError(f"{path}: truncated: {n} of the {rows} rows its integrity record counts")
+    if n > rows:
+        raise CorruptLogError(f"{path}: {n} rows where its integrity record counts {rows}: rows were added")
+    if sorted(crcs) != sorted(cols):
+        raise CorruptLogError(f"{path}: columns {sorted(set(crcs) ^ set(cols))} differ from the integrity record's")
+    for name, v in cols.items():
+        for i, (a, b) in enumerate(zip(crcs[name], _column_blocks(v) if block == BLOCK_ROWS else [])):
+            if a != b:
+                raise CorruptLogError(f"{path}: column {name}: rows {i * block} to {min(rows, (i + 1) * block) - 1} were changed or damaged (their crc32 does not match the integrity record)")
+    return []
 
 
 # ----------------------------------------------------------------------------------------------
@@ -160,37 +246,52 @@ def _numeric(where: str, df) -> dict[str, np.ndarray]:
     return cols
 
 
-def _read_csv_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray]]:
+def _read_csv_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray], list[str]]:
+    """``(metadata, columns, warnings)`` of one CSV table, held to its integrity record."""
+    import io
+
     import pandas as pd
 
     meta: dict[str, str] = {}
-    skip = 0
+    data = path.read_bytes()
+    head, record, off = [], None, 0
+    while off < len(data) and data[off: off + 1] == b"#":
+        end = data.find(b"\n", off)
+        end = len(data) if end < 0 else end + 1
+        line = data[off:end]
+        off = end
+        try:
+            text = line.decode("utf-8")[1:].strip()
+        except UnicodeDecodeError:
+            raise LogFormatError(f"{path}: not a text CSV file") from None
+        if " = " in text:
+            k, v = text.split(" = ", 1)
+            if k.strip() == CHECK_KEY and record is None:
+                record = v.strip()
+                continue
+            meta[k.strip()] = v.strip()
+        head.append(line)
+    body = data[off:]
+    warnings = _check_csv(path, b"".join(head), record, body)
     try:
-        with open(path, encoding="utf-8") as f:
-            for line in f:
-                if not line.startswith("#"):
-                    break
-                skip += 1
-                body = line[1:].strip()
-                if " = " in body:
-                    k, v = body.split(" = ", 1)
-                    meta[k.strip()] = v.strip()
-        df = pd.read_csv(path, skiprows=skip, **_csv_exact())
+        body.decode("utf-8")
+        df = pd.read_csv(io.BytesIO(body), **_csv_exact())
     except UnicodeDecodeError:
         raise LogFormatError(f"{path}: not a text CSV file") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
         raise LogFormatError(f"{path}: not a readable CSV table ({str(exc).splitlines()[0]})") from None
-    return meta, _numeric(str(path), df)
+    return meta, _numeric(str(path), df), warnings
 
 
-def _read_parquet_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray]]:
+def _read_parquet_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray], list[str]]:
+    """``(metadata, columns, warnings)`` of one Parquet table, held to its integrity record."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     try:
         table = pq.read_table(path)
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise LogFormatError(f"{path}: not a readable Parquet file ({str(exc)[:160]})") from None
+    except (pa.ArrowException, OSError, ValueError, IndexError) as exc:  # whatever damaged bytes make pyarrow raise
+        raise LogFormatError(f"{path}: not a readable Parquet file ({str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__})") from None
     raw = (table.schema.metadata or {}).get(METADATA_NAME.encode())
     meta = {}
     if raw is not None:
@@ -198,22 +299,29 @@ def _read_parquet_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarra
             meta = {str(k): str(v) for k, v in json.loads(raw).items()}
         except (ValueError, AttributeError):
             raise LogSchemaError(f"{path}: Parquet metadata {METADATA_NAME}: not a JSON object of strings") from None
-    if table.num_rows == 0:
-        raise LogDataError(f"{path}: no samples: the table has {table.num_columns} columns but no rows")
     cols = {}
     for name in table.column_names:
         col = table.column(name)
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
             raise LogSchemaError(f"{path}: column {name}: expected numbers, found {col.type}")
         cols[name] = col.to_numpy().astype(np.float64, copy=False)
-    return meta, cols
+    warnings = _check_parquet(path, table.schema.metadata or {}, cols)
+    if table.num_rows == 0:
+        raise LogDataError(f"{path}: no samples: the table has {table.num_columns} columns but no rows")
+    return meta, cols, warnings
+
+
+def read_table(path: str | os.PathLike, kind: str) -> tuple[dict[str, str], dict[str, np.ndarray], list[str]]:
+    """One CSV (``kind="csv"``) or Parquet table: ``(metadata strings, columns as float64, warnings)``,
+    held to its integrity record (see the module doc)."""
+    return (_read_csv_table if kind == "csv" else _read_parquet_table)(Path(path))
 
 
 def read_table_run(path: str | os.PathLike, kind: str) -> RunLog:
     """Read a CSV (``kind="csv"``) or Parquet run log and its accelerometer companion, if any."""
     path = Path(path)
     read = _read_csv_table if kind == "csv" else _read_parquet_table
-    meta_strings, columns = read(path)
+    meta_strings, columns, warnings = read(path)
     where = str(path)
     if "t_dev_s" in columns and "t_s" not in columns:
         raise LogSchemaError(f"{where}: this is an accelerometer table (column t_dev_s); read its run log and join it with --accel {path.name}")
@@ -230,7 +338,8 @@ def read_table_run(path: str | os.PathLike, kind: str) -> RunLog:
         apath = path.with_name(accel_name)
         if not apath.exists():
             raise LogSchemaError(f"{where}: its accelerometer table {accel_name} is missing (expected beside it)")
-        _, acols = read(apath)
+        _, acols, awarn = read(apath)
+        warnings += awarn
         t_a, acc, aunits, aignored = _table_channels(str(apath), acols, accel_channels(meta.axes), "t_dev_s")
         units.update(aunits)
         ignored += aignored
@@ -238,7 +347,7 @@ def read_table_run(path: str | os.PathLike, kind: str) -> RunLog:
     run = from_columns(meta, t, ctrl, accel_t_dev_s=t_a, accel=acc, units=units, where=where)
     run.format = kind
     run.sha256 = hashes
-    run.warnings += [f"ignored column {c}" for c in ignored]
+    run.warnings = warnings + run.warnings + [f"ignored column {c}" for c in ignored]
     return run
 
 

@@ -57,6 +57,10 @@ def frf_test_command(spec: MachineSpec, axis: str, *, duration_s: float | None =
     duration = frf.duration_s if duration_s is None else float(duration_s)
     if not (duration > 0 and math.isfinite(duration)):
         raise SimulationInputError(f"duration_s: expected a positive number, found {duration_s}")
+    from workbench.machine.spec import MAX_TEST_S
+
+    if duration > MAX_TEST_S:
+        raise SimulationInputError(f"duration_s: {duration:g} s is longer than the longest test, {MAX_TEST_S:g} s (four hours: its samples are held in memory)")
     ts = spec.ts
     n = int(round(duration / ts))
     t = np.arange(n) * ts

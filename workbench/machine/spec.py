@@ -168,10 +168,12 @@ _ACCEL = {
     "clock_offset_s": ("num", _ANY),
     "clock_drift_ppm": ("num", (lambda v: abs(v) < 1e5, "with |value| < 1e5")),
 }
+#: the longest swept-sine test (s): four hours at 500 Hz and the accelerometer's 2 kHz are ~2 GB of samples
+MAX_TEST_S = 14400.0
 _FRF = {
     "f_start_hz": ("num", _POS),
     "f_stop_hz": ("num", _POS),
-    "duration_s": ("num", _POS),
+    "duration_s": ("num", (lambda v: 0 < v <= MAX_TEST_S, f"in (0, {MAX_TEST_S:g}] s (a test of at most four hours: its samples are held in memory)")),
     "accel_amplitude_m_s2": ("num", _POS),
 }
 _TABLES = {"cutting": _CUTTING, "encoder": _ENCODER, "accelerometer": _ACCEL, "frf_test": _FRF}

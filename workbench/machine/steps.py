@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from workbench.machine.spec import MAX_TEST_S
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
 
@@ -23,7 +24,7 @@ PART_NAMES = ("mode", "lag", "friction", "cutting", "accel_noise", "accel_bias",
             default=[],
             choices=(*PART_NAMES, "all"),
         ),
-        "duration_s": Param("float", "test length (default: the machine file's frf_test.duration_s)", unit="s", optional=True, min=1.0),
+        "duration_s": Param("float", "test length (default: the machine file's frf_test.duration_s)", unit="s", optional=True, min=1.0, max=MAX_TEST_S),
         "seed": Param("int", "seed of the sensor noise", default=0, min=0),
     },
 )
