@@ -190,3 +190,30 @@ def test_the_integrity_record_costs_little_and_round_trips_exactly(tmp_path):
         for k, v in ref.controller_columns().items():
             assert np.array_equal(back.controller_columns()[k], v)
         assert np.array_equal(back.accel_t_dev_s, ref.accel_t_dev_s)
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "csv", "parquet"])
+def test_a_file_the_system_will_not_let_us_read_is_one_line(tmp_path, capsys, monkeypatch, fmt):
+    """Unreadable (issue 21: a PermissionError traceback). The tests run as root, whom chmod does not
+    stop, so the refusal is the system's answer made by hand: the same exception, errno and file."""
+    import builtins
+    import errno
+    import io
+    import pathlib
+
+    path = _written(tmp_path, fmt)[0] if fmt != "mcap" else LOGS / "good_block.mcap"
+    real_open, real_read = builtins.open, pathlib.Path.read_bytes
+
+    def refuse(name):
+        raise PermissionError(errno.EACCES, "Permission denied", str(name))
+
+    monkeypatch.setattr(builtins, "open", lambda f, *a, **k: refuse(f) if str(f) == str(path) else real_open(f, *a, **k))
+    monkeypatch.setattr(io, "open", builtins.open)
+    monkeypatch.setattr(pathlib.Path, "read_bytes", lambda self: refuse(self) if str(self) == str(path) else real_read(self))
+    if fmt == "parquet":
+        import pyarrow.parquet as pq
+
+        real_table = pq.read_table
+        monkeypatch.setattr(pq, "read_table", lambda f, *a, **k: refuse(f) if str(f) == str(path) else real_table(f, *a, **k))
+    assert main(["inspect", str(path)]) == 2
+    assert capsys.readouterr().err == f"error: {path}: Permission denied\n"

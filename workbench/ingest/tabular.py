@@ -110,13 +110,15 @@ def _line_blocks(body: bytes) -> tuple[int, list[int]]:
 def _check_csv(path: Path, head: bytes, record: str | None, body: bytes) -> list[str]:
     """Hold the text against its integrity record; the warnings (none, or: no record)."""
     if record is None:
+        if b"crc32 per " in head or CHECK_KEY[1:].encode() in head:  # a record line damaged out of shape: not another tool's table
+            raise CorruptLogError(f"{path}: its integrity record ({CHECK_KEY}) is damaged: the table cannot be verified")
         return [f"{path}: " + UNVERIFIED.format(f"a '# {CHECK_KEY} = ...' header line")]
-    try:
-        parts = dict(p.strip().split(" ", 1) if not p.strip().startswith("crc32") else ("crc32", p.strip().rsplit(" ", 1)[1]) for p in record.split(";"))
-        rows, header = int(parts["rows"]), int(parts["header"], 16)
-        crcs = [int(c, 16) for c in parts["crc32"].split(",") if c]
-    except (ValueError, KeyError, IndexError):
-        raise CorruptLogError(f"{path}: its integrity record ({CHECK_KEY}) is damaged: the table cannot be verified") from None
+    import re
+
+    m = re.fullmatch(r"rows (\d+); header ([0-9a-f]{8}); crc32 per (\d+) lines ((?:[0-9a-f]{8})(?:,[0-9a-f]{8})*)", record)
+    if m is None or int(m.group(3)) != BLOCK_LINES:
+        raise CorruptLogError(f"{path}: its integrity record ({CHECK_KEY}) is damaged: the table cannot be verified")
+    rows, header, crcs = int(m.group(1)), int(m.group(2), 16), [int(c, 16) for c in m.group(4).split(",")]
     if zlib.crc32(head) != header:
         raise CorruptLogError(f"{path}: the metadata header lines were changed or damaged (their crc32 does not match the integrity record)")
     lines, got = _line_blocks(body)
@@ -339,6 +341,8 @@ def read_table_run(path: str | os.PathLike, kind: str) -> RunLog:
         if not apath.exists():
             raise LogSchemaError(f"{where}: its accelerometer table {accel_name} is missing (expected beside it)")
         _, acols, awarn = read(apath)
+        if awarn and not warnings:  # the workbench wrote the run table with its record, so it wrote the companion's too
+            raise CorruptLogError(f"{apath}: its integrity record is missing or damaged, while {path.name}'s is intact: the table cannot be verified")
         warnings += awarn
         t_a, acc, aunits, aignored = _table_channels(str(apath), acols, accel_channels(meta.axes), "t_dev_s")
         units.update(aunits)
