@@ -65,3 +65,53 @@ def test_the_seed_figures_have_one_home():
             if tok.type == tokenize.NUMBER and complex(eval(tok.string)).real in values:  # a literal's value (hex, complex, underscores)
                 found.append(f"{path.relative_to(ROOT)}:{tok.start[0]}: {tok.string}")
     assert not found, "the seed's figures outside workbench/seed.py: " + "; ".join(found)
+
+
+FIGURES = re.compile(r"<!-- figures: (?P<files>[^;>]+?)(?:; settings: (?P<settings>[^>]*?))? -->\n(?P<para>.*?)(?:\n\n|\Z)", re.S)
+NUMBER = re.compile(r"\d+(?:\.\d+)?")
+
+
+def figure_paragraphs(text: str):
+    """``(files, settings, paragraph)`` of each README paragraph marked as quoting benchmark records."""
+    for m in FIGURES.finditer(text):
+        yield [f.strip() for f in m["files"].split(",")], set((m["settings"] or "").split()), m["para"]
+
+
+def unknown_numbers(para: str, settings: set, records: list[str]) -> list[str]:
+    known = set(settings)
+    for r in records:
+        known |= set(NUMBER.findall(r))
+    return [n for n in NUMBER.findall(para) if n not in known]
+
+
+def test_every_measured_figure_in_the_readme_is_in_its_benchmark_record():
+    """Issue 23: the README's measured figures come from a benchmark's recorded output
+    (``benchmarks/record.py``) or the committed report; a paragraph marked ``<!-- figures: FILE -->``
+    may hold no number that is not in FILE (or listed as a setting in the marker)."""
+    text = (ROOT / "README.md").read_text()
+    marked = list(figure_paragraphs(text))
+    assert len(marked) >= 8, "the README's measured paragraphs are marked with the record they quote"
+    for files, settings, para in marked:
+        for f in files:
+            assert (ROOT / f).is_file(), f"README quotes {f}, which does not exist"
+        missing = unknown_numbers(para, settings, [(ROOT / f).read_text() for f in files])
+        assert not missing, f"README paragraph quoting {', '.join(files)}: {missing} not in the record ({para[:80]}...)"
+
+
+def test_the_figures_check_can_fail():
+    text = "<!-- figures: r.txt; settings: 60 -->\nan hour (60 min) in 4.587 s and 9999.5 s\n\nnot marked: 123\n"
+    [(files, settings, para)] = list(figure_paragraphs(text))
+    assert files == ["r.txt"] and settings == {"60"}
+    assert unknown_numbers(para, settings, ["one hour in 60 s batches  3600  4.587"]) == ["9999.5"]
+
+
+def test_the_committed_figures_file_is_the_committed_report():
+    """``reports/committed/paper/figures.txt`` (the main-job figures the README's prose quotes) is
+    what ``python -m workbench.report.readme`` writes from the committed metrics.json."""
+    import json
+
+    from workbench.report.readme import COMMITTED, figures_text
+
+    assert (COMMITTED / "figures.txt").read_text() == figures_text(json.loads((COMMITTED / "metrics.json").read_text())), (
+        "reports/committed/paper/figures.txt differs from metrics.json: run `python -m workbench.report.readme`"
+    )

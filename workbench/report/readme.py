@@ -2,7 +2,9 @@
 
 The README quotes the §3.3 comparison between two markers; the block is written from
 ``reports/committed/paper/metrics.json`` by :func:`results_block` and checked against it by
-``tests/test_repo.py``, so the README and the committed report cannot drift apart. Refresh after
+``tests/test_repo.py``, so the README and the committed report cannot drift apart. The other
+main-job figures its prose quotes (§3.1, the twin) are written to ``figures.txt`` beside the
+committed report by :func:`figures_text`, which the README's marked paragraphs are held to. Refresh after
 the committed report changes::
 
     python -m workbench.report.readme          # rewrites the block in README.md
@@ -56,6 +58,30 @@ def results_block(metrics: dict) -> str:
     return "\n".join(out)
 
 
+def figures_text(metrics: dict) -> str:
+    """The main-job figures the README's prose quotes (§3.1, the twin's prediction errors), rounded as
+    quoted, one per line: ``reports/committed/paper/figures.txt``, which the README's marked
+    paragraphs are held to (``tests/test_repo.py``)."""
+    mm = metrics["metrics"]
+    out = []
+    s = mm.get("sec31")
+    if s:
+        b = s["base"]
+        red = [v["reduction_pct"] for v in s["variants"]]
+        out += [
+            f"sec31 base: physics only {1e3 * b['rms_physics_mm']:.0f} µm RMS, hybrid {1e3 * b['rms_without_im_mm']:.0f} µm, with the internal model {1e3 * b['rms_with_im_mm']:.0f} µm",
+            f"sec31 base: with the internal model the error changes by {-b['reduction_pct']:+.1f} % (seed {-s['paper_reduction_pct']:+.1f} %)",
+            f"sec31 variants: {len(red)}, with the internal model the error changes by {-max(red):+.1f} % to {-min(red):+.1f} %",
+        ]
+    for key, t in sorted(mm.get("twin", {}).items()):
+        out.append(
+            f"twin {key} ({t['physics']}): physics only {1e3 * t['rms_physics_mm']:.1f} µm RMS, hybrid {1e3 * t['rms_hybrid_mm']:.1f} µm "
+            f"({t['reduction_vs_physics_pct']:.1f} % less; seed {t['paper_reduction_pct']:.1f} %), with the internal model {1e3 * t['rms_hybrid_im_mm']:.1f} µm "
+            f"({t['reduction_by_im_pct']:+.1f} %; at {', '.join(f'{f:.1f}' for f in t['internal_model_hz']) or 'no'} Hz)"
+        )
+    return "\n".join(out) + "\n"
+
+
 def committed_block() -> str:
     return results_block(json.loads((COMMITTED / "metrics.json").read_text()))
 
@@ -73,7 +99,8 @@ def main() -> int:
         return 2
     new = text[: text.index(BEGIN) + len(BEGIN)] + "\n\n" + committed_block() + "\n\n" + text[text.index(END):]
     readme.write_text(new)
-    print("README.md: results block rewritten from reports/committed/paper/metrics.json")
+    (COMMITTED / "figures.txt").write_text(figures_text(json.loads((COMMITTED / "metrics.json").read_text())))
+    print("README.md: results block rewritten from reports/committed/paper/metrics.json; reports/committed/paper/figures.txt written")
     return 0
 
 
