@@ -46,7 +46,7 @@ def main() -> int:
         return 2
     head = [
         f"# command: python {script.relative_to(REPO)} {' '.join(args)}".rstrip(),
-        f"# commit: {commit}{' (with uncommitted changes)' if dirty else ''}",
+        f"# commit: {commit}" + (f" (with uncommitted changes to {', '.join(sorted(ln[3:] for ln in dirty.splitlines()))})" if dirty else ""),
         f"# date: {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
         f"# machine: {os.cpu_count()} CPUs, Python {platform.python_version()}, {platform.platform()}",
         f"# wall time: {wall:.0f} s",
@@ -55,7 +55,7 @@ def main() -> int:
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / f"{name}.txt"
     tmp = out.with_suffix(".txt.tmp")
-    tmp.write_text("\n".join(head) + proc.stdout)
+    tmp.write_text("\n".join(head) + proc.stdout.replace(f"{REPO}/", "").replace(str(REPO), "."))  # paths relative to the repository
     os.replace(tmp, out)
     sys.stdout.write(proc.stdout)
     print(f"recorded {out.relative_to(REPO)} ({wall:.0f} s)")

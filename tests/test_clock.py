@@ -133,3 +133,20 @@ def test_antialias_resampling_of_a_pure_tone():
         want = expect * np.sin(2 * np.pi * f_hz * r.t_s)
         assert np.sqrt(np.mean((r.accel_m_s2["x"] - want) ** 2)) < 1e-4 * np.sqrt(0.5) + (2e-4 if expect == 0 else 0)
         assert r.cutoff_hz == pytest.approx(215.0)
+
+
+def test_a_long_run_of_one_program_repeated_finds_its_clock(spec):
+    """Found by benchmarks/bench_viz.py: an hour of one 60 s test run again and again correlates as
+    well at a repetition's lag, and over the whole run the drift smears the lag-0 peak: the coarse
+    offset came out 840 s off and the estimate failed (ValueError). A long run's offset now comes
+    from its first 600 s, records of the same span. Here 12 minutes (past the 600 s of a long run)
+    with a clock drifting 150 ppm (108 ms over the run, an hour's smear at 20 ppm and more)."""
+    from workbench.machine import frf_test_command
+
+    m = machine_with_clock(0.0037, 150.0)
+    test = frf_test_command(m, "x")
+    n = int(round(720.0 / m.ts))
+    x = np.tile(test.x_c, 12)[:n]
+    sim = simulate_run(m, {"x": x, "y": -0.5 * x}, seed=0, batch_size=30_000)
+    c = estimate_clock(from_simulated(sim, desired_mm={"x": x, "y": -0.5 * x}, test="repeated"))
+    assert abs(c.offset_s - 0.0037) < 20e-6 and abs(c.drift_ppm - 150.0) < 0.05

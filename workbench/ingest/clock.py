@@ -178,9 +178,21 @@ def estimate_clock(
 
     # coarse offset in a low band: broad but unambiguous
     lo0 = min(b[0] for b in bands)
-    offset0 = sig.coarse_offset((lo0, min(COARSE_TOP_HZ, max(b[1] for b in bands))), max_offset_s, where)
+    coarse_band = (lo0, min(COARSE_TOP_HZ, max(b[1] for b in bands)))
     if t_c[-1] - t_c[0] <= LONG_RUN_S:
+        offset0 = sig.coarse_offset(coarse_band, max_offset_s, where)
         return _best_band(sig, bands, offset0, segment_s, where, drift_ppm, fixed_band=band_hz is not None)
+    # a long run: over the whole of it the drift smears the correlation (20 ppm: 72 ms an hour), and
+    # a program run again and again correlates as well at a whole repetition's lag; the first
+    # HEAD_S of the run, records of the same span (a repetition's lag overlaps less), fix the offset
+    # (where they show no motion: the whole run)
+    i1 = int(np.searchsorted(t_c, t_c[0] + HEAD_S))
+    j1 = int(np.searchsorted(t_dev, t_dev[0] + HEAD_S))
+    head = _Signals(t_c[:i1], {a: v[:i1] for a, v in enc.items()}, t_dev[:j1], {a: v[:j1] for a, v in acc_dev.items()}, fs_c, fs_a, notches)
+    try:
+        offset0 = head.coarse_offset(coarse_band, max_offset_s, where)
+    except ClockAlignmentError:
+        offset0 = sig.coarse_offset(coarse_band, max_offset_s, where)
     return _long_run(sig, bands, offset0, segment_s, where, drift_ppm, fixed_band=band_hz is not None)
 
 
@@ -189,6 +201,7 @@ def estimate_clock(
 LONG_RUN_S = 600.0
 LONG_RUN_WINDOWS = 12
 LONG_RUN_WINDOW_S = 30.0
+HEAD_S = 120.0  # a long run's coarse offset from its first two minutes (150 ppm: 18 ms of drift there)
 
 
 def _best_band(sig, bands, offset0, segment_s, where, drift_ppm, *, fixed_band) -> ClockEstimate:
@@ -217,6 +230,8 @@ def _long_run(sig, bands, offset0, segment_s, where, drift_ppm, *, fixed_band) -
     for w0 in starts:
         i0, i1 = np.searchsorted(t_c, [w0, w0 + LONG_RUN_WINDOW_S])
         j0, j1 = np.searchsorted(t_dev, [offset0 + t_c[i0] - 2.0, offset0 + t_c[i1 - 1] + 2.0])
+        if j1 - j0 < 0.5 * LONG_RUN_WINDOW_S * sig.fs_a:  # the accelerometer's record does not cover this window
+            continue
         sub = _Signals(t_c[i0:i1], {a: v[i0:i1] for a, v in sig.enc.items()}, t_dev[j0:j1], {a: v[j0:j1] for a, v in sig.acc.items()}, sig.fs_c, sig.fs_a, sig.notches)
         try:  # the whole-run coarse offset is smeared by the drift: search again in the window, near it
             lo0 = min(b[0] for b in bands)
