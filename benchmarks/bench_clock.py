@@ -74,7 +74,7 @@ def main() -> None:
     c = estimate_clock(run)
     wall = time.perf_counter() - t0
     e_o, e_d = errors(run, c)
-    print(f"hour-long run ({args.minutes:g} min): offset {abs(e_o):.2f} µs, drift {abs(e_d):.5f} ppm, in {wall:.1f} s")
+    print(f"hour-long run ({args.minutes:g} min): offset {abs(e_o):.2f} µs, drift {abs(e_d):.2g} ppm, in {wall:.1f} s")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Run a benchmark and keep its output as the record the README quotes (issue 23).
 
-``python benchmarks/record.py bench_ingest [ARGS...]`` runs ``python benchmarks/bench_ingest.py
-ARGS`` in this environment and writes what it printed to ``benchmarks/results/bench_ingest.txt``
+``python benchmarks/record.py [--as NAME] bench_ingest [ARGS...]`` runs ``python
+benchmarks/bench_ingest.py ARGS`` in this environment and writes what it printed to
+``benchmarks/results/bench_ingest.txt`` (or ``NAME.txt``)
 (atomically, only if it succeeded), under a header with the command, the git commit, the date,
 the machine (CPUs, Python, platform) and the wall time. The README's measured figures come from
 these files: each paragraph that quotes one is preceded by ``<!-- figures: benchmarks/results/NAME.txt -->``
@@ -29,14 +30,18 @@ def main() -> int:
     if len(sys.argv) < 2 or sys.argv[1] in ("-h", "--help"):
         print(__doc__)
         return 0 if len(sys.argv) >= 2 else 2
-    name = sys.argv[1].removesuffix(".py").removeprefix("benchmarks/")
+    argv = sys.argv[1:]
+    record_as = None
+    if argv[0] == "--as":  # a second record of one benchmark (other arguments): --as NAME BENCHMARK ARGS
+        record_as, argv = argv[1], argv[2:]
+    name = argv[0].removesuffix(".py").removeprefix("benchmarks/")
     script = REPO / "benchmarks" / f"{name}.py"
     if not script.is_file():
         print(f"error: {script.relative_to(REPO)}: no such benchmark", file=sys.stderr)
         return 2
-    args = sys.argv[2:]
+    args = argv[1:]
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip() or "unknown"
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, capture_output=True, text=True).stdout.rstrip("\n")
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, str(script.relative_to(REPO)), *args], cwd=REPO, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -46,14 +51,14 @@ def main() -> int:
         return 2
     head = [
         f"# command: python {script.relative_to(REPO)} {' '.join(args)}".rstrip(),
-        f"# commit: {commit}" + (f" (with uncommitted changes to {', '.join(sorted(ln[3:] for ln in dirty.splitlines()))})" if dirty else ""),
+        f"# commit: {commit}" + (f" (with uncommitted changes to {', '.join(sorted(ln[3:] for ln in dirty.splitlines() if ln.strip()))})" if dirty.strip() else ""),
         f"# date: {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
         f"# machine: {os.cpu_count()} CPUs, Python {platform.python_version()}, {platform.platform()}",
         f"# wall time: {wall:.0f} s",
         "",
     ]
     RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / f"{name}.txt"
+    out = RESULTS / f"{record_as or name}.txt"
     tmp = out.with_suffix(".txt.tmp")
     tmp.write_text("\n".join(head) + proc.stdout.replace(f"{REPO}/", "").replace(str(REPO), "."))  # paths relative to the repository
     os.replace(tmp, out)

@@ -78,9 +78,12 @@ def figure_paragraphs(text: str):
 
 
 def unknown_numbers(para: str, settings: set, records: list[str]) -> list[str]:
+    """The numbers of ``para`` that are neither settings nor in a record (its header's date, commit,
+    machine and wall time do not count; its command does)."""
     known = set(settings)
     for r in records:
-        known |= set(NUMBER.findall(r))
+        body = "\n".join(ln for ln in r.splitlines() if not ln.startswith(("# date:", "# commit:", "# machine:", "# wall time:")))
+        known |= set(NUMBER.findall(body))
     return [n for n in NUMBER.findall(para) if n not in known]
 
 
@@ -102,7 +105,7 @@ def test_the_figures_check_can_fail():
     text = "<!-- figures: r.txt; settings: 60 -->\nan hour (60 min) in 4.587 s and 9999.5 s\n\nnot marked: 123\n"
     [(files, settings, para)] = list(figure_paragraphs(text))
     assert files == ["r.txt"] and settings == {"60"}
-    assert unknown_numbers(para, settings, ["one hour in 60 s batches  3600  4.587"]) == ["9999.5"]
+    assert unknown_numbers(para, settings, ["# date: 2026-12-15 9999.5\none hour in 60 s batches  3600  4.587"]) == ["9999.5"]
 
 
 def test_the_committed_figures_file_is_the_committed_report():

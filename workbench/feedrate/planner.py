@@ -6,9 +6,10 @@ affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, 
 0. (``linearization = "free"``; not the default) one solve linearized at the free run (accelerate
    over the window, brake in the tail) over the whole horizon: taken if it holds on the true path
    (the check, not a trust region, keeps the linearization honest), else the sequence below. On
-   the butterfly: about 2 solves per window instead of 4, half the compute, but the tolerance held
-   in 3 of 6 machine/scenario cases against 5 of 6 for the sequence alone (``"sequential"``, the
-   default), and one cycle 8 % longer (``benchmarks/bench_dt_targets.py --linearization``);
+   the butterfly: about 2 solves per window instead of 4, half the compute; on three machine files
+   the targets are met in 5 of 6 cases as with the sequence alone (``"sequential"``, the default),
+   but where the sequence is marginal (reference machining: 2 samples over) it has 9, and one cycle
+   is 2.7 % longer (``benchmarks/results/bench_dt_targets_free.txt``);
 1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
    true path and the region does not bind;
 2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
