@@ -13,7 +13,7 @@ empty step cache:
 Printed: each phase's wall time, the tests' summary line, and whether the main job left the clone's
 tracked files unchanged. Run on a quiet machine.
 
-Run:  python benchmarks/bench_setup.py [--skip-tests] [--report-out DIR]
+Run:  python benchmarks/bench_setup.py [--skip-tests | --skip-main] [--report-out DIR]
 """
 
 from __future__ import annotations
@@ -42,7 +42,8 @@ def timed(cmd: str, cwd: Path, env: dict) -> tuple[float, str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--skip-tests", action="store_true")
+    ap.add_argument("--skip-tests", action="store_true", help="only the first command (install and the main job)")
+    ap.add_argument("--skip-main", action="store_true", help="only the second command (install and the tests)")
     ap.add_argument("--report-out", help="copy the main job's report folder here (relative to this repository)")
     args = ap.parse_args()
 
@@ -54,27 +55,33 @@ def main() -> None:
         env = {**os.environ, "WORKBENCH_CACHE_DIR": str(tmp / "cache")}
         env.pop("VIRTUAL_ENV", None)
         print(f"fresh clone of {commit[:12]}, empty step cache, {os.cpu_count()} CPUs")
-        t_venv, _ = timed("python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e .", clone, env)
-        out_opt = f" --out {args.report_out}" if args.report_out else ""
-        t_job, out = timed(f".venv/bin/workbench run pipelines/paper.toml{out_opt}", clone, env)
-        steps = next((ln for ln in out.splitlines() if " steps computed" in ln), "").split(", 0 from the cache")[0]
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=clone, capture_output=True, text=True).stdout.strip()
-        print(f"main job: python3 -m venv .venv && .venv/bin/pip install -c constraints.txt -e . && .venv/bin/workbench run pipelines/paper.toml{out_opt}")
-        print(f"  install {t_venv:.0f} s, main job {t_job:.0f} s ({steps.strip()}), in all {t_venv + t_job:.0f} s ({(t_venv + t_job) / 60:.1f} min)")
-        print(f"  tracked files after the run: {'unchanged' if not dirty else 'CHANGED: ' + dirty.replace(chr(10), '; ')}")
-        if args.report_out:
-            dest = REPO / args.report_out
-            if dest.exists():
-                shutil.rmtree(dest)
-            shutil.copytree(clone / args.report_out, dest)
-            print(f"  report copied to {args.report_out}")
+        if not args.skip_main:
+            main_job(clone, env, args)
         if not args.skip_tests:
-            shutil.rmtree(clone / ".venv")
-            t_inst, _ = timed("python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e '.[test]'", clone, env)
+            t_inst, _ = timed("rm -rf .venv && python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e '.[test]'", clone, env)
             t_tests, out = timed(".venv/bin/python -m pytest -q -p no:cacheprovider", clone, env)
             summary = [ln for ln in out.splitlines() if " passed" in ln][-1:]
             print("tests: python3 -m venv .venv && .venv/bin/pip install -c constraints.txt -e '.[test]' && .venv/bin/python -m pytest -q")
             print(f"  install {t_inst:.0f} s, tests {t_tests:.0f} s ({summary[0].strip('= ') if summary else '?'}), in all {t_inst + t_tests:.0f} s ({(t_inst + t_tests) / 60:.1f} min)")
+
+
+def main_job(clone: Path, env: dict, args) -> None:
+    """The first README command on the clone, timed; its report copied back if asked."""
+    t_venv, _ = timed("python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e .", clone, env)
+    out_opt = f" --out {args.report_out}" if args.report_out else ""
+    t_job, out = timed(f".venv/bin/workbench run pipelines/paper.toml{out_opt}", clone, env)
+    steps = next((ln.split(" (")[0] for ln in out.splitlines() if " steps computed" in ln), "?")
+    print(f"main job: python3 -m venv .venv && .venv/bin/pip install -c constraints.txt -e . && .venv/bin/workbench run pipelines/paper.toml{out_opt}")
+    print(f"  install {t_venv:.0f} s, main job {t_job:.0f} s ({steps.strip()}), in all {t_venv + t_job:.0f} s ({(t_venv + t_job) / 60:.1f} min)")
+    if args.report_out:  # written over the committed report, as asked: copied back
+        dest = REPO / args.report_out
+        if dest.exists():
+            shutil.rmtree(dest)
+        shutil.copytree(clone / args.report_out, dest)
+        print(f"  report copied to {args.report_out}")
+    else:
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=clone, capture_output=True, text=True).stdout.strip()
+        print(f"  tracked files after the run: {'unchanged' if not dirty else 'CHANGED: ' + dirty.replace(chr(10), '; ')}")
 
 
 if __name__ == "__main__":
