@@ -37,7 +37,7 @@ def main() -> None:
 
     from workbench.feedrate import curvature_limited
     from workbench.ingest import read_run
-    from workbench.ingest.catalog import BUTTERFLY_FEED
+    from workbench.catalog import BUTTERFLY_FEED
     from workbench.ingest.clock import estimate_clock
     from workbench.ingest.io import from_simulated
     from workbench.machine import load_machine, simulate_run

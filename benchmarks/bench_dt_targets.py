@@ -39,7 +39,8 @@ SETTINGS = {"v_max_mm_s": 30.0, "a_max_m_s2": 1.0, "tolerance_mm": 0.15, "e_max_
 def true_c_run(machine: str, scenario: str, seed: int, lp: str) -> dict:
     """Information (issue 17, item 3): the physics-based plan whose C and prediction both come from
     the machine's true linear dynamics (what a perfect identification would buy): its metrics."""
-    from workbench.feedrate.closed_loop import ClosedLoop, PathDistance
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.path.distance import PathDistance
     from workbench.feedrate.compare import run_metrics, true_linear_models
     from workbench.feedrate.lp import Limits
     from workbench.feedrate.plant import SimulatedPlant

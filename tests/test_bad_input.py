@@ -14,7 +14,7 @@ import pytest
 
 from workbench.cli import main
 from workbench.ingest import read_run, write_run
-from workbench.ingest.files import sha256_file
+from workbench.files import sha256_file
 
 from conftest import FIXTURES
 

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 
 from workbench.ingest import read_run
-from workbench.ingest.catalog import DATASETS_DIR
-from workbench.ingest.files import sha256_file
+from workbench.catalog import DATASETS_DIR
+from workbench.files import sha256_file
 
 from conftest import FIXTURES
 

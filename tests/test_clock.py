@@ -7,7 +7,7 @@ import pytest
 
 from workbench.errors import ClockAlignmentError
 from workbench.ingest import from_simulated, read_run
-from workbench.ingest.catalog import DATASETS_DIR
+from workbench.catalog import DATASETS_DIR
 from workbench.ingest.clock import ClockEstimate, estimate_clock, resample_accel
 from workbench.machine import Parts, frf_test_run, parse_machine, simulate_run
 

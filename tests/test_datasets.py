@@ -1,7 +1,7 @@
 """datasets/: the example logs match their catalog and are regenerated deterministically."""
 
 from workbench.ingest import read_run
-from workbench.ingest.catalog import DATASETS_DIR, EXAMPLES, MAX_BYTES, REGEN_ATOL, build, check, content_hash, diff_runs, load_catalog
+from workbench.catalog import DATASETS_DIR, EXAMPLES, MAX_BYTES, REGEN_ATOL, build, check, content_hash, diff_runs, load_catalog
 
 
 def test_catalog_lists_every_example_and_files_match():

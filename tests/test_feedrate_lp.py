@@ -191,7 +191,8 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
     """Without the look-ahead LPFBS pre-compensates the plan's braking tail, which then does not come:
     at the square's corners the commands catch up at three times the feed limit (measured: 94 mm/s
     commanded, 84 mm/s on the encoders, 80 µm contour error); with it they stay at the feed limit."""
-    from workbench.feedrate.closed_loop import ClosedLoop, PathDistance
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.path.distance import PathDistance
     from workbench.feedrate.plant import SimulatedPlant
 
     path = square(10.0)

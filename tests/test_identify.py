@@ -19,7 +19,7 @@ from workbench.identify.model_io import load_model, save_model
 from workbench.identify.sampled import SampledData, _Problem, _theta0, continuous_from_discrete
 from workbench.identify.tffit import check_orders, fit_tf, scan_orders
 from workbench.ingest import from_simulated
-from workbench.ingest.catalog import DATASETS_DIR
+from workbench.catalog import DATASETS_DIR
 from workbench.machine import load_machine
 from workbench.machine.signals import frf_test_command, frf_test_run, simulate_run
 from workbench.machine.simulator import Parts

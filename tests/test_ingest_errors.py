@@ -8,7 +8,7 @@ import pytest
 
 from workbench.errors import CorruptLogError, GapError, LogDataError, LogFormatError, LogSchemaError
 from workbench.ingest import read_run, require_no_gaps, write_run
-from workbench.ingest.files import sha256_file
+from workbench.files import sha256_file
 
 from conftest import FIXTURES
 

@@ -85,7 +85,7 @@ def test_declared_units_are_converted(tmp_path, run):
 
 
 def test_reading_never_modifies_the_input(tmp_path, run):
-    from workbench.ingest.files import sha256_file
+    from workbench.files import sha256_file
 
     write_run(run, tmp_path / "r.mcap")
     before = sha256_file(tmp_path / "r.mcap")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from workbench.ingest import from_simulated, read_run, write_run
-from workbench.ingest.catalog import BUTTERFLY_FEED
+from workbench.catalog import BUTTERFLY_FEED
 from workbench.ingest.clock import estimate_clock
 from workbench.machine import frf_test_command, simulate_run
 

@@ -136,7 +136,7 @@ def test_import_scan_finds_what_a_full_parse_finds():
 
 def test_part_names_of_the_machine_step_are_the_simulators():
     from workbench.machine.simulator import Parts
-    from workbench.machine.steps import PART_NAMES
+    from workbench.ingest.simulated import PART_NAMES
 
     assert PART_NAMES == Parts.names()
 
@@ -416,7 +416,7 @@ def test_html_report_renders_its_figures_in_headless_chromium(identify_report, t
 
 
 def test_frf_test_log_simulates_the_test_with_the_parts_asked_for():
-    from workbench.machine.steps import frf_test_log
+    from workbench.ingest.simulated import frf_test_log
 
     run = frf_test_log(REPO / "datasets" / "machines" / "reference_machine.toml", axis="y", parts_off=("mode", "lag", "friction"), duration_s=2.0, seed=3)
     assert run.meta.extra["parts"] == "cutting,accel_noise,accel_bias,clock_error,quantization" and run.meta.extra["seed"] == "3"

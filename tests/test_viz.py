@@ -157,7 +157,7 @@ def test_a_recorded_log_becomes_a_recording_with_its_channels(tmp_path):
 
 
 def test_lagged_path_distance_against_the_exact_distance_to_a_circle():
-    from workbench.feedrate.closed_loop import lagged_path_distance
+    from workbench.path.distance import lagged_path_distance
 
     t = np.linspace(0, 2 * np.pi, 5001)
     ref = np.column_stack([10 * np.cos(t), 10 * np.sin(t)])

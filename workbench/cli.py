@@ -535,7 +535,7 @@ def _cmd_view(args) -> int:
     from workbench.errors import ClockAlignmentError, OutputError
     from workbench.ingest import read_run
     from workbench.ingest.clock import estimate_clock
-    from workbench.ingest.files import atomic_outputs
+    from workbench.files import atomic_outputs
 
     t0 = time.perf_counter()
     src = Path(args.log)
@@ -580,7 +580,7 @@ def _cmd_view(args) -> int:
 def _catalog_run(name: str):
     """The log file of the run ``name`` in datasets/catalog.toml."""
     from workbench.errors import WorkbenchError
-    from workbench.ingest.catalog import DATASETS_DIR, load_catalog
+    from workbench.catalog import DATASETS_DIR, load_catalog
 
     runs = {d["name"]: DATASETS_DIR / d["file"] for d in load_catalog().get("dataset", [])}
     if name not in runs:
@@ -860,7 +860,7 @@ def _cmd_steps(args) -> int:
 def _cmd_datasets_build(args) -> int:
     import time
 
-    from workbench.ingest.catalog import DATASETS_DIR, build
+    from workbench.catalog import DATASETS_DIR, build
 
     t0 = time.perf_counter()
     out = args.out or DATASETS_DIR
@@ -871,7 +871,7 @@ def _cmd_datasets_build(args) -> int:
 
 
 def _cmd_datasets_check(args) -> int:
-    from workbench.ingest.catalog import DATASETS_DIR, check, load_catalog
+    from workbench.catalog import DATASETS_DIR, check, load_catalog
 
     d = args.dir or DATASETS_DIR
     problems = check(d)

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import seed as _seed
-from workbench.feedrate.closed_loop import ClosedLoop, PathDistance, RunRecord, conservative_run, one_blas_thread
+from workbench.feedrate.closed_loop import ClosedLoop, RunRecord, conservative_run, one_blas_thread
+from workbench.path.distance import PathDistance
 from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
 from workbench.feedrate.plant import SimulatedPlant

@@ -130,7 +130,7 @@ def model_to_dict(model: AxisModel, *, order_scan=None, input_format: str = "") 
 
 def save_model(model: AxisModel, path: str | os.PathLike, *, order_scan=None, input_format: str = "") -> Path:
     """Write the model file atomically (nothing is left at ``path`` on failure)."""
-    from workbench.ingest.files import atomic_outputs
+    from workbench.files import atomic_outputs
 
     p = Path(path)
     text = json.dumps(model_to_dict(model, order_scan=order_scan, input_format=input_format), indent=1, allow_nan=False)

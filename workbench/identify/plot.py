@@ -25,7 +25,7 @@ def bode_figure(model: AxisModel, path: str | os.PathLike, *, reference: tuple[s
     """
     import matplotlib.pyplot as plt
 
-    from workbench.ingest.files import atomic_outputs
+    from workbench.files import atomic_outputs
 
     p = Path(path)
     fmt = p.suffix.lower().lstrip(".")

@@ -41,7 +41,7 @@ def read_run(path: str | os.PathLike, *, accel: str | os.PathLike | None = None,
 
 def join_accel(run: RunLog, path: str | os.PathLike) -> RunLog:
     """Replace the accelerometer stream of ``run`` by the one in ``path`` (Klipper CSV or accel table)."""
-    from workbench.ingest.files import sha256_file
+    from workbench.files import sha256_file
     from workbench.ingest.schema import accel_channels
     from workbench.ingest.tabular import _table_channels, read_klipper, read_table
 

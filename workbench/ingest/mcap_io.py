@@ -31,7 +31,8 @@ import numpy as np
 
 from workbench import __version__
 from workbench.errors import CorruptLogError, LogFormatError, LogSchemaError, OutputError
-from workbench.ingest.files import MCAP_MAGIC, atomic_outputs
+from workbench.files import atomic_outputs
+from workbench.ingest.files import MCAP_MAGIC
 from workbench.ingest.schema import (
     INTERNAL_UNIT,
     METADATA_NAME,

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.errors import CorruptLogError, LogDataError, LogFormatError, LogSchemaError
-from workbench.ingest.files import atomic_outputs, sha256_file
+from workbench.files import atomic_outputs, sha256_file
 from workbench.ingest.schema import (
     COLUMN_TOKENS,
     INTERNAL_TOKEN,

@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from workbench.ingest.files import sha256_file
+from workbench.files import sha256_file
 
 
 def default_cache_dir() -> Path:

@@ -28,7 +28,7 @@ from workbench.pipeline.schema import TYPES, Input, Param, StepSpec
 
 #: Modules that define steps, imported by :func:`registry`.
 STEP_MODULES = (
-    "workbench.machine.steps",
+    "workbench.ingest.simulated",
     "workbench.ingest.steps",
     "workbench.identify.steps",
     "workbench.twin.steps",
@@ -38,6 +38,10 @@ STEP_MODULES = (
     "workbench.report.feedrate",
     "workbench.report.paper",
 )
+
+#: what the pipeline machinery calls in the report package, by name, imported when called (as
+#: :data:`STEP_MODULES`): the machinery imports no report module and no stage
+REPORT_HOOKS = {"write_report": "workbench.report.render:write_report", "sweep_section": "workbench.report.sweep:sweep_section"}
 
 _REGISTRY: dict[str, StepSpec] = {}
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # .../workbench
@@ -85,6 +89,14 @@ def registry() -> dict[str, StepSpec]:
         return (STEP_MODULES.index(mod) if mod in STEP_MODULES else len(STEP_MODULES), mod, spec.func.__code__.co_firstlineno)
 
     return {s.name: s for s in sorted(_REGISTRY.values(), key=place)}
+
+
+def report_hook(name: str):
+    """The report package's function registered as ``name`` in :data:`REPORT_HOOKS`."""
+    import importlib
+
+    module, func = REPORT_HOOKS[name].split(":")
+    return getattr(importlib.import_module(module), func)
 
 
 def call_step(name: str, *inputs, **params):

@@ -195,12 +195,16 @@ def run_pipeline(
         "wall_s": wall,
     }
     sections = [(s.name, values[s.name]) for s in plan.steps if s.spec.produces == "section"]
-    written = _write_atomically(out, record, sections)
+    written = write_report_folder(out, record, sections)
     return RunResult(plan=plan, out_dir=out, outcomes=outcomes, values=values, wall_s=wall, written=written)
 
 
-def _write_atomically(out: Path, record: dict, sections) -> list[Path]:
-    from workbench.report.render import write_report
+def write_report_folder(out: Path, record: dict, sections) -> list[Path]:
+    """The report folder ``out`` written whole or not at all (beside it, then renamed), by the
+    report package's ``write_report`` (:data:`~workbench.pipeline.registry.REPORT_HOOKS`)."""
+    from workbench.pipeline.registry import report_hook
+
+    write_report = report_hook("write_report")
 
     try:
         out.parent.mkdir(parents=True, exist_ok=True)

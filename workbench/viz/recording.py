@@ -224,7 +224,7 @@ def run_log_recording(run, out, *, clock=None, tolerance_mm: float = 0.15) -> in
     (static, if logged) and ``path/measured`` (encoder positions, colored by the contour error,
     red at ``tolerance_mm``); ``position_mm/A`` (series desired, command, measured);
     ``error_mm`` (series per axis, measured − desired) and ``contour_mm`` (the distance to the
-    desired path near the same sample, :func:`~workbench.feedrate.closed_loop.lagged_path_distance`),
+    desired path near the same sample, :func:`~workbench.path.distance.lagged_path_distance`),
     if desired positions are logged; ``feed_mm_s`` (of the desired positions, else of the
     encoders); ``spindle_rpm``; ``accel_m_s2`` (series per axis, on the controller clock if
     ``clock``, a :class:`~workbench.ingest.clock.ClockEstimate`, is given, else on the device
@@ -266,7 +266,7 @@ def run_log_recording(run, out, *, clock=None, tolerance_mm: float = 0.15) -> in
     if ref is not None:
         enc = np.column_stack([run.encoder_mm[a] for a in axes[:2]])
         if has_desired:
-            from workbench.feedrate.closed_loop import lagged_path_distance
+            from workbench.path.distance import lagged_path_distance
 
             contour = lagged_path_distance(enc, ref)
             _send_series(rec, "log/contour_mm", idx, contour, ["contour error"])

@@ -1,4 +1,7 @@
-"""Pipeline steps of the simulated machine (see ``pipelines/README.md``)."""
+"""Pipeline step ``frf_test_log``: a swept-sine test on the simulated machine, as a run log (see
+``pipelines/README.md``). It lives above the machine it simulates (ingest may import machine; the
+machine imports no stage above it), in its own module so that the steps that read logs
+(:mod:`workbench.ingest.steps`) do not carry the simulator in their code version."""
 
 from __future__ import annotations
 

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from workbench.errors import WorkbenchError
-from workbench.ingest.files import atomic_outputs, sha256_file
+from workbench.files import atomic_outputs, sha256_file
 from workbench.ingest.schema import RunLog
 
-DATASETS_DIR = Path(__file__).resolve().parents[2] / "datasets"
+DATASETS_DIR = Path(__file__).resolve().parents[1] / "datasets"
 CATALOG = "catalog.toml"
 MAX_BYTES = 5 * 1024 * 1024
 
