@@ -246,3 +246,18 @@ def test_agreement_words_follow_the_numbers():
     assert _pct_agreement(0.7, 35.0) == "same direction, smaller"
     assert _pct_agreement(-0.4, 27.7) == "**not reproduced**"
     assert _pct_agreement(float("nan"), 27.7) == "not measured"
+
+
+def test_the_main_job_resolves_to_the_parameters_of_the_committed_report():
+    """Every step of ``pipelines/paper.toml`` (its ``[defaults]`` resolved) has the parameters its
+    committed report records: saying a setting once changes no run."""
+    import json
+
+    from workbench.pipeline import load_pipeline
+
+    committed = json.loads((REPO / "reports" / "committed" / "paper" / "metrics.json").read_text())["steps"]
+    plan = load_pipeline(REPO / "pipelines" / "paper.toml")
+    assert sorted(s.name for s in plan.steps) == sorted(committed)
+    for s in plan.steps:
+        resolved = json.loads(json.dumps(s.params, default=list))  # tuples as lists, as the report writes them
+        assert resolved == committed[s.name]["params"], s.name

@@ -470,3 +470,34 @@ def test_call_step_fills_the_declared_defaults_and_refuses_unknown_parameters():
     assert seen["seed"] == 3 and seen["linearization"] == spec.params["linearization"].default and seen["e_max_mm"] is None
     with pytest.raises(TypeError, match=r"unknown parameters \['sede'\]"):
         call_step("feedrate_comparison", "m.toml", "p.json", sede=3)
+
+
+def test_defaults_of_a_step_function_are_resolved_into_each_step_as_if_written_there(tmp_path):
+    """[defaults.FUNCTION] (issue 22): the steps of that function take its parameters unless they
+    set their own; --set overrides either; the resolved parameters (the cache key) are the same as
+    with every value written in the step."""
+    from workbench.errors import PipelineError
+
+    frf = (REPO / "datasets" / "frf_x.mcap").as_posix()
+    head = f'[steps.frf]\nstep = "run_log"\ninputs.path = "{frf}"\n'
+    written = tmp_path / "written.toml"
+    written.write_text(head + '[steps.a]\nstep = "axis_model"\ninputs.run = "frf"\nparams.axis = "x"\nparams.min_coherence = 0.7\n'
+                       '[steps.b]\nstep = "axis_model"\ninputs.run = "frf"\nparams.axis = "x"\nparams.min_coherence = 0.5\n')  # fmt: skip
+    shared = tmp_path / "shared.toml"
+    shared.write_text('[defaults.axis_model]\naxis = "x"\nmin_coherence = 0.7\n\n' + head + '[steps.a]\nstep = "axis_model"\ninputs.run = "frf"\n'
+                      '[steps.b]\nstep = "axis_model"\ninputs.run = "frf"\nparams.min_coherence = 0.5\n')  # fmt: skip
+    w, s = load_pipeline(written), load_pipeline(shared)
+    for name in ("a", "b"):
+        assert s.step(name).params == w.step(name).params
+    assert s.step("a").params["min_coherence"] == 0.7 and s.step("b").params["min_coherence"] == 0.5
+    assert load_pipeline(shared, overrides=["a.min_coherence=0.6"]).step("a").params["min_coherence"] == 0.6
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[defaults.axis_modl]\naxis = "x"\n\n' + head)
+    with pytest.raises(PipelineError, match=r"bad\.toml: defaults\.axis_modl: unknown step function 'axis_modl' \(did you mean 'axis_model'\?\)"):
+        load_pipeline(bad)
+    bad.write_text('[defaults.axis_model]\naxes = "x"\n\n' + head)
+    with pytest.raises(PipelineError, match=r"bad\.toml: defaults\.axis_model\.axes: unknown parameter of axis_model \(did you mean 'axis'\?\)"):
+        load_pipeline(bad)
+    bad.write_text('[defaults.axis_model]\nmin_coherence = 2.0\n\n' + head + '[steps.a]\nstep = "axis_model"\ninputs.run = "frf"\nparams.axis = "x"\n')
+    with pytest.raises(PipelineError, match=r"bad\.toml: defaults\.axis_model\.min_coherence \(for steps\.a\): expected a number <= 0\.999, found 2$"):
+        load_pipeline(bad)

@@ -22,7 +22,7 @@ from workbench.errors import PipelineError
 from workbench.pipeline.schema import SchemaViolation, StepSpec
 
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
-_TOP_KEYS = ("pipeline", "steps")
+_TOP_KEYS = ("pipeline", "defaults", "steps")
 _PIPELINE_KEYS = ("name", "title", "description")
 _STEP_KEYS = ("step", "doc", "params", "inputs")
 _REPO = Path(__file__).resolve().parent.parent.parent
@@ -129,6 +129,18 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
         raise PipelineError(f"{where}: steps: expected at least one step, as a table [steps.NAME] with step = \"FUNCTION\"")
 
     known = registry()
+    # [defaults.FUNCTION]: parameters every step of that function takes unless it sets them (a pipeline
+    # says a shared setting once); resolved into each step, so its parameters, cache key and
+    # provenance are as if written there
+    defaults = doc.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise PipelineError(f"{where}: defaults: expected tables [defaults.FUNCTION] of parameters")
+    for fn, table in defaults.items():
+        if fn not in known:
+            raise PipelineError(f"{where}: defaults.{fn}: unknown step function {fn!r}{_did_you_mean(fn, known)}; `workbench steps` lists them")
+        if not isinstance(table, dict):
+            raise PipelineError(f"{where}: defaults.{fn}: expected a table of parameters of {fn}")
+        _unknown_keys(table, list(known[fn].params), f"{where}: defaults.{fn}.", f"parameter of {fn}")
     # overrides, by step
     by_step: dict[str, list[tuple[str, str, Any]]] = {}
     for text in overrides:
@@ -162,6 +174,8 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
         _unknown_keys(inputs_in, list(spec.inputs), f"{where}: {key}.inputs.", f"input of {fn}")
         # values as written, each with the place to blame and the base for relative paths
         values: dict[str, tuple[Any, str, Path]] = {}
+        for k, v in defaults.get(fn, {}).items():
+            values[k] = (v, f"{where}: defaults.{fn}.{k} (for {key})", p.parent)
         for k, v in params_in.items():
             values[k] = (v, f"{where}: {key}.params.{k}", p.parent)
         for k, v in inputs_in.items():
