@@ -39,7 +39,7 @@ def layer(module: str) -> int:
     raise AssertionError(f"{module}: in no layer of tests/test_layers.py (add it where it belongs)")
 
 
-def imports(path: Path, module: str):
+def imports(path: Path):
     """``(line, imported module)`` of every workbench import in a file, module level or nested."""
     tree = ast.parse(path.read_text(), filename=str(path))
     for node in ast.walk(tree):
@@ -69,7 +69,7 @@ def test_every_module_is_in_a_layer():
 def test_no_import_runs_up_the_layers():
     up = []
     for path, module in modules():
-        for line, target in imports(path, module):
+        for line, target in imports(path):
             if layer(target) > layer(module):
                 up.append(f"{path.relative_to(ROOT)}:{line} imports {target} (layer {layer(target)} above {layer(module)})")
     assert not up, "imports that run up the layers:\n" + "\n".join(up)
@@ -78,4 +78,4 @@ def test_no_import_runs_up_the_layers():
 def test_the_layer_check_sees_nested_imports(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("import os\n\ndef g():\n    from workbench.report.render import write_report\n    import workbench.cli\n")
-    assert list(imports(f, "workbench.pipeline.x")) == [(4, "workbench.report.render"), (5, "workbench.cli")]
+    assert list(imports(f)) == [(4, "workbench.report.render"), (5, "workbench.cli")]

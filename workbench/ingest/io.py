@@ -47,11 +47,11 @@ def join_accel(run: RunLog, path: str | os.PathLike) -> RunLog:
 
     fmt = sniff_format(path)
     where = str(path)
-    warnings = []
+    warnings, digest = [], None
     if fmt == "klipper":
         t, acc, units = read_klipper(path, run.axes)
     elif fmt in ("csv", "parquet"):
-        _, cols, warnings = read_table(path, fmt)
+        _, cols, warnings, digest = read_table(path, fmt)
         t, chans, units, _ = _table_channels(where, cols, accel_channels(run.axes), "t_dev_s")
         acc = {a: chans[f"accel_{a}"] for a in run.axes if f"accel_{a}" in chans}
     else:
@@ -60,7 +60,7 @@ def join_accel(run: RunLog, path: str | os.PathLike) -> RunLog:
     if missing:
         raise LogSchemaError(f"{where}: no accelerometer channel for axis {', '.join(missing)}")
     out = run.with_accel(np.asarray(t, dtype=np.float64), acc, units, where)
-    out.sha256 = {**run.sha256, Path(path).name: sha256_file(path)}
+    out.sha256 = {**run.sha256, Path(path).name: digest or sha256_file(path)}  # a table's hash comes with its read
     out.warnings = warnings + out.warnings
     return out
 

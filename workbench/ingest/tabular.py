@@ -248,8 +248,10 @@ def _numeric(where: str, df) -> dict[str, np.ndarray]:
     return cols
 
 
-def _read_csv_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray], list[str]]:
-    """``(metadata, columns, warnings)`` of one CSV table, held to its integrity record."""
+def _read_csv_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray], list[str], str]:
+    """``(metadata, columns, warnings, sha256)`` of one CSV table, held to its integrity record
+    (the file is read once: the hash is of the bytes parsed)."""
+    import hashlib
     import io
 
     import pandas as pd
@@ -276,17 +278,16 @@ def _read_csv_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray], 
     body = data[off:]
     warnings = _check_csv(path, b"".join(head), record, body)
     try:
-        body.decode("utf-8")
         df = pd.read_csv(io.BytesIO(body), **_csv_exact())
     except UnicodeDecodeError:
         raise LogFormatError(f"{path}: not a text CSV file") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
         raise LogFormatError(f"{path}: not a readable CSV table ({str(exc).splitlines()[0]})") from None
-    return meta, _numeric(str(path), df), warnings
+    return meta, _numeric(str(path), df), warnings, hashlib.sha256(data).hexdigest()
 
 
-def _read_parquet_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray], list[str]]:
-    """``(metadata, columns, warnings)`` of one Parquet table, held to its integrity record."""
+def _read_parquet_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarray], list[str], str]:
+    """``(metadata, columns, warnings, sha256)`` of one Parquet table, held to its integrity record."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -310,20 +311,19 @@ def _read_parquet_table(path: Path) -> tuple[dict[str, str], dict[str, np.ndarra
     warnings = _check_parquet(path, table.schema.metadata or {}, cols)
     if table.num_rows == 0:
         raise LogDataError(f"{path}: no samples: the table has {table.num_columns} columns but no rows")
-    return meta, cols, warnings
+    return meta, cols, warnings, sha256_file(path)
 
 
-def read_table(path: str | os.PathLike, kind: str) -> tuple[dict[str, str], dict[str, np.ndarray], list[str]]:
-    """One CSV (``kind="csv"``) or Parquet table: ``(metadata strings, columns as float64, warnings)``,
-    held to its integrity record (see the module doc)."""
+def read_table(path: str | os.PathLike, kind: str) -> tuple[dict[str, str], dict[str, np.ndarray], list[str], str]:
+    """One CSV (``kind="csv"``) or Parquet table: ``(metadata strings, columns as float64, warnings,
+    the file's sha256)``, held to its integrity record (see the module doc)."""
     return (_read_csv_table if kind == "csv" else _read_parquet_table)(Path(path))
 
 
 def read_table_run(path: str | os.PathLike, kind: str) -> RunLog:
     """Read a CSV (``kind="csv"``) or Parquet run log and its accelerometer companion, if any."""
     path = Path(path)
-    read = _read_csv_table if kind == "csv" else _read_parquet_table
-    meta_strings, columns, warnings = read(path)
+    meta_strings, columns, warnings, digest = read_table(path, kind)
     where = str(path)
     if "t_dev_s" in columns and "t_s" not in columns:
         raise LogSchemaError(f"{where}: this is an accelerometer table (column t_dev_s); read its run log and join it with --accel {path.name}")
@@ -332,7 +332,7 @@ def read_table_run(path: str | os.PathLike, kind: str) -> RunLog:
     accel_name = meta_strings.pop(ACCEL_FILE_KEY, None)
     meta = RunMeta.from_strings(meta_strings, where=where)
     t, ctrl, units, ignored = _table_channels(where, columns, controller_channels(meta.axes), "t_s")
-    hashes = {path.name: sha256_file(path)}
+    hashes = {path.name: digest}
     t_a = acc = None
     if accel_name:
         if accel_name in (".", "..") or "/" in accel_name or "\\" in accel_name or "\0" in accel_name:
@@ -340,14 +340,14 @@ def read_table_run(path: str | os.PathLike, kind: str) -> RunLog:
         apath = path.with_name(accel_name)
         if not apath.exists():
             raise LogSchemaError(f"{where}: its accelerometer table {accel_name} is missing (expected beside it)")
-        _, acols, awarn = read(apath)
+        _, acols, awarn, adigest = read_table(apath, kind)
         if awarn and not warnings:  # the workbench wrote the run table with its record, so it wrote the companion's too
             raise CorruptLogError(f"{apath}: its integrity record is missing or damaged, while {path.name}'s is intact: the table cannot be verified")
         warnings += awarn
         t_a, acc, aunits, aignored = _table_channels(str(apath), acols, accel_channels(meta.axes), "t_dev_s")
         units.update(aunits)
         ignored += aignored
-        hashes[apath.name] = sha256_file(apath)
+        hashes[apath.name] = adigest
     run = from_columns(meta, t, ctrl, accel_t_dev_s=t_a, accel=acc, units=units, where=where)
     run.format = kind
     run.sha256 = hashes

@@ -4,8 +4,10 @@ Each term is discretized on its own by the bilinear (Tustin) transform pre-warpe
 ``s = (ωi / tan(ωi Ts / 2)) (z - 1) / (z + 1)``, which puts its poles exactly at ``exp(±j ωi Ts)``
 (on the unit circle: the filter's gain is infinite at ωi, as in continuous time), and the terms
 are summed in parallel. The filter is kept as second-order sections in scipy's transposed direct
-form II, so that a whole batch is filtered by ``lfilter`` with carried state ``zi`` and the same
-state steps one sample at a time in the predictor (:meth:`InternalModel.state_space`).
+form II, so that a whole batch is filtered by ``lfilter`` with carried state ``zi``; the same
+filter as one rational function (:meth:`InternalModel.transfer_function`) enters the predictor's
+recursion, and its state space (:meth:`InternalModel.state_space`) steps one sample at a time in
+the tests' reference of that recursion.
 """
 
 from __future__ import annotations
