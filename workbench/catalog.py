@@ -91,12 +91,11 @@ def diff_runs(a: RunLog, b: RunLog, *, atol: float = REGEN_ATOL) -> list[str]:
 
 def _frf(axis: str) -> Callable[[], RunLog]:
     def make() -> RunLog:
-        from workbench.ingest.io import from_simulated
-        from workbench.machine import frf_test_run, load_machine
+        from workbench.ingest.simulated import simulated_frf_log
+        from workbench.machine import load_machine
 
         spec = load_machine()
-        _, sim = frf_test_run(spec, axis, seed=0)
-        return from_simulated(sim, test=f"frf:{axis}", description=f"swept-sine FRF test of axis {axis} ([frf_test] of the machine file)")
+        return simulated_frf_log(spec, axis, seed=0, name=f"frf:{axis}", description=f"swept-sine FRF test of axis {axis} ([frf_test] of the machine file)")
 
     return make
 

@@ -16,6 +16,8 @@ PART_NAMES = ("mode", "lag", "friction", "cutting", "accel_noise", "accel_bias",
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from workbench.machine.spec import FRF_DESIGNS
+
     parser = argparse.ArgumentParser(
         prog="workbench",
         description="feedrate-twin workbench: digital twin of CNC feed drives for feedrate optimization.",
@@ -53,7 +55,13 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     frf.add_argument("--duration-s", type=float, metavar="S", help="test length (default: the file's frf_test.duration_s)")
     frf.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
-    _output_args(frf, what="write each axis's test as a run log frf_<axis>.<format> into DIR", dir_=True)
+    frf.add_argument("--design", choices=FRF_DESIGNS, help="test design (default: the file's frf_test.design, chirp if it has none): "
+                     "feed-chirp rides the chirp on a constant feed so that the axis does not reverse (a machine with friction)")
+    frf.add_argument("--feed-mm-s", type=float, metavar="V", help="feed-chirp: the feed (default: the file's, else 20)")
+    frf.add_argument("--stroke-mm", type=float, metavar="L", help="feed-chirp: travel of a stroke (default: the file's, else 240)")
+    frf.add_argument("--chirp-velocity-mm-s", type=float, metavar="V", help="feed-chirp: the chirp's commanded velocity amplitude (default: the file's, else 1)")
+    frf.add_argument("--settle-s", type=float, metavar="S", help="feed-chirp: constant feed after each piece of the sweep (default: the file's, else 3)")
+    _output_args(frf, what="write each axis's test as a run log frf_<axis>.<format> into DIR (created if needed)", dir_=True)
     frf.set_defaults(func=_cmd_simulate_frf)
 
     bfly = ssub.add_parser(
@@ -136,8 +144,12 @@ def _build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--overlap", type=float, default=0.5, help="Welch segment overlap (default 0.5)")
     ident.add_argument("--window", default="hann", help="Welch window (scipy name, default hann)")
     ident.add_argument("--min-coherence", type=float, default=0.8, help="points below this coherence are left out of the fit (default 0.8)")
-    ident.add_argument("--weighting", choices=("coherence", "inverse-variance"), default="coherence",
-                       help="FRF-fit weights: coherence (default; even relative error where coherent) or inverse-variance (favours the cleanest points)")
+    ident.add_argument("--weighting", choices=("auto", "coherence", "inverse-variance", "standard-error"), default="auto",
+                       help="FRF-fit weights: coherence (even relative error where coherent), inverse-variance (favours the cleanest points), "
+                       "standard-error (maximum likelihood, for a feed-chirp test's FRF, which carries its standard error); auto (default): "
+                       "standard-error when the FRF has one, else coherence")
+    ident.add_argument("--static-gain", type=float, metavar="G", help="hold the model's static gain G(1) at G (default: free for a plain chirp, "
+                       "measured by the encoders for a feed-chirp test)")
     ident.add_argument("--max-gap-ms", type=float, default=0.0, help="longest gap allowed in either stream (default 0)")
     ident.add_argument("--clock-drift-ppm", type=float, metavar="PPM", help="fix the accelerometer clock drift instead of estimating it")
     ident.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
@@ -296,11 +308,13 @@ def _relative_degree(m) -> int:
 
 def _cmd_simulate_frf(args) -> int:
     import time
+    from pathlib import Path
 
     import numpy as np
 
-    from workbench.errors import SimulationInputError
-    from workbench.machine import Parts, frf_test_run, load_machine
+    from workbench.errors import OutputError, SimulationInputError
+    from workbench.ingest.simulated import frf_test_spec, simulated_frf_log
+    from workbench.machine import Parts, frf_test_command, load_machine
 
     t_start = time.perf_counter()
     spec = load_machine(args.machine)
@@ -311,44 +325,61 @@ def _cmd_simulate_frf(args) -> int:
     for a in axes:
         if a not in spec.axes:
             raise SimulationInputError(f"--axis {a}: not an axis of {spec.source} (axes: {', '.join(spec.axes)})")
-    frf = spec.frf_test
-    duration = frf.duration_s if args.duration_s is None else args.duration_s
+    test = frf_test_spec(spec, design=args.design, feed_mm_s=args.feed_mm_s, stroke_mm=args.stroke_mm, chirp_velocity_mm_s=args.chirp_velocity_mm_s, settle_s=args.settle_s)
+    duration = test.duration_s if args.duration_s is None else args.duration_s
     from workbench.machine.spec import MAX_TEST_S
 
     if not (0 < duration <= MAX_TEST_S):  # before anything is printed or simulated
         raise SimulationInputError(f"--duration-s {duration:g}: expected a test length in (0, {MAX_TEST_S:g}] s (at most four hours: its samples are held in memory)")
+    for key, what in test.problems(duration):
+        raise SimulationInputError(f"{'--' + key.replace('_', '-') if key != 'duration_s' else '--duration-s'}: {what}")
+    fmt = args.format or "mcap"
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        if out.exists() and not out.is_dir():
+            raise OutputError(f"--out {out}: exists and is not a directory")
+        targets = [out / f"frf_{a}.{fmt}" for a in axes]
+        existing = [str(t) for t in targets if t.exists()]
+        if existing and not args.force:
+            raise OutputError(f"{existing[0]}: exists; use --force to replace it")
     print(f"machine {spec.name!r} ({spec.source}, sha256 {spec.sha256[:12]}), Ts = {spec.ts * 1e3:g} ms")
     print(f"parts on: {', '.join(parts.enabled()) or 'none (nominal only)'}")
-    print(
-        f"swept-sine test: {frf.f_start_hz:g}-{frf.f_stop_hz:g} Hz log chirp, {frf.accel_amplitude_m_s2:g} m/s2, "
-        f"{duration:g} s per axis, seed {args.seed}"
-    )
-    for a in axes:
-        test, run = frf_test_run(spec, a, parts=parts, seed=args.seed, duration_s=args.duration_s)
-        acc = run.accel_m_s2[a]
-        cmd = run.command_mm[a]
-        err = run.encoder_mm[a] - cmd
-        dt_dev = np.diff(run.accel_t_dev_s)
-        rate_true = (run.accel_t_s.size - 1) / (run.accel_t_s[-1] - run.accel_t_s[0]) if run.accel_t_s.size > 1 else float("nan")
-        print(f"\naxis {a}: {run.duration_s:g} s simulated in {run.wall_s:.2f} s ({run.duration_s / run.wall_s:.0f}x real time)")
-        print(f"  command      peak {np.max(np.abs(cmd)):.3f} mm, commanded accel peak {np.max(np.abs(test.accel_mm_s2)) * 1e-3:.3f} m/s2")
-        print(f"  encoder      {run.t_s.size} samples at {1 / spec.ts:g} Hz, tracking error RMS {np.sqrt(np.mean(err**2)) * 1e3:.1f} um, peak {np.max(np.abs(err)) * 1e3:.1f} um")
+    if test.design == "feed-chirp":
+        print(
+            f"feed-chirp test: {test.f_start_hz:g}-{test.f_stop_hz:g} Hz sweep riding on {test.feed_mm_s:g} mm/s, {test.strokes(duration)} strokes of "
+            f"{test.stroke_mm:g} mm ({test.chirp_per_stroke_s:.3g} s of sweep each, settle {test.settle_s:g} s), chirp velocity {test.chirp_velocity_mm_s:g} mm/s "
+            f"(acceleration up to {test.accel_amplitude_m_s2:g} m/s2), {test.length_s(duration):.4g} s per axis (the whole strokes in {duration:g} s), seed {args.seed}"
+        )
+    else:
+        print(f"swept-sine test: {test.f_start_hz:g}-{test.f_stop_hz:g} Hz log chirp, {test.accel_amplitude_m_s2:g} m/s2, {duration:g} s per axis, seed {args.seed}")
+    logs = []
+    for a in axes:  # every axis first: nothing is written unless all succeed
+        t0 = time.perf_counter()
+        log = simulated_frf_log(spec, a, parts=parts, seed=args.seed, duration_s=args.duration_s, test=test, name=f"frf:{a}")
+        wall = time.perf_counter() - t0
+        command = frf_test_command(spec, a, duration_s=args.duration_s, test=test)
+        acc = log.accel_m_s2[a]
+        cmd = log.command_mm[a]
+        err = log.encoder_mm[a] - cmd
+        dt_dev = np.diff(log.accel_t_dev_s)
+        print(f"\naxis {a}: {log.duration_s:g} s simulated in {wall:.2f} s ({log.duration_s / wall:.0f}x real time)")
+        print(f"  command      {np.min(cmd):.3f} to {np.max(cmd):.3f} mm, commanded accel peak {np.max(np.abs(command.accel_mm_s2)) * 1e-3:.3f} m/s2")
+        print(f"  encoder      {log.t_s.size} samples at {1 / spec.ts:g} Hz, tracking error RMS {np.sqrt(np.mean(err**2)) * 1e3:.1f} um, peak {np.max(np.abs(err)) * 1e3:.1f} um")
         print(
             f"  accelerometer {acc.size} samples, RMS {np.sqrt(np.mean(acc**2)):.3f} m/s2, peak {np.max(np.abs(acc)):.3f} m/s2; "
-            f"stamps {run.accel_t_dev_s[0] * 1e3:.2f}..{run.accel_t_dev_s[-1]:.4f} s (device clock, step {np.median(dt_dev) * 1e3:.3f} ms), "
-            f"true rate {rate_true:.4f} Hz"
+            f"stamps {log.accel_t_dev_s[0] * 1e3:.2f} ms..{log.accel_t_dev_s[-1]:.4f} s (device clock, step {np.median(dt_dev) * 1e3:.3f} ms), "
+            f"true rate {spec.accelerometer.sample_rate_hz * (1 + float(log.meta.extra['truth_clock_drift_ppm']) * 1e-6):.4f} Hz"
         )
-        quiet = [b for b in spec.axes if b != a]
-        for b in quiet:
-            print(f"  axis {b} (held at 0): accelerometer RMS {np.sqrt(np.mean(run.accel_m_s2[b] ** 2)):.3f} m/s2")
-        if args.out:
-            from pathlib import Path
-
-            from workbench.ingest import from_simulated
-
-            fmt = args.format or "mcap"
-            log = from_simulated(run, test=f"frf:{a}", description=f"swept-sine FRF test of axis {a}")
-            _write_log(log, Path(args.out) / f"frf_{a}.{fmt}", fmt, args.encoding, args.force)
+        if command.windows:
+            print(f"  {len(command.windows)} analysis windows at constant feed, {np.mean([b - a0 for a0, b in command.windows]) * spec.ts:.3g} s each")
+        for b in spec.axes:
+            if b != a:
+                print(f"  axis {b} (held at 0): accelerometer RMS {np.sqrt(np.mean(log.accel_m_s2[b] ** 2)):.3f} m/s2")
+        logs.append((a, log))
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        for a, log in logs:
+            _write_log(log, out / f"frf_{a}.{fmt}", fmt, args.encoding, args.force)
     print(f"\ndone in {time.perf_counter() - t_start:.1f} s")
     return 0
 
@@ -681,6 +712,7 @@ def _cmd_identify(args) -> int:
             window=args.window,
             min_coherence=args.min_coherence,
             weighting=args.weighting,
+            static_gain=args.static_gain,
             method=args.method,
             clock_drift_ppm=args.clock_drift_ppm,
             max_gap_s=args.max_gap_ms * 1e-3,
@@ -690,7 +722,7 @@ def _cmd_identify(args) -> int:
         if args.scan:
             frf = model.frf
             cand = [(n - 1, n) for n in range(1, 9)] + [(n, n) for n in range(1, 9)]
-            scan = scan_orders(frf, sorted(cand, key=lambda o: (o[1], o[0])), band_hz=band, min_coherence=args.min_coherence, weighting=args.weighting)
+            scan = scan_orders(frf, sorted(cand, key=lambda o: (o[1], o[0])), band_hz=band, min_coherence=args.min_coherence, weighting=model.frf_fit.settings["weighting"])
         results.append((a, model, scan, time.perf_counter() - t0))
     for a, model, scan, wall in results:
         for w in model.frf_fit.warnings if model.frf_fit is not None else ():
@@ -734,6 +766,10 @@ def _print_model(model, reference, wall_s: float) -> None:
     print(f"  num {np.array2string(model.num, precision=5, separator=', ')}")
     print(f"  den {np.array2string(model.den, precision=5, separator=', ')}")
     print(f"  against measured H1, {model.band_hz[0]:g}-{model.band_hz[1]:g} Hz: {model.rel_err_rms * 100:.2f} % RMS, {model.rel_err_max * 100:.2f} % max relative error")
+    if np.isfinite(model.noise_ratio_rms):
+        res = model.frf.f_hz[1] - model.frf.f_hz[0]
+        print(f"    (H1 at {res:.3g} Hz resolution, each point with its standard error: the model's distance to it is {model.noise_ratio_rms:.2f} "
+              "standard errors RMS, where a model within the noise gives 1)")
     if model.frf_fit is not None and model.method != "frf":
         why = ("on this drive H1 aliases the impulsive acceleration at the control instants, so judge the sampled-data model by the lines below"
                if not model.sampled_rejected else "the sampled-data model was forced by --method sampled")
@@ -762,6 +798,27 @@ def _print_model(model, reference, wall_s: float) -> None:
         print(f"  against the machine file's nominal Eq. 16: {np.sqrt(np.mean(e**2)) * 100:.3f} % RMS, {e.max() * 100:.3f} % max relative error")
     print("  poles:  " + "; ".join(_root_text(r) for r in model.poles))
     print("  zeros:  " + "; ".join(_root_text(r) for r in model.zeros))
+    if model.static_gain_measured is not None:
+        g = model.static_gain_measured
+        print(f"  static gain measured by the encoders at constant feed: {g['gain']:.6f} (± {g['std']:.1g}), held in the fit")
+    print("  what limited the fit:")
+    for line in model.limits:
+        print(f"    {line}")
+    t = model.truth
+    if t is not None:
+        print("  against the truth (the simulator's linear dynamics of the axis, from the log's metadata):")
+        line = f"    normalized error ||G - G_true|| / ||G_true||: {t['err_2_100'] * 100:.2f} % over 2-100 Hz"
+        if "err_coherent" in t:
+            line += f", {t['err_coherent'] * 100:.2f} % over the points of the band with coherence >= 0.9 ({t['coherent_share'] * 100:.0f} % of it)"
+        print(line)
+        if "mode_hz" in t:
+            print(
+                f"    structural mode: {t['mode_hz']:.3f} Hz, zeta {t['mode_damping']:.4f} (true {t['mode_true_hz']:g} Hz, {t['mode_true_damping']:g}: "
+                f"{t['mode_hz_err'] * 100:+.2f} %, {t['mode_damping_err'] * 100:+.1f} %)"
+            )
+        elif "mode_true_hz" in t:
+            print(f"    structural mode: none in the model (true {t['mode_true_hz']:g} Hz, zeta {t['mode_true_damping']:g})")
+        print(f"    static gain: {t['static_gain']:.6f} (true {t['static_gain_true']:.6f}: {t['static_gain_err'] * 100:+.3f} %)")
 
 
 def _root_text(r) -> str:

@@ -7,7 +7,10 @@ Layout (``format = "feedrate-twin.axis-model"``, ``version = 1``)::
     poles, zeros [{re, im, f_hz, zeta}]
     continuous   {poles, residues} as [re, im] pairs (method "sampled")
     clock        the accelerometer clock (coarse estimate and refined)
-    frf          {f_hz, h1_re, h1_im, coherence} the measured FRF (for plots and reports)
+    design       the test's design ("chirp" or "feed-chirp"); limits: what limited the fit, one line each
+    static_gain_measured  {gain, std, samples}: the encoders' measurement (feed-chirp)
+    truth        the model against a simulated log's truth (identify.axis.truth_check), if it had one
+    frf          {f_hz, h1_re, h1_im, coherence[, std, accel_share]} the measured FRF (for plots and reports)
     order_scan   rows of {nb, na, rel_err_rms, rel_err_max, reflected} if a scan was run
     input        {path, sha256, format}
     settings, timings_s, provenance {created_utc, git_commit, versions}
@@ -92,7 +95,15 @@ def model_to_dict(model: AxisModel, *, order_scan=None, input_format: str = "") 
         "poles": _roots_json(model.poles),
         "zeros": _roots_json(model.zeros),
         "clock": dict(model.clock),
+        "design": model.design,
+        "limits": list(model.limits),
     }
+    if np.isfinite(model.noise_ratio_rms):
+        metrics["noise_ratio_rms"] = model.noise_ratio_rms
+    if model.static_gain_measured is not None:
+        out["static_gain_measured"] = dict(model.static_gain_measured)
+    if model.truth is not None:
+        out["truth"] = {k: [float(x) for x in v] if isinstance(v, list) else _finite(v) for k, v in model.truth.items()}
     if model.sampled is not None:
         s = model.sampled
         metrics["sampled"] = {
@@ -117,6 +128,10 @@ def model_to_dict(model: AxisModel, *, order_scan=None, input_format: str = "") 
             "coherence": fr.coherence.tolist(),
             "settings": fr.settings,
         }
+        if fr.std is not None:
+            out["frf"]["std"] = [_finite(v) for v in fr.std]
+        if fr.accel_share is not None:
+            out["frf"]["accel_share"] = [_finite(v) for v in fr.accel_share]
     if order_scan is not None:
         out["order_scan"] = [
             {"nb": nb, "na": na, "rel_err_rms": rms, "rel_err_max": mx, "reflected_poles": refl} for nb, na, rms, mx, refl in order_scan.rows
@@ -191,7 +206,11 @@ def load_model(path: str | os.PathLike) -> AxisModel:
             coh = np.array(fr["coherence"], dtype=float)
         except (KeyError, TypeError, ValueError):
             raise ModelFileError(f"{where}: frf: expected f_hz, h1_re, h1_im and coherence lists") from None
-        frf = Frf(2 * np.pi * f_hz, h1, h1, coh, ts, settings=fr.get("settings", {}))
+        extra = {}
+        for key in ("std", "accel_share"):
+            if isinstance(fr.get(key), list) and len(fr[key]) == f_hz.size:
+                extra[key] = np.array([np.nan if v is None else v for v in fr[key]], dtype=float)
+        frf = Frf(2 * np.pi * f_hz, h1, h1, coh, ts, settings=fr.get("settings", {}), **extra)
     metrics = d.get("metrics", {})
     inp = d.get("input", {})
     return AxisModel(
@@ -210,4 +229,9 @@ def load_model(path: str | os.PathLike) -> AxisModel:
         source=str(inp.get("path", "")),
         sha256=dict(inp.get("sha256") or {}),
         settings=dict(d.get("settings", {})),
+        design=str(d.get("design", "chirp")),
+        noise_ratio_rms=float(metrics.get("noise_ratio_rms") or float("nan")),
+        static_gain_measured=d.get("static_gain_measured") if isinstance(d.get("static_gain_measured"), dict) else None,
+        limits=tuple(str(v) for v in d.get("limits", []) if isinstance(v, str)),
+        truth=d.get("truth") if isinstance(d.get("truth"), dict) else None,
     )

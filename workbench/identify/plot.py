@@ -70,6 +70,9 @@ def bode_plot(
     if reference is not None:
         label, num, den = reference
         curves.append((label, lambda omega: discrete_response(num, den, model.ts, omega), "k", ":"))
+    truth = model.truth if model.truth and "num" in model.truth else None
+    if truth is not None:
+        curves.append(("truth (the simulator's linear dynamics)", lambda omega: discrete_response(truth["num"], truth["den"], model.ts, omega), "C1", "-."))
 
     fig, axes = plt.subplots(4, 1, figsize=(8.5, 10), sharex=True, gridspec_kw={"height_ratios": [3, 3, 1.4, 1.8]})
     ax_m, ax_p, ax_c, ax_r = axes
@@ -90,6 +93,11 @@ def bode_plot(
             with np.errstate(divide="ignore", invalid="ignore"):
                 rel = np.abs(resp(frf.omega[sel]) - h) / np.abs(h) * 100
             ax_r.plot(f[good], rel[good], color=color, ls=ls, lw=1, label=label)
+        ax_r.set_yscale("log")
+    if truth is not None:
+        g_t = discrete_response(truth["num"], truth["den"], model.ts, w_model)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ax_r.plot(f_model, np.abs(model.response(w_model) - g_t) / np.abs(g_t) * 100, color="C1", lw=1.8, label="identified vs truth: |G - G_true| / |G_true|")
         ax_r.set_yscale("log")
     for label, resp, color, ls in curves:
         g = resp(w_model)
@@ -118,7 +126,7 @@ def bode_plot(
     ax_r.set_ylabel("|G - H1| / |H1| (%)")
     ax_r.set_xlabel("frequency (Hz)")
     ax_m.legend(fontsize=7, loc="lower left")
-    if frf is not None:
+    if frf is not None or truth is not None:
         ax_r.legend(fontsize=7, loc="upper left")
     poles = ", ".join(f"{r.f_hz:.1f} Hz/ζ {r.zeta:.3f}" for r in model.poles if np.isfinite(r.f_hz) and r.z.imag >= 0)
     note = ""

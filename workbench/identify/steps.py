@@ -50,12 +50,12 @@ class NominalModel(DiscreteModel):
         "overlap": Param("float", "Welch segment overlap, as a fraction", default=0.5, min=0.0, max=0.95),
         "window": Param("str", "Welch window (any scipy.signal window name)", default="hann"),
         "min_coherence": Param("float", "points with a lower coherence are left out of the fit", default=0.8, min=0.0, max=0.999),
-        "weighting": Param("str", "weights of the FRF fit", default="coherence", choices=("coherence", "inverse-variance")),
+        "weighting": Param("str", "weights of the FRF fit: auto is standard-error (maximum likelihood) for a feed-chirp test's FRF, which carries its standard error, else coherence", default="auto", choices=("auto", "coherence", "inverse-variance", "standard-error")),
         "method": Param("str", "final model: sampled-data refinement when it applies (auto), forced, or the FRF fit", default="auto", choices=("auto", "sampled", "frf")),
         "clock_drift_ppm": Param("float", "hold the accelerometer clock drift fixed instead of estimating it", unit="ppm", optional=True),
         "encoder_resolution_mm": Param("float", "encoder quantization step (its noise in the refinement)", default=1e-3, unit="mm", min=1e-9),
         "max_gap_s": Param("float", "longest gap allowed in either stream", default=0.0, unit="s", min=0.0),
-        "static_gain": Param("float", "hold the model's static gain Ĝ(1) at this value (1: a position loop with integral action; the acceleration FRF does not fix it); none: free", optional=True),
+        "static_gain": Param("float", "hold the model's static gain Ĝ(1) at this value (1: a position loop with integral action; the acceleration FRF of a plain chirp does not fix it); none: free for a plain chirp, measured by the encoders for a feed-chirp test", optional=True),
     },
 )
 def axis_model(run, *, axis, orders, band_hz, segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s, static_gain, progress=None):

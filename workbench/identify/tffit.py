@@ -139,7 +139,7 @@ class TfFit(DiscreteModel):
     warnings: tuple[str, ...] = ()
 
 
-WEIGHTINGS = ("coherence", "inverse-variance")
+WEIGHTINGS = ("coherence", "inverse-variance", "standard-error")
 
 
 def coherence_weights(coherence: np.ndarray, *, floor: float = 0.0, kind: str = "coherence") -> np.ndarray:
@@ -187,7 +187,9 @@ def fit_tf(
 
     Points with coherence below ``min_coherence`` are left out; if fewer than ``min_share`` of the
     band's points remain, :class:`IdentificationError` (the axis is not excited or not measured).
-    ``weighting``: ``"coherence"`` (gamma^2) or ``"inverse-variance"`` (gamma^2 / (1 - gamma^2)).
+    ``weighting``: ``"coherence"`` (gamma^2), ``"inverse-variance"`` (gamma^2 / (1 - gamma^2)),
+    ``"standard-error"`` (``1 / std`` of an FRF that carries it: maximum likelihood) or ``"auto"``
+    (standard-error when ``frf.std`` is there, else coherence); the fit's settings record the one used.
     ``stabilize``: ``"constrain"`` (reflect, then refine with the poles held inside the unit circle)
     or ``"reflect"`` (reflect and refit the numerator only).
     ``static_gain``: hold ``G(1)`` at this value (e.g. 1 for a position loop with integral action,
@@ -197,6 +199,8 @@ def fit_tf(
     """
     from scipy.optimize import least_squares
 
+    if weighting == "auto":
+        weighting = "standard-error" if frf.std is not None else "coherence"
     if not 0.0 <= min_coherence < 1.0:
         raise IdentificationError(f"min_coherence = {min_coherence:g}: expected 0 <= min_coherence < 1")
     lo, hi = band_hz
@@ -227,7 +231,14 @@ def fit_tf(
     # relative error: 1/|H|, floored so that a point at a zero of H (an antiresonance measured at
     # noise level) cannot take all the weight
     mag = np.abs(h[ok])
-    w = coherence_weights(frf.coherence[ok], kind=weighting) / np.maximum(mag, 1e-3 * np.median(mag))
+    if weighting == "standard-error":
+        # maximum likelihood for an FRF that carries its standard error: the absolute error in units of
+        # the estimate's own noise (floored at 0.1 % of |H| so that no point takes all the weight)
+        if frf.std is None:
+            raise IdentificationError("weighting 'standard-error': the FRF carries no standard error (only the windowed estimate of a feed-chirp test does)")
+        w = 1.0 / np.maximum(frf.std[ok], 1e-3 * mag)
+    else:
+        w = coherence_weights(frf.coherence[ok], kind=weighting) / np.maximum(mag, 1e-3 * np.median(mag))
     zk = np.exp(1j * frf.omega[ok] * frf.ts)
     H = h[ok]
     if static_gain is not None:

@@ -79,17 +79,18 @@ def write_mcap(
             w.start(profile="", library=LIBRARY)
             w.add_metadata(METADATA_NAME, _with_crc(run.meta.to_strings()))
             producers = []
+            origin = log_time_origin(streams)
             for key, (t, cols, period, desc) in streams.items():
                 units = {f"unit.{c}": INTERNAL_UNIT[kind] for c, kind in _kinds(run, key).items() if c in cols}
                 if encoding == "block":
                     sid = w.register_schema(f"feedrate_twin.{desc}Block", "ros1msg", _ros1_schema(desc, cols).encode())
                     cid = w.register_channel(TOPICS[key], "ros1", sid, metadata=units)
                     n_block = max(1, int(round(block_s / period)))
-                    producers.append(_block_messages(cid, t, cols, period, n_block))
+                    producers.append(_block_messages(cid, t, cols, period, n_block, origin))
                 else:
                     sid = w.register_schema(f"feedrate_twin.{desc}Sample", "jsonschema", _json_schema(desc, cols, units).encode())
                     cid = w.register_channel(TOPICS[key], "json", sid, metadata=units)
-                    producers.append(_sample_messages(cid, t, cols))
+                    producers.append(_sample_messages(cid, t, cols, origin))
             _write_in_time_order(w, producers)
             w.finish()
 
@@ -112,10 +113,15 @@ def _streams(run: RunLog) -> dict[str, tuple[np.ndarray, dict[str, np.ndarray], 
         t = run.accel_t_dev_s
         med = float(np.median(np.diff(t)))
         out["accel"] = (t, run.accel_columns(), 1.0 / round(1.0 / med, 6), "Accel")
-    for key, (t, _, _, _) in out.items():
-        if t.size and t[0] < 0:
-            raise OutputError(f"{run.source}: {key} time stamps start at {t[0]:g} s: MCAP log times cannot be negative")
     return out
+
+
+def log_time_origin(streams) -> float:
+    """The time (s) that MCAP ``log_time`` 0 stands for: 0, or the earliest stamp of any stream when
+    one starts before 0 (an accelerometer whose clock runs ahead of the controller's). MCAP log times
+    are unsigned; the messages carry the stamps themselves, so the origin only shifts the index."""
+    starts = [float(t[0]) for t, *_ in streams.values() if t.size]
+    return min([0.0, *starts])
 
 
 def _kinds(run: RunLog, key: str) -> dict[str, str]:
@@ -145,12 +151,12 @@ def _block_time(t: np.ndarray, period: float) -> tuple[float, float, int, np.nda
     """(t0, period, index0, explicit stamps or None) that reproduce ``t`` bit for bit."""
     n = t.size
     for t0, index0, per in ((0.0, int(round(t[0] / period)), period), (float(t[0]), 0, period)):
-        if np.array_equal(t0 + (index0 + np.arange(n)) * per, t):
+        if index0 >= 0 and np.array_equal(t0 + (index0 + np.arange(n)) * per, t):
             return t0, per, index0, None
     return float(t[0]), period, 0, t
 
 
-def _block_messages(cid: int, t: np.ndarray, cols: dict[str, np.ndarray], period: float, n_block: int):
+def _block_messages(cid: int, t: np.ndarray, cols: dict[str, np.ndarray], period: float, n_block: int, origin: float = 0.0):
     for start in range(0, t.size, n_block):
         seg = slice(start, start + n_block)
         tt = t[seg]
@@ -160,16 +166,16 @@ def _block_messages(cid: int, t: np.ndarray, cols: dict[str, np.ndarray], period
         for arr in (stamps, *(c[seg] for c in cols.values())):
             parts.append(struct.pack("<I", arr.size))
             parts.append(np.ascontiguousarray(arr, dtype="<f8").tobytes())
-        yield int(round(tt[0] * 1e9)), cid, b"".join(parts)
+        yield int(round((tt[0] - origin) * 1e9)), cid, b"".join(parts)
 
 
-def _sample_messages(cid: int, t: np.ndarray, cols: dict[str, np.ndarray], batch: int = 20000):
+def _sample_messages(cid: int, t: np.ndarray, cols: dict[str, np.ndarray], origin: float = 0.0, batch: int = 20000):
     names = ["t", *cols]
     template = "{" + ",".join(f'"{c}":%r' for c in names) + "}"
     for start in range(0, t.size, batch):
         seg = slice(start, start + batch)
         for row in zip(t[seg].tolist(), *(c[seg].tolist() for c in cols.values())):
-            yield int(round(row[0] * 1e9)), cid, (template % row).encode()
+            yield int(round((row[0] - origin) * 1e9)), cid, (template % row).encode()
 
 
 def _write_in_time_order(w, producers) -> None:

@@ -96,14 +96,97 @@ class AccelerometerSpec:
     clock_drift_ppm: float
 
 
+#: the identification test designs of ``[frf_test]``: the seed's plain chirp, and the chirp riding on a feed
+FRF_DESIGNS = ("chirp", "feed-chirp")
+
+
 @dataclass(frozen=True)
 class FrfTestSpec:
-    """Swept-sine identification test: log chirp of acceleration, integrated to position."""
+    """Swept-sine identification test of one axis (``[frf_test]``; see :mod:`workbench.machine.signals`).
+
+    ``design = "chirp"`` (the default, the seed's): a logarithmic chirp of acceleration about rest,
+    amplitude ``accel_amplitude_m_s2``; the axis reverses every half period, so on a machine with
+    Coulomb friction the friction's jumps dominate its response above a few tens of Hz.
+    ``design = "feed-chirp"``: the chirp rides on a constant feed ``feed_mm_s``, back and forth in
+    strokes of ``stroke_mm``, so that the axis does not reverse while it is measured: each stroke is
+    an analysis window (the constant-feed stretch between two turnarounds) holding a piece of the sweep
+    that starts after ``min(settle_s, 1 s)`` and ends ``settle_s`` before the turnaround, so that the
+    response has died out at both ends of the window. The acceleration amplitude grows with frequency,
+    ``min(accel_amplitude, chirp_velocity_mm_s * omega)`` (a commanded velocity amplitude of at most
+    ``chirp_velocity_mm_s``: keep it below the feed divided by the largest resonant gain you expect);
+    the constant-feed stretches fix the static gain from the encoders. The optional keys default as below.
+    """
 
     f_start_hz: float
     f_stop_hz: float
     duration_s: float
     accel_amplitude_m_s2: float
+    design: str = "chirp"
+    feed_mm_s: float = 20.0
+    stroke_mm: float = 240.0
+    chirp_velocity_mm_s: float = 1.0
+    settle_s: float = 3.0
+
+    @property
+    def pre_settle_s(self) -> float:
+        """Constant feed before each piece of the sweep (s): the turnaround is smooth, its ringing short."""
+        return min(self.settle_s, 1.0)
+
+    @property
+    def turn_s(self) -> float:
+        """Duration of a turnaround (s): a raised-cosine reversal of the feed with a peak acceleration of a tenth of the chirp's."""
+        return max(0.5, math.pi * self.feed_mm_s / (0.1 * self.accel_amplitude_m_s2 * 1e3))
+
+    @property
+    def stroke_s(self) -> float:
+        """Duration of one stroke's constant-feed window (s)."""
+        return self.stroke_mm / self.feed_mm_s
+
+    @property
+    def chirp_per_stroke_s(self) -> float:
+        """The sweep's time inside one stroke (s)."""
+        return self.stroke_s - self.settle_s - self.pre_settle_s
+
+    def strokes(self, duration_s: float | None = None) -> int:
+        """Number of strokes of a feed-chirp test of ``duration_s`` (default: this test's)."""
+        d = self.duration_s if duration_s is None else duration_s
+        return int((d - self.turn_s - 0.5) // (self.stroke_s + self.turn_s))
+
+    def length_s(self, duration_s: float | None = None) -> float:
+        """The test's actual length (s): ``duration_s`` for a chirp; for a feed-chirp the whole strokes
+        that fit in it, with the ramps and the half second at rest at the end."""
+        d = self.duration_s if duration_s is None else duration_s
+        if self.design != "feed-chirp":
+            return d
+        return self.strokes(d) * (self.stroke_s + self.turn_s) + self.turn_s + 0.5
+
+    def problems(self, duration_s: float | None = None) -> list[tuple[str, str]]:
+        """What makes this test impossible, as ``(key, message)`` pairs (empty when it can run)."""
+        out = []
+        if self.design not in FRF_DESIGNS:
+            out.append(("design", f"expected one of {', '.join(FRF_DESIGNS)}, found {self.design!r}"))
+            return out
+        if self.design != "feed-chirp":
+            return out
+        for key in ("feed_mm_s", "stroke_mm", "chirp_velocity_mm_s"):
+            v = getattr(self, key)
+            if not (math.isfinite(v) and v > 0):
+                out.append((key, f"expected a number > 0, found {v!r}"))
+        if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
+            out.append(("settle_s", f"expected a number >= 0, found {self.settle_s!r}"))
+        if out:
+            return out
+        if self.chirp_velocity_mm_s >= self.feed_mm_s:
+            out.append(("chirp_velocity_mm_s", f"{self.chirp_velocity_mm_s:g} mm/s is not below the feed ({self.feed_mm_s:g} mm/s): the axis would reverse and friction would jump"))
+        if self.chirp_per_stroke_s < 1.0:
+            out.append(
+                ("stroke_mm", f"{self.stroke_mm:g} mm at {self.feed_mm_s:g} mm/s is a {self.stroke_s:.3g} s stroke, which leaves {self.chirp_per_stroke_s:.3g} s of sweep "
+                 f"after the settling ({self.pre_settle_s:g} s + {self.settle_s:g} s); need at least 1 s: a longer stroke or a shorter settle_s")
+            )
+        elif self.strokes(duration_s) < 1:
+            d = self.duration_s if duration_s is None else duration_s
+            out.append(("duration_s", f"{d:g} s holds no stroke of {self.stroke_s:.3g} s (with its {self.turn_s:.3g} s turnaround); need at least {self.stroke_s + 2 * self.turn_s + 0.5:.3g} s"))
+        return out
 
 
 @dataclass(frozen=True)
@@ -175,6 +258,14 @@ _FRF = {
     "f_stop_hz": ("num", _POS),
     "duration_s": ("num", (lambda v: 0 < v <= MAX_TEST_S, f"in (0, {MAX_TEST_S:g}] s (a test of at most four hours: its samples are held in memory)")),
     "accel_amplitude_m_s2": ("num", _POS),
+}
+#: optional keys of [frf_test] (the feed-chirp design; defaults in :class:`FrfTestSpec`)
+_FRF_OPTIONAL = {
+    "design": ("str", _ANY),
+    "feed_mm_s": ("num", _POS),
+    "stroke_mm": ("num", _POS),
+    "chirp_velocity_mm_s": ("num", _POS),
+    "settle_s": ("num", _NONNEG),
 }
 _TABLES = {"cutting": _CUTTING, "encoder": _ENCODER, "accelerometer": _ACCEL, "frf_test": _FRF}
 
@@ -262,7 +353,7 @@ def parse_machine(data: Mapping[str, Any], *, label: str = "<machine>", sha256: 
         c.fail("axis", "expected at least one axis table such as [axis.x]")
     tables = {name: c.table(data, name, "") for name in _TABLES}
     for name, schema in _TABLES.items():
-        allowed = set(schema) | ({f"phase_{a}_rad" for a in axes_table} if name == "cutting" else set())
+        allowed = set(schema) | ({f"phase_{a}_rad" for a in axes_table} if name == "cutting" else set()) | (set(_FRF_OPTIONAL) if name == "frf_test" else set())
         c.no_unknown(tables[name], allowed, name)
 
     axes: dict[str, AxisSpec] = {}
@@ -289,6 +380,8 @@ def parse_machine(data: Mapping[str, Any], *, label: str = "<machine>", sha256: 
         phases[axis_name] = phase
 
     frf = c.fields(tables["frf_test"], _FRF, "frf_test")
+    present = {k: v for k, v in _FRF_OPTIONAL.items() if k in tables["frf_test"]}
+    frf.update(c.fields(tables["frf_test"], present, "frf_test"))
     nyquist_hz = 0.5 / top["control_period_s"]
     if frf["f_stop_hz"] <= frf["f_start_hz"]:
         c.fail("frf_test.f_stop_hz", f"expected a number > f_start_hz = {frf['f_start_hz']}, found {frf['f_stop_hz']}")
@@ -309,10 +402,17 @@ def parse_machine(data: Mapping[str, Any], *, label: str = "<machine>", sha256: 
         ),
         encoder=EncoderSpec(**c.fields(tables["encoder"], _ENCODER, "encoder")),
         accelerometer=AccelerometerSpec(**c.fields(tables["accelerometer"], _ACCEL, "accelerometer")),
-        frf_test=FrfTestSpec(**frf),
+        frf_test=_frf_test(c, frf),
         source=label,
         sha256=sha256,
     )
+
+
+def _frf_test(c: _Checker, fields: dict) -> FrfTestSpec:
+    test = FrfTestSpec(**fields)
+    for key, what in test.problems():
+        c.fail(f"frf_test.{key}", what)
+    return test
 
 
 def _check_nominal(c: _Checker, path: str, num: tuple[float, ...], den: tuple[float, ...]) -> None:

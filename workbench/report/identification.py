@@ -143,7 +143,16 @@ def identification_section(models, scans=(), references=(), *, title, model_file
             "measured gantry acceleration out (accelerometer clock aligned to the controller's first), Welch H1 and coherence, "
             "a Sanathanan–Koerner fit weighted by coherence inside the band, stable poles enforced; on drives whose acceleration "
             "is impulsive at the control instants, a sampled-data refinement of the continuous model behind the ZOH. "
-            "Relative errors are |G − H1| / |H1| over the points of the band whose coherence passes the threshold.\n\n" + "\n".join(lines)
+            "Relative errors are |G − H1| / |H1| over the points of the band whose coherence passes the threshold."
+            + (
+                " A feed-chirp test (the chirp riding on a constant feed, so that the axis does not reverse and friction stays "
+                "constant while it is measured) is analysed window by window: the DFT of each constant-feed stretch, accelerometer "
+                "and encoder estimates blended by their inverse variance, the static gain measured by the encoders, and a "
+                "maximum-likelihood fit (each point weighted by its standard error)."
+                if any(m.design == "feed-chirp" for m in models)
+                else ""
+            )
+            + "\n\n" + "\n".join(lines)
         )
     )
     # summary
@@ -182,6 +191,10 @@ def identification_section(models, scans=(), references=(), *, title, model_file
             "vs_reference": None if ref is None else {"label": ref.label, "rel_err_rms": vs_ref, "rel_err_max": vs_ref_max, "h1_rel_err_rms": h1_vs_ref},
             "warnings": list(m.frf_fit.warnings) if m.frf_fit is not None else [],
             "sampled_rejected": m.sampled_rejected,
+            "design": m.design,
+            "limits": list(m.limits),
+            "static_gain_measured": m.static_gain_measured,
+            "truth": None if m.truth is None else {k: v for k, v in m.truth.items() if k not in ("num", "den")},
             "timings_s": dict(m.timings_s),
             "input_sha256": dict(m.sha256),
         }
@@ -192,6 +205,41 @@ def identification_section(models, scans=(), references=(), *, title, model_file
             caption="Identified models (errors over the coherent points of the band)",
         )
     )
+    truth_rows = []
+    for m in models:
+        t = m.truth
+        if t is None:
+            continue
+        mode = "-"
+        if "mode_hz" in t:
+            mode = f"{t['mode_hz']:.3f} ({t['mode_true_hz']:g}; {t['mode_hz_err'] * 100:+.2f} %)"
+        damp = f"{t['mode_damping']:.4f} ({t['mode_true_damping']:g}; {t['mode_damping_err'] * 100:+.1f} %)" if "mode_damping" in t else "-"
+        gain = f"{t['static_gain']:.5f} ({t['static_gain_true']:.5f}; {t['static_gain_err'] * 100:+.3f} %)"
+        if m.static_gain_measured is not None:
+            gain += ", measured"
+        elif m.frf_fit is not None and m.frf_fit.settings.get("static_gain") is not None:
+            gain += ", held"
+        truth_rows.append(
+            (
+                m.axis,
+                m.design,
+                f"{m.orders[0]},{m.orders[1]}",
+                _pct(t["err_2_100"]),
+                _pct(t.get("err_coherent")) + (f" ({t['coherent_share'] * 100:.0f} %)" if "coherent_share" in t else ""),
+                mode,
+                damp,
+                gain,
+            )
+        )
+    if truth_rows:
+        blocks.append(
+            Table(
+                ("axis", "test", "orders", "‖G − G_true‖ / ‖G_true‖, 2–100 Hz", "same, coherence ≥ 0.9 (share of band)", "mode f (Hz) (true; error)", "mode ζ (true; error)", "static gain (true; error)"),
+                tuple(truth_rows),
+                caption="Against the truth: these logs are simulated, and their metadata carry the machine's true linear dynamics of the axis "
+                "(nominal × structural mode × lag, ZOH-sampled); the mode is the model's pole nearest the true one",
+            )
+        )
     # what the comparison with the reference says, in words
     said = []
     for m in models:
@@ -230,6 +278,8 @@ def identification_section(models, scans=(), references=(), *, title, model_file
             notes.append(f"- axis {m.axis}: {w}")
         if m.sampled_rejected:
             notes.append(f"- axis {m.axis}: {m.sampled_rejected}")
+        for line in m.limits:
+            notes.append(f"- axis {m.axis}, {line}")
     if notes:
         blocks.append(Text("What to know about these fits:\n\n" + "\n".join(notes)))
     # Bode plots on shared scales
