@@ -501,3 +501,20 @@ def test_defaults_of_a_step_function_are_resolved_into_each_step_as_if_written_t
     bad.write_text('[defaults.axis_model]\nmin_coherence = 2.0\n\n' + head + '[steps.a]\nstep = "axis_model"\ninputs.run = "frf"\nparams.axis = "x"\n')
     with pytest.raises(PipelineError, match=r"bad\.toml: defaults\.axis_model\.min_coherence \(for steps\.a\): expected a number <= 0\.999, found 2$"):
         load_pipeline(bad)
+
+
+def test_identify_feed_chirp_pipeline_reports_both_tests_against_the_truth(tmp_path):
+    """The feed-chirp's models within 3 % of the truth over 2-100 Hz, the plain chirp's far off; the
+    report's truth table and the limits are there (a 60 s test here; the file's 150 s: the benchmark)."""
+    plan = load_pipeline(REPO / "pipelines" / "identify_feed_chirp.toml", overrides=["feed_x.duration_s=60", "feed_y.duration_s=60"])
+    result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
+    doc = json.loads((result.out_dir / "metrics.json").read_text())
+    for axis in ("x", "y"):
+        feed = doc["metrics"]["feed_chirp"][axis]
+        chirp = doc["metrics"]["chirp"][axis]
+        assert feed["design"] == "feed-chirp" and chirp["design"] == "chirp"
+        assert feed["truth"]["err_2_100"] < 0.03 and abs(feed["truth"]["mode_hz_err"]) < 0.01, axis
+        assert chirp["truth"]["err_2_100"] > 0.5, axis
+        assert any(line.startswith("friction:") for line in feed["limits"])
+    text = (result.out_dir / "report.md").read_text()
+    assert text.count("Against the truth") == 2 and "Feed-chirp test" in text
