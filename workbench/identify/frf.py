@@ -150,7 +150,9 @@ def estimate_frf_windows(
     leakage, no window function): ``U_s, Y_s`` are the windows' DFTs (zero-padded to the longest),
     and at each frequency ``H = sum_s conj(U_s) Y_s / sum_s |U_s|^2`` over the windows that excite it
     (``|U_s|^2`` within ``select`` of the largest, over ``+-bins`` neighbouring bins: a swept sine
-    excites each frequency in one or two windows, and the others would only add noise).
+    excites each frequency in one or two windows, and the others would only add noise); a bin that
+    no window excites (its largest ``|U_s|^2`` below 1e-4 of the median bin's: outside the sweep)
+    is nan with coherence 0.
 
     The noise power per bin ``sigma^2`` is estimated from the residual of a local model: over
     ``+-bins`` neighbouring bins, ``Y = (h0 + h1 d + h2 d^2) U`` fitted by least squares (the local
@@ -181,15 +183,20 @@ def estimate_frf_windows(
     for sh in range(1, k + 1):
         near[:, sh:] = np.maximum(near[:, sh:], pu[:, :-sh])
         near[:, :-sh] = np.maximum(near[:, :-sh], pu[:, sh:])
-    keep = near >= select * near.max(axis=0, keepdims=True)
+    peak = near.max(axis=0)
+    keep = near >= select * peak[None, :]
     keep &= near > 0
+    # a bin no window excites (outside the sweep's range: its input is leakage, 1e-6 of the rest) holds
+    # no estimate: nan, coherence 0
+    excited = peak >= 1e-4 * np.median(peak[peak > 0]) if np.any(peak > 0) else np.zeros(peak.shape, dtype=bool)
+    keep &= excited[None, :]
     suu = np.sum(pu * keep, axis=0)
     suy = np.sum(np.conj(U) * Y * keep, axis=0)
     syy = np.sum(np.abs(Y) ** 2 * keep, axis=0)
     n_used = keep.sum(axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        h1 = suy / suu
-        h2 = syy / np.conj(suy)
+        h1 = np.where(excited, suy / suu, np.nan)
+        h2 = np.where(excited, syy / np.conj(suy), np.nan)
     sigma2 = _local_noise(U, Y, keep, k)
     if noise_floor is not None:
         sigma2 = np.fmax(sigma2, np.asarray(noise_floor, dtype=float))

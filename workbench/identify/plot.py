@@ -110,7 +110,12 @@ def bode_plot(
     if frf is not None:
         used = good & (f >= model.band_hz[0]) & (f <= model.band_hz[1])
         edges = np.flatnonzero(np.diff(np.concatenate([[0], used.astype(int), [0]])))
-        spans = [(f[a], f[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
+        spans = []
+        for a, b in zip(edges[::2], edges[1::2]):  # runs of fitted points; gaps under 5 % of the frequency merged
+            if spans and f[a] - spans[-1][1] < 0.05 * f[a]:
+                spans[-1] = (spans[-1][0], f[b - 1])
+            else:
+                spans.append((f[a], f[b - 1]))
     for ax in axes:
         if used is not None:
             ax.axvspan(model.band_hz[0], model.band_hz[1], color="0.97", zorder=0)
