@@ -518,3 +518,40 @@ def test_identify_feed_chirp_pipeline_reports_both_tests_against_the_truth(tmp_p
         assert any(line.startswith("friction:") for line in feed["limits"])
     text = (result.out_dir / "report.md").read_text()
     assert text.count("Against the truth") == 2 and "Feed-chirp test" in text
+
+
+def test_a_step_with_each_is_one_step_per_element_as_if_written_out(tmp_path):
+    """`each` (issue 22): a list of inline tables, one step per element, its parameters and inputs
+    over the group's shared ones, in the group's place; the group's name is not a step."""
+    from workbench.errors import PipelineError
+
+    frf = (REPO / "datasets" / "frf_x.mcap").as_posix()
+    head = f'[steps.frf]\nstep = "run_log"\ninputs.path = "{frf}"\n'
+    written = tmp_path / "written.toml"
+    written.write_text(head + '[steps.a]\nstep = "axis_model"\ninputs.run = "frf"\nparams.axis = "x"\nparams.min_coherence = 0.7\n'
+                       '[steps.b]\nstep = "axis_model"\ninputs.run = "frf"\nparams.axis = "x"\nparams.min_coherence = 0.5\ndoc = "the low one"\n'
+                       '[steps.s]\nstep = "order_scan"\ninputs.model = "b"\n')  # fmt: skip
+    grouped = tmp_path / "grouped.toml"
+    grouped.write_text(head + '[steps.fits]\nstep = "axis_model"\ninputs.run = "frf"\nparams = { axis = "x", min_coherence = 0.7 }\n'
+                       'each = [{ name = "a" }, { name = "b", min_coherence = 0.5, doc = "the low one" }]\n'
+                       '[steps.s]\nstep = "order_scan"\ninputs.model = "b"\n')  # fmt: skip
+    w, g = load_pipeline(written), load_pipeline(grouped)
+    assert [s.name for s in g.steps] == [s.name for s in w.steps] == ["frf", "a", "b", "s"]
+    for s in w.steps:
+        assert g.step(s.name).params == s.params and g.step(s.name).inputs == s.inputs and g.step(s.name).doc == s.doc
+    assert load_pipeline(grouped, overrides=["b.min_coherence=0.6"]).step("b").params["min_coherence"] == 0.6
+    bad = tmp_path / "bad.toml"
+    for body, message in [
+        ('each = []\n', r"steps\.fits\.each: expected a non-empty list of inline tables"),
+        ('each = [{ axis = "x" }]\n', r"steps\.fits\.each\[0\]\.name: expected a step name"),
+        ('each = [{ name = "a" }, { name = "a" }]\n', r"steps\.fits\.each\[1\]\.name: 'a' names another step too"),
+        ('each = [{ name = "frf" }]\n', r"steps\.fits\.each\[0\]\.name: 'frf' names another step too"),
+        ('each = [{ name = "a", min_coherense = 0.5 }]\n', r"steps\.fits\.each\[0\]\.min_coherense: unknown parameter of axis_model \(did you mean 'min_coherence'\?\)"),
+        ('each = [{ name = "a", min_coherence = 2.0 }]\n', r"steps\.fits\.each\[0\]\.min_coherence: expected a number <= 0\.999, found 2$"),
+    ]:
+        bad.write_text(head + f'[steps.fits]\nstep = "axis_model"\ninputs.run = "frf"\nparams.axis = "x"\n{body}')
+        with pytest.raises(PipelineError, match=message):
+            load_pipeline(bad)
+    bad.write_text(grouped.read_text().replace('inputs.model = "b"', 'inputs.model = "fits"'))
+    with pytest.raises(PipelineError, match=r"steps\.s\.inputs\.model: 'fits' is a group of steps \(each\), not a step: name one of a, b"):
+        load_pipeline(bad)

@@ -24,7 +24,8 @@ from workbench.pipeline.schema import SchemaViolation, StepSpec
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
 _TOP_KEYS = ("pipeline", "defaults", "steps")
 _PIPELINE_KEYS = ("name", "title", "description")
-_STEP_KEYS = ("step", "doc", "params", "inputs")
+_STEP_KEYS = ("step", "doc", "params", "inputs", "each")
+_EACH_KEYS = ("name", "doc", "inputs")  # in an element of `each`; every other key is a parameter
 _REPO = Path(__file__).resolve().parent.parent.parent
 
 
@@ -127,6 +128,7 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
     steps = doc.get("steps")
     if not isinstance(steps, dict) or not steps:
         raise PipelineError(f"{where}: steps: expected at least one step, as a table [steps.NAME] with step = \"FUNCTION\"")
+    steps, blame_of, groups = _expand_each(steps, where)
 
     known = registry()
     # [defaults.FUNCTION]: parameters every step of that function takes unless it sets them (a pipeline
@@ -151,7 +153,7 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
 
     planned: dict[str, PlannedStep] = {}
     for sname, table in steps.items():
-        key = f"steps.{sname}"
+        key = blame_of.get(sname, f"steps.{sname}")
         if not isinstance(table, dict):
             raise PipelineError(f"{where}: {key}: expected a table [steps.{sname}] with step = \"FUNCTION\"")
         if not _NAME.match(sname):
@@ -170,14 +172,15 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
                 raise PipelineError(f"{where}: {key}.{sub}: expected a table, found {t!r}")
         if "doc" in table and not isinstance(table["doc"], str):
             raise PipelineError(f"{where}: {key}.doc: expected a string")
-        _unknown_keys(params_in, list(spec.params), f"{where}: {key}.params.", f"parameter of {fn}")
+        pkey = key if sname in blame_of else f"{key}.params"  # an element of `each` writes its parameters directly
+        _unknown_keys(params_in, list(spec.params), f"{where}: {pkey}.", f"parameter of {fn}")
         _unknown_keys(inputs_in, list(spec.inputs), f"{where}: {key}.inputs.", f"input of {fn}")
         # values as written, each with the place to blame and the base for relative paths
         values: dict[str, tuple[Any, str, Path]] = {}
         for k, v in defaults.get(fn, {}).items():
             values[k] = (v, f"{where}: defaults.{fn}.{k} (for {key})", p.parent)
         for k, v in params_in.items():
-            values[k] = (v, f"{where}: {key}.params.{k}", p.parent)
+            values[k] = (v, f"{where}: {pkey}.{k}", p.parent)
         for k, v in inputs_in.items():
             values[k] = (v, f"{where}: {key}.inputs.{k}", p.parent)
         for text, k, v in by_step.get(sname, []):
@@ -224,6 +227,8 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
                         raise PipelineError(f"{blame}: no such file: {item}" + (f" (looked for {f.resolve()})" if not Path(item).is_absolute() else ""))
                     resolved.append(f.resolve())
                 else:
+                    if item in groups:
+                        raise PipelineError(f"{blame}: {item!r} is a group of steps (each), not a step: name one of {', '.join(groups[item])}")
                     if item not in steps:
                         raise PipelineError(f"{blame}: no step named {item!r} in this pipeline{_did_you_mean(item, steps)}")
                     if item == sname:
@@ -254,6 +259,54 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
         steps=[planned[n] for n in order],
         overrides=tuple(overrides),
     )
+
+
+def _expand_each(steps: dict, where: str) -> tuple[dict, dict[str, str], dict[str, list[str]]]:
+    """Steps with ``each`` (a list of inline tables) become one step per element, in its place.
+
+    ``[steps.GROUP]`` with ``step``, shared ``params``/``inputs``/``doc`` and
+    ``each = [{ name = "a", KEY = value, inputs = {...} }, ...]``: step ``a`` is the group's table
+    with the element's parameters (every key but ``name``, ``doc``, ``inputs``) and inputs laid
+    over the shared ones. The group's name is not a step. Returns the expanded steps (file order),
+    each expanded step's place for messages (``steps.GROUP.each[i]``), and group -> step names.
+    """
+    out: dict = {}
+    blame_of: dict[str, str] = {}
+    groups: dict[str, list[str]] = {}
+    for gname, table in steps.items():
+        if not (isinstance(table, dict) and "each" in table):
+            if gname in out:
+                raise PipelineError(f"{where}: steps.{gname}: the name of a step of a group above (each); step names are unique")
+            out[gname] = table
+            continue
+        each = table["each"]
+        if not isinstance(each, list) or not each or not all(isinstance(e, dict) for e in each):
+            raise PipelineError(f"{where}: steps.{gname}.each: expected a non-empty list of inline tables {{ name = \"STEP\", PARAM = value, ... }}")
+        shared = {k: v for k, v in table.items() if k != "each"}
+        names = []
+        for i, element in enumerate(each):
+            at = f"steps.{gname}.each[{i}]"
+            name = element.get("name")
+            if not isinstance(name, str) or not _NAME.match(name):
+                raise PipelineError(f"{where}: {at}.name: expected a step name (letters, digits, '_' or '-', starting with a letter), found {name!r}")
+            if name in out or name in steps or name in names:
+                raise PipelineError(f"{where}: {at}.name: {name!r} names another step too; step names are unique")
+            inputs_el = element.get("inputs", {})
+            if not isinstance(inputs_el, dict):
+                raise PipelineError(f"{where}: {at}.inputs: expected a table, found {inputs_el!r}")
+            params_sh, inputs_sh = shared.get("params", {}), shared.get("inputs", {})
+            if not isinstance(params_sh, dict) or not isinstance(inputs_sh, dict):
+                raise PipelineError(f"{where}: steps.{gname}: params and inputs are tables")
+            step_table = {k: v for k, v in shared.items() if k not in ("params", "inputs")}
+            step_table["params"] = {**params_sh, **{k: v for k, v in element.items() if k not in _EACH_KEYS}}
+            step_table["inputs"] = {**inputs_sh, **inputs_el}
+            if "doc" in element:
+                step_table["doc"] = element["doc"]
+            out[name] = step_table
+            blame_of[name] = at
+            names.append(name)
+        groups[gname] = names
+    return out, blame_of, groups
 
 
 def _run_order(planned: dict[str, PlannedStep], where: str) -> list[str]:
