@@ -54,13 +54,16 @@ def test_feed_chirp_command_keeps_the_axis_moving_one_way_in_every_window():
     assert cmd.design == "feed-chirp" and len(cmd.windows) == FEED.strokes(150.0) == 11
     assert cmd.x_c.size * ts == pytest.approx(FEED.length_s(150.0), abs=2 * ts)
     v = np.diff(cmd.x_c) / ts
+    acc_c = second_difference(cmd.x_c, ts)  # acc_c[k]: at sample k + 1
     for i, (a, b) in enumerate(cmd.windows):
         vw = v[a : b - 1]
         sign = 1 if i % 2 == 0 else -1
         # the feed plus the chirp's velocity (at most chirp_velocity_mm_s, and a little for the fades)
         assert np.all(sign * vw > FEED.feed_mm_s - 1.2 * FEED.chirp_velocity_mm_s), i
         assert np.all(sign * vw < FEED.feed_mm_s + 1.2 * FEED.chirp_velocity_mm_s), i
-        assert (b - a) * ts == pytest.approx(FEED.stroke_s, abs=ts)
+        # from the piece's start (settle_s after the turnaround) to the next turnaround
+        assert (b - a) * ts == pytest.approx(FEED.stroke_s - FEED.pre_settle_s, abs=ts)
+        assert np.all(np.abs(acc_c[a - 1 : a + 1]) < 0.2) and np.all(np.abs(acc_c[b - 4 : b - 2]) < 1e-3), i  # the input ~0 at both ends (mm/s²; the sweep: >= 12)
     # the sweep covers the band, at full amplitude (the commanded acceleration within the axis limit)
     f = cmd.f_hz[np.isfinite(cmd.f_hz)]
     assert f.min() == pytest.approx(FEED.f_start_hz, rel=1e-9) and f.max() == pytest.approx(FEED.f_stop_hz, rel=1e-3)
@@ -307,3 +310,33 @@ def test_simulate_frf_parts_off_changes_the_truth_it_records():
 def test_feed_chirp_problems_are_refused_by_the_command_builder_too():
     with pytest.raises(SimulationInputError, match="frf_test.stroke_mm"):
         frf_test_command(SPEC, "x", test=replace(FEED, stroke_mm=40.0))
+
+
+def test_poles_the_data_do_not_place_are_said(tmp_path):
+    """compliant_gantry's y swept from 5 Hz for 60 s: the fit parks poles on its stability bound near
+    the Nyquist frequency, above the band, where no data hold the model; the limits say so, and the
+    truth check's error above the band shows why it matters."""
+    test = replace(OTHER.frf_test, f_start_hz=5.0)
+    model = identify_axis(simulated_frf_log(OTHER, "y", duration_s=60.0, test=test), "y", orders=(6, 7))
+    pinned = [line for line in model.limits if line.startswith("poles:")]
+    assert pinned and "above the band, where no data hold the model" in pinned[0]
+    assert model.truth["err_above_band"] > 1.0 and model.truth["err_2_100"] < TARGETS["err"]
+    assert np.isfinite(model.truth["frf_err_2_100"])  # over the points the test reached (from 5 Hz)
+
+
+def test_cli_simulate_frf_warns_where_the_axis_reverses_and_about_ignored_flags(tmp_path):
+    proc = run_cli("simulate", "frf", "--axis", "x", "--design", "feed-chirp", "--chirp-velocity-mm-s", "15", "--duration-s", "30")
+    assert proc.returncode == 0, proc.stderr
+    assert "warning: axis x reverses" in proc.stderr and "inside the analysis windows" in proc.stderr
+    proc = run_cli("simulate", "frf", "--axis", "x", "--duration-s", "2", "--feed-mm-s", "5")
+    assert proc.returncode == 0 and "warning: --feed-mm-s only shape a feed-chirp test; this one is a chirp" in proc.stderr
+
+
+def test_cli_output_folders_are_checked_before_the_work_and_created_after_it(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    proc = run_cli("simulate", "frf", "--axis", "x", "--duration-s", "2", "--out", f / "sub")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "is a file, not a directory" in proc.stderr
+    proc = run_cli("identify", DATASETS_DIR / "frf_y.mcap", "--axis", "y", "--plot", "none", "--out", tmp_path / "new" / "m.json")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "new" / "m.json").is_file()

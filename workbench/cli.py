@@ -16,7 +16,7 @@ PART_NAMES = ("mode", "lag", "friction", "cutting", "accel_noise", "accel_bias",
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    from workbench.machine.spec import FRF_DESIGNS
+    from workbench.machine.spec import FEED_CHIRP_DEFAULTS, FRF_DESIGNS
 
     parser = argparse.ArgumentParser(
         prog="workbench",
@@ -57,10 +57,12 @@ def _build_parser() -> argparse.ArgumentParser:
     frf.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     frf.add_argument("--design", choices=FRF_DESIGNS, help="test design (default: the file's frf_test.design, chirp if it has none): "
                      "feed-chirp rides the chirp on a constant feed so that the axis does not reverse (a machine with friction)")
-    frf.add_argument("--feed-mm-s", type=float, metavar="V", help="feed-chirp: the feed (default: the file's, else 20)")
-    frf.add_argument("--stroke-mm", type=float, metavar="L", help="feed-chirp: travel of a stroke (default: the file's, else 240)")
-    frf.add_argument("--chirp-velocity-mm-s", type=float, metavar="V", help="feed-chirp: the chirp's commanded velocity amplitude (default: the file's, else 1)")
-    frf.add_argument("--settle-s", type=float, metavar="S", help="feed-chirp: constant feed after each piece of the sweep (default: the file's, else 3)")
+    frf.add_argument("--feed-mm-s", type=float, metavar="V", help=f"feed-chirp: the feed (default: the file's, else {FEED_CHIRP_DEFAULTS['feed_mm_s']:g})")
+    frf.add_argument("--stroke-mm", type=float, metavar="L", help=f"feed-chirp: travel of a stroke (default: the file's, else {FEED_CHIRP_DEFAULTS['stroke_mm']:g})")
+    frf.add_argument("--chirp-velocity-mm-s", type=float, metavar="V",
+                     help=f"feed-chirp: the chirp's commanded velocity amplitude (default: the file's, else {FEED_CHIRP_DEFAULTS['chirp_velocity_mm_s']:g}); "
+                     "keep it below the feed over the largest resonant gain")
+    frf.add_argument("--settle-s", type=float, metavar="S", help=f"feed-chirp: constant feed before and after each piece of the sweep (default: the file's, else {FEED_CHIRP_DEFAULTS['settle_s']:g})")
     _output_args(frf, what="write each axis's test as a run log frf_<axis>.<format> into DIR (created if needed)", dir_=True)
     frf.set_defaults(func=_cmd_simulate_frf)
 
@@ -148,6 +150,8 @@ def _build_parser() -> argparse.ArgumentParser:
                        help="FRF-fit weights: coherence (even relative error where coherent), inverse-variance (favours the cleanest points), "
                        "standard-error (maximum likelihood, for a feed-chirp test's FRF, which carries its standard error); auto (default): "
                        "standard-error when the FRF has one, else coherence")
+    ident.add_argument("--encoder-resolution-mm", type=float, default=1e-3, metavar="Q", help="the encoders' quantization step (default 0.001 mm): "
+                       "their noise in the sampled-data refinement and the floor of their noise in a feed-chirp FRF")
     ident.add_argument("--static-gain", type=float, metavar="G", help="hold the model's static gain G(1) at G (default: free for a plain chirp, "
                        "measured by the encoders for a feed-chirp test)")
     ident.add_argument("--max-gap-ms", type=float, default=0.0, help="longest gap allowed in either stream (default 0)")
@@ -333,12 +337,17 @@ def _cmd_simulate_frf(args) -> int:
         raise SimulationInputError(f"--duration-s {duration:g}: expected a test length in (0, {MAX_TEST_S:g}] s (at most four hours: its samples are held in memory)")
     for key, what in test.problems(duration):
         raise SimulationInputError(f"{'--' + key.replace('_', '-') if key != 'duration_s' else '--duration-s'}: {what}")
+    feed_flags = [f"--{k.replace('_', '-')}" for k in ("feed_mm_s", "stroke_mm", "chirp_velocity_mm_s", "settle_s") if getattr(args, k) is not None]
+    if feed_flags and test.design != "feed-chirp":
+        print(f"warning: {', '.join(feed_flags)} only shape a feed-chirp test; this one is a {test.design} (--design feed-chirp)", file=sys.stderr)
     fmt = args.format or "mcap"
     out = Path(args.out) if args.out else None
     if out is not None:
-        if out.exists() and not out.is_dir():
-            raise OutputError(f"--out {out}: exists and is not a directory")
+        _check_out_dir(out, "--out")
+        from workbench.ingest.tabular import companion
+
         targets = [out / f"frf_{a}.{fmt}" for a in axes]
+        targets += [companion(t) for t in targets] if fmt != "mcap" else []
         existing = [str(t) for t in targets if t.exists()]
         if existing and not args.force:
             raise OutputError(f"{existing[0]}: exists; use --force to replace it")
@@ -346,7 +355,7 @@ def _cmd_simulate_frf(args) -> int:
     print(f"parts on: {', '.join(parts.enabled()) or 'none (nominal only)'}")
     if test.design == "feed-chirp":
         print(
-            f"feed-chirp test: {test.f_start_hz:g}-{test.f_stop_hz:g} Hz sweep riding on {test.feed_mm_s:g} mm/s, {test.strokes(duration)} strokes of "
+            f"feed-chirp test: {test.f_start_hz:g}-{test.f_stop_hz:g} Hz sweep riding on {test.feed_mm_s:g} mm/s, {test.strokes(duration)} stroke{'s' if test.strokes(duration) != 1 else ''} of "
             f"{test.stroke_mm:g} mm ({test.chirp_per_stroke_s:.3g} s of sweep each, settle {test.settle_s:g} s), chirp velocity {test.chirp_velocity_mm_s:g} mm/s "
             f"(acceleration up to {test.accel_amplitude_m_s2:g} m/s2), {test.length_s(duration):.4g} s per axis (the whole strokes in {duration:g} s), seed {args.seed}"
         )
@@ -372,6 +381,16 @@ def _cmd_simulate_frf(args) -> int:
         )
         if command.windows:
             print(f"  {len(command.windows)} analysis windows at constant feed, {np.mean([b - a0 for a0, b in command.windows]) * spec.ts:.3g} s each")
+            from workbench.identify.axis import reversals
+
+            rev = reversals(log.encoder_mm[a], spec.ts, step_mm=spec.encoder.resolution_mm)
+            inside = sum(int(np.sum((rev >= a0) & (rev < b))) for a0, b in command.windows)
+            if inside:
+                print(
+                    f"warning: axis {a} reverses {inside} times inside the analysis windows (friction jumps there): its response at a resonance "
+                    f"outruns the feed; lower --chirp-velocity-mm-s ({test.chirp_velocity_mm_s:g}) below the feed over the resonant gain, or raise the feed",
+                    file=sys.stderr,
+                )
         for b in spec.axes:
             if b != a:
                 print(f"  axis {b} (held at 0): accelerometer RMS {np.sqrt(np.mean(log.accel_m_s2[b] ** 2)):.3f} m/s2")
@@ -382,6 +401,22 @@ def _cmd_simulate_frf(args) -> int:
             _write_log(log, out / f"frf_{a}.{fmt}", fmt, args.encoding, args.force)
     print(f"\ndone in {time.perf_counter() - t_start:.1f} s")
     return 0
+
+
+def _check_out_dir(folder, flag: str) -> None:
+    """Before any long work: ``folder`` can be created (its first existing ancestor is a folder)."""
+    from pathlib import Path
+
+    from workbench.errors import OutputError
+
+    p = Path(folder)
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"{flag} {folder}: exists and is not a directory")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputError(f"{flag} {folder}: {parent} is a file, not a directory")
+            break
 
 
 def _write_log(log, path, fmt, encoding, force) -> None:
@@ -695,8 +730,7 @@ def _cmd_identify(args) -> int:
             raise OutputError(f"{t}: is an input; choose another --out (inputs are never modified)")
         if t.exists() and not args.force:
             raise OutputError(f"{t}: exists; use --force to replace it")
-        if not t.parent.is_dir():
-            raise OutputError(f"{t}: directory {t.parent} does not exist")
+        _check_out_dir(t.parent, "--out")
     reference = _nominal_reference(run)
     print(f"read {src} ({run.format}, {run.duration_s:.3f} s, axes {', '.join(run.axes)}); identifying {', '.join(axes)}")
     results = []
@@ -713,6 +747,7 @@ def _cmd_identify(args) -> int:
             min_coherence=args.min_coherence,
             weighting=args.weighting,
             static_gain=args.static_gain,
+            encoder_resolution_mm=args.encoder_resolution_mm,
             method=args.method,
             clock_drift_ppm=args.clock_drift_ppm,
             max_gap_s=args.max_gap_ms * 1e-3,
@@ -722,7 +757,8 @@ def _cmd_identify(args) -> int:
         if args.scan:
             frf = model.frf
             cand = [(n - 1, n) for n in range(1, 9)] + [(n, n) for n in range(1, 9)]
-            scan = scan_orders(frf, sorted(cand, key=lambda o: (o[1], o[0])), band_hz=band, min_coherence=args.min_coherence, weighting=model.frf_fit.settings["weighting"])
+            scan = scan_orders(frf, sorted(cand, key=lambda o: (o[1], o[0])), band_hz=band, min_coherence=args.min_coherence,
+                               weighting=model.frf_fit.settings["weighting"], static_gain=model.frf_fit.settings.get("static_gain"))
         results.append((a, model, scan, time.perf_counter() - t0))
     for a, model, scan, wall in results:
         for w in model.frf_fit.warnings if model.frf_fit is not None else ():
@@ -731,6 +767,7 @@ def _cmd_identify(args) -> int:
         if scan is not None:
             print("  order scan (FRF fit against H1 over the band):")
             print("\n".join("  " + line for line in scan.table().splitlines()))
+        models_out[a].parent.mkdir(parents=True, exist_ok=True)
         path = save_model(model, models_out[a], order_scan=scan, input_format=run.format)
         print(f"  wrote {path}")
         if figs_out[a] is not None:
@@ -819,6 +856,8 @@ def _print_model(model, reference, wall_s: float) -> None:
         elif "mode_true_hz" in t:
             print(f"    structural mode: none in the model (true {t['mode_true_hz']:g} Hz, zeta {t['mode_true_damping']:g})")
         print(f"    static gain: {t['static_gain']:.6f} (true {t['static_gain_true']:.6f}: {t['static_gain_err'] * 100:+.3f} %)")
+        if "err_above_band" in t:
+            print(f"    above the band, to the Nyquist frequency (no data there): {t['err_above_band'] * 100:.1f} % normalized error")
 
 
 def _root_text(r) -> str:

@@ -369,7 +369,7 @@ def identify_axis(
         "drift_std_ppm": clock.drift_std_ppm,
         "method": clock.method,
     }
-    limits = fit_limits(run, axis, frf, fit, band_hz, min_coherence, clock_d, windows=windows, num=num, den=den, start=start, u=u)
+    limits = fit_limits(run, axis, frf, fit, band_hz, min_coherence, clock_d, windows=windows, num=num, den=den, noise_ratio=noise_ratio)
     timings["total_s"] = time.perf_counter() - t0
     model = AxisModel(
         axis=axis,
@@ -486,8 +486,9 @@ def reversals(position_mm: np.ndarray, ts: float, *, step_mm: float = 1e-3, span
     return idx[flips + 1] + k // 2
 
 
-def fit_limits(run, axis, frf, fit, band_hz, min_coherence, clock, *, windows, num, den, start, u) -> list[str]:
-    """What limited the fit, one line each: band, coherence, friction signature, clock, transients."""
+def fit_limits(run, axis, frf, fit, band_hz, min_coherence, clock, *, windows, num, den, noise_ratio=float("nan")) -> list[str]:
+    """What limited the fit, one line each: band, coherence, friction signature, clock, transients;
+    and, where they say something, the model against the FRF's noise and poles the data do not place."""
     lines = []
     lo, hi = band_hz
     in_band = frf.band(lo, hi)
@@ -528,6 +529,21 @@ def fit_limits(run, axis, frf, fit, band_hz, min_coherence, clock, *, windows, n
         f"clock: accelerometer offset {clock['offset_s'] * 1e3:.3f} ms (± {clock['offset_std_s'] * 1e3:.3f}), "
         f"drift {clock['drift_ppm']:.2f} ppm (± {clock['drift_std_ppm']:.2f}), {clock['method']}"
     )
+    if np.isfinite(noise_ratio):
+        lines.append(
+            f"model: {noise_ratio:.2f} standard errors RMS from the FRF (1: within its noise)"
+            + ("; it misses structure the data hold: a higher order (--scan) or a narrower band" if noise_ratio > 1.5 else "")
+        )
+    from workbench.identify.tffit import _R_MAX
+
+    z = np.roots(np.asarray(den, dtype=float))
+    pinned = z[np.abs(z) >= _R_MAX - 1e-4]
+    if pinned.size:
+        f_p = np.abs(np.angle(pinned)) / (2 * np.pi * run.ts)
+        lines.append(
+            f"poles: {pinned.size} on the fit's stability bound (|z| = {_R_MAX:g}, at {', '.join(f'{v:.0f}' for v in sorted(set(np.round(f_p))))} Hz): "
+            + ("above the band, where no data hold the model: its response there is not to be trusted" if np.all(f_p > band_hz[1]) else "the fit pushed them there: try another order")
+        )
     if windows:
         leak = edge_transients(run, axis, num, den, windows, band_hz)
         lines.append(
@@ -551,7 +567,7 @@ def edge_transients(run, axis: str, num, den, windows, band_hz, *, tail_s: float
     for a, b in windows:
         lo = max(a - nt, 0)
         seg = xc[lo : min(b + nt, xc.size)]
-        uin = second_difference(np.concatenate([[seg[0], seg[0]], seg]), run.ts)
+        uin = second_difference(np.concatenate([[seg[0]], seg, [seg[-1]]]), run.ts)  # uin[j]: centred on seg[j], as the FRF's u
         ka, kb = a - lo, b - lo
         inside = np.zeros_like(uin)
         inside[ka:kb] = uin[ka:kb]
@@ -615,10 +631,15 @@ def truth_check(model: AxisModel, run) -> dict | None:
             gt_c = discrete_response(num_t, den_t, ts, model.frf.omega[sel])
             out["err_coherent"] = float(np.linalg.norm(model.response(model.frf.omega[sel]) - gt_c) / np.linalg.norm(gt_c))
             out["coherent_share"] = float(np.mean(model.frf.coherence[model.frf.band(*model.band_hz)] >= 0.9))
-            out["frf_err_2_100"] = float(
-                np.linalg.norm((model.frf.h1 - discrete_response(num_t, den_t, ts, model.frf.omega))[model.frf.band(2.0, hi)])
-                / np.linalg.norm(discrete_response(num_t, den_t, ts, model.frf.omega[model.frf.band(2.0, hi)]))
-            )
+            b = model.frf.band(2.0, hi) & np.isfinite(model.frf.h1)  # where the test gave an estimate
+            if b.any():
+                g_b = discrete_response(num_t, den_t, ts, model.frf.omega[b])
+                out["frf_err_2_100"] = float(np.linalg.norm(model.frf.h1[b] - g_b) / np.linalg.norm(g_b))
+    top = model.band_hz[1]
+    if top < 0.5 / ts * 0.99:  # above the band, where no data hold the model: to the Nyquist frequency
+        w_up = 2 * np.pi * np.linspace(top, 0.5 / ts * 0.999, 200)
+        g_up = discrete_response(num_t, den_t, ts, w_up)
+        out["err_above_band"] = float(np.linalg.norm(model.response(w_up) - g_up) / np.linalg.norm(g_up))
     g1_t = float(np.sum(num_t) / np.sum(den_t))
     out["static_gain_true"] = g1_t
     out["static_gain"] = float(np.sum(model.num) / np.sum(model.den))

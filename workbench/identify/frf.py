@@ -265,7 +265,7 @@ def blend_frf(accel: Frf, encoder: Frf) -> Frf:
         h = np.where(total > 0, (wa * ha + we * he) / total, np.nan)
         var = np.where(total > 0, 1.0 / total, np.nan)
         # coherence from the combined noise: |H|^2 / (|H|^2 + n var), n the windows behind the estimate
-        n = accel.averages if accel.averages is not None else np.ones(h.shape)
+        n = np.fmax(*(f.averages if f.averages is not None else np.ones(h.shape) for f in (accel, encoder)))
         coh = np.abs(h) ** 2 / (np.abs(h) ** 2 + n * var)
     return Frf(
         omega=accel.omega,

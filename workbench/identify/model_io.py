@@ -123,8 +123,8 @@ def model_to_dict(model: AxisModel, *, order_scan=None, input_format: str = "") 
         fr = model.frf
         out["frf"] = {
             "f_hz": fr.f_hz.tolist(),
-            "h1_re": np.nan_to_num(fr.h1.real).tolist(),
-            "h1_im": np.nan_to_num(fr.h1.imag).tolist(),
+            "h1_re": [_finite(v) for v in fr.h1.real],  # null where the test gave no estimate
+            "h1_im": [_finite(v) for v in fr.h1.imag],
             "coherence": fr.coherence.tolist(),
             "settings": fr.settings,
         }
@@ -202,7 +202,7 @@ def load_model(path: str | os.PathLike) -> AxisModel:
         fr = d["frf"]
         try:
             f_hz = np.array(fr["f_hz"], dtype=float)
-            h1 = np.array(fr["h1_re"], dtype=float) + 1j * np.array(fr["h1_im"], dtype=float)
+            h1 = np.array([np.nan if v is None else v for v in fr["h1_re"]], dtype=float) + 1j * np.array([np.nan if v is None else v for v in fr["h1_im"]], dtype=float)
             coh = np.array(fr["coherence"], dtype=float)
         except (KeyError, TypeError, ValueError):
             raise ModelFileError(f"{where}: frf: expected f_hz, h1_re, h1_im and coherence lists") from None

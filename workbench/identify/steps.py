@@ -102,7 +102,12 @@ def order_scan(model, *, max_order, band_hz, progress=None):
     if progress:
         progress(f"{len(cand)} fits, orders up to {max_order}")
     scan = scan_orders(
-        model.frf, cand, band_hz=band, min_coherence=float(model.settings.get("min_coherence", 0.8)), weighting=model.settings.get("weighting", "coherence")
+        model.frf,
+        cand,
+        band_hz=band,
+        min_coherence=float(model.settings.get("min_coherence", 0.8)),
+        weighting=model.frf_fit.settings["weighting"] if model.frf_fit is not None else model.settings.get("weighting", "coherence"),
+        static_gain=model.frf_fit.settings.get("static_gain") if model.frf_fit is not None else None,
     )
     return AxisOrderScan(axis=model.axis, band_hz=(float(band[0]), float(band[1])), scan=scan)
 

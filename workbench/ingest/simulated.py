@@ -5,6 +5,7 @@ machine imports no stage above it), in its own module so that the steps that rea
 
 from __future__ import annotations
 
+from workbench.machine.spec import FEED_CHIRP_DEFAULTS as _D
 from workbench.machine.spec import FRF_DESIGNS, MAX_TEST_S
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
@@ -30,10 +31,10 @@ PART_NAMES = ("mode", "lag", "friction", "cutting", "accel_noise", "accel_bias",
         "duration_s": Param("float", "test length (default: the machine file's frf_test.duration_s)", unit="s", optional=True, min=1.0, max=MAX_TEST_S),
         "seed": Param("int", "seed of the sensor noise", default=0, min=0),
         "design": Param("str", "test design (default: the machine file's frf_test.design, \"chirp\" if it has none)", optional=True, choices=FRF_DESIGNS),
-        "feed_mm_s": Param("float", "feed-chirp: the feed the chirp rides on (default: the file's, else 20)", unit="mm/s", optional=True, min=1e-3),
-        "stroke_mm": Param("float", "feed-chirp: travel of one stroke (default: the file's, else 240)", unit="mm", optional=True, min=1e-3),
-        "chirp_velocity_mm_s": Param("float", "feed-chirp: the chirp's commanded velocity amplitude (default: the file's, else 1)", unit="mm/s", optional=True, min=1e-6),
-        "settle_s": Param("float", "feed-chirp: constant feed after each piece of the sweep (default: the file's, else 3)", unit="s", optional=True, min=0.0),
+        "feed_mm_s": Param("float", f"feed-chirp: the feed the chirp rides on (default: the file's, else {_D['feed_mm_s']:g})", unit="mm/s", optional=True, min=1e-3),
+        "stroke_mm": Param("float", f"feed-chirp: travel of one stroke (default: the file's, else {_D['stroke_mm']:g})", unit="mm", optional=True, min=1e-3),
+        "chirp_velocity_mm_s": Param("float", f"feed-chirp: the chirp's commanded velocity amplitude (default: the file's, else {_D['chirp_velocity_mm_s']:g})", unit="mm/s", optional=True, min=1e-6),
+        "settle_s": Param("float", f"feed-chirp: constant feed before and after each piece of the sweep (default: the file's, else {_D['settle_s']:g})", unit="s", optional=True, min=0.0),
     },
 )
 def frf_test_log(machine, *, axis, parts_off, duration_s, seed, design=None, feed_mm_s=None, stroke_mm=None, chirp_velocity_mm_s=None, settle_s=None, progress=None):

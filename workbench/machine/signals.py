@@ -114,7 +114,7 @@ def feed_chirp_command(spec: MachineSpec, axis: str, test: FrfTestSpec, duration
 
     Layout, one stroke after another (``F = feed_mm_s``, windows marked ``|...|``)::
 
-        ramp 0 -> +F | pre-settle, sweep piece 1, settle | turn +F -> -F | pre-settle, piece 2, settle | turn ... | ramp -> 0, rest
+        ramp 0 -> +F, settle | sweep piece 1, settle | turn +F -> -F, settle | piece 2, settle | turn ... | ramp -> 0, rest
 
     The ramps and turnarounds are raised cosines of ``turn_s``. The sweep's frequency runs from
     ``f_start_hz`` to ``f_stop_hz`` over the pieces together, with ``df/dt`` proportional to
@@ -181,7 +181,7 @@ def feed_chirp_command(spec: MachineSpec, axis: str, test: FrfTestSpec, duration
         x_parts.append(base + wiggle)
         acc_parts.append(acc_w)
         f_parts.append(f_w)
-        windows.append((k, k + n_win))
+        windows.append((k + n_pre, k + n_win))  # from the piece's start: the turnaround's ringing has had pre_settle_s to die out
         k += n_win
         x = float(base[-1])
         direction = -direction

@@ -108,10 +108,10 @@ class FrfTestSpec:
     amplitude ``accel_amplitude_m_s2``; the axis reverses every half period, so on a machine with
     Coulomb friction the friction's jumps dominate its response above a few tens of Hz.
     ``design = "feed-chirp"``: the chirp rides on a constant feed ``feed_mm_s``, back and forth in
-    strokes of ``stroke_mm``, so that the axis does not reverse while it is measured: each stroke is
-    an analysis window (the constant-feed stretch between two turnarounds) holding a piece of the sweep
-    that starts after ``min(settle_s, 1 s)`` and ends ``settle_s`` before the turnaround, so that the
-    response has died out at both ends of the window. The acceleration amplitude grows with frequency,
+    strokes of ``stroke_mm``, so that the axis does not reverse while it is measured: each stroke's
+    constant feed holds a piece of the sweep that starts ``settle_s`` after the turnaround and ends
+    ``settle_s`` before the next; the analysis window runs from the piece's start to the turnaround,
+    so that the input is zero and the response (nearly) died out at both of its ends. The acceleration amplitude grows with frequency,
     ``min(accel_amplitude, chirp_velocity_mm_s * omega)`` (a commanded velocity amplitude of at most
     ``chirp_velocity_mm_s``: keep it below the feed divided by the largest resonant gain you expect);
     the constant-feed stretches fix the static gain from the encoders. The optional keys default as below.
@@ -125,12 +125,13 @@ class FrfTestSpec:
     feed_mm_s: float = 20.0
     stroke_mm: float = 240.0
     chirp_velocity_mm_s: float = 1.0
-    settle_s: float = 3.0
+    settle_s: float = 2.0
 
     @property
     def pre_settle_s(self) -> float:
-        """Constant feed before each piece of the sweep (s): the turnaround is smooth, its ringing short."""
-        return min(self.settle_s, 1.0)
+        """Constant feed before each piece of the sweep (s), outside its analysis window: the
+        turnaround's ringing dies out there (as the piece's own does in the ``settle_s`` after it)."""
+        return self.settle_s
 
     @property
     def turn_s(self) -> float:
@@ -259,6 +260,8 @@ _FRF = {
     "duration_s": ("num", (lambda v: 0 < v <= MAX_TEST_S, f"in (0, {MAX_TEST_S:g}] s (a test of at most four hours: its samples are held in memory)")),
     "accel_amplitude_m_s2": ("num", _POS),
 }
+#: the feed-chirp keys' defaults (where a file has none), for help texts
+FEED_CHIRP_DEFAULTS = {k: FrfTestSpec.__dataclass_fields__[k].default for k in ("feed_mm_s", "stroke_mm", "chirp_velocity_mm_s", "settle_s")}
 #: optional keys of [frf_test] (the feed-chirp design; defaults in :class:`FrfTestSpec`)
 _FRF_OPTIONAL = {
     "design": ("str", _ANY),

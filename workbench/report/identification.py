@@ -137,8 +137,21 @@ def identification_section(models, scans=(), references=(), *, title, model_file
     for m in models:
         src = source_name(m.source)
         lines.append(f"- axis **{m.axis}**: `{src}` (sha256 `{next(iter(m.sha256.values()), '')[:12]}…`)" if m.sha256 else f"- axis **{m.axis}**: `{src}`")
+    feed_only = all(m.design == "feed-chirp" for m in models)
     blocks.append(
         Text(
+            (
+                "Each axis model Ĝ(z) at the controller period is identified from a feed-chirp test: the sweep rides on a constant "
+                "feed, back and forth in strokes, so that the axis does not reverse and friction stays constant while it is measured. "
+                "Each constant-feed stretch is one transient-free analysis window (its DFT obeys Y = G U, no window function); the "
+                "accelerometer's and the encoders' estimates, each with its standard error, are blended by inverse variance; the "
+                "encoders measure the static gain at constant feed, held in the fit; the fit weights each point by its standard error "
+                "(maximum likelihood), stable poles enforced. The estimate has the resolution of a window (1/12 s for 12 s strokes), so "
+                "each point is noisy: the relative errors against H1 below are the noise's, and the model's distance to H1 in standard "
+                "errors (1: within the noise) is the measure of the fit.\n\n" + "\n".join(lines)
+            )
+            if feed_only
+            else
             "Each axis model Ĝ(z) at the controller period is identified from a swept-sine test: commanded acceleration in, "
             "measured gantry acceleration out (accelerometer clock aligned to the controller's first), Welch H1 and coherence, "
             "a Sanathanan–Koerner fit weighted by coherence inside the band, stable poles enforced; on drives whose acceleration "
@@ -152,7 +165,8 @@ def identification_section(models, scans=(), references=(), *, title, model_file
                 if any(m.design == "feed-chirp" for m in models)
                 else ""
             )
-            + "\n\n" + "\n".join(lines)
+            + "\n\n"
+            + "\n".join(lines)
         )
     )
     # summary
@@ -168,7 +182,7 @@ def identification_section(models, scans=(), references=(), *, title, model_file
                 f"{m.orders[0]},{m.orders[1]}",
                 m.method,
                 f"{cb[0]:.1f}–{cb[1]:.1f}" if cb else "-",
-                _pct(m.rel_err_rms),
+                _pct(m.rel_err_rms) + (f" ({m.noise_ratio_rms:.2f} σ)" if np.isfinite(m.noise_ratio_rms) else ""),
                 _pct(m.rel_err_max),
                 f"{enc * 1e3:.2f}" if enc is not None else "-",
                 _pct(vs_ref),
@@ -183,6 +197,7 @@ def identification_section(models, scans=(), references=(), *, title, model_file
             "coherent_band_hz": list(cb) if cb else None,
             "rel_err_rms_vs_h1": m.rel_err_rms,
             "rel_err_max_vs_h1": m.rel_err_max,
+            "noise_ratio_rms": m.noise_ratio_rms if np.isfinite(m.noise_ratio_rms) else None,
             "encoder_prediction_rms_mm": dict(m.encoder_rms_mm),
             "num": [float(v) for v in m.num],
             "den": [float(v) for v in m.den],
@@ -202,7 +217,7 @@ def identification_section(models, scans=(), references=(), *, title, model_file
         Table(
             ("axis", "orders", "method", "coherent band (Hz)", "vs H1 RMS", "vs H1 max", "encoder prediction RMS (µm)", "vs Eq. 16 RMS", "H1 vs Eq. 16 RMS", "time (s)"),
             tuple(rows),
-            caption="Identified models (errors over the coherent points of the band)",
+            caption="Identified models (errors over the coherent points of the band; σ: the model's distance to a windowed H1 in its standard errors, RMS)",
         )
     )
     truth_rows = []

@@ -142,22 +142,29 @@ class HybridModel:
             raise TwinError("this HybridModel is not fitted yet: call fit(x_hat, x) on a first batch before predict or partial_fit")
 
     def _features(self, x_hat: np.ndarray, e: np.ndarray, et: np.ndarray) -> np.ndarray:
-        """Rows ψ for a batch whose errors ``e`` (and ``et`` = L e) are known; uses the history."""
-        from numpy.lib.stride_tricks import sliding_window_view as win
+        """Rows ψ for a batch whose errors ``e`` (and ``et`` = L e) are known; uses the history.
 
+        Row ``k`` is ``[1, X[k .. k+n2], E[k .. k+n3-1], Ẽ[k .. k+n3-1]]`` over the history and the
+        batch laid end to end; gathered by index into one preallocated array (per batch of 30,
+        a third of the time of sliding windows and a stack)."""
         n = x_hat.size
-        X = np.concatenate([self.xhat_hist_, x_hat])
-        E = np.concatenate([self.e_hist_, e])
-        cols = [np.ones((n, 1)), win(X, self.n2 + 1)[:n], win(E, self.n3)[:n]]
+        n2, n3 = self.n2, self.n3
+        out = np.empty((n, self.n_features))
+        out[:, 0] = 1.0
+        rows = np.arange(n)[:, None]
+        out[:, 1 : n2 + 2] = np.concatenate([self.xhat_hist_, x_hat])[rows + np.arange(n2 + 1)]
+        lag = rows + np.arange(n3)
+        out[:, n2 + 2 : n2 + 2 + n3] = np.concatenate([self.e_hist_, e])[lag]
         if self.im_ is not None:
-            cols.append(win(np.concatenate([self.et_hist_, et]), self.n3)[:n])
-        return np.hstack(cols)
+            out[:, n2 + 2 + n3 :] = np.concatenate([self.et_hist_, et])[lag]
+        return out
 
-    def _advance(self, x_hat: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """Filter ``e`` through the internal model and move the history to the batch's end; returns ẽ."""
+    def _advance(self, x_hat: np.ndarray, e: np.ndarray, filtered=None) -> np.ndarray:
+        """Filter ``e`` through the internal model and move the history to the batch's end; returns ẽ.
+        ``filtered``: ``(ẽ, final state)`` when the batch was filtered already (from the same state)."""
         et = np.zeros(0)
         if self.im_ is not None:
-            et, self.zi_ = self.im_.filter(e, self.zi_)
+            et, self.zi_ = self.im_.filter(e, self.zi_) if filtered is None else filtered
             self.et_hist_ = np.concatenate([self.et_hist_, et])[-self.n3:]
         self.xhat_hist_ = np.concatenate([self.xhat_hist_, x_hat])[len(x_hat):] if self.n2 else np.zeros(0)
         self.e_hist_ = np.concatenate([self.e_hist_, e])[-self.n3:]
@@ -218,7 +225,8 @@ class HybridModel:
             reasons.append(f"{int((~good).sum())} non-finite measurements not learned from (first at sample {int(np.argmin(good))})")
         x_hat, x = x_hat * self._k, x * self._k
         e = x - x_hat
-        et = self.im_.filter(e, self.zi_)[0] if self.im_ is not None else np.zeros(0)
+        filtered = self.im_.filter(e, self.zi_) if self.im_ is not None else None
+        et = filtered[0] if filtered is not None else np.zeros(0)
         Psi = self._features(x_hat, e, et)
         W0 = self.W_.copy()
         W, P, f0 = self.W_, self.P_, self.forgetting
@@ -237,7 +245,7 @@ class HybridModel:
             cond = None
         self.W_, self.P_ = W, P
         self.n_updates_ += int(good.sum())
-        self._advance(x_hat, e)
+        self._advance(x_hat, e, filtered)
         self._health(batch, int(good.sum()), innov, "; ".join(reasons) or None, cond=None if reasons else cond)
         if reasons:
             self.resets_.append(self.health_[-1])
@@ -274,7 +282,7 @@ class HybridModel:
         ``W' = W + P Rᵀ S⁻¹ (y - R W)``, ``P' = f0⁻ⁿ (P - P Rᵀ S⁻¹ R P)`` (Woodbury), and the
         sequential a-priori errors are the innovations ``diag(G) G⁻¹ (y - R W)``.
         ``R``: (n, d) feature rows, ``y``: (n,); returns ``(W', P', innovations (n,))``."""
-        from scipy.linalg import solve_triangular
+        from scipy.linalg.lapack import dtrtrs  # LAPACK's triangular solve without scipy's wrapper (a third of its time here)
 
         n = y.size
         if n == 0:
@@ -285,8 +293,14 @@ class HybridModel:
         if not np.isfinite(S).all():  # overflowing features: the recursion (and the guard) decide
             raise np.linalg.LinAlgError("non-finite Gram matrix")
         G = np.linalg.cholesky(S)  # LinAlgError where S is not positive definite
-        Z = solve_triangular(G, Q.T, lower=True, check_finite=False)  # (n, d) = G⁻¹ R P
-        u = solve_triangular(G, y - R @ W, lower=True, check_finite=False)
+        # (n, d) = G⁻¹ R P, and G⁻¹ (y - R W), in one solve
+        rhs = np.empty((n, Q.shape[0] + 1), order="F")
+        rhs[:, :-1] = Q.T
+        rhs[:, -1] = y - R @ W
+        sol, info = dtrtrs(G, rhs, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"triangular solve failed (info {info})")
+        Z, u = sol[:, :-1], sol[:, -1]
         W = W + Z.T @ u
         P = P - Z.T @ Z
         if f0 != 1.0:
