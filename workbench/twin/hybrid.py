@@ -282,6 +282,7 @@ class HybridModel:
         ``W' = W + P Rᵀ S⁻¹ (y - R W)``, ``P' = f0⁻ⁿ (P - P Rᵀ S⁻¹ R P)`` (Woodbury), and the
         sequential a-priori errors are the innovations ``diag(G) G⁻¹ (y - R W)``.
         ``R``: (n, d) feature rows, ``y``: (n,); returns ``(W', P', innovations (n,))``."""
+        from scipy.linalg import solve_triangular
         from scipy.linalg.lapack import dtrtrs  # LAPACK's triangular solve without scipy's wrapper (a third of its time here)
 
         n = y.size
@@ -293,14 +294,10 @@ class HybridModel:
         if not np.isfinite(S).all():  # overflowing features: the recursion (and the guard) decide
             raise np.linalg.LinAlgError("non-finite Gram matrix")
         G = np.linalg.cholesky(S)  # LinAlgError where S is not positive definite
-        # (n, d) = G⁻¹ R P, and G⁻¹ (y - R W), in one solve
-        rhs = np.empty((n, Q.shape[0] + 1), order="F")
-        rhs[:, :-1] = Q.T
-        rhs[:, -1] = y - R @ W
-        sol, info = dtrtrs(G, rhs, lower=1)
-        if info != 0:
+        Z, info = dtrtrs(G, Q.T, lower=1)  # (n, d) = G⁻¹ R P, bit for bit what solve_triangular gives
+        if info:
             raise np.linalg.LinAlgError(f"triangular solve failed (info {info})")
-        Z, u = sol[:, :-1], sol[:, -1]
+        u = solve_triangular(G, y - R @ W, lower=True, check_finite=False)  # (its vector path is not dtrtrs's: kept, so the weights stay the same to the bit)
         W = W + Z.T @ u
         P = P - Z.T @ Z
         if f0 != 1.0:
