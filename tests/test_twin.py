@@ -387,3 +387,40 @@ def test_servo_maps_of_a_long_preview_equal_the_explicit_product(monkeypatch):
     for a in "xy":
         (T1, t1), (T2, t2) = out[0][a], out[1][a]
         assert np.max(np.abs(T1 - T2)) <= 1e-12 * max(1.0, np.max(np.abs(T1))) and np.max(np.abs(t1 - t2)) <= 1e-12 * max(1.0, np.max(np.abs(t1)))
+
+
+def test_spindle_harmonics_above_nyquist_are_folded_to_their_alias_and_labelled():
+    """Issue 19: 9000 rpm, 3 flutes at 500 Hz: the tooth passing (450 Hz) shows at 50 Hz; a harmonic
+    on 0 or on the Nyquist frequency is dropped with a one-line warning, not an error."""
+    from workbench.twin.internal_model import InternalModel, fold_hz, spindle_harmonics
+
+    h, notes = spindle_harmonics(9000, [1, 3], 0.002)
+    assert [round(x.hz, 9) for x in h] == [150.0, 50.0] and notes == []
+    assert "above the Nyquist frequency: its alias" in h[1].source and "alias" not in h[0].source
+    InternalModel.design([x.omega for x in h], 0.002)  # both inside (0, pi/Ts)
+    h, notes = spindle_harmonics(7500, [1, 2, 4], 0.002)  # 125 Hz; 250 Hz = Nyquist; 500 Hz -> 0
+    assert [x.hz for x in h] == [125.0] and len(notes) == 2 and all("\n" not in n and "dropped" in n for n in notes)
+    h, notes = spindle_harmonics(6000, [1, 4], 0.002)  # 100 Hz, and 400 Hz -> 100 Hz again
+    assert len(h) == 1 and "where 1x spindle (100 Hz) is already" in notes[0]
+    assert fold_hz(450.0, 0.002) == pytest.approx(50.0) and fold_hz(520.0, 0.002) == pytest.approx(20.0) and fold_hz(116.7, 0.002) == 116.7
+    # the same sinusoid at the sample instants: a 450 Hz tone sampled at 500 Hz is a 50 Hz one
+    t = np.arange(100) * 0.002
+    assert np.allclose(np.cos(2 * np.pi * 450 * t), np.cos(2 * np.pi * 50 * t))
+
+
+def test_a_harmonic_above_nyquist_is_found_in_the_data_at_its_alias_and_labelled():
+    """The suggestion from a run's prediction error names the harmonic a 50 Hz peak is the alias of."""
+    from workbench.ingest import from_simulated
+    from workbench.machine import load_machine, simulate_run
+    from workbench.twin.evaluate import suggest_internal_model
+
+    spec = load_machine(REPO / "datasets" / "machines" / "compliant_gantry.toml")  # 9000 rpm, harmonics 1 and 3
+    t = np.arange(15000) * spec.ts
+    x = 20.0 * np.sin(2 * np.pi * 0.2 * t)  # a slow back and forth: a path speed for the cutting to scale with
+    sim = simulate_run(spec, {"x": x, "y": 0.5 * x}, scenario="machining", seed=3)
+    run = from_simulated(sim)
+    ax = spec.axes["x"]
+    found = suggest_internal_model(run, "x", ax.nominal_num, ax.nominal_den)
+    by_h = {s.harmonic: s for s in found if s.harmonic}
+    assert 1 in by_h and not by_h[1].alias and abs(by_h[1].f_hz - 150.0) < 0.5
+    assert 3 in by_h and by_h[3].alias and abs(by_h[3].f_hz - 50.0) < 0.5

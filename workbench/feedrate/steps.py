@@ -60,7 +60,15 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
         from workbench.errors import FeedrateError
 
         raise FeedrateError(f"models: expected one model per axis x and y, found {sorted(g)}")
-    omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spindle_harmonics] if spindle_harmonics else None
+    harmonics = []
+    if spindle_harmonics:
+        from workbench.twin.internal_model import spindle_harmonics as fold
+
+        harmonics, notes = fold(spec.cutting.spindle_rpm, spindle_harmonics, spec.ts)
+        for note in notes:
+            if progress:
+                progress(f"warning: {note}")
+    omegas = [h.omega for h in harmonics] or None
     jerk_time_s = 0.02  # the conservative profile's (run_comparison's default)
     if path_jerk_m_s3 is None:
         path_jerk_mm_s3 = a_max_m_s2 * 1e3 / jerk_time_s
@@ -78,6 +86,8 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     from workbench.provenance import repo_path
 
     c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": repo_path(toolpath), "length_mm": path.length_mm})
+    if spindle_harmonics:
+        c.settings["internal_model_sources"] = [h.source for h in harmonics] + [f"dropped: {n}" for n in notes]
     return c
 
 

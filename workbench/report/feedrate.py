@@ -228,7 +228,12 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         + f"; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
         + (f"n2 per axis by validation on the pre-training cycle (the seed's {c.settings['n2']} among the candidates), " if c.settings.get("twin_lags") == "validated" else f"n2 {c.settings['n2']}, ")
         + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, "
-        + (f"internal model at {', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz'])} Hz" if c.settings["internal_model_hz"] else "no internal model")
+        + (
+            f"internal model at {', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz'])} Hz"
+            + (f" ({'; '.join(c.settings['internal_model_sources'])})" if c.settings.get("internal_model_sources") else "")
+            if c.settings["internal_model_hz"]
+            else "no internal model"
+        )
         + ". Contour errors are measured (encoders against the path). "
         + (f"The conservative limits' scale found by bisection: {cons.get('scale') if cons.get('scale') is None else format(cons['scale'], '.4g')} ({len(cons.get('bisection') or [])} runs on the machine); it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
     )

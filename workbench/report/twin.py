@@ -195,7 +195,7 @@ def twin_section(evaluations, *, title):
     rows, metrics = [], {}
     for e in evaluations:
         paper = PAPER_SEC33_REDUCTION_PCT.get((e.axis, e.scenario))
-        freqs = ", ".join(f"{w / (2 * np.pi):.2f}" + (f" (×{s.harmonic})" if s is not None and s.harmonic else "") for w, s in zip(e.omegas, list(e.suggested) + [None] * len(e.omegas)))
+        freqs = ", ".join(f"{w / (2 * np.pi):.2f}" + (f" (×{s.harmonic}{', alias' if s.alias else ''})" if s is not None and s.harmonic else "") for w, s in zip(e.omegas, list(e.suggested) + [None] * len(e.omegas)))
         rows.append(
             (
                 f"{e.axis}, {e.scenario}",
@@ -220,7 +220,7 @@ def twin_section(evaluations, *, title):
             "reduction_by_im_pct": e.reduction_pct("im"),
             "paper_reduction_pct": paper,
             "internal_model_hz": [w / (2 * np.pi) for w in e.omegas],
-            "suggested": [{"f_hz": s.f_hz, "strength_db": s.strength_db, "amplitude_mm": s.amplitude_mm, "harmonic": s.harmonic} for s in e.suggested],
+            "suggested": [{"f_hz": s.f_hz, "strength_db": s.strength_db, "amplitude_mm": s.amplitude_mm, "harmonic": s.harmonic, "alias": s.alias} for s in e.suggested],
             "settings": e.settings,
             "n_train": e.n_train,
             "n_eval": e.n_eval,

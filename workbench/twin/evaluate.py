@@ -20,13 +20,15 @@ from workbench.errors import TwinError
 @dataclass(frozen=True)
 class SuggestedFrequency:
     """A periodic component of the prediction error: ``omega`` (rad/s), ``f_hz``, how far it stands
-    above the spectrum's floor (dB), its amplitude (mm), and its spindle harmonic (or None)."""
+    above the spectrum's floor (dB), its amplitude (mm), and its spindle harmonic (or None);
+    ``alias``: that harmonic lies above the Nyquist frequency and this is where it shows."""
 
     omega: float
     f_hz: float
     strength_db: float
     amplitude_mm: float
     harmonic: int | None = None
+    alias: bool = False
 
 
 def physics_prediction(run, axis: str, num, den) -> np.ndarray:
@@ -38,13 +40,18 @@ def physics_prediction(run, axis: str, num, den) -> np.ndarray:
     return filter_from_rest(num, den, run.command_mm[axis])
 
 
+#: the spindle harmonics whose aliases a suggestion may name (a cutter's tooth passing and its first multiples)
+ALIAS_HARMONICS = 12
+
+
 def suggest_internal_model(run, axis: str, num, den, *, n_max: int = 4, min_strength_db: float = 15.0, f_min_hz: float = 5.0, segment_s: float = 4.0) -> list[SuggestedFrequency]:
     """The dominant periodic components of ``encoder - Ĝ x_c`` on one axis, strongest first.
 
     The spectrum averages at least 7 Welch segments (``segment_s`` long, or shorter on short logs).
     A peak counts if it stands ``min_strength_db`` above the median-filtered spectrum (±2.5 Hz);
     its amplitude is from the power in ±2 bins. With the log's spindle speed, each peak gets the
-    nearest spindle harmonic if within 1 % (or one bin).
+    nearest spindle harmonic if within 1 % (or one bin), or else the harmonic above the Nyquist
+    frequency whose alias it is (``alias``).
     """
     from scipy.ndimage import median_filter
     from scipy.signal import find_peaks, welch
@@ -74,12 +81,19 @@ def suggest_internal_model(run, axis: str, num, den, *, n_max: int = 4, min_stre
         else:
             d = 0.0
         fh = float(f[i] + d * df)
-        harm = None
+        harm, alias = None, False
         if f_sp > 0:
             k = int(round(fh / f_sp))
             if k >= 1 and abs(fh - k * f_sp) <= max(0.01 * k * f_sp, df):
                 harm = k
-        out.append(SuggestedFrequency(omega=2 * np.pi * fh, f_hz=fh, strength_db=float(excess_db[i]), amplitude_mm=amp, harmonic=harm))
+            else:  # a harmonic above the Nyquist frequency shows at its alias
+                from workbench.twin.internal_model import fold_hz
+
+                for k in range(1, ALIAS_HARMONICS + 1):  # folding multiplies a speed error by k: a tight tolerance
+                    if k * f_sp > fs / 2 and abs(fold_hz(k * f_sp, run.ts) - fh) <= max(1e-3 * k * f_sp, df):
+                        harm, alias = k, True
+                        break
+        out.append(SuggestedFrequency(omega=2 * np.pi * fh, f_hz=fh, strength_db=float(excess_db[i]), amplitude_mm=amp, harmonic=harm, alias=alias))
     return out
 
 

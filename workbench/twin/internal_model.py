@@ -104,3 +104,55 @@ class InternalModel:
         """``L(exp(j omega Ts))`` (omega in rad/s), complex."""
         z = np.exp(1j * np.asarray(omega, dtype=float) * self.ts)
         return sum(np.polyval(b, z) / np.polyval(a, z) for b, a in zip(self.b, self.a))
+
+
+@dataclass(frozen=True)
+class Harmonic:
+    """One frequency of an internal model and where it came from.
+
+    ``hz``: the frequency the controller's samples see (in (0, 1/(2 Ts))); ``source``: e.g.
+    ``"2x spindle (233.3 Hz)"`` or ``"3x spindle (450 Hz, above Nyquist: its alias)"``.
+    """
+
+    hz: float
+    source: str
+    omega: float  # rad/s (for a harmonic below the Nyquist frequency: 2 pi k rpm / 60, as it was always computed)
+
+
+def fold_hz(f_hz: float, ts: float) -> float:
+    """The frequency in [0, 1/(2 Ts)] that a sinusoid of ``f_hz`` shows at the sample period ``ts``
+    (the frequency itself when it is below the Nyquist frequency, exactly)."""
+    fs = 1.0 / ts
+    if 0 <= f_hz <= fs / 2:
+        return float(f_hz)
+    r = float(np.mod(f_hz, fs))
+    return r if r <= fs / 2 else fs - r
+
+
+def spindle_harmonics(rpm: float, multiples, ts: float, *, tol_hz: float = 0.5) -> tuple[list[Harmonic], list[str]]:
+    """The internal model's frequencies for these ``multiples`` of the spindle speed ``rpm``, as the
+    controller sees them: a harmonic above the Nyquist frequency does not vanish from the encoders,
+    it shows at its alias (450 Hz tooth passing at 500 Hz sampling: 50 Hz), so it is folded into
+    (0, 1/(2 Ts)) and labelled so. One that folds within ``tol_hz`` of 0 or of the Nyquist
+    frequency cannot be modelled (L's poles would sit on the real axis) and is dropped, as is one
+    that folds onto a frequency already there; each drop is a one-line warning.
+    Returns ``(harmonics, warnings)``."""
+    nyq = 0.5 / ts
+    out: list[Harmonic] = []
+    warnings: list[str] = []
+    for k in multiples:
+        f = k * rpm / 60.0
+        fa = fold_hz(f, ts)
+        if fa < tol_hz or nyq - fa < tol_hz:
+            edge = "0 Hz" if fa < tol_hz else f"the Nyquist frequency ({nyq:g} Hz)"
+            warnings.append(f"internal model: harmonic {k} of {rpm:g} rpm ({f:.4g} Hz) shows at {fa:.4g} Hz, on {edge}, at Ts = {ts:g} s: dropped")
+            continue
+        twin = next((h for h in out if abs(h.hz - fa) < tol_hz), None)
+        if twin is not None:
+            warnings.append(f"internal model: harmonic {k} of {rpm:g} rpm ({f:.4g} Hz) shows at {fa:.4g} Hz, where {twin.source} is already: dropped")
+            continue
+        if fa == f:
+            out.append(Harmonic(fa, f"{k}x spindle ({f:.4g} Hz)", 2 * np.pi * k * rpm / 60.0))
+        else:
+            out.append(Harmonic(fa, f"{k}x spindle ({f:.4g} Hz, above the Nyquist frequency: its alias)", 2 * np.pi * fa))
+    return out, warnings

@@ -90,12 +90,15 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
     omegas = None
     if omegas_hz is not None and spindle_harmonics is not None:
         raise TwinError("twin_evaluation: give omegas_hz or spindle_harmonics, not both")
-    if omegas_hz is not None:
-        omegas = [2 * np.pi * f for f in omegas_hz]
+    from workbench.twin.internal_model import fold_hz, spindle_harmonics as fold
+
+    if omegas_hz is not None:  # typed in: as the samples see them (an alias where above the Nyquist frequency)
+        omegas = [2 * np.pi * fold_hz(f, run.ts) for f in omegas_hz]
     elif spindle_harmonics is not None:
         if not run.meta.spindle_rpm:
             raise TwinError(f"{run.source}: spindle_harmonics: the log has no spindle speed (air cutting?)")
-        omegas = [2 * np.pi * k * run.meta.spindle_rpm / 60.0 for k in spindle_harmonics]
+        harmonics, _ = fold(run.meta.spindle_rpm, spindle_harmonics, run.ts)
+        omegas = [h.omega for h in harmonics] or None
     from dataclasses import replace
 
     ev = evaluate_twin(run, axis, g.num, g.den, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, train_fraction=train_fraction, omegas=omegas)
