@@ -312,3 +312,27 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     path = line(20.0)
     with pytest.raises(FeedrateError, match="linearization 'newton': expected free"):
         ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization="newton")
+
+
+def test_machining_on_a_machine_whose_tooth_passing_is_above_nyquist(tmp_path):
+    """Issue 19: compliant_gantry spins 9000 rpm with 3 flutes: the tooth passing (450 Hz) shows at
+    50 Hz on the 500 Hz controller. The machining comparison runs with the internal model at the
+    spindle's 1x and its alias, the report says where each frequency came from, and the twin
+    predicts the measured error far better than the physics model."""
+    import json
+    from pathlib import Path
+
+    from workbench.pipeline import load_pipeline, run_pipeline
+
+    repo = Path(__file__).resolve().parent.parent
+    plan = load_pipeline(
+        repo / "pipelines" / "butterfly_machining.toml",
+        overrides=["comparison.machine=" + str(repo / "datasets" / "machines" / "compliant_gantry.toml"), "comparison.spindle_harmonics=[1,3]", 'comparison.methods=["physics","dt"]'],
+    )
+    result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
+    m = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]["report"]
+    assert sorted(round(f, 6) for f in m["settings"]["internal_model_hz"]) == [50.0, 150.0]
+    text = (result.out_dir / "report.md").read_text()
+    assert "3x spindle (450 Hz, above the Nyquist frequency: its alias)" in text and "1x spindle (150 Hz)" in text
+    dt, ph = m["dt"], m["physics"]
+    assert dt["audit_failures"] == 0 and max(dt["rms_prediction_error_mm"].values()) < 0.25 * min(ph["rms_prediction_error_mm"].values())
