@@ -424,3 +424,24 @@ def test_a_harmonic_above_nyquist_is_found_in_the_data_at_its_alias_and_labelled
     by_h = {s.harmonic: s for s in found if s.harmonic}
     assert 1 in by_h and not by_h[1].alias and abs(by_h[1].f_hz - 150.0) < 0.5
     assert 3 in by_h and by_h[3].alias and abs(by_h[3].f_hz - 50.0) < 0.5
+
+
+def test_sec31_in_the_seeds_si_units_comes_within_ten_points_of_the_seed():
+    """Issue 19: the twin's regression in metres (the seed's dSPACE, SI), the seed's settings
+    otherwise (λ 0.01): the internal model's reduction within ±10 points of the seed's 27.7 %; in
+    mm it is about 0 (the ridge and the bias weigh the features differently: the unit is a setting)."""
+    from workbench.twin.sec31 import run_sec31
+
+    si = run_sec31(feature_unit="m")
+    mm = run_sec31()
+    assert abs(si.reduction_pct - 27.7) <= 10.0 and abs(mm.reduction_pct) < 5.0
+    assert si.params["feature_unit"] == "m" and mm.rms_with_im_mm < si.rms_with_im_mm  # mm predicts better in absolute terms
+
+
+def test_feature_unit_reaches_the_twin_of_every_step():
+    from workbench.pipeline.registry import registry
+
+    reg = registry()
+    for name in ("sec31_run", "twin_evaluation", "feedrate_comparison"):
+        p = reg[name].params["feature_unit"]
+        assert p.default == "mm" and set(p.choices) == {"mm", "m"}, name

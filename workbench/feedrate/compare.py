@@ -87,7 +87,7 @@ class Comparison:
     path_points: np.ndarray | None = None
 
 
-def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: int, n3: int, ridge_lambda: float, forgetting: float, omegas, lags: str, lead: int, n_w: int) -> tuple[dict, dict]:
+def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: int, n3: int, ridge_lambda: float, forgetting: float, omegas, lags: str, lead: int, n_w: int, feature_unit: str = "mm") -> tuple[dict, dict]:
     """Per axis a hybrid model fitted (ridge) on a recorded cycle (``x_pred``: the servo model's
     prediction, ``x_enc``: the encoders, (N, 2) mm), the DT's pre-training (seed §3.3). With
     ``lags = "validated"`` each axis's n2 is chosen by :func:`~workbench.twin.hybrid.select_n2` on
@@ -99,7 +99,7 @@ def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: in
 
     if lags not in ("validated", "fixed"):
         raise FeedrateError(f"twin_lags {lags!r}: expected validated or fixed")
-    kw = {"ridge_lambda": ridge_lambda, "forgetting": forgetting, "internal_model_omegas": omegas or None, "ts": ts}
+    kw = {"ridge_lambda": ridge_lambda, "forgetting": forgetting, "internal_model_omegas": omegas or None, "ts": ts, "feature_unit": feature_unit}
     twins, choices = {}, {}
     for i, a in enumerate("xy"):
         try:
@@ -156,6 +156,7 @@ def run_comparison(
     n3: int = 30,
     ridge_lambda: float = 0.01,
     forgetting: float = 1.0,
+    feature_unit: str = "mm",
     omegas=None,
     methods=METHODS,
     seed: int = 0,
@@ -192,7 +193,7 @@ def run_comparison(
     say = progress or (lambda m: None)
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
-    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting,
+    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit,
                     "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "margin": margin,
                     "margin_quantile": margin_quantile, "twin_lags": twin_lags, "lp": solver, "knot_spacing": knot_spacing if solver == "spline" else None, "linearization": linearization, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
     cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm})
@@ -204,7 +205,7 @@ def run_comparison(
 
     # the settings the optimizing methods share
     loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization}
-    twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "omegas": omegas, "lags": twin_lags,
+    twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit, "omegas": omegas, "lags": twin_lags,
                "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
     adaptive = {"tolerance_mm": tolerance_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}
     n_ahead = n_w if lookahead else 0

@@ -27,6 +27,7 @@ from workbench.pipeline.schema import Input, Param
         "n3": Param("int", "twin: past steps of e and ẽ (at most 1000: RLS's P has (n2 + 2 n3 + 2)² entries, 32 MB there)", default=30, min=1, max=1000),
         "ridge_lambda": Param("float", "twin: ridge λ", default=0.01, min=1e-12),
         "forgetting": Param("float", "twin: RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
+        "feature_unit": Param("str", "twin: the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", default="mm", choices=("mm", "m")),
         "spindle_harmonics": Param("int[]", "internal model at these multiples of the machine file's spindle speed (machining)", optional=True, min=1),
         "methods": Param("str[]", "which methods run (oracle: the DT-based loop whose physics model is the machine's true linear dynamics, the ceiling of a perfect physics model with this C)", default=["conservative", "physics", "dt", "oracle"], choices=("conservative", "physics", "dt", "oracle")),
         "smoothing": Param("float", "LP cost of path jerk: a jerk of 50 m/s³ for one sample costs this many samples of travel at the feed limit (0: none; the solutions are then bang-bang)", default=3.0, min=0.0),
@@ -41,7 +42,7 @@ from workbench.pipeline.schema import Input, Param
         "seed": Param("int", "seed of the machine's sensor noise", default=0, min=0),
     },
 )
-def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, margin, margin_quantile, twin_lags, lp, knot_spacing, linearization, bisection_steps, seed, progress=None):
+def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, lookahead, margin, margin_quantile, twin_lags, lp, knot_spacing, linearization, bisection_steps, seed, feature_unit="mm", progress=None):
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
     import numpy as np
 
@@ -80,7 +81,7 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     )
     c = run_comparison(
         path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
-        forgetting=forgetting, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, smoothing=smoothing, lookahead=lookahead,
+        forgetting=forgetting, feature_unit=feature_unit, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, twin_lags=twin_lags, smoothing=smoothing, lookahead=lookahead,
         solver="spline" if lp == "spline" else "highs", knot_spacing=knot_spacing, linearization=linearization, progress=progress,
     )  # fmt: skip
     from workbench.provenance import repo_path

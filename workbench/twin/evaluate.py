@@ -127,7 +127,7 @@ class TwinEvaluation:
         return 100.0 * (1 - self.rms_hybrid_im_mm / self.rms_hybrid_mm)
 
 
-def evaluate_twin(run, axis: str, num, den, *, n_w: int = 30, n2: int = 2, n3: int = 30, ridge_lambda: float = 0.01, forgetting: float = 1.0, train_fraction: float = 0.2, omegas=None) -> TwinEvaluation:
+def evaluate_twin(run, axis: str, num, den, *, n_w: int = 30, n2: int = 2, n3: int = 30, ridge_lambda: float = 0.01, forgetting: float = 1.0, train_fraction: float = 0.2, omegas=None, feature_unit: str = "mm") -> TwinEvaluation:
     """Physics-only, hybrid, and hybrid with internal model on one axis of ``run``.
 
     The models are fitted (ridge) on the first ``train_fraction`` of the log, then run on-line over
@@ -156,7 +156,7 @@ def evaluate_twin(run, axis: str, num, den, *, n_w: int = 30, n2: int = 2, n3: i
     health = {}
     resets = 0
     for label, om in (("hybrid", None), ("im", list(omegas) or None)):
-        m = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=om, ts=run.ts).fit(xh[:n1], x[:n1])
+        m = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=om, ts=run.ts, feature_unit=feature_unit).fit(xh[:n1], x[:n1])
         errs[label] = x[n1:] - streamed_predictions(m, xh[n1:], x[n1:], n_w)
         resets += len(m.resets_)
         health[label] = list(m.health_)
@@ -176,7 +176,7 @@ def evaluate_twin(run, axis: str, num, den, *, n_w: int = 30, n2: int = 2, n3: i
         rms_hybrid_im_mm=rms(errs["im"]),
         omegas=omegas,
         suggested=suggested,
-        settings={"n_w": n_w, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "train_fraction": train_fraction},
+        settings={"n_w": n_w, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit, "train_fraction": train_fraction},
         resets=resets,
         health=health,
         t_s=run.t_s[n1:],

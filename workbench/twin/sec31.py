@@ -128,6 +128,7 @@ def run_sec31(
     n3: int = 20,
     ridge_lambda: float = 0.01,
     forgetting: float = 1.0,
+    feature_unit: str = "mm",
     omega_error: float = 0.0,
     noise_mm: float = 0.0,
     seed: int = 0,
@@ -148,7 +149,7 @@ def run_sec31(
     resets = 0
     health = {}
     for label, om in (("without", None), ("with", [omega_f * (1 + omega_error)])):
-        m = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=om, ts=ts).fit(x_hat[:n1], x[:n1])
+        m = HybridModel(n2, n3, ridge_lambda=ridge_lambda, forgetting=forgetting, internal_model_omegas=om, ts=ts, feature_unit=feature_unit).fit(x_hat[:n1], x[:n1])
         preds[label] = streamed_predictions(m, x_hat[n1:], x[n1:], n_w)
         resets += len(m.resets_)
         h = m.health_[-1]

@@ -26,19 +26,20 @@ from workbench.pipeline.schema import Input, Param
         "n3": Param("int", "past steps of e and ẽ in the features (at most 1000: RLS's P has (n2 + 2 n3 + 2)² entries, 32 MB there)", default=20, min=1, max=1000),
         "ridge_lambda": Param("float", "ridge λ of the initialization", default=0.01, min=1e-12),
         "forgetting": Param("float", "RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
+        "feature_unit": Param("str", "the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", default="mm", choices=("mm", "m")),
         "omega_error": Param("float", "relative error of the internal model's ω (0.05: 5 % high)", default=0.0, min=-0.5, max=0.5),
         "noise_mm": Param("float", "white measurement noise, standard deviation", default=0.0, unit="mm", min=0.0),
         "seed": Param("int", "seed of the noise", default=0, min=0),
     },
 )
-def sec31_run(*, trajectory, travel_mm, dwell_s, v_max_mm_s, a_max_m_s2, ts, wn, zeta, wn_ratio, zeta_ratio, omega_f, x_f_gain_s, n_w, n2, n3, ridge_lambda, forgetting, omega_error, noise_mm, seed):
+def sec31_run(*, trajectory, travel_mm, dwell_s, v_max_mm_s, a_max_m_s2, ts, wn, zeta, wn_ratio, zeta_ratio, omega_f, x_f_gain_s, n_w, n2, n3, ridge_lambda, forgetting, omega_error, noise_mm, seed, feature_unit="mm"):
     """One run of the seed's §3.1 study: trained on one cycle, tested on the next, without and with the internal model."""
     from workbench.twin.sec31 import run_sec31
 
     return run_sec31(
         trajectory_kind=trajectory, travel_mm=travel_mm, dwell_s=dwell_s, v_max_mm_s=v_max_mm_s, a_max_m_s2=a_max_m_s2, ts=ts, wn=wn, zeta=zeta,
         wn_ratio=wn_ratio, zeta_ratio=zeta_ratio, omega_f=omega_f, x_f_gain_s=x_f_gain_s, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
-        forgetting=forgetting, omega_error=omega_error, noise_mm=noise_mm, seed=seed,
+        forgetting=forgetting, feature_unit=feature_unit, omega_error=omega_error, noise_mm=noise_mm, seed=seed,
     )  # fmt: skip
 
 
@@ -71,13 +72,14 @@ _PHYSICS_INPUTS = {
         "n2": Param("int", "past steps of x̂ in the features (at most 1000)", default=2, min=0, max=1000),
         "n3": Param("int", "past steps of e and ẽ in the features (at most 1000: RLS's P has (n2 + 2 n3 + 2)² entries, 32 MB there)", default=30, min=1, max=1000),
         "ridge_lambda": Param("float", "ridge λ of the initialization", default=0.01, min=1e-12),
+        "feature_unit": Param("str", "the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", default="mm", choices=("mm", "m")),
         "forgetting": Param("float", "RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
         "train_fraction": Param("float", "part of the log the models are fitted on before running on-line over the rest", default=0.2, min=0.01, max=0.9),
         "omegas_hz": Param("float[]", "internal-model frequencies (default: suggested from the training part's prediction error)", unit="Hz", optional=True, min=0.0),
         "spindle_harmonics": Param("int[]", "internal model at these multiples of the log's spindle speed instead", optional=True, min=1),
     },
 )
-def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_lambda, forgetting, train_fraction, omegas_hz, spindle_harmonics):
+def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_lambda, forgetting, train_fraction, omegas_hz, spindle_harmonics, feature_unit="mm"):
     """The twin's RMS prediction errors on one axis of a run: physics only, hybrid, hybrid with internal model."""
     import numpy as np
 
@@ -101,7 +103,7 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
         omegas = [h.omega for h in harmonics] or None
     from dataclasses import replace
 
-    ev = evaluate_twin(run, axis, g.num, g.den, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, train_fraction=train_fraction, omegas=omegas)
+    ev = evaluate_twin(run, axis, g.num, g.den, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, feature_unit=feature_unit, train_fraction=train_fraction, omegas=omegas)
     return replace(ev, physics=label)
 
 
