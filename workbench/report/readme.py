@@ -73,6 +73,15 @@ def figures_text(metrics: dict) -> str:
             f"sec31 base: with the internal model the error changes by {-b['reduction_pct']:+.1f} % (seed {-s['paper_reduction_pct']:+.1f} %)",
             f"sec31 variants: {len(red)}, with the internal model the error changes by {-max(red):+.1f} % to {-min(red):+.1f} %",
         ]
+        mm_only = [v["reduction_pct"] for v in s["variants"] if v["params"].get("feature_unit", "mm") == "mm"]
+        if len(mm_only) < len(red):
+            out.append(f"sec31 variants in mm: {len(mm_only)}, with the internal model the error changes by {-max(mm_only):+.1f} % to {-min(mm_only):+.1f} %")
+        for v in s["variants"]:
+            if v["params"].get("feature_unit") == "m":
+                out.append(
+                    f"sec31 in the seed's SI (features in m): physics only {1e3 * v['rms_physics_mm']:.0f} µm RMS, hybrid {1e3 * v['rms_without_im_mm']:.0f} µm, "
+                    f"with the internal model {1e3 * v['rms_with_im_mm']:.0f} µm: the error changes by {-v['reduction_pct']:+.1f} % (seed {-s['paper_reduction_pct']:+.1f} %)"
+                )
     for key, t in sorted(mm.get("twin", {}).items()):
         out.append(
             f"twin {key} ({t['physics']}): physics only {1e3 * t['rms_physics_mm']:.1f} µm RMS, hybrid {1e3 * t['rms_hybrid_mm']:.1f} µm "
