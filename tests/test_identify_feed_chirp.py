@@ -340,3 +340,16 @@ def test_cli_output_folders_are_checked_before_the_work_and_created_after_it(tmp
     proc = run_cli("identify", DATASETS_DIR / "frf_y.mcap", "--axis", "y", "--plot", "none", "--out", tmp_path / "new" / "m.json")
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "new" / "m.json").is_file()
+
+
+def test_the_order_scan_of_a_feed_chirp_fit_says_where_the_noise_floor_is():
+    """Against a windowed H1 the relative error is the noise's (about 20 % here at every order that
+    fits); the standard errors column reaches about 1 at the truth's order and not below it."""
+    from workbench.identify.tffit import scan_orders
+
+    log = simulated_frf_log(SPEC, "x", seed=0, duration_s=60.0, test=FEED)
+    model = identify_axis(log, "x", orders=(6, 7))
+    scan = scan_orders(model.frf, [(3, 4), (6, 7)], band_hz=(2.0, 200.0), weighting="auto", static_gain=model.static_gain_measured["gain"])
+    assert scan.noise_ratio is not None and len(scan.noise_ratio) == 2
+    assert scan.noise_ratio[0] > 2.0 and 0.8 < scan.noise_ratio[1] < 1.3
+    assert "standard errors RMS" in scan.table()

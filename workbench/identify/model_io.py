@@ -136,6 +136,9 @@ def model_to_dict(model: AxisModel, *, order_scan=None, input_format: str = "") 
         out["order_scan"] = [
             {"nb": nb, "na": na, "rel_err_rms": rms, "rel_err_max": mx, "reflected_poles": refl} for nb, na, rms, mx, refl in order_scan.rows
         ]
+        if order_scan.noise_ratio:
+            for row, nz in zip(out["order_scan"], order_scan.noise_ratio):
+                row["noise_ratio_rms"] = nz
     out["input"] = {"path": source_name(model.source), "sha256": model.sha256, "format": input_format}
     out["settings"] = model.settings
     out["timings_s"] = model.timings_s

@@ -451,24 +451,32 @@ def _stable_refit(num: np.ndarray, poles: np.ndarray, zk: np.ndarray, H: np.ndar
 
 @dataclass(frozen=True)
 class OrderScan:
-    """Fit error against model order: rows of (nb, na, rel_err_rms, rel_err_max, reflected)."""
+    """Fit error against model order: rows of (nb, na, rel_err_rms, rel_err_max, reflected), and for
+    an FRF that carries its standard error, each fit's distance to it in standard errors RMS
+    (``noise_ratio``, one per row; 1: within the noise), the measure that picks an order there:
+    the relative error against a noisy windowed H1 is the noise's."""
 
     rows: list[tuple[int, int, float, float, int]]
+    noise_ratio: tuple[float, ...] | None = None
 
     def table(self) -> str:
-        lines = ["  nb  na   rel. error RMS   max      reflected"]
-        for nb, na, rms, mx, refl in self.rows:
-            lines.append(f"  {nb:2d}  {na:2d}   {rms * 100:8.3f} %   {mx * 100:8.3f} %   {refl}")
+        lines = ["  nb  na   rel. error RMS   max      reflected" + ("   standard errors RMS" if self.noise_ratio else "")]
+        for i, (nb, na, rms, mx, refl) in enumerate(self.rows):
+            extra = f"   {self.noise_ratio[i]:10.2f}" if self.noise_ratio else ""
+            lines.append(f"  {nb:2d}  {na:2d}   {rms * 100:8.3f} %   {mx * 100:8.3f} %   {refl:9d}{extra}")
         return "\n".join(lines)
 
 
 def scan_orders(frf: Frf, orders: list[tuple[int, int]], **kw) -> OrderScan:
     """Fit each (nb, na) and tabulate the errors (orders that cannot be fitted are skipped)."""
-    rows = []
+    rows, noise = [], []
     for nb, na in orders:
         try:
             f = fit_tf(frf, nb, na, **kw)
         except IdentificationError:
             continue
         rows.append((nb, na, f.rel_err_rms, f.rel_err_max, f.reflected))
-    return OrderScan(rows)
+        if frf.std is not None:
+            g = discrete_response(f.num, f.den, frf.ts, frf.omega[f.used])
+            noise.append(float(np.sqrt(np.mean(np.abs(g - frf.h1[f.used]) ** 2 / frf.std[f.used] ** 2))))
+    return OrderScan(rows, tuple(noise) if frf.std is not None else None)
