@@ -336,3 +336,27 @@ def test_machining_on_a_machine_whose_tooth_passing_is_above_nyquist(tmp_path):
     assert "3x spindle (450 Hz, above the Nyquist frequency: its alias)" in text and "1x spindle (150 Hz)" in text
     dt, ph = m["dt"], m["physics"]
     assert dt["audit_failures"] == 0 and max(dt["rms_prediction_error_mm"].values()) < 0.25 * min(ph["rms_prediction_error_mm"].values())
+
+
+def test_machining_takes_its_internal_model_from_the_data_by_default(tmp_path):
+    """Issue 19: without spindle_harmonics a machining comparison finds the cutting harmonics in the
+    pre-training cycle's prediction error: on compliant_gantry the spindle's 150 Hz and the tooth
+    passing's alias at 50 Hz, labelled with where they came from (a peak that is no spindle harmonic,
+    such as a structural mode's ringing, is named and not used)."""
+    import json
+    from pathlib import Path
+
+    from workbench.pipeline import load_pipeline, run_pipeline
+
+    repo = Path(__file__).resolve().parent.parent
+    text = (repo / "pipelines" / "butterfly_machining.toml").read_text()
+    text = "\n".join(line for line in text.splitlines() if "spindle_harmonics" not in line).replace("../", (repo.as_posix() + "/"))
+    f = tmp_path / "machining_data.toml"
+    f.write_text(text)
+    plan = load_pipeline(f, overrides=["comparison.machine=" + str(repo / "datasets" / "machines" / "compliant_gantry.toml"), 'comparison.methods=["physics","dt"]'])
+    assert plan.step("comparison").params["spindle_harmonics"] is None
+    result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
+    m = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]["report"]
+    assert sorted(round(v, 6) for v in m["settings"]["internal_model_hz"]) == [50.0, 150.0]
+    assert any("its alias), found in the pre-training cycle's prediction error" in s for s in m["settings"]["internal_model_sources"])
+    assert m["dt"]["audit_failures"] == 0

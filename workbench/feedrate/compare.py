@@ -87,6 +87,33 @@ class Comparison:
     path_points: np.ndarray | None = None
 
 
+def internal_model_from_data(errors: np.ndarray, ts: float, spindle_rpm: float) -> tuple[list, list[str]]:
+    """The internal model's frequencies from a run's prediction errors ``errors`` (N, axes) (mm): the
+    spindle harmonics (or their aliases above the Nyquist frequency) that stand out of either axis's
+    spectrum (:func:`~workbench.twin.evaluate.periodic_components`), each at the frequency the spindle
+    speed gives it (folded), labelled with where it was found. Peaks that are no spindle harmonic are
+    named but not used (the internal model is for the cutting forces). Returns ``(harmonics, sources)``."""
+    from workbench.twin.evaluate import periodic_components
+    from workbench.twin.internal_model import spindle_harmonics
+
+    found: dict[int, float] = {}
+    other: list[str] = []
+    for i in range(errors.shape[1]):
+        for c in periodic_components(errors[:, i], ts, spindle_rpm):
+            if c.harmonic:
+                found[c.harmonic] = max(found.get(c.harmonic, -np.inf), c.strength_db)
+            else:
+                other.append(f"{c.f_hz:.1f} Hz (no spindle harmonic: not used)")
+    if not found:
+        return [], sorted(set(other))
+    harmonics, notes = spindle_harmonics(spindle_rpm, sorted(found), ts)
+    sources = []
+    for h in harmonics:
+        k = int(h.source.split("x", 1)[0])
+        sources.append(f"{h.source}, found in the pre-training cycle's prediction error ({found[k]:.0f} dB over its spectrum)")
+    return harmonics, sources + [f"dropped: {n}" for n in notes] + sorted(set(other))
+
+
 def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: int, n3: int, ridge_lambda: float, forgetting: float, omegas, lags: str, lead: int, n_w: int, feature_unit: str = "mm") -> tuple[dict, dict]:
     """Per axis a hybrid model fitted (ridge) on a recorded cycle (``x_pred``: the servo model's
     prediction, ``x_enc``: the encoders, (N, 2) mm), the DT's pre-training (seed §3.3). With
@@ -194,7 +221,7 @@ def run_comparison(
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit,
-                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas else [], "seed": seed, "jerk_time_s": jerk_time_s, "margin": margin,
+                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": jerk_time_s, "margin": margin,
                     "margin_quantile": margin_quantile, "twin_lags": twin_lags, "lp": solver, "knot_spacing": knot_spacing if solver == "spline" else None, "linearization": linearization, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
     cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm})
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
@@ -216,6 +243,13 @@ def run_comparison(
         phys = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed), **loop).run("physics", audit_every=audit_every, progress=say))
         if "physics" in methods:
             cmp.runs["physics"] = phys
+    if isinstance(omegas, str) and omegas == "data" and need_physics:  # the internal model from the pre-training cycle's error
+        harmonics, sources = internal_model_from_data(phys.x_enc - phys.x_pred, spec.ts, spec.cutting.spindle_rpm)
+        omegas = [h.omega for h in harmonics] or None
+        twin_kw["omegas"] = omegas
+        cmp.settings["internal_model_hz"] = [h.hz for h in harmonics]
+        cmp.settings["internal_model_sources"] = sources
+        say("internal model from the pre-training cycle: " + ("; ".join(sources) or "no spindle harmonic found"))
     if "dt" in methods:
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
         twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, **twin_kw)

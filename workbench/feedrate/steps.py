@@ -28,7 +28,7 @@ from workbench.pipeline.schema import Input, Param
         "ridge_lambda": Param("float", "twin: ridge λ", default=0.01, min=1e-12),
         "forgetting": Param("float", "twin: RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
         "feature_unit": Param("str", "twin: the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", default="mm", choices=("mm", "m")),
-        "spindle_harmonics": Param("int[]", "internal model at these multiples of the machine file's spindle speed (machining)", optional=True, min=1),
+        "spindle_harmonics": Param("int[]", "internal model at these multiples of the machine file's spindle speed (an alias where above the Nyquist frequency); none: in machining, the spindle harmonics found in the pre-training cycle's prediction error; [] or air: none", optional=True, min=1),
         "methods": Param("str[]", "which methods run (oracle: the DT-based loop whose physics model is the machine's true linear dynamics, the ceiling of a perfect physics model with this C)", default=["conservative", "physics", "dt", "oracle"], choices=("conservative", "physics", "dt", "oracle")),
         "smoothing": Param("float", "LP cost of path jerk: a jerk of 50 m/s³ for one sample costs this many samples of travel at the feed limit (0: none; the solutions are then bang-bang)", default=3.0, min=0.0),
         "lookahead": Param("bool", "plan one window ahead of the machine, so that the pre-compensation sees a committed window of its future (without: command bursts at corners)", default=True),
@@ -70,6 +70,8 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
             if progress:
                 progress(f"warning: {note}")
     omegas = [h.omega for h in harmonics] or None
+    if spindle_harmonics is None and scenario == "machining":
+        omegas = "data"  # from the pre-training cycle's prediction error (run_comparison)
     jerk_time_s = 0.02  # the conservative profile's (run_comparison's default)
     if path_jerk_m_s3 is None:
         path_jerk_mm_s3 = a_max_m_s2 * 1e3 / jerk_time_s

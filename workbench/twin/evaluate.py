@@ -53,14 +53,21 @@ def suggest_internal_model(run, axis: str, num, den, *, n_max: int = 4, min_stre
     nearest spindle harmonic if within 1 % (or one bin), or else the harmonic above the Nyquist
     frequency whose alias it is (``alias``).
     """
+    e = run.encoder_mm[axis] - physics_prediction(run, axis, num, den)
+    return periodic_components(e, run.ts, run.meta.spindle_rpm, n_max=n_max, min_strength_db=min_strength_db, f_min_hz=f_min_hz, segment_s=segment_s, where=str(run.source))
+
+
+def periodic_components(e, ts: float, spindle_rpm: float | None, *, n_max: int = 4, min_strength_db: float = 15.0, f_min_hz: float = 5.0, segment_s: float = 4.0, where: str = "") -> list[SuggestedFrequency]:
+    """:func:`suggest_internal_model` on a prediction error ``e`` (N,) at ``ts`` itself (mm), with the
+    spindle speed (rpm, or None/0) that labels the peaks."""
     from scipy.ndimage import median_filter
     from scipy.signal import find_peaks, welch
 
-    e = run.encoder_mm[axis] - physics_prediction(run, axis, num, den)
-    fs = 1.0 / run.ts
+    e = np.asarray(e, dtype=float)
+    fs = 1.0 / ts
     nper = int(min(e.size // 4, round(segment_s * fs)))  # at least 7 Welch averages: single-segment peaks are noise
     if nper < 64:
-        raise TwinError(f"{run.source}: {e.size} samples are too few for a spectrum of the prediction error")
+        raise TwinError(f"{where or 'the prediction error'}: {e.size} samples are too few for a spectrum of the prediction error")
     f, pxx = welch(e, fs=fs, nperseg=nper, detrend="linear")
     df = f[1] - f[0]
     width = max(3, int(round(5.0 / df)) | 1)
@@ -69,7 +76,7 @@ def suggest_internal_model(run, axis: str, num, den, *, n_max: int = 4, min_stre
         excess_db = 10 * np.log10(pxx / floor)
     excess_db[(f < f_min_hz) | ~np.isfinite(excess_db)] = -np.inf
     peaks, _ = find_peaks(np.where(np.isfinite(excess_db), excess_db, -1e9), height=min_strength_db, distance=max(1, int(round(1.0 / df))))
-    f_sp = run.meta.spindle_rpm / 60.0 if run.meta.spindle_rpm else 0.0
+    f_sp = spindle_rpm / 60.0 if spindle_rpm else 0.0
     out = []
     for i in sorted(peaks, key=lambda i: -excess_db[i])[:n_max]:
         lo, hi = max(0, i - 2), min(pxx.size, i + 3)
@@ -90,7 +97,7 @@ def suggest_internal_model(run, axis: str, num, den, *, n_max: int = 4, min_stre
                 from workbench.twin.internal_model import fold_hz
 
                 for k in range(1, ALIAS_HARMONICS + 1):  # folding multiplies a speed error by k: a tight tolerance
-                    if k * f_sp > fs / 2 and abs(fold_hz(k * f_sp, run.ts) - fh) <= max(1e-3 * k * f_sp, df):
+                    if k * f_sp > fs / 2 and abs(fold_hz(k * f_sp, ts) - fh) <= max(1e-3 * k * f_sp, df):
                         harm, alias = k, True
                         break
         out.append(SuggestedFrequency(omega=2 * np.pi * fh, f_hz=fh, strength_db=float(excess_db[i]), amplitude_mm=amp, harmonic=harm, alias=alias))
