@@ -317,8 +317,8 @@ def _cmd_simulate_frf(args) -> int:
     import numpy as np
 
     from workbench.errors import OutputError, SimulationInputError
-    from workbench.ingest.simulated import frf_test_spec, simulated_frf_log
-    from workbench.machine import Parts, frf_test_command, load_machine
+    from workbench.ingest.simulated import frf_test_spec, simulated_frf_test
+    from workbench.machine import Parts, load_machine
 
     t_start = time.perf_counter()
     spec = load_machine(args.machine)
@@ -364,9 +364,8 @@ def _cmd_simulate_frf(args) -> int:
     logs = []
     for a in axes:  # every axis first: nothing is written unless all succeed
         t0 = time.perf_counter()
-        log = simulated_frf_log(spec, a, parts=parts, seed=args.seed, duration_s=args.duration_s, test=test, name=f"frf:{a}")
+        command, log = simulated_frf_test(spec, a, parts=parts, seed=args.seed, duration_s=args.duration_s, test=test, name=f"frf:{a}")
         wall = time.perf_counter() - t0
-        command = frf_test_command(spec, a, duration_s=args.duration_s, test=test)
         acc = log.accel_m_s2[a]
         cmd = log.command_mm[a]
         err = log.encoder_mm[a] - cmd

@@ -107,10 +107,7 @@ def internal_model_from_data(errors: np.ndarray, ts: float, spindle_rpm: float) 
     if not found:
         return [], sorted(set(other))
     harmonics, notes = spindle_harmonics(spindle_rpm, sorted(found), ts)
-    sources = []
-    for h in harmonics:
-        k = int(h.source.split("x", 1)[0])
-        sources.append(f"{h.source}, found in the pre-training cycle's prediction error ({found[k]:.0f} dB over its spectrum)")
+    sources = [f"{h.source}, found in the pre-training cycle's prediction error ({found[h.multiple]:.0f} dB over its spectrum)" for h in harmonics]
     return harmonics, sources + [f"dropped: {n}" for n in notes] + sorted(set(other))
 
 

@@ -609,8 +609,6 @@ def truth_check(model: AxisModel, run) -> dict | None:
     """
     import json
 
-    from workbench.identify.tffit import discrete_response
-
     extra = run.meta.extra
     if extra.get("truth_axis") != model.axis or "truth_num" not in extra:
         return None

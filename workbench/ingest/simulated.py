@@ -62,7 +62,13 @@ def frf_test_spec(spec, **overrides):
 
 
 def simulated_frf_log(spec, axis: str, *, parts=None, seed: int = 0, duration_s: float | None = None, test=None, description: str = "", name: str = ""):
-    """The identification test of ``axis`` simulated on ``spec`` as a :class:`~workbench.ingest.schema.RunLog`.
+    """The identification test of ``axis`` simulated on ``spec`` as a run log (see :func:`simulated_frf_test`)."""
+    return simulated_frf_test(spec, axis, parts=parts, seed=seed, duration_s=duration_s, test=test, description=description, name=name)[1]
+
+
+def simulated_frf_test(spec, axis: str, *, parts=None, seed: int = 0, duration_s: float | None = None, test=None, description: str = "", name: str = ""):
+    """The identification test of ``axis`` simulated on ``spec``: ``(command, log)``, the
+    :class:`~workbench.machine.signals.FrfTestCommand` and the :class:`~workbench.ingest.schema.RunLog`.
 
     Beside what :func:`~workbench.ingest.io.from_simulated` records, its metadata holds the test
     design (``frf_design``, ``frf_windows``) and the truth the identification is checked against
@@ -91,7 +97,7 @@ def simulated_frf_log(spec, axis: str, *, parts=None, seed: int = 0, duration_s:
     if parts.mode:
         truth |= {"truth_mode_hz": repr(ax.mode_pole_hz), "truth_mode_damping": repr(ax.mode_pole_damping)}
     design = "swept-sine test" if command.design == "chirp" else "feed-chirp test (a chirp riding on a constant feed, back and forth)"
-    return from_simulated(
+    return command, from_simulated(
         sim,
         test=name or f"frf_{axis}",
         description=description or f"simulated {design} of {axis}, parts on: {', '.join(parts.enabled()) or 'none'}",

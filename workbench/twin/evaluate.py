@@ -63,6 +63,8 @@ def periodic_components(e, ts: float, spindle_rpm: float | None, *, n_max: int =
     from scipy.ndimage import median_filter
     from scipy.signal import find_peaks, welch
 
+    from workbench.twin.internal_model import fold_hz
+
     e = np.asarray(e, dtype=float)
     fs = 1.0 / ts
     nper = int(min(e.size // 4, round(segment_s * fs)))  # at least 7 Welch averages: single-segment peaks are noise
@@ -94,8 +96,6 @@ def periodic_components(e, ts: float, spindle_rpm: float | None, *, n_max: int =
             if k >= 1 and abs(fh - k * f_sp) <= max(0.01 * k * f_sp, df):
                 harm = k
             else:  # a harmonic above the Nyquist frequency shows at its alias
-                from workbench.twin.internal_model import fold_hz
-
                 for k in range(1, ALIAS_HARMONICS + 1):  # folding multiplies a speed error by k: a tight tolerance
                     if k * f_sp > fs / 2 and abs(fold_hz(k * f_sp, ts) - fh) <= max(1e-3 * k * f_sp, df):
                         harm, alias = k, True

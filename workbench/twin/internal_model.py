@@ -117,6 +117,7 @@ class Harmonic:
     hz: float
     source: str
     omega: float  # rad/s (for a harmonic below the Nyquist frequency: 2 pi k rpm / 60, as it was always computed)
+    multiple: int | None = None  # of the spindle speed
 
 
 def fold_hz(f_hz: float, ts: float) -> float:
@@ -152,7 +153,7 @@ def spindle_harmonics(rpm: float, multiples, ts: float, *, tol_hz: float = 0.5) 
             warnings.append(f"internal model: harmonic {k} of {rpm:g} rpm ({f:.4g} Hz) shows at {fa:.4g} Hz, where {twin.source} is already: dropped")
             continue
         if fa == f:
-            out.append(Harmonic(fa, f"{k}x spindle ({f:.4g} Hz)", 2 * np.pi * k * rpm / 60.0))
+            out.append(Harmonic(fa, f"{k}x spindle ({f:.4g} Hz)", 2 * np.pi * k * rpm / 60.0, k))
         else:
-            out.append(Harmonic(fa, f"{k}x spindle ({f:.4g} Hz, above the Nyquist frequency: its alias)", 2 * np.pi * fa))
+            out.append(Harmonic(fa, f"{k}x spindle ({f:.4g} Hz, above the Nyquist frequency: its alias)", 2 * np.pi * fa, k))
     return out, warnings
