@@ -306,7 +306,7 @@ def test_sec31_pipeline_runs_and_reports_ours_beside_the_paper(tmp_path):
     m = doc["metrics"]["section"]
     from workbench import seed
 
-    assert m["paper_reduction_pct"] == seed.SEC31_IM_REDUCTION_PCT and len(m["variants"]) == 14
+    assert m["paper_reduction_pct"] == seed.SEC31_IM_REDUCTION_PCT and len(m["variants"]) == 15 and set(m["scan"]["reduction_pct"]) == {"mm", "m"}
     base = m["base"]
     assert base["rms_without_im_mm"] < 0.2 * base["rms_physics_mm"] and base["guard_resets"] == 0
     assert "27.7 %" in (result.out_dir / "index.html").read_text()
@@ -445,3 +445,26 @@ def test_feature_unit_reaches_the_twin_of_every_step():
     for name in ("sec31_run", "twin_evaluation", "feedrate_comparison"):
         p = reg[name].params["feature_unit"]
         assert p.default == "mm" and set(p.choices) == {"mm", "m"}, name
+
+
+def test_sec31_scan_over_lambda_and_unit_shows_the_ridge_acting_on_the_feature_scale():
+    """Issue 19: the internal model's cut against λ in both units. Features in m are 1000 times smaller
+    than in mm, so their weights are 1000 times larger and the same λ weighs 10⁶ times more: the largest
+    cut in m sits 10⁶ lower in λ than in mm (the bias column aside); each grid point is the study itself."""
+    from workbench.pipeline.registry import call_step
+    from workbench.twin.sec31 import run_sec31, scan_sec31
+
+    base = run_sec31().params
+    lams = (1e-4, 1e-2, 1.0, 1e2, 1e4, 1e6)
+    scan = scan_sec31(base, ridge_lambdas=lams, feature_units=("mm", "m"))
+    red = scan.reduction_pct
+    assert red.shape == (2, len(lams))
+    best_mm, best_m = lams[int(red[0].argmax())], lams[int(red[1].argmax())]
+    assert best_mm / best_m == pytest.approx(1e6)
+    assert red[0].max() > 20 and red[1].max() > 20  # in either unit the ridge can make the internal model matter
+    one = run_sec31(ridge_lambda=1e2, feature_unit="m")
+    assert scan.rms_with_im_mm[1, 3] == one.rms_with_im_mm and scan.reduction_pct[1, 3] == pytest.approx(one.reduction_pct)
+    section = call_step("sec31_section", run_sec31(), (), scan, title="§3.1")
+    assert section.metrics["scan"]["reduction_pct"]["m"][1] == pytest.approx(red[1, 1])
+    with pytest.raises(Exception, match="at least one ridge"):
+        scan_sec31(base, ridge_lambdas=(), feature_units=("mm",))

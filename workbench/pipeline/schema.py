@@ -34,6 +34,7 @@ TYPES: dict[str, str] = {
     "order_scan": "FRF-fit error against model order on one axis (`AxisOrderScan`)",
     "transfer_function": "a reference transfer function (`NominalModel`: num, den, Ts, label)",
     "prediction_study": "one run of the seed's §3.1 study (`Sec31Result`: test-cycle signals, RMS prediction errors with and without the internal model)",
+    "prediction_scan": "the §3.1 study over a grid of ridge λ and feature unit (`Sec31Scan`: RMS prediction errors without and with the internal model)",
     "twin_evaluation": "the twin's prediction errors on one axis of a run log (`TwinEvaluation`: physics-only, hybrid without and with the internal model)",
     "precompensation_check": "LPFBS against full-preview FBS on one axis of a path (`LpfbsCheck`)",
     "feedrate_comparison": "conservative vs physics-based vs DT-based on one toolpath (`Comparison`: runs, metrics, settings)",

@@ -227,7 +227,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         + (f" for the physics-based run; the DT-based and oracle runs hold each window below the tolerance less the largest recent miss of their contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over 20 windows, starting from the misses of the twin's validation on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
         + f"; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
         + (f"n2 per axis by validation on the pre-training cycle (the seed's {c.settings['n2']} among the candidates), " if c.settings.get("twin_lags") == "validated" else f"n2 {c.settings['n2']}, ")
-        + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, "
+        + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, features in {c.settings.get('feature_unit', 'mm')}, "
         + (
             f"internal model at {', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz'])} Hz"
             + (f" ({'; '.join(c.settings['internal_model_sources'])})" if c.settings.get("internal_model_sources") else "")
@@ -243,7 +243,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             continue
         d = c.metrics[m]
         ok = d["tolerance_violation_samples"] == 0
-        v = (f"**{LABELS[m]}**: " + ("meets the tolerance at every sample" if ok else f"**does not meet the tolerance**: {d['tolerance_violation_samples']} samples "
+        v = (f"**{LABELS[m]}**: " + ("meets the tolerance at every sample" if ok else f"**does not meet the tolerance**: {d['tolerance_violation_samples']} sample{'s' if d['tolerance_violation_samples'] != 1 else ''} "
              f"({d['tolerance_violation_length_mm']:.2f} mm of path) over {c.tolerance_mm:g} mm") + f", max {d['max_contour_error_mm'] * 1e3:.0f} µm")  # fmt: skip
         if base and m != "conservative":
             pct = 100 * (1 - d["cycle_time_s"] / base)

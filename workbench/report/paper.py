@@ -93,10 +93,13 @@ def _yes(v: bool | None) -> str:
         "free_models": Input("axis_model", "the identified Ĝx, Ĝy with their static gain left free", many=True, optional=True),
         "identified": Input("feedrate_comparison", "the comparisons with the identified Ĝ (static gain 1), air and machining (matched by scenario)", many=True, optional=True),
         "seed_margin": Input("feedrate_comparison", "the comparisons at the seed's fixed margin and n2 = 2 (matched by scenario)", many=True, optional=True),
+        "sec31_si": Input("prediction_study", "the §3.1 study with the twin's features in m (the seed's SI)", optional=True),
+        "twin_si": Input("twin_evaluation", "the twin on recorded runs with its features in m", many=True, optional=True),
+        "loop_si": Input("feedrate_comparison", "the DT-based comparisons with the twin's features in m (matched by scenario)", many=True, optional=True),
     },
     params={"title": Param("str", "the section's title", default="Summary: what was reproduced, what was not, and why")},
 )
-def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, free_gain_loop=None, free_models=(), identified=(), seed_margin=(), *, title):
+def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, free_gain_loop=None, free_models=(), identified=(), seed_margin=(), sec31_si=None, twin_si=(), loop_si=(), *, title):
     """The plain-language summary and the table of the seed's figures beside ours (placed first in the report)."""
     from workbench.report.identification import vs_reference
     from workbench.report.section import Section, Table, Text
@@ -170,6 +173,11 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         rows.append(("§3.1: the internal model's cut of the RMS prediction error (Fig. 4)", f"{SEED['sec31_im_reduction_pct']:g} %",
                      f"{ours:.1f} % ({sec31.rms_without_im_mm * 1e3:.1f} → {sec31.rms_with_im_mm * 1e3:.1f} µm)", _pct_agreement(ours, SEED["sec31_im_reduction_pct"])))  # fmt: skip
         facts["sec31_im_reduction_pct"] = {"seed": SEED["sec31_im_reduction_pct"], "ours": ours}
+    if sec31_si is not None:
+        ours = sec31_si.reduction_pct
+        rows.append(("§3.1 with the twin's features in m (the seed's SI)", f"{SEED['sec31_im_reduction_pct']:g} %",
+                     f"{ours:.1f} % ({sec31_si.rms_without_im_mm * 1e3:.1f} → {sec31_si.rms_with_im_mm * 1e3:.1f} µm)", _pct_agreement(ours, SEED["sec31_im_reduction_pct"])))  # fmt: skip
+        facts["sec31_si_im_reduction_pct"] = {"seed": SEED["sec31_im_reduction_pct"], "ours": ours}
     # identification against Eq. 16
     ref_of = {r.axis: r for r in references}
     for m in models:
@@ -277,6 +285,9 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             + ("reproduced." if _pct_agreement(sec31.reduction_pct, _seed.SEC31_IM_REDUCTION_PCT).startswith("reproduced") else
                "not reproduced. The seed leaves the trajectory of Fig. 3, the features' units and the noise open; the §3.1 section's sensitivity table shows how the figure moves with them.")  # fmt: skip
         )
+    unit = _feature_unit_paragraph(cmps, sec31, sec31_si, twin, twin_si, loop_si)
+    if unit:
+        said.append(unit)
     if dtm:
         said.append(
             f"**Compute**: the DT-based machining run took {dtm['compute_time_s']:.1f} s of computation for {dtm['motion_time_s']:.1f} s of motion "
@@ -307,6 +318,54 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
              "cutting forces at the spindle harmonics, 1 µm encoders); the seed's figures come from its desktop CNC."),  # fmt: skip
     )
     return Section(title=title, blocks=blocks, metrics={"seed_vs_ours": facts})
+
+
+def _feature_unit_paragraph(cmps, sec31, sec31_si, twin, twin_si, loop_si) -> str:
+    """The twin's feature unit, mm (the product's) against m (the seed's SI), in §3.1, on the
+    recorded runs and in the closed loop, and why the product keeps its default ("" without SI runs)."""
+    if sec31_si is None and not twin_si and not loop_si:
+        return ""
+    parts = []
+    if sec31_si is not None and sec31 is not None:
+        parts.append(
+            f"in §3.1 the internal model changes the RMS prediction error by {-sec31_si.reduction_pct:+.1f} % in m (seed −{_seed.SEC31_IM_REDUCTION_PCT:g} %) against "
+            f"{-sec31.reduction_pct:+.1f} % in mm, but the hybrid model with it predicts to {sec31_si.rms_with_im_mm * 1e3:.0f} µm RMS in m against "
+            f"{sec31.rms_with_im_mm * 1e3:.0f} µm in mm (physics alone {sec31.rms_physics_mm * 1e3:.0f} µm)"
+        )
+    mm_of = {(e.axis, e.scenario): e for e in twin}
+    pairs = [(e, mm_of.get((e.axis, e.scenario))) for e in twin_si]
+    pairs = [(si, mm) for si, mm in pairs if mm is not None]
+    if pairs:
+        parts.append(
+            "on the recorded runs the hybrid model predicts to "
+            + ", ".join(f"{si.rms_hybrid_mm * 1e3:.0f} µm in m against {mm.rms_hybrid_mm * 1e3:.0f} µm in mm ({si.axis}, {si.scenario}; physics alone {si.rms_physics_mm * 1e3:.0f})" for si, mm in pairs)
+        )
+    loop, mm_better = [], True
+    for c in loop_si:
+        d, ref = c.metrics.get("dt"), cmps.get(c.scenario)
+        if d is None or ref is None or "dt" not in ref.metrics:
+            continue
+        r = ref.metrics["dt"]
+
+        def say(x):
+            over = x["tolerance_violation_samples"]
+            return (f"{x['cycle_time_s']:.2f} s, {over} sample{'s' if over != 1 else ''} over" if x.get("completed", True)
+                    else f"stopped after {x['cycle_time_s']:.2f} s ({over} over)")  # fmt: skip
+
+        loop.append(f"{c.scenario}: {say(d)} in m against {say(r)} in mm")
+        mm_better = mm_better and (r.get("completed", True) or not d.get("completed", True)) and (not d.get("completed", True) or (
+            r["tolerance_violation_samples"] <= d["tolerance_violation_samples"] and r["cycle_time_s"] <= d["cycle_time_s"]))
+    if loop:
+        parts.append("in the closed loop (DT-based) " + "; ".join(loop))
+    return (
+        "**The twin's feature unit** (the length unit of its regression; the API is in mm either way): "
+        + "; ".join(parts)
+        + ". In m the ridge λ and the bias column hold the position features back far harder (the §3.1 section's figure against λ), so the internal "
+        "model's share grows while the prediction as a whole gets worse; "
+        + ("the product keeps mm, chosen on the closed-loop evidence above (in mm every DT-based run completes at least as fast with at most as many "
+           "samples over the tolerance), and the m rows are the seed's reproduction setting." if loop and mm_better else
+           "the product keeps mm; **this run's closed loops do not all favour it** (see above).")
+    )
 
 
 SWEEP_METHODS = ("conservative", "physics", "dt", "oracle")

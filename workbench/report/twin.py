@@ -54,15 +54,45 @@ def _sec31_figure(r):
     return fig
 
 
+def _scan_figure(scan):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lam = np.asarray(scan.ridge_lambdas)
+    base_lam = scan.base.get("ridge_lambda")
+    fig, (ax_r, ax_e) = plt.subplots(1, 2, figsize=(9.5, 3.8))
+    for i, u in enumerate(scan.feature_units):
+        c = f"C{i}"
+        ax_r.semilogx(lam, scan.reduction_pct[i], "o-", color=c, lw=1.2, label=f"features in {u}")
+        ax_e.loglog(lam, scan.rms_without_im_mm[i] * 1e3, "o--", color=c, lw=1, label=f"{u}, without IM")
+        ax_e.loglog(lam, scan.rms_with_im_mm[i] * 1e3, "o-", color=c, lw=1.2, label=f"{u}, with IM")
+    ax_r.axhline(PAPER_SEC31_REDUCTION_PCT, color="k", ls=":", lw=1, label=f"seed: {PAPER_SEC31_REDUCTION_PCT} %")
+    ax_e.axhline(scan.rms_physics_mm * 1e3, color="0.5", ls=":", lw=1, label="physics only")
+    for ax in (ax_r, ax_e):
+        if base_lam:
+            ax.axvline(base_lam, color="0.6", lw=0.8)
+        ax.set_xlabel("ridge λ (the seed's: the grey line)")
+        ax.grid(True, lw=0.3, which="both")
+    ax_r.set_ylabel("error cut by the internal model (%)")
+    ax_e.set_ylabel("RMS prediction error (µm)")
+    ax_r.legend(fontsize=7)
+    ax_e.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return fig
+
+
 @step(
     produces="section",
     inputs={
         "base": Input("prediction_study", "the study with the paper's settings"),
         "variants": Input("prediction_study", "the same study with one or more settings changed (the sensitivity table)", many=True, optional=True),
+        "scan": Input("prediction_scan", "the study over ridge λ and feature unit (a figure and table)", optional=True),
     },
     params={"title": Param("str", "the section's title", default="§3.1: prediction of cutting-force-induced errors with an internal model")},
 )
-def sec31_section(base, variants=(), *, title):
+def sec31_section(base, variants=(), scan=None, *, title):
     """The §3.1 section: ours beside the paper's 27.7 %, the Fig. 4-style figure, the sensitivity table."""
     from workbench.report.section import Section, Table, Text, fmt, svg_figure
 
@@ -71,7 +101,7 @@ def sec31_section(base, variants=(), *, title):
         Text(
             f"Seed §3.1, rerun: Ĥ with ωn = {p['wn']:g} rad/s, ζ = {p['zeta']:g}; the true servo with ωn' = {p['wn_ratio']:g} ωn, "
             f"ζ' = {p['zeta_ratio']:g} ζ; x_f = {p['x_f_gain_s']:g} s · ẋ_m · sin(ω_f t), ω_f = {p['omega_f']:g} rad/s; twin n_w = {p['n_w']}, "
-            f"n2 = {p['n2']}, n3 = {p['n3']}, λ = {p['ridge_lambda']:g}, f0 = {p['forgetting']:g}; trained on one cycle, tested on the next "
+            f"n2 = {p['n2']}, n3 = {p['n3']}, λ = {p['ridge_lambda']:g}, f0 = {p['forgetting']:g}, features in {p.get('feature_unit', 'mm')}; trained on one cycle, tested on the next "
             f"window by window (predict with the weights so far, then learn from the window's measurements). Ts = {p['ts'] * 1e3:g} ms. "
             f"Fig. 3's trajectory is not in the paper: here a {p['trajectory_kind']} move of {p['travel_mm']:g} mm out and back at "
             f"{p['v_max_mm_s']:g} mm/s and {p['a_max_m_s2']:g} m/s² with {p['dwell_s']:g} s dwells; the table below shows how the result "
@@ -105,6 +135,35 @@ def sec31_section(base, variants=(), *, title):
                 "which neither block predicts linearly."
             )
         blocks.append(Text(text))
+    if scan is not None:
+        red = scan.reduction_pct
+        best = {u: (float(red[i].max()), scan.ridge_lambdas[int(red[i].argmax())]) for i, u in enumerate(scan.feature_units)}
+        blocks.append(
+            svg_figure(_scan_figure(scan), name="sec31_scan", caption="The internal model's effect against the ridge λ and the twin's feature unit (the base settings otherwise): the error cut (left) and the hybrid model's RMS error without and with it (right).")
+        )
+        blocks.append(
+            Table(
+                ("ridge λ", *(f"cut in {u}" for u in scan.feature_units), *(f"with IM in {u} (µm)" for u in scan.feature_units)),
+                tuple(
+                    (f"{lam:g}", *(f"{red[i, j]:.1f} %" for i in range(len(scan.feature_units))), *(fmt(scan.rms_with_im_mm[i, j] * 1e3) for i in range(len(scan.feature_units))))
+                    for j, lam in enumerate(scan.ridge_lambdas)
+                ),
+                caption="The internal model's effect against λ and the feature unit",
+            )
+        )
+        blocks.append(
+            Text(
+                "Why the unit matters: the ridge penalty λ‖w‖² acts on weights whose size depends on the features' unit (in m each position "
+                "feature is 1000 times smaller and its weight 1000 times larger, so the same λ holds it back 10⁶ times harder: mm at λ = 10⁴ "
+                "behaves like m at λ = 10⁻², the bias column aside). Where the ridge holds the plain error lags back, the ẽ features, to which "
+                "the internal model's poles give a large gain at ω_f, escape it and carry the prediction, and the internal model cuts the "
+                "error; where the ridge is weak the error lags alone continue the sinusoid and it adds nothing. The large cuts sit where the ridge "
+                "has already made the hybrid model several times worse than at a small λ (right): the internal model wins back part of what "
+                "the ridge took. Measured: "
+                + "; ".join(f"in {u} the largest cut is {v:.1f} % at λ = {lam:g}" for u, (v, lam) in best.items())
+                + f" (the seed: {PAPER_SEC31_REDUCTION_PCT} % at λ = 0.01, which its SI implementation most likely had)."
+            )
+        )
 
     def summary(r):
         return {
@@ -118,6 +177,15 @@ def sec31_section(base, variants=(), *, title):
         }
 
     metrics = {"paper_reduction_pct": PAPER_SEC31_REDUCTION_PCT, "base": summary(base), "variants": [summary(v) for v in variants]}
+    if scan is not None:
+        metrics["scan"] = {
+            "ridge_lambdas": list(scan.ridge_lambdas),
+            "feature_units": list(scan.feature_units),
+            "rms_physics_mm": scan.rms_physics_mm,
+            "reduction_pct": {u: [float(v) for v in scan.reduction_pct[i]] for i, u in enumerate(scan.feature_units)},
+            "rms_without_im_mm": {u: [float(v) for v in scan.rms_without_im_mm[i]] for i, u in enumerate(scan.feature_units)},
+            "rms_with_im_mm": {u: [float(v) for v in scan.rms_with_im_mm[i]] for i, u in enumerate(scan.feature_units)},
+        }
     return Section(title=title, blocks=tuple(blocks), metrics=metrics)
 
 
@@ -231,7 +299,7 @@ def twin_section(evaluations, *, title):
     blocks = [
         Text(
             f"Each axis's physics model x̂ = Ĝ x_c runs on the logged commands; the hybrid model (n_w = {s0['n_w']}, n2 = {s0['n2']}, n3 = {s0['n3']}, "
-            f"λ = {s0['ridge_lambda']:g}, f0 = {s0['forgetting']:g}) is fitted on the first {s0['train_fraction']:.0%} of each log and then runs on-line "
+            f"λ = {s0['ridge_lambda']:g}, f0 = {s0['forgetting']:g}, features in {s0.get('feature_unit', 'mm')}) is fitted on the first {s0['train_fraction']:.0%} of each log and then runs on-line "
             "over the rest, window by window (predict, then learn). Errors are x − prediction over that rest. The seed's §3.3 column is its "
             "reduction by the twin against the physics-based model (its own machine and models)."
         ),

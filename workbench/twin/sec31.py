@@ -173,3 +173,39 @@ def run_sec31(
         resets=resets,
         health=health,
     )
+
+
+@dataclass(frozen=True)
+class Sec31Scan:
+    """The study at one set of settings (``base``) over a grid of ridge λ × feature unit.
+
+    ``reduction_pct``, ``rms_without_im_mm``, ``rms_with_im_mm``: (units, lambdas) arrays (%, mm)."""
+
+    base: dict
+    ridge_lambdas: tuple
+    feature_units: tuple
+    rms_physics_mm: float
+    rms_without_im_mm: np.ndarray
+    rms_with_im_mm: np.ndarray
+
+    @property
+    def reduction_pct(self) -> np.ndarray:
+        """(units, lambdas): how much the internal model cuts the RMS prediction error (%)."""
+        return 100.0 * (1.0 - self.rms_with_im_mm / self.rms_without_im_mm)
+
+
+def scan_sec31(base: dict, *, ridge_lambdas, feature_units=("mm", "m")) -> Sec31Scan:
+    """:func:`run_sec31` with the settings ``base`` (a :class:`Sec31Result`'s ``params``) at every
+    ridge λ of ``ridge_lambdas`` in every unit of ``feature_units``: the internal model's effect against
+    λ and the unit (issue 19)."""
+    lams, units = tuple(float(v) for v in ridge_lambdas), tuple(feature_units)
+    if not lams or not units:
+        raise TwinError("sec31 scan: expected at least one ridge λ and one feature unit")
+    without = np.empty((len(units), len(lams)))
+    with_im = np.empty_like(without)
+    physics = None
+    for i, u in enumerate(units):
+        for j, lam in enumerate(lams):
+            r = run_sec31(**{**base, "ridge_lambda": lam, "feature_unit": u})
+            without[i, j], with_im[i, j], physics = r.rms_without_im_mm, r.rms_with_im_mm, r.rms_physics_mm
+    return Sec31Scan(base=dict(base), ridge_lambdas=lams, feature_units=units, rms_physics_mm=physics, rms_without_im_mm=without, rms_with_im_mm=with_im)

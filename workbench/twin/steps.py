@@ -43,6 +43,21 @@ def sec31_run(*, trajectory, travel_mm, dwell_s, v_max_mm_s, a_max_m_s2, ts, wn,
     )  # fmt: skip
 
 
+@step(
+    produces="prediction_scan",
+    inputs={"base": Input("prediction_study", "the study whose settings are scanned")},
+    params={
+        "ridge_lambdas": Param("float[]", "the ridge λ values of the scan", default=(1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e4, 1e6), min=1e-12),
+        "feature_units": Param("str[]", "the twin's feature units of the scan", default=("mm", "m"), choices=("mm", "m")),
+    },
+)
+def sec31_scan(base, *, ridge_lambdas, feature_units):
+    """The §3.1 study at ``base``'s settings over ridge λ × feature unit: the internal model's effect against both."""
+    from workbench.twin.sec31 import scan_sec31
+
+    return scan_sec31(base.params, ridge_lambdas=ridge_lambdas, feature_units=feature_units)
+
+
 def _physics_model(step_name: str, model, nominal):
     """The one physics model Ĝ a step was given (identified or reference) and its label."""
     from workbench.errors import TwinError
