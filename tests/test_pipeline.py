@@ -520,6 +520,35 @@ def test_identify_feed_chirp_pipeline_reports_both_tests_against_the_truth(tmp_p
     assert text.count("Against the truth") == 2 and "Feed-chirp test" in text
 
 
+def test_own_machine_pipeline_runs_the_chain_on_a_machine_that_is_not_the_reference(tmp_path):
+    """Issue 19, item 3: pipelines/own_machine.toml on compliant_gantry (9000 rpm, 3 flutes, a 1 kHz
+    accelerometer 5 ms ahead): identification from its feed-chirp test, the machining comparison with
+    the internal model from the data (150 Hz and the tooth passing's alias at 50 Hz, labelled), the
+    report (about 30 s)."""
+    result = run_pipeline(load_pipeline(REPO / "pipelines" / "own_machine.toml"), tmp_path / "r", cache_dir=tmp_path / "c")
+    m = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]
+    for axis in ("x", "y"):
+        assert m["identification"][axis]["design"] == "feed-chirp" and m["identification"][axis]["truth"]["err_2_100"] < 0.05, axis
+    for name in ("machining_report", "identified_report"):
+        rep = m[name]
+        assert sorted(round(f, 3) for f in rep["settings"]["internal_model_hz"]) == [50.0, 150.0], name
+        assert rep["dt"]["audit_failures"] == 0 and rep["dt"]["completed"] and rep["dt"]["limits_within_1pct"], name
+    text = (result.out_dir / "report.md").read_text()
+    assert "3x spindle (450 Hz, above the Nyquist frequency: its alias), found in the pre-training cycle's prediction error" in text
+
+
+@pytest.mark.slow
+def test_a_loop_that_creeps_is_ended_with_a_message_instead_of_running_on(tmp_path):
+    """Found on own_machine.toml with 60 s tests: Ĝ identified from them is poor enough that every
+    plan creeps (p 0.002 after 4000 windows, 100000 allowed: hours). A run at under 1 % of the feed
+    limit for 200 windows is brought to rest and ends, not completed, saying why."""
+    plan = load_pipeline(REPO / "pipelines" / "own_machine.toml", overrides=["test_x.duration_s=60", "test_y.duration_s=60"])
+    result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
+    rep = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]["identified_report"]
+    for meth in ("physics", "dt"):
+        assert not rep[meth]["completed"] and "crept at under 1% of the feed limit for 200 windows" in rep[meth]["message"], meth
+
+
 def test_a_step_with_each_is_one_step_per_element_as_if_written_out(tmp_path):
     """`each` (issue 22): a list of inline tables, one step per element, its parameters and inputs
     over the group's shared ones, in the group's place; the group's name is not a step."""

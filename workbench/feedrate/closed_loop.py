@@ -66,6 +66,12 @@ class RunRecord:
         return np.vstack([zero, np.diff(self.x_d, 2, axis=0) / ts**2, zero])
 
 
+#: a run that has not moved for this many windows, or has moved at under CREEP_FEED_FRACTION of the
+#: feed limit on average over them, is ended (brought to rest, ``completed = False``, a message)
+STALL_WINDOWS = 200
+CREEP_FEED_FRACTION = 0.01
+
+
 def one_blas_thread(fn):
     """``fn`` run with BLAS on one thread (``threadpoolctl``): the loop's matrices are small, and more
     threads only add synchronization; one thread also makes the runs the same on any core count."""
@@ -159,6 +165,7 @@ class ClosedLoop:
         completed, message = True, ""
         over_run, abort = 0, False
         margin.misses = []  # each run measures its own (the calibration stays)
+        p_windows = []  # the path position run after each window
         health_from = {a: len(t.health_) for a, t in self.twins.items()} if self.twins is not None else {}
         for j in range(max_windows):
             t0 = time.perf_counter()
@@ -215,12 +222,24 @@ class ClosedLoop:
                 progress(f"{method}: window {j + 1}, p = {exec_hist[2]:.3f}{pace}; {t_said - t_start:.0f} s")
             moving = exec_hist[2] - exec_hist[0] > 0 or (self.n_ahead and np.ptp(np.concatenate([exec_hist, queued])) > 0)
             stopped_windows = 0 if moving else stopped_windows + 1
+            p_windows.append(exec_hist[2])
+            # creeping: moving, but for STALL_WINDOWS windows at under CREEP_FEED_FRACTION of the feed limit on average
+            creeping = (moving and len(p_windows) > STALL_WINDOWS and exec_hist[2] < 1.0 - 1e-12
+                        and (p_windows[-1] - p_windows[-1 - STALL_WINDOWS]) * self.L < CREEP_FEED_FRACTION * self.limits.v_max_mm_s * STALL_WINDOWS * n_w * ts)  # fmt: skip
             if (abort or exec_hist[2] >= 1.0 - 1e-12) and not moving:  # at rest: settle, then end
                 done_at = done_at if done_at is not None else j
                 if j - done_at >= settle:
                     completed = completed and not abort
                     break
-            elif stopped_windows > 200:
+            elif creeping and not abort:  # brake to rest along the last plan, then end (as a contour limit that cannot be met)
+                abort = True
+                message = (
+                    f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the plan crept at under "
+                    f"{CREEP_FEED_FRACTION:.0%} of the feed limit for {STALL_WINDOWS} windows ({STALL_WINDOWS * n_w * ts:.0f} s"
+                    + (f"; last: predicted contour error {exceeded[-1]['predicted_mm']:.4g} mm > limit {exceeded[-1]['limit_mm']:.4g} mm" if exceeded else "")
+                    + "); the machine was brought to rest"
+                )
+            elif stopped_windows > STALL_WINDOWS:
                 last = "no progress"
                 if exceeded and (not fallbacks or exceeded[-1]["window"] > fallbacks[-1]["window"]):
                     last = f"predicted contour error {exceeded[-1]['predicted_mm']:.4g} mm > limit {exceeded[-1]['limit_mm']:.4g} mm"
