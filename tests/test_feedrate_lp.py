@@ -35,7 +35,9 @@ def _window(path, n, p0, rng, contour: bool):
 
 
 def _pair(form, n_h, **kw):
-    """(the cvxpy reference, the HiGHS formulation) of ``form``: per sample or B-spline coefficients."""
+    """(the cvxpy reference, the HiGHS formulation) of ``form``: per sample or B-spline coefficients
+    (without path-jerk smoothing unless given)."""
+    kw.setdefault("smoothing", 0.0)
     if form == "samples":
         return WindowLP(n_h, **kw), MatrixLP(n_h, **kw)
     return WindowLP(n_h, knot_spacing=5, **kw), SplineLP(n_h, knot_spacing=5, **kw)
@@ -83,7 +85,7 @@ def test_contour_rows_over_the_rest_after_the_horizon_agree_between_solvers(form
     L = path.length_mm
     rng = np.random.default_rng(2)
     data = _window(path, 60, 0.3, rng, True)
-    free = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5).solve(data)
+    free = MatrixLP(60, ts=TS, length_mm=L, limits=lim, contour_slack=0.5, smoothing=0.0).solve(data)
     # rows at rest that hold the progress: |Σp - target| <= E_max (1 + slack), the target between the trust region's floor and the free plan's
     target = 0.5 * (free.p.sum() + data.p_lo.sum())
     rest = WindowData(**{**data.__dict__, "C": np.vstack([data.C, np.ones((30, 60))]), "d": np.concatenate([data.d, np.full(30, -target)])})

@@ -111,7 +111,7 @@ def test_booleans_are_not_numbers_and_integers_are_floats():
 def test_every_step_is_documented_and_the_readme_reference_is_current():
     reg = registry()
     assert list(reg) == [
-        "frf_test_log", "run_log", "axis_model", "order_scan", "nominal_model", "sec31_run", "twin_evaluation",
+        "frf_test_log", "run_log", "axis_model", "order_scan", "nominal_model", "sec31_run", "sec31_scan", "twin_evaluation",
         "precompensation_check", "feedrate_comparison", "time_optimal_bound", "identification_section", "sec31_section", "twin_section",
         "precompensation_section", "feedrate_section", "paper_summary", "tolerance_sweep_section",
     ]  # fmt: skip

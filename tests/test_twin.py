@@ -315,15 +315,15 @@ def test_sec31_pipeline_runs_and_reports_ours_beside_the_paper(tmp_path):
 def test_twin_steps_refuse_ambiguous_physics_models_and_spindle_harmonics_without_a_spindle():
     from workbench.identify.steps import nominal_model
     from workbench.ingest.steps import run_log
-    from workbench.twin.steps import precompensation_check, twin_evaluation
+    from workbench.pipeline.registry import call_step
+    from workbench.twin.steps import precompensation_check
 
     air = run_log(REPO / "datasets" / "butterfly_air.mcap", salvage=False)
     g = nominal_model(REPO / "datasets" / "machines" / "reference_machine.toml", axis="x")
-    kw = dict(axis="x", n_w=30, n2=2, n3=30, ridge_lambda=0.01, forgetting=1.0, train_fraction=0.2, omegas_hz=None, spindle_harmonics=None)
     with pytest.raises(TwinError, match="give exactly one physics model"):
-        twin_evaluation(air, None, None, **kw)
+        call_step("twin_evaluation", air, None, None, axis="x")
     with pytest.raises(TwinError, match="the log has no spindle speed"):
-        twin_evaluation(air, None, g, **dict(kw, spindle_harmonics=(1, 2)))
+        call_step("twin_evaluation", air, None, g, axis="x", spindle_harmonics=(1, 2))
     with pytest.raises(TwinError, match="no axis 'z'"):
         precompensation_check(air, None, g, axis="z", degree=5, knot_spacing=8, window=30, preview=None, n_trunc=None)
 

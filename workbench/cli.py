@@ -16,6 +16,8 @@ PART_NAMES = ("mode", "lag", "friction", "cutting", "accel_noise", "accel_bias",
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from workbench.feedrate.settings import LIMITS
+    from workbench.identify.settings import IDENTIFY
     from workbench.machine.spec import FEED_CHIRP_DEFAULTS, FRF_DESIGNS
 
     parser = argparse.ArgumentParser(
@@ -106,7 +108,7 @@ def _build_parser() -> argparse.ArgumentParser:
     view.add_argument("log", metavar="RUN|LOG", help="run log file, or the name of a run of datasets/catalog.toml (e.g. butterfly_air)")
     view.add_argument("--save", metavar="FILE.rrd", help="output recording (default: beside the input, suffix .rrd)")
     view.add_argument("--spawn", action="store_true", help="also open the Rerun viewer (needs a display)")
-    view.add_argument("--tolerance-mm", type=float, default=0.15, metavar="MM", help="contour error shown red from here on (default 0.15)")
+    add_setting_flags(view, LIMITS, ["tolerance_mm"])  # the contour error shown red from here on
     view.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
     view.add_argument("--salvage", action="store_true", help="keep the readable prefix of a truncated or damaged MCAP file")
     view.add_argument("--force", action="store_true", help="replace an existing output file")
@@ -136,26 +138,13 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     ident.add_argument("log", metavar="LOG", help="run log file (MCAP, CSV, Parquet)")
     ident.add_argument("--axis", default="auto", metavar="AXIS", help="axis to identify, 'all', or 'auto' (default: every axis the test excites)")
-    ident.add_argument("--orders", default="3,4", metavar="NB,NA", help="numerator and denominator orders in z (default 3,4 as Eq. 16)")
-    ident.add_argument("--band-hz", default="2,200", metavar="LO,HI", help="fitted band in Hz (default 2,200)")
+    add_setting_flags(ident, IDENTIFY, ["orders", "band_hz"])
     ident.add_argument("--out", metavar="FILE", help="model file (default model.json; with several axes model_<axis>.json)")
     ident.add_argument("--plot", choices=("svg", "png", "none"), default="svg", help="Bode figure beside the model (default svg)")
-    ident.add_argument("--method", choices=("auto", "sampled", "frf"), default="auto", help="final model: sampled-data refinement or the FRF fit (default auto)")
     ident.add_argument("--scan", action="store_true", help="also fit orders (n-1,n) and (n,n), n = 1..8, and print the fit error against order")
-    ident.add_argument("--segment-s", type=float, default=4.0, metavar="S", help="Welch segment length (default 4 s: 0.25 Hz resolution)")
-    ident.add_argument("--overlap", type=float, default=0.5, help="Welch segment overlap (default 0.5)")
-    ident.add_argument("--window", default="hann", help="Welch window (scipy name, default hann)")
-    ident.add_argument("--min-coherence", type=float, default=0.8, help="points below this coherence are left out of the fit (default 0.8)")
-    ident.add_argument("--weighting", choices=("auto", "coherence", "inverse-variance", "standard-error"), default="auto",
-                       help="FRF-fit weights: coherence (even relative error where coherent), inverse-variance (favours the cleanest points), "
-                       "standard-error (maximum likelihood, for a feed-chirp test's FRF, which carries its standard error); auto (default): "
-                       "standard-error when the FRF has one, else coherence")
-    ident.add_argument("--encoder-resolution-mm", type=float, default=1e-3, metavar="Q", help="the encoders' quantization step (default 0.001 mm): "
-                       "their noise in the sampled-data refinement and the floor of their noise in a feed-chirp FRF")
-    ident.add_argument("--static-gain", type=float, metavar="G", help="hold the model's static gain G(1) at G (default: free for a plain chirp, "
-                       "measured by the encoders for a feed-chirp test)")
-    ident.add_argument("--max-gap-ms", type=float, default=0.0, help="longest gap allowed in either stream (default 0)")
-    ident.add_argument("--clock-drift-ppm", type=float, metavar="PPM", help="fix the accelerometer clock drift instead of estimating it")
+    add_setting_flags(ident, IDENTIFY, ["method", "segment_s", "overlap", "window", "min_coherence", "weighting", "encoder_resolution_mm", "static_gain"])
+    ident.add_argument("--max-gap-ms", type=float, default=IDENTIFY.max_gap_s * 1e3, help=f"longest gap allowed in either stream, ms (default {IDENTIFY.max_gap_s * 1e3:g})")
+    add_setting_flags(ident, IDENTIFY, ["clock_drift_ppm"])
     ident.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
     ident.add_argument("--force", action="store_true", help="replace existing output files")
     ident.set_defaults(func=_cmd_identify)
@@ -676,6 +665,44 @@ def _cmd_convert(args) -> int:
           f"{f', {run.accel_t_dev_s.size} accelerometer samples' if run.has_accel else ''})")
     _write_log(run, out, args.to, args.encoding, args.force)
     return 0
+
+
+def add_setting_flags(parser, settings, names, *, skip_help_default: bool = False) -> None:
+    """Flags ``--NAME-WITH-DASHES`` for the fields ``names`` of a settings class or instance
+    (:mod:`workbench.settings`): type, default, choices and help from the one declaration; a value
+    outside the setting's range is refused by argparse (one line, exit 2). A list setting is given as
+    ``A,B`` and reaches the command as that text (see :func:`_pair`)."""
+    from workbench.settings import SettingError, check, specs
+
+    all_specs = specs(settings)
+    for name in names:
+        s = all_specs[name]
+        base = s.kind.split("[")[0]
+        is_list = s.kind.endswith("]")
+        conv = {"int": int, "float": float, "str": str}[base]
+
+        def typed(text, s=s, conv=conv):
+            try:
+                v = conv(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"expected {'an integer' if conv is int else 'a number'}, found {text!r}") from None
+            try:
+                return check(settings, s.name, v)
+            except SettingError as exc:
+                raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[1]) from None
+
+        default = ",".join(f"{v:g}" for v in s.default) if is_list and s.default is not None else s.default
+        shown = "" if default is None or skip_help_default else f" (default {default})"
+        unit = f", {s.unit}" if s.unit else ""
+        kw = {"default": default, "help": f"{s.doc}{unit}{shown}"}
+        if is_list:
+            kw["metavar"] = "A,B" if s.kind.endswith("[2]") else "A,..."
+        elif s.choices:
+            kw["choices"] = s.choices
+        else:
+            kw["type"] = typed
+            kw["metavar"] = name.upper().split("_")[-1] if base != "str" else None
+        parser.add_argument("--" + name.replace("_", "-"), **{k: v for k, v in kw.items() if v is not None or k == "default"})
 
 
 def _pair(text: str, what: str, kind):

@@ -30,7 +30,9 @@ import numpy as np
 
 from workbench.errors import FeedrateError  # noqa: F401  (raised here; its home is workbench.errors, below every feedrate module)
 from workbench.feedrate.lp import Limits
+from workbench.feedrate.settings import LIMITS, LOOP
 from workbench.path.distance import PathDistance
+from workbench.twin.settings import TWIN
 
 
 @dataclass
@@ -97,7 +99,9 @@ class ClosedLoop:
     takes a window of commands and returns the encoders; the loop never builds one).
     """
 
-    def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = 30, n_tail: int = 30, n_relin: int = 12, twins: dict | None = None, solver: str = "spline", knot_spacing: int = 5, linearization: str = "sequential", margin: float = 0.005, tolerance_mm: float | None = None, margin_windows: int = 20, contour_slack: float = float("inf"), smoothing: float = 3.0, infeasible_windows: int = 10, lookahead: bool = True, plant_models: dict | None = None, margin_quantile: float = 1.0, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):
+    def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = TWIN.n_w, n_tail: int = LOOP.n_tail, n_relin: int = LOOP.n_relin, twins: dict | None = None, solver: str = LOOP.lp, knot_spacing: int = LOOP.knot_spacing,
+                 linearization: str = LOOP.linearization, aim_below: float = LOOP.aim_below, tolerance_mm: float | None = None, margin_windows: int = LOOP.margin_windows, contour_slack: float = LOOP.contour_slack, smoothing: float = LOOP.smoothing,
+                 infeasible_windows: int = LOOP.infeasible_windows, lookahead: bool = LOOP.lookahead, plant_models: dict | None = None, margin_quantile: float = LOOP.margin_quantile, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):  # fmt: skip
         from workbench.feedrate.margin import ContourMargin
         from workbench.feedrate.plant import Plant
         from workbench.feedrate.planner import WindowPlanner
@@ -127,7 +131,7 @@ class ClosedLoop:
         self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models)
         self.twins = twins
         self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_tail=n_tail, n_rest=self.n_rest, n_relin=n_relin, solver=solver, knot_spacing=knot_spacing, linearization=linearization,
-                                     margin=margin, contour_slack=contour_slack, smoothing=smoothing)  # fmt: skip
+                                     aim_below=aim_below, contour_slack=contour_slack, smoothing=smoothing)  # fmt: skip
         self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=margin_windows, quantile=margin_quantile, calibration=calibration_misses)
         self.distance = PathDistance(path) if np.isfinite(limits.e_max_mm) else None  # the misses are measured either way (reported)
         self.contour_slack = contour_slack
@@ -277,7 +281,7 @@ class ClosedLoop:
         )
 
 
-def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: float, a_max_mm_s2: float, jerk_time_s: float = 0.02, seed: int = 0, parts=None, dwell_s: float = 0.2) -> RunRecord:
+def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: float, a_max_mm_s2: float, jerk_time_s: float = LIMITS.jerk_time_s, seed: int = 0, parts=None, dwell_s: float = 0.2) -> RunRecord:
     """A jerk-limited trapezoidal feed (curvature slow-downs) through LPFBS on the machine."""
     from workbench.feedrate.profile import curvature_limited
     from workbench.machine import Parts, SimulatedMachine

@@ -20,8 +20,10 @@ from workbench.path.distance import PathDistance
 from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
 from workbench.feedrate.plant import SimulatedPlant
+from workbench.feedrate.settings import LIMITS, LOOP, METHODS, LoopSettings
+from workbench.settings import check
+from workbench.twin.settings import TWIN
 
-METHODS = ("conservative", "physics", "dt", "oracle")
 #: seed §3.3: DT-based cycle time against the conservative method's, and the physics-based verdict
 PAPER = {**{sc: {"dt_faster_than_conservative_pct": pct} for sc, pct in _seed.SEC33_DT_FASTER_PCT.items()}, "compute_s_machining": _seed.SEC33_COMPUTE_S_MACHINING}
 
@@ -111,7 +113,7 @@ def internal_model_from_data(errors: np.ndarray, ts: float, spindle_rpm: float) 
     return harmonics, sources + [f"dropped: {n}" for n in notes] + sorted(set(other))
 
 
-def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: int, n3: int, ridge_lambda: float, forgetting: float, omegas, lags: str, lead: int, n_w: int, feature_unit: str = "mm") -> tuple[dict, dict]:
+def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: int, n3: int, ridge_lambda: float, forgetting: float, omegas, lags: str, lead: int, n_w: int, feature_unit: str) -> tuple[dict, dict]:
     """Per axis a hybrid model fitted (ridge) on a recorded cycle (``x_pred``: the servo model's
     prediction, ``x_enc``: the encoders, (N, 2) mm), the DT's pre-training (seed §3.3). With
     ``lags = "validated"`` each axis's n2 is chosen by :func:`~workbench.twin.hybrid.select_n2` on
@@ -121,8 +123,7 @@ def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: in
     from workbench.errors import FeedrateError
     from workbench.twin.hybrid import N2_CANDIDATES, HybridModel, select_n2
 
-    if lags not in ("validated", "fixed"):
-        raise FeedrateError(f"twin_lags {lags!r}: expected validated or fixed")
+    check(LoopSettings, "twin_lags", lags, error=FeedrateError)
     kw = {"ridge_lambda": ridge_lambda, "forgetting": forgetting, "internal_model_omegas": omegas or None, "ts": ts, "feature_unit": feature_unit}
     twins, choices = {}, {}
     for i, a in enumerate("xy"):
@@ -174,28 +175,28 @@ def run_comparison(
     scenario: str,
     limits: Limits,
     tolerance_mm: float,
-    n_w: int = 30,
-    n_tail: int = 30,
-    n2: int = 2,
-    n3: int = 30,
-    ridge_lambda: float = 0.01,
-    forgetting: float = 1.0,
-    feature_unit: str = "mm",
+    n_w: int = TWIN.n_w,
+    n_tail: int = LOOP.n_tail,
+    n2: int = TWIN.n2,
+    n3: int = TWIN.n3,
+    ridge_lambda: float = TWIN.ridge_lambda,
+    forgetting: float = TWIN.forgetting,
+    feature_unit: str = TWIN.feature_unit,
     omegas=None,
     methods=METHODS,
     seed: int = 0,
-    jerk_time_s: float = 0.02,
-    bisection_steps: int = 8,
+    jerk_time_s: float = LIMITS.jerk_time_s,
+    bisection_steps: int = LOOP.bisection_steps,
     audit_every: bool = True,
-    margin: str = "adaptive",
-    margin_quantile: float = 1.0,
-    twin_lags: str = "validated",
-    contour_slack: float = float("inf"),
-    smoothing: float = 3.0,
-    lookahead: bool = True,
-    solver: str = "spline",
-    knot_spacing: int = 5,
-    linearization: str = "sequential",
+    margin: str = LOOP.margin,
+    margin_quantile: float = LOOP.margin_quantile,
+    twin_lags: str = LOOP.twin_lags,
+    contour_slack: float = LOOP.contour_slack,
+    smoothing: float = LOOP.smoothing,
+    lookahead: bool = LOOP.lookahead,
+    solver: str = LOOP.lp,
+    knot_spacing: int = LOOP.knot_spacing,
+    linearization: str = LOOP.linearization,
     progress=None,
 ) -> Comparison:
     """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ.
@@ -209,8 +210,7 @@ def run_comparison(
     from workbench.errors import FeedrateError
     from workbench.identify.tffit import filter_from_rest
 
-    if margin not in ("adaptive", "fixed"):
-        raise FeedrateError(f"margin {margin!r}: expected adaptive or fixed")
+    check(LoopSettings, "margin", margin, error=FeedrateError)
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise FeedrateError(f"methods: unknown {unknown[0]!r}; expected some of {', '.join(METHODS)}")

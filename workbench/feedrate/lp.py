@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.feedrate.settings import LOOP
+
 
 def _soft_fraction(contour_slack: float) -> float:
     """The slack fraction a contour row's penalty is scaled by (an unbounded slack: as 10 %)."""
@@ -98,7 +100,7 @@ class Solution:
 class WindowLP:
     """The LP of one window, built once (DPP); :meth:`solve` sets the parameters and solves."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int | None = None):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int | None = None):
         import cvxpy as cp
 
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
@@ -349,7 +351,7 @@ class MatrixLP:
     without contour rows, 5.8 ms with). Variables ``[p, slack_accel_x, slack_accel_y, (slack_jerk_x,
     _y), (slack_contour)]``."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None):
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
@@ -493,7 +495,7 @@ class SplineLP:
     (sj_x, sj_y), (sc: n_contour), (w: spans)]``.
     """
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float = 0.0, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int = 5):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int = LOOP.knot_spacing):
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))

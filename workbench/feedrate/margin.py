@@ -14,15 +14,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench.feedrate.settings import LOOP
+
 
 class ContourMargin:
     """The contour limit (mm) window by window; :meth:`record` adds a window's misses."""
 
-    def __init__(self, e_max_mm: float, *, tolerance_mm: float | None = None, windows: int = 20, quantile: float = 1.0, calibration: np.ndarray | None = None):
+    def __init__(self, e_max_mm: float, *, tolerance_mm: float | None = None, windows: int = LOOP.margin_windows, quantile: float = LOOP.margin_quantile, calibration: np.ndarray | None = None):
         from workbench.errors import FeedrateError
 
-        if tolerance_mm is not None and not (0.0 < quantile <= 1.0):
-            raise FeedrateError(f"margin_quantile: expected a quantile in (0, 1], found {quantile!r}")
+        from workbench.feedrate.settings import LoopSettings
+        from workbench.settings import check
+
+        if tolerance_mm is not None:  # the range of LoopSettings.margin_quantile
+            check(LoopSettings, "margin_quantile", quantile, error=FeedrateError)
         self.e_max_mm, self.tolerance_mm, self.windows, self.quantile = e_max_mm, tolerance_mm, windows, quantile
         self.calibration = None if calibration is None or not np.size(calibration) else np.asarray(calibration, dtype=float)
         self.misses: list[np.ndarray] = []  # per window run: measured distance - planned |ε̃| (mm)

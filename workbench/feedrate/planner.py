@@ -20,7 +20,7 @@ affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, 
 
 The LP (:mod:`workbench.feedrate.lp`: :class:`~workbench.feedrate.lp.SplineLP`,
 :class:`~workbench.feedrate.lp.MatrixLP` or the cvxpy reference
-:class:`~workbench.feedrate.lp.WindowLP`) aims at the limits less ``margin`` and may use a
+:class:`~workbench.feedrate.lp.WindowLP`) aims at the limits less ``aim_below`` and may use a
 bounded slack up to the limits plus 1 %: the tolerance the true path is held to
 (:func:`workbench.feedrate.constraints.true_path_violations`).
 """
@@ -33,6 +33,7 @@ import numpy as np
 
 from workbench.feedrate.constraints import true_path_violations
 from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit
+from workbench.feedrate.settings import LOOP
 
 SOLVERS = {"spline": SplineLP, "highs": MatrixLP, "cvxpy": WindowLP}
 LINEARIZATIONS = ("free", "sequential")
@@ -45,8 +46,8 @@ class WindowPlanner:
     set by the loop before each :meth:`plan` (the adaptive margin's).
     """
 
-    def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = 12, solver: str = "spline", knot_spacing: int = 5,
-                 linearization: str = "sequential", margin: float = 0.005, contour_slack: float = float("inf"), smoothing: float = 3.0):  # fmt: skip
+    def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = LOOP.n_relin, solver: str = LOOP.lp, knot_spacing: int = LOOP.knot_spacing,
+                 linearization: str = LOOP.linearization, aim_below: float = LOOP.aim_below, contour_slack: float = LOOP.contour_slack, smoothing: float = LOOP.smoothing):  # fmt: skip
         from workbench.errors import FeedrateError
 
         if solver not in SOLVERS:
@@ -57,7 +58,7 @@ class WindowPlanner:
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
         self.n_w, self.n_h, self.n_rest, self.n_relin = n_w, n_w + n_tail, n_rest, n_relin
-        self.keep = 1.0 - margin
+        self.keep = 1.0 - aim_below
         keep = self.keep
         self.lp_limits = replace(
             limits,

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import IdentificationError
+from workbench.identify.settings import IDENTIFY
 from workbench.identify.frf import Frf, blend_frf, estimate_frf, estimate_frf_windows, parse_windows, quantization_floor, second_difference
 from workbench.identify.sampled import RefinementNotNeeded, SampledData, SampledFit, continuous_from_discrete, refine_sampled
 from workbench.identify.tffit import WEIGHTINGS, DiscreteModel, TfFit, discrete_response, filter_from_rest, fit_tf, padded_numerator
@@ -149,7 +150,7 @@ def upper_band_share(run, axis: str, band_hz: tuple[float, float]) -> float:
     return float(p[band & (f >= np.sqrt(max(lo, f[1]) * hi))].sum() / total)
 
 
-def check_test_log(run, axis: str, *, segment_s: float = 4.0, band_hz: tuple[float, float] | None = None) -> None:
+def check_test_log(run, axis: str, *, segment_s: float = IDENTIFY.segment_s, band_hz: tuple[float, float] | None = None) -> None:
     """Refuse a log that cannot give an identification of ``axis``, before any long work.
 
     No such axis, no accelerometer on it, no excitation (a constant command), shorter than two
@@ -216,18 +217,18 @@ def identify_axis(
     run,
     axis: str,
     *,
-    orders: tuple[int, int] = (3, 4),
-    band_hz: tuple[float, float] = (2.0, 200.0),
-    segment_s: float = 4.0,
-    overlap: float = 0.5,
-    window: str = "hann",
-    min_coherence: float = 0.8,
-    weighting: str = "auto",
-    method: str = "auto",
-    clock_drift_ppm: float | None = None,
-    encoder_resolution_mm: float = 1e-3,
-    max_gap_s: float = 0.0,
-    static_gain: float | None = None,
+    orders: tuple[int, int] = IDENTIFY.orders,
+    band_hz: tuple[float, float] = IDENTIFY.band_hz,
+    segment_s: float = IDENTIFY.segment_s,
+    overlap: float = IDENTIFY.overlap,
+    window: str = IDENTIFY.window,
+    min_coherence: float = IDENTIFY.min_coherence,
+    weighting: str = IDENTIFY.weighting,
+    method: str = IDENTIFY.method,
+    clock_drift_ppm: float | None = IDENTIFY.clock_drift_ppm,
+    encoder_resolution_mm: float = IDENTIFY.encoder_resolution_mm,
+    max_gap_s: float = IDENTIFY.max_gap_s,
+    static_gain: float | None = IDENTIFY.static_gain,
     progress=None,
 ) -> AxisModel:
     """Identify ``G_axis(z)`` of orders ``orders`` = (nb, na) from an identification test log (see the module doc).

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import IdentificationError
+from workbench.identify.settings import IDENTIFY
 
 __all__ = ["Frf", "IdentificationError", "estimate_frf", "second_difference"]
 
@@ -60,9 +61,9 @@ def estimate_frf(
     y: np.ndarray,
     ts: float,
     *,
-    segment_s: float = 4.0,
-    overlap: float = 0.5,
-    window: str = "hann",
+    segment_s: float = IDENTIFY.segment_s,
+    overlap: float = IDENTIFY.overlap,
+    window: str = IDENTIFY.window,
 ) -> Frf:
     """H1, H2 and coherence of ``y`` against ``u`` (both (N,), uniform at ``ts``), Welch-averaged.
 

@@ -15,7 +15,8 @@ import numpy as np
 
 from workbench.identify.tffit import DiscreteModel, OrderScan
 from workbench.pipeline.registry import step
-from workbench.pipeline.schema import Input, Param
+from workbench.identify.settings import IDENTIFY
+from workbench.pipeline.schema import Input, Param, params_from
 
 
 @dataclass(frozen=True)
@@ -44,18 +45,7 @@ class NominalModel(DiscreteModel):
     inputs={"run": Input("run_log", "the swept-sine test log of the axis (commands, encoders, accelerometer)")},
     params={
         "axis": Param("str", "the axis to identify, e.g. \"x\""),
-        "orders": Param("int[2]", "numerator and denominator orders [nb, na] in z (Eq. 16 is [3, 4])", default=[3, 4], min=0, max=20),
-        "band_hz": Param("float[2]", "the fitted band [lo, hi]", default=[2.0, 200.0], unit="Hz", min=0.0),
-        "segment_s": Param("float", "Welch segment length (frequency resolution 1/segment_s)", default=4.0, unit="s", min=0.01),
-        "overlap": Param("float", "Welch segment overlap, as a fraction", default=0.5, min=0.0, max=0.95),
-        "window": Param("str", "Welch window (any scipy.signal window name)", default="hann"),
-        "min_coherence": Param("float", "points with a lower coherence are left out of the fit", default=0.8, min=0.0, max=0.999),
-        "weighting": Param("str", "weights of the FRF fit: auto is standard-error (maximum likelihood) for a feed-chirp test's FRF, which carries its standard error, else coherence", default="auto", choices=("auto", "coherence", "inverse-variance", "standard-error")),
-        "method": Param("str", "final model: sampled-data refinement when it applies (auto), forced, or the FRF fit", default="auto", choices=("auto", "sampled", "frf")),
-        "clock_drift_ppm": Param("float", "hold the accelerometer clock drift fixed instead of estimating it", unit="ppm", optional=True),
-        "encoder_resolution_mm": Param("float", "encoder quantization step (its noise in the refinement)", default=1e-3, unit="mm", min=1e-9),
-        "max_gap_s": Param("float", "longest gap allowed in either stream", default=0.0, unit="s", min=0.0),
-        "static_gain": Param("float", "hold the model's static gain Ĝ(1) at this value (1: a position loop with integral action; the acceleration FRF of a plain chirp does not fix it); none: free for a plain chirp, measured by the encoders for a feed-chirp test", optional=True),
+        **params_from(IDENTIFY),
     },
 )
 def axis_model(run, *, axis, orders, band_hz, segment_s, overlap, window, min_coherence, weighting, method, clock_drift_ppm, encoder_resolution_mm, max_gap_s, static_gain, progress=None):
@@ -86,7 +76,7 @@ def axis_model(run, *, axis, orders, band_hz, segment_s, overlap, window, min_co
     inputs={"model": Input("axis_model", "the identified axis (its measured FRF and fit settings are used)")},
     params={
         "max_order": Param("int", "fit orders (n-1, n) and (n, n) for n = 1 .. max_order", default=8, min=1, max=16),
-        "band_hz": Param("float[2]", "the fitted band (default: the model's)", unit="Hz", optional=True, min=0.0),
+        **params_from(IDENTIFY, ["band_hz"], unset=("band_hz",), docs={"band_hz": "default: the model's"}),
     },
 )
 def order_scan(model, *, max_order, band_hz, progress=None):
@@ -105,7 +95,7 @@ def order_scan(model, *, max_order, band_hz, progress=None):
         model.frf,
         cand,
         band_hz=band,
-        min_coherence=float(model.settings.get("min_coherence", 0.8)),
+        min_coherence=float(model.settings.get("min_coherence", IDENTIFY.min_coherence)),
         weighting=model.frf_fit.settings["weighting"] if model.frf_fit is not None else model.settings.get("weighting", "coherence"),
         static_gain=model.frf_fit.settings.get("static_gain") if model.frf_fit is not None else None,
     )

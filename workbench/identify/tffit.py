@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.identify.frf import Frf, IdentificationError
+from workbench.identify.settings import IDENTIFY
 
 
 @dataclass(frozen=True)
@@ -173,13 +174,13 @@ def fit_tf(
     nb: int,
     na: int,
     *,
-    band_hz: tuple[float, float] = (2.0, 200.0),
-    min_coherence: float = 0.8,
+    band_hz: tuple[float, float] = IDENTIFY.band_hz,
+    min_coherence: float = IDENTIFY.min_coherence,
     estimator: str = "h1",
     sk_iterations: int = 20,
     refine: bool = True,
     min_share: float = 0.05,
-    weighting: str = "coherence",
+    weighting: str = IDENTIFY.weighting,
     stabilize: str = "constrain",
     static_gain: float | None = None,
 ) -> TfFit:

@@ -179,3 +179,22 @@ class StepSpec:
     inputs: dict[str, Input] = field(default_factory=dict)
     params: dict[str, Param] = field(default_factory=dict)
     takes_progress: bool = False
+
+
+def params_from(settings, names=None, *, doc_prefix: str = "", docs: dict | None = None, unset=()) -> dict[str, Param]:
+    """Pipeline parameters generated from a settings class or instance (:mod:`workbench.settings`):
+    each field's kind, default (an instance's value), unit, range and help, so that a step declares
+    none of them again. ``names``: the fields to take, in this order (default: all); ``doc_prefix``
+    goes before each help text (e.g. ``"twin: "``); ``docs``: help texts of a step's own, by name,
+    appended after the setting's; ``unset``: names whose parameter defaults to none (optional: the
+    step then takes a value of its own, which its ``docs`` entry says)."""
+    from workbench.settings import specs
+
+    all_specs = specs(settings)
+    out = {}
+    for name in names if names is not None else all_specs:
+        s = all_specs[name]
+        default = None if name in unset else (list(s.default) if isinstance(s.default, tuple) else s.default)
+        doc = doc_prefix + s.doc + (f" ({docs[name]})" if docs and name in docs else "")
+        out[name] = Param(s.kind, doc, default=default, unit=s.unit, optional=s.optional or name in unset, choices=s.choices, min=s.min, max=s.max, finite=s.finite)
+    return out

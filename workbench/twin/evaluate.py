@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import TwinError
+from workbench.twin.settings import TWIN
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,12 @@ class TwinEvaluation:
         return 100.0 * (1 - self.rms_hybrid_im_mm / self.rms_hybrid_mm)
 
 
-def evaluate_twin(run, axis: str, num, den, *, n_w: int = 30, n2: int = 2, n3: int = 30, ridge_lambda: float = 0.01, forgetting: float = 1.0, train_fraction: float = 0.2, omegas=None, feature_unit: str = "mm") -> TwinEvaluation:
+#: the share of a log the twin is fitted on before it runs on-line over the rest
+TRAIN_FRACTION = 0.2
+
+
+def evaluate_twin(run, axis: str, num, den, *, n_w: int = TWIN.n_w, n2: int = TWIN.n2, n3: int = TWIN.n3, ridge_lambda: float = TWIN.ridge_lambda, forgetting: float = TWIN.forgetting,
+                  train_fraction: float = TRAIN_FRACTION, omegas=None, feature_unit: str = TWIN.feature_unit) -> TwinEvaluation:  # fmt: skip
     """Physics-only, hybrid, and hybrid with internal model on one axis of ``run``.
 
     The models are fitted (ridge) on the first ``train_fraction`` of the log, then run on-line over

@@ -35,6 +35,8 @@ import numpy as np
 
 from workbench.errors import TwinError
 from workbench.twin.internal_model import InternalModel
+from workbench.settings import check
+from workbench.twin.settings import TWIN, TwinSettings
 
 
 @dataclass(frozen=True)
@@ -90,16 +92,16 @@ class HybridModel:
 
     def __init__(
         self,
-        n2: int = 2,
-        n3: int = 20,
+        n2: int = TWIN.n2,
+        n3: int = TWIN.n3,
         *,
-        ridge_lambda: float = 0.01,
-        forgetting: float = 1.0,
+        ridge_lambda: float = TWIN.ridge_lambda,
+        forgetting: float = TWIN.forgetting,
         internal_model_omegas=None,
         ts: float | None = None,
         max_trace: float = 1e8,
         max_cond: float = 1e15,
-        feature_unit: str = "mm",
+        feature_unit: str = TWIN.feature_unit,
     ):
         self.n2 = n2
         self.n3 = n3
@@ -118,14 +120,10 @@ class HybridModel:
 
     # ------------------------------------------------------------------ set-up
     def _check_params(self) -> InternalModel | None:
-        if not (isinstance(self.n2, int) and self.n2 >= 0 and isinstance(self.n3, int) and self.n3 >= 1):
-            raise TwinError(f"n2 >= 0 and n3 >= 1 (integers) expected, found n2={self.n2!r}, n3={self.n3!r}")
-        if not (self.ridge_lambda > 0):
-            raise TwinError(f"ridge_lambda: expected > 0, found {self.ridge_lambda!r}")
-        if not (0 < self.forgetting <= 1):
-            raise TwinError(f"forgetting: expected a factor in (0, 1], found {self.forgetting!r}")
-        if self.feature_unit not in self.UNITS:
-            raise TwinError(f"feature_unit: expected one of {', '.join(self.UNITS)}, found {self.feature_unit!r}")
+        if not (isinstance(self.n2, int) and isinstance(self.n3, int)):
+            raise TwinError(f"n2 and n3: expected integers, found n2={self.n2!r}, n3={self.n3!r}")
+        for name in ("n2", "n3", "ridge_lambda", "forgetting", "feature_unit"):  # the ranges of TwinSettings
+            check(TwinSettings, name, getattr(self, name), error=TwinError)
         if self.internal_model_omegas is None or len(np.atleast_1d(self.internal_model_omegas)) == 0:
             return None
         if self.ts is None:

@@ -20,11 +20,40 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import TwinError
+from workbench.settings import setting, settings
+from workbench.twin.settings import TwinSettings
 
 TRAJECTORIES = ("trapezoid", "scurve", "sine")
 
 
-def trajectory(kind: str, *, ts: float, v_max_mm_s: float = 100.0, a_max_m_s2: float = 1.0, travel_mm: float = 50.0, dwell_s: float = 0.1, jerk_time_s: float = 0.03) -> np.ndarray:
+@settings
+class Sec31Settings:
+    """The §3.1 study's set-up (seed §3.1, Eqs. 14-15; the choices the paper leaves open as in the
+    module doc). The twin's settings are :data:`SEC31_TWIN`."""
+
+    trajectory: str = setting("trapezoid", "the x-axis trajectory (Fig. 3 is not given: see workbench/twin/sec31.py)", choices=TRAJECTORIES)
+    travel_mm: float = setting(50.0, "travel out and back (trapezoid, scurve)", unit="mm", min=1e-3)
+    dwell_s: float = setting(0.1, "rest at each end", unit="s", min=0.0)
+    v_max_mm_s: float = setting(100.0, "maximum velocity of the trajectory", unit="mm/s", min=1e-3)
+    a_max_m_s2: float = setting(1.0, "maximum acceleration of the trajectory", unit="m/s²", min=1e-3)
+    ts: float = setting(0.002, "sample period", unit="s", min=1e-5)
+    wn: float = setting(157.0, "ωn of the physics model Ĥ", unit="rad/s", min=1e-3)
+    zeta: float = setting(0.05, "ζ of Ĥ", min=1e-4)
+    wn_ratio: float = setting(1.1, "ωn' / ωn of the true servo H", min=1e-3)
+    zeta_ratio: float = setting(0.9, "ζ' / ζ of H", min=1e-3)
+    omega_f: float = setting(523.6, "cutting-force frequency ω_f", unit="rad/s", min=1e-3)
+    x_f_gain_s: float = setting(0.01, "x_f = gain · ẋ_m · sin(ω_f t)", unit="s", min=0.0)
+    omega_error: float = setting(0.0, "relative error of the internal model's ω (0.05: 5 % high)", min=-0.5, max=0.5)
+    noise_mm: float = setting(0.0, "white measurement noise, standard deviation", unit="mm", min=0.0)
+
+
+#: the seed's §3.1 set-up
+SEC31 = Sec31Settings()
+#: the seed's §3.1 twin (its n_w = 20 and n3 = 20; §3.3 has 30 and 30)
+SEC31_TWIN = TwinSettings(n_w=20, n3=20)
+
+
+def trajectory(kind: str, *, ts: float, v_max_mm_s: float = SEC31.v_max_mm_s, a_max_m_s2: float = SEC31.a_max_m_s2, travel_mm: float = SEC31.travel_mm, dwell_s: float = SEC31.dwell_s, jerk_time_s: float = 0.03) -> np.ndarray:
     """One cycle of x_d (mm) at ``ts``: out by ``travel_mm`` and back, starting and ending at rest.
 
     ``trapezoid``: trapezoidal velocity (acceleration steps of ±a_max); ``scurve``: the same velocity
@@ -111,26 +140,26 @@ class Sec31Result:
 
 def run_sec31(
     *,
-    trajectory_kind: str = "trapezoid",
-    travel_mm: float = 50.0,
-    dwell_s: float = 0.1,
-    v_max_mm_s: float = 100.0,
-    a_max_m_s2: float = 1.0,
-    ts: float = 0.002,
-    wn: float = 157.0,
-    zeta: float = 0.05,
-    wn_ratio: float = 1.1,
-    zeta_ratio: float = 0.9,
-    omega_f: float = 523.6,
-    x_f_gain_s: float = 0.01,
-    n_w: int = 20,
-    n2: int = 2,
-    n3: int = 20,
-    ridge_lambda: float = 0.01,
-    forgetting: float = 1.0,
-    feature_unit: str = "mm",
-    omega_error: float = 0.0,
-    noise_mm: float = 0.0,
+    trajectory_kind: str = SEC31.trajectory,
+    travel_mm: float = SEC31.travel_mm,
+    dwell_s: float = SEC31.dwell_s,
+    v_max_mm_s: float = SEC31.v_max_mm_s,
+    a_max_m_s2: float = SEC31.a_max_m_s2,
+    ts: float = SEC31.ts,
+    wn: float = SEC31.wn,
+    zeta: float = SEC31.zeta,
+    wn_ratio: float = SEC31.wn_ratio,
+    zeta_ratio: float = SEC31.zeta_ratio,
+    omega_f: float = SEC31.omega_f,
+    x_f_gain_s: float = SEC31.x_f_gain_s,
+    n_w: int = SEC31_TWIN.n_w,
+    n2: int = SEC31_TWIN.n2,
+    n3: int = SEC31_TWIN.n3,
+    ridge_lambda: float = SEC31_TWIN.ridge_lambda,
+    forgetting: float = SEC31_TWIN.forgetting,
+    feature_unit: str = SEC31_TWIN.feature_unit,
+    omega_error: float = SEC31.omega_error,
+    noise_mm: float = SEC31.noise_mm,
     seed: int = 0,
 ) -> Sec31Result:
     """The study with these settings (defaults: the paper's); see the module doc."""

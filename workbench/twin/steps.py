@@ -3,36 +3,22 @@
 from __future__ import annotations
 
 from workbench.pipeline.registry import step
-from workbench.pipeline.schema import Input, Param
+from workbench.pipeline.schema import Input, Param, params_from
+from workbench.twin.evaluate import TRAIN_FRACTION
+from workbench.twin.sec31 import SEC31, SEC31_TWIN
+from workbench.twin.settings import TWIN
 
 
 @step(
     produces="prediction_study",
     params={
-        "trajectory": Param("str", "the x-axis trajectory (Fig. 3 is not given: see workbench/twin/sec31.py)", default="trapezoid", choices=("trapezoid", "scurve", "sine")),
-        "travel_mm": Param("float", "travel out and back (trapezoid, scurve)", default=50.0, unit="mm", min=1e-3),
-        "dwell_s": Param("float", "rest at each end", default=0.1, unit="s", min=0.0),
-        "v_max_mm_s": Param("float", "maximum velocity", default=100.0, unit="mm/s", min=1e-3),
-        "a_max_m_s2": Param("float", "maximum acceleration", default=1.0, unit="m/s²", min=1e-3),
-        "ts": Param("float", "sample period", default=0.002, unit="s", min=1e-5),
-        "wn": Param("float", "ωn of the physics model Ĥ", default=157.0, unit="rad/s", min=1e-3),
-        "zeta": Param("float", "ζ of Ĥ", default=0.05, min=1e-4),
-        "wn_ratio": Param("float", "ωn' / ωn of the true servo H", default=1.1, min=1e-3),
-        "zeta_ratio": Param("float", "ζ' / ζ of H", default=0.9, min=1e-3),
-        "omega_f": Param("float", "cutting-force frequency ω_f", default=523.6, unit="rad/s", min=1e-3),
-        "x_f_gain_s": Param("float", "x_f = gain · ẋ_m · sin(ω_f t)", default=0.01, unit="s", min=0.0),
-        "n_w": Param("int", "window (batch) length", default=20, min=1),
-        "n2": Param("int", "past steps of x̂ in the features (at most 1000)", default=2, min=0, max=1000),
-        "n3": Param("int", "past steps of e and ẽ in the features (at most 1000: RLS's P has (n2 + 2 n3 + 2)² entries, 32 MB there)", default=20, min=1, max=1000),
-        "ridge_lambda": Param("float", "ridge λ of the initialization", default=0.01, min=1e-12),
-        "forgetting": Param("float", "RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
-        "feature_unit": Param("str", "the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", default="mm", choices=("mm", "m")),
-        "omega_error": Param("float", "relative error of the internal model's ω (0.05: 5 % high)", default=0.0, min=-0.5, max=0.5),
-        "noise_mm": Param("float", "white measurement noise, standard deviation", default=0.0, unit="mm", min=0.0),
+        **params_from(SEC31, ["trajectory", "travel_mm", "dwell_s", "v_max_mm_s", "a_max_m_s2", "ts", "wn", "zeta", "wn_ratio", "zeta_ratio", "omega_f", "x_f_gain_s"]),
+        **params_from(SEC31_TWIN),
+        **params_from(SEC31, ["omega_error", "noise_mm"]),
         "seed": Param("int", "seed of the noise", default=0, min=0),
     },
 )
-def sec31_run(*, trajectory, travel_mm, dwell_s, v_max_mm_s, a_max_m_s2, ts, wn, zeta, wn_ratio, zeta_ratio, omega_f, x_f_gain_s, n_w, n2, n3, ridge_lambda, forgetting, omega_error, noise_mm, seed, feature_unit="mm"):
+def sec31_run(*, trajectory, travel_mm, dwell_s, v_max_mm_s, a_max_m_s2, ts, wn, zeta, wn_ratio, zeta_ratio, omega_f, x_f_gain_s, n_w, n2, n3, ridge_lambda, forgetting, omega_error, noise_mm, seed, feature_unit):
     """One run of the seed's §3.1 study: trained on one cycle, tested on the next, without and with the internal model."""
     from workbench.twin.sec31 import run_sec31
 
@@ -83,18 +69,13 @@ _PHYSICS_INPUTS = {
     },
     params={
         "axis": Param("str", "the axis"),
-        "n_w": Param("int", "window (batch) length", default=30, min=1),
-        "n2": Param("int", "past steps of x̂ in the features (at most 1000)", default=2, min=0, max=1000),
-        "n3": Param("int", "past steps of e and ẽ in the features (at most 1000: RLS's P has (n2 + 2 n3 + 2)² entries, 32 MB there)", default=30, min=1, max=1000),
-        "ridge_lambda": Param("float", "ridge λ of the initialization", default=0.01, min=1e-12),
-        "feature_unit": Param("str", "the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", default="mm", choices=("mm", "m")),
-        "forgetting": Param("float", "RLS forgetting factor f0", default=1.0, min=0.5, max=1.0),
-        "train_fraction": Param("float", "part of the log the models are fitted on before running on-line over the rest", default=0.2, min=0.01, max=0.9),
+        **params_from(TWIN),
+        "train_fraction": Param("float", "part of the log the models are fitted on before running on-line over the rest", default=TRAIN_FRACTION, min=0.01, max=0.9),
         "omegas_hz": Param("float[]", "internal-model frequencies (default: suggested from the training part's prediction error)", unit="Hz", optional=True, min=0.0),
         "spindle_harmonics": Param("int[]", "internal model at these multiples of the log's spindle speed instead", optional=True, min=1),
     },
 )
-def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_lambda, forgetting, train_fraction, omegas_hz, spindle_harmonics, feature_unit="mm"):
+def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_lambda, forgetting, train_fraction, omegas_hz, spindle_harmonics, feature_unit):
     """The twin's RMS prediction errors on one axis of a run: physics only, hybrid, hybrid with internal model."""
     import numpy as np
 

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.feedrate.settings import LIMITS
+
 APP_ID = "feedrate_twin"
 METHOD_LABELS = {"conservative": "conservative", "physics": "physics-based", "dt": "DT-based", "oracle": "oracle"}
 AXES = ("x", "y")
@@ -216,7 +218,7 @@ def _send_series(rec, entity: str, indexes, values, names, *, colors=None) -> No
     rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=v.ravel()).partition(lengths=[v.shape[1]] * v.shape[0]))
 
 
-def run_log_recording(run, out, *, clock=None, tolerance_mm: float = 0.15) -> int:
+def run_log_recording(run, out, *, clock=None, tolerance_mm: float = LIMITS.tolerance_mm) -> int:
     """Write a recorded run log (:class:`~workbench.ingest.schema.RunLog`) as an ``.rrd`` at
     ``out`` (a path; the caller makes it atomic) and return its size in bytes.
 

@@ -1,0 +1,56 @@
+"""The feedrate stage's settings, declared once (issue 22; see :mod:`workbench.settings`).
+
+:class:`LimitSettings`: the kinematic limits, the contour tolerance the measured error is judged
+against and the LP's contour limit E_max (the seed's: 30 mm/s, 1 m/s², 0.15 mm, E_max 0.12 mm with
+its 25 % safety factor, given explicitly where it is used). :class:`LoopSettings`: the closed loop's
+planner, margin and comparison. The twin's are :class:`workbench.twin.settings.TwinSettings`
+(its ``n_w`` is the loop's committed window). Units: mm, s; the step parameters' m/s² and m/s³ as
+named.
+"""
+
+from __future__ import annotations
+
+from workbench.settings import setting, settings
+
+#: the comparison's methods, in the order they are reported
+METHODS = ("conservative", "physics", "dt", "oracle")
+
+
+@settings
+class LimitSettings:
+    """The limits every method is held to."""
+
+    v_max_mm_s: float = setting(30.0, "feed limit", unit="mm/s", min=1e-3)
+    a_max_m_s2: float = setting(1.0, "axis acceleration limit", unit="m/s²", min=1e-3)
+    j_max_m_s3: float = setting(None, "axis jerk limit (none: no jerk rows)", kind="float", unit="m/s³", min=1e-3)
+    path_jerk_m_s3: float = setting(None, "jerk limit along the path for the LP methods (default: the conservative profile's, A_max over its 20 ms jerk time: 50 m/s³ at 1 m/s², so every method runs under the same kinematic limits; inf: no such rows)", kind="float", unit="m/s³", min=1e-3, finite=False)
+    jerk_time_s: float = setting(0.02, "the conservative profile's jerk time (its acceleration ramps)", unit="s", min=1e-4)
+    tolerance_mm: float = setting(0.15, "contour tolerance the measured error is judged against", unit="mm", min=0.0)
+    e_max_mm: float = setting(None, "contour limit of the LP (inf or left out: the purely kinematic optimum)", kind="float", unit="mm", min=0.0, finite=False)
+
+
+@settings
+class LoopSettings:
+    """The closed loop's settings: its planner (the window LP and its linearization), the contour margin and the comparison."""
+
+    n_tail: int = setting(30, "horizon beyond the window (it ends at rest)", min=3)
+    smoothing: float = setting(3.0, "LP cost of path jerk: a jerk of 50 m/s³ for one sample costs this many samples of travel at the feed limit (0: none; the solutions are then bang-bang)", min=0.0)
+    lookahead: bool = setting(True, "plan one window ahead of the machine, so that the pre-compensation sees a committed window of its future (without: command bursts at corners)")
+    margin: str = setting("adaptive", "DT and oracle: adaptive holds each window below the tolerance less the recent misses of the contour prediction (measured distance to the path minus the planned magnitude of ε̃), starting from the misses of the twin's validation on the pre-training cycle; fixed keeps e_max_mm (the seed's 25 % safety factor)", choices=("adaptive", "fixed"))
+    margin_quantile: float = setting(1.0, "adaptive margin: the quantile of the misses over the windows it remembers (margin_windows) taken off the tolerance (1: the largest)", min=0.5, max=1.0)
+    margin_windows: int = setting(20, "adaptive margin: the windows of misses it remembers", min=1)
+    twin_lags: str = setting("validated", "DT and oracle: validated chooses each axis's n2 by the one-standard-error rule on the horizon-long prediction error over the second half of the pre-training cycle (among 1, 2, 3, 4, 6, 8, 12, 16); fixed uses n2", choices=("validated", "fixed"))
+    lp: str = setting("spline", "the window LP's decision variable: spline, the path variable as cubic B-spline coefficients (every knot_spacing samples; every row still sampled at every sample); samples, one per sample (the issue-7 formulation, about 3x the solve time)", choices=("spline", "samples"))
+    knot_spacing: int = setting(5, "lp = spline: samples between knots (5: 15 coefficients over the 60-sample horizon, half the conservative profile's 20 ms jerk time)", min=1, max=30)
+    linearization: str = setting("sequential", "where each window's LP is linearized: sequential, a quick solve at the free run (accelerate over the window, brake in the tail) in a small trust region, then re-linearized at the plan until it settles (about 4 solves per window); free, first one solve at the free run over the whole horizon, taken where it holds on the true path (about 2 per window, half the compute; measured on three machines, benchmarks/results/bench_dt_targets_free.txt: the targets met in 5 of 6 cases as with the sequence, but more samples over where the sequence is marginal and cycles up to 2.7 % longer)", choices=("sequential", "free"))
+    n_relin: int = setting(12, "the sequence's largest number of re-linearizations per window", min=1)
+    aim_below: float = setting(0.005, "the LP aims at the acceleration, jerk and contour limits less this fraction (and may use up to the limits plus 1 %)", min=0.0, max=0.5)
+    contour_slack: float = setting(float("inf"), "the contour rows' slack bound as a fraction of E_max (inf: soft rows, an exact penalty)", min=0.0, finite=False)
+    infeasible_windows: int = setting(10, "a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)", min=1)
+    bisection_steps: int = setting(8, "conservative: bisection steps of the limits' scale", min=1, max=20)
+
+
+#: the product's limits (the seed's)
+LIMITS = LimitSettings()
+#: the product's closed loop
+LOOP = LoopSettings()

@@ -1,0 +1,27 @@
+"""The twin's settings, declared once (issue 22; see :mod:`workbench.settings`).
+
+:class:`TwinSettings`: the hybrid model's regression (seed Eqs. 1-6). Its defaults are the seed's
+§3.3 settings (n_w = 30, n2 = 2, n3 = 30, λ = 0.01, f0 = 1) in the product's feature unit (mm: see
+``docs/develop.md``, "The twin's feature unit"). The §3.1 study's own (n_w = 20, n3 = 20) are
+``workbench.twin.sec31.SEC31_TWIN``.
+"""
+
+from __future__ import annotations
+
+from workbench.settings import setting, settings
+
+
+@settings
+class TwinSettings:
+    """The hybrid model's settings (units: the regression's features in ``feature_unit``)."""
+
+    n_w: int = setting(30, "window: the samples the twin predicts and then learns at a time (the closed loop's committed window)", min=1)
+    n2: int = setting(2, "past steps of x̂ in the features, plus the current one (the seed's 2; at most 1000)", min=0, max=1000)
+    n3: int = setting(30, "past steps of e and ẽ in the features (at most 1000: RLS's P has (n2 + 2 n3 + 2)² entries, 32 MB there)", min=1, max=1000)
+    ridge_lambda: float = setting(0.01, "ridge λ of the initialization", min=1e-12)
+    forgetting: float = setting(1.0, "RLS forgetting factor f0", min=0.5, max=1.0)
+    feature_unit: str = setting("mm", "the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", choices=("mm", "m"))
+
+
+#: the product's twin settings
+TWIN = TwinSettings()
