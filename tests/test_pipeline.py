@@ -325,6 +325,43 @@ def test_an_internal_error_in_a_step_is_named_with_its_traceback(tmp_path, capsy
     assert not (tmp_path / "r").exists()
 
 
+def _close(a, b, rtol=1e-6) -> bool:
+    """Nested metrics equal, numbers to ``rtol`` (another process's LAPACK may differ in the last
+    bits of an ill-conditioned fit: the §3.1 study with n3 = 60 by 1e-8)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], rtol) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(u, v, rtol) for u, v in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or abs(a - b) <= rtol * max(abs(a), abs(b)) or (a != a and b != b)
+    return a == b
+
+
+def test_a_parallel_run_gives_the_serial_run_s_results_and_names_a_failing_step(tmp_path):
+    """`jobs` > 1 (the CLI's default: one per core): steps in worker processes as their inputs are
+    done; the same metrics, cache and report as one process; a step failing in a worker is named
+    as in one process and nothing is written."""
+    import io
+
+    from workbench.errors import StepFailed
+    from workbench.pipeline.progress import LineReporter
+
+    plan = load_pipeline(REPO / "pipelines" / "sec31.toml")
+    one = run_pipeline(plan, tmp_path / "one", cache_dir=tmp_path / "c1", jobs=1)
+    lines = io.StringIO()
+    two = run_pipeline(plan, tmp_path / "two", cache_dir=tmp_path / "c2", jobs=2, reporter=LineReporter(lines))
+    metrics = [json.loads((r.out_dir / "metrics.json").read_text())["metrics"] for r in (one, two)]
+    assert _close(metrics[0], metrics[1]) and [o.name for o in one.outcomes] == [o.name for o in two.outcomes] and not two.outcomes[0].cached
+    assert [o.key for o in one.outcomes] == [o.key for o in two.outcomes]
+    assert sorted(p.name for p in (tmp_path / "c1").rglob("*.pkl")) == sorted(p.name for p in (tmp_path / "c2").rglob("*.pkl"))
+    text = lines.getvalue()
+    assert all(f"{o.name} (" in text for o in two.outcomes) and text.count("computed in") == len(plan.steps)
+    bad = load_pipeline(FIX / "no_excitation.toml")
+    with pytest.raises(StepFailed, match=r"^step model \(axis_model\) failed: ") as exc:
+        run_pipeline(bad, tmp_path / "bad", cache_dir=tmp_path / "c3", jobs=2)
+    assert exc.value.step == "model" and not (tmp_path / "bad").exists()
+
+
 def test_steps_do_not_mutate_their_inputs():
     from workbench.identify.steps import axis_model, order_scan
     from workbench.report.identification import identification_section

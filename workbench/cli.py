@@ -162,6 +162,8 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-cache", action="store_true", help="recompute every step (the cache is refreshed)")
     run.add_argument("--cache-dir", metavar="DIR", help="step cache (default $WORKBENCH_CACHE_DIR, else ~/.cache/feedrate-twin)")
     run.add_argument("--check", action="store_true", help="validate the pipeline and print its steps in run order; run nothing")
+    run.add_argument("--jobs", type=_positive_int, metavar="N", help="steps computed at once, each in a process of its own (default: one per core; "
+                     "1: all in this process). The results are the same for any N")
     run.set_defaults(func=_cmd_run)
 
     sweep = sub.add_parser(
@@ -667,6 +669,16 @@ def _cmd_convert(args) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, found {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, found {v}")
+    return v
+
+
 def add_setting_flags(parser, settings, names, *, skip_help_default: bool = False) -> None:
     """Flags ``--NAME-WITH-DASHES`` for the fields ``names`` of a settings class or instance
     (:mod:`workbench.settings`): type, default, choices and help from the one declaration; a value
@@ -915,7 +927,9 @@ def _cmd_run(args) -> int:
         return 0
     print(f"running {args.pipeline} ({len(plan.steps)} steps) -> {out}", file=sys.stderr)
     try:
-        result = run_pipeline(plan, out, cache_dir=args.cache_dir, use_cache=not args.no_cache, reporter=reporter_for(sys.stderr))
+        from workbench.pipeline.runner import default_jobs
+
+        result = run_pipeline(plan, out, cache_dir=args.cache_dir, use_cache=not args.no_cache, reporter=reporter_for(sys.stderr), jobs=args.jobs or default_jobs())
     except StepFailed as exc:
         if exc.internal:
             import traceback

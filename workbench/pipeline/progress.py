@@ -21,19 +21,21 @@ class LineReporter:
 
     def __init__(self, stream: TextIO | None = None):
         self.stream = stream or sys.stderr
-        self._label = ""
-        self._t0 = 0.0
+        self._steps: dict[str, tuple[str, float]] = {}  # step name -> (label, start time); several at once in a parallel run
+        self._last = ""
 
     def start(self, index, total, step):
-        self._label = _label(index, total, step)
-        self._t0 = time.perf_counter()
+        self._steps[step.name] = (_label(index, total, step), time.perf_counter())
+        self._last = step.name
 
-    def status(self, message):
-        print(f"{self._label}: {message} ({time.perf_counter() - self._t0:.1f} s)", file=self.stream, flush=True)
+    def status(self, message, name=None):
+        label, t0 = self._steps.get(name or self._last, ("", time.perf_counter()))
+        print(f"{label}: {message} ({time.perf_counter() - t0:.1f} s)", file=self.stream, flush=True)
 
     def done(self, outcome):
         what = "from the cache" if outcome.cached else f"computed in {outcome.wall_s:.2f} s"
-        print(f"{self._label}: {what}", file=self.stream, flush=True)
+        label, _ = self._steps.pop(outcome.name, (outcome.name, 0.0))
+        print(f"{label}: {what}", file=self.stream, flush=True)
 
     def close(self):
         pass
@@ -56,21 +58,24 @@ class RichReporter:
             transient=False,
         )
         self.progress.start()
-        self._task = None
-        self._label = ""
+        self._tasks: dict[str, tuple] = {}  # step name -> (task, label); several at once in a parallel run
+        self._last = ""
 
     def start(self, index, total, step):
-        self._label = _label(index, total, step)
-        self._task = self.progress.add_task(self._label, total=1, status="")
+        label = _label(index, total, step)
+        self._tasks[step.name] = (self.progress.add_task(label, total=1, status=""), label)
+        self._last = step.name
 
-    def status(self, message):
-        if self._task is not None:
-            self.progress.update(self._task, status=message)
+    def status(self, message, name=None):
+        task = self._tasks.get(name or self._last)
+        if task is not None:
+            self.progress.update(task[0], status=message)
 
     def done(self, outcome):
+        task, label = self._tasks.pop(outcome.name)
         what = "[green]from the cache[/]" if outcome.cached else f"[yellow]computed[/] in {outcome.wall_s:.2f} s"
-        self.progress.update(self._task, completed=1, status="", description=f"{self._label}: {what}")
-        self.progress.stop_task(self._task)
+        self.progress.update(task, completed=1, status="", description=f"{label}: {what}")
+        self.progress.stop_task(task)
 
     def close(self):
         self.progress.stop()

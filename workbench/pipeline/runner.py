@@ -33,7 +33,7 @@ class Reporter(Protocol):
     """What the runner tells about its progress (see :mod:`workbench.pipeline.progress`)."""
 
     def start(self, index: int, total: int, step: PlannedStep) -> None: ...
-    def status(self, message: str) -> None: ...
+    def status(self, message: str, name: str | None = None) -> None: ...
     def done(self, outcome: StepOutcome) -> None: ...
     def close(self) -> None: ...
 
@@ -42,7 +42,7 @@ class _Silent:
     def start(self, index, total, step):
         pass
 
-    def status(self, message):
+    def status(self, message, name=None):
         pass
 
     def done(self, outcome):
@@ -93,6 +93,52 @@ def check_out_dir(out_dir: Path, plan: Plan) -> None:
         raise OutputError(f"{out_dir}: exists, is not empty and is not a report of `workbench run`; choose another --out")
 
 
+def _step_error(s, exc: BaseException | None, *, kind: str = "", message: str = "") -> StepFailed:
+    """The StepFailed of step ``s``: a user-facing error (WorkbenchError) or an internal one."""
+    if exc is not None:
+        kind, message = ("user" if isinstance(exc, WorkbenchError) else type(exc).__name__), str(exc)
+    if kind == "user":
+        return StepFailed(f"step {s.name} ({s.spec.name}) failed: {message}", step=s.name)
+    return StepFailed(f"step {s.name} ({s.spec.name}) failed with an internal error: {kind}: {message}", step=s.name, internal=True)
+
+
+_QUEUE = None  # a worker's progress queue (set by _init_worker)
+
+
+def _init_worker(queue) -> None:
+    """A worker process of a parallel run: its progress queue, BLAS on one thread (the workers
+    share the cores; the closed loops run on one thread in any case)."""
+    global _QUEUE
+    _QUEUE = queue
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
+def _compute_in_worker(step_name: str, function: str, args: list, kwargs: dict, takes_progress: bool):
+    """One step's function in a worker: ``("ok", value, wall_s)`` or ``("error", kind, message, traceback)``
+    (the error as text: whatever it holds need not pickle)."""
+    import traceback
+
+    from workbench.pipeline.registry import registry
+
+    t0 = time.perf_counter()
+    if takes_progress:
+        kwargs["progress"] = lambda message: _QUEUE.put((step_name, message))
+    try:
+        value = registry()[function].func(*args, **kwargs)
+    except WorkbenchError as exc:
+        return ("error", "user", str(exc), "")
+    except Exception as exc:  # noqa: BLE001 - a bug in a step: named by the runner, with its traceback
+        return ("error", type(exc).__name__, str(exc), traceback.format_exc())
+    return ("ok", value, time.perf_counter() - t0)
+
+
+def default_jobs() -> int:
+    """The steps a run computes at once by default: one per core."""
+    return max(1, os.cpu_count() or 1)
+
+
 def run_pipeline(
     plan: Plan,
     out_dir: str | os.PathLike,
@@ -100,71 +146,136 @@ def run_pipeline(
     cache_dir: str | os.PathLike | None = None,
     use_cache: bool = True,
     reporter: Reporter | None = None,
+    jobs: int = 1,
 ) -> RunResult:
     """Run every step of ``plan`` (from the cache where possible) and write the report to ``out_dir``.
 
-    ``use_cache=False`` recomputes every step (and refreshes its cache entry). Raises
-    :class:`~workbench.errors.StepFailed` naming the step if one fails; then nothing is written
-    to ``out_dir``.
+    ``use_cache=False`` recomputes every step (and refreshes its cache entry). ``jobs`` > 1
+    computes up to that many steps at once, each in a worker process (a step starts when its
+    inputs are done, in the plan's order; the results, cache keys and report are those of a run
+    with ``jobs = 1``, to the last bits that a LAPACK call of an ill-conditioned fit gives in
+    another process: 1e-8 relative, measured; the closed loops run on one BLAS thread either way).
+    Raises :class:`~workbench.errors.StepFailed` naming the step if one fails; then nothing is
+    written to ``out_dir``.
     """
     from workbench.pipeline.registry import code_version
     from workbench.provenance import provenance, repo_path
 
     out = Path(out_dir).resolve()
     check_out_dir(out, plan)
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise OutputError(f"jobs: expected a whole number >= 1, found {jobs!r}")
     cache = StepCache(cache_dir if cache_dir is not None else default_cache_dir())
     rep = reporter or _Silent()
     t_run = time.perf_counter()
     values: dict[str, Any] = {}
     keys: dict[str, str] = {}
-    outcomes: list[StepOutcome] = []
+    outcomes: dict[str, StepOutcome] = {}
     input_files: dict[Path, list[str]] = {}
-    try:
-        for i, s in enumerate(plan.steps):
-            rep.start(i, len(plan.steps), s)
-            t0 = time.perf_counter()
-            key_inputs: dict[str, Any] = {}
-            args: list[Any] = []
-            for name, inp in s.spec.inputs.items():
-                v = s.inputs[name]
-                if inp.kind == "file":
-                    paths = v if isinstance(v, tuple) else ((v,) if v is not None else ())
-                    for f in paths:
-                        input_files.setdefault(f, []).append(s.name)
-                    hashes = [{"path": str(f), "sha256": file_hash(f)} for f in paths]
-                    key_inputs[name] = hashes if isinstance(v, tuple) else (hashes[0] if hashes else None)
-                    args.append(v)
-                elif isinstance(v, tuple):
-                    key_inputs[name] = [keys[u] for u in v]
-                    args.append(tuple(values[u] for u in v))
-                else:
-                    key_inputs[name] = keys[v] if v is not None else None
-                    args.append(values[v] if v is not None else None)
-            key = step_key(s.spec.name, code_version(s.spec.name), s.params, key_inputs)
-            keys[s.name] = key
-            found, value, meta = cache.load(key) if use_cache else (False, None, {})
-            if found:
-                outcome = StepOutcome(s.name, s.spec.name, key, True, time.perf_counter() - t0, meta.get("wall_s"))
+    index = {s.name: i for i, s in enumerate(plan.steps)}
+
+    def producers(s) -> list[str]:
+        names = []
+        for name, inp in s.spec.inputs.items():
+            v = s.inputs[name]
+            if inp.kind != "file" and v is not None:
+                names.extend(v if isinstance(v, tuple) else (v,))
+        return names
+
+    def prepare(s):
+        """The step's arguments and cache key (its inputs are done)."""
+        key_inputs: dict[str, Any] = {}
+        args: list[Any] = []
+        for name, inp in s.spec.inputs.items():
+            v = s.inputs[name]
+            if inp.kind == "file":
+                paths = v if isinstance(v, tuple) else ((v,) if v is not None else ())
+                for f in paths:
+                    input_files.setdefault(f, []).append(s.name)
+                hashes = [{"path": str(f), "sha256": file_hash(f)} for f in paths]
+                key_inputs[name] = hashes if isinstance(v, tuple) else (hashes[0] if hashes else None)
+                args.append(v)
+            elif isinstance(v, tuple):
+                key_inputs[name] = [keys[u] for u in v]
+                args.append(tuple(values[u] for u in v))
             else:
+                key_inputs[name] = keys[v] if v is not None else None
+                args.append(values[v] if v is not None else None)
+        return args, step_key(s.spec.name, code_version(s.spec.name), s.params, key_inputs)
+
+    def finish(s, key, value, outcome):
+        values[s.name] = value
+        outcomes[s.name] = outcome
+        rep.done(outcome)
+
+    pool = queue = None
+    running: dict = {}  # future -> (step, key, t0)
+    pending = list(plan.steps)
+    try:
+        if jobs > 1 and len(plan.steps) > 1:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            ctx = mp.get_context("spawn")  # no inherited threads or locks
+            queue = ctx.Queue()
+            pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(queue,))
+        while pending or running:
+            for s in list(pending):  # start what is ready, in the plan's order
+                if pool is not None and len(running) >= jobs:
+                    break
+                if not all(u in values for u in producers(s)):
+                    continue
+                pending.remove(s)
+                rep.start(index[s.name], len(plan.steps), s)
+                t0 = time.perf_counter()
+                args, key = prepare(s)
+                keys[s.name] = key
+                found, value, meta = cache.load(key) if use_cache else (False, None, {})
+                if found:
+                    finish(s, key, value, StepOutcome(s.name, s.spec.name, key, True, time.perf_counter() - t0, meta.get("wall_s")))
+                    continue
                 kwargs = dict(s.params)
+                if pool is not None:
+                    running[pool.submit(_compute_in_worker, s.name, s.spec.name, args, kwargs, s.spec.takes_progress)] = (s, key, t0)
+                    continue
                 if s.spec.takes_progress:
-                    kwargs["progress"] = rep.status
+                    kwargs["progress"] = (lambda name: lambda message: rep.status(message, name))(s.name)
                 try:
                     value = s.spec.func(*args, **kwargs)
-                except WorkbenchError as exc:
-                    raise StepFailed(f"step {s.name} ({s.spec.name}) failed: {exc}", step=s.name) from exc
                 except Exception as exc:  # noqa: BLE001 - a bug in a step: name it, keep the traceback as the cause
-                    raise StepFailed(
-                        f"step {s.name} ({s.spec.name}) failed with an internal error: {type(exc).__name__}: {exc}", step=s.name, internal=True
-                    ) from exc
+                    raise _step_error(s, exc) from exc
                 wall = time.perf_counter() - t0
                 cache.store(key, value, {"step": s.spec.name, "name": s.name, "wall_s": wall, "created": time.time()})
-                outcome = StepOutcome(s.name, s.spec.name, key, False, wall)
-            values[s.name] = value
-            outcomes.append(outcome)
-            rep.done(outcome)
+                finish(s, key, value, StepOutcome(s.name, s.spec.name, key, False, wall))
+            if not running:
+                if pending and not any(all(u in values for u in producers(s)) for s in pending):
+                    raise StepFailed(f"steps {', '.join(s.name for s in pending)}: their inputs never came (a bug in the plan's order)", step=pending[0].name, internal=True)
+                continue
+            from concurrent.futures import FIRST_COMPLETED, wait
+
+            done, _ = wait(list(running), timeout=0.2, return_when=FIRST_COMPLETED)
+            while not queue.empty():  # progress messages of the steps running
+                name, message = queue.get_nowait()
+                rep.status(message, name)
+            for fut in done:
+                s, key, t0 = running.pop(fut)
+                result = fut.result()
+                if result[0] == "error":
+                    _, kind, message, tb = result
+                    err = _step_error(s, None, kind=kind, message=message)
+                    if tb:
+                        err.__cause__ = RuntimeError(f"in the worker process:\n{tb}")
+                    raise err
+                _, value, wall = result
+                cache.store(key, value, {"step": s.spec.name, "name": s.name, "wall_s": wall, "created": time.time()})
+                finish(s, key, value, StepOutcome(s.name, s.spec.name, key, False, time.perf_counter() - t0))
     finally:
+        if pool is not None:
+            for fut in running:
+                fut.cancel()
+            pool.shutdown(wait=True, cancel_futures=True)
         rep.close()
+    outcomes = [outcomes[s.name] for s in plan.steps]  # in the plan's order
     wall = time.perf_counter() - t_run
     record = {
         "format": "feedrate-twin.report",
