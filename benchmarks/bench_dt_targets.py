@@ -31,6 +31,7 @@ MACHINES = {
     "reference": REPO / "datasets" / "machines" / "reference_machine.toml",
     "other": REPO / "tests" / "fixtures" / "machines" / "other_machine.toml",
     "soft": REPO / "tests" / "fixtures" / "machines" / "soft_machine.toml",
+    "gantry": REPO / "datasets" / "machines" / "compliant_gantry.toml",
 }
 #: the seed's settings (DESIGN.md); the internal model at the machine's own cutting harmonics
 SETTINGS = {"v_max_mm_s": 30.0, "a_max_m_s2": 1.0, "tolerance_mm": 0.15, "e_max_mm": 0.12, "n_w": 30, "n2": 2, "n3": 30, "ridge_lambda": 0.01, "forgetting": 1.0}
@@ -88,6 +89,9 @@ def verdicts(case: dict) -> dict:
 
 
 def main() -> None:
+    from workbench.feedrate.settings import LOOP
+    from workbench.settings import specs
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2", help="noise seeds (comma-separated)")
     ap.add_argument("--machines", default="reference,other", help=f"machine files among {', '.join(MACHINES)}")
@@ -95,7 +99,7 @@ def main() -> None:
     ap.add_argument("--conservative", action="store_true", help="also the conservative bisection (its gain over conservative)")
     ap.add_argument("--jobs", type=int, default=2, help="cases run in parallel (processes)")
     ap.add_argument("--lp", default="spline", choices=("spline", "samples"), help="the window LP's formulation")
-    ap.add_argument("--linearization", default="sequential", choices=("free", "sequential"), help="where each window's LP is linearized")
+    ap.add_argument("--linearization", default=LOOP.linearization, choices=specs(LOOP)["linearization"].choices, help="where each window's LP is linearized")
     ap.add_argument("--true-c", action="store_true", help="also, as information, the physics-based plan with C and prediction from the machine's true linear dynamics")
     args = ap.parse_args()
     cases = [(mc, sc, int(s)) for mc in args.machines.split(",") for sc in args.scenarios.split(",") for s in args.seeds.split(",")]

@@ -291,9 +291,10 @@ def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
 
 
 def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spec):
-    """linearization = free: the one solve over the whole horizon is taken where it holds on the
-    true path, so fewer solves per window than the sequence alone, every solution audited, the
-    limits held on the true path, and the cycle within a few percent of the sequence's."""
+    """linearization = warm (the previous plan's tail) or free (the free run): the one solve over
+    the whole horizon is taken where it holds on the true path, so fewer solves per window than the
+    sequence alone, every solution audited, the limits held on the true path, and the cycle within
+    a few percent of the sequence's."""
     from workbench.errors import FeedrateError
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant
@@ -301,7 +302,7 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     lim = Limits(30.0, 1000.0, e_max_mm=0.05)
     out = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
-        for lin in ("free", "sequential"):
+        for lin in ("warm", "free", "sequential"):
             r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=lin).run("physics", audit_every=True, max_windows=2000)
             assert r.completed and not r.fallbacks and r.audit_failures == []
             v = np.linalg.norm(np.diff(r.x_d, axis=0), axis=1) / TS
@@ -311,8 +312,13 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     assert out["line", "free"][0] == 1.0 and out["line", "free"][1] == out["line", "sequential"][1]
     # a square's corners: the one solve fails there more often (measured: 2.9 against 3.8), the cycle as long
     assert out["square", "free"][0] < out["square", "sequential"][0] and out["square", "free"][1] <= 1.02 * out["square", "sequential"][1]
+    # warm: one solve per window on a line but at the start (the first has no previous plan) and where
+    # it brakes into the end (measured: 1.11, 21 solves in 19 windows); fewer than the sequence at corners
+    assert out["line", "warm"][0] <= 1.15 and abs(out["line", "warm"][1] - out["line", "sequential"][1]) <= 2
+    assert out["square", "warm"][0] < out["square", "sequential"][0] and out["square", "warm"][1] <= 1.02 * out["square", "sequential"][1]
+    print({k: (round(v[0], 2), v[1]) for k, v in out.items()})
     path = line(20.0)
-    with pytest.raises(FeedrateError, match="linearization 'newton': expected free"):
+    with pytest.raises(FeedrateError, match="linearization 'newton': expected warm"):
         ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization="newton")
 
 

@@ -3,13 +3,14 @@
 :class:`WindowPlanner` turns, once per window, the committed history and the servo model's
 affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, ending at rest):
 
-0. (``linearization = "free"``; not the default) one solve linearized at the free run (accelerate
-   over the window, brake in the tail) over the whole horizon: taken if it holds on the true path
-   (the check, not a trust region, keeps the linearization honest), else the sequence below. On
-   the butterfly: about 2 solves per window instead of 4, half the compute; on three machine files
-   the targets are met in 5 of 6 cases as with the sequence alone (``"sequential"``, the default),
-   but where the sequence is marginal (reference machining: 2 samples over) it has 9, and one cycle
-   is 2.7 % longer (``benchmarks/results/bench_dt_targets_free.txt``);
+0. (``linearization = "warm"``, the default) one solve linearized at the previous plan's tail
+   (the last plan shifted by a window: the MPC warm start) over the whole horizon, taken if it
+   holds on the true path, else the steps below; (``"free"``) the same linearized at the free run
+   (accelerate over the window, brake in the tail). On four machine files both scenarios
+   (``benchmarks/results/bench_dt_targets.txt``): about 2 solves per window instead of 4-5.5 and
+   half the compute of the sequence alone (``"sequential"``), the targets met in 7 of 8 cases as
+   with it, another case missing (soft machining by one sample at 152 µm instead of reference
+   machining by two at 150 µm);
 1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
    true path and the region does not bind;
 2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
@@ -36,7 +37,7 @@ from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, Window
 from workbench.feedrate.settings import LOOP
 
 SOLVERS = {"spline": SplineLP, "highs": MatrixLP, "cvxpy": WindowLP}
-LINEARIZATIONS = ("free", "sequential")
+LINEARIZATIONS = ("warm", "sequential", "free")
 
 
 class WindowPlanner:
@@ -53,7 +54,7 @@ class WindowPlanner:
         if solver not in SOLVERS:
             raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
         if linearization not in LINEARIZATIONS:
-            raise FeedrateError(f"linearization {linearization!r}: expected free (one solve at the free run, then the sequence where it fails) or sequential (the sequence alone)")
+            raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve at the previous plan's tail, then the sequence where it fails), free (the same at the free run) or sequential (the sequence alone)")
         self.linearization = linearization
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
@@ -111,6 +112,10 @@ class WindowPlanner:
         # trust region; if that holds on the true path and the region does not bind, done;
         # if it holds but binds, it is a feasible reference for the sequence
         p_x = self.free_run(p_hist)
+        if self.linearization == "warm" and previous is not None:  # one solve at the previous plan's tail, taken where it holds
+            q = self.slp(j, p_hist, p_ref, maps, n_h * v_step, 1, solve_ms, audits, audit_every)[0]
+            if q is not None:
+                return self.monotone(q, p_hist), None
         if self.linearization == "free":  # one solve over the whole horizon: taken where it holds
             q = self.slp(j, p_hist, p_x, maps, n_h * v_step, 1, solve_ms, audits, audit_every)[0]
             if q is not None:
