@@ -8,7 +8,7 @@ For the optimizing methods, window by window (``n_w`` samples), :class:`ClosedLo
                   contour limit (fixed, or tolerance − recent misses) ◄── measured misses
 
 - :class:`~workbench.feedrate.planner.WindowPlanner`: the LP over a horizon of ``n_h = n_w +
-  n_tail`` samples with the servo model's affine map, linearized sequentially, held to the true
+  n_tail`` samples with the servo model's affine map, linearized at the previous plan (else sequentially), held to the true
   path; a failed solve is recorded and the previous plan's tail (which ends at rest) followed;
 - :class:`~workbench.feedrate.servo.ServoPredictor`: LPFBS (Ĥ = Ĝ·C) and the hybrid model;
 - :class:`~workbench.feedrate.margin.ContourMargin`: each window's contour limit;
