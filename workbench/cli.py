@@ -15,12 +15,19 @@ from workbench import __version__
 PART_NAMES = ("mode", "lag", "friction", "cutting", "accel_noise", "accel_bias", "clock_error", "quantization")
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors in one line (what is wrong, and where the help is), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"error: {self.prog}: {message} (see `{self.prog} --help`)\n")
+
+
 def _build_parser() -> argparse.ArgumentParser:
     from workbench.feedrate.settings import LIMITS
     from workbench.identify.settings import IDENTIFY
     from workbench.machine.spec import FEED_CHIRP_DEFAULTS, FRF_DESIGNS
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="workbench",
         description="feedrate-twin workbench: digital twin of CNC feed drives for feedrate optimization.",
     )

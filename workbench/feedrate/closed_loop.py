@@ -222,8 +222,8 @@ class ClosedLoop:
             exec_hist = np.concatenate([exec_hist, p_win])[-3:]
             if progress is not None and time.perf_counter() - t_said >= every_s:
                 t_said = time.perf_counter()
-                pace = f", about {int(np.ceil((j + 1) / exec_hist[2]))} windows in all" if exec_hist[2] > 0.02 else ""
-                progress(f"{method}: window {j + 1}, p = {exec_hist[2]:.3f}{pace}; {t_said - t_start:.0f} s")
+                pace = f" of about {int(np.ceil((j + 1) / exec_hist[2]))}" if exec_hist[2] > 0.02 else ""
+                progress(f"{method} run: window {j + 1}{pace}, p = {exec_hist[2]:.3f} of the path, {t_said - t_start:.0f} s into the run")
             moving = exec_hist[2] - exec_hist[0] > 0 or (self.n_ahead and np.ptp(np.concatenate([exec_hist, queued])) > 0)
             stopped_windows = 0 if moving else stopped_windows + 1
             p_windows.append(exec_hist[2])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench.feedrate.settings import LOOP
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
 
@@ -194,15 +195,16 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         if m not in c.metrics:
             continue
         d = c.metrics[m]
-        faster = f"{100 * (1 - d['cycle_time_s'] / base):.1f} %" if base and m != "conservative" else "-"
+        done = d.get("completed", True)
+        faster = f"{100 * (1 - d['cycle_time_s'] / base):.1f} %" if base and m != "conservative" and done else "-"
         lags = c.runs[m].extra.get("twin_lags") if m in c.runs else None
         miss = d.get("predicted_minus_measured_contour_mm")
         rows.append(
             (
                 LABELS[m],
-                f"{d['cycle_time_s']:.2f}",
+                f"{d['cycle_time_s']:.2f}" if done else f"stopped after {d['cycle_time_s']:.2f}",
                 faster,
-                f"{d['cycle_time_s'] / oracle_t:.3f}" if oracle_t else "-",
+                f"{d['cycle_time_s'] / oracle_t:.3f}" if oracle_t and done else "-",
                 fmt(d["max_contour_error_mm"] * 1e3),
                 str(d["tolerance_violation_samples"]),
                 f"{d['rms_prediction_error_mm']['x'] * 1e3:.1f} / {d['rms_prediction_error_mm']['y'] * 1e3:.1f}",
@@ -224,7 +226,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         + (f", {c.limits.path_jerk_mm_s3 / 1e3:g} m/s³ along the path" if getattr(c.limits, "path_jerk_mm_s3", None) else "")
         + f"; LP smoothing {c.settings.get('smoothing', 0):g}"
         + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm"
-        + (f" for the physics-based run; the DT-based and oracle runs hold each window below the tolerance less the largest recent miss of their contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over 20 windows, starting from the misses of the twin's validation on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
+        + (f" for the physics-based run; the {' and '.join(LABELS[m] for m in ('dt', 'oracle') if m in c.metrics) or 'DT-based'} run{'s hold' if 'dt' in c.metrics and 'oracle' in c.metrics else ' holds'} each window below the tolerance less the largest recent miss of {'their' if 'dt' in c.metrics and 'oracle' in c.metrics else 'its'} contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over {LOOP.margin_windows} windows, starting from the misses of the twin's validation on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
         + f"; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
         + (f"n2 per axis by validation on the pre-training cycle (the seed's {c.settings['n2']} among the candidates), " if c.settings.get("twin_lags") == "validated" else f"n2 {c.settings['n2']}, ")
         + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, features in {c.settings.get('feature_unit', 'mm')}, "
@@ -244,8 +246,8 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         d = c.metrics[m]
         ok = d["tolerance_violation_samples"] == 0
         v = (f"**{LABELS[m]}**: " + ("meets the tolerance at every sample" if ok else f"**does not meet the tolerance**: {d['tolerance_violation_samples']} sample{'s' if d['tolerance_violation_samples'] != 1 else ''} "
-             f"({d['tolerance_violation_length_mm']:.2f} mm of path) over {c.tolerance_mm:g} mm") + f", max {d['max_contour_error_mm'] * 1e3:.0f} µm")  # fmt: skip
-        if base and m != "conservative":
+             f"({d['tolerance_violation_length_mm']:.2f} mm of path{'; the machine at rest for most of them' if d['tolerance_violation_length_mm'] < 0.01 * d['tolerance_violation_samples'] * c.limits.v_max_mm_s * c.settings.get('ts_s', 0.002) else ''}) over {c.tolerance_mm:g} mm") + f", max {d['max_contour_error_mm'] * 1e3:.0f} µm")  # fmt: skip
+        if base and m != "conservative" and d.get("completed", True):
             pct = 100 * (1 - d["cycle_time_s"] / base)
             v += f"; {abs(pct):.1f} % {'faster' if pct >= 0 else 'slower'} than conservative ({d['cycle_time_s']:.2f} s against {base:.2f} s)"
         if not d.get("completed", True):

@@ -163,8 +163,8 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
     if dtm:
         rows.append(
             ("§3.3 machining: compute for the whole trajectory (DT-based)", f"{SEED['compute_s_machining']:g} s",
-             f"{dtm['compute_time_s']:.2f} s for {dtm['motion_time_s']:.2f} s of motion (LP median {dtm['lp_solve_ms']['median']:.1f} ms)",
-             "reproduced (close)" if dtm["compute_time_s"] <= 1.25 * SEED["compute_s_machining"] else "**slower** than the seed's"),
+             f"{dtm['compute_time_s']:.2f} s for a {dtm['motion_time_s']:.2f} s run (the {dtm['cycle_time_s']:.2f} s cycle and the settling after it; LP median {dtm['lp_solve_ms']['median']:.1f} ms)",
+             f"{dtm['compute_time_s'] / SEED['compute_s_machining']:.2f} × the seed's (a timing of this run: it moves with the machine and its load; the seed's ran on a dSPACE board)"),
         )  # fmt: skip
         facts["compute_s_machining"] = {"seed": SEED["compute_s_machining"], "ours": dtm["compute_time_s"]}
     # §3.1
@@ -227,6 +227,10 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         lags = (c.runs.get("dt").extra.get("twin_lags") or {}) if c.runs.get("dt") is not None else {}
         if lags:
             s += " The twin's n2 (past x̂ steps), chosen per axis on the pre-training cycle: " + ", ".join(f"{a} {v['n2']}" for a, v in sorted(lags.items())) + "."
+        if dt["cycle_time_s"] > phys["cycle_time_s"] * 1.01:
+            s += (f" The DT-based run is slower than the physics-based one: its prediction, closer to the measured error, reaches E_max "
+                  f"where Ĥ's does not ({dt.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds E_max in prediction, against "
+                  f"{phys.get('contour_limit_exceeded_windows', 0)}), and the LP slows down there.")  # fmt: skip
         sm = seedm.get(sc)
         if sm is not None and "dt" in sm.metrics:
             d = sm.metrics["dt"]
@@ -240,10 +244,6 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             if bound is not None:
                 s += f": the time-optimal bound on the path and limits is {bound.time_s:.2f} s, {100 * (1 - bound.time_s / cons['cycle_time_s']):.1f} % under the conservative run"
             s += "."
-        if dt["cycle_time_s"] > phys["cycle_time_s"] * 1.01:
-            s += (f" The DT-based run is slower than the physics-based one: its prediction, closer to the measured error, reaches E_max "
-                  f"where Ĥ's does not ({dt.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds E_max in prediction, against "
-                  f"{phys.get('contour_limit_exceeded_windows', 0)}), and the LP slows down there.")  # fmt: skip
         said.append(s)
     cut_air = [_pred_cut(air, a) for a in "xy"]
     cut_mach = [_pred_cut(machining, a) for a in "xy"]
@@ -272,7 +272,7 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             ph, dt = c.metrics.get("physics", {}), c.metrics.get("dt", {})
             if ph and dt:
                 parts.append(f"{sc}: physics-based max {ph['max_contour_error_mm']:.2g} mm (RMS prediction error {ph['rms_prediction_error_mm']['x'] * 1e3:.0f} / {ph['rms_prediction_error_mm']['y'] * 1e3:.0f} µm, x / y), "
-                             f"DT-based {dt['cycle_time_s']:.2f} s, max {dt['max_contour_error_mm'] * 1e3:.0f} µm" + ("" if dt.get("completed", True) else f" (stopped: {dt['message']})"))  # fmt: skip
+                             f"DT-based {dt['cycle_time_s']:.2f} s, max {dt['max_contour_error_mm'] * 1e3:.0f} µm" + ("" if dt.get("completed", True) else f" ({dt['message']})"))  # fmt: skip
         if parts:
             s = ("**With the identified Ĝ** (static gain held at 1; the second comparison): " + "; ".join(parts)
                  + ". The swept-sine test on the full machine fits x's 12 Hz mode but also a spurious, nearly undamped pole pair, and its band stops where friction takes over: as a physics model it is worse than Eq. 16 here (identification on a machine with friction: issue 20).")  # fmt: skip
@@ -281,7 +281,7 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             said.append(s)
     if sec31 is not None:
         said.append(
-            f"**§3.1**: with the seed's settings the internal model changes the RMS prediction error by {-sec31.reduction_pct:+.1f} % (seed: −{_seed.SEC31_IM_REDUCTION_PCT:g} %): "
+            f"**§3.1**: with the seed's settings the internal model changes the RMS prediction error by {-sec31.reduction_pct:+.1f} % (seed: -{_seed.SEC31_IM_REDUCTION_PCT:g} %): "
             + ("reproduced." if _pct_agreement(sec31.reduction_pct, _seed.SEC31_IM_REDUCTION_PCT).startswith("reproduced") else
                "not reproduced. The seed leaves the trajectory of Fig. 3, the features' units and the noise open; the §3.1 section's sensitivity table shows how the figure moves with them.")  # fmt: skip
         )
@@ -290,7 +290,7 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         said.append(unit)
     if dtm:
         said.append(
-            f"**Compute**: the DT-based machining run took {dtm['compute_time_s']:.1f} s of computation for {dtm['motion_time_s']:.1f} s of motion "
+            f"**Compute**: the DT-based machining run took {dtm['compute_time_s']:.1f} s of computation for a {dtm['motion_time_s']:.1f} s run (its {dtm['cycle_time_s']:.2f} s cycle and the settling after it) "
             f"(seed: {_seed.SEC33_COMPUTE_S_MACHINING:g} s for the whole trajectory); the LP's median solve is {dtm['lp_solve_ms']['median']:.1f} ms per window."
         )
     if sweep:
@@ -328,7 +328,7 @@ def _feature_unit_paragraph(cmps, sec31, sec31_si, twin, twin_si, loop_si) -> st
     parts = []
     if sec31_si is not None and sec31 is not None:
         parts.append(
-            f"in §3.1 the internal model changes the RMS prediction error by {-sec31_si.reduction_pct:+.1f} % in m (seed −{_seed.SEC31_IM_REDUCTION_PCT:g} %) against "
+            f"in §3.1 the internal model changes the RMS prediction error by {-sec31_si.reduction_pct:+.1f} % in m (seed -{_seed.SEC31_IM_REDUCTION_PCT:g} %) against "
             f"{-sec31.reduction_pct:+.1f} % in mm, but the hybrid model with it predicts to {sec31_si.rms_with_im_mm * 1e3:.0f} µm RMS in m against "
             f"{sec31.rms_with_im_mm * 1e3:.0f} µm in mm (physics alone {sec31.rms_physics_mm * 1e3:.0f} µm)"
         )
@@ -337,8 +337,8 @@ def _feature_unit_paragraph(cmps, sec31, sec31_si, twin, twin_si, loop_si) -> st
     pairs = [(si, mm) for si, mm in pairs if mm is not None]
     if pairs:
         parts.append(
-            "on the recorded runs the hybrid model predicts to "
-            + ", ".join(f"{si.rms_hybrid_mm * 1e3:.0f} µm in m against {mm.rms_hybrid_mm * 1e3:.0f} µm in mm ({si.axis}, {si.scenario}; physics alone {si.rms_physics_mm * 1e3:.0f})" for si, mm in pairs)
+            "on the recorded runs the hybrid model (with its internal model where it has one) predicts to "
+            + ", ".join(f"{si.rms_hybrid_im_mm * 1e3:.0f} µm in m against {mm.rms_hybrid_im_mm * 1e3:.0f} µm in mm ({si.axis}, {si.scenario}; physics alone {si.rms_physics_mm * 1e3:.0f})" for si, mm in pairs)
         )
     loop, mm_better = [], True
     for c in loop_si:

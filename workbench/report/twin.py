@@ -125,7 +125,7 @@ def sec31_section(base, variants=(), scan=None, *, title):
     if variants:
         blocks.append(Table(("settings changed", "without IM (µm)", "with IM (µm)", "reduction", "guard resets"), tuple(rows), caption="Sensitivity"))
         reds = [v.reduction_pct for v in (base, *variants)]
-        text = f"Across these {len(reds)} runs the internal model changes the RMS prediction error by {min(reds):.1f} % to {max(reds):.1f} % (the seed: {PAPER_SEC31_REDUCTION_PCT} %)."
+        text = f"Across these {len(reds)} runs the internal model changes the RMS prediction error by {-max(reds):+.1f} % to {-min(reds):+.1f} % (the seed: -{PAPER_SEC31_REDUCTION_PCT} %; negative: a cut)."
         one_lag = [v for v in variants if v.params.get("n3") == 1]
         if abs(base.reduction_pct) < 5 and one_lag and one_lag[0].rms_without_im_mm > 3 * base.rms_without_im_mm:
             text += (
