@@ -269,11 +269,16 @@ def run_pipeline(
                 _, value, wall = result
                 cache.store(key, value, {"step": s.spec.name, "name": s.name, "wall_s": wall, "created": time.time()})
                 finish(s, key, value, StepOutcome(s.name, s.spec.name, key, False, time.perf_counter() - t0))
+    except BaseException:  # a failed step or Ctrl-C: the steps still running are not waited for
+        if pool is not None:
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            pool = None
+        raise
     finally:
         if pool is not None:
-            for fut in running:
-                fut.cancel()
-            pool.shutdown(wait=True, cancel_futures=True)
+            pool.shutdown(wait=True)
         rep.close()
     outcomes = [outcomes[s.name] for s in plan.steps]  # in the plan's order
     wall = time.perf_counter() - t_run
