@@ -34,10 +34,11 @@ import numpy as np
 
 from workbench.feedrate.constraints import true_path_violations
 from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit
-from workbench.feedrate.settings import LOOP
+from workbench.feedrate.settings import LOOP, LoopSettings
+from workbench.settings import specs
 
 SOLVERS = {"spline": SplineLP, "highs": MatrixLP, "cvxpy": WindowLP}
-LINEARIZATIONS = ("warm", "sequential", "free")
+LINEARIZATIONS = specs(LoopSettings)["linearization"].choices  # declared once, with the setting
 
 
 class WindowPlanner:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from concurrent.futures import FIRST_COMPLETED, wait
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -251,8 +252,6 @@ def run_pipeline(
                 if pending and not any(all(u in values for u in producers(s)) for s in pending):
                     raise StepFailed(f"steps {', '.join(s.name for s in pending)}: their inputs never came (a bug in the plan's order)", step=pending[0].name, internal=True)
                 continue
-            from concurrent.futures import FIRST_COMPLETED, wait
-
             done, _ = wait(list(running), timeout=0.2, return_when=FIRST_COMPLETED)
             while not queue.empty():  # progress messages of the steps running
                 name, message = queue.get_nowait()

@@ -320,6 +320,13 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
     return Section(title=title, blocks=blocks, metrics={"seed_vs_ours": facts})
 
 
+def _run_in_words(x: dict) -> str:
+    """A run's cycle and samples over the tolerance, or where it stopped."""
+    over = x["tolerance_violation_samples"]
+    return (f"{x['cycle_time_s']:.2f} s, {over} sample{'s' if over != 1 else ''} over" if x.get("completed", True)
+            else f"stopped after {x['cycle_time_s']:.2f} s ({over} over)")  # fmt: skip
+
+
 def _feature_unit_paragraph(cmps, sec31, sec31_si, twin, twin_si, loop_si) -> str:
     """The twin's feature unit, mm (the product's) against m (the seed's SI), in §3.1, on the
     recorded runs and in the closed loop, and why the product keeps its default ("" without SI runs)."""
@@ -346,13 +353,7 @@ def _feature_unit_paragraph(cmps, sec31, sec31_si, twin, twin_si, loop_si) -> st
         if d is None or ref is None or "dt" not in ref.metrics:
             continue
         r = ref.metrics["dt"]
-
-        def say(x):
-            over = x["tolerance_violation_samples"]
-            return (f"{x['cycle_time_s']:.2f} s, {over} sample{'s' if over != 1 else ''} over" if x.get("completed", True)
-                    else f"stopped after {x['cycle_time_s']:.2f} s ({over} over)")  # fmt: skip
-
-        loop.append(f"{c.scenario}: {say(d)} in m against {say(r)} in mm")
+        loop.append(f"{c.scenario}: {_run_in_words(d)} in m against {_run_in_words(r)} in mm")
         mm_better = mm_better and (r.get("completed", True) or not d.get("completed", True)) and (not d.get("completed", True) or (
             r["tolerance_violation_samples"] <= d["tolerance_violation_samples"] and r["cycle_time_s"] <= d["cycle_time_s"]))
     if loop:

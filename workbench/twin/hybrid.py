@@ -36,7 +36,7 @@ import numpy as np
 from workbench.errors import TwinError
 from workbench.twin.internal_model import InternalModel
 from workbench.settings import check
-from workbench.twin.settings import TWIN, TwinSettings
+from workbench.twin.settings import FEATURE_UNITS, TWIN, TwinSettings
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ class HybridModel:
     """
 
     #: mm per unit of the regression's features
-    UNITS = {"mm": 1.0, "m": 1e3}
+    UNITS = FEATURE_UNITS
 
     def __init__(
         self,

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from workbench.settings import setting, settings
 
+#: mm per unit of the regression's features, by ``feature_unit``
+FEATURE_UNITS = {"mm": 1.0, "m": 1e3}
+
 
 @settings
 class TwinSettings:
@@ -20,7 +23,7 @@ class TwinSettings:
     n3: int = setting(30, "past steps of e and ẽ in the features (at most 1000: RLS's P has (n2 + 2 n3 + 2)² entries, 32 MB there)", min=1, max=1000)
     ridge_lambda: float = setting(0.01, "ridge λ of the initialization", min=1e-12)
     forgetting: float = setting(1.0, "RLS forgetting factor f0", min=0.5, max=1.0)
-    feature_unit: str = setting("mm", "the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", choices=("mm", "m"))
+    feature_unit: str = setting("mm", "the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", choices=tuple(FEATURE_UNITS))
 
 
 #: the product's twin settings
