@@ -161,6 +161,44 @@ def test_cutting_spectrum_at_spindle_harmonics(spec, speed):
     np.testing.assert_allclose(air.position_mm["x"], eq16(spec, "x", u), atol=1e-9)
 
 
+def test_run_conditions_shift_the_spindle_phase_and_the_encoder_grating(spec):
+    """A run's conditions (the spindle's angle at the start, each grating's offset) drawn from its
+    seed: harmonic k's phase moves by k times the angle; the encoder reading stays unbiased and
+    quantized in steps of its resolution around the offset; another seed, other conditions; the
+    defaults are the machine file as written."""
+    from workbench.machine import run_conditions
+
+    a, b = run_conditions(spec, 0), run_conditions(spec, 1)
+    assert a == run_conditions(spec, 0) and a != b
+    res = spec.encoder.resolution_mm
+    assert 0.0 <= a["spindle_angle_rad"] < 2 * np.pi and all(abs(o) <= res / 2 for o in a["encoder_offset_mm"].values())
+    u = _ramp_to_speed(2000, 30.0)
+    cmd = {"x": u, "y": np.zeros_like(u)}
+    parts = Parts(**{**{p: False for p in Parts.names()}, "cutting": True})
+    c = spec.cutting
+    freqs = [h * c.spindle_rpm / 60 for h in c.harmonics]
+    for cond in (a, b):
+        m = SimulatedMachine(spec, parts=parts, scenario="machining", **cond)
+        batch = m.step(cmd)
+        t = batch.t_s
+        window = t >= 1.0
+        err = batch.position_mm["x"] - eq16(spec, "x", u)
+        _, phases = _fit_lines(err[window], t[window], freqs)
+        shift = np.array(c.harmonics) * cond["spindle_angle_rad"]
+        np.testing.assert_allclose(np.angle(np.exp(1j * (phases - np.array(c.phase_rad["x"]) - shift))), 0.0, atol=1e-6)
+    q = SimulatedMachine(spec, parts=Parts(), **b).step({"x": u, "y": 0.3 * u})
+    for ax in ("x", "y"):
+        o = b["encoder_offset_mm"][ax]
+        counts = (q.encoder_mm[ax] + o) / res
+        np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+        assert np.max(np.abs(q.encoder_mm[ax] - q.position_mm[ax])) <= res / 2 + 1e-12
+    m0 = SimulatedMachine(spec, parts=Parts(), scenario="machining").step(cmd)
+    mf = SimulatedMachine(spec, parts=Parts(), scenario="machining", spindle_angle_rad=0.0, encoder_offset_mm={"x": 0.0, "y": 0.0}).step(cmd)
+    np.testing.assert_array_equal(m0.encoder_mm["x"], mf.encoder_mm["x"])
+    with pytest.raises(Exception, match="encoder_offset_mm: unknown axis 'z'"):
+        SimulatedMachine(spec, encoder_offset_mm={"z": 0.0})
+
+
 def test_machining_accelerometer_sees_the_tooth_passing(spec):
     """The accelerometer (2 kHz) sees the cutting vibration at both harmonics with the amplitude of
     the position disturbance times omega^2 times the front end's sinc^2 gain."""

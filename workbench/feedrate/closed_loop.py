@@ -282,9 +282,10 @@ class ClosedLoop:
 
 
 def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: float, a_max_mm_s2: float, jerk_time_s: float = LIMITS.jerk_time_s, seed: int = 0, parts=None, dwell_s: float = 0.2) -> RunRecord:
-    """A jerk-limited trapezoidal feed (curvature slow-downs) through LPFBS on the machine."""
+    """A jerk-limited trapezoidal feed (curvature slow-downs) through LPFBS on the machine (a run
+    on ``seed``: its conditions drawn from it as :class:`~workbench.feedrate.plant.SimulatedPlant`'s)."""
     from workbench.feedrate.profile import curvature_limited
-    from workbench.machine import Parts, SimulatedMachine
+    from workbench.machine import Parts, SimulatedMachine, run_conditions
     from workbench.twin.lpfbs import lpfbs_run
 
     t0 = time.perf_counter()
@@ -301,7 +302,7 @@ def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: flo
     for i, a in enumerate(("x", "y")):
         xc[:, i], xh[:, i] = lpfbs_run(xd[:, i], *models[a], spec.ts)
     compute = time.perf_counter() - t0
-    m = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
+    m = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed, **run_conditions(spec, seed))
     # at rest under the command that holds x̂ at the path's start (LPFBS's u0 = x_d(0) / Ĝ(1))
     m.reset({a: xd[0, i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0) for i, a in enumerate(("x", "y"))})
     b = m.step({"x": xc[:, 0], "y": xc[:, 1]})

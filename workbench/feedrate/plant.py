@@ -33,12 +33,19 @@ class Plant(Protocol):
 
 
 class SimulatedPlant:
-    """The simulated machine as a :class:`Plant`; ``last`` is the last batch with every sensor."""
+    """The simulated machine as a :class:`Plant`; ``last`` is the last batch with every sensor.
 
-    def __init__(self, spec, *, scenario: str, seed: int = 0, parts=None):
-        from workbench.machine import Parts, SimulatedMachine
+    ``seed`` is the run's: its accelerometer noise and, with ``vary`` (the default), the conditions
+    a real run does not control (the spindle's angle at the start, the encoders' grating offsets:
+    :func:`workbench.machine.run_conditions`), so runs on different seeds differ as runs on a real
+    machine do; ``vary = False``: the machine file's phases as written, gratings at 0.
+    """
 
-        self.machine = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed)
+    def __init__(self, spec, *, scenario: str, seed: int = 0, parts=None, vary: bool = True):
+        from workbench.machine import Parts, SimulatedMachine, run_conditions
+
+        conditions = run_conditions(spec, seed) if vary else {}
+        self.machine = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed, **conditions)
         self.ts = spec.ts
         self.last = None
 

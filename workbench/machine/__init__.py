@@ -13,13 +13,13 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # imported on first use (see __getattr__): loading a pipeline need not import scipy.signal
     from workbench.machine.dynamics import ModalAxis, build_axis, inverse_zoh, true_linear_model
     from workbench.machine.signals import FrfTestCommand, SimulatedRun, frf_test_command, frf_test_run, simulate_run
-    from workbench.machine.simulator import MachineBatch, Parts, SimulatedMachine
+    from workbench.machine.simulator import MachineBatch, Parts, SimulatedMachine, run_conditions
     from workbench.machine.spec import REFERENCE_MACHINE, MachineSpec, load_machine, parse_machine
 
 _WHERE = {
     "dynamics": ("ModalAxis", "build_axis", "inverse_zoh", "true_linear_model"),
     "signals": ("FrfTestCommand", "SimulatedRun", "frf_test_command", "frf_test_run", "simulate_run"),
-    "simulator": ("MachineBatch", "Parts", "SimulatedMachine"),
+    "simulator": ("MachineBatch", "Parts", "SimulatedMachine", "run_conditions"),
     "spec": ("REFERENCE_MACHINE", "MachineSpec", "load_machine", "parse_machine"),
 }
 _MODULE_OF = {name: mod for mod, names in _WHERE.items() for name in names}

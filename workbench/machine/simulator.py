@@ -16,7 +16,8 @@ any length gives the same samples (to round-off).
 Sensor models
 -------------
 - **Encoders**: the actual position at the control instants ``t = k Ts``, rounded to
-  ``encoder.resolution_mm``.
+  ``encoder.resolution_mm`` (with the grating's offset against the path's origin, ``encoder_offset_mm``
+  per axis: where the counts change; the reading is unbiased).
 - **Accelerometer**: one acquisition device for all axes with its own clock. Sample ``i`` is
   stamped ``t_dev = i * (1 / sample_rate_hz)`` in device time, the instant ``c_i`` in controller time
   through ``t_dev = clock_offset_s + (1 + clock_drift_ppm 1e-6) t``. It reports the acceleration
@@ -29,6 +30,14 @@ Sensor models
   impulsive acceleration would alias into the low band (by ``C B h / 2``: 12 % on x, 127 % on y).
   Output in m/s², plus ``bias_m_s2`` and white Gaussian noise of RMS ``noise_rms_m_s2`` (one
   seeded stream per axis).
+
+Run-to-run conditions
+---------------------
+What the machine file cannot fix and a real shop does not control: the spindle's angle when the
+run starts (``spindle_angle_rad``: harmonic ``k``'s phase is ``φ_k + k θ0``) and the encoder
+gratings' offsets. Both default to 0 (the file as written); :func:`run_conditions` draws them
+from a seed (uniform), which is how the closed loop's runs differ from one seed to the next
+(:class:`workbench.feedrate.plant.SimulatedPlant`).
 
 Disturbances
 ------------
@@ -157,6 +166,17 @@ class _Clock:
         return j
 
 
+def run_conditions(spec, seed: int) -> dict:
+    """A run's conditions drawn from ``seed`` (see the module doc, "Run-to-run conditions"): the
+    spindle's angle uniform in [0, 2π) and each encoder grating's offset uniform within one
+    resolution step; keyword arguments of :class:`SimulatedMachine`. The stream is apart from
+    the accelerometer noise's (the same seed gives both)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
+    angle = float(rng.uniform(0.0, 2 * np.pi))
+    res = spec.encoder.resolution_mm
+    return {"spindle_angle_rad": angle, "encoder_offset_mm": {a: float(rng.uniform(-0.5, 0.5) * res) for a in spec.axes}}
+
+
 @dataclass
 class SimulatedMachine:
     """The simulated feed drive of a machine file, stepped batch by batch.
@@ -168,6 +188,10 @@ class SimulatedMachine:
     scenario : ``"air"`` (no cutting force) or ``"machining"``.
     seed : seed of the accelerometer noise (one stream per axis, spawned from it).
     initial_command_mm : axis -> command the machine rests at before the first step (default 0).
+    spindle_angle_rad : the spindle's angle at time 0 (rad; machining): harmonic ``k`` of the
+        cutting force is shifted by ``k`` times it.
+    encoder_offset_mm : axis -> offset of its encoder's grating (mm, within one resolution step):
+        the reading is ``res round((x + o) / res) - o``.
 
     Examples
     --------
@@ -180,6 +204,8 @@ class SimulatedMachine:
     scenario: str = "air"
     seed: int = 0
     initial_command_mm: Mapping[str, float] | None = None
+    spindle_angle_rad: float = 0.0
+    encoder_offset_mm: Mapping[str, float] | None = None
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -234,12 +260,17 @@ class SimulatedMachine:
         self._g = self._c_y * self._beta / self._s  # y(t) inside a period: see _accelerometer
         self._g_sum = self._g.sum(axis=1).real
         ax = [self.spec.axes[a] for a in self.axes]
+        offsets = dict(self.encoder_offset_mm or {})
+        unknown = set(offsets) - set(self.axes)
+        if unknown:
+            raise SimulationInputError(f"encoder_offset_mm: unknown axis {sorted(unknown)[0]!r}; machine axes: {', '.join(self.axes)}")
+        self._enc_offset = np.array([float(offsets.get(a, 0.0)) for a in self.axes])[:, None]  # (axes, 1)
         self._coulomb = np.array([x.coulomb_mm for x in ax])
         self._v0 = np.array([x.friction_v0_mm_s for x in ax])
         c = self.spec.cutting
         self._omega_h = np.asarray(c.harmonics) * c.spindle_omega  # (H,)
         self._amp = np.asarray(c.amplitude_mm_at_30mm_s)  # (H,)
-        phase = np.array([c.phase_rad[a] for a in self.axes])  # (axes, H)
+        phase = np.array([c.phase_rad[a] for a in self.axes]) + np.asarray(c.harmonics) * self.spindle_angle_rad  # (axes, H)
         self._amp_cos = (self._amp * np.cos(phase)).T  # (H, axes)
         self._amp_sin = (self._amp * np.sin(phase)).T
 
@@ -282,7 +313,11 @@ class SimulatedMachine:
             position = position + self._cutting_position(t_ctrl, v_mean, speed)
         position = position[:n].T.copy()  # (axes, N)
         res = self.spec.encoder.resolution_mm
-        encoder = np.round(position / res) * res if self.parts.quantization else position.copy()
+        if self.parts.quantization:
+            o = self._enc_offset
+            encoder = np.round((position + o) / res) * res - o
+        else:
+            encoder = position.copy()
 
         # -- accelerometer --------------------------------------------------------------------
         acc_t_dev, acc_t, acc = self._accelerometer(k0, n, cmd, xi, friction, v_mean, speed)
