@@ -368,3 +368,20 @@ def test_machining_takes_its_internal_model_from_the_data_by_default(tmp_path):
     assert sorted(round(v, 6) for v in m["settings"]["internal_model_hz"]) == [50.0, 150.0]
     assert any("its alias), found in the pre-training cycle's prediction error" in s for s in m["settings"]["internal_model_sources"])
     assert m["dt"]["audit_failures"] == 0
+
+
+def test_runs_on_different_seeds_differ_as_real_runs_do(spec):
+    """The closed loop's outcome depends on its run's seed (issue 17's noise seeds): the spindle's
+    angle and the gratings' offsets are drawn from it, so two seeds give two machining runs; with
+    ``vary = False`` the seed reaches only the accelerometer, which the loop does not read."""
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.plant import SimulatedPlant
+
+    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    enc = {}
+    for vary in (True, False):
+        for seed in (0, 1):
+            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="machining", seed=seed, vary=vary), limits=lim).run("physics", max_windows=400)
+            enc[vary, seed] = r.x_enc
+    assert not np.array_equal(enc[True, 0], enc[True, 1])
+    np.testing.assert_array_equal(enc[False, 0], enc[False, 1])

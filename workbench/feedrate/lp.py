@@ -106,8 +106,8 @@ class WindowLP:
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
-        # ``knot_spacing``: the LP of :class:`SplineLP` (p = B c, one slack per acceleration and jerk
-        # row block, the path-jerk cost bounded per knot span), its reference
+        # ``knot_spacing``: the LP of :class:`SplineLP` (p = B c, the path-jerk cost bounded per knot
+        # span), its reference
         self.knot_spacing = knot_spacing
         if knot_spacing is None:
             p = cp.Variable(n_h, name="p")
@@ -115,7 +115,6 @@ class WindowLP:
             B = spline_basis(n_h, knot_spacing)
             self.coef = cp.Variable(B.shape[1], name="c")
             p = B @ self.coef
-        per = n_h if knot_spacing is None else 1  # slack variables per acceleration or jerk row block
         self.p_hist = cp.Parameter(3, name="p_hist")
         self.fp = [cp.Parameter(n_h, name=f"fp_{i}") for i in range(2)]
         self.a = [cp.Parameter(n_h, name=f"a_{i}") for i in range(2)]
@@ -135,13 +134,13 @@ class WindowLP:
             x = self.a[i] + cp.multiply(self.fp[i], p)
             xs = cp.hstack([self.x_hist[i], x])  # n_h + 3
             acc = xs[2:] - 2 * xs[1:-1] + xs[:-2]  # samples -1 .. n_h-1
-            sa = cp.Variable(per, nonneg=True, name=f"slack_accel_{i}")
+            sa = cp.Variable(n_h, nonneg=True, name=f"slack_accel_{i}")
             cons[f"accel_{i}"] = cp.abs(acc[1:]) <= a_lim + sa
             cons[f"accel_slack_{i}"] = sa <= slack * a_lim
             penalty = penalty + cp.sum(sa) / (slack * a_lim)
             if limits.j_max_mm_s3 is not None:
                 j_lim = limits.j_max_mm_s3 * ts**3
-                sj = cp.Variable(per, nonneg=True, name=f"slack_jerk_{i}")
+                sj = cp.Variable(n_h, nonneg=True, name=f"slack_jerk_{i}")
                 jerk = xs[3:] - 3 * xs[2:-1] + 3 * xs[1:-2] - xs[:-3]
                 cons[f"jerk_{i}"] = cp.abs(jerk) <= j_lim + sj
                 cons[f"jerk_slack_{i}"] = sj <= slack * j_lim
@@ -278,6 +277,14 @@ def _quiet_highs():
     # then hands back (measured on the butterfly's window LPs: median 1.85 ms off, 2.51 ms on, the
     # same optima to 3e-7 of a sample's travel where degenerate)
     h.setOptionValue("presolve", "off")
+    # and pricing by Devex instead of dual steepest edge (whose weights a new basis has to compute
+    # afresh). Measured (the butterfly's window LPs of a comparison replayed in sequence, 955 in
+    # air, 1198 machining; with the ranged rows of SplineLP): mean 1.03 -> 0.89 ms and 1.28 ->
+    # 1.07 ms, p99 3.1 -> 2.5 and 3.9 -> 3.0 ms, the same optima as the cvxpy reference (to 0.4 of
+    # a sample's travel in objective). (Not without scaling, though faster still: the penalized slacks' costs
+    # are 1e3 over a slack of 4e-5 mm, and unscaled, HiGHS's tolerances let optima 968 samples of
+    # travel above the cvxpy reference's through.)
+    h.setOptionValue("simplex_dual_edge_weight_strategy", 1)
     return h
 
 
@@ -482,17 +489,19 @@ def spline_basis(n_h: int, knot_spacing: int) -> np.ndarray:
 class SplineLP:
     """The window LP with ``p`` over the horizon as cubic B-spline coefficients (``p = B c``), to
     HiGHS directly: the same objective and rows as :class:`MatrixLP`, each sampled exactly at every
-    sample of the horizon (monotonicity and feed, ``p <= 1`` and the trust region as ranged rows on
-    ``B c``; accelerations, jerks and contour rows as ``M B c``; the terminal rows on the last three
-    samples), so :func:`audit` holds its solutions as it holds :class:`MatrixLP`'s.
+    sample of the horizon, so :func:`audit` holds its solutions as it holds :class:`MatrixLP`'s.
 
-    Smaller than :class:`MatrixLP` in its columns: ``n_c`` coefficients (15 for 60 samples every 5)
-    instead of ``n_h`` samples; one bounded slack per acceleration (and jerk) row block instead of
-    one per row (an L∞ penalty: the limits may be exceeded by up to ``slack`` on the rows of a block
-    together); the contour rows keep one slack per row (so an error already committed above the
-    limit relaxes its own row only); the path-jerk cost ``Σ|D³p|`` is bounded above by one variable
-    per knot span (the jerk of a cubic is constant inside a span). Variables ``[c, sa_x, sa_y,
-    (sj_x, sj_y), (sc: n_contour), (w: spans)]``.
+    Smaller than :class:`MatrixLP` where HiGHS's time goes (issue 18: with a warm basis a window LP
+    takes a few simplex iterations, and HiGHS's fixed work grows with its rows and non-zeros):
+    ``n_c`` coefficient columns (15 for 60 samples every 5) instead of ``n_h`` samples, and every
+    two-sided limit one ranged row instead of two rows: monotonicity and feed, ``p <= 1`` and the
+    trust region on ``B c``; each acceleration (and jerk) row ``M B c - u + l`` and each contour row
+    ``C B c - u + l`` within its limit, with an upper and a lower slack column per row (``u`` relaxes
+    the upper side, ``l`` the lower: at the optimum at most one is non-zero, so their sum is
+    :class:`MatrixLP`'s one slack ``max(|r| - limit, 0)`` and the LP is the same); the path-jerk cost
+    ``Σ|D³p|`` bounded above by one variable per knot span (the jerk of a cubic is constant inside a
+    span); the terminal rows on the last three samples. Variables ``[c, (u, l) per acceleration
+    block, (u, l) per jerk block, (u, l) contour, (w: spans)]``.
     """
 
     def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int = LOOP.knot_spacing):
@@ -513,10 +522,20 @@ class SplineLP:
         # the span of each sample's D³ stencil (its last sample's span): one w per span
         self.span = np.minimum(np.arange(n) // self.knot_spacing, nc - 4)
         n_span = int(self.span.max()) + 1
-        blocks = ["c", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["w"] if self.has_w else [])
-        sizes = {"c": nc, "sc": self.n_contour, "w": n_span}
-        starts = np.concatenate([[0], np.cumsum([sizes.get(b, 1) for b in blocks])])
-        self.cols = {b: slice(int(starts[i]), int(starts[i + 1])) for i, b in enumerate(blocks)}
+        # the slack blocks (upper, lower) of the two-sided row blocks that change with the window:
+        # (name, rows, limit, its slack fraction)
+        self._blocks = [(f"a{i}", n, self.a_lim, slack) for i in range(2)]
+        if self.has_jerk:
+            self._blocks += [(f"j{i}", n, self.j_lim, slack) for i in range(2)]
+        if self.has_contour:
+            self._blocks.append(("e", self.n_contour, limits.e_max_mm, self.contour_slack))
+        sizes = {"c": nc}
+        for b, k, _, _ in self._blocks:
+            sizes[b + "u"] = sizes[b + "l"] = k
+        if self.has_w:
+            sizes["w"] = n_span
+        starts = np.concatenate([[0], np.cumsum(list(sizes.values()))])
+        self.cols = {b: slice(int(starts[i]), int(starts[i + 1])) for i, b in enumerate(sizes)}
         self.n_var = int(starts[-1])
         D1 = np.eye(n) - np.eye(n, k=-1)
         self.D2 = np.eye(n) - 2 * np.eye(n, k=-1) + np.eye(n, k=-2)
@@ -526,14 +545,15 @@ class SplineLP:
         cost[self.cols["c"]] = -self.B.sum(axis=0)  # maximize Σ p = 1ᵀ B c
         if self.has_w:
             cost[self.cols["w"]] = _smoothing_cost(smoothing, smoothing_jerk_mm_s3, self.v_step, ts, length_mm) * np.bincount(self.span, minlength=n_span)
-        for b, lim, frac in (("sa0", self.a_lim, slack), ("sa1", self.a_lim, slack), ("sj0", self.j_lim, slack), ("sj1", self.j_lim, slack), ("sc", limits.e_max_mm, _soft_fraction(self.contour_slack))):
-            if b in self.cols:
-                cost[self.cols[b]] = 1e3 / (frac * lim)
+        for b, _, lim, frac in self._blocks:  # a full slack on one row costs 1000 (as MatrixLP)
+            frac = _soft_fraction(frac) if b == "e" else frac
+            cost[self.cols[b + "u"]] = cost[self.cols[b + "l"]] = 1e3 / (frac * lim)
         self.c = cost
         # rows: [ranged: D1 B c (feed, monotone), B c (p <= 1, trust region), (D3 B c: path-jerk limit
-        # without smoothing)], [path jerk ± w], [accel ±, per axis], [jerk ±], [contour ±], [terminal]
+        # without smoothing)], [path jerk ± w], [terminal], then the rows that change with the window:
+        # [ranged accel per axis], [ranged jerk per axis], [ranged contour]
         self._ranged = 2 + (1 if limits.path_jerk_mm_s3 is not None and not self.has_w else 0)
-        self.n_rows = self._ranged * n + (2 * n if self.has_w else 0) + 4 * n + (4 * n if self.has_jerk else 0) + (2 * self.n_contour if self.has_contour else 0) + 2
+        self.n_rows = self._ranged * n + (2 * n if self.has_w else 0) + 2 + sum(k for _, k, _, _ in self._blocks)
         self._A = np.zeros((self.n_rows, self.n_var))
         C = self.cols["c"]
         A = self._A
@@ -549,26 +569,20 @@ class SplineLP:
             A[r: r + n, C], A[r: r + n, self.cols["w"]] = self.D3B, W
             A[r + n: r + 2 * n, C], A[r + n: r + 2 * n, self.cols["w"]] = -self.D3B, W
             r += 2 * n
-        self._r_var = r  # the rows that change with the window start here
-        A[-2, C] = self.B[-1] - self.B[-2]
-        A[-1, C] = self.B[-1] - self.B[-3]
-        # the slack columns of the row blocks (fixed)
-        r = self._r_var
-        for i in range(2):
-            A[r: r + 2 * n, self.cols[f"sa{i}"]] = -1.0
-            r += 2 * n
-            if self.has_jerk:
-                A[r: r + 2 * n, self.cols[f"sj{i}"]] = -1.0
-                r += 2 * n
-        if self.has_contour:
-            k = self.n_contour
-            A[r: r + k, self.cols["sc"]] = -np.eye(k)
-            A[r + k: r + 2 * k, self.cols["sc"]] = -np.eye(k)
-        # the fixed sparsity pattern (every entry of the changing blocks is structurally non-zero)
-        self._fill(_template(n, self.n_contour, self.has_contour))
+        A[r, C] = self.B[-1] - self.B[-2]
+        A[r + 1, C] = self.B[-1] - self.B[-3]
+        self._r_var = r = r + 2  # the rows that change with the window start here
+        self._block_rows = {}
+        for b, k, _, _ in self._blocks:  # their slack columns (fixed): row - u + l
+            A[r: r + k, self.cols[b + "u"]] = -np.eye(k)
+            A[r: r + k, self.cols[b + "l"]] = np.eye(k)
+            self._block_rows[b] = slice(r, r + k)
+            r += k
+        # the fixed sparsity pattern: the acceleration and jerk rows are D diag(f') B, structurally
+        # |D| B (no cancellation); the contour rows C B, dense
         pat = A != 0
-        for rows, D in self._varying:  # the acceleration and jerk rows: D diag(f') B, structurally |D| B (no cancellation)
-            pat[rows, C] |= (np.abs(D) @ self.B) > 0
+        for b, _, _, _ in self._blocks:
+            pat[self._block_rows[b], C] = (np.abs(self.D2 if b[0] == "a" else self.D3) @ self.B) > 0 if b != "e" else True
         self._indptr, self._indices, self._flat = _gather_pattern(pat)
         self._highs = _WarmHighs()
 
@@ -594,44 +608,38 @@ class SplineLP:
         r = 2 * n
         pj = self.limits.path_jerk_mm_s3
         pj_lim = None if pj is None else pj * self.ts**3 / self.length_mm
-        varying = []
         if self._ranged == 3:
             lo_r[r: r + n], up_r[r: r + n] = -pj_lim - c3, pj_lim - c3
             r += n
         if self.has_w:
             up_r[r: r + n], up_r[r + n: r + 2 * n] = -c3, c3
             r += 2 * n
+        lo_r[r: r + 2], up_r[r: r + 2] = 0.0, 0.0  # terminal
+        e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+        lims = {}
         for i in range(2):
             fp, a, xh = data.fp[:, i], data.a[:, i], data.x_hist[:, i]
             a_ext = np.concatenate([xh, a])
-            GB = (self.D2 * fp[None, :]) @ self.B
+            rows = self._block_rows[f"a{i}"]
+            A[rows, C] = (self.D2 * fp[None, :]) @ self.B
             const = a_ext[3:] - 2 * a_ext[2:-1] + a_ext[1:-2]
-            A[r: r + n, C], A[r + n: r + 2 * n, C] = GB, -GB
-            up_r[r: r + n], up_r[r + n: r + 2 * n] = self.a_lim - const, self.a_lim + const
-            varying.append((slice(r, r + 2 * n), np.vstack([self.D2, self.D2])))
-            r += 2 * n
+            lo_r[rows], up_r[rows] = -self.a_lim - const, self.a_lim - const
+            lims[f"a{i}"] = self.a_lim
             if self.has_jerk:
-                JB = (self.D3 * fp[None, :]) @ self.B
+                rows = self._block_rows[f"j{i}"]
+                A[rows, C] = (self.D3 * fp[None, :]) @ self.B
                 cj = a_ext[3:] - 3 * a_ext[2:-1] + 3 * a_ext[1:-2] - a_ext[:-3]
-                A[r: r + n, C], A[r + n: r + 2 * n, C] = JB, -JB
-                up_r[r: r + n], up_r[r + n: r + 2 * n] = self.j_lim - cj, self.j_lim + cj
-                varying.append((slice(r, r + 2 * n), np.vstack([self.D3, self.D3])))
-                r += 2 * n
+                lo_r[rows], up_r[rows] = -self.j_lim - cj, self.j_lim - cj
+                lims[f"j{i}"] = self.j_lim
         if self.has_contour:
-            k = self.n_contour
-            e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
-            CB = data.C @ self.B
-            A[r: r + k, C], A[r + k: r + 2 * k, C] = CB, -CB
-            up_r[r: r + k], up_r[r + k: r + 2 * k] = e - data.d, e + data.d
-            r += 2 * k
-        lo_r[-2:], up_r[-2:] = 0.0, 0.0
-        self._varying = varying
+            rows = self._block_rows["e"]
+            A[rows, C] = data.C @ self.B
+            lo_r[rows], up_r[rows] = -e - data.d, e - data.d
+            lims["e"] = e
         lo_c, up_c = np.zeros(self.n_var), np.zeros(self.n_var)
         lo_c[C], up_c[C] = -inf, inf
-        e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
-        for blk, lim, frac in (("sa0", self.a_lim, self.slack), ("sa1", self.a_lim, self.slack), ("sj0", self.j_lim, self.slack), ("sj1", self.j_lim, self.slack), ("sc", e, self.contour_slack)):
-            if blk in self.cols:
-                up_c[self.cols[blk]] = frac * lim
+        for b, _, _, frac in self._blocks:
+            up_c[self.cols[b + "u"]] = up_c[self.cols[b + "l"]] = frac * lims[b]
         if self.has_w:
             up_c[self.cols["w"]] = inf if pj_lim is None else pj_lim
         return lo_r, up_r, lo_c, up_c

@@ -141,11 +141,12 @@ class WindowPlanner:
 
     @staticmethod
     def monotone(p, p_hist) -> np.ndarray:
-        """``p`` clipped to ``[p_hist[2], 1]`` and made non-decreasing; within 1e-7 of the end
-        (HiGHS's feasibility tolerance), at the end (an LP's rounding there would otherwise creep on
-        at rest, window after window, and the run would not end)."""
+        """``p`` clipped to ``[p_hist[2], 1]`` and made non-decreasing; within 1e-6 of the end (ten
+        times HiGHS's feasibility tolerance, so that no LP's rounding decides it), at the end (an
+        LP's rounding there would otherwise creep on at rest, window after window, and when the run
+        ends would depend on the solver's last digits)."""
         p = np.maximum.accumulate(np.clip(p, p_hist[2], 1.0))
-        p[p >= 1.0 - 1e-7] = 1.0
+        p[p >= 1.0 - 1e-6] = 1.0
         return p
 
     def free_run(self, p_hist) -> np.ndarray:
