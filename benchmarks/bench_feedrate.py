@@ -39,6 +39,7 @@ PARTS = {  # (class path, method) -> part
     ("workbench.feedrate.servo", "ServoPredictor", "maps"): "servo maps",
     ("workbench.feedrate.servo", "ServoPredictor", "commands"): "LPFBS commands",
     ("workbench.feedrate.servo", "ServoPredictor", "learn"): "twin: prediction and RLS",
+    ("workbench.path.distance", "PathDistance", "__call__"): "margin: measured contour error",
     ("workbench.feedrate.plant", "SimulatedPlant", "step"): "machine (simulation, not compute)",
 }
 

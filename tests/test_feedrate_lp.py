@@ -178,15 +178,16 @@ def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
     out = {}
     for solver in ("highs", "spline"):
         for sm in (0.0, 3.0):
-            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05), smoothing=sm, solver=solver).run("physics")
+            # the sequence's trust-region LPs (the one-solve linearizations land on smoother vertices even without the cost)
+            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05), smoothing=sm, solver=solver, linearization="sequential").run("physics")
             jerk = np.abs(np.diff(r.x_d, 3, axis=0)).max(axis=1) / TS**3
             moving = np.flatnonzero(np.diff(r.p) > 0)
             out[solver, sm] = (np.percentile(jerk, 99), (moving[-1] - moving[0]) * TS)
-    # per sample, measured: p99 axis jerk 498 -> 14 m/s³, cycle 1.32 -> 1.08 s (the accelerations switched sign every sample)
+    # per sample, measured: p99 axis jerk 396 -> 15 m/s³, cycle 1.12 -> 1.08 s (the accelerations switched sign every sample)
     assert out["highs", 3.0][0] < 0.1 * out["highs", 0.0][0]
     assert out["highs", 3.0][1] <= out["highs", 0.0][1]
     # on B-spline coefficients the plan cannot switch every sample even without the cost
-    # (measured: 82 m/s³, 0.16 of the per-sample LP's), and the cost still lowers it (49 m/s³)
+    # (measured: 82 m/s³, 0.21 of the per-sample LP's), and the cost still lowers it (49 m/s³)
     assert out["spline", 0.0][0] < 0.25 * out["highs", 0.0][0]
     assert out["spline", 3.0][0] < out["spline", 0.0][0]
 
@@ -293,10 +294,10 @@ def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
 
 
 def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spec):
-    """linearization = warm (the previous plan's tail) or free (the free run): the one solve over
-    the whole horizon is taken where it holds on the true path, so fewer solves per window than the
-    sequence alone, every solution audited, the limits held on the true path, and the cycle within
-    a few percent of the sequence's."""
+    """linearization = cruise (the entry speed held), warm (the previous plan's tail) or free (the
+    free run): the one solve over the whole horizon (and its Newton step) is taken where it holds on
+    the true path, so fewer solves per window than the sequence alone, every solution audited, the
+    limits held on the true path, and the cycle within a few percent of the sequence's."""
     from workbench.errors import FeedrateError
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant
@@ -304,7 +305,7 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     lim = Limits(30.0, 1000.0, e_max_mm=0.05)
     out = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
-        for lin in ("warm", "free", "sequential"):
+        for lin in ("cruise", "warm", "free", "sequential"):
             r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=lin).run("physics", audit_every=True, max_windows=2000)
             assert r.completed and not r.fallbacks and r.audit_failures == []
             v = np.linalg.norm(np.diff(r.x_d, axis=0), axis=1) / TS
@@ -318,9 +319,13 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     # it brakes into the end (measured: 1.11, 21 solves in 19 windows); fewer than the sequence at corners
     assert out["line", "warm"][0] <= 1.15 and abs(out["line", "warm"][1] - out["line", "sequential"][1]) <= 2
     assert out["square", "warm"][0] < out["square", "sequential"][0] and out["square", "warm"][1] <= 1.02 * out["square", "sequential"][1]
+    # cruise: as warm on a line; fewer solves than the sequence at corners (measured: 2.97 against
+    # warm's 2.87: at a square's corner neither straight guess is close)
+    assert out["line", "cruise"][0] <= 1.15 and abs(out["line", "cruise"][1] - out["line", "sequential"][1]) <= 2
+    assert out["square", "cruise"][0] < out["square", "sequential"][0] and out["square", "cruise"][1] <= 1.02 * out["square", "sequential"][1]
     print({k: (round(v[0], 2), v[1]) for k, v in out.items()})
     path = line(20.0)
-    with pytest.raises(FeedrateError, match="linearization 'newton': expected warm"):
+    with pytest.raises(FeedrateError, match="linearization 'newton': expected cruise"):
         ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization="newton")
 
 

@@ -372,21 +372,24 @@ def test_lpfbs_without_explicit_matrices_equals_the_explicit_ones(monkeypatch):
         assert np.max(np.abs(pa - pb)) <= 1e-9 * np.max(np.abs(pa)) and np.max(np.abs(ba - bb)) <= 1e-9 * max(1.0, np.max(np.abs(ba)))
 
 
-def test_servo_maps_of_a_long_preview_equal_the_explicit_product(monkeypatch):
-    """The closed loop's servo maps: with a long preview the horizon's extension is summed instead
-    of multiplied (``servo.LONG``); the same maps to 1e-12."""
+def test_servo_maps_extension_equals_the_explicit_product():
+    """The closed loop's servo maps: the horizon's extension over the rest of LPFBS's preview (its
+    last value held) is summed into the horizon's last column, kept per knot phase; the same as
+    the explicit product ``Π E`` to 1e-12, window after window."""
     import workbench.feedrate.servo as sv
 
     spec_axes = {a: (np.array([0.0, 0.05, 0.04]), np.array([1.0, -1.6, 0.69])) for a in "xy"}
-    out = []
-    for long in (10**12, 0):
-        monkeypatch.setattr(sv, "LONG", long)
-        s = sv.ServoPredictor(spec_axes, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30)
-        xk = np.column_stack([np.linspace(0, 1, 30), np.linspace(0, -1, 30)])
-        out.append(s.maps(xk))
-    for a in "xy":
-        (T1, t1), (T2, t2) = out[0][a], out[1][a]
-        assert np.max(np.abs(T1 - T2)) <= 1e-12 * max(1.0, np.max(np.abs(T1))) and np.max(np.abs(t1 - t2)) <= 1e-12 * max(1.0, np.max(np.abs(t1)))
+    s = sv.ServoPredictor(spec_axes, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30)
+    n_k, n = 90, 120
+    for j in range(12):  # a few knot phases, each more than once
+        for a in "xy":
+            pre = s.pre[a]
+            Pi = pre.window_map(n).Pi
+            E = np.vstack([np.eye(n_k), np.tile(np.eye(n_k)[-1], (pre.preview - n_k, 1))])
+            M = s._extended(a, Pi)
+            assert np.max(np.abs(M - Pi @ E)) <= 1e-12 * max(1.0, np.max(np.abs(Pi)))
+        s.commands(np.column_stack([np.full(s.pre["x"].preview, 0.01 * j)] * 2))
+    assert len(s._M) < 2 * 12  # kept per phase, not per window
 
 
 def test_spindle_harmonics_above_nyquist_are_folded_to_their_alias_and_labelled():

@@ -210,12 +210,12 @@ class ClosedLoop:
             xe_w = np.column_stack([enc["x"], enc["y"]])
             t1 = time.perf_counter()
             xp_w = servo.learn(xp_w, xe_w)
-            compute += time.perf_counter() - t1
             if self.distance is not None and (j > 0 or not self.n_ahead):  # with the look-ahead, window 0 runs the rest it started at
                 margin.record(self.distance(xe_w) - pred_win)
             if margin.adaptive:
                 planner.e_window = margin.limit()
                 e_windows.append(planner.e_window)
+            compute += time.perf_counter() - t1  # the twin's update and the margin's measurement are the loop's work too
             for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_win, xc_w, xe_w, xp_w)):
                 logs[k].append(v)
             p_hist = np.concatenate([p_hist, plan[:n_w]])[-3:]

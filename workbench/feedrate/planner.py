@@ -3,14 +3,17 @@
 :class:`WindowPlanner` turns, once per window, the committed history and the servo model's
 affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, ending at rest):
 
-0. (``linearization = "warm"``, the default) one solve linearized at the previous plan's tail
-   (the last plan shifted by a window: the MPC warm start) over the whole horizon, taken if it
-   holds on the true path, else the steps below; (``"free"``) the same linearized at the free run
-   (accelerate over the window, brake in the tail). On four machine files both scenarios
-   (``benchmarks/results/bench_dt_targets.txt``): about 2 solves per window instead of 4-5.5 and
-   half the compute of the sequence alone (``"sequential"``), the targets met in 7 of 8 cases as
-   with it, another case missing (soft machining by one sample at 152 µm instead of reference
-   machining by two at 150 µm);
+0. (``linearization = "cruise"``, the default) one solve over the whole horizon linearized at the
+   cruise (:meth:`WindowPlanner.cruise`: the entry speed held over the window, then braking to
+   rest in the tail), and where its plan fails on the true path one more linearized at that plan
+   (a Newton step); the first that holds is taken, else the steps below. ``"warm"``: the same at
+   the previous plan's tail (the last plan shifted by a window, held at its end: the MPC warm
+   start, whose tail is a straight line along the tangent at the last plan's stop, so that the
+   curvature of the path beyond it is not in the LP: 20 % of those solves failed on the true-path
+   acceleration in the tail, against 3 % at the cruise); ``"free"``: at the free run (accelerate
+   over the window, brake in the tail). Measured on four machine files, both scenarios, three
+   seeds (``benchmarks/results/bench_dt_targets.txt``): about 1.5 solves per window against 4-5.5
+   for the sequence alone (``"sequential"``);
 1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
    true path and the region does not bind;
 2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
@@ -55,7 +58,7 @@ class WindowPlanner:
         if solver not in SOLVERS:
             raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
         if linearization not in LINEARIZATIONS:
-            raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve at the previous plan's tail, then the sequence where it fails), free (the same at the free run) or sequential (the sequence alone)")
+            raise FeedrateError(f"linearization {linearization!r}: expected cruise (one solve at the entry speed held, a Newton step where it fails, then the sequence), warm (the same at the previous plan's tail), free (the same at the free run) or sequential (the sequence alone)")
         self.linearization = linearization
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
@@ -113,12 +116,9 @@ class WindowPlanner:
         # trust region; if that holds on the true path and the region does not bind, done;
         # if it holds but binds, it is a feasible reference for the sequence
         p_x = self.free_run(p_hist)
-        if self.linearization == "warm" and previous is not None:  # one solve at the previous plan's tail, taken where it holds
-            q = self.slp(j, p_hist, p_ref, maps, n_h * v_step, 1, solve_ms, audits, audit_every)[0]
-            if q is not None:
-                return self.monotone(q, p_hist), None
-        if self.linearization == "free":  # one solve over the whole horizon: taken where it holds
-            q = self.slp(j, p_hist, p_x, maps, n_h * v_step, 1, solve_ms, audits, audit_every)[0]
+        direct = {"cruise": lambda: self.cruise(p_hist), "warm": lambda: p_ref, "free": lambda: p_x}.get(self.linearization)
+        if direct is not None and (previous is not None or self.linearization == "free"):
+            q = self.direct(j, p_hist, direct(), maps, solve_ms, audits, audit_every)
             if q is not None:
                 return self.monotone(q, p_hist), None
         q = self.slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)[0]
@@ -161,6 +161,40 @@ class WindowPlanner:
             out[k] = p
         out[-3:] = out[-1]
         return out
+
+    def cruise(self, p_hist) -> np.ndarray:
+        """The horizon if the entry speed were held over the window and the tail braked to rest at
+        90 % of the acceleration limit along the path (p per sample): where a plan goes when nothing
+        new limits it, the one-solve linearization point of ``linearization = "cruise"``."""
+        a_p = 0.9 * self.limits.a_max_mm_s2 * self.ts**2 / self.L
+        v = p_hist[2] - p_hist[1]
+        k = np.arange(1, self.n_h + 1)
+        v_k = np.where(k <= self.n_w, v, np.maximum(v - a_p * (k - self.n_w), 0.0))
+        out = np.minimum(p_hist[2] + np.cumsum(v_k), 1.0)
+        out[-3:] = out[-1]
+        return out
+
+    def direct(self, j, p_hist, p_ref, maps, solve_ms, audits, audit_every, steps: int = 2):
+        """One solve over the whole horizon linearized at ``p_ref`` and, where its plan fails on the
+        true path, up to ``steps - 1`` more, each linearized at the plan before (a Newton step: the
+        plan moves little, so its own linearization is close); the first plan that holds, else None."""
+        for _ in range(steps):
+            data = self.window_data(p_hist, p_ref, maps)
+            data.p_lo = np.full(self.n_h, p_hist[2])
+            data.p_hi = np.ones(self.n_h)
+            s = self.lp.solve(data)
+            solve_ms.append(s.solve_s * 1e3)
+            if s.status != "optimal":
+                return None
+            if audit_every:
+                bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack, contour_slack=self.lp.contour_slack)
+                if bad:
+                    audits.append({"window": j, "violations": bad})
+            lin = float(np.abs(data.C @ s.p + data.d).max()) if data.C is not None else 0.0
+            if not self.true_violations(p_hist, s.p, maps, lin_contour_mm=lin):
+                return s.p
+            p_ref = self.monotone(s.p, p_hist)
+        return None
 
     def slp(self, j, p_hist, p_ref, maps, delta, iters, solve_ms, audits, audit_every, feasible_start=False):
         """Sequential LP with a trust region from ``p_ref``: ``(plan or None, why)``. A solution that

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from workbench.twin.lpfbs import LONG  # entries of Π above which the horizon's extension is summed, not multiplied
-
 AXES = ("x", "y")
 
 
@@ -47,10 +45,7 @@ class ServoPredictor:
                 pre = Lpfbs(num, den, ts, window=n_w, preview=n_pred, plant=plant)
             self.pre[a] = pre.start(x0_mm[i])
         self.twins = twins
-        # the horizon's extension matrix for LPFBS: the known window (if any) and the horizon,
-        # extended by their last value over the rest of the preview
-        n_k = n_ahead + n_h
-        self.E = {a: np.vstack([np.eye(n_k), np.tile(np.eye(n_k)[-1], (self.pre[a].preview - n_k, 1))]) for a in AXES}
+        self._M = {}  # (axis, id(Π)) -> (Π, Π E): see _extended
 
     @property
     def rest_commands(self) -> dict:
@@ -65,11 +60,7 @@ class ServoPredictor:
         k, n = self.n_ahead, self.n_ahead + self.n_h + self.n_rest
         for i, a in enumerate(AXES):
             wm = self.pre[a].window_map(n)
-            if wm.Pi.size > LONG:  # a long preview: E only holds the horizon's last value, so sum those columns
-                n_k = self.n_ahead + self.n_h
-                M = np.concatenate([wm.Pi[:, : n_k - 1], wm.Pi[:, n_k - 1:].sum(axis=1, keepdims=True)], axis=1)
-            else:
-                M = wm.Pi @ self.E[a]
+            M = self._extended(a, wm.Pi)
             m0 = wm.b + (M[:, :k] @ x_known[:, i] if k else 0.0)  # the queued window's part is known
             T = M[k:, k: k + self.n_h]  # the rest samples hold the horizon's last position (E)
             if self.twins is not None:  # the twin on top: only the rows and columns the LP needs
@@ -77,6 +68,19 @@ class ServoPredictor:
                 T, m0 = A[k:] @ M[:, k: k + self.n_h], A @ m0 + c
             out[a] = (T, m0[k:])
         return out
+
+    def _extended(self, a: str, Pi: np.ndarray) -> np.ndarray:
+        """``Π E``: Π's columns of the known window and the horizon, the rest of its preview summed
+        into the horizon's last (E holds the horizon's last value there). Π is LPFBS's, one per knot
+        phase (the same array each time the phase comes round), so the product is kept per phase."""
+        key = id(Pi)
+        hit = self._M.get((a, key))
+        if hit is not None and hit[0] is Pi:
+            return hit[1]
+        n_k = self.n_ahead + self.n_h
+        M = np.concatenate([Pi[:, : n_k - 1], Pi[:, n_k - 1:].sum(axis=1, keepdims=True)], axis=1)
+        self._M[(a, key)] = (Pi, M)
+        return M
 
     def commands(self, xd_pre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The window's commands and physics prediction ((n_w, 2) each, mm) from the desired

@@ -60,13 +60,19 @@ def _as_batch(v, name: str) -> np.ndarray:
 
 
 def _cond_sym(P: np.ndarray) -> float:
-    """The 2-norm condition number of a symmetric matrix (from its eigenvalues: a third of an SVD's
-    time at 64 features); inf where singular or not finite."""
-    try:
-        lam = np.abs(np.linalg.eigvalsh(P))
-    except np.linalg.LinAlgError:
+    """The condition number of a symmetric positive definite matrix, LAPACK's 1-norm estimate from
+    its Cholesky factor (``dpocon``: within a factor of the dimension of the exact 2-norm one, and
+    at 64 features 34 µs against the eigenvalues' 123); inf where it is not positive definite or
+    not finite."""
+    from scipy.linalg import lapack
+
+    if not np.isfinite(P).all():
         return float("inf")
-    return float(lam.max() / lam.min()) if lam.min() > 0 else float("inf")
+    c, info = lapack.dpotrf(P, lower=0, clean=0)
+    if info:
+        return float("inf")
+    rcond, info = lapack.dpocon(c, float(np.abs(P).sum(axis=0).max()))
+    return float(1.0 / rcond) if info == 0 and rcond > 0 else float("inf")
 
 
 class HybridModel:
@@ -347,15 +353,17 @@ class HybridModel:
         """``u`` of :meth:`_filter` for a batch ``x_hat`` (feature units): bias, x̂ lags and ``-x̂``, the
         e and ẽ lags of the history, and the internal model's response to its state (the batch's e
         not included: the filter adds it)."""
-        from numpy.lib.stride_tricks import sliding_window_view as win
-
         n, n2, n3 = x_hat.size, self.n2, self.n3
         w0, wx, we, wt = self._weight_blocks()
-        u = w0 + win(np.concatenate([self.xhat_hist_, x_hat]), n2 + 1)[:n] @ wx - x_hat
-        u += win(np.concatenate([self.e_hist_, np.zeros(n)]), n3)[:n] @ we
+
+        def lags(z, w):  # row k: z[k .. k + len(w) - 1] @ w, as a correlation
+            return np.convolve(z, w[::-1], "valid")[:n]
+
+        u = w0 + lags(np.concatenate([self.xhat_hist_, x_hat]), wx) - x_hat
+        u += lags(np.concatenate([self.e_hist_, np.zeros(n)]), we)
         if self.im_ is not None:
             et_free = self.im_.filter(np.zeros(n), self.zi_)[0]  # L's response to its state alone
-            u += win(np.concatenate([self.et_hist_, et_free]), n3)[:n] @ wt
+            u += lags(np.concatenate([self.et_hist_, et_free]), wt)
         return u
 
     def predict(self, x_hat) -> np.ndarray:

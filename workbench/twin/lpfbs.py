@@ -289,7 +289,10 @@ class Lpfbs:
         free, F, gain = self._solve_parts(a)
         base = self.basis.dc * self.u0 + self._history(idx)
         if self.plant is not None:
-            Pi_p = gain.rows(self._plant_columns(a, free)[:n])
+            key = ("plant_pi", n, (self.basis.start(free) - a).tobytes())  # per knot phase, as Π
+            if key not in self._cache:
+                self._cache[key] = gain.rows(self._plant_columns(a, free)[:n])
+            Pi_p = self._cache[key]
             return WindowMap(start=a, window=self.window, Pi=Pi_p, b=self._plant_base(idx[:n]) - Pi_p @ base)
         Pi = self._pi_rows(a, free, F, gain, n)
         return WindowMap(start=a, window=self.window, Pi=Pi, b=base[:n] - Pi @ base)
