@@ -99,7 +99,7 @@ def _compute_figure(c):
         ts = c.settings["ts_s"]
         n = dt.p.size
         # columns of twin_health: trace P, cond P, innovation RMS (mm)
-        panels = (("a-priori innovation RMS (µm)", lambda h: h[:, 2] * 1e3), ("log10 cond(P)", lambda h: np.log10(np.maximum(h[:, 1], 1e-300))), ("trace(P)", lambda h: h[:, 0]))
+        panels = (("a-priori innovation RMS (µm)", lambda h: h[:, 2] * 1e3), ("log10 cond₁(P) (estimate)", lambda h: np.log10(np.maximum(h[:, 1], 1e-300))), ("trace(P)", lambda h: h[:, 0]))
         for a_, (name, value) in zip(axes[0][1:], panels):
             for i, (axis, hh) in enumerate(sorted(health.items())):
                 t = np.arange(1, len(hh) + 1) * (n / max(len(hh), 1)) * ts

@@ -41,8 +41,9 @@ from workbench.twin.settings import FEATURE_UNITS, TWIN, TwinSettings
 
 @dataclass(frozen=True)
 class Health:
-    """One update: ``batch`` index, samples learned from, trace and condition number of P after it,
-    RMS of the a-priori residuals (mm), and the reset reason if the guard acted."""
+    """One update: ``batch`` index, samples learned from, trace and condition number of P after it
+    (the 1-norm estimate of :func:`_cond_sym`), RMS of the a-priori residuals (mm), and the reset
+    reason if the guard acted."""
 
     batch: int
     samples: int
