@@ -392,6 +392,26 @@ def test_servo_maps_extension_equals_the_explicit_product():
     assert len(s._M) < 2 * 12  # kept per phase, not per window
 
 
+def test_the_loop_predicts_the_window_it_ran_with_the_map_it_planned_with():
+    """ServoPredictor.learn: the twin's x̃ of the window just run comes from the affine map that
+    maps() computed for it (the same weights: no update in between), equal to predict() to 1e-12."""
+    import workbench.feedrate.servo as sv
+
+    rng = np.random.default_rng(4)
+    models = {a: (np.array([0.0, 0.05, 0.04]), np.array([1.0, -1.6, 0.69])) for a in "xy"}
+    xh = np.cumsum(rng.normal(size=600)) * 0.01
+    twins = {a: HybridModel(2, 30).fit(xh, xh + 0.01 * np.sin(np.arange(600) * 0.2)) for a in "xy"}
+    s = sv.ServoPredictor(models, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30, twins=twins)
+    for j in range(4):
+        s.maps(np.column_stack([np.linspace(0, 1, 30) + j] * 2))
+        xc, xp = s.commands(np.column_stack([np.linspace(j, j + 1, s.pre["x"].preview)] * 2))
+        expect = np.column_stack([twins[a].predict(xp[:, i]) for i, a in enumerate("xy")])
+        assert set(s._next) == {"x", "y"}  # the maps' own, used below
+        got = s.learn(xp, xp + 0.001 * rng.normal(size=xp.shape))
+        assert not s._next
+        np.testing.assert_allclose(got, expect, rtol=0, atol=1e-12 * max(1.0, np.abs(expect).max()))
+
+
 def test_spindle_harmonics_above_nyquist_are_folded_to_their_alias_and_labelled():
     """Issue 19: 9000 rpm, 3 flutes at 500 Hz: the tooth passing (450 Hz) shows at 50 Hz; a harmonic
     on 0 or on the Nyquist frequency is dropped with a one-line warning, not an error."""

@@ -46,6 +46,7 @@ class ServoPredictor:
             self.pre[a] = pre.start(x0_mm[i])
         self.twins = twins
         self._M = {}  # (axis, id(Π)) -> (Π, Π E): see _extended
+        self._next = {}  # axis -> the twin's affine map of the next window to run (set by maps)
 
     @property
     def rest_commands(self) -> dict:
@@ -66,6 +67,9 @@ class ServoPredictor:
             if self.twins is not None:  # the twin on top: only the rows and columns the LP needs
                 A, c = self.twins[a].affine_map(n)
                 T, m0 = A[k:] @ M[:, k: k + self.n_h], A @ m0 + c
+                # the twin's map of the window run next (its first n_w samples: A is causal), which
+                # learn() applies to that window's x̂ instead of predicting it again
+                self._next[a] = (A[: self.n_w, : self.n_w], c[: self.n_w])
             out[a] = (T, m0[k:])
         return out
 
@@ -98,6 +102,7 @@ class ServoPredictor:
             return xp_w
         pred = np.empty_like(xp_w)
         for i, a in enumerate(AXES):
-            pred[:, i] = self.twins[a].predict(xp_w[:, i])
+            nxt = self._next.pop(a, None)  # from maps() of this window, with the weights as they are now
+            pred[:, i] = nxt[0] @ xp_w[:, i] + nxt[1] if nxt is not None else self.twins[a].predict(xp_w[:, i])
             self.twins[a].partial_fit(xp_w[:, i], xe_w[:, i])
         return pred
