@@ -325,7 +325,7 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     assert out["square", "cruise"][0] < out["square", "sequential"][0] and out["square", "cruise"][1] <= 1.02 * out["square", "sequential"][1]
     print({k: (round(v[0], 2), v[1]) for k, v in out.items()})
     path = line(20.0)
-    with pytest.raises(FeedrateError, match="linearization 'newton': expected cruise"):
+    with pytest.raises(FeedrateError, match="linearization 'newton': expected warm"):
         ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization="newton")
 
 

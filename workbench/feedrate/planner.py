@@ -3,17 +3,19 @@
 :class:`WindowPlanner` turns, once per window, the committed history and the servo model's
 affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, ending at rest):
 
-0. (``linearization = "cruise"``, the default) one solve over the whole horizon linearized at the
-   cruise (:meth:`WindowPlanner.cruise`: the entry speed held over the window, then braking to
-   rest in the tail), and where its plan fails on the true path one more linearized at that plan
-   (a Newton step); the first that holds is taken, else the steps below. ``"warm"``: the same at
-   the previous plan's tail (the last plan shifted by a window, held at its end: the MPC warm
-   start, whose tail is a straight line along the tangent at the last plan's stop, so that the
-   curvature of the path beyond it is not in the LP: 20 % of those solves failed on the true-path
-   acceleration in the tail, against 3 % at the cruise); ``"free"``: at the free run (accelerate
-   over the window, brake in the tail). Measured on four machine files, both scenarios, three
-   seeds (``benchmarks/results/bench_dt_targets.txt``): about 1.5 solves per window against 4-5.5
-   for the sequence alone (``"sequential"``);
+0. (``linearization = "warm"``, the default) one solve over the whole horizon linearized at the
+   previous plan's tail (the last plan shifted by a window, held at its end: the MPC warm start),
+   and where its plan fails on the true path one more linearized at that plan (a Newton step);
+   the first that holds is taken, else the steps below. ``"cruise"``: the same at the cruise
+   (:meth:`WindowPlanner.cruise`: the entry speed held over the window, then braking to rest in
+   the tail). The warm tail is a straight line along the tangent at the last plan's stop, so
+   the curvature beyond it is not in the LP: 20 % of its first solves failed on the true-path
+   acceleration there, against 3 % at the cruise, whose committed window runs ahead of plans the
+   contour slows (its contour rows are linearized where the plan is not) and which missed the
+   tolerance more often. ``"free"``: at the free run (accelerate over the window, brake in the
+   tail). Measured on four machine files, both scenarios, three seeds
+   (``benchmarks/results/bench_dt_targets*.txt``): 1.5-1.7 solves per window against 4-5.5 for
+   the sequence alone (``"sequential"``);
 1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
    true path and the region does not bind;
 2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
@@ -58,7 +60,7 @@ class WindowPlanner:
         if solver not in SOLVERS:
             raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
         if linearization not in LINEARIZATIONS:
-            raise FeedrateError(f"linearization {linearization!r}: expected cruise (one solve at the entry speed held, a Newton step where it fails, then the sequence), warm (the same at the previous plan's tail), free (the same at the free run) or sequential (the sequence alone)")
+            raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve at the previous plan's tail, a Newton step where it fails, then the sequence), cruise (the same at the entry speed held), free (the same at the free run) or sequential (the sequence alone)")
         self.linearization = linearization
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
