@@ -130,24 +130,20 @@ SOFT = REPO / "tests" / "fixtures" / "machines" / "soft_machine.toml"
 REFERENCE = REPO / "datasets" / "machines" / "reference_machine.toml"
 
 
-# measured (benchmarks/bench_dt_targets.py, the B-spline LP, the warm linearization, BLAS on one
-# thread): met in seven of eight (four machine files); soft machining is marginal: 1 sample over at
-# 152 µm (with the sequential linearization it held, and reference machining had 2 over at 150 µm:
-# one run's verdict moves with last-bit changes where the plan exceeds the window's limit in
-# prediction in most windows, the error a lightly damped mode keeps ringing committed by earlier windows)
-MARGINAL = pytest.mark.xfail(reason="marginal on the soft machine in machining (see above)", strict=False)
-
-
+# measured (benchmarks/results/bench_dt_targets.txt: four machine files, both scenarios, seeds 0-2,
+# the B-spline LP, the warm linearization with its Newton step): met in 22 of 24, every seed-0 case
+# among them; the misses: reference machining on seed 1 (5 samples over, 164 µm) and soft machining
+# on seed 2 (1.059 x the oracle). A run's verdict moves with its seed (the spindle's angle, the
+# gratings) and with last-bit changes where the plan sits at the window's limit in prediction, the
+# error a lightly damped mode keeps ringing committed by earlier windows; the oracle misses too (in 5).
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "machine, scenario",
-    [(REFERENCE, "air"), (REFERENCE, "machining"), (OTHER, "air"), (OTHER, "machining"), (SOFT, "air"), pytest.param(SOFT, "machining", marks=MARGINAL)],
+    [(REFERENCE, "air"), (REFERENCE, "machining"), (OTHER, "air"), (OTHER, "machining"), (SOFT, "air"), (SOFT, "machining")],
     ids=["reference-air", "reference-machining", "other-air", "other-machining", "soft-air", "soft-machining"],
 )
 def test_dt_targets_on_machines(machine, scenario):
-    """The targets on every machine file and scenario. The noise seed is not a dimension: the
-    closed loop reads the encoders, which the machine files model without noise (1 µm
-    quantization), so seeds 0-2 give the same runs to the last digit (benchmarks/bench_dt_targets.py)."""
+    """The targets on every machine file and scenario, seed 0 (the other seeds: the benchmark, above)."""
     m = _targets(machine, scenario, 0)
     _assert_dt_targets(m)
     if machine not in (OTHER,):  # the seed's pattern where the modes are soft enough: the physics-based plan violates
