@@ -181,22 +181,29 @@ class WindowPlanner:
         true path, up to ``steps - 1`` more, each linearized at the plan before (a Newton step: the
         plan moves little, so its own linearization is close); the first plan that holds, else None."""
         for _ in range(steps):
-            data = self.window_data(p_hist, p_ref, maps)
-            data.p_lo = np.full(self.n_h, p_hist[2])
-            data.p_hi = np.ones(self.n_h)
-            s = self.lp.solve(data)
-            solve_ms.append(s.solve_s * 1e3)
+            s, true_bad = self.solve_checked(j, p_hist, p_ref, maps, np.full(self.n_h, p_hist[2]), np.ones(self.n_h), solve_ms, audits, audit_every)
             if s.status != "optimal":
                 return None
-            if audit_every:
-                bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack, contour_slack=self.lp.contour_slack)
-                if bad:
-                    audits.append({"window": j, "violations": bad})
-            lin = float(np.abs(data.C @ s.p + data.d).max()) if data.C is not None else 0.0
-            if not self.true_violations(p_hist, s.p, maps, lin_contour_mm=lin):
+            if not true_bad:
                 return s.p
             p_ref = self.monotone(s.p, p_hist)
         return None
+
+    def solve_checked(self, j, p_hist, p_ref, maps, p_lo, p_hi, solve_ms, audits, audit_every):
+        """The LP linearized at ``p_ref`` within ``[p_lo, p_hi]``: ``(solution, its violations on the
+        true path)`` (none where the LP failed); its time in ``solve_ms``, its audit in ``audits``."""
+        data = self.window_data(p_hist, p_ref, maps)
+        data.p_lo, data.p_hi = p_lo, p_hi
+        s = self.lp.solve(data)
+        solve_ms.append(s.solve_s * 1e3)
+        if s.status != "optimal":
+            return s, []
+        if audit_every:
+            bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack, contour_slack=self.lp.contour_slack)
+            if bad:
+                audits.append({"window": j, "violations": bad})
+        lin = float(np.abs(data.C @ s.p + data.d).max()) if data.C is not None else 0.0
+        return s, self.true_violations(p_hist, s.p, maps, lin_contour_mm=lin)
 
     def slp(self, j, p_hist, p_ref, maps, delta, iters, solve_ms, audits, audit_every, feasible_start=False):
         """Sequential LP with a trust region from ``p_ref``: ``(plan or None, why)``. A solution that
@@ -204,20 +211,10 @@ class WindowPlanner:
         v_step = self.limits.v_max_mm_s * self.ts / self.L
         sol, why = None, ""
         for it in range(iters):
-            data = self.window_data(p_hist, p_ref, maps)
-            data.p_lo = np.maximum(p_ref - delta, p_hist[2])
-            data.p_hi = np.minimum(p_ref + delta, 1.0)
-            s = self.lp.solve(data)
-            solve_ms.append(s.solve_s * 1e3)
+            s, true_bad = self.solve_checked(j, p_hist, p_ref, maps, np.maximum(p_ref - delta, p_hist[2]), np.minimum(p_ref + delta, 1.0), solve_ms, audits, audit_every)
             if s.status != "optimal":
                 why = f"LP {s.status} (iteration {it + 1})"
                 break
-            if audit_every:
-                bad = audit(s.p, data, ts=self.ts, length_mm=self.L, limits=self.lp_limits, slack=self.lp.slack, contour_slack=self.lp.contour_slack)
-                if bad:
-                    audits.append({"window": j, "violations": bad})
-            lin = float(np.abs(data.C @ s.p + data.d).max()) if data.C is not None else 0.0
-            true_bad = self.true_violations(p_hist, s.p, maps, lin_contour_mm=lin)
             if true_bad:
                 why = "; ".join(true_bad)
                 if not feasible_start and sol is None:
