@@ -90,7 +90,8 @@ def _compute_figure(c):
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-        ax.axvline(3.0, color="k", ls="--", lw=0.7, label="goal 3 ms")
+        ax.axvline(1.0, color="k", ls=":", lw=0.7, label="goal: median 1 ms")
+        ax.axvline(3.0, color="k", ls="--", lw=0.7, label="goal: p99 3 ms")
         ax.legend(fontsize=6)
     ax.set_xlabel("LP solve time (ms)")
     ax.set_ylabel("windows")
@@ -257,7 +258,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         if oracle_t and m in ("dt", "physics"):
             v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
         if m != "conservative" and d["lp_solve_ms"]["solves"]:
-            v += f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05), LP median {d['lp_solve_ms']['median']:.1f} ms (goal 3 ms)"
+            v += f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05), LP median {d['lp_solve_ms']['median']:.1f} ms and p99 {d['lp_solve_ms']['p99']:.1f} ms (goals 1 and 3 ms)"
         verdicts.append(v + ".")
     if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
         verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it.")
@@ -275,7 +276,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         *([] if figures == "none" else [svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
         svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
         *([svg_figure(miss_fig, name="feedrate-miss", caption="The contour prediction's misses: per sample, the |ε̃| the plan predicted when it was planned minus the measured distance to the path (negative: the prediction fell short; the adaptive margin takes the largest recent shortfall off the tolerance).")] if miss_fig is not None else []),
-        svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goal is 3 ms). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
+        svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goals: median 1 ms, p99 3 ms). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
         ]),
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []
