@@ -392,3 +392,17 @@ def test_runs_on_different_seeds_differ_as_real_runs_do(spec):
             enc[vary, seed] = r.x_enc
     assert not np.array_equal(enc[True, 0], enc[True, 1])
     np.testing.assert_array_equal(enc[False, 0], enc[False, 1])
+
+
+def test_a_smoothing_cost_that_keeps_every_plan_at_rest_is_said(spec):
+    """With a path-jerk cost so high that starting and stopping within the horizon costs more than
+    the travel, every plan stays at rest: the run ends (brought to rest, not completed) with a
+    message that names the setting, not a limit that cannot be met."""
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.plant import SimulatedPlant
+
+    r = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05, path_jerk_mm_s3=5e4), smoothing=30.0).run("physics", max_windows=400)
+    assert not r.completed and r.p.max() < 1e-6
+    assert "with smoothing = 30 the path-jerk cost" in r.message and "\n" not in r.message
+    ok = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05, path_jerk_mm_s3=5e4)).run("physics", max_windows=400)
+    assert ok.completed

@@ -249,6 +249,9 @@ class ClosedLoop:
                     last = f"predicted contour error {exceeded[-1]['predicted_mm']:.4g} mm > limit {exceeded[-1]['limit_mm']:.4g} mm"
                 elif fallbacks:
                     last = fallbacks[-1]["reason"]
+                elif planner.lp.smoothing > 0:  # every plan held on the true path and stayed where it was: the objective's choice
+                    last = (f"no progress: the LP's plans stay at rest; with smoothing = {planner.lp.smoothing:g} the path-jerk cost of starting "
+                            f"and stopping within the {planner.n_h}-sample horizon outweighs the travel: lower smoothing or lengthen n_tail")
                 completed, message = False, (
                     f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the limits cannot be met from there "
                     f"(last: {last}); the machine was brought to rest"
