@@ -1,6 +1,6 @@
-"""The DT-based method's targets (issue 17) on several noise seeds and on a machine that is not the reference.
+"""The DT-based method's targets (issue 17) on several seeds and on machines that are not the reference.
 
-For each case (machine file, scenario, noise seed) the feedrate comparison runs at the seed's
+For each case (machine file, scenario, seed: the run's spindle angle, encoder gratings and accelerometer noise) the feedrate comparison runs at the seed's
 settings with the product's defaults (adaptive margin, the twin's n2 validated on the
 pre-training cycle, the conservative profile's path jerk), Eq. 16 as Ĝ: physics-based, DT-based,
 oracle, and (``--conservative``) the conservative bisection. Printed per case: cycle time,
@@ -93,7 +93,7 @@ def main() -> None:
     from workbench.settings import specs
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="0,1,2", help="noise seeds (comma-separated)")
+    ap.add_argument("--seeds", default="0,1,2", help="seeds (comma-separated): each run's conditions and noise")
     ap.add_argument("--machines", default="reference,other", help=f"machine files among {', '.join(MACHINES)}")
     ap.add_argument("--scenarios", default="air,machining")
     ap.add_argument("--conservative", action="store_true", help="also the conservative bisection (its gain over conservative)")

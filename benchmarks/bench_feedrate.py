@@ -1,9 +1,10 @@
 """Speed of the feedrate optimization (issue 18): the DT closed loop's compute against motion, by
 part, in this process for each pair of LP formulation / linearization: the window LP on B-spline
 coefficients (``spline``, the default) or on every sample (``samples``, the issue-7 formulation);
-linearized first once at the previous plan's tail over the whole horizon, taken where that holds
-(``warm``, the default: about 2 solves per window), the same at the free run (``free``), or by the
-sequence alone (``sequential``: 4-5.5).
+linearized first once at the previous plan's tail over the whole horizon and once more at its
+plan, taken where that holds (``warm``, the default: 1.6-1.8 solves per window), the same at the
+entry speed held (``cruise``) or at the free run (``free``), or by the sequence alone
+(``sequential``: 4-5.5).
 
 - The comparison's DT-based run (the seed's settings on reference machine v2, the product's
   defaults: adaptive margin, validated lags; Eq. 16 as Ĝ; the twin pre-trained on the physics-based
@@ -80,7 +81,7 @@ def instrument(spent: dict, kept: dict, state: dict):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", default="air,machining")
-    ap.add_argument("--forms", default="spline/warm,spline/sequential,spline/free,samples/sequential", help="LP formulation / linearization pairs (spline or samples / warm, free or sequential)")
+    ap.add_argument("--forms", default="spline/warm,spline/cruise,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / warm, cruise, free or sequential)")
     ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
     args = ap.parse_args()
 

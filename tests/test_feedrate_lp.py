@@ -378,20 +378,29 @@ def test_machining_takes_its_internal_model_from_the_data_by_default(tmp_path):
 
 
 def test_runs_on_different_seeds_differ_as_real_runs_do(spec):
-    """The closed loop's outcome depends on its run's seed (issue 17's noise seeds): the spindle's
-    angle and the gratings' offsets are drawn from it, so two seeds give two machining runs; with
-    ``vary = False`` the seed reaches only the accelerometer, which the loop does not read."""
+    """The closed loop's outcome depends on its run's seed (issue 17's seeds): the spindle's angle
+    and the gratings' offsets are drawn from it, so two seeds give two machining runs, down to the
+    DT-based plan (its twin learns from the encoders); with ``vary = False`` the seed reaches only
+    the accelerometer, which the loop does not read: the same plan to the bit."""
+    import copy
+
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant
+    from workbench.twin.hybrid import HybridModel
 
     lim = Limits(30.0, 1000.0, e_max_mm=0.05)
-    enc = {}
+    path = Circle(5.0)
+    pre = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining", vary=False), limits=lim).run("physics", max_windows=400)
+    twins = {a: HybridModel(2, 30).fit(pre.x_pred[:, i], pre.x_enc[:, i]) for i, a in enumerate("xy")}
+    out = {}
     for vary in (True, False):
         for seed in (0, 1):
-            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="machining", seed=seed, vary=vary), limits=lim).run("physics", max_windows=400)
-            enc[vary, seed] = r.x_enc
-    assert not np.array_equal(enc[True, 0], enc[True, 1])
-    np.testing.assert_array_equal(enc[False, 0], enc[False, 1])
+            r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining", seed=seed, vary=vary), limits=lim, twins=copy.deepcopy(twins)).run("dt", max_windows=400)
+            out[vary, seed] = r
+    assert not np.array_equal(out[True, 0].x_enc, out[True, 1].x_enc)
+    assert not np.array_equal(out[True, 0].p, out[True, 1].p)  # the plans themselves differ (measured: even their lengths)
+    np.testing.assert_array_equal(out[False, 0].p, out[False, 1].p)
+    np.testing.assert_array_equal(out[False, 0].x_enc, out[False, 1].x_enc)
 
 
 def test_a_smoothing_cost_that_keeps_every_plan_at_rest_is_said(spec):

@@ -135,7 +135,7 @@ REFERENCE = REPO / "datasets" / "machines" / "reference_machine.toml"
 # among them; the misses: reference machining on seed 1 (5 samples over, 164 µm) and soft machining
 # on seed 2 (1.059 x the oracle). A run's verdict moves with its seed (the spindle's angle, the
 # gratings) and with last-bit changes where the plan sits at the window's limit in prediction, the
-# error a lightly damped mode keeps ringing committed by earlier windows; the oracle misses too (in 5).
+# error a lightly damped mode keeps ringing committed by earlier windows; the oracle misses too (in 4).
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "machine, scenario",

@@ -412,6 +412,26 @@ def test_the_loop_predicts_the_window_it_ran_with_the_map_it_planned_with():
         np.testing.assert_allclose(got, expect, rtol=0, atol=1e-12 * max(1.0, np.abs(expect).max()))
 
 
+def test_the_covariance_condition_estimate_and_the_guard_that_reads_it():
+    """cond(P) is LAPACK's 1-norm estimate: within the dimension of the exact 2-norm condition
+    number either way (measured 3.7-6.1x above it at 64), inf for a matrix that is not positive
+    definite or not finite; a P past max_cond is reset by the guard, and the reset says why."""
+    from workbench.twin.hybrid import _cond_sym
+
+    rng = np.random.default_rng(7)
+    for d in (8, 64):
+        A = rng.normal(size=(d, d))
+        P = A @ A.T + 1e-6 * np.eye(d)
+        c2 = np.linalg.cond(P)
+        assert c2 / d <= _cond_sym(P) <= d * c2
+    assert _cond_sym(-np.eye(4)) == float("inf") and _cond_sym(np.full((3, 3), np.nan)) == float("inf")
+    xh = np.cumsum(rng.normal(size=400)) * 0.01
+    m = HybridModel(2, 5, max_cond=1e3).fit(xh[:200], xh[:200] + 0.001 * rng.normal(size=200))
+    m.partial_fit(xh[200:230], xh[200:230])
+    assert m.resets_ and "covariance" in m.resets_[-1].reset
+    np.testing.assert_array_equal(m.P_, m.P_init_)
+
+
 def test_spindle_harmonics_above_nyquist_are_folded_to_their_alias_and_labelled():
     """Issue 19: 9000 rpm, 3 flutes at 500 Hz: the tooth passing (450 Hz) shows at 50 Hz; a harmonic
     on 0 or on the Nyquist frequency is dropped with a one-line warning, not an error."""

@@ -14,7 +14,7 @@ affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, 
    contour slows (its contour rows are linearized where the plan is not) and which missed the
    tolerance more often. ``"free"``: at the free run (accelerate over the window, brake in the
    tail). Measured on four machine files, both scenarios, three seeds
-   (``benchmarks/results/bench_dt_targets*.txt``): 1.5-1.7 solves per window against 4-5.5 for
+   (``benchmarks/results/bench_dt_targets*.txt``, ``bench_feedrate.txt``): 1.5-1.8 solves per window against 4-5.5 for
    the sequence alone (``"sequential"``);
 1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
    true path and the region does not bind;
@@ -141,14 +141,17 @@ class WindowPlanner:
         n_w = self.n_w
         return np.concatenate([previous[n_w:], np.full(n_w, previous[-1])]) if previous is not None else np.full(self.n_h, p_hist[2])
 
-    @staticmethod
-    def monotone(p, p_hist) -> np.ndarray:
-        """``p`` clipped to ``[p_hist[2], 1]`` and made non-decreasing; within 1e-6 of the end (ten
-        times HiGHS's feasibility tolerance, so that no LP's rounding decides it), at the end (an
-        LP's rounding there would otherwise creep on at rest, window after window, and when the run
-        ends would depend on the solver's last digits)."""
+    #: how close to the path's end a plan is taken to be at it (mm): a tenth of the reference's encoder
+    #: resolution; the step it leaves at rest is a path jerk of at most 25 m/s³ at 2 ms
+    END_MM = 1e-4
+
+    def monotone(self, p, p_hist) -> np.ndarray:
+        """``p`` clipped to ``[p_hist[2], 1]`` and made non-decreasing; within :attr:`END_MM` of the
+        end, and never closer than twice HiGHS's feasibility tolerance (2e-7 of p, so that no LP's
+        rounding decides it), at the end (an LP's rounding there would otherwise creep on at rest,
+        window after window, and when the run ends would depend on the solver's last digits)."""
         p = np.maximum.accumulate(np.clip(p, p_hist[2], 1.0))
-        p[p >= 1.0 - 1e-6] = 1.0
+        p[p >= 1.0 - max(self.END_MM / self.L, 2e-7)] = 1.0
         return p
 
     def free_run(self, p_hist) -> np.ndarray:

@@ -83,6 +83,7 @@ class ServoPredictor:
             return hit[1]
         n_k = self.n_ahead + self.n_h
         M = np.concatenate([Pi[:, : n_k - 1], Pi[:, n_k - 1:].sum(axis=1, keepdims=True)], axis=1)
+        M.flags.writeable = False  # shared by every window of this phase (the physics maps are views of it)
         self._M[(a, key)] = (Pi, M)
         return M
 

@@ -100,7 +100,7 @@ def _blueprint(methods):
         rrb.Horizontal(*(per_axis(f"twin prediction error {a} (mm)", "prediction_error_mm", a) for a in AXES)),
         rrb.Horizontal(
             rrb.TimeSeriesView(name="twin health: innovation RMS (mm)", origin="/", contents=[f"/{m}/twin/innovation_rms_mm/**" for m in methods]),
-            rrb.TimeSeriesView(name="twin health: log10 cond(P)", origin="/", contents=[f"/{m}/twin/log10_cond_p/**" for m in methods]),
+            rrb.TimeSeriesView(name="twin health: log10 cond₁(P) (estimate)", origin="/", contents=[f"/{m}/twin/log10_cond_p/**" for m in methods]),
         ),
     )
     side = rrb.Vertical(
