@@ -107,22 +107,21 @@ class WindowPlanner:
         limit). LP solve times (ms) and audit failures are appended to ``solve_ms``, ``audits``."""
         n_w, n_h = self.n_w, self.n_h
         v_step = self.limits.v_max_mm_s * self.ts / self.L
-        # sequential LP with a trust region, always linearized at a plan that holds on the
-        # true path (first: the previous plan, then rest where it ends), so every LP is
-        # feasible at its own linearization point; a step that fails on the true path shrinks
-        # the region, one that holds is taken
-        p_ref = self.tail(previous, p_hist)
+        p_ref = self.tail(previous, p_hist)  # the plan that is always there (it ends at rest)
         why = ""
-        # first try: linearized where the axis would go if nothing but the feed and the path's
-        # acceleration limited it (accelerate over the window, brake to rest in the tail), in a small
-        # trust region; if that holds on the true path and the region does not bind, done;
-        # if it holds but binds, it is a feasible reference for the sequence
         p_x = self.free_run(p_hist)
+        # step 0 (module doc): one solve over the whole horizon and its Newton step
         direct = {"cruise": lambda: self.cruise(p_hist), "warm": lambda: p_ref, "free": lambda: p_x}.get(self.linearization)
         if direct is not None and (previous is not None or self.linearization == "free"):
             q = self.direct(j, p_hist, direct(), maps, solve_ms, audits, audit_every)
             if q is not None:
                 return self.monotone(q, p_hist), None
+        # step 1: linearized where the axis would go if nothing but the feed and the path's
+        # acceleration limited it, in a small trust region; if that holds on the true path and the
+        # region does not bind, done; if it holds but binds, it is a feasible reference for step 2:
+        # the sequential LP, always linearized at a plan that holds on the true path (that one, else
+        # the previous plan's tail), so every LP is feasible at its own linearization point; a step
+        # that fails on the true path shrinks the region, one that holds is taken
         q = self.slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)[0]
         if q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
             sol = q
@@ -142,7 +141,8 @@ class WindowPlanner:
         return np.concatenate([previous[n_w:], np.full(n_w, previous[-1])]) if previous is not None else np.full(self.n_h, p_hist[2])
 
     #: how close to the path's end a plan is taken to be at it (mm): a tenth of the reference's encoder
-    #: resolution; the step it leaves at rest is a path jerk of at most 25 m/s³ at 2 ms
+    #: resolution; the step it leaves at rest is a path jerk of at most 25 m/s³ at 2 ms (on paths over
+    #: 500 mm the bound is HiGHS's tolerance instead, 2e-7 of p: see monotone)
     END_MM = 1e-4
 
     def monotone(self, p, p_hist) -> np.ndarray:
