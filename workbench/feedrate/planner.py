@@ -109,13 +109,13 @@ class WindowPlanner:
         v_step = self.limits.v_max_mm_s * self.ts / self.L
         p_ref = self.tail(previous, p_hist)  # the plan that is always there (it ends at rest)
         why = ""
-        p_x = self.free_run(p_hist)
         # step 0 (module doc): one solve over the whole horizon and its Newton step
-        direct = {"cruise": lambda: self.cruise(p_hist), "warm": lambda: p_ref, "free": lambda: p_x}.get(self.linearization)
+        direct = {"cruise": self.cruise, "warm": lambda _: p_ref, "free": self.free_run}.get(self.linearization)
         if direct is not None and (previous is not None or self.linearization == "free"):
-            q = self.direct(j, p_hist, direct(), maps, solve_ms, audits, audit_every)
+            q = self.direct(j, p_hist, direct(p_hist), maps, solve_ms, audits, audit_every)
             if q is not None:
                 return self.monotone(q, p_hist), None
+        p_x = self.free_run(p_hist)  # only where the steps below run
         # step 1: linearized where the axis would go if nothing but the feed and the path's
         # acceleration limited it, in a small trust region; if that holds on the true path and the
         # region does not bind, done; if it holds but binds, it is a feasible reference for step 2:
