@@ -13,8 +13,11 @@ samples over the tolerance and max contour error of each method, DT / oracle, an
 With ``--true-c``, as information: the physics-based plan whose C (LPFBS) and prediction both come
 from the machine's true linear dynamics (what a perfect identification would buy).
 
+``--contour-price``: the loop's price of a predicted excess over the window's contour limit (inf:
+the exact penalty; see ``contour_price`` in ``workbench/feedrate/settings.py``).
+
 Run:  python benchmarks/bench_dt_targets.py [--seeds 0,1,2] [--machines reference,other]
-      [--scenarios air,machining] [--conservative] [--true-c] [--jobs 2]
+      [--scenarios air,machining] [--conservative] [--true-c] [--contour-price P] [--jobs 2]
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ MACHINES = {
 SETTINGS = {"v_max_mm_s": 30.0, "a_max_m_s2": 1.0, "tolerance_mm": 0.15, "e_max_mm": 0.12, "n_w": 30, "n2": 2, "n3": 30, "ridge_lambda": 0.01, "forgetting": 1.0}
 
 
-def true_c_run(machine: str, scenario: str, seed: int, lp: str) -> dict:
+def true_c_run(machine: str, scenario: str, seed: int, lp: str, contour_price: float) -> dict:
     """Information (issue 17, item 3): the physics-based plan whose C and prediction both come from
     the machine's true linear dynamics (what a perfect identification would buy): its metrics."""
     from workbench.feedrate.closed_loop import ClosedLoop
@@ -51,28 +54,32 @@ def true_c_run(machine: str, scenario: str, seed: int, lp: str) -> dict:
     spec = load_machine(MACHINES[machine])
     path = ArcLengthPath.from_nurbs(load_nurbs(REPO / "datasets" / "paths" / "butterfly_nurbs.json"))
     lim = Limits(SETTINGS["v_max_mm_s"], SETTINGS["a_max_m_s2"] * 1e3, e_max_mm=SETTINGS["e_max_mm"], path_jerk_mm_s3=SETTINGS["a_max_m_s2"] * 1e3 / 0.02)
-    cl = ClosedLoop(path, true_linear_models(spec), plant=SimulatedPlant(spec, scenario=scenario, seed=seed), limits=lim, solver="spline" if lp == "spline" else "highs")
+    cl = ClosedLoop(path, true_linear_models(spec), plant=SimulatedPlant(spec, scenario=scenario, seed=seed), limits=lim, solver="spline" if lp == "spline" else "highs",
+                    contour_price=contour_price, priced_to_mm=SETTINGS["tolerance_mm"])  # fmt: skip
     r = cl.run("physics_true_c", audit_every=True)
     r.contour_mm = PathDistance(path)(r.x_enc)
     return run_metrics(r, ts=spec.ts, tolerance_mm=SETTINGS["tolerance_mm"], limits=lim, length_mm=path.length_mm)
 
 
-def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str = "spline", true_c: bool = False, linearization: str = "sequential") -> dict:
+def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str = "spline", true_c: bool = False, linearization: str = "sequential", contour_price: float | None = None) -> dict:
     """One comparison through the pipeline step (the defaults a user gets); its metrics per method."""
     from workbench.machine import load_machine
     from workbench.pipeline.registry import call_step
 
+    from workbench.feedrate.settings import LOOP
+
+    contour_price = LOOP.contour_price if contour_price is None else contour_price
     spec = load_machine(MACHINES[machine])
     harmonics = [int(h) for h in spec.cutting.harmonics] if scenario == "machining" else None
     methods = (["conservative"] if conservative else []) + ["physics", "dt", "oracle"]
     t0 = time.perf_counter()
     c = call_step(  # the step's defaults (a user's), at the seed's settings
         "feedrate_comparison", MACHINES[machine], REPO / "datasets" / "paths" / "butterfly_nurbs.json", scenario=scenario,
-        spindle_harmonics=harmonics, methods=methods, lp=lp, linearization=linearization, seed=seed, **SETTINGS,
+        spindle_harmonics=harmonics, methods=methods, lp=lp, linearization=linearization, contour_price=contour_price, seed=seed, **SETTINGS,
     )  # fmt: skip
     metrics = dict(c.metrics)
     if true_c:
-        metrics["physics_true_c"] = true_c_run(machine, scenario, seed, lp)
+        metrics["physics_true_c"] = true_c_run(machine, scenario, seed, lp, contour_price)
     out = {"machine": machine, "scenario": scenario, "seed": seed, "wall_s": time.perf_counter() - t0, "metrics": metrics,
            "lags": {m: {a: v["n2"] for a, v in r.extra.get("twin_lags", {}).items()} for m, r in c.runs.items()}}  # fmt: skip
     return out
@@ -101,12 +108,13 @@ def main() -> None:
     ap.add_argument("--lp", default="spline", choices=("spline", "samples"), help="the window LP's formulation")
     ap.add_argument("--linearization", default=LOOP.linearization, choices=specs(LOOP)["linearization"].choices, help="where each window's LP is linearized")
     ap.add_argument("--true-c", action="store_true", help="also, as information, the physics-based plan with C and prediction from the machine's true linear dynamics")
+    ap.add_argument("--contour-price", type=float, default=LOOP.contour_price, help="the price of a predicted excess over the window's contour limit, up to the tolerance (inf: the exact penalty)")
     args = ap.parse_args()
     cases = [(mc, sc, int(s)) for mc in args.machines.split(",") for sc in args.scenarios.split(",") for s in args.seeds.split(",")]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases), [args.lp] * len(cases), [args.true_c] * len(cases), [args.linearization] * len(cases)))
-    print(f"{len(results)} cases in {time.perf_counter() - t0:.0f} s ({args.jobs} processes), lp = {args.lp}")
+        results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases), [args.lp] * len(cases), [args.true_c] * len(cases), [args.linearization] * len(cases), [args.contour_price] * len(cases)))
+    print(f"{len(results)} cases in {time.perf_counter() - t0:.0f} s ({args.jobs} processes), lp = {args.lp}, linearization = {args.linearization}, contour_price = {args.contour_price:g}")
     head = f"{'machine':10s} {'scenario':10s} {'seed':>4s} | {'physics s / over / µm':>22s} | {'DT s / over / µm':>20s} | {'oracle s / over / µm':>21s} | {'DT/oracle':>9s} | {'n2 DT x,y':>9s} | {'TV DT/phys':>10s} | targets"
     print(head)
     print("-" * len(head))
@@ -130,6 +138,16 @@ def main() -> None:
               f"{m['dt']['cycle_time_s'] / m['oracle']['cycle_time_s']:9.3f} | {lags.get('x', '-')!s:>4s},{lags.get('y', '-')!s:<4s} | {tv:10.2f} | "
               + ", ".join(f"{k} {'yes' if val else 'NO'}" for k, val in v.items()) + extra)  # fmt: skip
     print(f"DT targets (holds the tolerance, within 1.05 x the oracle) met in {len(results) - fails} of {len(results)} cases")
+    for who in ("dt", "oracle"):
+        over = [r["metrics"][who]["tolerance_violation_samples"] for r in results]
+        peak = max(r["metrics"][who]["max_contour_error_mm"] for r in results)
+        print(f"{who}: {sum(over)} samples over the tolerance in {sum(o > 0 for o in over)} of {len(results)} cases (largest contour error {peak * 1e3:.0f} µm)")
+    for sc in args.scenarios.split(","):
+        rs = [r for r in results if r["scenario"] == sc]
+        if rs:
+            tv = [r["metrics"]["dt"]["feed_total_variation_mm_s"] / r["metrics"]["physics"]["feed_total_variation_mm_s"] for r in rs]
+            cyc = [r["metrics"]["dt"]["cycle_time_s"] for r in rs]
+            print(f"{sc}: DT feed TV / physics median {np.median(tv):.2f} (range {min(tv):.2f}-{max(tv):.2f}), DT cycle time median {np.median(cyc):.2f} s")
 
 
 if __name__ == "__main__":

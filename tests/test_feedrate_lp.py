@@ -136,6 +136,41 @@ def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_
     assert soft.status == "optimal" and audit(soft.p, bad, ts=TS, length_mm=L, limits=lim, contour_slack=np.inf) == []
 
 
+@pytest.mark.parametrize("form", FORMS)
+def test_the_priced_band_agrees_between_solvers_and_trades_excess_for_travel_only_within_it(form):
+    """``contour_price`` with a window's ``e_band_mm``: the first ``e_band_mm`` of a contour row's
+    excess costs travel at that price, beyond it the exact penalty. Rows whose error grows with the
+    travel (the free plan's reaches 1.5 E_max): the exact LP holds them at E_max; the priced one goes
+    further into the band, never past it; a band of 0 or a very high price is the exact LP; the
+    cvxpy reference and the HiGHS formulation agree."""
+    path = Circle(20.0)
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    L = path.length_mm
+    rng = np.random.default_rng(3)
+    data = _window(path, 60, 0.3, rng, True)
+    data.p_lo, data.p_hi = np.full(60, 0.3), np.full(60, 1.0)
+    free = MatrixLP(60, ts=TS, length_mm=L, limits=Limits(30.0, 1000.0), smoothing=0.0).solve(data)
+    g = 0.1 / (free.p.max() - 0.3)  # error 0.08 mm at the start, 0.18 at the free plan's end
+    rows = WindowData(**{**data.__dict__, "C": g * np.eye(60), "d": np.full(60, 0.08 - g * 0.3)})
+
+    def solve(price, band):
+        d = WindowData(**{**rows.__dict__, "e_band_mm": band})
+        ra, rb = _pair(form, 60, ts=TS, length_mm=L, limits=lim, contour_price=price)
+        a, b = ra.solve(d), rb.solve(d)
+        assert a.status == b.status == "optimal"
+        assert abs(a.p.sum() - b.p.sum()) < 5e-2 * 30 * TS / L  # the same optimum (its value, to 5 % of a sample's travel)
+        assert audit(b.p, d, ts=TS, length_mm=L, limits=lim, contour_slack=0.0) == []  # within the limit and the band
+        return b.p
+
+    exact = solve(np.inf, 0.03)
+    priced = solve(0.1, 0.03)  # here an excess grows on every row at once: a low price, so that it pays
+    err = lambda p: np.abs(rows.C @ p + rows.d).max()  # noqa: E731
+    assert err(exact) <= 0.12 + 1e-7 < err(priced) <= 0.15 + 1e-7
+    assert priced.sum() > exact.sum() + 1.0 * 30 * TS / L  # more than a sample's travel bought
+    for same in (solve(0.1, 0.0), solve(1e9, 0.03)):
+        assert abs(same.sum() - exact.sum()) < 5e-2 * 30 * TS / L
+
+
 def test_spline_basis_is_a_partition_of_unity_that_reproduces_cubics():
     """The B-spline basis over the horizon: rows sum to 1 (a constant p is a plan), and any cubic
     in the sample index is reproduced exactly (its third difference, the path jerk, is free)."""

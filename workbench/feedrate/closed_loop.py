@@ -101,7 +101,8 @@ class ClosedLoop:
 
     def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = TWIN.n_w, n_tail: int = LOOP.n_tail, n_relin: int = LOOP.n_relin, twins: dict | None = None, solver: str = LOOP.lp, knot_spacing: int = LOOP.knot_spacing,
                  linearization: str = LOOP.linearization, aim_below: float = LOOP.aim_below, tolerance_mm: float | None = None, margin_windows: int = LOOP.margin_windows, contour_slack: float = LOOP.contour_slack, smoothing: float = LOOP.smoothing,
-                 infeasible_windows: int = LOOP.infeasible_windows, lookahead: bool = LOOP.lookahead, plant_models: dict | None = None, margin_quantile: float = LOOP.margin_quantile, calibration_misses: np.ndarray | None = None, n_rest: int | None = None):  # fmt: skip
+                 infeasible_windows: int = LOOP.infeasible_windows, lookahead: bool = LOOP.lookahead, plant_models: dict | None = None, margin_quantile: float = LOOP.margin_quantile, calibration_misses: np.ndarray | None = None, n_rest: int | None = None,
+                 contour_price: float = LOOP.contour_price, priced_to_mm: float | None = None):  # fmt: skip
         from workbench.feedrate.margin import ContourMargin
         from workbench.feedrate.plant import Plant
         from workbench.feedrate.planner import WindowPlanner
@@ -131,7 +132,7 @@ class ClosedLoop:
         self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models)
         self.twins = twins
         self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_tail=n_tail, n_rest=self.n_rest, n_relin=n_relin, solver=solver, knot_spacing=knot_spacing, linearization=linearization,
-                                     aim_below=aim_below, contour_slack=contour_slack, smoothing=smoothing)  # fmt: skip
+                                     aim_below=aim_below, contour_slack=contour_slack, smoothing=smoothing, contour_price=contour_price, priced_to_mm=priced_to_mm)  # fmt: skip
         self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=margin_windows, quantile=margin_quantile, calibration=calibration_misses)
         self.distance = PathDistance(path) if np.isfinite(limits.e_max_mm) else None  # the misses are measured either way (reported)
         self.contour_slack = contour_slack
@@ -187,8 +188,8 @@ class ClosedLoop:
                 e_pred = float(e_plan.max())
                 if e_pred > e_lim * (1 + (self.contour_slack if np.isfinite(self.contour_slack) else 0.0)) + 1e-9:
                     exceeded.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "predicted_mm": e_pred, "limit_mm": e_lim})
-                # far over the limit window after window: the request cannot be met (not a transient)
-                over_run = over_run + 1 if e_pred > 1.5 * e_lim + 1e-6 else 0
+                # far over the limit (and its priced band) window after window: the request cannot be met (not a transient)
+                over_run = over_run + 1 if e_pred > 1.5 * e_lim + planner.e_band + 1e-6 else 0
                 if over_run >= self.infeasible_windows and not abort:
                     abort = True
                     message = (

@@ -192,6 +192,7 @@ def run_comparison(
     margin_quantile: float = LOOP.margin_quantile,
     twin_lags: str = LOOP.twin_lags,
     contour_slack: float = LOOP.contour_slack,
+    contour_price: float = LOOP.contour_price,
     smoothing: float = LOOP.smoothing,
     lookahead: bool = LOOP.lookahead,
     solver: str = LOOP.lp,
@@ -219,7 +220,8 @@ def run_comparison(
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit,
                     "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": jerk_time_s, "margin": margin,
-                    "margin_quantile": margin_quantile, "twin_lags": twin_lags, "lp": solver, "knot_spacing": knot_spacing if solver == "spline" else None, "linearization": linearization, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft"}  # fmt: skip
+                    "margin_quantile": margin_quantile, "twin_lags": twin_lags, "lp": solver, "knot_spacing": knot_spacing if solver == "spline" else None, "linearization": linearization, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft",
+                    "contour_price": contour_price if np.isfinite(contour_price) else "exact"}  # fmt: skip
     cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm})
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
@@ -228,7 +230,7 @@ def run_comparison(
         return r
 
     # the settings the optimizing methods share
-    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization}
+    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "contour_price": contour_price, "priced_to_mm": tolerance_mm, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization}
     twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit, "omegas": omegas, "lags": twin_lags,
                "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
     adaptive = {"tolerance_mm": tolerance_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}

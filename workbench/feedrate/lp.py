@@ -22,7 +22,10 @@ within that 1 %), the LP stays feasible where the exact limit would make it infe
 The slack's bound is part of the audited constraint, and the limits' must-show tolerance. The
 contour rows' slack is bounded by ``contour_slack`` (a fraction of E_max), or unbounded
 (``contour_slack = inf``: soft rows, an exact penalty — a solution that can hold them does; the
-caller records where a plan exceeds them).
+caller records where a plan exceeds them). With a finite ``contour_price`` (None or inf: none) and a window's
+``e_band_mm``, the first ``e_band_mm`` of a row's excess is priced instead, in travel (see
+:func:`_price_cost`), and only the excess beyond it has the exact penalty: the closed loop's band is
+the room between the window's limit and the tolerance.
 
 ``smoothing > 0`` subtracts a cost of the path jerk ``Σ|D³p|`` from the objective (see
 :func:`_smoothing_cost`): without it the optimum is bang-bang at the sample rate.
@@ -44,6 +47,13 @@ from workbench.feedrate.settings import LOOP
 def _soft_fraction(contour_slack: float) -> float:
     """The slack fraction a contour row's penalty is scaled by (an unbounded slack: as 10 %)."""
     return contour_slack if np.isfinite(contour_slack) else 0.1
+
+
+def _price_cost(contour_price: float, v_step: float, e_max_mm: float) -> float:
+    """Cost per mm of a contour row's excess in its priced band: an excess of 1 % of ``e_max_mm`` on
+    one sample costs ``contour_price`` samples of travel at the feed limit (the objective counts
+    progress in p, ``v_step`` per sample at the feed limit)."""
+    return contour_price * v_step / (0.01 * e_max_mm)
 
 
 def _smoothing_cost(smoothing: float, jerk_mm_s3: float, v_step: float, ts: float, length_mm: float) -> float:
@@ -86,6 +96,7 @@ class WindowData:
     p_lo: np.ndarray | None = None  # trust region (None: none)
     p_hi: np.ndarray | None = None
     e_max_mm: float | None = None  # this window's contour limit (None: the LP's own)
+    e_band_mm: float | None = None  # the excess over it that is priced, not penalized (mm; None: none; needs a finite contour_price)
 
 
 @dataclass(frozen=True)
@@ -100,7 +111,7 @@ class Solution:
 class WindowLP:
     """The LP of one window, built once (DPP); :meth:`solve` sets the parameters and solves."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int | None = None):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int | None = None, contour_price: float | None = None):
         import cvxpy as cp
 
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
@@ -151,7 +162,14 @@ class WindowLP:
             self.d = cp.Parameter(n_c, name="d")
             sc = cp.Variable(n_c, nonneg=True, name="slack_contour")
             self.e_max = cp.Parameter(nonneg=True, name="e_max")
-            cons["contour"] = cp.abs(self.C @ p + self.d) <= self.e_max + sc
+            self.has_band = contour_price is not None and bool(np.isfinite(contour_price))
+            band = 0
+            if self.has_band:  # the priced band (see _price_cost), before the penalized slack
+                sb = cp.Variable(n_c, nonneg=True, name="band_contour")
+                self.e_band = cp.Parameter(nonneg=True, name="e_band")
+                cons["contour_band"] = sb <= self.e_band
+                band = sb
+            cons["contour"] = cp.abs(self.C @ p + self.d) <= self.e_max + sc + band
             if np.isfinite(self.contour_slack):
                 cons["contour_slack"] = sc <= self.contour_slack * self.e_max
             penalty = penalty + cp.sum(sc) / (_soft_fraction(self.contour_slack) * limits.e_max_mm)
@@ -163,6 +181,8 @@ class WindowLP:
         self.p = p
         # a full slack on one row costs 1000: far more than the horizon's whole progress (< n_h)
         objective = cp.sum(p) - 1e3 * penalty
+        if self.has_contour and self.has_band:
+            objective = objective - _price_cost(contour_price, v_step, limits.e_max_mm) * cp.sum(sb)
         self.smoothing = smoothing
         pp = cp.hstack([self.p_hist, p])
         path_jerk = pp[3:] - 3 * pp[2:-1] + 3 * pp[1:-2] - pp[:-3]
@@ -195,6 +215,8 @@ class WindowLP:
             self.C.value = data.C
             self.d.value = data.d
             self.e_max.value = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+            if self.has_band:
+                self.e_band.value = data.e_band_mm or 0.0
         self.p_lo.value = np.full(self.n_h, -1.0) if data.p_lo is None else data.p_lo
         self.p_hi.value = np.full(self.n_h, 2.0) if data.p_hi is None else data.p_hi
         t0 = time.perf_counter()
@@ -251,8 +273,8 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
         e = data.C @ p + data.d
         e_lim = limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
         cs = slack if contour_slack is None else contour_slack
-        if np.isfinite(cs) and (np.abs(e) > e_lim * (1 + cs) + tol).any():
-            bad.append(f"contour: {np.abs(e).max():.6g} mm > {e_lim:g}")
+        if np.isfinite(cs) and (np.abs(e) > e_lim * (1 + cs) + (data.e_band_mm or 0.0) + tol).any():
+            bad.append(f"contour: {np.abs(e).max():.6g} mm > {e_lim:g}" + (f" + band {data.e_band_mm:g}" if data.e_band_mm else ""))
     return bad
 
 
@@ -358,10 +380,11 @@ class MatrixLP:
     without contour rows, 5.8 ms with). Variables ``[p, slack_accel_x, slack_accel_y, (slack_jerk_x,
     _y), (slack_contour)]``."""
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, contour_price: float | None = None):
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
+        self.has_band = self.has_contour and contour_price is not None and bool(np.isfinite(contour_price))  # the priced band's slack ``sb`` (see _price_cost)
         self.has_jerk = limits.j_max_mm_s3 is not None
         self.n_contour = n_h if n_contour is None else n_contour  # contour rows: the horizon, and the rest after it
         n = n_h
@@ -370,8 +393,8 @@ class MatrixLP:
         self.j_lim = limits.j_max_mm_s3 * ts**3 if self.has_jerk else None
         self.smoothing = smoothing
         self.has_w = smoothing > 0 or limits.path_jerk_mm_s3 is not None  # w >= |D³p|: the path jerk's rows
-        blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["w"] if self.has_w else [])
-        sizes = [self.n_contour if b == "sc" else n for b in blocks]
+        blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["sb"] if self.has_band else []) + (["w"] if self.has_w else [])
+        sizes = [self.n_contour if b in ("sc", "sb") else n for b in blocks]
         starts = np.concatenate([[0], np.cumsum(sizes)])
         self.cols = {b: slice(int(starts[i]), int(starts[i + 1])) for i, b in enumerate(blocks)}
         self.n_var = int(starts[-1])
@@ -386,6 +409,8 @@ class MatrixLP:
         for b, lim, frac in (("sa0", self.a_lim, slack), ("sa1", self.a_lim, slack), ("sj0", self.j_lim, slack), ("sj1", self.j_lim, slack), ("sc", limits.e_max_mm, _soft_fraction(self.contour_slack))):
             if b in self.cols:
                 c[self.cols[b]] = 1e3 / (frac * lim)
+        if self.has_band:
+            c[self.cols["sb"]] = _price_cost(contour_price, self.v_step, limits.e_max_mm)
         self.c = c
         self.A_eq = np.zeros((2, self.n_var))  # terminal: the horizon ends at rest
         self.A_eq[0, n - 1], self.A_eq[0, n - 2] = 1, -1
@@ -415,12 +440,12 @@ class MatrixLP:
         first[0] = ph[2]
         r = 0
 
-        def put(M, rhs, slack_block=None):
+        def put(M, rhs, *slack_blocks):
             nonlocal r
             k = M.shape[0]
             A[r: r + k, P] = M
-            if slack_block is not None:
-                A[r: r + k, self.cols[slack_block]] = -np.eye(k)
+            for blk in slack_blocks:
+                A[r: r + k, self.cols[blk]] = -np.eye(k)
             b[r: r + k] = rhs
             r += k
 
@@ -445,8 +470,9 @@ class MatrixLP:
                 put(-J, self.j_lim + cj, f"sj{i}")
         if self.has_contour:
             e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
-            put(data.C, e - data.d, "sc")
-            put(-data.C, e + data.d, "sc")
+            band = ("sb",) if self.has_band else ()
+            put(data.C, e - data.d, "sc", *band)
+            put(-data.C, e + data.d, "sc", *band)
         return A[: self.n_ub], b
 
     def solve(self, data: WindowData) -> Solution:
@@ -463,6 +489,8 @@ class MatrixLP:
         for blk, lim, frac in (("sa0", self.a_lim, self.slack), ("sa1", self.a_lim, self.slack), ("sj0", self.j_lim, self.slack), ("sj1", self.j_lim, self.slack), ("sc", e, self.contour_slack)):
             if blk in self.cols:
                 hi[self.cols[blk]] = frac * lim
+        if self.has_band:
+            hi[self.cols["sb"]] = data.e_band_mm or 0.0
         if self.has_w:  # the path jerk's limit bounds w; smoothing prices it
             pj = self.limits.path_jerk_mm_s3
             hi[self.cols["w"]] = np.inf if pj is None else pj * self.ts**3 / self.length_mm
@@ -504,10 +532,12 @@ class SplineLP:
     block, (u, l) per jerk block, (u, l) contour, (w: spans)]``.
     """
 
-    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int = LOOP.knot_spacing):
+    def __init__(self, n_h: int, *, ts: float, length_mm: float, limits: Limits, slack: float = 0.01, contour_slack: float | None = None, smoothing: float, smoothing_jerk_mm_s3: float = 5e4, n_contour: int | None = None, knot_spacing: int = LOOP.knot_spacing,
+                 contour_price: float | None = None):  # fmt: skip
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
+        self.has_band = self.has_contour and contour_price is not None and bool(np.isfinite(contour_price))  # the contour rows' priced band (see _price_cost)
         self.has_jerk = limits.j_max_mm_s3 is not None
         self.n_contour = n_h if n_contour is None else n_contour
         self.knot_spacing = int(knot_spacing)
@@ -532,6 +562,8 @@ class SplineLP:
         sizes = {"c": nc}
         for b, k, _, _ in self._blocks:
             sizes[b + "u"] = sizes[b + "l"] = k
+        if self.has_band:
+            sizes["bu"] = sizes["bl"] = self.n_contour
         if self.has_w:
             sizes["w"] = n_span
         starts = np.concatenate([[0], np.cumsum(list(sizes.values()))])
@@ -548,6 +580,8 @@ class SplineLP:
         for b, _, lim, frac in self._blocks:  # a full slack on one row costs 1000 (as MatrixLP)
             frac = _soft_fraction(frac) if b == "e" else frac
             cost[self.cols[b + "u"]] = cost[self.cols[b + "l"]] = 1e3 / (frac * lim)
+        if self.has_band:
+            cost[self.cols["bu"]] = cost[self.cols["bl"]] = _price_cost(contour_price, self.v_step, limits.e_max_mm)
         self.c = cost
         # rows: [ranged: D1 B c (feed, monotone), B c (p <= 1, trust region), (D3 B c: path-jerk limit
         # without smoothing)], [path jerk ± w], [terminal], then the rows that change with the window:
@@ -578,6 +612,10 @@ class SplineLP:
             A[r: r + k, self.cols[b + "l"]] = np.eye(k)
             self._block_rows[b] = slice(r, r + k)
             r += k
+        if self.has_band:  # the band's columns on the contour rows, beside their penalized slacks
+            rows = self._block_rows["e"]
+            A[rows, self.cols["bu"]] = -np.eye(self.n_contour)
+            A[rows, self.cols["bl"]] = np.eye(self.n_contour)
         # the fixed sparsity pattern: the acceleration and jerk rows are D diag(f') B, structurally
         # |D| B (no cancellation); the contour rows C B, dense
         pat = A != 0
@@ -640,6 +678,8 @@ class SplineLP:
         lo_c[C], up_c[C] = -inf, inf
         for b, _, _, frac in self._blocks:
             up_c[self.cols[b + "u"]] = up_c[self.cols[b + "l"]] = frac * lims[b]
+        if self.has_band:
+            up_c[self.cols["bu"]] = up_c[self.cols["bl"]] = data.e_band_mm or 0.0
         if self.has_w:
             up_c[self.cols["w"]] = inf if pj_lim is None else pj_lim
         return lo_r, up_r, lo_c, up_c

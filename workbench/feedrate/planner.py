@@ -28,7 +28,10 @@ The LP (:mod:`workbench.feedrate.lp`: :class:`~workbench.feedrate.lp.SplineLP`,
 :class:`~workbench.feedrate.lp.MatrixLP` or the cvxpy reference
 :class:`~workbench.feedrate.lp.WindowLP`) aims at the limits less ``aim_below`` and may use a
 bounded slack up to the limits plus 1 %: the tolerance the true path is held to
-(:func:`workbench.feedrate.constraints.true_path_violations`).
+(:func:`workbench.feedrate.constraints.true_path_violations`). Its contour rows are soft: a
+predicted excess over the window's limit (:attr:`WindowPlanner.e_limit`) up to ``priced_to_mm``
+(the tolerance; :attr:`WindowPlanner.e_band`) costs travel at ``contour_price``, beyond it the
+exact penalty.
 """
 
 from __future__ import annotations
@@ -54,7 +57,8 @@ class WindowPlanner:
     """
 
     def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = LOOP.n_relin, solver: str = LOOP.lp, knot_spacing: int = LOOP.knot_spacing,
-                 linearization: str = LOOP.linearization, aim_below: float = LOOP.aim_below, contour_slack: float = LOOP.contour_slack, smoothing: float = LOOP.smoothing):  # fmt: skip
+                 linearization: str = LOOP.linearization, aim_below: float = LOOP.aim_below, contour_slack: float = LOOP.contour_slack, smoothing: float = LOOP.smoothing,
+                 contour_price: float = LOOP.contour_price, priced_to_mm: float | None = None):  # fmt: skip
         from workbench.errors import FeedrateError
 
         if solver not in SOLVERS:
@@ -81,11 +85,17 @@ class WindowPlanner:
         # ``contour_slack`` finite: the slack is bounded at that fraction of E_max (hard beyond).
         # ``smoothing``: the LP's cost of path jerk (see ``lp._smoothing_cost``): without it the
         # solutions are bang-bang at the sample rate and ring the axes' structural modes
+        # ``contour_price`` and ``priced_to_mm`` (the tolerance): a predicted excess over the window's
+        # limit up to the tolerance is priced in travel (lp._price_cost), not penalized exactly: with
+        # an exact penalty the LP gives every bit of travel for a nanometre less of an excess the
+        # past has committed (in machining about half the windows), and its feed then follows each
+        # window's prediction at the path-jerk limit; beyond the tolerance the exact penalty stays
         self.contour_slack = contour_slack
+        self.contour_price, self.priced_to_mm = contour_price, priced_to_mm
         lp_kw = {"knot_spacing": knot_spacing} if solver == "spline" else {}
         self.lp = SOLVERS[solver](
             self.n_h, ts=ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing,
-            n_contour=self.n_h + self.n_rest, **lp_kw,
+            n_contour=self.n_h + self.n_rest, contour_price=contour_price, **lp_kw,
         )
         # S: the horizon's desired positions, then its last one held over the rest samples
         self.S = np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.n_rest, 1))])
@@ -97,6 +107,14 @@ class WindowPlanner:
     def e_limit(self) -> float:
         """This window's contour limit (mm)."""
         return self.limits.e_max_mm if self.e_window is None else self.e_window
+
+    @property
+    def e_band(self) -> float:
+        """The predicted excess over this window's limit that is priced, not penalized (mm): up to
+        ``priced_to_mm``, 0 without it or with ``contour_price = inf``."""
+        if self.priced_to_mm is None or not np.isfinite(self.contour_price):
+            return 0.0
+        return max(self.priced_to_mm - self.e_limit, 0.0)
 
     def plan(self, j: int, p_hist, previous, maps, *, solve_ms: list, audits: list, audit_every: bool) -> tuple[np.ndarray, str | None]:
         """The plan of window ``j`` (n_h samples, monotone, from ``p_hist[2]``) and, where no LP
@@ -272,4 +290,4 @@ class WindowPlanner:
                 rows.append((IT * fp[:, i][None, :], IT @ a[:, i] - T0))  # ε̃ = (S - T)(a + F p) - T0
             C = -s[:, None] * rows[0][0] + c[:, None] * rows[1][0]
             d = -s * rows[0][1] + c * rows[1][1]
-        return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d, e_max_mm=None if self.e_window is None else self.e_window * self.keep)
+        return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d, e_max_mm=None if self.e_window is None else self.e_window * self.keep, e_band_mm=self.e_band * self.keep)

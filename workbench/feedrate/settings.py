@@ -46,6 +46,7 @@ class LoopSettings:
     n_relin: int = setting(12, "the sequence's largest number of re-linearizations per window", min=1)
     aim_below: float = setting(0.005, "the LP aims at the acceleration, jerk and contour limits less this fraction (and may use up to the limits plus 1 %)", min=0.0, max=0.5)
     contour_slack: float = setting(float("inf"), "the contour rows' slack bound as a fraction of E_max (inf: soft rows, an exact penalty)", min=0.0, finite=False)
+    contour_price: float = setting(10.0, "soft contour rows: a plan predicted over the window's contour limit by 1 % of E_max, on one sample, pays this many samples of travel at the feed limit, up to the tolerance (the room the margin keeps for the prediction's misses); beyond the tolerance the exact penalty. inf: the exact penalty from the limit on (the LP then gives any travel for the least excess, also one the past has committed, and the feed follows each window's prediction at the path-jerk limit). 10: the smallest of 1, 3, 10, 30 that held the tolerance as often as inf on 24 runs, checked on 24 others (benchmarks/results/bench_dt_targets_price*.txt, _heldout*.txt)", min=0.0, finite=False)
     infeasible_windows: int = setting(10, "a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)", min=1)
     bisection_steps: int = setting(8, "conservative: bisection steps of the limits' scale", min=1, max=20)
 
