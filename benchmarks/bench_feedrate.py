@@ -134,10 +134,13 @@ def main() -> None:
             form = fl.split("/")[0]
             sample = datas[:: max(1, len(datas) // args.resolve)][: args.resolve]
             c = results[fl, "air"][0]
-            kw = {"ts": spec.ts, "length_mm": path.length_mm, "slack": 1.01 / 0.995 - 1.0, "contour_slack": np.inf, "smoothing": 3.0, "n_contour": 90}
             from dataclasses import replace
 
-            lim = replace(limits, a_max_mm_s2=limits.a_max_mm_s2 * 0.995, e_max_mm=limits.e_max_mm * 0.995)
+            from workbench.feedrate.settings import LOOP
+
+            keep = 1.0 - LOOP.aim_below  # the LP as the planner builds it (the product's defaults)
+            kw = {"ts": spec.ts, "length_mm": path.length_mm, "slack": 1.01 / keep - 1.0, "contour_slack": np.inf, "smoothing": LOOP.smoothing, "n_contour": 90, "contour_price": LOOP.contour_price}
+            lim = replace(limits, a_max_mm_s2=limits.a_max_mm_s2 * keep, e_max_mm=limits.e_max_mm * keep)
             fast = SplineLP(60, limits=lim, knot_spacing=5, **kw) if form == "spline" else MatrixLP(60, limits=lim, **kw)
             ref = WindowLP(60, limits=lim, knot_spacing=5 if form == "spline" else None, **kw)
             t_f, t_r, diff = [], [], 0.0
