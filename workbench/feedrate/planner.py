@@ -11,8 +11,9 @@ affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, 
    the tail). The warm tail is a straight line along the tangent at the last plan's stop, so
    the curvature beyond it is not in the LP: 20 % of its first solves failed on the true-path
    acceleration there, against 3 % at the cruise, whose committed window runs ahead of plans the
-   contour slows (its contour rows are linearized where the plan is not) and which missed the
-   tolerance more often. ``"free"``: at the free run (accelerate over the window, brake in the
+   contour slows (its contour rows are linearized where the plan is not) and which, before the
+   priced band, missed the tolerance more often (20 of 24 against 22; at it, 22 and 22, with 4
+   samples over against 2). ``"free"``: at the free run (accelerate over the window, brake in the
    tail). Measured on four machine files, both scenarios, three seeds
    (``benchmarks/results/bench_dt_targets*.txt``, ``bench_feedrate.txt``): 1.5-1.8 solves per window against 4-5.5 for
    the sequence alone (``"sequential"``);
