@@ -140,36 +140,44 @@ def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_
 def test_the_priced_band_agrees_between_solvers_and_trades_excess_for_travel_only_within_it(form):
     """``contour_price`` with a window's ``e_band_mm``: the first ``e_band_mm`` of a contour row's
     excess costs travel at that price, beyond it the exact penalty. Rows whose error grows with the
-    travel (the free plan's reaches 1.5 E_max): the exact LP holds them at E_max; the priced one goes
-    further into the band, never past it; a band of 0 or a very high price is the exact LP; the
-    cvxpy reference and the HiGHS formulation agree."""
+    travel (the free plan's reaches 1.5 E_max), of alternating sign (both sides of each row), over
+    the horizon and 30 rest samples after it, soft as the planner builds them: the exact LP holds
+    them at E_max; the priced one goes into the band, up to its top, never past it; a band of 0 or
+    a very high price is the exact LP; the cvxpy reference and the HiGHS formulation agree."""
+    from workbench.feedrate.lp import _price_cost
+
     path = Circle(20.0)
     lim = Limits(30.0, 1000.0, e_max_mm=0.12)
     L = path.length_mm
+    v_step = 30 * TS / L
+    # the price's unit: an excess of 1 % of E_max on one sample costs `price` samples of travel
+    assert _price_cost(7.0, v_step, 0.12) * 0.01 * 0.12 == pytest.approx(7.0 * v_step)
     rng = np.random.default_rng(3)
     data = _window(path, 60, 0.3, rng, True)
     data.p_lo, data.p_hi = np.full(60, 0.3), np.full(60, 1.0)
     free = MatrixLP(60, ts=TS, length_mm=L, limits=Limits(30.0, 1000.0), smoothing=0.0).solve(data)
-    g = 0.1 / (free.p.max() - 0.3)  # error 0.08 mm at the start, 0.18 at the free plan's end
-    rows = WindowData(**{**data.__dict__, "C": g * np.eye(60), "d": np.full(60, 0.08 - g * 0.3)})
+    g = 0.1 / (free.p.max() - 0.3)  # |error| 0.08 mm at the start, 0.18 at the free plan's end
+    sign = np.where(np.arange(90) % 2 == 0, 1.0, -1.0)
+    C = np.vstack([np.eye(60), np.tile(np.eye(60)[-1], (30, 1))]) * (sign * g)[:, None]  # the rest rows: the horizon's last sample held
+    rows = WindowData(**{**data.__dict__, "C": C, "d": sign * (0.08 - g * 0.3)})
 
     def solve(price, band):
         d = WindowData(**{**rows.__dict__, "e_band_mm": band})
-        ra, rb = _pair(form, 60, ts=TS, length_mm=L, limits=lim, contour_price=price)
+        ra, rb = _pair(form, 60, ts=TS, length_mm=L, limits=lim, contour_price=price, contour_slack=np.inf, n_contour=90)
         a, b = ra.solve(d), rb.solve(d)
         assert a.status == b.status == "optimal"
-        assert abs(a.p.sum() - b.p.sum()) < 5e-2 * 30 * TS / L  # the same optimum (its value, to 5 % of a sample's travel)
+        assert abs(a.p.sum() - b.p.sum()) < 5e-2 * v_step  # the same optimum (its value, to 5 % of a sample's travel)
         assert audit(b.p, d, ts=TS, length_mm=L, limits=lim, contour_slack=0.0) == []  # within the limit and the band
         return b.p
 
-    exact = solve(np.inf, 0.03)
-    priced = solve(0.1, 0.03)  # here an excess grows on every row at once: a low price, so that it pays
     err = lambda p: np.abs(rows.C @ p + rows.d).max()  # noqa: E731
-    assert err(exact) <= 0.12 + 1e-7 < err(priced) <= 0.15 + 1e-7
-    assert priced.sum() > exact.sum() + 1.0 * 30 * TS / L  # more than a sample's travel bought
+    exact = solve(np.inf, 0.03)
+    # every row's excess grows with the travel at once: a low price, at which the band pays to its top
+    priced = solve(0.1, 0.03)
+    assert err(exact) <= 0.12 + 1e-7 and 0.12 + 0.8 * 0.03 < err(priced) <= 0.15 + 1e-7
+    assert priced.sum() > exact.sum() + v_step  # more than a sample's travel bought
     for same in (solve(0.1, 0.0), solve(1e9, 0.03)):
-        assert abs(same.sum() - exact.sum()) < 5e-2 * 30 * TS / L
-
+        assert abs(same.sum() - exact.sum()) < 5e-2 * v_step
 
 def test_spline_basis_is_a_partition_of_unity_that_reproduces_cubics():
     """The B-spline basis over the horizon: rows sum to 1 (a constant p is a plan), and any cubic
@@ -450,3 +458,33 @@ def test_a_smoothing_cost_that_keeps_every_plan_at_rest_is_said(spec):
     assert "with smoothing = 30 the path-jerk cost" in r.message and "\n" not in r.message
     ok = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05, path_jerk_mm_s3=5e4)).run("physics", max_windows=400)
     assert ok.completed
+
+
+def test_the_planner_prices_the_band_only_up_to_the_tolerance_and_only_where_asked():
+    """The band the planner hands its LP: the tolerance less the window's limit (never negative),
+    times the LP's aim (1 - aim_below), and none without a tolerance or with an infinite price (then
+    the LP has no band columns: the exact penalty from the limit on)."""
+    from workbench.feedrate.planner import WindowPlanner
+
+    path = Circle(20.0)
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+
+    def planner(**kw):
+        return WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_tail=30, n_rest=30, **kw)
+
+    pl = planner(contour_price=10.0, priced_to_mm=0.15)
+    assert pl.e_band == pytest.approx(0.03) and pl.lp.has_band
+    pl.e_window = 0.09
+    assert pl.e_band == pytest.approx(0.06)
+    pl.e_window = 0.2  # a window limit above the tolerance: no band
+    assert pl.e_band == 0.0
+    for kw in ({"contour_price": 10.0, "priced_to_mm": None}, {"contour_price": np.inf, "priced_to_mm": 0.15}, {"contour_price": None, "priced_to_mm": 0.15}):
+        pl = planner(**kw)
+        assert pl.e_band == 0.0 and not pl.lp.has_band
+    pl = planner(contour_price=10.0, priced_to_mm=0.15)
+    pl.e_window = 0.1
+    p_hist = np.zeros(3)
+    p_e = np.linspace(0.0, 0.01, 60)
+    maps = {a: (np.zeros((90, 60)), np.zeros(90)) for a in "xy"}
+    data = pl.window_data(p_hist, p_e, maps)
+    assert data.e_max_mm == pytest.approx(0.1 * 0.995) and data.e_band_mm == pytest.approx(0.05 * 0.995)

@@ -51,7 +51,7 @@ class RunRecord:
     compute_s: float = 0.0
     fallbacks: list = field(default_factory=list)
     audit_failures: list = field(default_factory=list)
-    contour_exceeded: list = field(default_factory=list)  # windows whose plan exceeds the contour limit in prediction
+    contour_exceeded: list = field(default_factory=list)  # windows whose plan exceeds the window's contour limit in prediction (committed by the past, or priced up to the tolerance)
     twin_health: dict = field(default_factory=dict)  # axis -> (windows, 3): trace P, cond P, innovation RMS (mm) after each window
     contour_miss_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (windows run after the first, x n_w) measured distance - planned |ε̃| (adaptive margin)
     completed: bool = True

@@ -230,7 +230,9 @@ def run_comparison(
         return r
 
     # the settings the optimizing methods share
-    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "contour_price": contour_price, "priced_to_mm": tolerance_mm, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization}
+    # the priced band (contour_price) is the adaptive margin's room for the prediction's misses: with
+    # the fixed margin the seed's E_max keeps the exact penalty (its 25 % safety factor)
+    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "contour_price": contour_price, "priced_to_mm": tolerance_mm if margin == "adaptive" else None, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization}
     twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit, "omegas": omegas, "lags": twin_lags,
                "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
     adaptive = {"tolerance_mm": tolerance_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}

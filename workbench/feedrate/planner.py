@@ -92,11 +92,12 @@ class WindowPlanner:
         # past has committed (in machining about half the windows), and its feed then follows each
         # window's prediction at the path-jerk limit; beyond the tolerance the exact penalty stays
         self.contour_slack = contour_slack
-        self.contour_price, self.priced_to_mm = contour_price, priced_to_mm
+        priced = priced_to_mm is not None and contour_price is not None and bool(np.isfinite(contour_price))
+        self.contour_price, self.priced_to_mm = (contour_price, priced_to_mm) if priced else (None, None)
         lp_kw = {"knot_spacing": knot_spacing} if solver == "spline" else {}
         self.lp = SOLVERS[solver](
             self.n_h, ts=ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing,
-            n_contour=self.n_h + self.n_rest, contour_price=contour_price, **lp_kw,
+            n_contour=self.n_h + self.n_rest, contour_price=self.contour_price, **lp_kw,
         )
         # S: the horizon's desired positions, then its last one held over the rest samples
         self.S = np.vstack([np.eye(self.n_h), np.tile(np.eye(self.n_h)[-1], (self.n_rest, 1))])
@@ -113,7 +114,7 @@ class WindowPlanner:
     def e_band(self) -> float:
         """The predicted excess over this window's limit that is priced, not penalized (mm): up to
         ``priced_to_mm``, 0 without it or with ``contour_price = inf``."""
-        if self.priced_to_mm is None or not np.isfinite(self.contour_price):
+        if self.priced_to_mm is None:
             return 0.0
         return max(self.priced_to_mm - self.e_limit, 0.0)
 
@@ -253,8 +254,9 @@ class WindowPlanner:
     def true_violations(self, p_hist, p, maps=None, tol: float = 0.01, lin_contour_mm: float = 0.0) -> list[str]:
         """The plan on the true path ``f(p)`` (not the linearization): axis limits, and the predicted
         contour error with the servo maps ``maps`` (held to the contour limit with its bounded slack,
-        or, where the LP had to exceed it, to the LP's own predicted maximum ``lin_contour_mm``,
-        each plus 10 % of the limit for the linearization)."""
+        or, where the LP exceeded it (a priced or a committed excess), to the LP's own predicted
+        maximum ``lin_contour_mm``, each plus 10 % of the limit for the linearization: the band is
+        never added on top of the LP's own prediction)."""
         xs = self.path.f(np.concatenate([p_hist, p]))
         contour = allowed = None
         if maps is not None and self.has_contour:

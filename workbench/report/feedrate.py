@@ -254,7 +254,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         if not d.get("completed", True):
             v += f"; the run did not complete: {d['message']}"
         if d.get("fallbacks") or d.get("contour_limit_exceeded_windows"):
-            v += f"; {d['fallbacks']} fallbacks, {d.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds E_max in prediction"
+            v += f"; {d['fallbacks']} fallbacks, {d.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds the window's contour limit in prediction"
         if oracle_t and m in ("dt", "physics"):
             v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
         if m != "conservative" and d["lp_solve_ms"]["solves"]:

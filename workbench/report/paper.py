@@ -229,8 +229,8 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             s += " The twin's n2 (past x̂ steps), chosen per axis on the pre-training cycle: " + ", ".join(f"{a} {v['n2']}" for a, v in sorted(lags.items())) + "."
         if dt["cycle_time_s"] > phys["cycle_time_s"] * 1.01:
             s += (f" The DT-based run is slower than the physics-based one: its prediction, closer to the measured error, reaches E_max "
-                  f"where Ĥ's does not ({dt.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds E_max in prediction, against "
-                  f"{phys.get('contour_limit_exceeded_windows', 0)}), and the LP slows down there.")  # fmt: skip
+                  f"where Ĥ's does not ({dt.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds the window's limit in prediction, against "
+                  f"{phys.get('contour_limit_exceeded_windows', 0)}: where the past committed the excess, or where it was worth its price up to the tolerance), and the LP slows down there.")  # fmt: skip
         sm = seedm.get(sc)
         if sm is not None and "dt" in sm.metrics:
             d = sm.metrics["dt"]
