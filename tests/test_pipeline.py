@@ -621,3 +621,15 @@ def test_a_step_with_each_is_one_step_per_element_as_if_written_out(tmp_path):
     bad.write_text(grouped.read_text().replace('inputs.model = "b"', 'inputs.model = "fits"'))
     with pytest.raises(PipelineError, match=r"steps\.s\.inputs\.model: 'fits' is a group of steps \(each\), not a step: name one of a, b"):
         load_pipeline(bad)
+
+
+def test_the_run_record_keeps_a_non_finite_parameter_apart_from_a_left_out_one():
+    """The run record (strict JSON) writes ``inf`` as the string, not as ``null`` (a parameter left
+    out): ``e_max_mm = inf`` and no ``e_max_mm`` are different requests."""
+    import json
+
+    from workbench.pipeline.runner import _recorded
+
+    doc = _recorded({"e_max_mm": float("inf"), "j_max_m_s3": None, "x": [1.0, float("-inf")], "t": (1, 2), "n": float("nan"), "sub": {"p": float("inf")}})
+    assert doc == {"e_max_mm": "inf", "j_max_m_s3": None, "x": [1.0, "-inf"], "t": [1, 2], "n": "nan", "sub": {"p": "inf"}}
+    assert json.loads(json.dumps(doc, allow_nan=False)) == doc

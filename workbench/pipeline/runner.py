@@ -22,6 +22,21 @@ from workbench.errors import OutputError, StepFailed, WorkbenchError
 from workbench.pipeline.cache import StepCache, default_cache_dir, file_hash, step_key
 
 
+def _recorded(v):
+    """A step's parameters as the run record keeps them: a non-finite number as the string
+    ``"inf"``, ``"-inf"`` or ``"nan"`` (the record is strict JSON, where it would become ``null``,
+    which also means "left out": ``e_max_mm = inf`` and no ``e_max_mm`` are different requests)."""
+    import math
+
+    if isinstance(v, dict):
+        return {k: _recorded(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_recorded(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    return v
+
+
 def _named(v) -> str:
     """A step input as the report names it: a file relative to the checkout, a step by its name."""
     from workbench.provenance import repo_path
@@ -298,7 +313,7 @@ def run_pipeline(
             o.name: {
                 "function": o.function,
                 "produces": plan.step(o.name).spec.produces,
-                "params": plan.step(o.name).params,
+                "params": _recorded(plan.step(o.name).params),
                 "inputs": {k: (list(map(_named, v)) if isinstance(v, tuple) else (_named(v) if v is not None else None)) for k, v in plan.step(o.name).inputs.items()},
                 "key": o.key,
                 "cached": o.cached,
