@@ -49,6 +49,11 @@ def _soft_fraction(contour_slack: float) -> float:
     return contour_slack if np.isfinite(contour_slack) else 0.1
 
 
+def is_priced(contour_price: float | None) -> bool:
+    """Whether ``contour_price`` asks for a priced band (None or inf: the exact penalty throughout)."""
+    return contour_price is not None and bool(np.isfinite(contour_price))
+
+
 def _price_cost(contour_price: float, v_step: float, e_max_mm: float) -> float:
     """Cost per mm of a contour row's excess in its priced band: an excess of 1 % of ``e_max_mm`` on
     one sample costs ``contour_price`` samples of travel at the feed limit (the objective counts
@@ -117,6 +122,7 @@ class WindowLP:
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
+        self.has_band = self.has_contour and is_priced(contour_price)  # the priced band (see _price_cost), before the penalized slack
         # ``knot_spacing``: the LP of :class:`SplineLP` (p = B c, the path-jerk cost bounded per knot
         # span), its reference
         self.knot_spacing = knot_spacing
@@ -162,9 +168,8 @@ class WindowLP:
             self.d = cp.Parameter(n_c, name="d")
             sc = cp.Variable(n_c, nonneg=True, name="slack_contour")
             self.e_max = cp.Parameter(nonneg=True, name="e_max")
-            self.has_band = contour_price is not None and bool(np.isfinite(contour_price))
             band = 0
-            if self.has_band:  # the priced band (see _price_cost), before the penalized slack
+            if self.has_band:
                 sb = cp.Variable(n_c, nonneg=True, name="band_contour")
                 self.e_band = cp.Parameter(nonneg=True, name="e_band")
                 cons["contour_band"] = sb <= self.e_band
@@ -181,7 +186,7 @@ class WindowLP:
         self.p = p
         # a full slack on one row costs 1000: far more than the horizon's whole progress (< n_h)
         objective = cp.sum(p) - 1e3 * penalty
-        if self.has_contour and self.has_band:
+        if self.has_band:
             objective = objective - _price_cost(contour_price, v_step, limits.e_max_mm) * cp.sum(sb)
         self.smoothing = smoothing
         pp = cp.hstack([self.p_hist, p])
@@ -384,7 +389,7 @@ class MatrixLP:
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
-        self.has_band = self.has_contour and contour_price is not None and bool(np.isfinite(contour_price))  # the priced band's slack ``sb`` (see _price_cost)
+        self.has_band = self.has_contour and is_priced(contour_price)  # the priced band's slack ``sb`` (see _price_cost)
         self.has_jerk = limits.j_max_mm_s3 is not None
         self.n_contour = n_h if n_contour is None else n_contour  # contour rows: the horizon, and the rest after it
         n = n_h
@@ -537,7 +542,7 @@ class SplineLP:
         self.n_h, self.ts, self.length_mm, self.limits, self.slack = n_h, ts, length_mm, limits, slack
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
-        self.has_band = self.has_contour and contour_price is not None and bool(np.isfinite(contour_price))  # the contour rows' priced band (see _price_cost)
+        self.has_band = self.has_contour and is_priced(contour_price)  # the contour rows' priced band (see _price_cost)
         self.has_jerk = limits.j_max_mm_s3 is not None
         self.n_contour = n_h if n_contour is None else n_contour
         self.knot_spacing = int(knot_spacing)

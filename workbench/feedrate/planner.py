@@ -42,7 +42,7 @@ from dataclasses import replace
 import numpy as np
 
 from workbench.feedrate.constraints import true_path_violations
-from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit
+from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit, is_priced
 from workbench.feedrate.settings import LOOP, LoopSettings
 from workbench.settings import specs
 
@@ -92,7 +92,7 @@ class WindowPlanner:
         # past has committed (in machining about half the windows), and its feed then follows each
         # window's prediction at the path-jerk limit; beyond the tolerance the exact penalty stays
         self.contour_slack = contour_slack
-        priced = priced_to_mm is not None and contour_price is not None and bool(np.isfinite(contour_price))
+        priced = priced_to_mm is not None and is_priced(contour_price)
         self.contour_price, self.priced_to_mm = (contour_price, priced_to_mm) if priced else (None, None)
         lp_kw = {"knot_spacing": knot_spacing} if solver == "spline" else {}
         self.lp = SOLVERS[solver](
