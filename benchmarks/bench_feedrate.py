@@ -1,10 +1,11 @@
 """Speed of the feedrate optimization (issue 18): the DT closed loop's compute against motion, by
 part, in this process for each pair of LP formulation / linearization: the window LP on B-spline
 coefficients (``spline``, the default) or on every sample (``samples``, the issue-7 formulation);
-linearized first once at the previous plan's tail over the whole horizon and once more at its
-plan, taken where that holds (``warm``, the default: 1.6-1.8 solves per window), the same at the
-entry speed held (``cruise``) or at the free run (``free``), or by the sequence alone
-(``sequential``: 4-5.5).
+linearized first once over the whole horizon where the plan will likely go (the previous plan's
+tail without its final braking, slowed for the path's turns: ``warm``, the default, about 1.2
+solves per window) or at the previous plan's tail held at its end (``tail``, the default before:
+1.7), once more at its plan where that fails on the true path, the same at the entry speed held
+(``cruise``) or at the free run (``free``), or by the sequence alone (``sequential``: 4-5.5).
 
 - The comparison's DT-based run (the seed's settings on reference machine v2, the product's
   defaults: adaptive margin, validated lags; Eq. 16 as Ĝ; the twin pre-trained on the physics-based
@@ -19,7 +20,7 @@ entry speed held (``cruise``) or at the free run (``free``), or by the sequence 
   by ``MatrixLP`` and the per-sample cvxpy model: median / p99 solve time and the largest difference
   of the optima (in samples of travel at the feed limit).
 
-Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/sequential,spline/free,samples/sequential]
+Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/warm,spline/tail,samples/sequential]
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ def instrument(spent: dict, kept: dict, state: dict):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", default="air,machining")
-    ap.add_argument("--forms", default="spline/warm,spline/cruise,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / warm, cruise, free or sequential)")
+    ap.add_argument("--forms", default="spline/warm,spline/tail,spline/cruise,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / warm, tail, cruise, free or sequential)")
     ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
     args = ap.parse_args()
 

@@ -237,23 +237,31 @@ def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
 
 def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
     """Without the look-ahead LPFBS pre-compensates the plan's braking tail, which then does not come:
-    at the square's corners the commands catch up at three times the feed limit (measured: 94 mm/s
-    commanded, 84 mm/s on the encoders, 80 µm contour error); with it they stay at the feed limit."""
+    at the square's corners the commands catch up above the feed limit; with it they stay at the
+    feed limit. Measured (commanded mm/s, encoder contour error µm, without / with): linearized at the
+    previous plan's tail (``tail``), per sample 94 / 31 mm/s, 156 / 32 µm, on B-spline coefficients
+    51 / 30 mm/s, 99 / 30 µm; at ``warm`` (whose guess slows down before the corners, so that its
+    plans brake less late) per sample 37 / 31 mm/s, 57 / 26 µm, on B-spline coefficients 62 / 30 mm/s,
+    144 / 32 µm."""
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.path.distance import PathDistance
     from workbench.feedrate.plant import SimulatedPlant
 
     path = square(10.0)
     out = {}
-    for solver in ("highs", "spline"):
-        for la in (False, True):
-            r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.12), lookahead=la, solver=solver).run("physics")
-            assert r.completed and r.p[-1] == pytest.approx(1.0)
-            out[solver, la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
-    assert out["highs", False][0] > 2 * 30.0 and out["highs", True][0] < 1.1 * 30.0
-    assert out["highs", True][1] < 0.5 * out["highs", False][1]
-    # on B-spline coefficients the bursts are smaller (measured: 50 mm/s) but there all the same
-    assert out["spline", False][0] > 1.5 * 30.0 and out["spline", True][0] < 1.1 * 30.0
+    for lin in ("tail", "warm"):
+        for solver in ("highs", "spline"):
+            for la in (False, True):
+                r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.12), lookahead=la, solver=solver, linearization=lin).run("physics")
+                assert r.completed and r.p[-1] == pytest.approx(1.0)
+                out[lin, solver, la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
+    for lin in ("tail", "warm"):
+        for solver in ("highs", "spline"):
+            assert out[lin, solver, True][0] < 1.1 * 30.0
+            assert out[lin, solver, False][0] > 1.1 * 30.0
+    assert out["tail", "highs", False][0] > 2 * 30.0 and out["tail", "spline", False][0] > 1.5 * 30.0 and out["warm", "spline", False][0] > 1.5 * 30.0
+    for key in (("tail", "highs"), ("tail", "spline"), ("warm", "spline")):
+        assert out[(*key, True)][1] < 0.5 * out[(*key, False)][1]
 
 
 @pytest.mark.parametrize("path", [line(20.0), Circle(5.0), square(10.0)], ids=["line", "circle", "square"])
@@ -337,8 +345,8 @@ def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
 
 
 def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spec):
-    """linearization = cruise (the entry speed held), warm (the previous plan's tail) or free (the
-    free run): the one solve over the whole horizon (and its Newton step) is taken where it holds on
+    """linearization = warm (where the plan will likely go: WindowPlanner.ahead), tail (the previous
+    plan's tail), cruise (the entry speed held) or free (the free run): the one solve over the whole horizon (and its Newton step) is taken where it holds on
     the true path, so fewer solves per window than the sequence alone, every solution audited, the
     limits held on the true path, and the cycle within a few percent of the sequence's."""
     from workbench.errors import FeedrateError
@@ -348,7 +356,7 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     lim = Limits(30.0, 1000.0, e_max_mm=0.05)
     out = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
-        for lin in ("cruise", "warm", "free", "sequential"):
+        for lin in ("cruise", "warm", "tail", "free", "sequential"):
             r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=lin).run("physics", audit_every=True, max_windows=2000)
             assert r.completed and not r.fallbacks and r.audit_failures == []
             v = np.linalg.norm(np.diff(r.x_d, axis=0), axis=1) / TS
@@ -358,12 +366,16 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     assert out["line", "free"][0] == 1.0 and out["line", "free"][1] == out["line", "sequential"][1]
     # a square's corners: the one solve fails there more often (measured: 2.9 against 3.8), the cycle as long
     assert out["square", "free"][0] < out["square", "sequential"][0] and out["square", "free"][1] <= 1.02 * out["square", "sequential"][1]
-    # warm: one solve per window on a line but at the start (the first has no previous plan) and where
-    # it brakes into the end (measured: 1.11, 21 solves in 19 windows); fewer than the sequence at corners
-    assert out["line", "warm"][0] <= 1.15 and abs(out["line", "warm"][1] - out["line", "sequential"][1]) <= 2
-    assert out["square", "warm"][0] < out["square", "sequential"][0] and out["square", "warm"][1] <= 1.02 * out["square", "sequential"][1]
-    # cruise: as warm on a line; fewer solves than the sequence at corners (measured: 2.97 against
-    # warm's 2.87: at a square's corner neither straight guess is close)
+    # warm: one solve per window on a line, also the first (its guess needs no previous plan); at the
+    # square's corners its guess slows into the turn, so about half the solves of the tail's
+    # (measured: 1.52 against 2.87 and the sequence's 3.84), the same cycle
+    assert out["line", "warm"][0] == 1.0 and abs(out["line", "warm"][1] - out["line", "sequential"][1]) <= 2
+    assert out["square", "warm"][0] < 0.6 * out["square", "tail"][0] and out["square", "warm"][1] <= 1.02 * out["square", "sequential"][1]
+    # tail and cruise: one solve per window on a line but at the start (the first has no previous
+    # plan) and where it brakes into the end (measured: 1.11, 21 solves in 19 windows); fewer solves
+    # than the sequence at corners (measured: 2.87 and 2.97: at a square's corner neither straight guess is close)
+    assert out["line", "tail"][0] <= 1.15 and abs(out["line", "tail"][1] - out["line", "sequential"][1]) <= 2
+    assert out["square", "tail"][0] < out["square", "sequential"][0] and out["square", "tail"][1] <= 1.02 * out["square", "sequential"][1]
     assert out["line", "cruise"][0] <= 1.15 and abs(out["line", "cruise"][1] - out["line", "sequential"][1]) <= 2
     assert out["square", "cruise"][0] < out["square", "sequential"][0] and out["square", "cruise"][1] <= 1.02 * out["square", "sequential"][1]
     print({k: (round(v[0], 2), v[1]) for k, v in out.items()})
@@ -488,3 +500,61 @@ def test_the_planner_prices_the_band_only_up_to_the_tolerance_and_only_where_ask
     maps = {a: (np.zeros((90, 60)), np.zeros(90)) for a in "xy"}
     data = pl.window_data(p_hist, p_e, maps)
     assert data.e_max_mm == pytest.approx(0.1 * 0.995) and data.e_band_mm == pytest.approx(0.05 * 0.995)
+
+
+def test_the_warm_guess_is_reachable_follows_the_previous_plan_and_slows_into_turns():
+    """WindowPlanner.ahead (the warm linearization point) against what it must be: on a line from
+    rest, the feed limit reached and left within 90 % of the acceleration limit, its acceleration
+    rising within the path jerk, at rest at the horizon's end; behind a previous plan, that plan's speeds up to where its
+    final braking began, then held; in a circle whose radius asks for less than the feed limit, at
+    most the speed at which the turn alone reaches the acceleration limit (and the true path of that
+    speed within it); before a square's corner, almost at rest at the corner."""
+    from workbench.feedrate.planner import WindowPlanner
+
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+
+    def guess(path, p_hist, previous=None):
+        pl = WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_tail=30, n_rest=30)
+        g = pl.ahead(previous, np.asarray(p_hist, dtype=float))
+        assert g.shape == (60,) and np.all(np.diff(np.concatenate([p_hist[2:], g])) >= 0) and g[-1] == g[-2] == g[-3]
+        return pl, g, np.diff(np.concatenate([p_hist, g])) * path.length_mm / TS  # feed per sample (mm/s)
+
+    path = line(20.0)
+    pl, g, v = guess(path, [0.0, 0.0, 0.0])
+    a = np.diff(v) / TS
+    assert v.max() == pytest.approx(30.0) and v[-2:].max() == 0.0
+    # its acceleration rises (from rest, and out of its braking into rest) within the path jerk; the
+    # greedy passes leave its drops (into the cruise, into the braking) free
+    # (but at its last samples, where it is set at rest)
+    assert np.abs(a).max() <= 0.9 * 1000.0 * pl.keep * (1 + 1e-9) and (np.diff(a[:-4]) / TS).max() <= 5e4 * (1 + 1e-9)
+    # behind a previous plan: 20 mm/s over its window and tail but the last 8 samples, where it braked
+    vs = 20.0 * TS / path.length_mm
+    prev_v = np.concatenate([np.full(52, vs), np.linspace(vs, 0.0, 9)[1:]])
+    previous = 0.1 + np.cumsum(prev_v)
+    p_hist = previous[27:30] - 0.0  # the committed window's last three samples
+    pl, g, v = guess(path, p_hist, previous)
+    np.testing.assert_allclose(v[3:25], 20.0, rtol=1e-9)  # its speeds, then held past its braking (not braking there)
+    assert v[3:40].min() == pytest.approx(20.0)
+    # a circle of 0.5 mm: the turn alone brings an axis to the acceleration limit at sqrt(a r) =
+    # 22.3 mm/s where the normal is along it, at sqrt(a r sqrt 2) = 26.5 mm/s at 45°, and the guess
+    # keeps to those (the change of speed between them on top of the turn takes the axes above the
+    # limit, measured 1332 mm/s²: a guess, the LP holds the limit)
+    circ = Circle(0.5)
+    pl, g, v = guess(circ, [0.0, 0.0, 0.0])
+    cap = np.sqrt(1000.0 * pl.keep * 0.5)
+    assert 0.95 * cap <= v.max() <= np.sqrt(2.0) ** 0.5 * cap * 1.001 and np.median(v[20:40]) <= 1.05 * cap
+    # a square's corner 0.8 mm ahead at the feed limit: a turn of 1 (per axis) within a grid
+    # interval (the horizon's reach at the feed limit and 5 % over 4 n_h: 0.0158 mm), whose speed is
+    # sqrt(a 0.0158 mm) = 4.0 mm/s. The guess comes down to it before the corner; the forward pass
+    # sets the speeds at positions the backward pass then moves back (at that speed the turn takes
+    # all of the acceleration, so the backward pass cannot brake into it), and it passes the corner
+    # itself faster (measured 27 mm/s): it slows down for the corner earlier than a plan must. (A guess
+    # faithful at the corner, braking along the path into each turn's speed, was tried: on
+    # benchmarks/bench_dt_targets.py it met the targets in 17 and 18 of 24 cases, this in 23.)
+    sq = square(10.0)
+    p0 = (10.0 - 0.8) / sq.length_mm
+    vs = 30.0 * TS / sq.length_mm
+    pl, g, v = guess(sq, [p0 - 2 * vs, p0 - vs, p0])
+    k = int(np.argmax(g >= 10.0 / sq.length_mm))
+    corner = np.sqrt(1000.0 * pl.keep * 1.05 / 4 * 30.0 * TS)
+    assert 0 < k < 60 and 0.99 * corner <= v[3 : 3 + k].min() <= 1.01 * corner and v[3 + k - 1 : 3 + k + 1].max() > 5 * corner

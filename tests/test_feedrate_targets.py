@@ -131,18 +131,19 @@ REFERENCE = REPO / "datasets" / "machines" / "reference_machine.toml"
 
 
 # measured (benchmarks/results/bench_dt_targets.txt: four machine files, both scenarios, seeds 0-2,
-# the B-spline LP, the warm linearization with its Newton step, the priced band at contour_price 10):
-# met in 22 of 24; the misses: reference machining on seed 1 (1 sample over, 157 µm) and soft
-# machining on seed 0 (1 sample over, 150.3 µm: the case below, strict, so that it shows when it
-# holds again; with the exact penalty it held and reference machining seed 1 missed as now). A
-# run's verdict moves with its seed (the spindle's angle, the gratings) and with last-bit changes
-# where the plan sits at the window's limit in prediction, the error a lightly damped mode keeps
-# ringing committed by earlier windows; the oracle misses too (in 4).
+# the B-spline LP, the warm linearization (its guess ahead, its Newton step), the priced band at
+# contour_price 10): met in 23 of 24, no sample over the tolerance; the miss: soft machining on
+# seed 0, DT 1.063 x the oracle's cycle (16.21 against 15.25 s: the case below, strict, so that it
+# shows when it holds again). On seeds 3-5 (bench_dt_targets_heldout.txt) 23 of 24, the miss soft
+# machining seed 3 (4 samples over, 157 µm). A run's verdict moves with its seed (the spindle's
+# angle, the gratings) and with last-bit changes where the plan sits at the window's limit in
+# prediction, the error a lightly damped mode keeps ringing committed by earlier windows; the
+# oracle goes over too (in 6 of 24).
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "machine, scenario",
     [(REFERENCE, "air"), (REFERENCE, "machining"), (OTHER, "air"), (OTHER, "machining"), (SOFT, "air"),
-     pytest.param(SOFT, "machining", marks=pytest.mark.xfail(strict=True, reason="1 sample over the tolerance (150.3 µm) on seed 0 at the priced band (bench_dt_targets.txt)"))],
+     pytest.param(SOFT, "machining", marks=pytest.mark.xfail(strict=True, reason="DT 1.063 x the oracle's cycle on seed 0 (bench_dt_targets.txt)"))],
     ids=["reference-air", "reference-machining", "other-air", "other-machining", "soft-air", "soft-machining"],
 )  # fmt: skip
 def test_dt_targets_on_machines(machine, scenario):

@@ -3,20 +3,22 @@
 :class:`WindowPlanner` turns, once per window, the committed history and the servo model's
 affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, ending at rest):
 
-0. (``linearization = "warm"``, the default) one solve over the whole horizon linearized at the
-   previous plan's tail (the last plan shifted by a window, held at its end: the MPC warm start),
+0. (``linearization = "warm"``, the default) one solve over the whole horizon linearized where
+   the plan will likely go (:meth:`WindowPlanner.ahead`: the previous plan's tail without its
+   final braking, slowed for the path's turns and made reachable within the acceleration limit),
    and where its plan fails on the true path one more linearized at that plan (a Newton step);
-   the first that holds is taken, else the steps below. ``"cruise"``: the same at the cruise
-   (:meth:`WindowPlanner.cruise`: the entry speed held over the window, then braking to rest in
-   the tail). The warm tail is a straight line along the tangent at the last plan's stop, so
-   the curvature beyond it is not in the LP: 20 % of its first solves failed on the true-path
-   acceleration there, against 3 % at the cruise, whose committed window runs ahead of plans the
-   contour slows (its contour rows are linearized where the plan is not) and which, before the
-   priced band, missed the tolerance more often (20 of 24 against 22; at it, 22 and 22, with 4
-   samples over against 2). ``"free"``: at the free run (accelerate over the window, brake in the
-   tail). Measured on four machine files, both scenarios, three seeds
-   (``benchmarks/results/bench_dt_targets*.txt``, ``bench_feedrate.txt``): 1.5-1.8 solves per window against 4-5.5 for
-   the sequence alone (``"sequential"``);
+   where neither holds, the same at the previous plan's tail held at its end (where the last plan
+   held); the first that holds is taken, else the steps below. ``"tail"``: at the tail alone (the
+   MPC warm start). The tail is a straight line along the tangent at the last plan's stop, so
+   a turn beyond it is not in the LP: 20 % of its first solves failed on the true-path
+   acceleration there and a window before a sharp corner cost the sequence (13-15 solves); on the
+   butterfly ``warm`` takes 1.2 solves per window against the tail's 1.7, and met the DT targets
+   in 23 of 24 runs against 22 (seeds 0-2; on seeds 3-5, 23 against 21), with no sample over the
+   tolerance on seeds 0-2. ``"cruise"``: at the entry speed held over the window, then braking to
+   rest in the tail (:meth:`WindowPlanner.cruise`). ``"free"``: at the free run (accelerate over
+   the window, brake in the tail). Measured on four machine files, both scenarios, three seeds
+   (``benchmarks/results/bench_dt_targets*.txt``, ``bench_feedrate.txt``): 1.2-1.8 solves per
+   window against 4-5.5 for the sequence alone (``"sequential"``);
 1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
    true path and the region does not bind;
 2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
@@ -130,9 +132,11 @@ class WindowPlanner:
         p_ref = self.tail(previous, p_hist)  # the plan that is always there (it ends at rest)
         why = ""
         # step 0 (module doc): one solve over the whole horizon and its Newton step
-        direct = {"cruise": self.cruise, "warm": lambda _: p_ref, "free": self.free_run}.get(self.linearization)
-        if direct is not None and (previous is not None or self.linearization == "free"):
+        direct = {"warm": lambda ph: self.ahead(previous, ph), "cruise": self.cruise, "tail": lambda _: p_ref, "free": self.free_run}.get(self.linearization)
+        if direct is not None and (previous is not None or self.linearization in ("warm", "free")):
             q = self.direct(j, p_hist, direct(p_hist), maps, solve_ms, audits, audit_every)
+            if q is None and self.linearization == "warm" and previous is not None:  # then at the tail, which always is feasible
+                q = self.direct(j, p_hist, p_ref, maps, solve_ms, audits, audit_every)
             if q is not None:
                 return self.monotone(q, p_hist), None
         p_x = self.free_run(p_hist)  # only where the steps below run
@@ -197,6 +201,74 @@ class WindowPlanner:
         v_k = np.where(k <= self.n_w, v, np.maximum(v - a_p * (k - self.n_w), 0.0))
         out = np.minimum(p_hist[2] + np.cumsum(v_k), 1.0)
         out[-3:] = out[-1]
+        return out
+
+    def ahead(self, previous, p_hist) -> np.ndarray:
+        """Where the plan of this window will likely go (p per sample, n_h): the linearization point
+        of ``linearization = "warm"``. The previous plan's tail without its final braking (a window
+        later the horizon ends later): its speeds, held from where that braking began; without a
+        previous plan, the feed limit. Then capped by the path's turns and made reachable, forward
+        from the entry speed and backward from rest at the horizon's end: a sample's speed at most
+        the speed at which the turn there alone brings an axis to the acceleration limit less
+        ``aim_below`` (the turn's largest over a sample's travel at the feed limit either side, so
+        that a sharp corner between grid points is seen), its change of speed within 90 % of the
+        acceleration that turn leaves, its acceleration rising by at most the path jerk. These
+        greedy passes are a guess, not a plan (the LP holds the limits); before a turn whose speed
+        takes all of the acceleration, they slow down earlier than a plan must. Linearized at the
+        previous plan's tail held at its end (a straight line beyond it: ``linearization = "tail"``),
+        the LP does not see a corner past that end: its plan then fails on the true path, and the
+        window costs a Newton step or the sequence (on the butterfly 1.7 solves per window, 13-15 in
+        the windows before its sharpest corners; at this guess 1.2)."""
+        import math
+
+        from scipy.ndimage import maximum_filter1d
+
+        n_w, n_h, L, ts = self.n_w, self.n_h, self.L, self.ts
+        v_step = self.limits.v_max_mm_s * ts / L
+        a_step = self.limits.a_max_mm_s2 * self.keep * ts**2 / L  # the acceleration limit, p per sample²
+        p0, v0 = float(p_hist[2]), float(p_hist[2] - p_hist[1])
+        span = min(1.05 * n_h * v_step, 1.0 - p0)
+        if span <= 0.0:
+            return np.full(n_h, p0)
+        if previous is not None:
+            v = np.diff(np.concatenate([[p0], previous[n_w:]]))  # the tail's speeds (p per sample)
+            b = v.size - 1
+            while b > 0 and v[b - 1] >= v[b]:  # where its final braking began
+                b -= 1
+            u = np.concatenate([v[:b], np.full(n_h - b, max(v[b], v0))]).tolist()
+        else:
+            u = [v_step] * n_h
+        # the tangent's turning per unit p, per axis (|dt/dp| L, the larger of the axes), on a grid of
+        # a quarter of a sample's travel at the feed limit over the horizon's reach: an axis's
+        # acceleration in a turn at speed v (p per sample) is v² times it (p per sample²)
+        m = 4 * n_h
+        grid = p0 + np.linspace(0.0, span, m + 1)
+        turn = np.abs(np.diff(self.path.df(grid) / L, axis=0)).max(axis=1) * (m / span)
+        w = int(min(m, np.ceil(v_step * m / span)))  # a sample's travel, in grid intervals
+        turn = maximum_filter1d(np.append(turn, turn[-1]), 2 * w + 1).tolist()
+        dg = span / m
+        j_step = self.limits.path_jerk_mm_s3 * ts**3 / L if self.limits.path_jerk_mm_s3 is not None and np.isfinite(self.limits.path_jerk_mm_s3) else math.inf
+
+        def gain(v, kap, a):  # the speed a sample may gain (or, backward, lose)
+            an = v * v * kap
+            return min(0.9 * math.sqrt(max(a_step * a_step - an * an, 0.0)), max(a, 0.0) + j_step)
+
+        vel, turns = [0.0] * n_h, [0.0] * n_h
+        pk, vk, ak = p0, v0, float(p_hist[2] - 2 * p_hist[1] + p_hist[0])
+        for k in range(n_h):
+            kap = turn[min(int((pk - p0) / dg), m)]
+            cap = math.sqrt(a_step / kap) if kap > 0.0 else v_step
+            v_new = min(vk + gain(vk, kap, ak), u[k], cap, v_step)
+            ak, vk = v_new - vk, v_new
+            vel[k], turns[k] = vk, kap
+            pk += vk
+        vel[-1] = 0.0
+        ak = 0.0  # backward from rest (no acceleration there either)
+        for k in range(n_h - 2, -1, -1):
+            v_new = min(vel[k], vel[k + 1] + gain(vel[k + 1], turns[k + 1], ak))
+            ak, vel[k] = v_new - vel[k + 1], v_new
+        out = np.minimum(p0 + np.cumsum(vel), 1.0)
+        out[-3:] = out[-1]  # the horizon ends at rest: its last three samples equal
         return out
 
     def direct(self, j, p_hist, p_ref, maps, solve_ms, audits, audit_every, steps: int = 2):
