@@ -249,24 +249,27 @@ class WindowPlanner:
         dg = span / m
         j_step = self.limits.path_jerk_mm_s3 * ts**3 / L if self.limits.path_jerk_mm_s3 is not None and np.isfinite(self.limits.path_jerk_mm_s3) else math.inf
 
-        def gain(v, kap, a):  # the speed a sample may gain (or, backward, lose)
-            an = v * v * kap
-            return min(0.9 * math.sqrt(max(a_step * a_step - an * an, 0.0)), max(a, 0.0) + j_step)
-
+        # the speed a sample may gain (forward) or lose (backward) at speed v in a turn kap:
+        # min(0.9 sqrt(a² - (v² kap)²), max(acceleration, 0) + jerk), written out in the loops
+        sqrt, a2 = math.sqrt, a_step * a_step
         vel, turns = [0.0] * n_h, [0.0] * n_h
         pk, vk, ak = p0, v0, float(p_hist[2] - 2 * p_hist[1] + p_hist[0])
         for k in range(n_h):
             kap = turn[min(int((pk - p0) / dg), m)]
-            cap = math.sqrt(a_step / kap) if kap > 0.0 else v_step
-            v_new = min(vk + gain(vk, kap, ak), u[k], cap, v_step)
+            an = vk * vk * kap
+            g, h = 0.9 * sqrt(max(a2 - an * an, 0.0)), max(ak, 0.0) + j_step
+            v_new = min(vk + min(g, h), u[k], sqrt(a_step / kap) if kap > 0.0 else v_step, v_step)
             ak, vk = v_new - vk, v_new
             vel[k], turns[k] = vk, kap
             pk += vk
         vel[-1] = 0.0
         ak = 0.0  # backward from rest (no acceleration there either)
+        v_next = 0.0
         for k in range(n_h - 2, -1, -1):
-            v_new = min(vel[k], vel[k + 1] + gain(vel[k + 1], turns[k + 1], ak))
-            ak, vel[k] = v_new - vel[k + 1], v_new
+            an = v_next * v_next * turns[k + 1]
+            g, h = 0.9 * sqrt(max(a2 - an * an, 0.0)), max(ak, 0.0) + j_step
+            v_new = min(vel[k], v_next + min(g, h))
+            ak, vel[k], v_next = v_new - v_next, v_new, v_new
         out = np.minimum(p0 + np.cumsum(vel), 1.0)
         out[-3:] = out[-1]  # the horizon ends at rest: its last three samples equal
         return out
