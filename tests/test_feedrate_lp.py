@@ -507,8 +507,8 @@ def test_the_warm_guess_is_reachable_follows_the_previous_plan_and_slows_into_tu
     rest, the feed limit reached and left within 90 % of the acceleration limit, its acceleration
     rising within the path jerk, at rest at the horizon's end; behind a previous plan, that plan's speeds up to where its
     final braking began, then held; in a circle whose radius asks for less than the feed limit, at
-    most the speed at which the turn alone reaches the acceleration limit (and the true path of that
-    speed within it); before a square's corner, almost at rest at the corner."""
+    most the speed at which the turn alone reaches the acceleration limit; before a square's corner,
+    down to the corner's speed (before the corner: the guess slows early, see ``ahead``)."""
     from workbench.feedrate.planner import WindowPlanner
 
     lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
@@ -531,7 +531,7 @@ def test_the_warm_guess_is_reachable_follows_the_previous_plan_and_slows_into_tu
     vs = 20.0 * TS / path.length_mm
     prev_v = np.concatenate([np.full(52, vs), np.linspace(vs, 0.0, 9)[1:]])
     previous = 0.1 + np.cumsum(prev_v)
-    p_hist = previous[27:30] - 0.0  # the committed window's last three samples
+    p_hist = previous[27:30]  # the committed window's last three samples
     pl, g, v = guess(path, p_hist, previous)
     np.testing.assert_allclose(v[3:25], 20.0, rtol=1e-9)  # its speeds, then held past its braking (not braking there)
     assert v[3:40].min() == pytest.approx(20.0)
@@ -558,3 +558,29 @@ def test_the_warm_guess_is_reachable_follows_the_previous_plan_and_slows_into_tu
     k = int(np.argmax(g >= 10.0 / sq.length_mm))
     corner = np.sqrt(1000.0 * pl.keep * 1.05 / 4 * 30.0 * TS)
     assert 0 < k < 60 and 0.99 * corner <= v[3 : 3 + k].min() <= 1.01 * corner and v[3 + k - 1 : 3 + k + 1].max() > 5 * corner
+
+
+def test_warm_falls_back_to_the_tail_where_its_guess_fails():
+    """Where the LP linearized at the guess (and its Newton step) fails, ``warm`` plans as ``tail``
+    does, before the sequence: a guess three times the feed limit into a square's corner fails, and
+    the plan is the tail planner's, in the tail's solves after the guess's."""
+    from workbench.feedrate.planner import WindowPlanner
+
+    path = square(10.0)
+    lim = Limits(30.0, 1000.0, e_max_mm=np.inf, path_jerk_mm_s3=5e4)
+    v_step = 30.0 * TS / path.length_mm
+    out = {}
+    for lin in ("tail", "warm"):
+        pl = WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_tail=30, n_rest=30, linearization=lin)
+        p0 = 9.0 / path.length_mm
+        first, _ = pl.plan(0, np.full(3, p0), None, None, solve_ms=[], audits=[], audit_every=True)
+        if lin == "warm":
+            pl.ahead = lambda previous, p_hist: np.minimum(p_hist[2] + 3 * v_step * np.arange(1, 61), 1.0)
+        solves, audits = [], []
+        plan, why = pl.plan(1, first[27:30], first, None, solve_ms=solves, audits=audits, audit_every=True)
+        out[lin] = (first, plan, len(solves), why, audits)
+    (first_t, plan_t, n_t, why_t, aud_t), (first_w, plan_w, n_w, why_w, aud_w) = out["tail"], out["warm"]
+    assert why_t is None and why_w is None and aud_t == [] and aud_w == []
+    assert n_t <= 2 and n_t < n_w <= n_t + 2  # the guess's one or two solves, then the tail's
+    np.testing.assert_allclose(first_w, first_t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(plan_w, plan_t, rtol=0, atol=1e-3 * v_step)

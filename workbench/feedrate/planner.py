@@ -10,15 +10,16 @@ affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, 
    where neither holds, the same at the previous plan's tail held at its end (where the last plan
    held); the first that holds is taken, else the steps below. ``"tail"``: at the tail alone (the
    MPC warm start). The tail is a straight line along the tangent at the last plan's stop, so
-   a turn beyond it is not in the LP: 20 % of its first solves failed on the true-path
-   acceleration there and a window before a sharp corner cost the sequence (13-15 solves); on the
-   butterfly ``warm`` takes 1.2 solves per window against the tail's 1.7, and met the DT targets
+   a turn beyond it is not in the LP: its first solves failed on the true-path acceleration there,
+   and in an exploratory run a window before one of the butterfly's sharp corners cost the sequence
+   (13-15 solves); on the butterfly ``warm`` takes 1.2 solves per window against the tail's 1.7
+   (``bench_feedrate.txt``), and met the DT targets
    in 23 of 24 runs against 22 (seeds 0-2; on seeds 3-5, 23 against 21), with no sample over the
    tolerance on seeds 0-2. ``"cruise"``: at the entry speed held over the window, then braking to
    rest in the tail (:meth:`WindowPlanner.cruise`). ``"free"``: at the free run (accelerate over
    the window, brake in the tail). Measured on four machine files, both scenarios, three seeds
-   (``benchmarks/results/bench_dt_targets*.txt``, ``bench_feedrate.txt``): 1.2-1.8 solves per
-   window against 4-5.5 for the sequence alone (``"sequential"``);
+   (``benchmarks/results/bench_dt_targets*.txt``, ``bench_feedrate.txt``): 1.2-1.7 solves per
+   window against 3.7-5.0 for the sequence alone (``"sequential"``);
 1. a quick solve linearized at the free run in a small trust region: taken if it holds on the
    true path and the region does not bind;
 2. otherwise a sequential LP with a trust region, always linearized at a plan that holds on the
@@ -39,6 +40,7 @@ exact penalty.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -67,7 +69,7 @@ class WindowPlanner:
         if solver not in SOLVERS:
             raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
         if linearization not in LINEARIZATIONS:
-            raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve at the previous plan's tail, a Newton step where it fails, then the sequence), cruise (the same at the entry speed held), free (the same at the free run) or sequential (the sequence alone)")
+            raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve where the plan will likely go, a Newton step where it fails, the same at the previous plan's tail, then the sequence), tail (the same at the previous plan's tail alone), cruise (the same at the entry speed held), free (the same at the free run) or sequential (the sequence alone)")
         self.linearization = linearization
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
@@ -135,7 +137,7 @@ class WindowPlanner:
         direct = {"warm": lambda ph: self.ahead(previous, ph), "cruise": self.cruise, "tail": lambda _: p_ref, "free": self.free_run}.get(self.linearization)
         if direct is not None and (previous is not None or self.linearization in ("warm", "free")):
             q = self.direct(j, p_hist, direct(p_hist), maps, solve_ms, audits, audit_every)
-            if q is None and self.linearization == "warm" and previous is not None:  # then at the tail, which always is feasible
+            if q is None and self.linearization == "warm" and previous is not None:  # then at the tail, where the last plan held
                 q = self.direct(j, p_hist, p_ref, maps, solve_ms, audits, audit_every)
             if q is not None:
                 return self.monotone(q, p_hist), None
@@ -204,23 +206,30 @@ class WindowPlanner:
         return out
 
     def ahead(self, previous, p_hist) -> np.ndarray:
-        """Where the plan of this window will likely go (p per sample, n_h): the linearization point
-        of ``linearization = "warm"``. The previous plan's tail without its final braking (a window
-        later the horizon ends later): its speeds, held from where that braking began; without a
-        previous plan, the feed limit. Then capped by the path's turns and made reachable, forward
-        from the entry speed and backward from rest at the horizon's end: a sample's speed at most
-        the speed at which the turn there alone brings an axis to the acceleration limit less
-        ``aim_below`` (the turn's largest over a sample's travel at the feed limit either side, so
-        that a sharp corner between grid points is seen), its change of speed within 90 % of the
-        acceleration that turn leaves, its acceleration rising by at most the path jerk. These
-        greedy passes are a guess, not a plan (the LP holds the limits); before a turn whose speed
-        takes all of the acceleration, they slow down earlier than a plan must. Linearized at the
-        previous plan's tail held at its end (a straight line beyond it: ``linearization = "tail"``),
-        the LP does not see a corner past that end: its plan then fails on the true path, and the
-        window costs a Newton step or the sequence (on the butterfly 1.7 solves per window, 13-15 in
-        the windows before its sharpest corners; at this guess 1.2)."""
-        import math
+        """Where the plan of this window will likely go: its positions p over the horizon ((n_h,),
+        the linearization point of ``linearization = "warm"``), from ``previous`` (the last plan,
+        (n_h,) p, or None at the start) and ``p_hist`` (the last three committed samples, (3,) p).
 
+        The previous plan's tail without its final braking (a window later the horizon ends
+        later): its speeds, held from where that braking began; without a previous plan, the feed
+        limit. Then, approximately, slowed for the path's turns and made reachable, forward from
+        the entry speed and backward from rest at the horizon's end: a sample's speed at most the
+        speed at which the turn there alone brings an axis to the acceleration limit less
+        ``aim_below`` (the turn's largest over a sample's travel at the feed limit either side, so
+        that a sharp corner between grid points is seen), a sample's gain (loss) of speed within
+        90 % of the acceleration that turn leaves and within the previous sample's gain (loss) plus
+        the path jerk. A guess, not a plan (the LP holds the limits), and not faithful where it
+        matters least: the backward pass moves samples back from the positions the forward pass
+        capped, so before a turn whose speed takes all of the acceleration it slows down early and
+        passes the turn itself faster; the forward pass does not see the path's end (the guess is
+        clipped there); the turns' axes' share and the change of speed together take the axes above
+        the limit (tests/test_feedrate_lp.py measures both). A guess faithful at the corners
+        (braking along the path into each turn's speed) met the DT targets less often (17 and 18 of
+        24 against 23 on ``bench_dt_targets.py``'s 24 runs, two variants, exploratory runs).
+        Linearized at the previous plan's tail held at its end (a straight line beyond it:
+        ``linearization = "tail"``), the LP does not see a corner past that end: its plan then
+        fails on the true path, and the window costs a Newton step or the sequence (on the butterfly
+        1.7 solves per window; at this guess 1.2, ``bench_feedrate.txt``)."""
         from scipy.ndimage import maximum_filter1d
 
         n_w, n_h, L, ts = self.n_w, self.n_h, self.L, self.ts
@@ -232,43 +241,43 @@ class WindowPlanner:
             return np.full(n_h, p0)
         if previous is not None:
             v = np.diff(np.concatenate([[p0], previous[n_w:]]))  # the tail's speeds (p per sample)
-            b = v.size - 1
-            while b > 0 and v[b - 1] >= v[b]:  # where its final braking began
-                b -= 1
-            u = np.concatenate([v[:b], np.full(n_h - b, max(v[b], v0))]).tolist()
+            i_brake = v.size - 1
+            while i_brake > 0 and v[i_brake - 1] >= v[i_brake]:  # where its final braking began
+                i_brake -= 1
+            v_follow = np.concatenate([v[:i_brake], np.full(n_h - i_brake, max(v[i_brake], v0))]).tolist()
         else:
-            u = [v_step] * n_h
+            v_follow = [v_step] * n_h
         # the tangent's turning per unit p, per axis (|dt/dp| L, the larger of the axes), on a grid of
-        # a quarter of a sample's travel at the feed limit over the horizon's reach: an axis's
-        # acceleration in a turn at speed v (p per sample) is v² times it (p per sample²)
+        # a quarter of a sample's travel at the feed limit over the horizon's reach (turn_p, per unit p):
+        # an axis's acceleration in a turn at speed v (p per sample) is v² times it (p per sample²)
         m = 4 * n_h
         grid = p0 + np.linspace(0.0, span, m + 1)
-        turn = np.abs(np.diff(self.path.df(grid) / L, axis=0)).max(axis=1) * (m / span)
+        turn_p = np.abs(np.diff(self.path.df(grid) / L, axis=0)).max(axis=1) * (m / span)
         w = int(min(m, np.ceil(v_step * m / span)))  # a sample's travel, in grid intervals
-        turn = maximum_filter1d(np.append(turn, turn[-1]), 2 * w + 1).tolist()
+        turn_p = maximum_filter1d(np.append(turn_p, turn_p[-1]), 2 * w + 1).tolist()
         dg = span / m
         j_step = self.limits.path_jerk_mm_s3 * ts**3 / L if self.limits.path_jerk_mm_s3 is not None and np.isfinite(self.limits.path_jerk_mm_s3) else math.inf
 
-        # the speed a sample may gain (forward) or lose (backward) at speed v in a turn kap:
-        # min(0.9 sqrt(a² - (v² kap)²), max(acceleration, 0) + jerk), written out in the loops
+        # the speed a sample may gain (forward) or lose (backward) at speed v in a turn turn_k:
+        # min(0.9 sqrt(a² - (v² turn_k)²), max(acceleration, 0) + jerk), written out in the loops
         sqrt, a2 = math.sqrt, a_step * a_step
-        vel, turns = [0.0] * n_h, [0.0] * n_h
+        vel, turns_p = [0.0] * n_h, [0.0] * n_h
         pk, vk, ak = p0, v0, float(p_hist[2] - 2 * p_hist[1] + p_hist[0])
         for k in range(n_h):
-            kap = turn[min(int((pk - p0) / dg), m)]
-            an = vk * vk * kap
-            g, h = 0.9 * sqrt(max(a2 - an * an, 0.0)), max(ak, 0.0) + j_step
-            v_new = min(vk + min(g, h), u[k], sqrt(a_step / kap) if kap > 0.0 else v_step, v_step)
+            turn_k = turn_p[min(int((pk - p0) / dg), m)]
+            a_turn = vk * vk * turn_k
+            dv_turn, dv_jerk = 0.9 * sqrt(max(a2 - a_turn * a_turn, 0.0)), max(ak, 0.0) + j_step
+            v_new = min(vk + min(dv_turn, dv_jerk), v_follow[k], sqrt(a_step / turn_k) if turn_k > 0.0 else v_step, v_step)
             ak, vk = v_new - vk, v_new
-            vel[k], turns[k] = vk, kap
+            vel[k], turns_p[k] = vk, turn_k
             pk += vk
         vel[-1] = 0.0
         ak = 0.0  # backward from rest (no acceleration there either)
         v_next = 0.0
         for k in range(n_h - 2, -1, -1):
-            an = v_next * v_next * turns[k + 1]
-            g, h = 0.9 * sqrt(max(a2 - an * an, 0.0)), max(ak, 0.0) + j_step
-            v_new = min(vel[k], v_next + min(g, h))
+            a_turn = v_next * v_next * turns_p[k + 1]
+            dv_turn, dv_jerk = 0.9 * sqrt(max(a2 - a_turn * a_turn, 0.0)), max(ak, 0.0) + j_step
+            v_new = min(vel[k], v_next + min(dv_turn, dv_jerk))
             ak, vel[k], v_next = v_new - v_next, v_new, v_new
         out = np.minimum(p0 + np.cumsum(vel), 1.0)
         out[-3:] = out[-1]  # the horizon ends at rest: its last three samples equal
