@@ -4,7 +4,8 @@ For each case (machine file, scenario, seed: the run's spindle angle, encoder gr
 settings with the product's defaults (adaptive margin, the twin's n2 validated on the
 pre-training cycle, the conservative profile's path jerk), Eq. 16 as Ĝ: physics-based, DT-based,
 oracle, and (``--conservative``) the conservative bisection. Printed per case: cycle time,
-samples over the tolerance and max contour error of each method, DT / oracle, and the targets:
+samples over the tolerance and max contour error of each method, DT / oracle, the feed's total
+variation (DT / physics-based, and each in mm/s: the ratio moves with either), and the targets:
 
 - DT-based: 0 samples over the tolerance, completed, every kinematic limit within 1 %;
 - DT-based cycle time <= 1.05 x the oracle's;
@@ -134,6 +135,7 @@ def main() -> None:
         extra = f" | {100 * (1 - m['dt']['cycle_time_s'] / m['conservative']['cycle_time_s']):.1f} % faster than conservative" if "conservative" in m else ""
         if "physics_true_c" in m:
             extra += f" | physics with C from the true dynamics: {cell('physics_true_c')}"
+        extra += f" | feed TV DT / physics {m['dt']['feed_total_variation_mm_s']:.0f} / {m['physics']['feed_total_variation_mm_s']:.0f} mm/s"
         print(f"{r['machine']:10s} {r['scenario']:10s} {r['seed']:4d} | {cell('physics'):>22s} | {cell('dt'):>20s} | {cell('oracle'):>21s} | "
               f"{m['dt']['cycle_time_s'] / m['oracle']['cycle_time_s']:9.3f} | {lags.get('x', '-')!s:>4s},{lags.get('y', '-')!s:<4s} | {tv:10.2f} | "
               + ", ".join(f"{k} {'yes' if val else 'NO'}" for k, val in v.items()) + extra)  # fmt: skip
