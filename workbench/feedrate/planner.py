@@ -5,7 +5,7 @@ affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, 
 
 0. (``linearization = "warm"``, the default) one solve over the whole horizon linearized where
    the plan will likely go (:meth:`WindowPlanner.ahead`: the previous plan's tail without its
-   final braking, slowed for the path's turns and made reachable within the acceleration limit),
+   final braking, slowed for the path's turns and made reachable, approximately),
    and where its plan fails on the true path one more linearized at that plan (a Newton step);
    where neither holds, the same at the previous plan's tail held at its end (where the last plan
    held); the first that holds is taken, else the steps below. ``"tail"``: at the tail alone (the
@@ -133,12 +133,15 @@ class WindowPlanner:
         v_step = self.limits.v_max_mm_s * self.ts / self.L
         p_ref = self.tail(previous, p_hist)  # the plan that is always there (it ends at rest)
         why = ""
-        # step 0 (module doc): one solve over the whole horizon and its Newton step
-        direct = {"warm": lambda ph: self.ahead(previous, ph), "cruise": self.cruise, "tail": lambda _: p_ref, "free": self.free_run}.get(self.linearization)
-        if direct is not None and (previous is not None or self.linearization in ("warm", "free")):
-            q = self.direct(j, p_hist, direct(p_hist), maps, solve_ms, audits, audit_every)
-            if q is None and self.linearization == "warm" and previous is not None:  # then at the tail, where the last plan held
-                q = self.direct(j, p_hist, p_ref, maps, solve_ms, audits, audit_every)
+        # step 0 (module doc): one solve over the whole horizon and its Newton step, at each of the
+        # linearization's points in turn (warm: the guess, then the tail, where the last plan held;
+        # without a previous plan only the guess and the free run need none)
+        ahead, at_tail = (lambda: self.ahead(previous, p_hist)), (lambda: p_ref)
+        starts = {"warm": (ahead, at_tail), "tail": (at_tail,), "cruise": (lambda: self.cruise(p_hist),), "free": (lambda: self.free_run(p_hist),)}
+        if previous is None:
+            starts = {"warm": (ahead,), "free": starts["free"]}
+        for start in starts.get(self.linearization, ()):
+            q = self.direct(j, p_hist, start(), maps, solve_ms, audits, audit_every)
             if q is not None:
                 return self.monotone(q, p_hist), None
         p_x = self.free_run(p_hist)  # only where the steps below run
