@@ -77,3 +77,28 @@ def test_curvature_limited_profile_respects_its_limits(bfly):
     assert 20 < prof.duration_s < 40
     with pytest.raises(FeedSettingsError, match="v_max_mm_s: expected a positive number, found -1"):
         curvature_limited(bfly, ts=0.002, v_max_mm_s=-1, a_max_mm_s2=a)
+
+
+def test_kept_path_gives_the_paths_values_to_the_bit(bfly):
+    """The closed loop's kept evaluations (workbench.path.kept): the same values as the path's own
+    (to the bit) whether a position is new, evaluated before, repeated within one array, or in an
+    array too long to keep; the store starts again when full."""
+    from workbench.path.kept import KeptPath
+
+    kept = KeptPath(bfly, max_size=64, max_points=200)
+    rng = np.random.default_rng(3)
+    seen = np.sort(rng.uniform(0, 1, 40))
+    for p in (seen, seen[::-1], np.concatenate([seen[:10], rng.uniform(0, 1, 20), seen[:3], [1.0, 1.0, 0.0]]), np.full(5, seen[7])):
+        x, d = kept.f_df(p)
+        x0, d0 = bfly.f_df(p)
+        assert np.array_equal(x, x0) and np.array_equal(d, d0)
+        assert np.array_equal(kept.f(p), bfly.f(p)) and np.array_equal(kept.df(p), bfly.df(p))
+        assert x.flags.c_contiguous and d.flags.c_contiguous and x.shape == (p.size, 2)
+    grid = np.linspace(0, 1, 65)  # longer than max_size: evaluated, not kept
+    n_kept = len(kept._index)
+    assert np.array_equal(kept.df(grid), bfly.df(grid)) and len(kept._index) == n_kept
+    for _ in range(5):  # past max_points: starts again, still the same values
+        p = rng.uniform(0, 1, 60)
+        assert np.array_equal(kept.f(p), bfly.f(p))
+    assert len(kept._index) <= 200
+    assert kept.length_mm == bfly.length_mm and np.array_equal(kept.curvature(seen), bfly.curvature(seen))  # the rest: the path's own

@@ -32,6 +32,7 @@ from workbench.errors import FeedrateError  # noqa: F401  (raised here; its home
 from workbench.feedrate.lp import Limits
 from workbench.feedrate.settings import LIMITS, LOOP
 from workbench.path.distance import PathDistance
+from workbench.path.kept import KeptPath
 from workbench.twin.settings import TWIN
 
 
@@ -129,12 +130,16 @@ class ClosedLoop:
         if self.n_rest < 0:
             raise FeedrateError(f"n_rest: expected >= 0 samples, found {self.n_rest}")
         x0 = path.f(np.array([0.0]))[0]
+        self.distance = PathDistance(path) if np.isfinite(limits.e_max_mm) else None  # the misses are measured either way (reported)
+        # the planner's and the loop's evaluations of the path kept (each plan is evaluated several
+        # times); the arrays they evaluate have up to n_ahead + n_h + 3 points, the look-ahead's
+        # grid of the path's turns (4 n_h + 1, longer) is not kept
+        self.path = path = KeptPath(path, max_size=self.n_ahead + self.n_h + 3)
         self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models)
         self.twins = twins
         self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_tail=n_tail, n_rest=self.n_rest, n_relin=n_relin, solver=solver, knot_spacing=knot_spacing, linearization=linearization,
                                      aim_below=aim_below, contour_slack=contour_slack, smoothing=smoothing, contour_price=contour_price, priced_to_mm=priced_to_mm)  # fmt: skip
         self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=margin_windows, quantile=margin_quantile, calibration=calibration_misses)
-        self.distance = PathDistance(path) if np.isfinite(limits.e_max_mm) else None  # the misses are measured either way (reported)
         self.contour_slack = contour_slack
         # a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)
         self.infeasible_windows = infeasible_windows
