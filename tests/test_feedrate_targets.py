@@ -97,6 +97,9 @@ def test_adaptive_margin_follows_the_misses():
     assert limit([]) == 0.12  # no history: the fixed E_max
     assert limit([np.array([0.0, 0.02, 0.04, 0.06])], quantile=0.5) == pytest.approx(0.15 - 0.03)  # a quantile of the misses
     assert ContourMargin(0.12).limit() is None  # fixed: the LP's own E_max
+    rng = np.random.default_rng(0)  # the largest (quantile 1, the default, taken by max) is np.quantile's to the bit
+    misses = [rng.normal(0.0, 0.02, 30) for _ in range(25)]
+    assert limit(misses, calibration=calib) == float(np.clip(0.15 - max(np.quantile(np.concatenate(misses[-20:]), 1.0), 0.0), 0.0375, 0.15))
 
 
 def _targets(machine, scenario, seed, methods=("physics", "dt", "oracle")):

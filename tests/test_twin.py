@@ -372,6 +372,35 @@ def test_lpfbs_without_explicit_matrices_equals_the_explicit_ones(monkeypatch):
         assert np.max(np.abs(pa - pb)) <= 1e-9 * np.max(np.abs(pa)) and np.max(np.abs(ba - bb)) <= 1e-9 * max(1.0, np.max(np.abs(ba)))
 
 
+def test_lpfbs_kept_history_matrices_give_the_same_runs(monkeypatch, butterfly_x):
+    """LPFBS keeps the committed history's basis matrix per knot phase (Lpfbs.HISTORY_CACHED): the
+    commands, predictions and window maps are those built afresh each window, to the bit."""
+    import workbench.twin.lpfbs as lp
+
+    xd, num, den = butterfly_x
+    x_d = xd[:3000]
+    out = {}
+    for name, cached in (("kept", 100_000), ("afresh", 0)):
+        monkeypatch.setattr(lp.Lpfbs, "HISTORY_CACHED", cached)
+        L = lp.Lpfbs(num, den, TS, window=30).start(x_d[0])
+        runs = []
+        for j in range(0, x_d.size - L.preview, 30):
+            wm = L.window_map(120)
+            runs += [wm.Pi, wm.b, *L.step(x_d[j: j + L.preview])]
+        out[name] = runs
+    assert len(out["kept"]) > 300 and all(np.array_equal(a, b) for a, b in zip(out["kept"], out["afresh"]))
+
+
+def test_lower_toeplitz_is_scipys():
+    from scipy.linalg import toeplitz
+
+    from workbench.twin.hybrid import _lower_toeplitz
+
+    for n in (1, 2, 7, 120):
+        h = np.random.default_rng(n).normal(size=n)
+        assert np.array_equal(_lower_toeplitz(h), toeplitz(h, np.zeros(n)))
+
+
 def test_servo_maps_extension_equals_the_explicit_product():
     """The closed loop's servo maps: the horizon's extension over the rest of LPFBS's preview (its
     last value held) is summed into the horizon's last column, kept per knot phase; the same as

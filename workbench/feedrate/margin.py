@@ -48,5 +48,7 @@ class ContourMargin:
         history = ([self.calibration] if self.calibration is not None else []) + self.misses
         if not history:
             return self.e_max_mm
-        q = float(np.quantile(np.concatenate(history[-self.windows:]), self.quantile))
+        recent = np.concatenate(history[-self.windows:])
+        # the largest (the default quantile, 1) is np.quantile's to the bit, at a tenth of its time
+        q = float(recent.max() if self.quantile == 1.0 else np.quantile(recent, self.quantile))
         return float(np.clip(self.tolerance_mm - max(q, 0.0), 0.25 * self.tolerance_mm, self.tolerance_mm))

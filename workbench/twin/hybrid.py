@@ -76,6 +76,15 @@ def _cond_sym(P: np.ndarray) -> float:
     return float(1.0 / rcond) if info == 0 and rcond > 0 else float("inf")
 
 
+def _lower_toeplitz(h: np.ndarray) -> np.ndarray:
+    """The (n, n) lower-triangular Toeplitz matrix of ``h`` (n,): ``T[i, j] = h[i - j]`` for
+    ``i >= j``, else 0 (``scipy.linalg.toeplitz(h, zeros(n))``, its values copied the same way,
+    without its checks: a fifth of its time at the loop's n = 120)."""
+    n = h.size
+    z = np.concatenate([np.zeros(n - 1), h])
+    return np.lib.stride_tricks.as_strided(z[n - 1:], shape=(n, n), strides=(z.strides[0], -z.strides[0])).copy()
+
+
 class HybridModel:
     """Hybrid servo-error model of one axis (scikit-learn style; see the module doc).
 
@@ -287,8 +296,7 @@ class HybridModel:
         ``W' = W + P Rᵀ S⁻¹ (y - R W)``, ``P' = f0⁻ⁿ (P - P Rᵀ S⁻¹ R P)`` (Woodbury), and the
         sequential a-priori errors are the innovations ``diag(G) G⁻¹ (y - R W)``.
         ``R``: (n, d) feature rows, ``y``: (n,); returns ``(W', P', innovations (n,))``."""
-        from scipy.linalg import solve_triangular
-        from scipy.linalg.lapack import dtrtrs  # LAPACK's triangular solve without scipy's wrapper (a third of its time here)
+        from scipy.linalg.lapack import dtrtrs  # LAPACK's triangular solve without scipy's wrapper (most of its time here)
 
         n = y.size
         if n == 0:
@@ -302,7 +310,11 @@ class HybridModel:
         Z, info = dtrtrs(G, Q.T, lower=1)  # (n, d) = G⁻¹ R P, bit for bit what solve_triangular gives
         if info:
             raise np.linalg.LinAlgError(f"triangular solve failed (info {info})")
-        u = solve_triangular(G, y - R @ W, lower=True, check_finite=False)  # (its vector path is not dtrtrs's: kept, so the weights stay the same to the bit)
+        # G⁻¹ (y - R W) as scipy's solve_triangular(G, ·, lower=True) solves it (G is C-ordered: the
+        # transposed upper system; the same LAPACK call, so the weights are the same to the bit)
+        u, info = dtrtrs(G.T, y - R @ W, lower=0, trans=1)
+        if info:
+            raise np.linalg.LinAlgError(f"triangular solve failed (info {info})")
         W = W + Z.T @ u
         P = P - Z.T @ Z
         if f0 != 1.0:
@@ -383,7 +395,6 @@ class HybridModel:
         """``(A, c)`` with ``predict(x_hat) == A @ x_hat + c`` for every batch ``x_hat`` of length ``n``:
         ``A`` (n, n) the lower-triangular Toeplitz matrix of the recursion's impulse response (its
         weights are constant over a batch), ``c`` (n,) its response to the history alone (mm)."""
-        from scipy.linalg import toeplitz
         from scipy.signal import lfilter
 
         self._require_fitted()
@@ -395,7 +406,7 @@ class HybridModel:
         h = lfilter(den, a, u)
         h[0] += 1.0
         c = lfilter(den, a, self._drive(np.zeros(n)))
-        return toeplitz(h, np.zeros(n)), c / self._k  # A is unit-free; the constant back in mm
+        return _lower_toeplitz(h), c / self._k  # A is unit-free; the constant back in mm
 
 
 def window_map(model: HybridModel, Pi: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

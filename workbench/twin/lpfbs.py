@@ -216,6 +216,7 @@ class Lpfbs:
         self.u0 = float(x0) / self.basis.dc
         self.k = 0
         self.gamma: list[float] = []  # committed coefficients, index 0 ..
+        self._gamma = np.zeros(64)  # the same as an array (its first len(gamma) entries; grown by doubling)
         if self.plant is not None:
             from scipy.signal import lfilter_zi
 
@@ -240,16 +241,28 @@ class Lpfbs:
         last = int(np.ceil((a + self.preview) / kappa)) + d  # s_i < a + preview
         return np.arange(first, last)
 
+    #: up to this many entries (samples × coefficients), the committed history's basis matrix is
+    #: kept per knot phase (it depends only on where the rows start against the coefficients' knots)
+    HISTORY_CACHED = 100_000
+
     def _history(self, rows: np.ndarray, filtered: bool = True) -> np.ndarray:
         """The committed coefficients' contribution over ``rows`` (contiguous samples)."""
         if not self.gamma:
             return np.zeros(rows.size)
         shape = self.basis.f if filtered else self.basis.b
         i_lo = max(0, int(np.floor((rows[0] - shape.size) / self.basis.spacing)) + self.basis.degree)
-        idx = np.arange(i_lo, len(self.gamma))
-        g = np.asarray(self.gamma)
-        if rows.size * idx.size <= LONG:
-            return self.basis.columns(rows, idx, filtered) @ g[idx]
+        n_g = len(self.gamma)
+        g = self._gamma[:n_g]
+        if rows.size * (n_g - i_lo) <= LONG:
+            if rows.size * (n_g - i_lo) > self.HISTORY_CACHED:
+                return self.basis.columns(rows, np.arange(i_lo, n_g), filtered) @ g[i_lo:]
+            # the matrix of the same phase is the same array: built once (a per-window hot path)
+            key = ("history", filtered, rows.size, int(rows[0]) - int(self.basis.start(i_lo)), n_g - i_lo)
+            N = self._cache.get(key)
+            if N is None:
+                N = self._cache[key] = self.basis.columns(rows, np.arange(i_lo, n_g), filtered)
+            return N @ g[i_lo:]
+        idx = np.arange(i_lo, n_g)
         out = np.zeros(rows.size)  # a long preview: the shifted shapes summed slice by slice (no rows × coefficients matrix)
         r0, r1 = int(rows[0]), int(rows[-1]) + 1
         for i, st in zip(idx, self.basis.start(idx)):
@@ -311,6 +324,9 @@ class Lpfbs:
         # commit the coefficients whose support starts before the window's end
         n_commit = int(np.sum(self.basis.start(free) < a + self.window))
         self.gamma.extend(g[:n_commit].tolist())
+        if len(self.gamma) > self._gamma.size:
+            self._gamma = np.concatenate([self._gamma, np.zeros(max(self._gamma.size, n_commit))])
+        self._gamma[len(self.gamma) - n_commit: len(self.gamma)] = g[:n_commit]
         w = np.arange(a, a + self.window)
         x_hat = base[: self.window] + F[: self.window] @ g
         x_c = self.u0 + self._history(w, filtered=False)
