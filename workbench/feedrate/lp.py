@@ -265,15 +265,14 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
         bad.append("trust region left")
     if abs(p[-1] - p[-2]) > tol or abs(p[-1] - p[-3]) > tol:
         bad.append("terminal: the horizon does not end at rest")
-    for i, name in enumerate("xy"):  # the linearized positions (Eq. 10) continued from the committed ones
-        xs = np.concatenate([data.x_hist[:, i], data.a[:, i] + data.fp[:, i] * p])
-        acc = np.abs(difference(xs, 2, ts)[1:])
-        if (acc > limits.a_max_mm_s2 * (1 + slack) + tol / ts**2).any():
-            bad.append(f"acceleration {name}: {acc.max():.6g} mm/s² > {limits.a_max_mm_s2:g}")
-        if limits.j_max_mm_s3 is not None:
-            jerk = np.abs(difference(xs, 3, ts))
-            if (jerk > limits.j_max_mm_s3 * (1 + slack) + tol / ts**3).any():
-                bad.append(f"jerk {name}: {jerk.max():.6g} mm/s³ > {limits.j_max_mm_s3:g}")
+    xs = np.concatenate([data.x_hist, data.a + data.fp * p[:, None]])  # (3 + n, 2): the linearized positions (Eq. 10) continued from the committed ones
+    acc = np.abs(difference(xs, 2, ts)[1:]).max(axis=0)
+    jerk = np.abs(difference(xs, 3, ts)).max(axis=0) if limits.j_max_mm_s3 is not None else None
+    for i, name in enumerate("xy"):
+        if acc[i] > limits.a_max_mm_s2 * (1 + slack) + tol / ts**2:
+            bad.append(f"acceleration {name}: {acc[i]:.6g} mm/s² > {limits.a_max_mm_s2:g}")
+        if jerk is not None and jerk[i] > limits.j_max_mm_s3 * (1 + slack) + tol / ts**3:
+            bad.append(f"jerk {name}: {jerk[i]:.6g} mm/s³ > {limits.j_max_mm_s3:g}")
     if np.isfinite(limits.e_max_mm) and data.C is not None:
         e = data.C @ p + data.d
         e_lim = limits.e_max_mm if data.e_max_mm is None else data.e_max_mm

@@ -34,7 +34,7 @@ class KeptPath:
             return None
         vals = p.tolist()
         index = self._index
-        new = list(dict.fromkeys(v for v in vals if v not in index))
+        new = list(set(vals).difference(index))  # (any order: each point's values are its own)
         if new:
             if len(index) + len(new) > self.max_points:
                 index.clear()
@@ -42,7 +42,7 @@ class KeptPath:
             at = len(index)
             self._rows_kept[at: at + len(new), :2], self._rows_kept[at: at + len(new), 2:] = x, d
             index.update(zip(new, range(at, at + len(new))))
-        return self._rows_kept[[index[v] for v in vals]]
+        return self._rows_kept[list(map(index.__getitem__, vals))]
 
     def f(self, p) -> np.ndarray:
         """(len(p), 2) points on the path (mm)."""

@@ -247,8 +247,7 @@ class HybridModel:
         innov = np.empty(int(good.sum()))
         with np.errstate(over="ignore", invalid="ignore"):  # the guard below handles what overflows
             W, P, innov = self._rls(Psi, x, good, W, P, f0, innov)
-        P = 0.5 * (P + P.T)
-        with np.errstate(over="ignore", invalid="ignore"):
+            P = 0.5 * (P + P.T)
             tr = np.trace(P)
         if not (np.isfinite(W).all() and np.isfinite(P).all()):
             reasons.append("non-finite weights or covariance: state before the batch kept, P reset")

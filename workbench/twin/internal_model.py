@@ -87,7 +87,11 @@ class InternalModel:
 
     def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
         """``(num, den)`` of ``L`` as one rational filter in ``z⁻¹`` (``lfilter``'s convention, den[0] == 1):
-        the parallel sections over their common denominator."""
+        the parallel sections over their common denominator. Computed once (the predictor's
+        recursion asks for it every window): read-only arrays."""
+        kept = self.__dict__.get("_transfer_function")
+        if kept is not None:
+            return kept
         den = np.array([1.0])
         for a in self.a:
             den = np.convolve(den, a)
@@ -98,6 +102,8 @@ class InternalModel:
                 if j != i:
                     t = np.convolve(t, a)
             num[: t.size] += t
+        num.flags.writeable = den.flags.writeable = False
+        object.__setattr__(self, "_transfer_function", (num, den))
         return num, den
 
     def response(self, omega: np.ndarray) -> np.ndarray:

@@ -230,7 +230,7 @@ class Lpfbs:
         return lfilter(*self.plant, self.u0 + self._history(rows, filtered=False), zi=self.plant_zi)[0]
 
     def _plant_columns(self, a: int, free: np.ndarray) -> np.ndarray:
-        key = ("plant", (self.basis.start(free) - a).tobytes())
+        key = ("plant", self._phase(a, free))
         if key not in self._cache:
             self._cache[key] = self.plant_basis.columns(np.arange(self.preview) + a, free)
         return self._cache[key]
@@ -240,6 +240,11 @@ class Lpfbs:
         first = len(self.gamma)
         last = int(np.ceil((a + self.preview) / kappa)) + d  # s_i < a + preview
         return np.arange(first, last)
+
+    def _phase(self, a: int, free: np.ndarray) -> tuple[int, int]:
+        """The knot phase of the window starting at ``a``: ``start(free) - a`` is
+        ``start(free[0]) - a + spacing · (0 .. free.size - 1)``, so these two integers are it."""
+        return (int(self.basis.start(int(free[0]))) - a if free.size else 0, int(free.size))
 
     #: up to this many entries (samples × coefficients), the committed history's basis matrix is
     #: kept per knot phase (it depends only on where the rows start against the coefficients' knots)
@@ -274,7 +279,7 @@ class Lpfbs:
     def _solve_parts(self, a: int):
         """``(free, F, gain)`` of the window starting at ``a`` (cached per knot phase)."""
         free = self._free(a)
-        key = (self.basis.start(free) - a).tobytes()  # the knot phase (bytes: a thousand coefficients hash fast)
+        key = self._phase(a, free)
         if key not in self._cache:
             rows_rel = np.arange(self.preview)
             F = self.basis.columns(rows_rel + a, free)
@@ -285,7 +290,7 @@ class Lpfbs:
     def _pi_rows(self, a: int, free, F, gain, n: int) -> np.ndarray:
         """The first ``n`` rows of ``Π = F K`` for this knot phase, cached: the whole ``Π`` is
         preview² (a 9000-sample preview: 650 MB and 90 GFLOP per phase), the loop needs its horizon's rows."""
-        key = ("pi", n, (self.basis.start(free) - a).tobytes())
+        key = ("pi", n, self._phase(a, free))
         if key not in self._cache:
             self._cache[key] = gain.rows(F[:n])
         return self._cache[key]
@@ -302,7 +307,7 @@ class Lpfbs:
         free, F, gain = self._solve_parts(a)
         base = self.basis.dc * self.u0 + self._history(idx)
         if self.plant is not None:
-            key = ("plant_pi", n, (self.basis.start(free) - a).tobytes())  # per knot phase, as Π
+            key = ("plant_pi", n, self._phase(a, free))  # per knot phase, as Π
             if key not in self._cache:
                 self._cache[key] = gain.rows(self._plant_columns(a, free)[:n])
             Pi_p = self._cache[key]
@@ -322,7 +327,8 @@ class Lpfbs:
         base = self.basis.dc * self.u0 + self._history(rows)
         g = gain.apply(x_d_h - base)
         # commit the coefficients whose support starts before the window's end
-        n_commit = int(np.sum(self.basis.start(free) < a + self.window))
+        s0, n_free = self._phase(a, free)  # the count of start(free) - a = s0 + spacing·j below the window's end
+        n_commit = min(max(-((s0 - self.window) // self.basis.spacing), 0), n_free)
         self.gamma.extend(g[:n_commit].tolist())
         if len(self.gamma) > self._gamma.size:
             self._gamma = np.concatenate([self._gamma, np.zeros(max(self._gamma.size, n_commit))])
