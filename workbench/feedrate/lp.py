@@ -344,7 +344,11 @@ def _gather_pattern(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 class _WarmHighs:
     """One HiGHS instance for a sequence of LPs of the same structure: each solve starts from the
-    previous optimal basis (consecutive windows differ little) and, where that fails, once more cold."""
+    previous optimal basis (consecutive windows differ little) and, where that ends in neither an
+    optimum nor a proof of infeasibility (numerical trouble: HiGHS's "unknown", "not set"), once
+    more cold (and the next solve starts cold). A warm proof of infeasibility is taken: on the 24 runs of ``bench_dt_targets.py``
+    (seeds 0-2), the cold solve after it proved infeasibility again 633 times of 636 (and ended in
+    "not set" or a solve error the other 3), the slowest solves of a run (40-130 iterations)."""
 
     def __init__(self):
         self.h = None
@@ -366,11 +370,12 @@ class _WarmHighs:
             h.setBasis(self.basis)
         h.run()
         status = h.getModelStatus()
-        if status != highspy.HighsModelStatus.kOptimal and self.basis is not None:  # once more, cold
-            self.basis = None
-            load()
-            h.run()
-            status = h.getModelStatus()
+        if status != highspy.HighsModelStatus.kOptimal and self.basis is not None:
+            self.basis = None  # the next solve starts cold, as after a cold retry that failed
+            if status != highspy.HighsModelStatus.kInfeasible:  # once more, cold
+                load()
+                h.run()
+                status = h.getModelStatus()
         if status != highspy.HighsModelStatus.kOptimal:
             return h.modelStatusToString(status).lower(), None
         self.basis = h.getBasis()
