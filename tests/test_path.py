@@ -97,8 +97,25 @@ def test_kept_path_gives_the_paths_values_to_the_bit(bfly):
     grid = np.linspace(0, 1, 65)  # longer than max_size: evaluated, not kept
     n_kept = len(kept._index)
     assert np.array_equal(kept.df(grid), bfly.df(grid)) and len(kept._index) == n_kept
-    for _ in range(5):  # past max_points: starts again, still the same values
-        p = rng.uniform(0, 1, 60)
+    last = seen
+    for _ in range(8):  # past max_points: starts again, still the same values (arrays of old and new points too)
+        p = np.concatenate([last[:20], rng.uniform(0, 1, 40)])
         assert np.array_equal(kept.f(p), bfly.f(p))
+        last = p
     assert len(kept._index) <= 200
     assert kept.length_mm == bfly.length_mm and np.array_equal(kept.curvature(seen), bfly.curvature(seen))  # the rest: the path's own
+    assert np.array_equal(kept.f(seen.astype(np.float32)), bfly.f(seen.astype(np.float32)))  # not float64: the path's own
+    assert np.array_equal(kept.df(np.array([-0.0, 0.0])), bfly.df(np.array([-0.0, 0.0])))  # zero's sign kept apart
+
+
+def test_kept_path_copies_and_pickles(bfly):
+    import copy
+    import pickle
+
+    from workbench.path.kept import KeptPath
+
+    kept = KeptPath(bfly, max_size=64)
+    p = np.linspace(0.2, 0.3, 50)
+    want = kept.f(p)
+    for other in (copy.copy(kept), copy.deepcopy(kept), pickle.loads(pickle.dumps(kept))):
+        assert np.array_equal(other.f(p), want) and other.length_mm == bfly.length_mm

@@ -391,6 +391,31 @@ def test_lpfbs_kept_history_matrices_give_the_same_runs(monkeypatch, butterfly_x
     assert len(out["kept"]) > 300 and all(np.array_equal(a, b) for a, b in zip(out["kept"], out["afresh"]))
 
 
+def test_lpfbs_committed_count_in_closed_form():
+    """Lpfbs.step commits the coefficients whose support starts before the window's end, counted
+    in closed form from the knot phase: the count of the starts themselves, over phases."""
+    for spacing in (1, 3, 5, 8):
+        for window in (1, 7, 30):
+            for s0 in range(-60, 60):
+                for n in range(12):
+                    want = int(np.sum(s0 + spacing * np.arange(n) < window))
+                    assert min(max(-((s0 - window) // spacing), 0), n) == want
+
+
+def test_rls_vector_solve_is_scipys_to_the_bit():
+    """The block update's vector triangular solve calls LAPACK as scipy's solve_triangular does for
+    a C-ordered Cholesky factor: the same bits (if scipy's path changes, the weights' last bits may)."""
+    from scipy.linalg import solve_triangular
+    from scipy.linalg.lapack import dtrtrs
+
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 30, 64):
+        A = rng.normal(size=(n, n))
+        G = np.linalg.cholesky(A @ A.T + n * np.eye(n))
+        v = rng.normal(size=n)
+        assert np.array_equal(dtrtrs(G.T, v, lower=0, trans=1)[0], solve_triangular(G, v, lower=True, check_finite=False))
+
+
 def test_lower_toeplitz_is_scipys():
     from scipy.linalg import toeplitz
 

@@ -266,13 +266,15 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
     if abs(p[-1] - p[-2]) > tol or abs(p[-1] - p[-3]) > tol:
         bad.append("terminal: the horizon does not end at rest")
     xs = np.concatenate([data.x_hist, data.a + data.fp * p[:, None]])  # (3 + n, 2): the linearized positions (Eq. 10) continued from the committed ones
-    acc = np.abs(difference(xs, 2, ts)[1:]).max(axis=0)
-    jerk = np.abs(difference(xs, 3, ts)).max(axis=0) if limits.j_max_mm_s3 is not None else None
+    acc = np.abs(difference(xs, 2, ts)[1:])
+    acc_over = (acc > limits.a_max_mm_s2 * (1 + slack) + tol / ts**2).any(axis=0)
+    jerk = np.abs(difference(xs, 3, ts)) if limits.j_max_mm_s3 is not None else None
+    jerk_over = (jerk > limits.j_max_mm_s3 * (1 + slack) + tol / ts**3).any(axis=0) if jerk is not None else (False, False)
     for i, name in enumerate("xy"):
-        if acc[i] > limits.a_max_mm_s2 * (1 + slack) + tol / ts**2:
-            bad.append(f"acceleration {name}: {acc[i]:.6g} mm/s² > {limits.a_max_mm_s2:g}")
-        if jerk is not None and jerk[i] > limits.j_max_mm_s3 * (1 + slack) + tol / ts**3:
-            bad.append(f"jerk {name}: {jerk[i]:.6g} mm/s³ > {limits.j_max_mm_s3:g}")
+        if acc_over[i]:
+            bad.append(f"acceleration {name}: {acc[:, i].max():.6g} mm/s² > {limits.a_max_mm_s2:g}")
+        if jerk_over[i]:
+            bad.append(f"jerk {name}: {jerk[:, i].max():.6g} mm/s³ > {limits.j_max_mm_s3:g}")
     if np.isfinite(limits.e_max_mm) and data.C is not None:
         e = data.C @ p + data.d
         e_lim = limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
@@ -345,10 +347,11 @@ def _gather_pattern(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
 class _WarmHighs:
     """One HiGHS instance for a sequence of LPs of the same structure: each solve starts from the
     previous optimal basis (consecutive windows differ little) and, where that ends in neither an
-    optimum nor a proof of infeasibility (numerical trouble: HiGHS's "unknown", "not set"), once
-    more cold (and the next solve starts cold). A warm proof of infeasibility is taken: on the 24 runs of ``bench_dt_targets.py``
+    optimum nor a proof of infeasibility (HiGHS's "unknown", "not set", unbounded, a solve error),
+    once more cold (and the next solve starts cold). A warm proof of infeasibility is taken: on the 24 runs of ``bench_dt_targets.py``
     (seeds 0-2), the cold solve after it proved infeasibility again 633 times of 636 (and ended in
-    "not set" or a solve error the other 3), the slowest solves of a run (40-130 iterations)."""
+    "not set" or a solve error the other 3, which now read "infeasible" in the fallbacks' reasons),
+    the slowest solves of a run (40-130 iterations)."""
 
     def __init__(self):
         self.h = None

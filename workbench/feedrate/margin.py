@@ -49,6 +49,8 @@ class ContourMargin:
         if not history:
             return self.e_max_mm
         recent = np.concatenate(history[-self.windows:])
-        # the largest (the default quantile, 1) is np.quantile's to the bit, at a tenth of its time
+        # the largest (the default quantile, 1) by max: np.quantile's to the bit for finite misses,
+        # at a tenth of its time (an infinite miss: inf, so the limit's floor, where np.quantile's
+        # interpolation gives nan)
         q = float(recent.max() if self.quantile == 1.0 else np.quantile(recent, self.quantile))
         return float(np.clip(self.tolerance_mm - max(q, 0.0), 0.25 * self.tolerance_mm, self.tolerance_mm))

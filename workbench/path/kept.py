@@ -22,27 +22,39 @@ class KeptPath:
         self.path = path
         self.max_size, self.max_points = int(max_size), max(int(max_points), int(max_size))
         self._rows_kept = np.empty((self.max_points, 4))  # [x, y, x', y'] (mm, mm per unit p) per position kept
-        self._index: dict[float, int] = {}  # p -> its row (ints: nothing for the garbage collector to walk)
+        self._index: dict[int, int] = {}  # a position's bits (int64: 0.0 and -0.0 apart) -> its row
 
     def __getattr__(self, name):  # length_mm, theta, curvature, ...: the path's own
-        return getattr(self.path, name)
+        path = self.__dict__.get("path")  # (absent while copy or pickle builds the object)
+        if path is None or name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(path, name)
+
+    def __getstate__(self) -> dict:  # copied or pickled: the path and the sizes, not what was kept
+        return {"path": self.path, "max_size": self.max_size, "max_points": self.max_points}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["path"], max_size=state["max_size"], max_points=state["max_points"])
 
     def _rows(self, p) -> np.ndarray | None:
-        """(n, 4) ``[f(p), f'(p)]`` of a 1-D ``p`` of up to ``max_size`` finite points, else None."""
-        p = np.asarray(p, dtype=float)
-        if p.ndim != 1 or p.size > self.max_size or not np.isfinite(p).all():
+        """(n, 4) ``[f(p), f'(p)]`` of a 1-D float64 ``p`` of up to ``max_size`` finite points,
+        else None (the caller asks the path itself)."""
+        p = np.asarray(p)
+        if p.dtype != np.float64 or p.ndim != 1 or p.size > self.max_size or not np.isfinite(p).all():
             return None
-        vals = p.tolist()
+        keys = np.ascontiguousarray(p).view(np.int64).tolist()
         index = self._index
-        new = list(set(vals).difference(index))  # (any order: each point's values are its own)
+        new = set(keys).difference(index)  # (in any order: each point's values are its own)
         if new:
-            if len(index) + len(new) > self.max_points:
+            if len(index) + len(new) > self.max_points:  # full: start again, with this array's points
                 index.clear()
-            x, d = self.path.f_df(np.array(new))
+                new = set(keys)
+            new = list(new)
+            x, d = self.path.f_df(np.array(new, dtype=np.int64).view(np.float64))
             at = len(index)
             self._rows_kept[at: at + len(new), :2], self._rows_kept[at: at + len(new), 2:] = x, d
             index.update(zip(new, range(at, at + len(new))))
-        return self._rows_kept[list(map(index.__getitem__, vals))]
+        return self._rows_kept[list(map(index.__getitem__, keys))]
 
     def f(self, p) -> np.ndarray:
         """(len(p), 2) points on the path (mm)."""

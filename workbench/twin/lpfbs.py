@@ -216,7 +216,7 @@ class Lpfbs:
         self.u0 = float(x0) / self.basis.dc
         self.k = 0
         self.gamma: list[float] = []  # committed coefficients, index 0 ..
-        self._gamma = np.zeros(64)  # the same as an array (its first len(gamma) entries; grown by doubling)
+        self._gamma = np.zeros(64)  # the same as an array (its first len(gamma) entries; grown by doubling): step() extends both
         if self.plant is not None:
             from scipy.signal import lfilter_zi
 
