@@ -12,7 +12,7 @@ solves per window) or at the previous plan's tail held at its end (``tail``, the
   cycle) on the butterfly, air and machining, once per pair. Printed per run: compute /
   motion (goal <= 0.05; the seed's whole machining trajectory took 2.04 s, about 0.1 of its motion),
   split into the parts of the loop (LP rows and solve, the servo maps, LPFBS commands, the twin's
-  prediction and RLS, the true-path checks, the rest), solves per window (goal: about 1), LP
+  prediction and RLS, the true-path checks, the warm guess, the rest), solves per window (goal: about 1), LP
   median / p99 (goal <= 1 ms / 3 ms), cycle time, samples over the tolerance, max contour error.
   The machine's own simulation is not compute (it stands for the real machine) and is printed apart.
 - Every LP of the spline run's air cycle solved again (a sample of 300): by ``SplineLP`` and by the
@@ -38,6 +38,7 @@ PARTS = {  # (class path, method) -> part
     ("workbench.feedrate.lp", "MatrixLP", "solve"): "LP solve",
     ("workbench.feedrate.planner", "WindowPlanner", "window_data"): "LP data (linearization, contour rows)",
     ("workbench.feedrate.planner", "WindowPlanner", "true_violations"): "true-path checks",
+    ("workbench.feedrate.planner", "WindowPlanner", "ahead"): "the warm guess (WindowPlanner.ahead)",
     ("workbench.feedrate.servo", "ServoPredictor", "maps"): "servo maps",
     ("workbench.feedrate.servo", "ServoPredictor", "commands"): "LPFBS commands",
     ("workbench.feedrate.servo", "ServoPredictor", "learn"): "twin: prediction and RLS",
