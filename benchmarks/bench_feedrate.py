@@ -11,7 +11,7 @@ solves per window) or at the previous plan's tail held at its end (``tail``, the
   defaults: adaptive margin, validated lags; Eq. 16 as Ĝ; the twin pre-trained on the physics-based
   cycle) on the butterfly, air and machining, once per pair. Printed per run: compute /
   motion (goal <= 0.05; the seed's whole machining trajectory took 2.04 s, about 0.1 of its motion),
-  split into the parts of the loop (LP rows and solve, the servo maps, LPFBS commands, the twin's
+  split into the parts of the loop (medians over --repeat rounds: LP rows and solve, the servo maps, LPFBS commands, the twin's
   prediction and RLS, the true-path checks, the warm guess, the rest), solves per window (goal: about 1), LP
   median / p99 (goal <= 1 ms / 3 ms), cycle time, samples over the tolerance, max contour error.
   The machine's own simulation is not compute (it stands for the real machine) and is printed apart.
@@ -20,7 +20,7 @@ solves per window) or at the previous plan's tail held at its end (``tail``, the
   by ``MatrixLP`` and the per-sample cvxpy model: median / p99 solve time and the largest difference
   of the optima (in samples of travel at the feed limit).
 
-Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/warm,spline/tail,samples/sequential]
+Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/warm,spline/tail,samples/sequential] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -85,6 +85,7 @@ def main() -> None:
     ap.add_argument("--scenarios", default="air,machining")
     ap.add_argument("--forms", default="spline/warm,spline/tail,spline/cruise,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / warm, tail, cruise, free or sequential)")
     ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
+    ap.add_argument("--repeat", type=int, default=3, help="rounds over every pair (times: medians over the rounds; this machine's speed drifts between runs)")
     args = ap.parse_args()
 
     from workbench.feedrate.compare import run_comparison
@@ -98,44 +99,57 @@ def main() -> None:
     limits = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)  # the seed's, the conservative profile's path jerk
     spent, kept, state = defaultdict(lambda: defaultdict(float)), defaultdict(list), {"method": "", "tag": ""}
     instrument(spent, kept, state)
-    results = {}
-    for fl in args.forms.split(","):
-        form, lin = fl.split("/") if "/" in fl else (fl, "sequential")
-        for sc in args.scenarios.split(","):
-            state["tag"] = f"{fl} {sc}"
-            omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
-            t0 = time.perf_counter()
-            c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"), solver="spline" if form == "spline" else "highs", linearization=lin)
-            results[fl, sc] = (c, time.perf_counter() - t0)
-    print("DT-based closed loop, butterfly, reference machine v2, the seed's settings (compute / motion by part)")
-    for (form, sc), (c, wall) in results.items():
+    results = defaultdict(list)  # (pair, scenario) -> per round: (comparison, wall s, parts)
+    for k in range(args.repeat):  # rounds over every pair in turn, so that a drift of the machine's speed meets them all
+        for fl in args.forms.split(","):
+            form, lin = fl.split("/") if "/" in fl else (fl, "sequential")
+            for sc in args.scenarios.split(","):
+                state["tag"] = f"{fl} {sc} #{k}"
+                omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
+                t0 = time.perf_counter()
+                c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"), solver="spline" if form == "spline" else "highs", linearization=lin)
+                results[fl, sc].append((c, time.perf_counter() - t0, dict(spent[f"{state['tag']} dt"])))
+    print("DT-based closed loop, butterfly, reference machine v2, the seed's settings (compute / motion by part;"
+          f" times: medians over {args.repeat} rounds, each round every pair in turn)")
+    for (form, sc), rounds in results.items():
+        c, wall, _ = rounds[0]
         r, m = c.runs["dt"], c.metrics["dt"]
+        same = all(np.array_equal(rr[0].runs["dt"].p, r.p) and np.array_equal(rr[0].runs["dt"].x_enc, r.x_enc) for rr in rounds[1:])
         motion = r.p.size * spec.ts
-        parts = spent[f"{form} {sc} dt"]
         windows = r.p.size // 30
+        lp_med = np.median([rr[0].metrics["dt"]["lp_solve_ms"]["median"] for rr in rounds])
+        lp_p99 = np.median([rr[0].metrics["dt"]["lp_solve_ms"]["p99"] for rr in rounds])
         print(f"\n{form:18s} {sc:10s} {m['cycle_time_s']:.2f} s cycle, {m['tolerance_violation_samples']} samples over, max {m['max_contour_error_mm'] * 1e3:.0f} µm; "
               f"{m['lp_solve_ms']['solves']} solves in {windows} windows ({m['lp_solve_ms']['solves'] / windows:.1f} per window); "
-              f"LP median {m['lp_solve_ms']['median']:.2f} ms, p99 {m['lp_solve_ms']['p99']:.2f} ms; comparison (physics + DT) {wall:.0f} s wall")  # fmt: skip
+              f"LP median {lp_med:.2f} ms, p99 {lp_p99:.2f} ms; comparison (physics + DT) {np.median([rr[1] for rr in rounds]):.0f} s wall"
+              + ("" if same else "; THE ROUNDS' RUNS DIFFER"))  # fmt: skip
         print(f"  {'part':<40s}{'s':>8s}{'/ motion':>10s}")
-        solve, rows = parts.get("LP solve", 0.0), parts.get("LP rows", 0.0)
-        shown = {"LP rows (assembly, inside the solve)": rows, "LP solve (HiGHS and its interface)": solve - rows}
-        shown.update({k: v for k, v in parts.items() if k not in ("LP solve", "LP rows", "machine (simulation, not compute)")})
-        shown["the rest of the loop"] = r.compute_s - sum(shown.values())
-        for k, v in shown.items():
-            print(f"  {k:<40s}{v:8.3f}{v / motion:10.3f}")
-        print(f"  {'total compute':<40s}{r.compute_s:8.3f}{r.compute_s / motion:10.3f}   (goal <= 0.05)")
-        mach = parts.get("machine (simulation, not compute)", 0.0)
-        print(f"  {'machine simulation (not compute)':<40s}{mach:8.3f}{mach / motion:10.3f}")
+        shown_rounds = []
+        for cc, _, parts in rounds:
+            solve, rows = parts.get("LP solve", 0.0), parts.get("LP rows", 0.0)
+            shown = {"LP rows (assembly, inside the solve)": rows, "LP solve (HiGHS and its interface)": solve - rows}
+            shown.update({k: v for k, v in parts.items() if k not in ("LP solve", "LP rows", "machine (simulation, not compute)")})
+            shown["the rest of the loop"] = cc.runs["dt"].compute_s - sum(shown.values())
+            shown["total compute"] = cc.runs["dt"].compute_s
+            shown["machine simulation (not compute)"] = parts.get("machine (simulation, not compute)", 0.0)
+            shown_rounds.append(shown)
+        for key in shown_rounds[0]:
+            v = float(np.median([sr[key] for sr in shown_rounds]))
+            note = ""
+            if key == "total compute":
+                totals = [sr[key] / motion for sr in shown_rounds]
+                note = f"   (goal <= 0.05; rounds {min(totals):.3f}-{max(totals):.3f})"
+            print(f"  {key:<40s}{v:8.3f}{v / motion:10.3f}{note}")
     if args.resolve:
         print("\nThe runs' LPs solved again, in this process (air, the DT run)")
         print(f"  {'formulation':<44s}{'median ms':>10s}{'p99 ms':>9s}{'x cvxpy':>9s}   largest difference of the optima")
         for fl in args.forms.split(","):
-            datas = kept.get(f"{fl} air dt", [])
+            datas = kept.get(f"{fl} air #0 dt", [])
             if not datas:
                 continue
             form = fl.split("/")[0]
             sample = datas[:: max(1, len(datas) // args.resolve)][: args.resolve]
-            c = results[fl, "air"][0]
+            c = results[fl, "air"][0][0]
             from dataclasses import replace
 
             from workbench.feedrate.settings import LOOP
