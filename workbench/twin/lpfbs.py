@@ -215,8 +215,8 @@ class Lpfbs:
         """Start at rest with x̂ at ``x0`` (mm) at sample 0 (the command at ``x0 / Ĝ(1)``)."""
         self.u0 = float(x0) / self.basis.dc
         self.k = 0
-        self.gamma: list[float] = []  # committed coefficients, index 0 ..
-        self._gamma = np.zeros(64)  # the same as an array (its first len(gamma) entries; grown by doubling): step() extends both
+        self._gamma = np.zeros(64)  # the committed coefficients in its first n_gamma entries (grown by doubling)
+        self.n_gamma = 0
         if self.plant is not None:
             from scipy.signal import lfilter_zi
 
@@ -237,9 +237,16 @@ class Lpfbs:
 
     def _free(self, a: int) -> np.ndarray:
         d, kappa = self.basis.degree, self.basis.spacing
-        first = len(self.gamma)
+        first = self.n_gamma
         last = int(np.ceil((a + self.preview) / kappa)) + d  # s_i < a + preview
         return np.arange(first, last)
+
+    @property
+    def gamma(self) -> np.ndarray:
+        """The committed coefficients, index 0 .. (a read-only view)."""
+        g = self._gamma[: self.n_gamma]
+        g.flags.writeable = False
+        return g
 
     def _phase(self, a: int, free: np.ndarray) -> tuple[int, int]:
         """The knot phase of the window starting at ``a``: ``start(free) - a`` is
@@ -252,14 +259,15 @@ class Lpfbs:
 
     def _history(self, rows: np.ndarray, filtered: bool = True) -> np.ndarray:
         """The committed coefficients' contribution over ``rows`` (contiguous samples)."""
-        if not self.gamma:
+        n_g = self.n_gamma
+        if not n_g:
             return np.zeros(rows.size)
         shape = self.basis.f if filtered else self.basis.b
         i_lo = max(0, int(np.floor((rows[0] - shape.size) / self.basis.spacing)) + self.basis.degree)
-        n_g = len(self.gamma)
-        g = self._gamma[:n_g]
-        if rows.size * (n_g - i_lo) <= LONG:
-            if rows.size * (n_g - i_lo) > self.HISTORY_CACHED:
+        g = self.gamma
+        size = rows.size * (n_g - i_lo)
+        if size <= LONG:
+            if size > self.HISTORY_CACHED:
                 return self.basis.columns(rows, np.arange(i_lo, n_g), filtered) @ g[i_lo:]
             # the matrix of the same phase is the same array: built once (a per-window hot path)
             key = ("history", filtered, rows.size, int(rows[0]) - int(self.basis.start(i_lo)), n_g - i_lo)
@@ -329,10 +337,10 @@ class Lpfbs:
         # commit the coefficients whose support starts before the window's end
         s0, n_free = self._phase(a, free)  # the count of start(free) - a = s0 + spacing·j below the window's end
         n_commit = min(max(-((s0 - self.window) // self.basis.spacing), 0), n_free)
-        self.gamma.extend(g[:n_commit].tolist())
-        if len(self.gamma) > self._gamma.size:
+        n0, self.n_gamma = self.n_gamma, self.n_gamma + n_commit
+        if self.n_gamma > self._gamma.size:
             self._gamma = np.concatenate([self._gamma, np.zeros(max(self._gamma.size, n_commit))])
-        self._gamma[len(self.gamma) - n_commit: len(self.gamma)] = g[:n_commit]
+        self._gamma[n0: self.n_gamma] = g[:n_commit]
         w = np.arange(a, a + self.window)
         x_hat = base[: self.window] + F[: self.window] @ g
         x_c = self.u0 + self._history(w, filtered=False)
