@@ -13,7 +13,9 @@ solves per window) or at the previous plan's tail held at its end (``tail``, the
   motion (goal <= 0.05; the seed's whole machining trajectory took 2.04 s, about 0.1 of its motion),
   split into the parts of the loop (medians over --repeat rounds: LP rows and solve, the servo maps, LPFBS commands, the twin's
   prediction and RLS, the true-path checks, the warm guess, the rest), solves per window (goal: about 1), LP
-  median / p99 (goal <= 1 ms / 3 ms), cycle time, samples over the tolerance, max contour error.
+  median / p99 (goal <= 1 ms / 3 ms), cycle time, samples over the tolerance, max contour error; each
+  window's compute (median, p99, max) against the window's motion (a controller that queues one
+  window ahead has one window's motion for it).
   The machine's own simulation is not compute (it stands for the real machine) and is printed apart.
 - Every LP of the spline run's air cycle solved again (a sample of 300): by ``SplineLP`` and by the
   cvxpy model of the same LP (the reference the tests hold it to), and every LP of the samples run
@@ -119,10 +121,14 @@ def main() -> None:
         windows = r.p.size // 30
         lp_med = np.median([rr[0].metrics["dt"]["lp_solve_ms"]["median"] for rr in rounds])
         lp_p99 = np.median([rr[0].metrics["dt"]["lp_solve_ms"]["p99"] for rr in rounds])
+        wc = {q: np.median([rr[0].metrics["dt"]["window_compute_ms"][q] for rr in rounds]) for q in ("median", "p99", "max")}
+        window_ms = m["window_compute_ms"]["window_ms"]
         print(f"\n{form:18s} {sc:10s} {m['cycle_time_s']:.2f} s cycle, {m['tolerance_violation_samples']} samples over, max {m['max_contour_error_mm'] * 1e3:.0f} µm; "
               f"{m['lp_solve_ms']['solves']} solves in {windows} windows ({m['lp_solve_ms']['solves'] / windows:.1f} per window); "
               f"LP median {lp_med:.2f} ms, p99 {lp_p99:.2f} ms; comparison (physics + DT) {np.median([rr[1] for rr in rounds]):.0f} s wall"
               + ("" if same else "; THE ROUNDS' RUNS DIFFER"))  # fmt: skip
+        print(f"  per window: compute median {wc['median']:.2f} ms, p99 {wc['p99']:.2f} ms, max {wc['max']:.2f} ms of a {window_ms:.1f} ms window "
+              f"(max {wc['max'] / window_ms:.3f} of it; windows over it: {max(rr[0].metrics['dt']['window_compute_ms']['over_window'] for rr in rounds)})")  # fmt: skip
         print(f"  {'part':<40s}{'s':>8s}{'/ motion':>10s}")
         shown_rounds = []
         for cc, _, parts in rounds:

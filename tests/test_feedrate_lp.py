@@ -321,6 +321,13 @@ def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
         assert c.runs[m].contour_miss_mm.size == c.runs[m].p.size - 30  # every window run after the first
         assert set(c.metrics[m]["predicted_minus_measured_contour_mm"]) == {"min", "p1", "p50", "p99", "max"}
     assert {a: v["n2"] for a, v in c.runs["dt"].extra["twin_lags"].items()}.keys() == {"x", "y"}
+    # each window's compute: one figure per window, summing to the run's, against the window's motion
+    assert "window_compute_ms" not in c.metrics["conservative"]
+    for m in ("physics", "dt", "oracle"):
+        r, wc = c.runs[m], c.metrics[m]["window_compute_ms"]
+        assert len(r.window_compute_ms) == r.p.size // 30 and np.isclose(sum(r.window_compute_ms) / 1e3, r.compute_s)
+        assert wc["window_ms"] == pytest.approx(30 * spec.ts * 1e3) and wc["median"] <= wc["p99"] <= wc["max"] == pytest.approx(max(r.window_compute_ms))
+        assert wc["max_over_window"] == pytest.approx(wc["max"] / wc["window_ms"]) and wc["over_window"] == sum(w > wc["window_ms"] for w in r.window_compute_ms)
 
 
 @pytest.mark.slow
@@ -584,3 +591,12 @@ def test_warm_falls_back_to_the_tail_where_its_guess_fails():
     assert n_t <= 2 and n_t < n_w <= n_t + 2  # the guess's one or two solves, then the tail's
     np.testing.assert_allclose(first_w, first_t, rtol=0, atol=1e-9)
     np.testing.assert_allclose(plan_w, plan_t, rtol=0, atol=1e-3 * v_step)
+
+
+def test_each_windows_compute_is_held_to_the_windows_motion():
+    from workbench.feedrate.compare import _window_compute
+
+    wc = _window_compute([1.0, 2.0, 100.0, 3.0], motion_ms=200.0)  # four windows of 50 ms
+    assert wc["window_ms"] == 50.0 and wc["median"] == 2.5 and wc["max"] == 100.0
+    assert wc["max_over_window"] == 2.0 and wc["over_window"] == 1
+    assert _window_compute([50.0], motion_ms=50.0)["over_window"] == 0  # as long as the window is in time

@@ -50,6 +50,7 @@ class RunRecord:
     contour_mm: np.ndarray  # (N,) measured
     solve_ms: list = field(default_factory=list)
     compute_s: float = 0.0
+    window_compute_ms: list = field(default_factory=list)  # per window: the loop's compute for it (plan, commands, the twin's update, the margin; not the machine), ms
     fallbacks: list = field(default_factory=list)
     audit_failures: list = field(default_factory=list)
     contour_exceeded: list = field(default_factory=list)  # windows whose plan exceeds the window's contour limit in prediction (committed by the past, or priced up to the tolerance)
@@ -169,6 +170,7 @@ class ClosedLoop:
         logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
         solve_ms, fallbacks, audits, exceeded = [], [], [], []
         compute = 0.0
+        window_ms = []  # per window: its compute (ms)
         stopped_windows = 0
         settle = int(np.ceil(settle_s / ts / n_w))
         done_at = None
@@ -211,7 +213,7 @@ class ClosedLoop:
             if self.n_ahead:
                 queued = plan[:n_w].copy()
                 pred_queued = e_plan[:n_w] if maps is not None else np.zeros(n_w)
-            compute += time.perf_counter() - t0
+            spent = time.perf_counter() - t0
             enc = self.plant.step({"x": xc_w[:, 0], "y": xc_w[:, 1]})
             xe_w = np.column_stack([enc["x"], enc["y"]])
             t1 = time.perf_counter()
@@ -221,7 +223,9 @@ class ClosedLoop:
             if margin.adaptive:
                 planner.e_window = margin.limit()
                 e_windows.append(planner.e_window)
-            compute += time.perf_counter() - t1  # the twin's update and the margin's measurement are the loop's work too
+            spent += time.perf_counter() - t1  # the twin's update and the margin's measurement are the loop's work too
+            compute += spent
+            window_ms.append(spent * 1e3)
             for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_win, xc_w, xe_w, xp_w)):
                 logs[k].append(v)
             p_hist = np.concatenate([p_hist, plan[:n_w]])[-3:]
@@ -279,6 +283,7 @@ class ClosedLoop:
             contour_mm=np.zeros(n),
             solve_ms=solve_ms,
             compute_s=compute,
+            window_compute_ms=window_ms,
             fallbacks=fallbacks,
             audit_failures=audits,
             completed=completed,

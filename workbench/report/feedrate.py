@@ -77,7 +77,8 @@ def _compute_figure(c):
 
     dt = c.runs.get("dt")
     health = getattr(dt, "twin_health", {}) if dt is not None else {}
-    ncol = 1 + (3 if health else 0)
+    per_window = {m: np.asarray(c.runs[m].window_compute_ms) for m in ("physics", "dt", "oracle") if m in c.runs and getattr(c.runs[m], "window_compute_ms", None)}
+    ncol = 1 + (1 if per_window else 0) + (3 if health else 0)
     fig, axes = plt.subplots(1, ncol, figsize=(3.1 * ncol + 0.5, 2.8), squeeze=False, layout="constrained")
     ax = axes[0][0]
     solves = {m: np.asarray(c.runs[m].solve_ms) for m in ("physics", "dt", "oracle") if m in c.runs and c.runs[m].solve_ms}
@@ -96,12 +97,28 @@ def _compute_figure(c):
     ax.set_xlabel("LP solve time (ms)")
     ax.set_ylabel("windows")
     ax.grid(True, lw=0.3)
+    if per_window:  # each window's compute against its motion (a controller queuing one window ahead has that long)
+        ax = axes[0][1]
+        window_ms = None
+        for m, w in per_window.items():
+            window_ms = c.runs[m].p.size * c.settings["ts_s"] * 1e3 / w.size
+            ax.plot(np.arange(1, w.size + 1) * window_ms / 1e3, w, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: median {np.median(w):.1f} ms, max {w.max():.1f}")
+        ax.axhline(0.05 * window_ms, color="k", ls=":", lw=0.7, label=f"0.05 of a window ({0.05 * window_ms:.1f} ms, the goal on average)")
+        ax.axhline(window_ms, color="k", ls="--", lw=0.7, label=f"a window's motion ({window_ms:.0f} ms)")
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("compute per window (ms)")
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=6)
     if health:
         ts = c.settings["ts_s"]
         n = dt.p.size
         # columns of twin_health: trace P, cond P, innovation RMS (mm)
         panels = (("a-priori innovation RMS (µm)", lambda h: h[:, 2] * 1e3), ("log10 cond₁(P) (estimate)", lambda h: np.log10(np.maximum(h[:, 1], 1e-300))), ("trace(P)", lambda h: h[:, 0]))
-        for a_, (name, value) in zip(axes[0][1:], panels):
+        for a_, (name, value) in zip(axes[0][1 + (1 if per_window else 0):], panels):
             for i, (axis, hh) in enumerate(sorted(health.items())):
                 t = np.arange(1, len(hh) + 1) * (n / max(len(hh), 1)) * ts
                 a_.plot(t, value(hh), lw=0.7, color=f"C{i}", label=axis)
@@ -259,6 +276,10 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
         if m != "conservative" and d["lp_solve_ms"]["solves"]:
             v += f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05), LP median {d['lp_solve_ms']['median']:.1f} ms and p99 {d['lp_solve_ms']['p99']:.1f} ms (goals 1 and 3 ms)"
+            wc = d.get("window_compute_ms")
+            if wc:
+                v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most, of a {wc['window_ms']:.0f} ms window"
+                      + (f" (**{wc['over_window']} windows took longer than their motion**)" if wc["over_window"] else ""))
         verdicts.append(v + ".")
     if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
         verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it.")
@@ -276,7 +297,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         *([] if figures == "none" else [svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
         svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
         *([svg_figure(miss_fig, name="feedrate-miss", caption="The contour prediction's misses: per sample, the |ε̃| the plan predicted when it was planned minus the measured distance to the path (negative: the prediction fell short; the adaptive margin takes the largest recent shortfall off the tolerance).")] if miss_fig is not None else []),
-        svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goals: median 1 ms, p99 3 ms). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
+        svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goals: median 1 ms, p99 3 ms). Second: each window's compute (the plan, the commands, the twin's update and the margin; not the machine's simulation) along the run, against 0.05 of a window's motion (the goal on average) and a whole window's (what a controller that queues one window ahead has for it). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
         ]),
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []
