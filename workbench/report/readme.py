@@ -38,7 +38,7 @@ def results_block(metrics: dict) -> str:
     """The README's results (Markdown) from a main-job ``metrics.json`` (its ``metrics`` mapping)."""
     mm = metrics["metrics"]
     lines = ["| scenario | " + " | ".join(name for _, name in METHODS) + " |", "|---" * (len(METHODS) + 1) + "|"]
-    compute = []
+    compute, windows = [], []
     for sc in ("air", "machining"):
         r = mm[f"{sc}_report"]
         cons = r.get("conservative")
@@ -46,6 +46,9 @@ def results_block(metrics: dict) -> str:
         lines.append(f"| {sc} | " + " | ".join(_cell(r[k], k, cons, paper) if k in r else "–" for k, _ in METHODS) + " |")
         compute.append(f"{sc} {r['dt']['compute_over_motion']:.2f}")
         lp = r["dt"]["lp_solve_ms"]
+        wc = r["dt"].get("window_compute_ms")
+        if wc:
+            windows.append(f"{sc} {wc['max']:.0f} ms")
     seed = [mm.get(k) for k in ("seed_margin_report", "seed_margin_machining_report")]
     out = ["\n".join(lines), ""]
     if all(seed):
@@ -54,7 +57,8 @@ def results_block(metrics: dict) -> str:
             + "; ".join(f"{sc} {s['dt']['cycle_time_s']:.2f} s, {s['dt']['tolerance_violation_samples']} samples over, max {1e3 * s['dt']['max_contour_error_mm']:.0f} µm" for sc, s in zip(("air", "machining"), seed))
             + "."
         )
-    out.append(f"DT-based compute / motion (this 2-core machine, goal 0.05): {', '.join(compute)}; its window LP's median solve {lp['median']:.2f} ms (machining).")
+    out.append(f"DT-based compute / motion (this 2-core machine, goal 0.05): {', '.join(compute)}; its window LP's median solve {lp['median']:.2f} ms (machining)"
+               + (f"; its slowest window's compute {', '.join(windows)} of a {wc['window_ms']:.0f} ms window." if windows else "."))
     return "\n".join(out)
 
 
