@@ -600,3 +600,43 @@ def test_each_windows_compute_is_held_to_the_windows_motion():
     assert wc["window_ms"] == 50.0 and wc["median"] == 2.5 and wc["max"] == 100.0
     assert wc["max_over_window"] == 2.0 and wc["over_window"] == 1
     assert _window_compute([50.0], motion_ms=50.0)["over_window"] == 0  # as long as the window is in time
+
+
+def test_a_recorded_run_replayed_under_its_own_commands_gives_the_same_run_and_other_commands_are_refused(spec):
+    """The plant behind its interface (issue 18): the DT-based loop run on the simulated machine,
+    then on the replay of that run's commands and encoders, gives the same run to the bit (the loop
+    depends on the plant only through it); a loop whose commands differ (another feed limit) is
+    stopped at the first sample that differs, with a message naming it; the recording is not changed."""
+    import copy
+
+    from workbench.errors import PlantError
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.plant import Plant, ReplayPlant, SimulatedPlant
+    from workbench.twin.hybrid import HybridModel
+
+    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    path = Circle(5.0)
+    pre = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining"), limits=lim).run("physics", max_windows=400)
+    twins = {a: HybridModel(2, 30).fit(pre.x_pred[:, i], pre.x_enc[:, i]) for i, a in enumerate("xy")}
+    real = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining"), limits=lim, twins=copy.deepcopy(twins)).run("dt", max_windows=400)
+    replay = ReplayPlant.from_run(real, ts=spec.ts)
+    assert isinstance(replay, Plant) and replay.samples == real.p.size
+    again = ClosedLoop(path, _models(spec), plant=replay, limits=lim, twins=copy.deepcopy(twins)).run("dt", max_windows=400)
+    for k in ("p", "x_d", "x_c", "x_enc", "x_pred"):
+        assert np.array_equal(getattr(again, k), getattr(real, k)), k
+    assert again.completed and len(again.solve_ms) == len(real.solve_ms)
+    kept = real.x_c.copy()
+    other = ClosedLoop(path, _models(spec), plant=ReplayPlant.from_run(real, ts=spec.ts), limits=Limits(20.0, 1000.0, e_max_mm=0.05), twins=copy.deepcopy(twins))
+    with pytest.raises(PlantError, match=r"the recorded dt run: the commands differ from the recorded ones at sample \d+ \(axis [xy]: .* mm against .* mm, beyond 1e-09 mm\)"):
+        other.run("dt", max_windows=400)
+    assert np.array_equal(real.x_c, kept)
+    # past its end, and recordings it cannot replay
+    short = ReplayPlant({"x": [0.0, 0.1], "y": [0.0, 0.0]}, {"x": [0.0, 0.05], "y": [0.0, 0.0]}, ts=spec.ts)
+    short.reset({"x": 0.0, "y": 0.0})
+    assert short.step({"x": np.array([0.0]), "y": np.array([0.0])})["x"].tolist() == [0.0]
+    with pytest.raises(PlantError, match="it ends at sample 2; the loop asked for samples 1 to 2"):
+        short.step({"x": np.zeros(2), "y": np.zeros(2)})
+    with pytest.raises(PlantError, match="axis y encoder positions: non-finite sample at 1"):
+        ReplayPlant({"x": [0.0, 0.1], "y": [0.0, 0.0]}, {"x": [0.0, 0.05], "y": [0.0, np.nan]}, ts=spec.ts)
+    with pytest.raises(PlantError, match="expected the same axes"):
+        ReplayPlant({"x": [0.0]}, {"y": [0.0]}, ts=spec.ts)

@@ -95,3 +95,8 @@ class TwinError(WorkbenchError, ValueError):
 
 class FeedrateError(WorkbenchError, ValueError):
     """Settings the feedrate optimization cannot work with."""
+
+
+class PlantError(FeedrateError):
+    """A plant cannot run what the closed loop asks of it: a recorded run replayed under commands
+    it did not record, or past its end."""

@@ -3,8 +3,9 @@
 The loop (:class:`~workbench.feedrate.closed_loop.ClosedLoop`) never builds a machine: it is given
 a :class:`Plant`, something that takes one window of position commands per axis and returns the
 encoder positions the axes reached. :class:`SimulatedPlant` is the simulated machine
-(:class:`~workbench.machine.SimulatedMachine`); a real controller, or a recorded run replayed
-under the same commands, is another implementation of the same three members.
+(:class:`~workbench.machine.SimulatedMachine`); :class:`ReplayPlant` a recorded run, replayed
+under the commands it recorded; a real controller would be another implementation of the same
+three members.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from collections.abc import Mapping
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+
+from workbench.errors import PlantError
 
 
 @runtime_checkable
@@ -55,3 +58,66 @@ class SimulatedPlant:
     def step(self, commands_mm: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
         self.last = self.machine.step(commands_mm)
         return self.last.encoder_mm
+
+
+class ReplayPlant:
+    """A recorded run as a :class:`Plant`: each batch of commands is held to the recorded ones and
+    answered with the recorded encoder positions of the same samples.
+
+    ``commands_mm``, ``encoder_mm``: axis -> (N,) mm on the control grid (``ts`` s), as a run
+    records them (:meth:`from_run`: a :class:`~workbench.feedrate.closed_loop.RunRecord`'s ``x_c``
+    and ``x_enc``). A closed loop given the same inputs replays the run to the bit, without the
+    machine; a loop whose commands differ from the recorded ones by more than ``atol_mm`` (other
+    settings, another model) stops with a :class:`~workbench.errors.PlantError` that names the
+    sample and the axis: what the machine would have done under other commands was not recorded.
+    ``reset`` starts the replay again from the first sample.
+    """
+
+    def __init__(self, commands_mm: Mapping[str, np.ndarray], encoder_mm: Mapping[str, np.ndarray], *, ts: float, atol_mm: float = 1e-9, name: str = "the recorded run"):
+        if not (np.isfinite(ts) and ts > 0):
+            raise PlantError(f"{name}: ts: expected a positive sample period (s), found {ts!r}")
+        if set(commands_mm) != set(encoder_mm) or not commands_mm:
+            raise PlantError(f"{name}: expected the same axes for the commands and the encoders, found {sorted(commands_mm)} and {sorted(encoder_mm)}")
+        self.name, self.ts, self.atol_mm = name, float(ts), float(atol_mm)
+        self._commands, self._encoders = {}, {}
+        n = None
+        for a in commands_mm:
+            for kind, v, into in (("commands", commands_mm[a], self._commands), ("encoder positions", encoder_mm[a], self._encoders)):
+                arr = np.array(v, dtype=float)  # a copy: the recording stays as it was given
+                if arr.ndim != 1 or (n is not None and arr.size != n):
+                    raise PlantError(f"{name}: axis {a} {kind}: expected a 1-D array of {n if n is not None else 'N'} samples, found shape {arr.shape}")
+                if not np.isfinite(arr).all():
+                    raise PlantError(f"{name}: axis {a} {kind}: non-finite sample at {int(np.argmin(np.isfinite(arr)))}")
+                n = arr.size
+                arr.flags.writeable = False
+                into[a] = arr
+        self.samples = int(n)
+        self._k = 0
+
+    @classmethod
+    def from_run(cls, run, *, ts: float, atol_mm: float = 1e-9) -> ReplayPlant:
+        """The replay of a closed-loop run (its commands ``x_c`` and encoders ``x_enc``, (N, 2) mm, axes x, y)."""
+        return cls({a: run.x_c[:, i] for i, a in enumerate("xy")}, {a: run.x_enc[:, i] for i, a in enumerate("xy")}, ts=ts, atol_mm=atol_mm, name=f"the recorded {run.method} run")
+
+    def reset(self, commands_mm: Mapping[str, float]) -> None:
+        if set(commands_mm) != set(self._commands):
+            raise PlantError(f"{self.name}: reset with axes {sorted(commands_mm)}, recorded {sorted(self._commands)}")
+        self._k = 0
+
+    def step(self, commands_mm: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        if set(commands_mm) != set(self._commands):
+            raise PlantError(f"{self.name}: commands for axes {sorted(commands_mm)}, recorded {sorted(self._commands)}")
+        k = self._k
+        batch = {a: np.asarray(v, dtype=float) for a, v in commands_mm.items()}
+        n = next(iter(batch.values())).size
+        if k + n > self.samples:
+            raise PlantError(f"{self.name}: it ends at sample {self.samples}; the loop asked for samples {k} to {k + n - 1}")
+        for a, c in batch.items():
+            rec = self._commands[a][k: k + n]
+            off = np.abs(c - rec) > self.atol_mm
+            if off.any() or c.shape != rec.shape:
+                i = int(np.argmax(off)) if off.any() else 0
+                raise PlantError(f"{self.name}: the commands differ from the recorded ones at sample {k + i} (axis {a}: {c.flat[i]:.9g} mm against {rec[i]:.9g} mm, "
+                                 f"beyond {self.atol_mm:g} mm): what the machine did under other commands was not recorded")  # fmt: skip
+        self._k = k + n
+        return {a: self._encoders[a][k: k + n].copy() for a in batch}
