@@ -128,7 +128,9 @@ def main() -> None:
               f"LP median {lp_med:.2f} ms, p99 {lp_p99:.2f} ms; comparison (physics + DT) {np.median([rr[1] for rr in rounds]):.0f} s wall"
               + ("" if same else "; THE ROUNDS' RUNS DIFFER"))  # fmt: skip
         print(f"  per window: compute median {wc['median']:.2f} ms, p99 {wc['p99']:.2f} ms, max {wc['max']:.2f} ms of a {window_ms:.1f} ms window "
-              f"(max {wc['max'] / window_ms:.3f} of it; windows over it: {max(rr[0].metrics['dt']['window_compute_ms']['over_window'] for rr in rounds)})")  # fmt: skip
+              f"(max {wc['max'] / window_ms:.3f} of it; windows over it: {max(rr[0].metrics['dt']['window_compute_ms']['over_window'] for rr in rounds)}); "
+              f"{m['window_compute_ms']['sequence_windows']} windows ran the planner's sequence (up to {m['window_compute_ms']['max_solves']} solves): "
+              f"{np.median([rr[0].metrics['dt']['window_compute_ms']['sequence_share'] for rr in rounds]):.0%} of the compute")  # fmt: skip
         print(f"  {'part':<40s}{'s':>8s}{'/ motion':>10s}")
         shown_rounds = []
         for cc, _, parts in rounds:

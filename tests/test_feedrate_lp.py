@@ -328,6 +328,10 @@ def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
         assert len(r.window_compute_ms) == r.p.size // 30 and np.isclose(sum(r.window_compute_ms) / 1e3, r.compute_s)
         assert wc["window_ms"] == pytest.approx(30 * spec.ts * 1e3) and wc["median"] <= wc["p99"] <= wc["max"] == pytest.approx(max(r.window_compute_ms))
         assert wc["max_over_window"] == pytest.approx(wc["max"] / wc["window_ms"]) and wc["over_window"] == sum(w > wc["window_ms"] for w in r.window_compute_ms)
+        # each window's solves add up to the run's; a window past the one-solve starts (two starts, a Newton step each) ran the sequence
+        assert sum(r.window_solves) == len(r.solve_ms) and wc["max_solves"] == max(r.window_solves)
+        assert all(seq for n, seq in zip(r.window_solves, r.window_sequence) if n > 4) and wc["sequence_windows"] == sum(r.window_sequence)
+        assert 0.0 <= wc["sequence_share"] <= 1.0
 
 
 @pytest.mark.slow
@@ -596,8 +600,9 @@ def test_warm_falls_back_to_the_tail_where_its_guess_fails():
 def test_each_windows_compute_is_held_to_the_windows_motion():
     from workbench.feedrate.compare import _window_compute
 
-    wc = _window_compute([1.0, 2.0, 100.0, 3.0], motion_ms=200.0)  # four windows of 50 ms
+    wc = _window_compute([1.0, 2.0, 100.0, 3.0], motion_ms=200.0, solves=[1, 1, 17, 2], sequence=[False, False, True, False])  # four windows of 50 ms
     assert wc["window_ms"] == 50.0 and wc["median"] == 2.5 and wc["max"] == 100.0
+    assert wc["max_solves"] == 17 and wc["sequence_windows"] == 1 and wc["sequence_share"] == pytest.approx(100.0 / 106.0)
     assert wc["max_over_window"] == 2.0 and wc["over_window"] == 1
     assert _window_compute([50.0], motion_ms=50.0)["over_window"] == 0  # as long as the window is in time
 

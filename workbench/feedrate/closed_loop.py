@@ -51,6 +51,8 @@ class RunRecord:
     solve_ms: list = field(default_factory=list)
     compute_s: float = 0.0
     window_compute_ms: list = field(default_factory=list)  # per window: the loop's compute for it (plan, commands, the twin's update, the margin; not the machine), ms
+    window_solves: list = field(default_factory=list)  # per window: the LPs its plan took
+    window_sequence: list = field(default_factory=list)  # per window: whether its plan went on to the planner's sequence (no one-solve start held)
     fallbacks: list = field(default_factory=list)
     audit_failures: list = field(default_factory=list)
     contour_exceeded: list = field(default_factory=list)  # windows whose plan exceeds the window's contour limit in prediction (committed by the past, or priced up to the tolerance)
@@ -170,7 +172,7 @@ class ClosedLoop:
         logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
         solve_ms, fallbacks, audits, exceeded = [], [], [], []
         compute = 0.0
-        window_ms = []  # per window: its compute (ms)
+        window_ms, window_solves, window_sequence = [], [], []  # per window: its compute (ms), its LP solves, whether it ran the sequence
         stopped_windows = 0
         settle = int(np.ceil(settle_s / ts / n_w))
         done_at = None
@@ -181,6 +183,7 @@ class ClosedLoop:
         health_from = {a: len(t.health_) for a, t in self.twins.items()} if self.twins is not None else {}
         for j in range(max_windows):
             t0 = time.perf_counter()
+            solves_before, sequence_before = len(solve_ms), planner.sequence_windows
             x_queued = self.path.f(queued) if self.n_ahead else None
             maps = servo.maps(x_queued) if np.isfinite(self.limits.e_max_mm) else None
             if abort:  # the contour limit cannot be met: brake to rest along the last plan
@@ -226,6 +229,8 @@ class ClosedLoop:
             spent += time.perf_counter() - t1  # the twin's update and the margin's measurement are the loop's work too
             compute += spent
             window_ms.append(spent * 1e3)
+            window_solves.append(len(solve_ms) - solves_before)
+            window_sequence.append(planner.sequence_windows > sequence_before)
             for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_win, xc_w, xe_w, xp_w)):
                 logs[k].append(v)
             p_hist = np.concatenate([p_hist, plan[:n_w]])[-3:]
@@ -284,6 +289,8 @@ class ClosedLoop:
             solve_ms=solve_ms,
             compute_s=compute,
             window_compute_ms=window_ms,
+            window_solves=window_solves,
+            window_sequence=window_sequence,
             fallbacks=fallbacks,
             audit_failures=audits,
             completed=completed,

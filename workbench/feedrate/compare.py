@@ -35,14 +35,22 @@ def _motion_span(p: np.ndarray) -> tuple[int, int]:
     return int(moving[0]), int(moving[-1] + 1)
 
 
-def _window_compute(per_window_ms, motion_ms: float) -> dict:
+def _window_compute(per_window_ms, motion_ms: float, solves=None, sequence=None) -> dict:
     """Each window's compute (ms) against the window's motion (the motion over the windows): on a
     controller that queues one window ahead, a window's plan has to be ready within one window's
-    motion (``over_window``: the windows that took longer; ``max_over_window``: the largest share)."""
+    motion (``over_window``: the windows that took longer; ``max_over_window``: the largest share).
+    With each window's LP solves and whether its plan went on to the planner's sequence:
+    ``max_solves``, ``sequence_windows`` and their share of the run's compute (``sequence_share``)."""
     w = np.asarray(per_window_ms, dtype=float)
     window_ms = motion_ms / w.size
-    return {"median": float(np.median(w)), "p99": float(np.percentile(w, 99)), "max": float(w.max()), "window_ms": window_ms,
-            "max_over_window": float(w.max() / window_ms), "over_window": int((w > window_ms).sum())}  # fmt: skip
+    out = {"median": float(np.median(w)), "p99": float(np.percentile(w, 99)), "max": float(w.max()), "window_ms": window_ms,
+           "max_over_window": float(w.max() / window_ms), "over_window": int((w > window_ms).sum())}  # fmt: skip
+    if solves is not None and len(solves) == w.size:
+        out["max_solves"] = int(np.max(solves))
+    if sequence is not None and len(sequence) == w.size:
+        seq = np.asarray(sequence, dtype=bool)
+        out.update({"sequence_windows": int(seq.sum()), "sequence_share": float(w[seq].sum() / w.sum()) if w.sum() > 0 else 0.0})
+    return out
 
 
 def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits, length_mm: float) -> dict:
@@ -74,7 +82,7 @@ def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits,
         "compute_time_s": r.compute_s,
         "motion_time_s": r.p.size * ts,
         "compute_over_motion": r.compute_s / (r.p.size * ts),
-        **({"window_compute_ms": _window_compute(r.window_compute_ms, r.p.size * ts * 1e3)} if r.window_compute_ms else {}),
+        **({"window_compute_ms": _window_compute(r.window_compute_ms, r.p.size * ts * 1e3, r.window_solves, r.window_sequence)} if r.window_compute_ms else {}),
         "feed_total_variation_mm_s": float(np.abs(np.diff(feed[sel])).sum()),
         "path_jerk_p99_m_s3": float(np.percentile(np.abs(np.diff(r.p[sel], 3)), 99) * length_mm / ts**3 / 1e3) if i1 - i0 > 3 else 0.0,
         **({"predicted_minus_measured_contour_mm": {q: float(np.percentile(-r.contour_miss_mm, v)) for q, v in (("min", 0), ("p1", 1), ("p50", 50), ("p99", 99), ("max", 100))},

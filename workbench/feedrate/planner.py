@@ -71,6 +71,7 @@ class WindowPlanner:
         if linearization not in LINEARIZATIONS:
             raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve where the plan will likely go, a Newton step where it fails, the same at the previous plan's tail, then the sequence), tail (the same at the previous plan's tail alone), cruise (the same at the entry speed held), free (the same at the free run) or sequential (the sequence alone)")
         self.linearization = linearization
+        self.sequence_windows = 0  # plans that went past the one-solve starts to the steps of the sequence
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
         self.n_w, self.n_h, self.n_rest, self.n_relin = n_w, n_w + n_tail, n_rest, n_relin
@@ -144,6 +145,7 @@ class WindowPlanner:
             q = self.direct(j, p_hist, start(), maps, solve_ms, audits, audit_every)
             if q is not None:
                 return self.monotone(q, p_hist), None
+        self.sequence_windows += 1  # the steps below run: a window the sequence may take (bench_feedrate shows their share)
         p_x = self.free_run(p_hist)  # only where the steps below run
         # step 1: linearized where the axis would go if nothing but the feed and the path's
         # acceleration limited it, in a small trust region; if that holds on the true path and the

@@ -79,7 +79,8 @@ def _compute_figure(c):
     health = getattr(dt, "twin_health", {}) if dt is not None else {}
     per_window = {m: np.asarray(c.runs[m].window_compute_ms) for m in ("physics", "dt", "oracle") if m in c.runs and getattr(c.runs[m], "window_compute_ms", None)}
     ncol = 1 + (1 if per_window else 0) + (3 if health else 0)
-    fig, axes = plt.subplots(1, ncol, figsize=(3.1 * ncol + 0.5, 2.8), squeeze=False, layout="constrained")
+    widths = [1.0] + ([1.8] if per_window else []) + ([1.0] * 3 if health else [])
+    fig, axes = plt.subplots(1, ncol, figsize=(3.1 * sum(widths) + 0.5, 2.8), squeeze=False, layout="constrained", gridspec_kw={"width_ratios": widths})
     ax = axes[0][0]
     solves = {m: np.asarray(c.runs[m].solve_ms) for m in ("physics", "dt", "oracle") if m in c.runs and c.runs[m].solve_ms}
     if solves:
@@ -102,10 +103,15 @@ def _compute_figure(c):
         window_ms = None
         for m, w in per_window.items():
             window_ms = c.runs[m].p.size * c.settings["ts_s"] * 1e3 / w.size
-            ax.plot(np.arange(1, w.size + 1) * window_ms / 1e3, w, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: median {np.median(w):.1f} ms, max {w.max():.1f}")
+            t = np.arange(1, w.size + 1) * window_ms / 1e3
+            ax.plot(t, w, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: median {np.median(w):.1f} ms, max {w.max():.1f}")
+            seq = np.asarray(getattr(c.runs[m], "window_sequence", []) or np.zeros(w.size), dtype=bool)
+            if seq.size == w.size and seq.any():  # the windows whose plan ran the planner's sequence
+                ax.plot(t[seq], w[seq], "o", ms=3, mfc="none", color=COLORS[m], label=f"{LABELS[m]}: {int(seq.sum())} windows ran the sequence, {100 * w[seq].sum() / w.sum():.0f} % of the compute")
         ax.axhline(0.05 * window_ms, color="k", ls=":", lw=0.7, label=f"0.05 of a window ({0.05 * window_ms:.1f} ms, the goal on average)")
         ax.axhline(window_ms, color="k", ls="--", lw=0.7, label=f"a window's motion ({window_ms:.0f} ms)")
         ax.set_yscale("log")
+        ax.set_ylim(top=20 * window_ms)  # room above the window's line for the legend
         ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
         ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
@@ -279,7 +285,8 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             wc = d.get("window_compute_ms")
             if wc:
                 v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most, of a {wc['window_ms']:.0f} ms window"
-                      + (f" (**{wc['over_window']} windows took longer than their motion**)" if wc["over_window"] else ""))
+                      + (f" (**{wc['over_window']} windows took longer than their motion**)" if wc["over_window"] else "")
+                      + (f"; {wc['sequence_windows']} windows ran the planner's sequence (up to {wc['max_solves']} solves), {100 * wc['sequence_share']:.0f} % of the compute" if wc.get("sequence_windows") else ""))
         verdicts.append(v + ".")
     if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
         verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it.")
@@ -297,7 +304,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         *([] if figures == "none" else [svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
         svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
         *([svg_figure(miss_fig, name="feedrate-miss", caption="The contour prediction's misses: per sample, the |ε̃| the plan predicted when it was planned minus the measured distance to the path (negative: the prediction fell short; the adaptive margin takes the largest recent shortfall off the tolerance).")] if miss_fig is not None else []),
-        svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goals: median 1 ms, p99 3 ms). Second: each window's compute (the plan, the commands, the twin's update and the margin; not the machine's simulation) along the run, against 0.05 of a window's motion (the goal on average) and a whole window's (what a controller that queues one window ahead has for it). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
+        svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goals: median 1 ms, p99 3 ms). Second: each window's compute (the plan, the commands, the twin's update and the margin; not the machine's simulation) along the run (circles: the windows whose plan ran the planner's sequence), against 0.05 of a window's motion (the goal on average) and a whole window's (what a controller that queues one window ahead has for it). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
         ]),
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []
