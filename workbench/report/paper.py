@@ -291,7 +291,9 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
     if dtm:
         said.append(
             f"**Compute**: the DT-based machining run took {dtm['compute_time_s']:.1f} s of computation for a {dtm['motion_time_s']:.1f} s run (its {dtm['cycle_time_s']:.2f} s cycle and the settling after it) "
-            f"(seed: {_seed.SEC33_COMPUTE_S_MACHINING:g} s for the whole trajectory); the LP's median solve is {dtm['lp_solve_ms']['median']:.1f} ms per window."
+            f"(seed: {_seed.SEC33_COMPUTE_S_MACHINING:g} s for the whole trajectory); the LP's median solve is {dtm['lp_solve_ms']['median']:.1f} ms per window"
+            + (f", and its slowest window took {dtm['window_compute_ms']['max']:.0f} ms of compute for {dtm['window_compute_ms']['window_ms']:.0f} ms of motion "
+               f"({'none' if not dtm['window_compute_ms']['over_window'] else dtm['window_compute_ms']['over_window']} of its windows longer than their motion)." if dtm.get("window_compute_ms") else ".")
         )
     if sweep:
         pts = _sweep_points(sweep)
