@@ -121,13 +121,13 @@ def main() -> None:
         windows = r.p.size // 30
         lp_med = np.median([rr[0].metrics["dt"]["lp_solve_ms"]["median"] for rr in rounds])
         lp_p99 = np.median([rr[0].metrics["dt"]["lp_solve_ms"]["p99"] for rr in rounds])
-        wc = {q: np.median([rr[0].metrics["dt"]["window_compute_ms"][q] for rr in rounds]) for q in ("median", "p99", "max")}
+        wc = {q: np.median([rr[0].metrics["dt"]["window_compute_ms"][q] for rr in rounds]) for q in ("median", "p99", "max", "first")}
         window_ms = m["window_compute_ms"]["window_ms"]
         print(f"\n{form:18s} {sc:10s} {m['cycle_time_s']:.2f} s cycle, {m['tolerance_violation_samples']} samples over, max {m['max_contour_error_mm'] * 1e3:.0f} µm; "
               f"{m['lp_solve_ms']['solves']} solves in {windows} windows ({m['lp_solve_ms']['solves'] / windows:.1f} per window); "
               f"LP median {lp_med:.2f} ms, p99 {lp_p99:.2f} ms; comparison (physics + DT) {np.median([rr[1] for rr in rounds]):.0f} s wall"
               + ("" if same else "; THE ROUNDS' RUNS DIFFER"))  # fmt: skip
-        print(f"  per window: compute median {wc['median']:.2f} ms, p99 {wc['p99']:.2f} ms, max {wc['max']:.2f} ms of a {window_ms:.1f} ms window "
+        print(f"  per window: compute median {wc['median']:.2f} ms, p99 {wc['p99']:.2f} ms, max {wc['max']:.2f} ms (the first {wc['first']:.2f} ms) of a {window_ms:.1f} ms window "
               f"(max {wc['max'] / window_ms:.3f} of it; windows over it: {max(rr[0].metrics['dt']['window_compute_ms']['over_window'] for rr in rounds)}); "
               f"{m['window_compute_ms']['sequence_windows']} windows ran the planner's sequence (up to {m['window_compute_ms']['max_solves']} solves): "
               f"{np.median([rr[0].metrics['dt']['window_compute_ms']['sequence_share'] for rr in rounds]):.0%} of the compute")  # fmt: skip

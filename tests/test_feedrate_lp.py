@@ -601,7 +601,8 @@ def test_each_windows_compute_is_held_to_the_windows_motion():
     from workbench.feedrate.compare import _window_compute
 
     wc = _window_compute([1.0, 2.0, 100.0, 3.0], motion_ms=200.0, solves=[1, 1, 17, 2], sequence=[False, False, True, False])  # four windows of 50 ms
-    assert wc["window_ms"] == 50.0 and wc["median"] == 2.5 and wc["max"] == 100.0
+    assert wc["window_ms"] == 50.0 and wc["median"] == 2.5 and wc["max"] == 100.0 and wc["first"] == 1.0
+    assert _window_compute([], motion_ms=0.0) == {}
     assert wc["max_solves"] == 17 and wc["sequence_windows"] == 1 and wc["sequence_share"] == pytest.approx(100.0 / 106.0)
     assert wc["max_over_window"] == 2.0 and wc["over_window"] == 1
     assert _window_compute([50.0], motion_ms=50.0)["over_window"] == 0  # as long as the window is in time
@@ -630,18 +631,73 @@ def test_a_recorded_run_replayed_under_its_own_commands_gives_the_same_run_and_o
     for k in ("p", "x_d", "x_c", "x_enc", "x_pred"):
         assert np.array_equal(getattr(again, k), getattr(real, k)), k
     assert again.completed and len(again.solve_ms) == len(real.solve_ms)
-    kept = real.x_c.copy()
     other = ClosedLoop(path, _models(spec), plant=ReplayPlant.from_run(real, ts=spec.ts), limits=Limits(20.0, 1000.0, e_max_mm=0.05), twins=copy.deepcopy(twins))
-    with pytest.raises(PlantError, match=r"the recorded dt run: the commands differ from the recorded ones at sample \d+ \(axis [xy]: .* mm against .* mm, beyond 1e-09 mm\)"):
+    with pytest.raises(PlantError, match=r"the recorded dt run: the commands differ from the recorded ones at sample \d+ \(axis [xy]: .* mm against .* mm, [+-]\S+ mm off, beyond 1e-09 mm\)"):
         other.run("dt", max_windows=400)
-    assert np.array_equal(real.x_c, kept)
-    # past its end, and recordings it cannot replay
-    short = ReplayPlant({"x": [0.0, 0.1], "y": [0.0, 0.0]}, {"x": [0.0, 0.05], "y": [0.0, 0.0]}, ts=spec.ts)
-    short.reset({"x": 0.0, "y": 0.0})
-    assert short.step({"x": np.array([0.0]), "y": np.array([0.0])})["x"].tolist() == [0.0]
-    with pytest.raises(PlantError, match="it ends at sample 2; the loop asked for samples 1 to 2"):
-        short.step({"x": np.zeros(2), "y": np.zeros(2)})
+    with pytest.raises(PlantError, match="ts 0.001 s, but the run was recorded every 0.002 s"):
+        ReplayPlant.from_run(real, ts=0.001)
+    assert ReplayPlant.from_run(real).ts == spec.ts  # the run's own
+
+
+def test_a_replay_keeps_its_recording_and_refuses_batches_it_cannot_answer():
+    from workbench.errors import PlantError
+    from workbench.feedrate.plant import ReplayPlant
+
+    cmd, enc = {"x": np.array([0.0, 0.1, 0.2]), "y": np.zeros(3)}, {"x": np.array([0.0, 0.05, 0.15]), "y": np.zeros(3)}
+    plant = ReplayPlant(cmd, enc, ts=0.002)
+    cmd["x"][1], enc["x"][1] = 9.0, 9.0  # the caller's arrays change: the replay does not
+    out = plant.step({"x": np.array([0.0, 0.1]), "y": np.zeros(2)})
+    assert out["x"].tolist() == [0.0, 0.05]
+    out["x"][0] = 7.0  # nor when what it returned is written to
+    plant.reset({"x": 0.0, "y": 0.0})  # from the first sample again
+    assert plant.step({"x": np.array([0.0, 0.1, 0.2]), "y": np.zeros(3)})["x"].tolist() == [0.0, 0.05, 0.15]
+    plant.reset({"x": 0.0, "y": 0.0})
+    with pytest.raises(PlantError, match=r"at sample 1 \(axis x: nan mm against 0.1 mm"):  # NaN commands differ
+        plant.step({"x": np.array([0.0, np.nan]), "y": np.zeros(2)})
+    with pytest.raises(PlantError, match=r"at sample 0 \(axis x: 1e-06 mm against 0 mm, \+1e-06 mm off, beyond 1e-09 mm\)"):
+        plant.step({"x": np.array([1e-6]), "y": np.zeros(1)})
+    with pytest.raises(PlantError, match=r"axis y: expected a 1-D batch of 2 commands \(as axis x\), found shape \(3,\)"):
+        plant.step({"x": np.zeros(2), "y": np.zeros(3)})
+    with pytest.raises(PlantError, match=r"axis x: expected a 1-D batch of 3 commands \(as axis x\), found shape \(3, 1\)"):
+        plant.step({"x": np.zeros((3, 1)), "y": np.zeros(3)})
+    with pytest.raises(PlantError, match="commands for axes"):
+        plant.step({"x": np.zeros(1)})
+    plant.step({"x": np.array([0.0, 0.1]), "y": np.zeros(2)})
+    with pytest.raises(PlantError, match=r"it has 3 samples \(0 to 2\); the loop asked for samples 2 to 3"):
+        plant.step({"x": np.zeros(2), "y": np.zeros(2)})
+    # recordings and settings it cannot replay with
     with pytest.raises(PlantError, match="axis y encoder positions: non-finite sample at 1"):
-        ReplayPlant({"x": [0.0, 0.1], "y": [0.0, 0.0]}, {"x": [0.0, 0.05], "y": [0.0, np.nan]}, ts=spec.ts)
+        ReplayPlant({"x": [0.0, 0.1], "y": [0.0, 0.0]}, {"x": [0.0, 0.05], "y": [0.0, np.nan]}, ts=0.002)
     with pytest.raises(PlantError, match="expected the same axes"):
-        ReplayPlant({"x": [0.0]}, {"y": [0.0]}, ts=spec.ts)
+        ReplayPlant({"x": [0.0]}, {"y": [0.0]}, ts=0.002)
+    with pytest.raises(PlantError, match="no axes"):
+        ReplayPlant({}, {}, ts=0.002)
+    with pytest.raises(PlantError, match=r"axis x encoder positions: expected a 1-D array of 2 samples, found shape \(3,\)"):
+        ReplayPlant({"x": [0.0, 0.1]}, {"x": [0.0, 0.05, 0.1]}, ts=0.002)
+    for bad in (None, "0.002", 0.0, -1.0, np.nan):
+        with pytest.raises(PlantError, match="ts: expected a positive sample period"):
+            ReplayPlant({"x": [0.0]}, {"x": [0.0]}, ts=bad)
+    for bad in (-1e-9, np.nan, "0"):
+        with pytest.raises(PlantError, match="atol_mm: expected a tolerance >= 0 mm"):
+            ReplayPlant({"x": [0.0]}, {"x": [0.0]}, ts=0.002, atol_mm=bad)
+
+
+def test_the_sequence_windows_are_those_whose_one_solve_starts_all_failed(spec):
+    """``window_sequence`` marks exactly the windows whose plan went past the one-solve starts: every
+    window of the sequential linearization, none on a straight line at the warm guess (one solve a
+    window there, tests above), and the marked windows hold every window of more than four solves."""
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.plant import SimulatedPlant
+
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    for path, lin, expect in ((line(20.0), "sequential", "all"), (line(20.0), "warm", "none"), (square(10.0), "warm", "some")):
+        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=lin).run("physics", max_windows=400)
+        seq = np.asarray(r.window_sequence)
+        assert seq.size == len(r.window_compute_ms) == r.p.size // 30 and sum(r.window_solves) == len(r.solve_ms)
+        if expect == "all":
+            assert seq.all()
+        elif expect == "none":
+            assert not seq.any() and max(r.window_solves) == 1
+        else:
+            assert 0 < seq.sum() < seq.size and all(seq[np.asarray(r.window_solves) > 4])
+            assert not seq[np.asarray(r.window_solves) <= 1].any()  # one solve: the guess held

@@ -39,11 +39,15 @@ def _window_compute(per_window_ms, motion_ms: float, solves=None, sequence=None)
     """Each window's compute (ms) against the window's motion (the motion over the windows): on a
     controller that queues one window ahead, a window's plan has to be ready within one window's
     motion (``over_window``: the windows that took longer; ``max_over_window``: the largest share).
+    ``first``: the first window's (it pays for what a process does once: it can be the slowest).
     With each window's LP solves and whether its plan went on to the planner's sequence:
-    ``max_solves``, ``sequence_windows`` and their share of the run's compute (``sequence_share``)."""
+    ``max_solves``, ``sequence_windows`` and their share of the run's compute (``sequence_share``).
+    No windows: ``{}``."""
     w = np.asarray(per_window_ms, dtype=float)
+    if w.size == 0:
+        return {}
     window_ms = motion_ms / w.size
-    out = {"median": float(np.median(w)), "p99": float(np.percentile(w, 99)), "max": float(w.max()), "window_ms": window_ms,
+    out = {"median": float(np.median(w)), "p99": float(np.percentile(w, 99)), "max": float(w.max()), "first": float(w[0]), "window_ms": window_ms,
            "max_over_window": float(w.max() / window_ms), "over_window": int((w > window_ms).sum())}  # fmt: skip
     if solves is not None and len(solves) == w.size:
         out["max_solves"] = int(np.max(solves))

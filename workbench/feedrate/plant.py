@@ -66,17 +66,23 @@ class ReplayPlant:
 
     ``commands_mm``, ``encoder_mm``: axis -> (N,) mm on the control grid (``ts`` s), as a run
     records them (:meth:`from_run`: a :class:`~workbench.feedrate.closed_loop.RunRecord`'s ``x_c``
-    and ``x_enc``). A closed loop given the same inputs replays the run to the bit, without the
-    machine; a loop whose commands differ from the recorded ones by more than ``atol_mm`` (other
-    settings, another model) stops with a :class:`~workbench.errors.PlantError` that names the
-    sample and the axis: what the machine would have done under other commands was not recorded.
-    ``reset`` starts the replay again from the first sample.
+    and ``x_enc``), copied (the caller's arrays are never touched, nor the copies by what
+    :meth:`step` returns). A closed loop given the same inputs replays the run to the bit, without
+    the machine; a loop whose commands differ from the recorded ones by more than ``atol_mm``
+    (other settings, another model) stops with a :class:`~workbench.errors.PlantError` that names
+    the sample and the axis: what the machine would have done under other commands was not
+    recorded. ``reset`` starts the replay again from the first sample (the held commands it is
+    given are not checked: a run's rest command is not in its record).
     """
 
     def __init__(self, commands_mm: Mapping[str, np.ndarray], encoder_mm: Mapping[str, np.ndarray], *, ts: float, atol_mm: float = 1e-9, name: str = "the recorded run"):
-        if not (np.isfinite(ts) and ts > 0):
+        if isinstance(ts, bool) or not isinstance(ts, (int, float, np.floating, np.integer)) or not (np.isfinite(ts) and ts > 0):
             raise PlantError(f"{name}: ts: expected a positive sample period (s), found {ts!r}")
-        if set(commands_mm) != set(encoder_mm) or not commands_mm:
+        if isinstance(atol_mm, bool) or not isinstance(atol_mm, (int, float, np.floating, np.integer)) or not (np.isfinite(atol_mm) and atol_mm >= 0):
+            raise PlantError(f"{name}: atol_mm: expected a tolerance >= 0 mm, found {atol_mm!r}")
+        if not commands_mm or not encoder_mm:
+            raise PlantError(f"{name}: no axes (commands for {sorted(commands_mm)}, encoders for {sorted(encoder_mm)})")
+        if set(commands_mm) != set(encoder_mm):
             raise PlantError(f"{name}: expected the same axes for the commands and the encoders, found {sorted(commands_mm)} and {sorted(encoder_mm)}")
         self.name, self.ts, self.atol_mm = name, float(ts), float(atol_mm)
         self._commands, self._encoders = {}, {}
@@ -84,8 +90,8 @@ class ReplayPlant:
         for a in commands_mm:
             for kind, v, into in (("commands", commands_mm[a], self._commands), ("encoder positions", encoder_mm[a], self._encoders)):
                 arr = np.array(v, dtype=float)  # a copy: the recording stays as it was given
-                if arr.ndim != 1 or (n is not None and arr.size != n):
-                    raise PlantError(f"{name}: axis {a} {kind}: expected a 1-D array of {n if n is not None else 'N'} samples, found shape {arr.shape}")
+                if arr.ndim != 1 or arr.size == 0 or (n is not None and arr.size != n):
+                    raise PlantError(f"{name}: axis {a} {kind}: expected a 1-D array of {n if n is not None else 'one or more'} samples, found shape {arr.shape}")
                 if not np.isfinite(arr).all():
                     raise PlantError(f"{name}: axis {a} {kind}: non-finite sample at {int(np.argmin(np.isfinite(arr)))}")
                 n = arr.size
@@ -95,8 +101,17 @@ class ReplayPlant:
         self._k = 0
 
     @classmethod
-    def from_run(cls, run, *, ts: float, atol_mm: float = 1e-9) -> ReplayPlant:
-        """The replay of a closed-loop run (its commands ``x_c`` and encoders ``x_enc``, (N, 2) mm, axes x, y)."""
+    def from_run(cls, run, *, ts: float | None = None, atol_mm: float = 1e-9) -> ReplayPlant:
+        """The replay of a closed-loop run (its commands ``x_c`` and encoders ``x_enc``, (N, 2) mm,
+        axes x, y); ``ts``: the run's own (``t_s``) unless given, and then held to it."""
+        t = np.asarray(run.t_s, dtype=float)
+        own = float(t[1] - t[0]) if t.size > 1 else None
+        if ts is None:
+            if own is None:
+                raise PlantError(f"the recorded {run.method} run: its sample period cannot be read off {t.size} sample(s); give ts")
+            ts = own
+        elif own is not None and not np.isclose(ts, own, rtol=1e-9, atol=0.0):
+            raise PlantError(f"the recorded {run.method} run: ts {ts!r} s, but the run was recorded every {own:g} s")
         return cls({a: run.x_c[:, i] for i, a in enumerate("xy")}, {a: run.x_enc[:, i] for i, a in enumerate("xy")}, ts=ts, atol_mm=atol_mm, name=f"the recorded {run.method} run")
 
     def reset(self, commands_mm: Mapping[str, float]) -> None:
@@ -109,15 +124,19 @@ class ReplayPlant:
             raise PlantError(f"{self.name}: commands for axes {sorted(commands_mm)}, recorded {sorted(self._commands)}")
         k = self._k
         batch = {a: np.asarray(v, dtype=float) for a, v in commands_mm.items()}
-        n = next(iter(batch.values())).size
+        first = next(iter(batch))
+        n = batch[first].size
+        for a, c in batch.items():  # one 1-D batch of the same length per axis, before any comparison
+            if c.ndim != 1 or c.size != n:
+                raise PlantError(f"{self.name}: axis {a}: expected a 1-D batch of {n} commands (as axis {first}), found shape {c.shape}")
         if k + n > self.samples:
-            raise PlantError(f"{self.name}: it ends at sample {self.samples}; the loop asked for samples {k} to {k + n - 1}")
+            raise PlantError(f"{self.name}: it has {self.samples} samples (0 to {self.samples - 1}); the loop asked for samples {k} to {k + n - 1}")
         for a, c in batch.items():
             rec = self._commands[a][k: k + n]
-            off = np.abs(c - rec) > self.atol_mm
-            if off.any() or c.shape != rec.shape:
-                i = int(np.argmax(off)) if off.any() else 0
-                raise PlantError(f"{self.name}: the commands differ from the recorded ones at sample {k + i} (axis {a}: {c.flat[i]:.9g} mm against {rec[i]:.9g} mm, "
-                                 f"beyond {self.atol_mm:g} mm): what the machine did under other commands was not recorded")  # fmt: skip
+            off = ~(np.abs(c - rec) <= self.atol_mm)  # NaN commands differ too
+            if off.any():
+                i = int(np.argmax(off))
+                raise PlantError(f"{self.name}: the commands differ from the recorded ones at sample {k + i} (axis {a}: {c[i]:.9g} mm against {rec[i]:.9g} mm, "
+                                 f"{c[i] - rec[i]:+.3g} mm off, beyond {self.atol_mm:g} mm): what the machine did under other commands was not recorded")  # fmt: skip
         self._k = k + n
         return {a: self._encoders[a][k: k + n].copy() for a in batch}

@@ -68,7 +68,9 @@ def _figures(c):
 
 
 def _compute_figure(c):
-    """LP solve times (histogram per method) and, for the DT-based run, the twin's health after each window."""
+    """LP solve times (histogram per method), each window's compute along the run (per method, the
+    windows that ran the planner's sequence marked) and, for the DT-based run, the twin's health
+    after each window."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -105,7 +107,7 @@ def _compute_figure(c):
             window_ms = c.runs[m].p.size * c.settings["ts_s"] * 1e3 / w.size
             t = np.arange(1, w.size + 1) * window_ms / 1e3
             ax.plot(t, w, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: median {np.median(w):.1f} ms, max {w.max():.1f}")
-            seq = np.asarray(getattr(c.runs[m], "window_sequence", []) or np.zeros(w.size), dtype=bool)
+            seq = np.asarray(getattr(c.runs[m], "window_sequence", None) if getattr(c.runs[m], "window_sequence", None) is not None else [], dtype=bool)
             if seq.size == w.size and seq.any():  # the windows whose plan ran the planner's sequence
                 ax.plot(t[seq], w[seq], "o", ms=3, mfc="none", color=COLORS[m], label=f"{LABELS[m]}: {int(seq.sum())} windows ran the sequence, {100 * w[seq].sum() / w.sum():.0f} % of the compute")
         ax.axhline(0.05 * window_ms, color="k", ls=":", lw=0.7, label=f"0.05 of a window ({0.05 * window_ms:.1f} ms, the goal on average)")
@@ -133,6 +135,14 @@ def _compute_figure(c):
             a_.grid(True, lw=0.3)
             a_.legend(fontsize=6)
     return fig
+
+
+def _compute_caption(c) -> str:
+    """The compute figure's caption, its panels as :func:`_compute_figure` draws them."""
+    per_window = any(getattr(c.runs[m], "window_compute_ms", None) for m in ("physics", "dt", "oracle") if m in c.runs)
+    return ("Left: the distribution of the LP's solve times per window (log scale; the goals: median 1 ms, p99 3 ms)."
+            + (" Second: each window's compute (the plan, the commands, the twin's update and the margin; not the machine's simulation) along the run (circles: the windows whose plan ran the planner's sequence), against 0.05 of a window's motion (the goal on average) and a whole window's (what a controller that queues one window ahead has for it)." if per_window else "")
+            + " Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis.")
 
 
 def _miss_figure(c):
@@ -284,7 +294,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             v += f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05), LP median {d['lp_solve_ms']['median']:.1f} ms and p99 {d['lp_solve_ms']['p99']:.1f} ms (goals 1 and 3 ms)"
             wc = d.get("window_compute_ms")
             if wc:
-                v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most, of a {wc['window_ms']:.0f} ms window"
+                v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most" + (f" (the first {wc['first']:.1f} ms)" if "first" in wc else "") + f", of a {wc['window_ms']:.0f} ms window"
                       + (f" (**{wc['over_window']} windows took longer than their motion**)" if wc["over_window"] else "")
                       + (f"; {wc['sequence_windows']} windows ran the planner's sequence (up to {wc['max_solves']} solves), {100 * wc['sequence_share']:.0f} % of the compute" if wc.get("sequence_windows") else ""))
         verdicts.append(v + ".")
@@ -304,7 +314,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         *([] if figures == "none" else [svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
         svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
         *([svg_figure(miss_fig, name="feedrate-miss", caption="The contour prediction's misses: per sample, the |ε̃| the plan predicted when it was planned minus the measured distance to the path (negative: the prediction fell short; the adaptive margin takes the largest recent shortfall off the tolerance).")] if miss_fig is not None else []),
-        svg_figure(_compute_figure(c), name="feedrate-compute", caption="Left: the distribution of the LP's solve times per window (log scale; the goals: median 1 ms, p99 3 ms). Second: each window's compute (the plan, the commands, the twin's update and the margin; not the machine's simulation) along the run (circles: the windows whose plan ran the planner's sequence), against 0.05 of a window's motion (the goal on average) and a whole window's (what a controller that queues one window ahead has for it). Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis."),
+        svg_figure(_compute_figure(c), name="feedrate-compute", caption=_compute_caption(c)),
         ]),
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []

@@ -49,6 +49,7 @@ def results_block(metrics: dict) -> str:
         wc = r["dt"].get("window_compute_ms")
         if wc:
             windows.append(f"{sc} {wc['max']:.0f} ms")
+            window_ms = wc["window_ms"]
     seed = [mm.get(k) for k in ("seed_margin_report", "seed_margin_machining_report")]
     out = ["\n".join(lines), ""]
     if all(seed):
@@ -58,7 +59,7 @@ def results_block(metrics: dict) -> str:
             + "."
         )
     out.append(f"DT-based compute / motion (this 2-core machine, goal 0.05): {', '.join(compute)}; its window LP's median solve {lp['median']:.2f} ms (machining)"
-               + (f"; its slowest window's compute {', '.join(windows)} of a {wc['window_ms']:.0f} ms window." if windows else "."))
+               + (f"; its slowest window's compute {', '.join(windows)} of a {window_ms:.0f} ms window." if windows else "."))
     return "\n".join(out)
 
 
