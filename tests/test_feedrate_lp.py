@@ -214,6 +214,28 @@ def test_spline_lp_is_close_to_the_per_sample_lp():
         assert progress > 10 * vs
 
 
+def test_the_window_lps_hold_their_solver_from_the_start_and_copy_it_cold():
+    """HiGHS is started with the LP (not in the first window's solve, which would pay 20-30 ms of
+    import and start-up within its deadline); a copied or pickled LP gets a HiGHS of its own that
+    starts cold, and solves as the original did from cold."""
+    import copy
+    import pickle
+
+    path = Circle(20.0)
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+    rng = np.random.default_rng(4)
+    datas = [_window(path, 60, p0, rng, True) for p0 in (0.2, 0.21)]
+    for cls in (MatrixLP, SplineLP):
+        lp = cls(60, ts=TS, length_mm=path.length_mm, limits=lim, smoothing=3.0)
+        assert lp._highs.h is not None and lp._highs.basis is None
+        fresh = [copy.deepcopy(lp), pickle.loads(pickle.dumps(lp))]
+        first = lp.solve(datas[0])
+        assert lp._highs.basis is not None
+        for other in fresh + [copy.deepcopy(lp)]:  # copied after a solve too: cold, its own HiGHS
+            assert other._highs.h is not lp._highs.h and other._highs.basis is None
+            assert np.array_equal(other.solve(datas[0]).p, first.p)
+
+
 def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant

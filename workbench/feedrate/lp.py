@@ -354,15 +354,21 @@ class _WarmHighs:
     the slowest solves of a run (40-130 iterations)."""
 
     def __init__(self):
-        self.h = None
+        # built now, with the model that holds it: importing highspy and starting HiGHS take
+        # 20-30 ms, which the first window of a run would otherwise pay within its deadline
+        self.h = _quiet_highs()
         self.basis = None
+
+    def __getstate__(self) -> dict:  # copied or pickled: a HiGHS of its own, starting cold
+        return {}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__()
 
     def solve(self, cost, col_lo, col_up, row_lo, row_up, indptr, indices, values, n_out: int) -> tuple[str, np.ndarray | None]:
         """``("optimal", the first n_out columns' values)`` or ``(HiGHS's status in words, None)``."""
         import highspy
 
-        if self.h is None:
-            self.h = _quiet_highs()
         h = self.h
 
         def load():
