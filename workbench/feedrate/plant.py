@@ -60,6 +60,11 @@ class SimulatedPlant:
         return self.last.encoder_mm
 
 
+def _is_number(v) -> bool:
+    """A finite real number (not a bool, a string or None)."""
+    return not isinstance(v, bool) and isinstance(v, (int, float, np.floating, np.integer)) and bool(np.isfinite(v))
+
+
 class ReplayPlant:
     """A recorded run as a :class:`Plant`: each batch of commands is held to the recorded ones and
     answered with the recorded encoder positions of the same samples.
@@ -76,9 +81,9 @@ class ReplayPlant:
     """
 
     def __init__(self, commands_mm: Mapping[str, np.ndarray], encoder_mm: Mapping[str, np.ndarray], *, ts: float, atol_mm: float = 1e-9, name: str = "the recorded run"):
-        if isinstance(ts, bool) or not isinstance(ts, (int, float, np.floating, np.integer)) or not (np.isfinite(ts) and ts > 0):
+        if not (_is_number(ts) and ts > 0):
             raise PlantError(f"{name}: ts: expected a positive sample period (s), found {ts!r}")
-        if isinstance(atol_mm, bool) or not isinstance(atol_mm, (int, float, np.floating, np.integer)) or not (np.isfinite(atol_mm) and atol_mm >= 0):
+        if not (_is_number(atol_mm) and atol_mm >= 0):
             raise PlantError(f"{name}: atol_mm: expected a tolerance >= 0 mm, found {atol_mm!r}")
         if not commands_mm or not encoder_mm:
             raise PlantError(f"{name}: no axes (commands for {sorted(commands_mm)}, encoders for {sorted(encoder_mm)})")

@@ -79,7 +79,7 @@ def _compute_figure(c):
 
     dt = c.runs.get("dt")
     health = getattr(dt, "twin_health", {}) if dt is not None else {}
-    per_window = {m: np.asarray(c.runs[m].window_compute_ms) for m in ("physics", "dt", "oracle") if m in c.runs and getattr(c.runs[m], "window_compute_ms", None)}
+    per_window = _per_window(c)
     ncol = 1 + (1 if per_window else 0) + (3 if health else 0)
     widths = [1.0] + ([1.8] if per_window else []) + ([1.0] * 3 if health else [])
     fig, axes = plt.subplots(1, ncol, figsize=(3.1 * sum(widths) + 0.5, 2.8), squeeze=False, layout="constrained", gridspec_kw={"width_ratios": widths})
@@ -102,12 +102,10 @@ def _compute_figure(c):
     ax.grid(True, lw=0.3)
     if per_window:  # each window's compute against its motion (a controller queuing one window ahead has that long)
         ax = axes[0][1]
-        window_ms = None
-        for m, w in per_window.items():
-            window_ms = c.runs[m].p.size * c.settings["ts_s"] * 1e3 / w.size
+        for m, (w, seq) in per_window.items():
+            window_ms = c.runs[m].p.size * c.settings["ts_s"] * 1e3 / w.size  # (the same for every method: n_w samples)
             t = np.arange(1, w.size + 1) * window_ms / 1e3
             ax.plot(t, w, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: median {np.median(w):.1f} ms, max {w.max():.1f}")
-            seq = np.asarray(getattr(c.runs[m], "window_sequence", None) if getattr(c.runs[m], "window_sequence", None) is not None else [], dtype=bool)
             if seq.size == w.size and seq.any():  # the windows whose plan ran the planner's sequence
                 ax.plot(t[seq], w[seq], "o", ms=3, mfc="none", color=COLORS[m], label=f"{LABELS[m]}: {int(seq.sum())} windows ran the sequence, {100 * w[seq].sum() / w.sum():.0f} % of the compute")
         ax.axhline(0.05 * window_ms, color="k", ls=":", lw=0.7, label=f"0.05 of a window ({0.05 * window_ms:.1f} ms, the goal on average)")
@@ -137,9 +135,16 @@ def _compute_figure(c):
     return fig
 
 
+def _per_window(c) -> dict:
+    """method -> (each window's compute (ms), whether its plan ran the planner's sequence) of the
+    optimizing runs that recorded them (runs from before they were recorded: none)."""
+    return {m: (np.asarray(c.runs[m].window_compute_ms), np.asarray(getattr(c.runs[m], "window_sequence", []), dtype=bool))
+            for m in ("physics", "dt", "oracle") if m in c.runs and getattr(c.runs[m], "window_compute_ms", None)}  # fmt: skip
+
+
 def _compute_caption(c) -> str:
     """The compute figure's caption, its panels as :func:`_compute_figure` draws them."""
-    per_window = any(getattr(c.runs[m], "window_compute_ms", None) for m in ("physics", "dt", "oracle") if m in c.runs)
+    per_window = _per_window(c)
     return ("Left: the distribution of the LP's solve times per window (log scale; the goals: median 1 ms, p99 3 ms)."
             + (" Second: each window's compute (the plan, the commands, the twin's update and the margin; not the machine's simulation) along the run (circles: the windows whose plan ran the planner's sequence), against 0.05 of a window's motion (the goal on average) and a whole window's (what a controller that queues one window ahead has for it)." if per_window else "")
             + " Right: the DT-based run's twin after each window it learned from: the a-priori innovation RMS, the conditioning and the trace of the RLS covariance P, per axis.")
