@@ -11,6 +11,10 @@ variation (DT / physics-based, and each in mm/s: the ratio moves with either), a
 - DT-based cycle time <= 1.05 x the oracle's;
 - physics-based violates the tolerance (information: the seed's pattern).
 
+Then the DT run's compute per machine and scenario (issue 18): compute / motion, solves per
+window, the LP's median, the slowest window against its motion, the windows over it (timed with
+``--jobs`` cases at a time, as the main job runs two steps at a time: slower than alone).
+
 With ``--true-c``, as information: the physics-based plan whose C (LPFBS) and prediction both come
 from the machine's true linear dynamics (what a perfect identification would buy).
 
@@ -150,6 +154,35 @@ def main() -> None:
             tv = [r["metrics"]["dt"]["feed_total_variation_mm_s"] / r["metrics"]["physics"]["feed_total_variation_mm_s"] for r in rs]
             cyc = [r["metrics"]["dt"]["cycle_time_s"] for r in rs]
             print(f"{sc}: DT feed TV / physics median {np.median(tv):.2f} (range {min(tv):.2f}-{max(tv):.2f}), DT cycle time median {np.median(cyc):.2f} s")
+    print_compute(results, args.jobs)
+
+
+def print_compute(results: list, jobs: int) -> None:
+    """The DT run's compute per machine and scenario (over the seeds): compute / motion, LP solves
+    and their median time, and each window's compute against its motion (a controller that queues
+    one window ahead has one window's motion to plan the next): the slowest window, the windows
+    that took longer than their motion, the windows that ran the planner's sequence."""
+    print(f"DT compute ({jobs} cases at a time: timed while the other processes run; issue 18's goals: compute / motion <= 0.05, LP median <= 1 ms, no window over its motion)")
+    head = f"{'machine':10s} {'scenario':10s} | {'compute / motion':>22s} | {'solves / window':>15s} | {'LP median ms':>12s} | {'slowest window ms (share)':>25s} | {'over':>4s} | {'sequence':>8s}"
+    print(head)
+    print("-" * len(head))
+    groups: dict = {}
+    for r in results:
+        groups.setdefault((r["machine"], r["scenario"]), []).append(r["metrics"]["dt"])
+    for (mc, sc), ms in groups.items():
+        cm = [m["compute_over_motion"] for m in ms]
+        wc = [m["window_compute_ms"] for m in ms]
+        windows = sum(round(m["motion_time_s"] * 1e3 / w["window_ms"]) for m, w in zip(ms, wc))
+        solves = sum(m["lp_solve_ms"]["solves"] for m in ms)
+        slow = max(wc, key=lambda w: w["max"])
+        ratio, window = f"{np.median(cm):.3f} ({min(cm):.3f}-{max(cm):.3f})", f"{slow['max']:.1f} ({slow['max_over_window']:.2f})"
+        print(f"{mc:10s} {sc:10s} | {ratio:>22s} | {solves / windows:15.2f} | {np.median([m['lp_solve_ms']['median'] for m in ms]):12.2f} | "
+              f"{window:>25s} | {sum(w['over_window'] for w in wc):4d} | {sum(w.get('sequence_windows', 0) for w in wc):8d}")  # fmt: skip
+    wc = [r["metrics"]["dt"]["window_compute_ms"] for r in results]
+    cm = [r["metrics"]["dt"]["compute_over_motion"] for r in results]
+    slow = max(wc, key=lambda w: w["max"])
+    print(f"dt compute: compute / motion median {np.median(cm):.3f} (range {min(cm):.3f}-{max(cm):.3f}) over {len(results)} runs; "
+          f"the slowest window {slow['max']:.1f} ms ({slow['max_over_window']:.2f} of its motion); windows longer than their motion: {sum(w['over_window'] for w in wc)}")
 
 
 if __name__ == "__main__":
