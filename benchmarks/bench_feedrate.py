@@ -22,7 +22,12 @@ solves per window) or at the previous plan's tail held at its end (``tail``, the
   by ``MatrixLP`` and the per-sample cvxpy model: median / p99 solve time and the largest difference
   of the optima (in samples of travel at the feed limit).
 
-Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/warm,spline/tail,samples/sequential] [--repeat 3]
+- ``--deadline-ms D``: also each pair with a deadline of D ms for each window's plan (a real
+  controller's: past it the planner's sequence stops at the first plan of its own that holds; see
+  ``workbench/feedrate/planner.py``); those runs depend on the machine's speed, so the rounds'
+  cycle times and samples over are printed as ranges.
+
+Run:  python benchmarks/bench_feedrate.py [--scenarios air,machining] [--forms spline/warm,spline/tail,samples/sequential] [--repeat 3] [--deadline-ms 30]
 """
 
 from __future__ import annotations
@@ -88,6 +93,7 @@ def main() -> None:
     ap.add_argument("--forms", default="spline/warm,spline/tail,spline/cruise,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / warm, tail, cruise, free or sequential)")
     ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
     ap.add_argument("--repeat", type=int, default=3, help="rounds over every pair (times: medians over the rounds; this machine's speed drifts between runs)")
+    ap.add_argument("--deadline-ms", type=float, default=None, help="also each pair with this deadline for each window's plan (ClosedLoop(deadline_ms=...): a real controller's; its runs depend on the machine's speed)")
     args = ap.parse_args()
 
     from workbench.feedrate.compare import run_comparison
@@ -105,12 +111,15 @@ def main() -> None:
     for k in range(args.repeat):  # rounds over every pair in turn, so that a drift of the machine's speed meets them all
         for fl in args.forms.split(","):
             form, lin = fl.split("/") if "/" in fl else (fl, "sequential")
-            for sc in args.scenarios.split(","):
-                state["tag"] = f"{fl} {sc} #{k}"
-                omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
-                t0 = time.perf_counter()
-                c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"), solver="spline" if form == "spline" else "highs", linearization=lin)
-                results[fl, sc].append((c, time.perf_counter() - t0, dict(spent[f"{state['tag']} dt"])))
+            for dl in (None, args.deadline_ms) if args.deadline_ms is not None else (None,):
+                name = fl if dl is None else f"{fl} ({dl:g} ms)"
+                for sc in args.scenarios.split(","):
+                    state["tag"] = f"{name} {sc} #{k}"
+                    omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
+                    t0 = time.perf_counter()
+                    c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"), solver="spline" if form == "spline" else "highs",
+                                       linearization=lin, deadline_ms=dl)  # fmt: skip
+                    results[name, sc].append((c, time.perf_counter() - t0, dict(spent[f"{state['tag']} dt"])))
     print("DT-based closed loop, butterfly, reference machine v2, the seed's settings (compute / motion by part;"
           f" times: medians over {args.repeat} rounds, each round every pair in turn)")
     for (form, sc), rounds in results.items():
@@ -123,10 +132,18 @@ def main() -> None:
         lp_p99 = np.median([rr[0].metrics["dt"]["lp_solve_ms"]["p99"] for rr in rounds])
         wc = {q: np.median([rr[0].metrics["dt"]["window_compute_ms"][q] for rr in rounds]) for q in ("median", "p99", "max", "first")}
         window_ms = m["window_compute_ms"]["window_ms"]
+        deadline = m.get("deadline_ms")
+        if deadline is None:
+            differ = "" if same else "; THE ROUNDS' RUNS DIFFER"
+        else:  # with a deadline the runs depend on the machine's speed: the rounds' own figures
+            cyc = [rr[0].metrics["dt"]["cycle_time_s"] for rr in rounds]
+            over = [rr[0].metrics["dt"]["tolerance_violation_samples"] for rr in rounds]
+            cut = [rr[0].metrics["dt"]["window_compute_ms"]["deadline_windows"] for rr in rounds]
+            differ = (f"; the deadline {deadline:g} ms cut {min(cut)}-{max(cut)} windows short; the rounds: cycle {min(cyc):.2f}-{max(cyc):.2f} s, {min(over)}-{max(over)} samples over"
+                      f" (the first round's above; with a deadline the runs depend on the machine's speed)")  # fmt: skip
         print(f"\n{form:18s} {sc:10s} {m['cycle_time_s']:.2f} s cycle, {m['tolerance_violation_samples']} samples over, max {m['max_contour_error_mm'] * 1e3:.0f} µm; "
               f"{m['lp_solve_ms']['solves']} solves in {windows} windows ({m['lp_solve_ms']['solves'] / windows:.1f} per window); "
-              f"LP median {lp_med:.2f} ms, p99 {lp_p99:.2f} ms; comparison (physics + DT) {np.median([rr[1] for rr in rounds]):.0f} s wall"
-              + ("" if same else "; THE ROUNDS' RUNS DIFFER"))  # fmt: skip
+              f"LP median {lp_med:.2f} ms, p99 {lp_p99:.2f} ms; comparison (physics + DT) {np.median([rr[1] for rr in rounds]):.0f} s wall" + differ)  # fmt: skip
         print(f"  per window: compute median {wc['median']:.2f} ms, p99 {wc['p99']:.2f} ms, max {wc['max']:.2f} ms (the first {wc['first']:.2f} ms) of a {window_ms:.1f} ms window "
               f"(max {wc['max'] / window_ms:.3f} of it; windows over it: {max(rr[0].metrics['dt']['window_compute_ms']['over_window'] for rr in rounds)}); "
               f"{m['window_compute_ms']['sequence_windows']} windows ran the planner's sequence (up to {m['window_compute_ms']['max_solves']} solves): "

@@ -723,3 +723,41 @@ def test_the_sequence_windows_are_those_whose_one_solve_starts_all_failed(spec):
         else:
             assert 0 < seq.sum() < seq.size and all(seq[np.asarray(r.window_solves) > 4])
             assert not seq[np.asarray(r.window_solves) <= 1].any()  # one solve: the guess held
+
+
+def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
+    """``ClosedLoop(deadline_ms=...)``, a real controller's deadline for each window's plan: a
+    deadline that never comes gives the run without one to the bit; one that has always passed stops
+    each sequence at its first plan of its own that holds (fewer solves in those windows, and only
+    in those), never before a plan holds (the run completes, no fallback: the tail alone would
+    stall at a corner), within the limits; the metrics count the windows it cut."""
+    from workbench.errors import FeedrateError
+    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.compare import run_metrics
+    from workbench.feedrate.plant import SimulatedPlant
+    from workbench.path.distance import PathDistance
+
+    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    path = square(10.0)
+
+    def run(deadline_ms):
+        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, deadline_ms=deadline_ms).run("physics", max_windows=400, audit_every=True)
+        r.contour_mm = PathDistance(path)(r.x_enc)
+        return r, run_metrics(r, ts=spec.ts, tolerance_mm=0.15, limits=lim, length_mm=path.length_mm)
+
+    free, m_free = run(None)
+    never, m_never = run(1e6)
+    assert np.array_equal(never.p, free.p) and np.array_equal(never.x_enc, free.x_enc)
+    assert not any(never.window_deadline) and m_never["window_compute_ms"]["deadline_windows"] == 0 and m_never["deadline_ms"] == 1e6
+    assert "deadline_windows" not in m_free["window_compute_ms"] and "deadline_ms" not in m_free  # a run without one reports none
+    assert not any(free.window_deadline) and len(free.window_deadline) == len(free.window_solves)
+    late, m_late = run(1e-3)
+    cut = np.asarray(late.window_deadline)
+    assert late.completed and not late.fallbacks and m_late["audit_failures"] == 0 and m_late["limits_within_1pct"]
+    assert 0 < cut.sum() == m_late["window_compute_ms"]["deadline_windows"]
+    assert np.asarray(late.window_sequence)[cut].all()  # only the sequence is cut
+    assert max(late.window_solves) < max(free.window_solves)  # measured: 8 against 17
+    assert m_late["cycle_time_s"] < 1.1 * m_free["cycle_time_s"]  # measured: 1.600 s against 1.560 s
+    for bad in (0.0, -1.0, np.nan, np.inf, "30"):
+        with pytest.raises(FeedrateError, match="deadline_ms: expected a positive number of milliseconds"):
+            ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, deadline_ms=bad)

@@ -53,6 +53,8 @@ class RunRecord:
     window_compute_ms: list = field(default_factory=list)  # per window: the loop's compute for it (plan, commands, the twin's update, the margin; not the machine), ms
     window_solves: list = field(default_factory=list)  # per window: the LPs its plan took
     window_sequence: list = field(default_factory=list)  # per window: whether its plan went on to the planner's sequence (no one-solve start held)
+    window_deadline: list = field(default_factory=list)  # per window: whether its plan was cut short by the deadline (``ClosedLoop(deadline_ms=...)``; all False without one)
+    deadline_ms: float | None = None  # the deadline the run's plans had (None: none)
     fallbacks: list = field(default_factory=list)
     audit_failures: list = field(default_factory=list)
     contour_exceeded: list = field(default_factory=list)  # windows whose plan exceeds the window's contour limit in prediction (committed by the past, or priced up to the tolerance)
@@ -106,7 +108,7 @@ class ClosedLoop:
     def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = TWIN.n_w, n_tail: int = LOOP.n_tail, n_relin: int = LOOP.n_relin, twins: dict | None = None, solver: str = LOOP.lp, knot_spacing: int = LOOP.knot_spacing,
                  linearization: str = LOOP.linearization, aim_below: float = LOOP.aim_below, tolerance_mm: float | None = None, margin_windows: int = LOOP.margin_windows, contour_slack: float = LOOP.contour_slack, smoothing: float = LOOP.smoothing,
                  infeasible_windows: int = LOOP.infeasible_windows, lookahead: bool = LOOP.lookahead, plant_models: dict | None = None, margin_quantile: float = LOOP.margin_quantile, calibration_misses: np.ndarray | None = None, n_rest: int | None = None,
-                 contour_price: float = LOOP.contour_price, priced_to_mm: float | None = None):  # fmt: skip
+                 contour_price: float = LOOP.contour_price, priced_to_mm: float | None = None, deadline_ms: float | None = LOOP.deadline_ms):  # fmt: skip
         from workbench.feedrate.margin import ContourMargin
         from workbench.feedrate.plant import Plant
         from workbench.feedrate.planner import WindowPlanner
@@ -114,6 +116,11 @@ class ClosedLoop:
 
         if not isinstance(plant, Plant):
             raise FeedrateError(f"plant: expected a Plant (ts, reset, step), found {type(plant).__name__}")
+        if deadline_ms is not None and not (isinstance(deadline_ms, (int, float)) and np.isfinite(deadline_ms) and deadline_ms > 0):
+            raise FeedrateError(f"deadline_ms: expected a positive number of milliseconds (or None: no deadline), found {deadline_ms!r}")
+        # a real controller's deadline for each window's plan, from the window's start (see
+        # planner's module doc): past it no further solve starts; None keeps runs reproducible
+        self.deadline_ms = None if deadline_ms is None else float(deadline_ms)
         self.path, self.limits, self.plant = path, limits, plant
         self.ts = plant.ts
         self.n_w, self.n_h = n_w, n_w + n_tail
@@ -172,7 +179,7 @@ class ClosedLoop:
         logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
         solve_ms, fallbacks, audits, exceeded = [], [], [], []
         compute = 0.0
-        window_ms, window_solves, window_sequence = [], [], []  # per window: its compute (ms), its LP solves, whether it ran the sequence
+        window_ms, window_solves, window_sequence, window_deadline = [], [], [], []  # per window: its compute (ms), its LP solves, whether it ran the sequence, whether the deadline cut it
         stopped_windows = 0
         settle = int(np.ceil(settle_s / ts / n_w))
         done_at = None
@@ -183,7 +190,8 @@ class ClosedLoop:
         health_from = {a: len(t.health_) for a, t in self.twins.items()} if self.twins is not None else {}
         for j in range(max_windows):
             t0 = time.perf_counter()
-            solves_before, sequence_before = len(solve_ms), planner.sequence_windows
+            solves_before, sequence_before, cut_before = len(solve_ms), planner.sequence_windows, planner.deadline_windows
+            planner.deadline = None if self.deadline_ms is None else t0 + self.deadline_ms / 1e3
             x_queued = self.path.f(queued) if self.n_ahead else None
             maps = servo.maps(x_queued) if np.isfinite(self.limits.e_max_mm) else None
             if abort:  # the contour limit cannot be met: brake to rest along the last plan
@@ -231,6 +239,7 @@ class ClosedLoop:
             window_ms.append(spent * 1e3)
             window_solves.append(len(solve_ms) - solves_before)
             window_sequence.append(planner.sequence_windows > sequence_before)
+            window_deadline.append(planner.deadline_windows > cut_before)
             for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_win, xc_w, xe_w, xp_w)):
                 logs[k].append(v)
             p_hist = np.concatenate([p_hist, plan[:n_w]])[-3:]
@@ -291,6 +300,8 @@ class ClosedLoop:
             window_compute_ms=window_ms,
             window_solves=window_solves,
             window_sequence=window_sequence,
+            window_deadline=window_deadline,
+            deadline_ms=self.deadline_ms,
             fallbacks=fallbacks,
             audit_failures=audits,
             completed=completed,

@@ -35,14 +35,15 @@ def _motion_span(p: np.ndarray) -> tuple[int, int]:
     return int(moving[0]), int(moving[-1] + 1)
 
 
-def _window_compute(per_window_ms, motion_ms: float, solves=None, sequence=None) -> dict:
+def _window_compute(per_window_ms, motion_ms: float, solves=None, sequence=None, deadline=None) -> dict:
     """Each window's compute (ms) against the window's motion (the motion over the windows): on a
     controller that queues one window ahead, a window's plan has to be ready within one window's
     motion (``over_window``: the windows that took longer; ``max_over_window``: the largest share).
     ``first``: the first window's (it pays for what a process does once: it can be the slowest).
     With each window's LP solves and whether its plan went on to the planner's sequence:
-    ``max_solves``, ``sequence_windows`` and their share of the run's compute (``sequence_share``).
-    No windows: ``{}``."""
+    ``max_solves``, ``sequence_windows`` and their share of the run's compute (``sequence_share``);
+    with whether the deadline cut each window's plan short (only for a run that had one):
+    ``deadline_windows``. No windows: ``{}``."""
     w = np.asarray(per_window_ms, dtype=float)
     if w.size == 0:
         return {}
@@ -54,6 +55,8 @@ def _window_compute(per_window_ms, motion_ms: float, solves=None, sequence=None)
     if sequence is not None and len(sequence) == w.size:
         seq = np.asarray(sequence, dtype=bool)
         out.update({"sequence_windows": int(seq.sum()), "sequence_share": float(w[seq].sum() / w.sum()) if w.sum() > 0 else 0.0})
+    if deadline is not None and len(deadline) == w.size:
+        out["deadline_windows"] = int(np.sum(deadline))
     return out
 
 
@@ -86,7 +89,8 @@ def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits,
         "compute_time_s": r.compute_s,
         "motion_time_s": r.p.size * ts,
         "compute_over_motion": r.compute_s / (r.p.size * ts),
-        **({"window_compute_ms": _window_compute(r.window_compute_ms, r.p.size * ts * 1e3, r.window_solves, r.window_sequence)} if r.window_compute_ms else {}),
+        **({"deadline_ms": r.deadline_ms} if r.deadline_ms is not None else {}),
+        **({"window_compute_ms": _window_compute(r.window_compute_ms, r.p.size * ts * 1e3, r.window_solves, r.window_sequence, r.window_deadline if r.deadline_ms is not None else None)} if r.window_compute_ms else {}),
         "feed_total_variation_mm_s": float(np.abs(np.diff(feed[sel])).sum()),
         "path_jerk_p99_m_s3": float(np.percentile(np.abs(np.diff(r.p[sel], 3)), 99) * length_mm / ts**3 / 1e3) if i1 - i0 > 3 else 0.0,
         **({"predicted_minus_measured_contour_mm": {q: float(np.percentile(-r.contour_miss_mm, v)) for q, v in (("min", 0), ("p1", 1), ("p50", 50), ("p99", 99), ("max", 100))},
@@ -221,6 +225,7 @@ def run_comparison(
     solver: str = LOOP.lp,
     knot_spacing: int = LOOP.knot_spacing,
     linearization: str = LOOP.linearization,
+    deadline_ms: float | None = LOOP.deadline_ms,
     progress=None,
 ) -> Comparison:
     """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ.
@@ -230,6 +235,9 @@ def run_comparison(
     20 windows), starting from the misses of the twin's validation on the pre-training cycle
     (``limits.e_max_mm`` only where there are none); ``"fixed"`` keeps ``limits.e_max_mm``
     throughout (the seed's 25 % safety factor). ``twin_lags``: see :func:`pretrained_twins`.
+    ``deadline_ms``: a real controller's deadline for each window's plan (see
+    :class:`~workbench.feedrate.closed_loop.ClosedLoop`; None, the default: none, so that the
+    comparison does not depend on the machine's speed).
     """
     from workbench.errors import FeedrateError
     from workbench.identify.tffit import filter_from_rest
@@ -245,7 +253,7 @@ def run_comparison(
                     "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": jerk_time_s, "margin": margin,
                     "margin_quantile": margin_quantile, "twin_lags": twin_lags, "lp": solver, "knot_spacing": knot_spacing if solver == "spline" else None, "linearization": linearization, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft",
                     "contour_price": contour_price if np.isfinite(contour_price) else "exact"}  # fmt: skip
-    cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm})
+    cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm, **({"deadline_ms": deadline_ms} if deadline_ms is not None else {})})
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
     def measure(r):
@@ -255,7 +263,7 @@ def run_comparison(
     # the settings the optimizing methods share
     # the priced band (contour_price) is the adaptive margin's room for the prediction's misses: with
     # the fixed margin the seed's E_max keeps the exact penalty (its 25 % safety factor)
-    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "contour_price": contour_price, "priced_to_mm": tolerance_mm if margin == "adaptive" else None, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization}
+    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "contour_price": contour_price, "priced_to_mm": tolerance_mm if margin == "adaptive" else None, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization, "deadline_ms": deadline_ms}
     twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit, "omegas": omegas, "lags": twin_lags,
                "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
     adaptive = {"tolerance_mm": tolerance_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}

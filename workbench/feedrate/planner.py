@@ -28,6 +28,15 @@ affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, 
    true path shrinks the region;
 3. where nothing holds: the previous plan's tail (it ends at rest), recorded as a fallback.
 
+A deadline (:attr:`WindowPlanner.deadline`, set by the loop for each window where a real
+controller's is given: ``ClosedLoop(deadline_ms=...)``) stops the sequence once a plan of its own
+holds on the true path (the quick solve's or a step's): past it no further solve starts and that
+plan is taken. It never stops the search for a plan that holds: the previous plan's tail, the
+plan that is always there, would stall the machine where every window is cut short (measured: a
+square's corner from rest, with every window cut after its first solve, stops the run), so the
+steps before the first plan that holds are not bounded by it. Without a deadline (the default)
+the runs do not depend on the machine's speed.
+
 The LP (:mod:`workbench.feedrate.lp`: :class:`~workbench.feedrate.lp.SplineLP`,
 :class:`~workbench.feedrate.lp.MatrixLP` or the cvxpy reference
 :class:`~workbench.feedrate.lp.WindowLP`) aims at the limits less ``aim_below`` and may use a
@@ -72,6 +81,9 @@ class WindowPlanner:
             raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve where the plan will likely go, a Newton step where it fails, the same at the previous plan's tail, then the sequence), tail (the same at the previous plan's tail alone), cruise (the same at the entry speed held), free (the same at the free run) or sequential (the sequence alone)")
         self.linearization = linearization
         self.sequence_windows = 0  # plans that went past the one-solve starts to the steps of the sequence
+        self.deadline = None  # time.perf_counter() past which no further solve of this window starts (None: none)
+        self.deadline_windows = 0  # plans cut short by their deadline
+        self._cut = False  # whether the window being planned was cut short
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
         self.n_w, self.n_h, self.n_rest, self.n_relin = n_w, n_w + n_tail, n_rest, n_relin
@@ -132,6 +144,7 @@ class WindowPlanner:
         limit). LP solve times (ms) and audit failures are appended to ``solve_ms``, ``audits``."""
         n_w, n_h = self.n_w, self.n_h
         v_step = self.limits.v_max_mm_s * self.ts / self.L
+        self._cut = False
         p_ref = self.tail(previous, p_hist)  # the plan that is always there (it ends at rest)
         why = ""
         # step 0 (module doc): one solve over the whole horizon and its Newton step, at each of the
@@ -154,7 +167,7 @@ class WindowPlanner:
         # the previous plan's tail), so every LP is feasible at its own linearization point; a step
         # that fails on the true path shrinks the region, one that holds is taken
         q = self.slp(j, p_hist, p_x, maps, 4 * v_step, 1, solve_ms, audits, audit_every)[0]
-        if q is not None and np.max(np.abs(q - p_x)) < 3.6 * v_step:
+        if q is not None and (np.max(np.abs(q - p_x)) < 3.6 * v_step or self.late()):
             sol = q
         else:
             sol, why = self.slp(j, p_hist, q if q is not None else p_ref, maps, n_h * v_step, self.n_relin, solve_ms, audits, audit_every, feasible_start=True)
@@ -165,6 +178,19 @@ class WindowPlanner:
             fallback = why
             sol = p_ref
         return self.monotone(sol, p_hist), fallback
+
+    def late(self) -> bool:
+        """Whether this window's deadline has passed (asked only where the sequence has a plan of its
+        own that holds: then it is taken, and the window counted in ``deadline_windows``; see the
+        module doc)."""
+        import time
+
+        if self.deadline is None or time.perf_counter() < self.deadline:
+            return False
+        if not self._cut:
+            self._cut = True
+            self.deadline_windows += 1
+        return True
 
     def tail(self, previous, p_hist) -> np.ndarray:
         """The previous plan's tail held at its end over a window (the plan that is always there)."""
@@ -336,6 +362,8 @@ class WindowPlanner:
         v_step = self.limits.v_max_mm_s * self.ts / self.L
         sol, why = None, ""
         for it in range(iters):
+            if sol is not None and self.late():  # a step of its own held: past the deadline, taken
+                break
             s, true_bad = self.solve_checked(j, p_hist, p_ref, maps, np.maximum(p_ref - delta, p_hist[2]), np.minimum(p_ref + delta, 1.0), solve_ms, audits, audit_every)
             if s.status != "optimal":
                 why = f"LP {s.status} (iteration {it + 1})"
