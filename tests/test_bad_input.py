@@ -217,3 +217,39 @@ def test_a_file_the_system_will_not_let_us_read_is_one_line(tmp_path, capsys, mo
         monkeypatch.setattr(pq, "read_table", lambda f, *a, **k: refuse(f) if str(f) == str(path) else real_table(f, *a, **k))
     assert main(["inspect", str(path)]) == 2
     assert capsys.readouterr().err == f"error: {path}: Permission denied\n"
+
+
+@pytest.mark.parametrize("flag, value, message", [("--a-max-m-s2", "-0.5", "expected a positive number, found -0.5"), ("--v-max-mm-s", "abc", "expected a number, found 'abc'"),
+                                                   ("--v-max-mm-s", "inf", "expected a positive number, found inf")])  # fmt: skip
+def test_simulate_butterfly_refuses_a_limit_as_it_was_typed(tmp_path, capsys, flag, value, message):
+    """The flag and the value the user typed, not the library's internal name or unit."""
+    out = tmp_path / "run.mcap"
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "butterfly", flag, value, "--out", str(out)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}: {message}" in err and err.count("\n") == 1 and "mm_s2" not in err
+    assert not out.exists()
+
+
+def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(tmp_path, capsys):
+    """A tolerance below the encoder count is refused before anything runs (``--check`` too); an
+    E_max above the tolerance (the LP would aim past it) in the step, with nothing written."""
+    from workbench.errors import FeedrateError
+    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.lp import Limits
+    from workbench.machine import load_machine
+    from workbench.path.shapes import square
+
+    src = (REPO / "pipelines" / "butterfly_air.toml").read_text()
+    assert "params.tolerance_mm = 0.15" in src
+    zero = tmp_path / "zero.toml"
+    zero.write_text(src.replace("params.tolerance_mm = 0.15", "params.tolerance_mm = 0.0"))
+    assert main(["run", str(zero), "--check"]) == 2
+    assert capsys.readouterr().err == f"error: {zero}: steps.comparison.params.tolerance_mm: expected a number (mm) >= 0.001, found 0\n"
+    spec = load_machine()
+    models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
+    with pytest.raises(FeedrateError, match=r"^e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance"):
+        run_comparison(square(10.0), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.5), tolerance_mm=0.15)
+    with pytest.raises(FeedrateError, match=r"^tolerance_mm: expected >= 0.001, found 0"):
+        run_comparison(square(10.0), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.0)

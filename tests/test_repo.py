@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -118,3 +120,17 @@ def test_the_committed_figures_file_is_the_committed_report():
     assert (COMMITTED / "figures.txt").read_text() == figures_text(json.loads((COMMITTED / "metrics.json").read_text())), (
         "reports/committed/paper/figures.txt differs from metrics.json: run `python -m workbench.report.readme`"
     )
+
+
+def test_the_readme_generator_checks_without_writing_and_its_help_writes_nothing(capsys):
+    """``python -m workbench.report.readme --check`` says whether the README's results block and
+    figures.txt are up to date (they are, on main) and ``--help`` only prints its usage."""
+    from workbench.report.readme import COMMITTED, main
+
+    files = [ROOT / "README.md", COMMITTED / "figures.txt"]
+    before = [(f.read_bytes(), f.stat().st_mtime_ns) for f in files]
+    assert main(["--check"]) == 0
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0 and "usage: python -m workbench.report.readme" in capsys.readouterr().out
+    assert [(f.read_bytes(), f.stat().st_mtime_ns) for f in files] == before

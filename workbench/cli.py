@@ -8,6 +8,7 @@ imports what it needs when it runs. A :class:`~workbench.errors.WorkbenchError` 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from workbench import __version__
@@ -84,8 +85,8 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     bfly.add_argument("--machine", metavar="FILE", help="machine file (default: the reference machine)")
     bfly.add_argument("--scenario", choices=("air", "machining"), default="air", help="air cutting or machining (default air)")
-    bfly.add_argument("--v-max-mm-s", type=float, default=15.0, help="feed limit (default 15 mm/s)")
-    bfly.add_argument("--a-max-m-s2", type=float, default=0.5, help="tangential and centripetal acceleration limit (default 0.5 m/s2)")
+    bfly.add_argument("--v-max-mm-s", type=_positive_float, default=15.0, help="feed limit (default 15 mm/s)")
+    bfly.add_argument("--a-max-m-s2", type=_positive_float, default=0.5, help="tangential and centripetal acceleration limit (default 0.5 m/s2)")
     bfly.add_argument("--nominal-only", action="store_true", help="switch every non-nominal part off")
     bfly.add_argument("--seed", type=int, default=1, help="seed of the sensor noise (default 1)")
     _output_args(bfly, what="write the run log to FILE (format from the suffix, or --format)", dir_=False)
@@ -674,6 +675,17 @@ def _cmd_convert(args) -> int:
           f"{f', {run.accel_t_dev_s.size} accelerometer samples' if run.has_accel else ''})")
     _write_log(run, out, args.to, args.encoding, args.force)
     return 0
+
+
+def _positive_float(text: str) -> float:
+    """A flag's positive finite number, refused as the user typed it (argparse names the flag)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, found {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, found {text}")
+    return v
 
 
 def _positive_int(text: str) -> int:

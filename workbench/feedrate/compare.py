@@ -20,7 +20,7 @@ from workbench.path.distance import PathDistance
 from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
 from workbench.feedrate.plant import SimulatedPlant
-from workbench.feedrate.settings import LIMITS, LOOP, METHODS, LoopSettings
+from workbench.feedrate.settings import LIMITS, LOOP, METHODS, LimitSettings, LoopSettings
 from workbench.settings import check
 from workbench.twin.settings import TWIN
 
@@ -243,6 +243,9 @@ def run_comparison(
     from workbench.identify.tffit import filter_from_rest
 
     check(LoopSettings, "margin", margin, error=FeedrateError)
+    check(LimitSettings, "tolerance_mm", tolerance_mm, error=FeedrateError)
+    if np.isfinite(limits.e_max_mm) and limits.e_max_mm > tolerance_mm:
+        raise FeedrateError(f"e_max_mm {limits.e_max_mm:g}: above tolerance_mm {tolerance_mm:g}; the LP's contour limit would aim past the tolerance the runs are judged against (leave it out, or inf, for the purely kinematic optimum)")
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise FeedrateError(f"methods: unknown {unknown[0]!r}; expected some of {', '.join(METHODS)}")

@@ -25,8 +25,8 @@ class LimitSettings:
     j_max_m_s3: float = setting(None, "axis jerk limit (none: no jerk rows)", kind="float", unit="m/s³", min=1e-3)
     path_jerk_m_s3: float = setting(None, "jerk limit along the path for the LP methods (default: the conservative profile's, A_max over its 20 ms jerk time: 50 m/s³ at 1 m/s², so every method runs under the same kinematic limits; inf: no such rows)", kind="float", unit="m/s³", min=1e-3, finite=False)
     jerk_time_s: float = setting(0.02, "the conservative profile's jerk time (its acceleration ramps)", unit="s", min=1e-4)
-    tolerance_mm: float = setting(0.15, "contour tolerance the measured error is judged against", unit="mm", min=0.0)
-    e_max_mm: float = setting(None, "contour limit of the LP (inf or left out: the purely kinematic optimum)", kind="float", unit="mm", min=0.0, finite=False)
+    tolerance_mm: float = setting(0.15, "contour tolerance the measured error is judged against (at least 1 µm, the reference machine's encoder count: below it no run can be judged)", unit="mm", min=0.001)
+    e_max_mm: float = setting(None, "contour limit of the LP, at most the tolerance (inf or left out: the purely kinematic optimum)", kind="float", unit="mm", min=0.0, finite=False)
 
 
 @settings

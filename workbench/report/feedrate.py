@@ -82,7 +82,7 @@ def _compute_figure(c):
     per_window = _per_window(c)
     ncol = 1 + (1 if per_window else 0) + (3 if health else 0)
     widths = [1.0] + ([1.8] if per_window else []) + ([1.0] * 3 if health else [])
-    fig, axes = plt.subplots(1, ncol, figsize=(3.1 * sum(widths) + 0.5, 2.8), squeeze=False, layout="constrained", gridspec_kw={"width_ratios": widths})
+    fig, axes = plt.subplots(1, ncol, figsize=(3.1 * sum(widths) + 0.5, 3.6 if per_window else 2.8), squeeze=False, layout="constrained", gridspec_kw={"width_ratios": widths})
     ax = axes[0][0]
     solves = {m: np.asarray(c.runs[m].solve_ms) for m in ("physics", "dt", "oracle") if m in c.runs and c.runs[m].solve_ms}
     if solves:
@@ -90,7 +90,7 @@ def _compute_figure(c):
         lo = max(min(v.min() for v in solves.values()), 1e-2)
         bins = np.geomspace(lo, max(hi, lo * 1.01), 40)
         for m, v in solves.items():
-            ax.hist(v, bins=bins, histtype="step", color=COLORS[m], label=f"{LABELS[m]}: median {np.median(v):.1f} ms, p99 {np.percentile(v, 99):.1f}")
+            ax.hist(v, bins=bins, histtype="step", color=COLORS[m], label=f"{LABELS[m]}: median {np.median(v):.1f} ms, p99 {np.percentile(v, 99):.1f} ms")
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
@@ -105,20 +105,20 @@ def _compute_figure(c):
         for m, (w, seq) in per_window.items():
             window_ms = c.runs[m].p.size * c.settings["ts_s"] * 1e3 / w.size  # (the same for every method: n_w samples)
             t = np.arange(1, w.size + 1) * window_ms / 1e3
-            ax.plot(t, w, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: median {np.median(w):.1f} ms, max {w.max():.1f}")
+            ax.plot(t, w, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: median {np.median(w):.1f} ms, max {w.max():.1f} ms")
             if seq.size == w.size and seq.any():  # the windows whose plan ran the planner's sequence
                 ax.plot(t[seq], w[seq], "o", ms=3, mfc="none", color=COLORS[m], label=f"{LABELS[m]}: {int(seq.sum())} windows ran the sequence, {100 * w[seq].sum() / w.sum():.0f} % of the compute")
         ax.axhline(0.05 * window_ms, color="k", ls=":", lw=0.7, label=f"0.05 of a window ({0.05 * window_ms:.1f} ms, the goal on average)")
         ax.axhline(window_ms, color="k", ls="--", lw=0.7, label=f"a window's motion ({window_ms:.0f} ms)")
         ax.set_yscale("log")
-        ax.set_ylim(top=20 * window_ms)  # room above the window's line for the legend
+        ax.set_ylim(top=1.5 * window_ms)  # the window's line in view, the legend below the panel
         ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
         ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("time (s)")
         ax.set_ylabel("compute per window (ms)")
         ax.grid(True, lw=0.3)
-        ax.legend(fontsize=6)
+        ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
     if health:
         ts = c.settings["ts_s"]
         n = dt.p.size
@@ -133,6 +133,11 @@ def _compute_figure(c):
             a_.grid(True, lw=0.3)
             a_.legend(fontsize=6)
     return fig
+
+
+def _met(ok: bool) -> str:
+    """A goal's verdict in a report's words."""
+    return "met" if ok else "**not met**"
 
 
 def _per_window(c) -> dict:
@@ -296,11 +301,13 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         if oracle_t and m in ("dt", "physics"):
             v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
         if m != "conservative" and d["lp_solve_ms"]["solves"]:
-            v += f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05), LP median {d['lp_solve_ms']['median']:.1f} ms and p99 {d['lp_solve_ms']['p99']:.1f} ms (goals 1 and 3 ms)"
+            lp_ = d["lp_solve_ms"]
+            v += (f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05: {_met(d['compute_over_motion'] <= 0.05)}), LP median {lp_['median']:.1f} ms and p99 {lp_['p99']:.1f} ms"
+                  f" (goals 1 and 3 ms: {_met(lp_['median'] <= 1.0 and lp_['p99'] <= 3.0)})")  # fmt: skip
             wc = d.get("window_compute_ms")
             if wc:
-                v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most" + (f" (the first {wc['first']:.1f} ms)" if "first" in wc else "") + f", of a {wc['window_ms']:.0f} ms window"
-                      + (f" (**{wc['over_window']} windows took longer than their motion**)" if wc["over_window"] else "")
+                v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most" + (f" (the first window {wc['first']:.1f} ms)" if "first" in wc else "") + f", of a {wc['window_ms']:.0f} ms window"
+                      + (f" (**{wc['over_window']} {'window' if wc['over_window'] == 1 else 'windows'} took longer than {'its' if wc['over_window'] == 1 else 'their'} motion**)" if wc["over_window"] else "")
                       + (f"; {wc['sequence_windows']} windows ran the planner's sequence (up to {wc['max_solves']} solves), {100 * wc['sequence_share']:.0f} % of the compute" if wc.get("sequence_windows") else ""))
         verdicts.append(v + ".")
     if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:

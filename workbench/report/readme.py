@@ -58,7 +58,8 @@ def results_block(metrics: dict) -> str:
             + "; ".join(f"{sc} {s['dt']['cycle_time_s']:.2f} s, {s['dt']['tolerance_violation_samples']} samples over, max {1e3 * s['dt']['max_contour_error_mm']:.0f} µm" for sc, s in zip(("air", "machining"), seed))
             + "."
         )
-    out.append(f"DT-based compute / motion (this 2-core machine, goal 0.05): {', '.join(compute)}; its window LP's median solve {lp['median']:.2f} ms (machining)"
+    met = all(mm[f"{sc}_report"]["dt"]["compute_over_motion"] <= 0.05 for sc in ("air", "machining"))
+    out.append(f"DT-based compute / motion (this 2-core machine, goal 0.05: {'met' if met else 'not met'}): {', '.join(compute)}; its window LP's median solve {lp['median']:.2f} ms (machining)"
                + (f"; its slowest window's compute {', '.join(windows)} of a {window_ms:.0f} ms window." if windows else "."))
     return "\n".join(out)
 
@@ -105,15 +106,32 @@ def readme_block(text: str) -> str:
     return text[text.index(BEGIN) + len(BEGIN): text.index(END)].strip()
 
 
-def main() -> int:
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m workbench.report.readme", description="Rewrite the README's results block and reports/committed/paper/figures.txt from the committed report's metrics.json.")
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if either is out of date")
+    args = ap.parse_args(argv)
     readme = REPO / "README.md"
     text = readme.read_text()
     if BEGIN not in text or END not in text:
         print(f"error: README.md: the markers of the results block are missing ({BEGIN!r} ... {END!r})", file=sys.stderr)
         return 2
     new = text[: text.index(BEGIN) + len(BEGIN)] + "\n\n" + committed_block() + "\n\n" + text[text.index(END):]
-    readme.write_text(new)
-    (COMMITTED / "figures.txt").write_text(figures_text(json.loads((COMMITTED / "metrics.json").read_text())))
+    figures = figures_text(json.loads((COMMITTED / "metrics.json").read_text()))
+    figures_path = COMMITTED / "figures.txt"
+    if args.check:
+        stale = [name for name, now, want in (("README.md", text, new), ("reports/committed/paper/figures.txt", figures_path.read_text() if figures_path.exists() else "", figures)) if now != want]
+        print(f"out of date: {', '.join(stale)} (run python -m workbench.report.readme)" if stale else "README.md and reports/committed/paper/figures.txt are up to date")
+        return 1 if stale else 0
+    _write_atomic(readme, new)
+    _write_atomic(figures_path, figures)
     print("README.md: results block rewritten from reports/committed/paper/metrics.json; reports/committed/paper/figures.txt written")
     return 0
 
