@@ -119,7 +119,7 @@ def main() -> None:
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(run_case, *zip(*cases), [args.conservative] * len(cases), [args.lp] * len(cases), [args.true_c] * len(cases), [args.linearization] * len(cases), [args.contour_price] * len(cases)))
-    print(f"{len(results)} cases in {time.perf_counter() - t0:.0f} s ({args.jobs} processes), lp = {args.lp}, linearization = {args.linearization}, contour_price = {args.contour_price:g}")
+    print(f"{len(results)} case{'s' if len(results) != 1 else ''} in {time.perf_counter() - t0:.0f} s ({min(args.jobs, len(results))} processes), lp = {args.lp}, linearization = {args.linearization}, contour_price = {args.contour_price:g}")
     head = f"{'machine':10s} {'scenario':10s} {'seed':>4s} | {'physics s / over / µm':>22s} | {'DT s / over / µm':>20s} | {'oracle s / over / µm':>21s} | {'DT/oracle':>9s} | {'n2 DT x,y':>9s} | {'TV DT/phys':>10s} | targets"
     print(head)
     print("-" * len(head))
@@ -142,7 +142,7 @@ def main() -> None:
         extra += f" | feed TV DT / physics {m['dt']['feed_total_variation_mm_s']:.0f} / {m['physics']['feed_total_variation_mm_s']:.0f} mm/s"
         print(f"{r['machine']:10s} {r['scenario']:10s} {r['seed']:4d} | {cell('physics'):>22s} | {cell('dt'):>20s} | {cell('oracle'):>21s} | "
               f"{m['dt']['cycle_time_s'] / m['oracle']['cycle_time_s']:9.3f} | {lags.get('x', '-')!s:>4s},{lags.get('y', '-')!s:<4s} | {tv:10.2f} | "
-              + ", ".join(f"{k} {'yes' if val else 'NO'}" for k, val in v.items()) + extra)  # fmt: skip
+              + ", ".join(f"{k} {'yes' if val else 'NO'}" if k != "physics_violates" else f"{k} (information) {'yes' if val else 'no'}" for k, val in v.items()) + extra)  # fmt: skip
     print(f"DT targets (holds the tolerance, within 1.05 x the oracle) met in {len(results) - fails} of {len(results)} cases")
     for who in ("dt", "oracle"):
         over = [r["metrics"][who]["tolerance_violation_samples"] for r in results]
@@ -154,7 +154,7 @@ def main() -> None:
             tv = [r["metrics"]["dt"]["feed_total_variation_mm_s"] / r["metrics"]["physics"]["feed_total_variation_mm_s"] for r in rs]
             cyc = [r["metrics"]["dt"]["cycle_time_s"] for r in rs]
             print(f"{sc}: DT feed TV / physics median {np.median(tv):.2f} (range {min(tv):.2f}-{max(tv):.2f}), DT cycle time median {np.median(cyc):.2f} s")
-    print_compute(results, args.jobs)
+    print_compute(results, min(args.jobs, len(results)))
 
 
 def print_compute(results: list, jobs: int) -> None:
@@ -162,8 +162,10 @@ def print_compute(results: list, jobs: int) -> None:
     and their median time, and each window's compute against its motion (a controller that queues
     one window ahead has one window's motion to plan the next): the slowest window, the windows
     that took longer than their motion, the windows that ran the planner's sequence."""
-    print(f"DT compute ({jobs} cases at a time: timed while the other processes run; issue 18's goals: compute / motion <= 0.05, LP median <= 1 ms, no window over its motion)")
-    head = f"{'machine':10s} {'scenario':10s} | {'compute / motion':>22s} | {'solves / window':>15s} | {'LP median ms':>12s} | {'slowest window ms (share)':>25s} | {'over':>4s} | {'sequence':>8s}"
+    print(f"DT compute ({f'{jobs} cases at a time: timed while the other processes run' if jobs > 1 else 'one case at a time'}; issue 18's goals: compute / motion <= 0.05, LP median <= 1 ms, no window over its motion)")
+    print("  compute / motion: the median over the seeds (their range); slowest window: its compute in ms (its share of the window's motion);"
+          " over: windows whose compute took longer than their motion; sequence: windows whose plan ran the planner's sequence (no one-solve start held)")
+    head = f"{'machine':10s} {'scenario':10s} | {'compute / motion':>22s} | {'solves / window':>15s} | {'LP median ms':>12s} | {'slowest window ms (share)':>25s} | {'over':>4s} | {'sequence':>8s} | goal 0.05"
     print(head)
     print("-" * len(head))
     groups: dict = {}
@@ -177,7 +179,7 @@ def print_compute(results: list, jobs: int) -> None:
         slow = max(wc, key=lambda w: w["max"])
         ratio, window = f"{np.median(cm):.3f} ({min(cm):.3f}-{max(cm):.3f})", f"{slow['max']:.1f} ({slow['max_over_window']:.2f})"
         print(f"{mc:10s} {sc:10s} | {ratio:>22s} | {solves / windows:15.2f} | {np.median([m['lp_solve_ms']['median'] for m in ms]):12.2f} | "
-              f"{window:>25s} | {sum(w['over_window'] for w in wc):4d} | {sum(w.get('sequence_windows', 0) for w in wc):8d}")  # fmt: skip
+              f"{window:>25s} | {sum(w['over_window'] for w in wc):4d} | {sum(w.get('sequence_windows', 0) for w in wc):8d} | {'met' if max(cm) <= 0.05 else 'not met'}")  # fmt: skip
     wc = [r["metrics"]["dt"]["window_compute_ms"] for r in results]
     cm = [r["metrics"]["dt"]["compute_over_motion"] for r in results]
     slow = max(wc, key=lambda w: w["max"])

@@ -171,7 +171,8 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--cache-dir", metavar="DIR", help="step cache (default $WORKBENCH_CACHE_DIR, else ~/.cache/feedrate-twin)")
     run.add_argument("--check", action="store_true", help="validate the pipeline and print its steps in run order; run nothing")
     run.add_argument("--jobs", type=_positive_int, metavar="N", help="steps computed at once, each in a process of its own (default: one per core; "
-                     "1: all in this process). The results are the same for any N")
+                     "1: all in this process). The results are the same for any N but for the last digits of ill-conditioned fits "
+                     "(the order scan's highest orders differ between runs, N = 1 too: docs/develop.md)")
     run.set_defaults(func=_cmd_run)
 
     sweep = sub.add_parser(
