@@ -87,13 +87,23 @@ def instrument(spent: dict, kept: dict, state: dict):
     ClosedLoop.run = run_timed
 
 
+def _deadline(text: str) -> float:
+    from workbench.errors import FeedrateError
+    from workbench.feedrate.closed_loop import check_deadline
+
+    try:
+        return check_deadline(float(text))
+    except (ValueError, FeedrateError) as exc:
+        raise argparse.ArgumentTypeError(f"expected a positive number of milliseconds, found {text!r}") from exc
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", default="air,machining")
     ap.add_argument("--forms", default="spline/warm,spline/tail,spline/cruise,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / warm, tail, cruise, free or sequential)")
     ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
     ap.add_argument("--repeat", type=int, default=3, help="rounds over every pair (times: medians over the rounds; this machine's speed drifts between runs)")
-    ap.add_argument("--deadline-ms", type=float, default=None, help="also each pair with this deadline for each window's plan (ClosedLoop(deadline_ms=...): a real controller's; its runs depend on the machine's speed)")
+    ap.add_argument("--deadline-ms", type=_deadline, default=None, help="also each pair with this deadline for each window's plan (ClosedLoop(deadline_ms=...): a real controller's; its runs depend on the machine's speed)")
     args = ap.parse_args()
 
     from workbench.feedrate.compare import run_comparison

@@ -219,8 +219,8 @@ def test_a_file_the_system_will_not_let_us_read_is_one_line(tmp_path, capsys, mo
     assert capsys.readouterr().err == f"error: {path}: Permission denied\n"
 
 
-@pytest.mark.parametrize("flag, value, message", [("--a-max-m-s2", "-0.5", "expected a positive number, found -0.5"), ("--v-max-mm-s", "abc", "expected a number, found 'abc'"),
-                                                   ("--v-max-mm-s", "inf", "expected a positive number, found inf")])  # fmt: skip
+@pytest.mark.parametrize("flag, value, message", [("--a-max-m-s2", "-0.5", "expected a positive finite number, found -0.5"), ("--v-max-mm-s", "abc", "expected a number, found 'abc'"),
+                                                   ("--v-max-mm-s", "inf", "expected a positive finite number, found inf")])  # fmt: skip
 def test_simulate_butterfly_refuses_a_limit_as_it_was_typed(tmp_path, capsys, flag, value, message):
     """The flag and the value the user typed, not the library's internal name or unit."""
     out = tmp_path / "run.mcap"
@@ -249,6 +249,13 @@ def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(t
     assert capsys.readouterr().err == f"error: {zero}: steps.comparison.params.tolerance_mm: expected a number (mm) >= 0.001, found 0\n"
     spec = load_machine()
     models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
+    high = tmp_path / "high.toml"
+    high.write_text(src.replace("params.e_max_mm = 0.12", "params.e_max_mm = 0.5"))
+    out = tmp_path / "out"
+    assert main(["run", str(high), "--out", str(out), "--cache-dir", str(tmp_path / "cache"), "--jobs", "1"]) == 2
+    errors = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error")]  # (after the progress lines)
+    assert len(errors) == 1 and "e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance" in errors[0] and errors[0].endswith("nothing was written")
+    assert not out.exists()
     with pytest.raises(FeedrateError, match=r"^e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance"):
         run_comparison(square(10.0), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.5), tolerance_mm=0.15)
     with pytest.raises(FeedrateError, match=r"^tolerance_mm: expected >= 0.001, found 0"):

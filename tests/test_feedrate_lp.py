@@ -728,9 +728,10 @@ def test_the_sequence_windows_are_those_whose_one_solve_starts_all_failed(spec):
 def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
     """``ClosedLoop(deadline_ms=...)``, a real controller's deadline for each window's plan: a
     deadline that never comes gives the run without one to the bit; one that has always passed stops
-    each sequence at its first plan of its own that holds (fewer solves in those windows, and only
-    in those), never before a plan holds (the run completes, no fallback: the tail alone would
-    stall at a corner), within the limits; the metrics count the windows it cut."""
+    each sequence at its first plan of its own that holds (fewer solves in the slowest window), never
+    before a plan holds (the run completes, no fallback: the tail alone would stall at a corner),
+    within the limits; the metrics count the windows it cut, all of them sequence windows. The
+    sequence after a quick solve that holds starts no solve past the deadline (its plan is taken)."""
     from workbench.errors import FeedrateError
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.compare import run_metrics
@@ -758,6 +759,14 @@ def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
     assert np.asarray(late.window_sequence)[cut].all()  # only the sequence is cut
     assert max(late.window_solves) < max(free.window_solves)  # measured: 8 against 17
     assert m_late["cycle_time_s"] < 1.1 * m_free["cycle_time_s"]  # measured: 1.600 s against 1.560 s
-    for bad in (0.0, -1.0, np.nan, np.inf, "30"):
+    for bad in (0.0, -1.0, np.nan, np.inf, "30", True):
         with pytest.raises(FeedrateError, match="deadline_ms: expected a positive number of milliseconds"):
             ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, deadline_ms=bad)
+    # the sequence itself: past the deadline, after a plan of its own that holds, no solve starts
+    planner = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0)).planner
+    p_hist, v = np.zeros(3), 30.0 * spec.ts / path.length_mm
+    ref = planner.free_run(p_hist)
+    for held, deadline, solves in ((True, 0.0, 0), (False, 0.0, 1), (True, None, 1)):  # perf_counter() >= 0: always past
+        planner.deadline, solve_ms = deadline, []
+        planner.slp(0, p_hist, ref, None, 4 * v, 1, solve_ms, [], False, feasible_start=True, held=held)
+        assert len(solve_ms) == solves, (held, deadline)

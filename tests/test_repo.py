@@ -134,3 +134,24 @@ def test_the_readme_generator_checks_without_writing_and_its_help_writes_nothing
         main(["--help"])
     assert e.value.code == 0 and "usage: python -m workbench.report.readme" in capsys.readouterr().out
     assert [(f.read_bytes(), f.stat().st_mtime_ns) for f in files] == before
+
+
+def test_the_readme_generator_check_finds_a_stale_block_and_writes_nothing(tmp_path, monkeypatch):
+    """``--check`` on a README whose block is stale: exit 1, nothing written; the rewrite mends it."""
+    import shutil
+
+    import workbench.report.readme as R
+
+    committed = tmp_path / "reports" / "committed" / "paper"
+    committed.mkdir(parents=True)
+    for name in ("metrics.json", "figures.txt"):
+        shutil.copy(R.COMMITTED / name, committed / name)
+    text = (ROOT / "README.md").read_text()
+    stale = text.replace(R.readme_block(text), "a stale block")
+    (tmp_path / "README.md").write_text(stale)
+    monkeypatch.setattr(R, "REPO", tmp_path)
+    monkeypatch.setattr(R, "COMMITTED", committed)
+    assert R.main(["--check"]) == 1
+    assert (tmp_path / "README.md").read_text() == stale
+    assert R.main([]) == 0 and R.main(["--check"]) == 0
+    assert (tmp_path / "README.md").read_text() == text

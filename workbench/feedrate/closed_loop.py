@@ -30,9 +30,10 @@ import numpy as np
 
 from workbench.errors import FeedrateError  # noqa: F401  (raised here; its home is workbench.errors, below every feedrate module)
 from workbench.feedrate.lp import Limits
-from workbench.feedrate.settings import LIMITS, LOOP
+from workbench.feedrate.settings import LIMITS, LOOP, LoopSettings
 from workbench.path.distance import PathDistance
 from workbench.path.kept import KeptPath
+from workbench.settings import check
 from workbench.twin.settings import TWIN
 
 
@@ -80,6 +81,18 @@ STALL_WINDOWS = 200
 CREEP_FEED_FRACTION = 0.01
 
 
+def check_deadline(deadline_ms) -> float | None:
+    """``deadline_ms`` as a float of milliseconds (None: none), else a one-line :class:`FeedrateError`."""
+    if deadline_ms is None:
+        return None
+    if isinstance(deadline_ms, bool) or not isinstance(deadline_ms, (int, float, np.integer, np.floating)):
+        raise FeedrateError(f"deadline_ms: expected a positive number of milliseconds (or None: no deadline), found {deadline_ms!r}")
+    try:
+        return float(check(LoopSettings, "deadline_ms", float(deadline_ms), error=FeedrateError))
+    except FeedrateError:
+        raise FeedrateError(f"deadline_ms: expected a positive number of milliseconds (or None: no deadline), found {deadline_ms!r}") from None
+
+
 def one_blas_thread(fn):
     """``fn`` run with BLAS on one thread (``threadpoolctl``): the loop's matrices are small, and more
     threads only add synchronization; one thread also makes the runs the same on any core count."""
@@ -116,11 +129,9 @@ class ClosedLoop:
 
         if not isinstance(plant, Plant):
             raise FeedrateError(f"plant: expected a Plant (ts, reset, step), found {type(plant).__name__}")
-        if deadline_ms is not None and not (isinstance(deadline_ms, (int, float)) and np.isfinite(deadline_ms) and deadline_ms > 0):
-            raise FeedrateError(f"deadline_ms: expected a positive number of milliseconds (or None: no deadline), found {deadline_ms!r}")
-        # a real controller's deadline for each window's plan, from the window's start (see
-        # planner's module doc): past it no further solve starts; None keeps runs reproducible
-        self.deadline_ms = None if deadline_ms is None else float(deadline_ms)
+        # a real controller's deadline for each window's plan, from the window's start: past it the
+        # planner's sequence stops at its plan that holds (planner's module doc); None keeps runs reproducible
+        self.deadline_ms = check_deadline(deadline_ms)
         self.path, self.limits, self.plant = path, limits, plant
         self.ts = plant.ts
         self.n_w, self.n_h = n_w, n_w + n_tail

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench import seed as _seed
-from workbench.feedrate.closed_loop import ClosedLoop, RunRecord, conservative_run, one_blas_thread
+from workbench.feedrate.closed_loop import ClosedLoop, RunRecord, check_deadline, conservative_run, one_blas_thread
 from workbench.path.distance import PathDistance
 from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
@@ -244,6 +244,7 @@ def run_comparison(
 
     check(LoopSettings, "margin", margin, error=FeedrateError)
     check(LimitSettings, "tolerance_mm", tolerance_mm, error=FeedrateError)
+    deadline_ms = check_deadline(deadline_ms)  # before any run
     if np.isfinite(limits.e_max_mm) and limits.e_max_mm > tolerance_mm:
         raise FeedrateError(f"e_max_mm {limits.e_max_mm:g}: above tolerance_mm {tolerance_mm:g}; the LP's contour limit would aim past the tolerance the runs are judged against (leave it out, or inf, for the purely kinematic optimum)")
     unknown = [m for m in methods if m not in METHODS]

@@ -170,7 +170,7 @@ class WindowPlanner:
         if q is not None and (np.max(np.abs(q - p_x)) < 3.6 * v_step or self.late()):
             sol = q
         else:
-            sol, why = self.slp(j, p_hist, q if q is not None else p_ref, maps, n_h * v_step, self.n_relin, solve_ms, audits, audit_every, feasible_start=True)
+            sol, why = self.slp(j, p_hist, q if q is not None else p_ref, maps, n_h * v_step, self.n_relin, solve_ms, audits, audit_every, feasible_start=True, held=q is not None)
             if sol is None and q is not None:
                 sol = q
         fallback = None
@@ -356,13 +356,15 @@ class WindowPlanner:
         lin = float(np.abs(data.C @ s.p + data.d).max()) if data.C is not None else 0.0
         return s, self.true_violations(p_hist, s.p, maps, lin_contour_mm=lin)
 
-    def slp(self, j, p_hist, p_ref, maps, delta, iters, solve_ms, audits, audit_every, feasible_start=False):
+    def slp(self, j, p_hist, p_ref, maps, delta, iters, solve_ms, audits, audit_every, feasible_start=False, held=False):
         """Sequential LP with a trust region from ``p_ref``: ``(plan or None, why)``. A solution that
-        fails on the true path shrinks the region; one that holds becomes the new reference."""
+        fails on the true path shrinks the region; one that holds becomes the new reference.
+        ``held``: ``p_ref`` is a plan of the sequence's own that holds (the quick solve's), which the
+        caller takes where this returns none: past the deadline, no further solve starts."""
         v_step = self.limits.v_max_mm_s * self.ts / self.L
         sol, why = None, ""
         for it in range(iters):
-            if sol is not None and self.late():  # a step of its own held: past the deadline, taken
+            if (sol is not None or held) and self.late():  # a plan of its own holds: past the deadline, taken
                 break
             s, true_bad = self.solve_checked(j, p_hist, p_ref, maps, np.maximum(p_ref - delta, p_hist[2]), np.minimum(p_ref + delta, 1.0), solve_ms, audits, audit_every)
             if s.status != "optimal":

@@ -145,7 +145,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     axes: list[tuple[str, list[tuple[dict, list[str]]]]] = []  # name -> [(label, overrides)]
     if grid is not None:
         if not isinstance(grid, dict) or not grid:
-            raise PipelineError(f"{where}: grid: expected at least one axis, e.g. \"comparison.tolerance_mm\" = [0.1, 0.15]")
+            raise PipelineError(f"{where}: grid: expected at least one axis, e.g. \"comparison.v_max_mm_s\" = [20.0, 30.0]")
         for name, values in grid.items():
             blame = f"{where}: grid.{name}" if "." not in name else f"{where}: grid.\"{name}\""
             if not isinstance(values, list) or not values:

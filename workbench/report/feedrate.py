@@ -111,7 +111,7 @@ def _compute_figure(c):
         ax.axhline(0.05 * window_ms, color="k", ls=":", lw=0.7, label=f"0.05 of a window ({0.05 * window_ms:.1f} ms, the goal on average)")
         ax.axhline(window_ms, color="k", ls="--", lw=0.7, label=f"a window's motion ({window_ms:.0f} ms)")
         ax.set_yscale("log")
-        ax.set_ylim(top=1.5 * window_ms)  # the window's line in view, the legend below the panel
+        ax.set_ylim(top=max(1.5 * window_ms, 1.2 * max(w.max() for w, _ in per_window.values())))  # the window's line and every window in view, the legend below
         ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
         ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
@@ -133,6 +133,11 @@ def _compute_figure(c):
             a_.grid(True, lw=0.3)
             a_.legend(fontsize=6)
     return fig
+
+
+def _windows(n: int) -> str:
+    """``n`` windows in words (one window in the singular)."""
+    return f"{n} window" if n == 1 else f"{n} windows"
 
 
 def _met(ok: bool) -> str:
@@ -307,8 +312,9 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             wc = d.get("window_compute_ms")
             if wc:
                 v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most" + (f" (the first window {wc['first']:.1f} ms)" if "first" in wc else "") + f", of a {wc['window_ms']:.0f} ms window"
-                      + (f" (**{wc['over_window']} {'window' if wc['over_window'] == 1 else 'windows'} took longer than {'its' if wc['over_window'] == 1 else 'their'} motion**)" if wc["over_window"] else "")
-                      + (f"; {wc['sequence_windows']} windows ran the planner's sequence (up to {wc['max_solves']} solves), {100 * wc['sequence_share']:.0f} % of the compute" if wc.get("sequence_windows") else ""))
+                      + (f" (**{_windows(wc['over_window'])} took longer than {'its' if wc['over_window'] == 1 else 'their'} motion**)" if wc["over_window"] else "")
+                      + (f"; {_windows(wc['sequence_windows'])} ran the planner's sequence (up to {wc['max_solves']} solves), {100 * wc['sequence_share']:.0f} % of the compute" if wc.get("sequence_windows") else "")
+                      + (f"; the deadline of {d['deadline_ms']:g} ms for each window's plan cut {_windows(wc['deadline_windows'])} short" if "deadline_windows" in wc else ""))
         verdicts.append(v + ".")
     if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
         verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it.")
