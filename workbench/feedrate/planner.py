@@ -81,7 +81,7 @@ class WindowPlanner:
             raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve where the plan will likely go, a Newton step where it fails, the same at the previous plan's tail, then the sequence), tail (the same at the previous plan's tail alone), cruise (the same at the entry speed held), free (the same at the free run) or sequential (the sequence alone)")
         self.linearization = linearization
         self.sequence_windows = 0  # plans that went past the one-solve starts to the steps of the sequence
-        self.deadline = None  # time.perf_counter() past which no further solve of this window starts (None: none)
+        self.deadline = None  # time.perf_counter() past which the sequence takes its plan that holds and starts no further solve (None: none)
         self.deadline_windows = 0  # plans cut short by their deadline
         self._cut = False  # whether the window being planned was cut short
         self.path, self.ts, self.limits = path, ts, limits
