@@ -67,6 +67,11 @@ def _figures(c):
     return fig
 
 
+#: issue 18's goals for the closed loop's compute: compute / motion on average, the window LP's
+#: median and p99 solve (ms)
+GOAL_COMPUTE_OVER_MOTION, GOAL_LP_MEDIAN_MS, GOAL_LP_P99_MS = 0.05, 1.0, 3.0
+
+
 def _compute_figure(c):
     """LP solve times (histogram per method), each window's compute along the run (per method, the
     windows that ran the planner's sequence marked) and, for the DT-based run, the twin's health
@@ -94,8 +99,8 @@ def _compute_figure(c):
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-        ax.axvline(1.0, color="k", ls=":", lw=0.7, label="goal: median 1 ms")
-        ax.axvline(3.0, color="k", ls="--", lw=0.7, label="goal: p99 3 ms")
+        ax.axvline(GOAL_LP_MEDIAN_MS, color="k", ls=":", lw=0.7, label=f"goal: median {GOAL_LP_MEDIAN_MS:g} ms")
+        ax.axvline(GOAL_LP_P99_MS, color="k", ls="--", lw=0.7, label=f"goal: p99 {GOAL_LP_P99_MS:g} ms")
         ax.legend(fontsize=6)
     ax.set_xlabel("LP solve time (ms)")
     ax.set_ylabel("windows")
@@ -108,7 +113,8 @@ def _compute_figure(c):
             ax.plot(t, w, lw=0.6, color=COLORS[m], label=f"{LABELS[m]}: median {np.median(w):.1f} ms, max {w.max():.1f} ms")
             if seq.size == w.size and seq.any():  # the windows whose plan ran the planner's sequence
                 ax.plot(t[seq], w[seq], "o", ms=3, mfc="none", color=COLORS[m], label=f"{LABELS[m]}: {int(seq.sum())} windows ran the sequence, {100 * w[seq].sum() / w.sum():.0f} % of the compute")
-        ax.axhline(0.05 * window_ms, color="k", ls=":", lw=0.7, label=f"0.05 of a window ({0.05 * window_ms:.1f} ms, the goal on average)")
+        goal = GOAL_COMPUTE_OVER_MOTION
+        ax.axhline(goal * window_ms, color="k", ls=":", lw=0.7, label=f"{goal:g} of a window ({goal * window_ms:.1f} ms, the goal on average)")
         ax.axhline(window_ms, color="k", ls="--", lw=0.7, label=f"a window's motion ({window_ms:.0f} ms)")
         ax.set_yscale("log")
         ax.set_ylim(top=max(1.5 * window_ms, 1.2 * max(w.max() for w, _ in per_window.values())))  # the window's line and every window in view, the legend below
@@ -307,8 +313,8 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
         if m != "conservative" and d["lp_solve_ms"]["solves"]:
             lp_ = d["lp_solve_ms"]
-            v += (f"; compute / motion {d['compute_over_motion']:.2f} (goal 0.05: {_met(d['compute_over_motion'] <= 0.05)}), LP median {lp_['median']:.1f} ms and p99 {lp_['p99']:.1f} ms"
-                  f" (goals 1 and 3 ms: {_met(lp_['median'] <= 1.0 and lp_['p99'] <= 3.0)})")  # fmt: skip
+            v += (f"; compute / motion {d['compute_over_motion']:.2f} (goal {GOAL_COMPUTE_OVER_MOTION:g}: {_met(d['compute_over_motion'] <= GOAL_COMPUTE_OVER_MOTION)}), LP median {lp_['median']:.1f} ms and p99 {lp_['p99']:.1f} ms"
+                  f" (goals {GOAL_LP_MEDIAN_MS:g} and {GOAL_LP_P99_MS:g} ms: {_met(lp_['median'] <= GOAL_LP_MEDIAN_MS and lp_['p99'] <= GOAL_LP_P99_MS)})")  # fmt: skip
             wc = d.get("window_compute_ms")
             if wc:
                 v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most" + (f" (the first window {wc['first']:.1f} ms)" if "first" in wc else "") + f", of a {wc['window_ms']:.0f} ms window"

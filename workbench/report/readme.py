@@ -58,8 +58,10 @@ def results_block(metrics: dict) -> str:
             + "; ".join(f"{sc} {s['dt']['cycle_time_s']:.2f} s, {s['dt']['tolerance_violation_samples']} samples over, max {1e3 * s['dt']['max_contour_error_mm']:.0f} µm" for sc, s in zip(("air", "machining"), seed))
             + "."
         )
-    met = all(mm[f"{sc}_report"]["dt"]["compute_over_motion"] <= 0.05 for sc in ("air", "machining"))
-    out.append(f"DT-based compute / motion (this 2-core machine, goal 0.05: {'met' if met else 'not met'}): {', '.join(compute)}; its window LP's median solve {lp['median']:.2f} ms (machining)"
+    from workbench.report.feedrate import GOAL_COMPUTE_OVER_MOTION as goal
+
+    met = all(mm[f"{sc}_report"]["dt"]["compute_over_motion"] <= goal for sc in ("air", "machining"))
+    out.append(f"DT-based compute / motion (this 2-core machine, goal {goal:g}: {'met' if met else 'not met'}): {', '.join(compute)}; its window LP's median solve {lp['median']:.2f} ms (machining)"
                + (f"; its slowest window's compute {', '.join(windows)} of a {window_ms:.0f} ms window." if windows else "."))
     return "\n".join(out)
 
@@ -106,12 +108,6 @@ def readme_block(text: str) -> str:
     return text[text.index(BEGIN) + len(BEGIN): text.index(END)].strip()
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
@@ -123,15 +119,19 @@ def main(argv: list[str] | None = None) -> int:
     if BEGIN not in text or END not in text:
         print(f"error: README.md: the markers of the results block are missing ({BEGIN!r} ... {END!r})", file=sys.stderr)
         return 2
-    new = text[: text.index(BEGIN) + len(BEGIN)] + "\n\n" + committed_block() + "\n\n" + text[text.index(END):]
-    figures = figures_text(json.loads((COMMITTED / "metrics.json").read_text()))
+    from workbench.files import atomic_outputs
+
+    metrics = json.loads((COMMITTED / "metrics.json").read_text())
+    new = text[: text.index(BEGIN) + len(BEGIN)] + "\n\n" + results_block(metrics) + "\n\n" + text[text.index(END):]
+    figures = figures_text(metrics)
     figures_path = COMMITTED / "figures.txt"
     if args.check:
         stale = [name for name, now, want in (("README.md", text, new), ("reports/committed/paper/figures.txt", figures_path.read_text() if figures_path.exists() else "", figures)) if now != want]
         print(f"out of date: {', '.join(stale)} (run python -m workbench.report.readme)" if stale else "README.md and reports/committed/paper/figures.txt are up to date")
         return 1 if stale else 0
-    _write_atomic(readme, new)
-    _write_atomic(figures_path, figures)
+    with atomic_outputs(readme, figures_path) as (tmp_readme, tmp_figures):
+        tmp_readme.write_text(new)
+        tmp_figures.write_text(figures)
     print("README.md: results block rewritten from reports/committed/paper/metrics.json; reports/committed/paper/figures.txt written")
     return 0
 
