@@ -16,14 +16,26 @@ FORMATS = ("mcap", "parquet", "csv")
 _SUFFIX = {".mcap": "mcap", ".parquet": "parquet", ".csv": "csv"}
 
 
-def read_run(path: str | os.PathLike, *, accel: str | os.PathLike | None = None, salvage: bool = False) -> RunLog:
+def read_run(path: str | os.PathLike, *, accel: str | os.PathLike | None = None, salvage: bool = False, profile=None) -> RunLog:
     """Read a run log (MCAP, CSV or Parquet, recognized by content) and validate it.
 
     ``accel`` joins a separate accelerometer log (Klipper CSV, or an ``.accel.csv``/``.accel.parquet``
     table): it replaces the run's accelerometer stream. ``salvage`` keeps the valid prefix of a
-    truncated or damaged MCAP file. The input files are only read.
+    truncated or damaged MCAP file. ``profile`` (a built-in profile's name, a profile TOML file, or a
+    :class:`~workbench.ingest.foreign.Profile`) reads a table another tool wrote, such as a CNC
+    controller trace (:mod:`workbench.ingest.foreign`); a file that is no run log of the workbench's
+    own is tried against the built-in profiles. The input files are only read.
     """
-    fmt = sniff_format(path)
+    from workbench.errors import LogFormatError
+
+    if profile is not None:
+        return _foreign_run(path, profile, accel)
+    try:
+        fmt = sniff_format(path)
+    except LogFormatError:
+        if Path(path).suffix.lower() == ".mcap" or not Path(path).is_file():
+            raise
+        return _foreign_run(path, None, accel)
     if fmt == "mcap":
         from workbench.ingest.mcap_io import read_mcap
 
@@ -33,7 +45,20 @@ def read_run(path: str | os.PathLike, *, accel: str | os.PathLike | None = None,
 
         run = read_table_run(path, fmt)
     else:
-        raise LogSchemaError(f"{path}: a Klipper accelerometer log is not a run on its own; join it to a run log with --accel {Path(path).name}")
+        raise LogSchemaError(
+            f"{path}: a Klipper accelerometer log has no commands, so it is not a run on its own: join it to a run log with "
+            f"--accel {Path(path).name}, or look at it with `workbench inspect` / `workbench spectrum`"
+        )
+    if accel is not None:
+        run = join_accel(run, accel)
+    return run
+
+
+def _foreign_run(path, profile, accel) -> RunLog:
+    """A table another tool wrote, read through a profile, as a run (commands and encoders)."""
+    from workbench.ingest.foreign import read_foreign
+
+    run = read_foreign(path, profile).to_run()
     if accel is not None:
         run = join_accel(run, accel)
     return run
