@@ -21,7 +21,7 @@ LAYERS = [
     {"workbench.feedrate"},
     {"workbench.viz"},
     {"workbench.report"},
-    {"workbench.catalog", "workbench.cli", "workbench.__main__"},
+    {"workbench.catalog", "workbench.cli", "workbench.cli_logs", "workbench.__main__"},
 ]
 
 

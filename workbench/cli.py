@@ -24,6 +24,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from workbench.cli_logs import add_parsers as add_log_parsers
+    from workbench.cli_logs import add_profile_flag
     from workbench.feedrate.settings import LIMITS
     from workbench.identify.settings import IDENTIFY
     from workbench.machine.spec import FEED_CHIRP_DEFAULTS, FRF_DESIGNS
@@ -96,9 +98,13 @@ def _build_parser() -> argparse.ArgumentParser:
         "inspect",
         help="show what run logs hold: channels, rates, gaps, clock, metadata",
         description="Read run logs (MCAP, CSV, Parquet; recognized by content), validate them and print their "
-        "channels, rates, duration, gaps and jitter, the accelerometer clock estimate and the metadata.",
+        "channels, rates, duration, gaps and jitter, the accelerometer clock estimate and the metadata. A table another "
+        "tool wrote (Klipper, a DAQ export, an FRF table, a CNC controller trace) is read through a profile (--profile, or "
+        "recognized from the content; docs/profiles.md): the profile applied, the channels it maps and the columns it keeps, "
+        "the measured sampling, and for a servo trace its tracking, lag, contour error and feed.",
     )
-    inspect.add_argument("logs", nargs="+", metavar="LOG", help="run log files")
+    inspect.add_argument("logs", nargs="+", metavar="LOG", help="run log files, or tables other tools wrote (read through a profile)")
+    add_profile_flag(inspect)
     inspect.add_argument("--accel", metavar="FILE", help="separate accelerometer log to join (Klipper CSV or .accel table)")
     inspect.add_argument("--salvage", action="store_true", help="keep the readable prefix of a truncated or damaged MCAP file")
     inspect.add_argument("--no-clock", action="store_true", help="skip the accelerometer clock estimate")
@@ -113,7 +119,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "recording with a blueprint: the toolpath desired and measured (colored by contour error), positions, errors, "
         "feed, accelerations, on the timelines time, sample and path_um. Written atomically; the input is never modified.",
     )
-    view.add_argument("log", metavar="RUN|LOG", help="run log file, or the name of a run of datasets/catalog.toml (e.g. butterfly_air)")
+    view.add_argument("log", metavar="RUN|LOG", help="run log file, or the name of a run of datasets/catalog.toml (e.g. butterfly_air), or a table another tool wrote")
+    add_profile_flag(view)
     view.add_argument("--save", metavar="FILE.rrd", help="output recording (default: beside the input, suffix .rrd)")
     view.add_argument("--spawn", action="store_true", help="also open the Rerun viewer (needs a display)")
     add_setting_flags(view, LIMITS, ["tolerance_mm"])  # the contour error shown red from here on
@@ -127,7 +134,8 @@ def _build_parser() -> argparse.ArgumentParser:
         help="convert a run log to parquet, mcap or csv",
         description="Read a run log (validated) and write it in another format, atomically. The input is never modified.",
     )
-    convert.add_argument("log", metavar="LOG", help="run log file")
+    convert.add_argument("log", metavar="LOG", help="run log file, or a table another tool wrote (parquet keeps all of it; mcap and csv its commands and encoders)")
+    add_profile_flag(convert)
     convert.add_argument("--to", required=True, choices=("parquet", "mcap", "csv"), help="output format")
     convert.add_argument("--encoding", choices=("block", "sample"), default="block", help="MCAP encoding (default block)")
     convert.add_argument("--out", metavar="FILE", help="output file (default: beside the input, new suffix)")
@@ -144,7 +152,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "Sanathanan-Koerner fit, and a sampled-data refinement of the continuous model behind the ZOH. Writes the model "
         "(JSON) and a Bode figure beside it.",
     )
-    ident.add_argument("log", metavar="LOG", help="run log file (MCAP, CSV, Parquet)")
+    ident.add_argument("log", metavar="LOG", help="run log file (MCAP, CSV, Parquet), or a table another tool wrote with commands and encoders")
+    add_profile_flag(ident)
     ident.add_argument("--axis", default="auto", metavar="AXIS", help="axis to identify, 'all', or 'auto' (default: every axis the test excites)")
     add_setting_flags(ident, IDENTIFY, ["orders", "band_hz"])
     ident.add_argument("--out", metavar="FILE", help="model file (default model.json; with several axes model_<axis>.json)")
@@ -194,6 +203,8 @@ def _build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--cache-dir", metavar="DIR", help="step cache (default $WORKBENCH_CACHE_DIR, else ~/.cache/feedrate-twin); on a cluster: storage every worker sees")
     sweep.add_argument("--check", action="store_true", help="validate the sweep file and print its points; run nothing")
     sweep.set_defaults(func=_cmd_sweep)
+
+    add_log_parsers(sub, _band)
 
     steps = sub.add_parser(
         "steps",
@@ -485,8 +496,15 @@ def _cmd_inspect(args) -> int:
     from workbench.ingest import read_run, validate_run
     from workbench.ingest.clock import estimate_clock
 
+    from workbench.cli_logs import inspect_foreign, is_foreign
+
     for i, path in enumerate(args.logs):
-        run = read_run(path, accel=args.accel, salvage=args.salvage)
+        if args.accel is None and is_foreign(path, args.profile):
+            if i and not args.json:
+                print()
+            inspect_foreign(path, args)
+            continue
+        run = read_run(path, accel=args.accel, salvage=args.salvage, profile=args.profile)
         q_ctrl, q_acc = validate_run(run, where=str(path))
         clock = clock_error = None
         if run.has_accel and not args.no_clock:
@@ -613,6 +631,13 @@ def _cmd_view(args) -> int:
         raise OutputError(f"{out} exists: --force replaces it, --save FILE.rrd writes elsewhere")
     if out.resolve() == src.resolve():
         raise OutputError(f"{out}: the output would replace the input")
+    from workbench.cli_logs import is_foreign, view_foreign
+
+    if args.accel is None and is_foreign(src, args.profile):
+        with atomic_outputs(out) as (tmp,):
+            size, seconds = view_foreign(src, tmp, args)
+        print(f"wrote {out} ({size / 1e6:.1f} MB, {seconds:.1f} s of log, in {time.perf_counter() - t0:.1f} s); open it with: rerun {out}")
+        return 0
     run = read_run(src, accel=args.accel, salvage=args.salvage)
     clock = None
     if run.has_accel:
@@ -661,6 +686,10 @@ def _cmd_convert(args) -> int:
     from workbench.ingest import read_run
 
     src = Path(args.log)
+    from workbench.cli_logs import convert_foreign, is_foreign
+
+    if args.accel is None and is_foreign(src, args.profile):
+        return convert_foreign(src, args)
     run = read_run(src, accel=args.accel, salvage=args.salvage)
     out = Path(args.out) if args.out else src.with_suffix("." + args.to)
     inputs = {src.resolve()} | {(src.parent / n).resolve() for n in run.sha256}
@@ -737,6 +766,20 @@ def add_setting_flags(parser, settings, names, *, skip_help_default: bool = Fals
         parser.add_argument("--" + name.replace("_", "-"), **{k: v for k, v in kw.items() if v is not None or k == "default"})
 
 
+def _band(text: str) -> tuple[float, float]:
+    """``A,B`` (Hz) with 0 <= A < B, for argparse (its error is one line and exit status 2)."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        lo, hi = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected two frequencies in Hz separated by a comma, e.g. 20,200") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 0 <= A < B (Hz)")
+    return lo, hi
+
+
 def _pair(text: str, what: str, kind):
     from workbench.errors import IdentificationError
 
@@ -764,7 +807,7 @@ def _cmd_identify(args) -> int:
     orders = _pair(args.orders, "orders", int)
     band = _pair(args.band_hz, "band-hz", float)
     src = Path(args.log)
-    run = read_run(src, accel=args.accel)
+    run = read_run(src, accel=args.accel, profile=args.profile)
     for w in run.warnings:
         print(f"warning: {w}", file=sys.stderr)
     # which axes

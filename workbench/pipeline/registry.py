@@ -31,12 +31,14 @@ STEP_MODULES = (
     "workbench.ingest.simulated",
     "workbench.ingest.steps",
     "workbench.identify.steps",
+    "workbench.identify.real_steps",
     "workbench.twin.steps",
     "workbench.feedrate.steps",
     "workbench.report.identification",
     "workbench.report.twin",
     "workbench.report.feedrate",
     "workbench.report.paper",
+    "workbench.report.real_logs",
 )
 
 #: what the pipeline machinery calls in the report package, by name, imported when called (as

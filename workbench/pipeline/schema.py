@@ -39,6 +39,8 @@ TYPES: dict[str, str] = {
     "precompensation_check": "LPFBS against full-preview FBS on one axis of a path (`LpfbsCheck`)",
     "feedrate_comparison": "conservative vs physics-based vs DT-based on one toolpath (`Comparison`: runs, metrics, settings)",
     "time_optimal_bound": "the purely kinematic time-optimal traversal of a path (`TimeOptimalBound`: speed along the path, axis accelerations, time)",
+    "foreign_log": "a table another tool wrote, read through a profile (`ForeignLog`: channels in internal units, kept columns, measured sampling, the profile, the file's sha256)",
+    "log_analysis": "what the workbench makes of one foreign log (`LogAnalysis`: its inspection, spectrum and peaks, FRF and modes, servo tracking)",
     "section": "a report section (`Section`: text, tables, figures, metrics, files)",
 }
 

@@ -286,3 +286,69 @@ def run_log_recording(run, out, *, clock=None, tolerance_mm: float = LIMITS.tole
     rec.flush()
     rec.disconnect()
     return path.stat().st_size
+
+
+def _spectrum_blueprint(channels, spec_channels):
+    import rerun.blueprint as rrb
+
+    psd_views = [rrb.BarChartView(name=f"PSD {c} (dB re 1 unit²/Hz) against frequency (Hz)", origin=f"/spectrum/psd/{c}") for c in channels]
+    rows = [
+        rrb.TimeSeriesView(name="signal", origin="/spectrum/signal"),
+        rrb.Tabs(*psd_views, name="PSD"),
+    ]
+    if spec_channels:
+        rows.append(
+            rrb.Tabs(
+                *(rrb.TensorView(name=f"spectrogram {c} (dB): frequency × time", origin=f"/spectrum/spectrogram/{c}", scalar_mapping=rrb.TensorScalarMapping(colormap="viridis")) for c in spec_channels),
+                name="spectrogram",
+            )
+        )
+    side = rrb.Vertical(rrb.TextDocumentView(name="peaks and notes", origin="/spectrum/peaks"))
+    return rrb.Blueprint(rrb.Horizontal(side, rrb.Vertical(*rows, row_shares=[1, 1, 1][: len(rows)]), column_shares=[1, 3]), collapse_panels=True)
+
+
+def spectrum_recording(out_path, *, t_s, values, psd, peaks=(), spectrogram=None, notes=(), unit: str = "mm/s²", recording_id: str = "spectrum") -> int:
+    """Write a spectrum analysis (:mod:`workbench.identify.spectrum`) as an ``.rrd`` at ``out_path``
+    (a path; the caller makes it atomic) and return its size in bytes.
+
+    ``t_s`` (N,) s and ``values`` ``{channel: (N,)}`` (``unit``): the signal, as ``spectrum/signal``
+    (one series per channel, timeline ``time`` from the first sample, ``send_columns``);
+    ``psd`` (:class:`~workbench.identify.spectrum.Psd`): ``spectrum/psd/C`` (static bar charts, x =
+    ``f_hz``, y = 10·log10 PSD in dB re 1 unit²/Hz); ``spectrogram``
+    (:class:`~workbench.identify.spectrum.Spectrogram`, optional): ``spectrum/spectrogram/C``
+    (static tensors (F, T) in dB, dimensions ``frequency`` and ``time``, the highest frequency in
+    the first row so that it is drawn on top; colors span the top 80 dB); ``peaks`` and ``notes``:
+    ``spectrum/peaks`` (static markdown, with the spectrogram's axes).
+    """
+    import math
+
+    import rerun as rr
+
+    t = np.asarray(t_s, dtype=float)
+    chans = list(values)
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    path = Path(out_path)
+    spec_channels = list(spectrogram.power_db) if spectrogram is not None else []
+    rec.save(str(path), default_blueprint=_spectrum_blueprint(list(psd.psd), spec_channels))
+    idx = [rr.TimeColumn("time", duration=np.round((t - t[0]) * 1e9).astype("timedelta64[ns]"))]
+    _send_series(rec, "spectrum/signal", idx, np.column_stack([np.asarray(values[c], dtype=float) for c in chans]), [f"{c} ({unit})" for c in chans], colors=[PALETTE[i % len(PALETTE)] for i in range(len(chans))])
+    for i, (c, p) in enumerate(psd.psd.items()):
+        db = 10 * np.log10(np.maximum(np.asarray(p, dtype=float), 1e-30))
+        rec.log(f"spectrum/psd/{c}", rr.BarChart(db, abscissa=np.asarray(psd.f_hz, dtype=float), color=PALETTE[i % len(PALETTE)]), static=True)
+    if spectrogram is not None:
+        for c, s in spectrogram.power_db.items():
+            top = float(np.max(s))
+            rec.log(f"spectrum/spectrogram/{c}", rr.Tensor(np.asarray(s[::-1], dtype=np.float32), dim_names=["frequency", "time"], value_range=(top - 80.0, top)), static=True)
+    doc = [f"# spectrum ({recording_id})", "", f"- {t.size} samples over {t[-1] - t[0]:.3g} s; PSD: {psd.window} window, {psd.segment_n} samples per segment ({psd.df_hz:.4g} Hz bins), band {psd.band_hz[0]:.4g} to {psd.band_hz[1]:.4g} Hz", ""]
+    if peaks:
+        doc += ["| channel | f (Hz) | ζ | PSD at peak (unit²/Hz) | prominence (dB) |", "|---|---|---|---|---|"]
+        doc += [f"| {p.channel} | {p.f_hz:.2f} | {p.damping_ratio:.3f} | {p.amplitude:.3g} | {p.prominence_db:.1f} |" if math.isfinite(p.damping_ratio) else f"| {p.channel} | {p.f_hz:.2f} | - | {p.amplitude:.3g} | {p.prominence_db:.1f} |" for p in peaks]
+        doc += ["", f"method: {peaks[0].method}", ""]
+    if spectrogram is not None:
+        sg = spectrogram
+        doc += [f"- spectrogram: rows {sg.f_hz[-1]:.4g} Hz (top) to {sg.f_hz[0]:.4g} Hz, columns {sg.t_s[0]:.3g} s to {sg.t_s[-1]:.4g} s, {sg.segment_n} samples per segment", ""]
+    doc += [f"- {n}" for n in notes]
+    rec.log("spectrum/peaks", rr.TextDocument("\n".join(doc), media_type=rr.MediaType.MARKDOWN), static=True)
+    rec.flush()
+    rec.disconnect()
+    return path.stat().st_size
