@@ -106,7 +106,10 @@ def main() -> int:
     head = f"{'file':<36} {'channel':<8} {'klipper f_hz':>12} {'(raw)':>7} {'bin Hz':>7} {'ours f_hz':>10} {'ζ':>6} {'rel. diff':>9}  result"
     print(head)
     print("-" * len(head))
-    rows = []
+    from workbench.identify.real_logs import analyse_spectrum
+    from workbench.ingest.foreign import read_foreign
+
+    rows, product = [], []
     for name in RAW + TABLES:
         path = DATA / name
         t0 = time.perf_counter()
@@ -131,7 +134,13 @@ def main() -> int:
         ours = peaks[0] if peaks else None
         rel = abs(ours.f_hz - k_peak) / k_peak if ours else float("nan")
         ok = bool(ours) and rel <= TOLERANCE
-        rows.append(ok)
+        # the product as a user runs it: `workbench spectrum FILE --json`, its dominant peak (the
+        # profile recognized from the content; per channel, not summed; the whole band)
+        prod = analyse_spectrum(read_foreign(path)).doc()["peaks"]
+        p_rel = abs(prod[0]["f_hz"] - k_peak) / k_peak if prod else float("nan")
+        p_ok = bool(prod) and p_rel <= TOLERANCE
+        rows.append(ok and p_ok)
+        product.append(f"{name:<36} dominant peak of `workbench spectrum`: {prod[0]['f_hz']:.2f} Hz ({prod[0]['channel']}), {p_rel * 100:.2f} % from Klipper's {k_peak:.2f} Hz: {'pass' if p_ok else 'FAIL'}" if prod else f"{name:<36} `workbench spectrum` finds no peak: FAIL")
         zeta = f"{ours.damping_ratio:.3f}" if ours and np.isfinite(ours.damping_ratio) else "-"
         print(f"{name:<36} {'xyz':<8} {k_peak:12.2f} {k_raw:7.2f} {k_bin:7.3f} {ours.f_hz if ours else float('nan'):10.2f} {zeta:>6} {rel * 100:8.2f} %  {'pass' if ok else 'FAIL'}  ({time.perf_counter() - t0:.2f} s)")
         print(extra)
@@ -140,7 +149,10 @@ def main() -> int:
             print(f"  our single-mode fit of that peak: f_n {fn}; method: {ours.method}")
             others = ", ".join(f"{p.f_hz:.1f} Hz ({10 * np.log10(p.amplitude / ours.amplitude):+.1f} dB)" for p in peaks[1:4])
             print(f"  our next peaks: {others or 'none'}")
-    print(f"\n{sum(rows)} of {len(rows)} files within {TOLERANCE * 100:g} % of Klipper's peak: {'target met' if all(rows) else 'target NOT met'}")
+    print("\nthe product's own answer (workbench spectrum FILE --json, peaks[0]):")
+    for line in product:
+        print("  " + line)
+    print(f"\n{sum(rows)} of {len(rows)} files within {TOLERANCE * 100:g} % of Klipper's peak (both ours above and the product's): {'target met' if all(rows) else 'target NOT met'}")
     return 0
 
 

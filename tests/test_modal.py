@@ -157,7 +157,7 @@ def test_figure_has_magnitude_phase_and_coherence():
     poles, res = truth_poles()
     fit = fit_modes(f_hz, synthesize(f_hz, poles, res), band_hz=(50.0, 1900.0))
     fig = modal_figure(fit, coherence=np.ones(f_hz.size), reference=peak_picking(f_hz, fit.h, band_hz=(50, 1900)))
-    assert type(fig).__name__ == "Figure" and len(fig.axes) == 3
+    assert type(fig).__name__ == "Figure" and len(fig.axes) == 4  # three panels and the diagram's axis
 
 
 def test_bad_modal_inputs_raise_identification_errors():

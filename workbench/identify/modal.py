@@ -19,9 +19,11 @@ compliance) for the modes below and above the band.
    ``1 .. max_modes`` (denominator degree ``2 n``) come from one pair of normal matrices (their
    leading blocks). Weights ``w_k``: 1 (``weighting="uniform"``, the classic LSCF) or the coherence.
 2. **Stabilization diagram**: a pole of order ``n`` (``Re s < 0``, ``Im s > 0``, inside the band) is
-   *stable* when order ``n - 1`` has a pole within 1 % in frequency and 5 % in damping (the classic
-   thresholds of commercial stabilization charts). Stable poles are grouped in frequency (single
-   linkage, neighbours within 1 %): a group is a *column* of the diagram.
+   *stable* when order ``n - 1`` has a pole within 1 % in frequency and 10 % in damping. The classic
+   chart thresholds are 1 % / 5 %; 10 % was chosen on synthetic truth (``benchmarks/bench_modal_pyema.py``
+   prints the study: FRFs of 6-8 known modes, 3 to 20 % noise), where at 10 % noise it finds
+   markedly more of the modes than 5 % does and no spurious one. Stable poles are grouped in frequency
+   (single linkage, neighbours within 1 %): a group is a *column* of the diagram.
 3. **Choice of modes** (``n_modes=None``): every column that is stable in at least half as many
    orders as the most stable column (and in two at least) is a physical mode: a noise pole may be
    stable between two orders, but does not stay put over many, while a mode, once the order can
@@ -63,7 +65,7 @@ __all__ = [
 
 POWERS = {"receptance": 0, "mobility": 1, "accelerance": 2}
 F_TOL = 0.01  # relative frequency change between orders for a stable pole
-ZETA_TOL = 0.05  # relative damping change between orders for a stable pole
+ZETA_TOL = 0.10  # relative damping change between orders for a stable pole (see the module docstring)
 CLUSTER_TOL = 0.01  # relative frequency gap that separates two columns of the diagram
 MIN_SHARE = 0.5  # share of the most stable column's orders a column must be stable in to be a mode
 
@@ -200,10 +202,10 @@ def _inputs(f_hz, h, weights):
     return f_hz, h, w
 
 
-def lscf_poles(f_hz, h, *, max_modes: int, weights=None) -> StabilizationDiagram:
+def lscf_poles(f_hz, h, *, max_modes: int, weights=None, f_tol: float = F_TOL, zeta_tol: float = ZETA_TOL) -> StabilizationDiagram:
     """LSCF poles of ``h`` ((F,) complex, on ``f_hz`` (F,) Hz: pass the band only) for 1..``max_modes``
     modes; returns the diagram with every order's in-band underdamped stable poles and their
-    stability flags."""
+    stability flags (``f_tol``, ``zeta_tol``: the relative changes allowed from one order to the next)."""
     f_hz, h, w = _inputs(f_hz, h, weights)
     lo, hi = float(f_hz[0]), float(f_hz[-1])
     dt = 1.0 / (2.0 * hi)
@@ -238,7 +240,7 @@ def lscf_poles(f_hz, h, *, max_modes: int, weights=None) -> StabilizationDiagram
             fp, zp = np.abs(prev), -prev.real / np.abs(prev)
             for i, si in enumerate(s):
                 fi, zi = abs(si), -si.real / abs(si)
-                ok = (np.abs(fi - fp) <= F_TOL * fp) & (np.abs(zi - zp) <= ZETA_TOL * zp)
+                ok = (np.abs(fi - fp) <= f_tol * fp) & (np.abs(zi - zp) <= zeta_tol * zp)
                 stable[i] = bool(ok.any())
         orders.append(m)
         all_poles.append(s)
@@ -328,6 +330,8 @@ def fit_modes(
     exp_decay_1_s: float = 0.0,
     lower_residual: bool = True,
     upper_residual: bool = True,
+    f_tol: float = F_TOL,
+    zeta_tol: float = ZETA_TOL,
 ) -> ModalFit:
     """Modes of one FRF ``h`` ((F,) complex in ``kind``'s unit on ``f_hz`` (F,) Hz) inside ``band_hz``.
 
@@ -335,6 +339,7 @@ def fit_modes(
     1..``max_modes``); ``method="peak"``: :func:`peak_picking`, its residues by LSFD.
     ``weights`` ((F,), e.g. the coherence) weigh both the pole and the residue fits.
     ``exp_decay_1_s``: the exponential window's rate to remove (:class:`workbench.identify.impact.ImpactFrf`).
+    ``f_tol``, ``zeta_tol``: the stabilization thresholds (relative change between orders).
     Raises :class:`IdentificationError` when no mode is found.
     """
     f_hz, h, w = _inputs(f_hz, h, weights)
@@ -345,7 +350,7 @@ def fit_modes(
     if method == "lscf":
         if max_modes < 1:
             raise IdentificationError(f"max_modes = {max_modes}: expected >= 1")
-        diagram = lscf_poles(fb, hb, max_modes=max_modes, weights=wb)
+        diagram = lscf_poles(fb, hb, max_modes=max_modes, weights=wb, f_tol=f_tol, zeta_tol=zeta_tol)
         chosen = choose_poles(diagram, n_modes=n_modes)
         poles = [c[0] for c in chosen]
         counts = [c[1] for c in chosen]
@@ -378,7 +383,7 @@ def fit_modes(
         fit_error_median=float(np.median(np.abs(hb - h_fit[m]) / np.abs(hb))),
         stabilization=diagram,
         exp_decay_1_s=a,
-        settings={"method": method, "max_modes": max_modes, "n_modes": n_modes, "f_tol": F_TOL, "zeta_tol": ZETA_TOL, "cluster_tol": CLUSTER_TOL, "min_share": MIN_SHARE, "weighted": weights is not None},
+        settings={"method": method, "max_modes": max_modes, "n_modes": n_modes, "f_tol": f_tol, "zeta_tol": zeta_tol, "cluster_tol": CLUSTER_TOL, "min_share": MIN_SHARE, "weighted": weights is not None},
     )
 
 

@@ -14,7 +14,7 @@ report share. Numbers that are NaN are written as None (JSON null).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -265,6 +265,11 @@ def analyse_spectrum(log: ForeignLog, *, channel: str | None = None, band_hz: tu
     rate = s.rate_hz
     values = {n: c.values for n, c in chans.items()}
     psd = sp.welch_psd(values, rate_hz=rate, band_hz=band_hz, segment_s=segment_s)
+    if channel is None and len(values) >= 2:
+        # the sum of the axes' PSDs: the total vibration, as Klipper's psd_xyz (what its shaper search
+        # weighs); its peak is the dominant one whichever axis carries the resonance
+        total = "accel_" + "".join(c.axis or "" for c in chans.values()) if all(c.axis for c in chans.values()) else "sum"
+        psd = replace(psd, psd={**psd.psd, total: np.sum(list(psd.psd.values()), axis=0)})
     peaks = sp.find_peaks(psd.f_hz, psd.psd, max_peaks=max_peaks)
     notes = sp.notes(rate, psd)
     if s.jitter_rms > 0:

@@ -59,8 +59,9 @@ def analyse_log(log, *, band_hz=None, max_peaks: int = 5, n_modes: int | None = 
         "band_hz": Param("float[2]", "the frequency band of the spectrum and the modal fit (default: all of it; for an impact test where the response stands above its noise)", unit="Hz", optional=True),
         "max_peaks": Param("int", "resonance peaks per channel at most", default=5, min=1),
         "n_modes": Param("int", "modes of the modal fit (default: chosen from the stabilization diagram)", optional=True, min=1),
+        "name": Param("str", "the name of the log in the report and its metrics (default: the file's name without its suffix; a fleet sweep gives every file the same, so that its metrics share columns)", optional=True),
     },
 )
-def log_analysis(log, *, band_hz, max_peaks, n_modes):
+def log_analysis(log, *, band_hz, max_peaks, n_modes, name):
     """A foreign log's inspection, and its spectrum and peaks, FRF and modes, or servo tracking, lag, contour and feed (what applies)."""
-    return analyse_log(log, band_hz=tuple(band_hz) if band_hz else None, max_peaks=max_peaks, n_modes=n_modes)
+    return analyse_log(log, band_hz=tuple(band_hz) if band_hz else None, max_peaks=max_peaks, n_modes=n_modes, name=name)
