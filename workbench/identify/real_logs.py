@@ -274,7 +274,7 @@ def analyse_spectrum(log: ForeignLog, *, channel: str | None = None, band_hz: tu
     notes = sp.notes(rate, psd)
     if s.jitter_rms > 0:
         notes.insert(1, f"time stamps: mean rate {rate:.6g} Hz measured from the file ({s.samples} stamps), jitter {s.jitter_rms * 100:.2g} % RMS; "
-                        "the samples are taken as uniform at that rate (a sensor on its own clock, stamped by a host), as Klipper does.")  # fmt: skip
+                        "the samples are taken as uniform at that rate, as Klipper does: the jitter is in the stamps (a sensor on its own clock stamped by a host, or stamps printed with few digits), not in the sampling.")  # fmt: skip
     if s.gaps:
         notes.insert(1, f"{len(s.gaps)} gap(s) in the time stamps (longest {max(g[2] for g in s.gaps) * 1e3:.4g} ms): the PSD spans them as if uniform; cut the log at a gap for a clean spectrum.")
     spec = sp.spectrogram(values, rate_hz=rate, band_hz=band_hz) if with_spectrogram else None
@@ -325,6 +325,26 @@ class ModalAnalysis:
         return out
 
 
+def table_snr_db(h: np.ndarray, *, smooth_share: float = 0.02) -> np.ndarray:
+    """(F,) dB: an exported FRF's level over its noise, for a table that carries no coherence.
+
+    The noise is read from the bin-to-bin roughness: the second difference of complex white noise
+    (σ per part) has parts of variance 6σ², so its modulus is Rayleigh with median
+    1.1774·√6·σ, while a resonance spanning many bins (half-power band 2ζf ≫ the bin) has a second
+    difference far below its level (-60 dB at 70 bins). The median over ``smooth_share`` of the grid
+    makes the estimate robust to the few bins where a sharp feature does show;
+    ``impact.usable_band_hz`` then applies the impact test's 20 dB rule to ``|h|`` over it."""
+    from scipy.ndimage import median_filter
+
+    h = np.asarray(h)
+    d2 = np.zeros(h.shape, dtype=complex)
+    d2[1:-1] = h[2:] - 2 * h[1:-1] + h[:-2]
+    d2[0], d2[-1] = d2[1], d2[-2]
+    w = max(5, int(smooth_share * h.size) | 1)
+    noise = median_filter(np.abs(d2), size=w, mode="nearest") * math.sqrt(2) / (1.1774 * math.sqrt(6))  # |noise| of both parts
+    return 20 * np.log10(np.maximum(np.abs(h), 1e-300) / np.maximum(noise, 1e-300))
+
+
 def analyse_modal(log: ForeignLog, *, band_hz: tuple[float, float] | None = None, n_modes: int | None = None, output: str = "receptance", axis: str | None = None) -> list[ModalAnalysis]:
     """Modal fits of what the log measures: an FRF table directly; an impact test (an ``input``
     force and a measured acceleration) through hit detection, windows and H1; a servo trace's
@@ -335,10 +355,14 @@ def analyse_modal(log: ForeignLog, *, band_hz: tuple[float, float] | None = None
     if log.kind == "frf":
         out = []
         for n, c in log.by_role("frf").items():
-            fit = fit_modes(log.index, c.values, band_hz=band_hz, n_modes=n_modes, kind=c.kind)
+            notes = [f"an FRF exported by another tool, {log.rows} bins of {np.median(np.diff(log.index)):.4g} Hz."]
+            band = band_hz
+            if band is None:
+                band = im.usable_band_hz(log.index, table_snr_db(c.values))
+                notes.append(f"band {band[0]:.4g} .. {band[1]:.4g} Hz chosen where the FRF stands 20 dB above its bin-to-bin noise, the rule of the impact test (pass --band-hz to choose).")
+            fit = fit_modes(log.index, c.values, band_hz=band, n_modes=n_modes, kind=c.kind)
             pk = peak_picking(log.index, c.values, band_hz=fit.band_hz)
-            out.append(ModalAnalysis(log.source, f"frf table ({n})", c.kind, c.unit, log.index, c.values, None, fit, pk,
-                                     [f"an FRF exported by another tool, {log.rows} bins of {np.median(np.diff(log.index)):.4g} Hz; fitted as given."], settings={"band_hz": band_hz, "n_modes": n_modes}))  # fmt: skip
+            out.append(ModalAnalysis(log.source, f"frf table ({n})", c.kind, c.unit, log.index, c.values, None, fit, pk, notes, settings={"band_hz": list(band), "n_modes": n_modes}))  # fmt: skip
         if not out:
             raise LogSchemaError(f"{log.source}: profile {log.profile.name} maps no FRF channel")
         return out

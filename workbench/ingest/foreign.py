@@ -507,7 +507,7 @@ def matches(profile: Profile, head: bytes) -> str | None:
     if d.first_line is not None:
         if not re.search(d.first_line, lines[0]):
             return None
-        why.append(f"first line matches {d.first_line!r}")
+        why.append(f"its first line matches {d.first_line}")
     body = [ln for ln in lines if not (profile.comment and ln.lstrip().startswith(profile.comment))]
     if d.columns:
         names = _header_names(profile, lines)
@@ -516,7 +516,7 @@ def matches(profile: Profile, head: bytes) -> str | None:
         for c in d.columns:
             if not any(re.fullmatch(c, n) for n in names):
                 return None
-        why.append("columns " + ", ".join(d.columns))
+        why.append("columns matching " + ", ".join(d.columns))
         if profile.header == "row":
             body = body[1:]
     if d.numeric_columns is not None or d.uniform_first_column:
