@@ -111,9 +111,9 @@ def test_booleans_are_not_numbers_and_integers_are_floats():
 def test_every_step_is_documented_and_the_readme_reference_is_current():
     reg = registry()
     assert list(reg) == [
-        "frf_test_log", "run_log", "axis_model", "order_scan", "nominal_model", "sec31_run", "sec31_scan", "twin_evaluation",
-        "precompensation_check", "feedrate_comparison", "time_optimal_bound", "identification_section", "sec31_section", "twin_section",
-        "precompensation_section", "feedrate_section", "paper_summary", "tolerance_sweep_section",
+        "frf_test_log", "run_log", "foreign_log", "axis_model", "order_scan", "nominal_model", "log_analysis", "sec31_run", "sec31_scan",
+        "twin_evaluation", "precompensation_check", "feedrate_comparison", "time_optimal_bound", "identification_section", "sec31_section",
+        "twin_section", "precompensation_section", "feedrate_section", "paper_summary", "tolerance_sweep_section", "real_logs_section",
     ]  # fmt: skip
     for s in reg.values():
         assert s.doc, s.name
