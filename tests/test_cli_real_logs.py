@@ -31,8 +31,8 @@ def _sha(p: Path) -> str:
 
 def test_inspect_a_cnc_trace_gives_the_profile_kept_columns_and_the_servo_object(capsys):
     src = REAL / "cnc/experiment_01.csv"
-    rc, out, _ = _cli(capsys, "inspect", src)
-    assert rc == 0
+    rc, out, err = _cli(capsys, "inspect", src)
+    assert rc == 0, err
     assert "read with profile cnc_trace (built-in cnc_trace; detected from the content" in out
     assert "sampling: declared by the profile, not measured" in out and "kept, not mapped (29)" in out and "(text: Machining_Process)" in out
     assert "servo x: tracking rms" in out and "contour error (actual XY against the commanded path)" in out
@@ -61,8 +61,8 @@ def test_inspect_a_klipper_log_measures_its_rate_quantization_and_gravity(capsys
 
 @pytest.mark.parametrize("name", ["klipper/belt_20231128_221505_A.csv", "klipper/resonances_x_20220317_143228.csv"])
 def test_spectrum_json_lists_peaks_largest_first(capsys, tmp_path, name):
-    rc, out, _ = _cli(capsys, "spectrum", REAL / name, "--json", "--out", tmp_path / "s")
-    assert rc == 0
+    rc, out, err = _cli(capsys, "spectrum", REAL / name, "--json", "--out", tmp_path / "s")
+    assert rc == 0, err
     doc = json.loads(out)
     peaks = doc["peaks"]
     assert peaks and all(set(p) >= {"channel", "f_hz", "damping_ratio", "amplitude"} for p in peaks)

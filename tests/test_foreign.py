@@ -253,3 +253,21 @@ def test_a_table_no_profile_recognizes():
 
 def test_every_error_is_a_log_error():
     assert issubclass(LogSchemaError, LogError) and issubclass(LogDataError, LogError) and issubclass(LogFormatError, LogError)
+
+
+def test_a_magnitude_phase_table_with_a_header_is_recognized(tmp_path):
+    """frf_mag_phase: names like 'Frequency (Hz)', 'Magnitude (m/N)', 'Phase (deg)'; the complex FRF
+    comes back from magnitude and phase (a known SDOF receptance, 700 Hz, ζ 0.03)."""
+    f = np.arange(0, 2000.0, 1.0)
+    wn, z, w = 2 * np.pi * 700, 0.03, 2 * np.pi * f
+    h = wn**2 / (1e6 * (wn**2 - w**2 + 2j * z * wn * w))
+    src = tmp_path / "export.csv"
+    src.write_text("Frequency (Hz),Magnitude (m/N),Phase (deg)\n" + "".join(f"{a},{abs(b):.9e},{np.degrees(np.angle(b)):.7f}\n" for a, b in zip(f, h)))
+    log = read_foreign(src)
+    assert log.profile.name == "frf_mag_phase" and log.kind == "frf"
+    np.testing.assert_allclose(log.channels["h"].values, h, rtol=1e-6)
+    from workbench.identify.real_logs import analyse_modal
+
+    [fit] = analyse_modal(log)
+    [m] = fit.fit.modes
+    assert m.f_hz == pytest.approx(700, rel=1e-3) and m.damping_ratio == pytest.approx(0.03, rel=0.02)

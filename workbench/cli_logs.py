@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-PROFILE_HELP = "log profile: a built-in name (klipper_accel, klipper_psd, daq_impact, frf_table, cnc_trace) or a FILE.toml (docs/profiles.md); default: recognized from the content"
+PROFILE_HELP = "log profile: a built-in name (klipper_accel, klipper_psd, daq_impact, frf_table, frf_mag_phase, cnc_trace) or a FILE.toml (docs/profiles.md); default: recognized from the content"
 
 
 def add_profile_flag(parser) -> None:

@@ -128,7 +128,8 @@ class Profile:
     comment: str | None = "#"
     header: str = "row"  # row | commented | none
     names: tuple[str, ...] = ()
-    index_column: str | None = None  # the time (timeseries) or frequency (psd, frf) column
+    index_column: str | None = None  # the time (timeseries) or frequency (psd, frf) column ...
+    index_pattern: str | None = None  # ... or a regular expression matching exactly one column name
     index_unit: str = "s"
     period_s: float | None = None  # timeseries without a time column
     scenario: str = "air"
@@ -148,8 +149,8 @@ _KEYS = {
     "profile": {"name", "description", "kind", "scenario"},
     "format": {"delimiter", "comment", "header", "names"},
     "detect": {"first_line", "columns", "numeric_columns", "uniform_first_column", "step_min", "step_max"},
-    "time": {"column", "unit", "period_s"},
-    "frequency": {"column", "unit"},
+    "time": {"column", "pattern", "unit", "period_s"},
+    "frequency": {"column", "pattern", "unit"},
     "channel": {"name", "kind", "unit", "column", "pattern", "scale", "axis", "role", "part", "phase_unit", "required"},
 }
 
@@ -226,10 +227,15 @@ def parse_profile(text: str, *, origin: str) -> Profile:
         raise LogSchemaError(f"{where}: a {kind} profile has a [{index_key}] table, not [{other}]")
     idx = table(index_key, required=True)
     index_column = typed(idx, "column", str, index_key)
+    index_pattern = typed(idx, "pattern", str, index_key)
+    if index_pattern is not None:
+        _regex(index_pattern, f"{where}: {index_key}.pattern")
+        if index_column is not None:
+            raise LogSchemaError(f"{where}: [{index_key}] gives both a column and a pattern: keep one")
     period = _opt_float(typed(idx, "period_s", (int, float), index_key))
-    if index_column is None and period is None:
+    if index_column is None and index_pattern is None and period is None:
         raise LogSchemaError(f"{where}: [{index_key}] needs a column" + (" or period_s (a fixed sample period when the file has no time column)" if kind == "timeseries" else ""))
-    if index_column is not None and period is not None:
+    if (index_column is not None or index_pattern is not None) and period is not None:
         raise LogSchemaError(f"{where}: [time] gives both a column and period_s: keep one")
     if period is not None and not (period > 0 and math.isfinite(period)):
         raise LogSchemaError(f"{where}: time.period_s: expected a positive period in seconds, found {period!r}")
@@ -279,7 +285,7 @@ def parse_profile(text: str, *, origin: str) -> Profile:
         rules.append(rule)
     return Profile(
         name=name, kind=kind, channels=tuple(rules), description=typed(head, "description", str, "profile", ""), delimiter=delimiter,
-        comment=comment, header=header, names=names, index_column=index_column, index_unit=index_unit, period_s=period,
+        comment=comment, header=header, names=names, index_column=index_column, index_pattern=index_pattern, index_unit=index_unit, period_s=period,
         scenario=scenario, detect=detect, origin=origin, text=text,
     )  # fmt: skip
 
@@ -788,15 +794,21 @@ def _map(path: Path, table, prof: Profile, warnings: list[str]) -> ForeignLog:
     if n < 2:
         raise LogDataError(f"{path}: {n} row{'s' if n != 1 else ''}, need at least 2")
     sampling = None
-    if prof.index_column is not None:
-        used.add(prof.index_column)
+    index_column = prof.index_column
+    if prof.index_pattern is not None:
+        hits = [n for n in names if re.fullmatch(prof.index_pattern, n)]
+        if len(hits) != 1:
+            raise LogSchemaError(f"{path}: profile {prof.name}: {len(hits)} columns match the {'time' if prof.kind == 'timeseries' else 'frequency'} pattern {prof.index_pattern!r} ({', '.join(hits) or 'none'}); expected one")
+        index_column = hits[0]
+    if index_column is not None:
+        used.add(index_column)
         what = "time" if prof.kind == "timeseries" else "frequency"
-        idx = _numbers(path, table, prof.index_column, what) * quantity_factor("time" if prof.kind == "timeseries" else "frequency", prof.index_unit, where=f"{path}: {what}")
+        idx = _numbers(path, table, index_column, what) * quantity_factor("time" if prof.kind == "timeseries" else "frequency", prof.index_unit, where=f"{path}: {what}")
         d = np.diff(idx)
         if d.min() <= 0:
             i = _row_of(d <= 0) + 1
             how = "repeats" if d[i - 1] == 0 else f"goes backwards by {-d[i - 1]:.6g} {'s' if what == 'time' else 'Hz'}"
-            raise LogDataError(f"{path}: column {prof.index_column} ({what}) {how} at row {i + 1} ({idx[i - 1]:.9g} then {idx[i]:.9g})")
+            raise LogDataError(f"{path}: column {index_column} ({what}) {how} at row {i + 1} ({idx[i - 1]:.9g} then {idx[i]:.9g})")
         if prof.kind == "timeseries":
             sampling = measure_sampling(idx)
     else:

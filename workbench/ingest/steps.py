@@ -5,7 +5,7 @@ from __future__ import annotations
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
 
-_PROFILE_DOC = "a built-in log profile (klipper_accel, klipper_psd, daq_impact, frf_table, cnc_trace) for a table another tool wrote; default: recognized from the content (docs/profiles.md)"
+_PROFILE_DOC = "a built-in log profile (klipper_accel, klipper_psd, daq_impact, frf_table, frf_mag_phase, cnc_trace) for a table another tool wrote; default: recognized from the content (docs/profiles.md)"
 _PROFILE_FILE_DOC = "a profile TOML file for a table another tool wrote (docs/profiles.md); instead of profile"
 
 
