@@ -1,5 +1,7 @@
 """datasets/: the example logs match their catalog and are regenerated deterministically."""
 
+import json
+
 from workbench.ingest import read_run
 from workbench.catalog import DATASETS_DIR, EXAMPLES, MAX_BYTES, REGEN_ATOL, build, check, content_hash, diff_runs, load_catalog
 
@@ -39,6 +41,20 @@ def test_diff_runs_sees_a_micrometre_and_ignores_float_drift():
     moved.encoder_mm["y"][123] += 0.001
     (problem,) = diff_runs(run, moved)
     assert problem.startswith("y_enc: 1 samples differ") and "sample 123" in problem and REGEN_ATOL < 0.001
+
+
+def test_diff_runs_takes_metadata_numbers_within_the_tolerance_and_text_exactly():
+    from dataclasses import replace
+
+    run = read_run(DATASETS_DIR / "frf_x.mcap")
+    extra = dict(run.meta.extra)
+    num = json.loads(extra["truth_num"])
+    drift = replace(run.meta, extra={**extra, "truth_num": json.dumps([v * (1 + 5e-14) for v in num]), "truth_static_gain": repr(float(extra["truth_static_gain"]) + 1e-11)})
+    assert diff_runs(run, replace(run, meta=drift)) == []  # last bits of a computed truth: not a difference
+    moved = replace(run.meta, extra={**extra, "truth_num": json.dumps([num[0] + 1e-6, *num[1:]])})
+    assert diff_runs(run, replace(run, meta=moved)) == ["metadata differs: truth_num"]
+    renamed = replace(run.meta, extra={**extra, "truth_axis": "y"})
+    assert diff_runs(run, replace(run, meta=renamed)) == ["metadata differs: truth_axis"]
 
 
 def test_check_finds_a_changed_file(tmp_path):

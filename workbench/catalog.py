@@ -66,12 +66,30 @@ def content_hash(run: RunLog) -> str:
 REGEN_ATOL = 1e-9
 
 
+def _same_numbers(x: str | None, y: str | None, atol: float) -> bool:
+    """Two metadata values that are numbers, or JSON lists of numbers, equal within ``atol`` relative
+    to their size (the simulation's truths, e.g. ``truth_num``, are computed through BLAS and differ
+    in their last bits between CPUs: 1e-11 relative measured on ``truth_static_gain``, a sum that
+    cancels, on an AMD EPYC against the committed logs; 5e-14 on ``truth_num``). Text compares exactly."""
+    if x is None or y is None:
+        return False
+    try:
+        vx, vy = json.loads(x), json.loads(y)
+    except ValueError:
+        return False
+    vx, vy = (vx if isinstance(vx, list) else [vx]), (vy if isinstance(vy, list) else [vy])
+    if len(vx) != len(vy) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vx + vy):
+        return False
+    return all(abs(p - q) <= atol * max(1.0, abs(q)) for p, q in zip(vx, vy))
+
+
 def diff_runs(a: RunLog, b: RunLog, *, atol: float = REGEN_ATOL) -> list[str]:
     """What differs between two runs beyond ``atol`` (internal units): metadata exactly, then every
     stream sample by sample. Empty list: the same run up to floating-point drift."""
     out = []
-    if a.meta.to_strings() != b.meta.to_strings():
-        keys = sorted(k for k in set(a.meta.to_strings()) | set(b.meta.to_strings()) if a.meta.to_strings().get(k) != b.meta.to_strings().get(k))
+    ma, mb = a.meta.to_strings(), b.meta.to_strings()
+    keys = sorted(k for k in set(ma) | set(mb) if ma.get(k) != mb.get(k) and not _same_numbers(ma.get(k), mb.get(k), atol))
+    if keys:
         out.append(f"metadata differs: {', '.join(keys)}")
     sa = {"t_s": a.t_s, **a.controller_columns(), **({"t_dev_s": a.accel_t_dev_s, **a.accel_columns()} if a.has_accel else {})}
     sb = {"t_s": b.t_s, **b.controller_columns(), **({"t_dev_s": b.accel_t_dev_s, **b.accel_columns()} if b.has_accel else {})}

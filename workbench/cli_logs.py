@@ -146,20 +146,6 @@ def _svg(fig) -> bytes:
     return buf.getvalue().encode()
 
 
-def _rrd(write) -> bytes:
-    """The bytes of a Rerun recording that ``write(path)`` saves (through a temporary file)."""
-    import os
-    import tempfile
-
-    fd, name = tempfile.mkstemp(suffix=".rrd")
-    os.close(fd)
-    try:
-        write(name)
-        return Path(name).read_bytes()
-    finally:
-        os.unlink(name)
-
-
 def cmd_spectrum(args) -> int:
     import json
 
@@ -211,7 +197,7 @@ def _spectrum_files(a, doc) -> dict[str, bytes]:
     import io
     import json
 
-    from workbench.identify.spectrum import Psd, psd_figure
+    from workbench.identify.spectrum import psd_figure
 
     buf = io.StringIO()
     chans = list(a.psd)
@@ -220,14 +206,11 @@ def _spectrum_files(a, doc) -> dict[str, bytes]:
     for i, f in enumerate(a.f_hz):
         buf.write(",".join([repr(float(f)), *(repr(float(a.psd[c][i])) for c in chans)]) + "\n")
     files = {"psd.csv": buf.getvalue().encode(), "spectrum.json": json.dumps(doc, indent=1).encode()}
-    files["psd.svg"] = _svg(psd_figure((a.f_hz, a.psd), a.peaks, unit=a.unit.split(")")[0].lstrip("("), title=Path(a.source).name))
+    files["psd.svg"] = _svg(psd_figure((a.f_hz, a.psd), a.peaks, unit=a.signal_unit, title=Path(a.source).name))
     if a.kind == "timeseries":
-        from workbench.viz.recording import spectrum_recording
+        from workbench.viz.recording import rrd_bytes, spectrum_analysis_recording
 
-        s = a.settings
-        psd = Psd(a.f_hz, a.psd, a.rate_hz, s["window"], int(round(s["segment_s"] * a.rate_hz)), 0, s["n_segments"], tuple(s["band_hz"]))
-        unit = a.unit.split(")")[0].lstrip("(")
-        files["spectrum.rrd"] = _rrd(lambda p: spectrum_recording(p, t_s=a.t_s, values=a.values, psd=psd, peaks=a.peaks, spectrogram=a.spectrogram, notes=a.notes, unit=unit, recording_id=Path(a.source).stem))
+        files["spectrum.rrd"] = rrd_bytes(lambda p: spectrum_analysis_recording(a, p, recording_id=Path(a.source).stem))
     return files
 
 
@@ -306,16 +289,11 @@ def view_foreign(src: Path, out: Path, args) -> tuple[int, float]:
     if log.kind != "timeseries":
         raise LogSchemaError(f"{src}: a {log.kind} table has no time to view: `workbench {'spectrum' if log.kind == 'psd' else 'modal'} {src.name}` writes its figure")
     from workbench.identify.real_logs import analyse_spectrum
-    from workbench.identify.spectrum import Psd
-    from workbench.viz.recording import spectrum_recording
+    from workbench.viz.recording import spectrum_analysis_recording
 
-    chans = log.by_role("measurement", "acceleration") or {n: c for n, c in log.channels.items() if c.kind != "time"}
-    channel = None if log.by_role("measurement", "acceleration") else next(iter(chans))
+    channel = None if log.by_role("measurement", "acceleration") else next(iter(log.channels))
     a = analyse_spectrum(log, channel=channel, with_spectrogram=True)
-    s = a.settings
-    psd = Psd(a.f_hz, a.psd, a.rate_hz, s["window"], int(round(s["segment_s"] * a.rate_hz)), 0, s["n_segments"], tuple(s["band_hz"]))
-    unit = a.unit.split(")")[0].lstrip("(")
-    return spectrum_recording(out, t_s=a.t_s, values=a.values, psd=psd, peaks=a.peaks, spectrogram=a.spectrogram, notes=a.notes, unit=unit, recording_id=src.stem), float(log.sampling.duration_s)
+    return spectrum_analysis_recording(a, out, recording_id=src.stem), float(log.sampling.duration_s)
 
 
 def convert_foreign(src: Path, args) -> int:

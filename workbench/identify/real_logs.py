@@ -213,6 +213,12 @@ class SpectrumAnalysis:
     t_s: np.ndarray | None = None  # the time series (timeseries only), for the viewer
     values: dict[str, np.ndarray] | None = None
     spectrogram: object = None
+    welch: object = None  # the :class:`~workbench.identify.spectrum.Psd` computed (timeseries only)
+
+    @property
+    def signal_unit(self) -> str:
+        """The unit of the signal whose PSD this is (``m/s^2`` for ``(m/s^2)^2/Hz``)."""
+        return self.unit.split(")")[0].lstrip("(")
 
     def doc(self) -> dict:
         return {
@@ -283,7 +289,7 @@ def analyse_spectrum(log: ForeignLog, *, channel: str | None = None, band_hz: tu
         log.source, "timeseries", f"({unit})^2/Hz", psd.f_hz, psd.psd, peaks, notes, rate_hz=rate, sampling=sampling_doc(log),
         accelerometer=accel_doc(log), settings={"channels": list(values), "band_hz": list(psd.band_hz), "segment_s": psd.segment_s, "window": psd.window,
                                                 "n_segments": psd.n_segments, "max_peaks": max_peaks},
-        t_s=log.index - log.index[0], values=values, spectrogram=spec,
+        t_s=log.index - log.index[0], values=values, spectrogram=spec, welch=psd,
     )  # fmt: skip
 
 

@@ -17,19 +17,6 @@ def _g(v, digits: int = 4) -> str:
     return fmt(v, digits) if v is not None else "-"
 
 
-def _rrd(write) -> bytes:
-    import os
-    import tempfile
-
-    fd, name = tempfile.mkstemp(suffix=".rrd")
-    os.close(fd)
-    try:
-        write(name)
-        return Path(name).read_bytes()
-    finally:
-        os.unlink(name)
-
-
 def _inspection_rows(a) -> list[tuple[str, str]]:
     d = a.inspection
     s = d["sampling"]
@@ -98,7 +85,7 @@ def real_logs_section(analyses, *, title):
     import matplotlib
 
     matplotlib.use("Agg")
-    from workbench.identify.spectrum import Psd, psd_figure
+    from workbench.identify.spectrum import psd_figure
     from workbench.report.section import Section, Table, Text, svg_figure
 
     blocks = [Text("Each file below was written by another tool on a real machine and read through a log profile (`docs/profiles.md`): "
@@ -123,15 +110,12 @@ def real_logs_section(analyses, *, title):
             sd = sp.doc()
             rows = tuple((p["channel"], _g(p["f_hz"], 5), _g(p["damping_ratio"], 3), _g(p["amplitude"], 4), _g(p["prominence_db"], 3)) for p in sd["peaks"])
             blocks.append(Table(("channel", "f (Hz)", "ζ (half-power)", f"PSD at peak {sp.unit}", "prominence (dB)"), rows, caption=f"{src}: resonance peaks, largest first"))
-            unit = sp.unit.split(")")[0].lstrip("(")
-            blocks.append(svg_figure(psd_figure((sp.f_hz, sp.psd), sp.peaks, unit=unit, title=src), name=f"psd_{name}", caption=f"{src}: PSD ({sp.unit}) with its peaks"))
+            blocks.append(svg_figure(psd_figure((sp.f_hz, sp.psd), sp.peaks, unit=sp.signal_unit, title=src), name=f"psd_{name}", caption=f"{src}: PSD ({sp.unit}) with its peaks"))
             blocks.append(Text("\n".join(f"- {n}" for n in sp.notes)))
             if sp.kind == "timeseries":
-                from workbench.viz.recording import spectrum_recording
+                from workbench.viz.recording import rrd_bytes, spectrum_analysis_recording
 
-                s = sp.settings
-                psd = Psd(sp.f_hz, sp.psd, sp.rate_hz, s["window"], int(round(s["segment_s"] * sp.rate_hz)), 0, s["n_segments"], tuple(s["band_hz"]))
-                files[f"spectrum_{name}.rrd"] = _rrd(lambda p: spectrum_recording(p, t_s=sp.t_s, values=sp.values, psd=psd, peaks=sp.peaks, spectrogram=sp.spectrogram, notes=sp.notes, unit=unit, recording_id=name))
+                files[f"spectrum_{name}.rrd"] = rrd_bytes(lambda p, sp=sp: spectrum_analysis_recording(sp, p, recording_id=name))
                 blocks.append(Text(f"Rerun recording with the spectrogram: [spectrum_{name}.rrd](spectrum_{name}.rrd)"))
             if sd["peaks"]:
                 p = sd["peaks"][0]
@@ -178,7 +162,9 @@ def real_logs_section(analyses, *, title):
             if a.run is not None:
                 from workbench.viz.recording import run_log_recording
 
-                files[f"trace_{name}.rrd"] = _rrd(lambda p: run_log_recording(a.run, p))
+                from workbench.viz.recording import rrd_bytes
+
+                files[f"trace_{name}.rrd"] = rrd_bytes(lambda p, run=a.run: run_log_recording(run, p))
                 blocks.append(Text(f"Rerun recording of the commanded and actual paths: [trace_{name}.rrd](trace_{name}.rrd)"))
             if c.get("rms_mm") is not None:
                 what.append(f"contour rms {c['rms_mm']:.3g} mm")

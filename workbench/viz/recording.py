@@ -352,3 +352,23 @@ def spectrum_recording(out_path, *, t_s, values, psd, peaks=(), spectrogram=None
     rec.flush()
     rec.disconnect()
     return path.stat().st_size
+
+
+def spectrum_analysis_recording(a, out_path, *, recording_id: str = "spectrum") -> int:
+    """:func:`spectrum_recording` of a :class:`~workbench.identify.real_logs.SpectrumAnalysis` of a time series."""
+    return spectrum_recording(out_path, t_s=a.t_s, values=a.values, psd=a.welch, peaks=a.peaks, spectrogram=a.spectrogram, notes=a.notes, unit=a.signal_unit, recording_id=recording_id)
+
+
+def rrd_bytes(write) -> bytes:
+    """The bytes of the recording that ``write(path)`` saves, through a temporary file (for outputs
+    written with others, atomically, by the caller)."""
+    import os
+    import tempfile
+
+    fd, name = tempfile.mkstemp(suffix=".rrd")
+    os.close(fd)
+    try:
+        write(name)
+        return Path(name).read_bytes()
+    finally:
+        os.unlink(name)
