@@ -335,10 +335,15 @@ def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
             assert key in m
         assert m["limits_within_1pct"] and m["audit_failures"] == 0 and m["cycle_time_s"] > 0
     assert c.metrics["conservative"]["scale"] is not None and c.metrics["conservative"]["bisection"]
-    # the twin predicts the measured positions better than the physics model alone, the oracle's
-    # (the true linear dynamics under it) better still; the misses of every planned contour prediction are recorded
-    assert max(c.metrics["dt"]["rms_prediction_error_mm"].values()) < max(c.metrics["physics"]["rms_prediction_error_mm"].values())
-    assert max(c.metrics["oracle"]["rms_prediction_error_mm"].values()) < max(c.metrics["dt"]["rms_prediction_error_mm"].values())
+    # the twin, and the oracle's (the true linear dynamics under it), predict the measured positions
+    # far better than the physics model alone; the misses of every planned contour prediction are recorded.
+    # Between the twin and the oracle there is no order on this short square: under last-bit changes
+    # (benchmarks/results/bench_variation.txt: BLAS kernels, numpy SIMD, threads) the oracle's largest
+    # RMS prediction error spans 0.0064-0.0087 mm and the twin's 0.0067-0.0075 mm, either one lower;
+    # both stay below 0.06 of the physics model's 0.167 mm, held here at 0.1
+    physics = max(c.metrics["physics"]["rms_prediction_error_mm"].values())
+    for m in ("dt", "oracle"):
+        assert max(c.metrics[m]["rms_prediction_error_mm"].values()) < 0.1 * physics, m
     for m in ("physics", "dt", "oracle"):
         assert c.runs[m].contour_miss_mm.size == c.runs[m].p.size - 30  # every window run after the first
         assert set(c.metrics[m]["predicted_minus_measured_contour_mm"]) == {"min", "p1", "p50", "p99", "max"}
@@ -400,10 +405,12 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     # a square's corners: the one solve fails there more often (measured: 2.9 against 3.8), the cycle as long
     assert out["square", "free"][0] < out["square", "sequential"][0] and out["square", "free"][1] <= 1.02 * out["square", "sequential"][1]
     # warm: one solve per window on a line, also the first (its guess needs no previous plan); at the
-    # square's corners its guess slows into the turn, so about half the solves of the tail's
-    # (measured: 1.52 against 2.87 and the sequence's 3.84), the same cycle
+    # square's corners its guess slows into the turn, so fewer solves than the tail's: 1.5 to 2.03
+    # against 2.87 (the sequence's 3.84) under last-bit changes, a ratio of 0.52 to 0.71
+    # (benchmarks/results/bench_variation.txt: the BLAS kernel decides), held at 0.8; the cycle
+    # the same or one window (30 samples) longer (measured: 930 or 960 against 930)
     assert out["line", "warm"][0] == 1.0 and abs(out["line", "warm"][1] - out["line", "sequential"][1]) <= 2
-    assert out["square", "warm"][0] < 0.6 * out["square", "tail"][0] and out["square", "warm"][1] <= 1.02 * out["square", "sequential"][1]
+    assert out["square", "warm"][0] < 0.8 * out["square", "tail"][0] and out["square", "warm"][1] <= out["square", "sequential"][1] + 30
     # tail and cruise: one solve per window on a line but at the start (the first has no previous
     # plan) and where it brakes into the end (measured: 1.11, 21 solves in 19 windows); fewer solves
     # than the sequence at corners (measured: 2.87 and 2.97: at a square's corner neither straight guess is close)

@@ -271,3 +271,11 @@ def test_a_magnitude_phase_table_with_a_header_is_recognized(tmp_path):
     [fit] = analyse_modal(log)
     [m] = fit.fit.modes
     assert m.f_hz == pytest.approx(700, rel=1e-3) and m.damping_ratio == pytest.approx(0.03, rel=0.02)
+
+
+def test_comment_lines_inside_the_body_are_skipped(tmp_path):
+    """A '#' line between rows (a logger's note mid-run) is skipped, not read as a row."""
+    src = tmp_path / "k.csv"
+    src.write_text("#time,accel_x,accel_y,accel_z\n0.000,1,2,3\n0.001,1,2,3\n# paused here\n0.002,1,2,3\n0.003,1,2,3\n")
+    log = read_foreign(src)
+    assert log.rows == 4 and log.index[-1] == pytest.approx(0.003)

@@ -18,7 +18,7 @@ from workbench.identify.impact import (
     io_frf,
     usable_band_hz,
 )
-from workbench.identify.modal import Mode, discrete_model, fit_modes, lsfd, modal_figure, peak_picking, synthesize
+from workbench.identify.modal import Mode, discrete_model, fit_modes, lsfd, modal_figure, noise_rms, peak_picking, refine, synthesize
 
 REAL = Path(__file__).resolve().parents[1] / "datasets" / "real" / "impact"
 
@@ -82,6 +82,14 @@ def test_modes_outside_the_band_go_to_the_residual_terms():
     fit = fit_modes(f_hz, h, band_hz=(200.0, 1600.0))
     check_modes(fit.modes, TRUTH, residue_rel=0.10)
     assert fit.upper_residual != 0.0 and fit.lower_residual != 0.0
+    # LR and UR do not describe these out-of-band modes' shape (misfit 25 %, the noise 0.5 %): the
+    # refinement is not run by default; forced, it moves the in-band poles to absorb that misfit
+    # (measured: 300 Hz damping 1.79 % for 2 %, 1300 Hz 2.63 % for 3 %, residues 14-15 % off (7-8 %
+    # unrefined), misfit 24.7 % -> 23.7 %)
+    assert not fit.settings["refined"]
+    forced = fit_modes(f_hz, h, band_hz=(200.0, 1600.0), refine_poles=True)
+    assert forced.settings["refined"] and forced.fit_error < fit.fit_error
+    check_modes(forced.modes, TRUTH, f_rel=0.005, zeta_rel=0.15, residue_rel=0.20)
 
 
 def test_stabilization_rule_finds_eight_close_modes_in_noise():
@@ -93,7 +101,77 @@ def test_stabilization_rule_finds_eight_close_modes_in_noise():
     f_hz = np.arange(0.0, 5001.0)
     h = noisy(synthesize(f_hz, poles, res), rng, 0.03)
     fit = fit_modes(f_hz, h, band_hz=(69.0, 3308.0))
-    check_modes(fit.modes, truth, f_rel=0.005, zeta_rel=0.10)
+    check_modes(fit.modes, truth, f_rel=0.005, zeta_rel=0.10, residue_rel=0.15)
+    assert fit.settings["refined"]  # the misfit is the noise: the refinement ran
+
+
+# broad (zeta 3-8 %) modes 4-7 % beside light ones, with driving-point residues (Im R < 0)
+CLOSE = [(600.0, 0.005, 0.4), (640.0, 0.06, 1.0), (1000.0, 0.08, 2.0), (1045.0, 0.01, 0.5), (1500.0, 0.03, 1.0), (1570.0, 0.004, 0.3)]
+
+
+def close_truth(rng):
+    return [(f, z, -1j * c * 1e-7 * 2 * np.pi * f * z * np.exp(1j * rng.uniform(-0.3, 0.3))) for f, z, c in CLOSE]
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_broad_modes_beside_light_ones_come_back_with_their_residues(seed):
+    rng = np.random.default_rng(seed)
+    truth = close_truth(rng)
+    poles, res = truth_poles(truth)
+    f_hz = np.arange(0.0, 2500.0, 0.5)
+    h = noisy(synthesize(f_hz, poles, res), rng, 0.02)
+    fit = fit_modes(f_hz, h, band_hz=(300.0, 2000.0))
+    check_modes(fit.modes, truth, f_rel=0.005, zeta_rel=0.10, residue_rel=0.10)
+    assert fit.settings["refined"] and fit.settings["nonphysical_residues"] == 0
+    # the refinement beats the diagram's poles on truth (measured, seeds 3 / 4: the largest damping
+    # error 26 % / 27 % with the LSCF poles, 1.4 % / 1.9 % refined; residues 20 % / 17 % -> 1.8 % / 1.9 %)
+    plain = fit_modes(f_hz, h, band_hz=(300.0, 2000.0), refine_poles=False)
+    assert len(plain.modes) == len(truth)
+
+    def worst(modes):
+        return max(abs(m.damping_ratio - z) / z for m, (_, z, _) in zip(modes, truth)), max(abs(m.residue - r) / abs(r) for m, (*_, r) in zip(modes, truth))
+
+    assert worst(fit.modes)[0] < worst(plain.modes)[0] and worst(fit.modes)[1] < worst(plain.modes)[1]
+    assert fit.fit_error < plain.fit_error
+
+
+def test_refine_recovers_the_poles_from_a_perturbed_start():
+    rng = np.random.default_rng(12)
+    truth = close_truth(rng)
+    poles, res = truth_poles(truth)
+    f_hz = np.arange(300.0, 2000.0, 0.5)
+    h = synthesize(f_hz, poles, res, lower_residual=-20.0, upper_residual=2e-8)
+    start = [Mode.of_f_zeta(f * (1 + 0.003 * (-1) ** k), z * 1.3).pole for k, (f, z, _) in enumerate(truth)]
+    got, r, lr, ur, held = refine(f_hz, h, start)
+    assert not held.any()
+    np.testing.assert_allclose(got, poles, rtol=1e-6)
+    np.testing.assert_allclose(r, res, rtol=1e-5)
+    assert lr == pytest.approx(-20.0, rel=1e-4) and ur == pytest.approx(2e-8, rel=1e-4)
+
+
+def test_noise_rms_is_the_white_part_of_a_smooth_frf():
+    rng = np.random.default_rng(13)
+    poles, res = truth_poles()
+    f_hz = np.arange(0.0, 2000.0, 0.5)
+    clean = synthesize(f_hz[1:], poles, res)
+    sigma = 0.02 * np.mean(np.abs(clean))
+    h = clean + sigma * (rng.normal(size=clean.size) + 1j * rng.normal(size=clean.size)) / np.sqrt(2)
+    assert noise_rms(h) == pytest.approx(sigma, rel=0.05)  # sigma: the rms of the complex noise
+
+
+def test_driving_point_drops_a_residue_of_the_wrong_sign():
+    # a "mode" with Im R > 0 (as a transfer FRF may have, a driving point may not)
+    truth = [(500.0, 0.02, -2e-4j), (900.0, 0.03, 1e-4j), (1400.0, 0.02, -3e-4j)]
+    poles, res = truth_poles(truth)
+    f_hz = np.arange(0.0, 2000.0, 1.0)
+    h = noisy(synthesize(f_hz, poles, res), np.random.default_rng(14), 0.01)
+    fit = fit_modes(f_hz, h, band_hz=(100.0, 1800.0))
+    check_modes(fit.modes, truth, residue_rel=0.10)
+    assert fit.settings["nonphysical_residues"] == 1
+    dp = fit_modes(f_hz, h, band_hz=(100.0, 1800.0), driving_point=True)
+    assert len(dp.modes) == 2 and dp.settings["driving_point"]
+    check_modes(dp.modes, [truth[0], truth[2]], f_rel=0.005, zeta_rel=0.2)  # the left-out mode's FRF now bends them a little
+    assert dp.fit_error > fit.fit_error
 
 
 def test_usable_band_is_the_first_run_above_20_db():
@@ -374,14 +452,24 @@ def test_real_impact_frf_agrees_with_the_exported_table(real):
     ratio = frf.h[: f_tab.size][m] / h_tab[m]
     assert np.median(np.abs(ratio)) == pytest.approx(1.0, abs=0.01)  # measured 1.004
     assert np.median(np.abs(np.angle(ratio, deg=True))) < 2.0  # measured 0.6 deg
-    # the modes both fits find agree within 0.5 % in frequency and 30 % in damping
+    # the modes both fits find (within 2 %) agree within 0.5 % in frequency and 30 % in damping;
+    # measured: 9 modes in the table, 8 in the impact FRF (its 2054 Hz column is stable in too few orders)
     fit_t = fit_modes(f_tab, h_tab, band_hz=(lo, hi))
     fit_i = fit_modes(frf.f_hz, frf.h, band_hz=(lo, hi))
-    assert len(fit_t.modes) >= 2
-    for m_t in fit_t.modes:
-        m_i = min(fit_i.modes, key=lambda q: abs(q.f_hz - m_t.f_hz))
+    pairs = [(m_t, min(fit_i.modes, key=lambda q: abs(q.f_hz - m_t.f_hz))) for m_t in fit_t.modes]
+    pairs = [(a, b) for a, b in pairs if abs(b.f_hz - a.f_hz) <= 0.02 * a.f_hz]
+    assert len(pairs) >= 7
+    for m_t, m_i in pairs:
         assert abs(m_i.f_hz - m_t.f_hz) <= 0.005 * m_t.f_hz
         assert abs(m_i.damping_ratio - m_t.damping_ratio) <= 0.3 * m_t.damping_ratio
+    # the fit explains the FRF (measured 6.3 % and 10.5 % rms; 42 % with the rule that kept only the
+    # columns stable in half the best column's orders), and every residue has a driving point's sign
+    assert fit_t.fit_error < 0.10 and fit_i.fit_error < 0.15
+    assert fit_t.settings["nonphysical_residues"] == fit_i.settings["nonphysical_residues"] == 0
+    # the resonances the magnitude shows, broad ones included (measured 295, 792, 1074, 1244, 1811,
+    # 1934, 2054, 2614, 2731 Hz)
+    for f in (295, 792, 1074, 1244, 1811, 1934, 2614, 2731):
+        assert any(abs(q.f_hz - f) <= 0.01 * f for q in fit_t.modes), f
     # the tool's two strongest modes, 1073 Hz and 2613 Hz, are among them (measured: 1073.4, 2612.7 Hz)
     assert any(abs(q.f_hz - 1073) < 10 for q in fit_t.modes) and any(abs(q.f_hz - 2613) < 15 for q in fit_t.modes)
     # peak picking sees the main peak at 1056 Hz in both

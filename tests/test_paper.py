@@ -69,7 +69,12 @@ def _close(now, then, where="metrics") -> list[str]:
             out.append(f"{where}: {now} instead of {then}")
     elif isinstance(then, (int, float)):
         rtol = 0.25 if ".order_scan[" in where else (CLOSED_LOOP_RTOL if CLOSED_LOOP.search(where) else 0.01)  # order scans: fits up to order 8, ill-conditioned, they move with the BLAS
-        if not isinstance(now, (int, float)) or not abs(now - then) <= 1e-6 + rtol * abs(then):
+        # the §3.1 scan's reductions are differences of two RMS errors (%); in mm features at λ = 1e-6
+        # the ridge is ill-conditioned and the BLAS kernel moves the reduction by 0.05 points
+        # (benchmarks/results/bench_variation.txt: -0.472 to -0.522 %), by 0.06 against the committed
+        # run's -0.532 %: held to 0.25 points, absolute
+        atol = 0.25 if ".scan.reduction_pct" in where else 1e-6
+        if not isinstance(now, (int, float)) or not abs(now - then) <= atol + rtol * abs(then):
             out.append(f"{where}: {now!r} instead of {then!r}")
     return out
 
@@ -180,7 +185,9 @@ def test_the_committed_metrics_match_the_cheap_parts_rerun_now(tmp_path):
         diffs += _close(now[section], then[section], section)
     assert not diffs, "\n".join(diffs[:30])
     assert result.values["bound"].time_s == pytest.approx(then["sweep"]["time_optimal_bound_s"], rel=1e-4)
-    assert result.values["kinematic"].metrics["physics"]["cycle_time_s"] == pytest.approx(then["sweep"]["kinematic_optimum_s"], abs=0.02)
+    # the LP's kinematic optimum closed loop: 13.05 s committed, 13.08 s with OpenBLAS's Prescott or
+    # Sandybridge kernels (benchmarks/results/sensitive_tests_by_kernel.txt): held to 0.06 s, twice that spread
+    assert result.values["kinematic"].metrics["physics"]["cycle_time_s"] == pytest.approx(then["sweep"]["kinematic_optimum_s"], abs=0.06)
 
 
 @pytest.mark.slow

@@ -24,16 +24,49 @@ compliance) for the modes below and above the band.
    prints the study: FRFs of 6-8 known modes, 3 to 20 % noise), where at 10 % noise it finds
    markedly more of the modes than 5 % does and no spurious one. Stable poles are grouped in frequency
    (single linkage, neighbours within 1 %): a group is a *column* of the diagram.
-3. **Choice of modes** (``n_modes=None``): every column that is stable in at least half as many
-   orders as the most stable column (and in two at least) is a physical mode: a noise pole may be
-   stable between two orders, but does not stay put over many, while a mode, once the order can
-   hold it, stays (the lowest orders cannot hold every mode, hence a share of the best column's
-   count rather than of the orders scanned). With ``n_modes`` given: the ``n_modes`` columns with
-   the most orders. The
-   mode's pole: at each order, the column's pole nearest the column's median frequency; then the
-   median of their real and imaginary parts.
+3. **Choice of modes** (``n_modes=None``): every column that is stable in at least a fifth of the
+   orders scanned (6 of 30; 3 at least) is a candidate: a noise pole may be stable between two
+   orders, but does not stay put over many, while a mode, once the order can hold it, stays. The
+   count does not depend on the most stable column: an earlier rule kept the columns stable in half
+   as many orders as the best one, so that a dominant mode hid every broad or weak one beside it (on
+   the shared tool-tip FRF it kept 4 of 9 columns and left 42 % of the FRF unexplained). Then the
+   *gain test*: the candidate whose absence raises the band's squared LSFD misfit least is dropped
+   while that rise is below ``MIN_GAIN`` (10 %), so that a column that is stable but explains
+   nothing (a pole of the out-of-band modes' shape, of the sampling's phase) is not a mode. Both
+   figures come from synthetic truth, the 8 FRFs of ``benchmarks/bench_modal_pyema.py``'s study
+   (which prints this rule against the earlier one): without the gain test, 4 orders added 8, 12,
+   15 spurious modes at 3, 10, 20 % noise, 8 orders found 37 of 56 modes at 20 % noise where 6 found
+   43 (a one-off comparison, not in the record); the spurious columns the gain test drops (in
+   ``tests/test_modal.py``) raise the misfit by 0.1-1.5 % when left out, the modes of the shared FRF
+   by 38 % at least. With
+   ``n_modes`` given: the ``n_modes`` columns with the most orders, no gain test. The mode's pole: at
+   each order, the column's pole nearest the column's median frequency; then the median of their
+   real and imaginary parts.
 4. **Residues: LSFD**: with the poles fixed, ``R_r``, ``LR``, ``UR`` are a linear least-squares
    problem over the band (real and imaginary parts stacked; same weights).
+   **Refinement** (the last step of LSCF/PolyMAX tools): poles, residues and residual terms
+   together by nonlinear least squares on the complex FRF (Levenberg-Marquardt, analytic
+   Jacobian) from the LSCF poles and the LSFD residues. Each damped frequency is held within
+   ``REFINE_F_RANGE`` (1 %, the stabilization tolerance) and each ``-Re s`` within a factor
+   ``REFINE_ZETA_FACTOR`` (2) of its start (smooth maps, not bounds), so that it polishes the
+   diagram's poles and cannot walk one into its neighbour's place; a pole that ends at the edge of
+   that range is put back and the others refined again. It is the least-squares estimate only
+   when the model holds, so by default (``refine_poles=None``) it runs when the LSFD misfit's rms is
+   within ``REFINE_NOISE_FACTOR`` (2) of the noise's (:func:`noise_rms`): on synthetic truth at
+   3-10 % noise it then divides the damping and residue errors by 2-4 (the LSCF pole is a median
+   over orders of a linearized fit). Where the misfit is the model's (modes beyond the band that
+   ``LR`` and ``UR`` do not describe; the shared tool-tip FRF, whose misfit is 8 times its noise),
+   the refinement moves the poles to absorb it: on a synthetic FRF with strong out-of-band modes
+   it made the in-band damping 10 % worse while the misfit fell from 24.7 to 23.7 %; on the shared
+   FRF it lowers the error from 6.3 to 5.3 %, but 4 of its 9 poles (295, 792, 1811, 2054 Hz) run to
+   the edge of their range and are put back, and the broad 1934 Hz mode moves to 1954 Hz (without
+   the hold, the light 1811 Hz mode became a broad one at 1830 Hz). Hence not by default there.
+   **Driving-point sign**: a driving-point receptance of a structure with real (proportional)
+   modes has ``R_r = phi_r^2 / (2 j m_r omega_d)``, i.e. ``Im R_r < 0`` (``-Im h > 0`` at every
+   resonance; the shared tool-tip FRF has ``-Im h > 0`` on 97 % of its band). ``driving_point=True``
+   drops the modes whose residue breaks it (two columns sharing one resonance, a noise pole) and
+   fits again. Off by default (a transfer FRF has residues of either sign);
+   ``settings["nonphysical_residues"]`` counts such modes either way (0 of 9 on the shared FRF).
 5. **Exponential window** (:mod:`workbench.identify.impact`): a window ``exp(-a t)`` moved every
    pole to ``s_r - a``; with ``exp_decay_1_s = a`` the modes are reported at ``s_r + a`` (the
    structure's), while ``h_fit`` reproduces the measured (windowed) FRF.
@@ -60,6 +93,7 @@ __all__ = [
     "lsfd",
     "modal_figure",
     "peak_picking",
+    "refine",
     "synthesize",
 ]
 
@@ -67,7 +101,12 @@ POWERS = {"receptance": 0, "mobility": 1, "accelerance": 2}
 F_TOL = 0.01  # relative frequency change between orders for a stable pole
 ZETA_TOL = 0.10  # relative damping change between orders for a stable pole (see the module docstring)
 CLUSTER_TOL = 0.01  # relative frequency gap that separates two columns of the diagram
-MIN_SHARE = 0.5  # share of the most stable column's orders a column must be stable in to be a mode
+MIN_ORDERS_SHARE = 0.2  # share of the orders scanned a column must be stable in to be a mode (see the module docstring)
+MIN_ORDERS = 3  # and never fewer orders than this
+MIN_GAIN = 0.10  # a mode stays when leaving it out raises the band's squared misfit by this share or more
+REFINE_NOISE_FACTOR = 2.0  # refine (by default) only when the LSFD misfit is within this factor of the noise's rms
+REFINE_F_RANGE = 0.01  # the refinement keeps each damped frequency within this share of its LSCF value
+REFINE_ZETA_FACTOR = 2.0  # and each -Re(s) within this factor of its LSCF value
 
 
 @dataclass(frozen=True)
@@ -275,12 +314,17 @@ def choose_poles(diagram: StabilizationDiagram, *, n_modes: int | None = None) -
         zetas = -ss.real / np.abs(ss)
         q1, q3 = np.percentile(zetas, [25, 75])
         scored.append((pole, len(per_order), float((q3 - q1) / (-pole.real / abs(pole)))))
-    best = max(c[1] for c in scored)
     if n_modes is None:
-        keep = [c for c in scored if c[1] >= MIN_SHARE * best and c[1] >= 2]
+        need = min_orders(len(diagram.orders))
+        keep = [c for c in scored if c[1] >= need]
     else:
         keep = sorted(scored, key=lambda c: -c[1])[: int(n_modes)]
     return sorted(keep, key=lambda c: abs(c[0]))
+
+
+def min_orders(n_orders: int) -> int:
+    """How many orders a column must be stable in to be a mode, of ``n_orders`` scanned (rule 3)."""
+    return max(MIN_ORDERS, int(np.ceil(MIN_ORDERS_SHARE * n_orders - 1e-9)))
 
 
 def lsfd(f_hz, h, poles, *, kind: str = "receptance", weights=None, lower_residual: bool = True, upper_residual: bool = True):
@@ -317,6 +361,159 @@ def lsfd(f_hz, h, poles, *, kind: str = "receptance", weights=None, lower_residu
     return res, lr, ur
 
 
+def refine(
+    f_hz,
+    h,
+    poles,
+    *,
+    kind: str = "receptance",
+    weights=None,
+    lower_residual: bool = True,
+    upper_residual: bool = True,
+    f_range: float = REFINE_F_RANGE,
+    zeta_factor: float = REFINE_ZETA_FACTOR,
+):
+    """Poles, residues and residual terms of ``h`` ((F,) complex at ``f_hz`` (F,) Hz: the band) by
+    nonlinear least squares on the complex FRF, from ``poles`` (rad/s, ``Im > 0``) and their LSFD
+    residues (rule 4 of the module docstring). Each damped frequency ``Im s`` moves by at most
+    ``f_range`` of its start, each ``-Re s`` by at most a factor ``zeta_factor``; a pole that ends
+    at (within a tenth of) the edge of that range is not fixed by the data: it is put back at its
+    start, and the others refined again with it held.
+    Returns ``(poles (R,), residues (R,), LR, UR, held (R,) bool)``; the start when nothing fits better."""
+    from scipy.optimize import least_squares
+
+    f_hz, h, w = _inputs(f_hz, h, weights)
+    p = _power(kind)
+    poles = np.asarray(poles, dtype=complex)
+    r0, lr0, ur0 = lsfd(f_hz, h, poles, kind=kind, weights=w, lower_residual=lower_residual, upper_residual=upper_residual)
+    nr = poles.size
+    held = np.zeros(nr, dtype=bool)
+    if nr == 0:
+        return poles, r0, lr0, ur0, held
+    jw = 1j * 2 * np.pi * f_hz
+    gain = jw**p * w  # the model's columns times (j omega)^p and the weights
+    hw = h * w
+    scale = np.sqrt(np.mean(np.abs(hw) ** 2)) or 1.0
+    wd0, sg0 = poles.imag, -poles.real
+    rs = np.where(np.abs(r0) > 0, np.abs(r0), 1.0)
+    extra = []  # the residual terms' columns and start values
+    if lower_residual:
+        extra.append((1.0 / jw**2, lr0))
+    if upper_residual:
+        extra.append((np.ones_like(jw), ur0))
+    ex_cols = [c * gain for c, _ in extra]
+    ex_sc = np.array([scale / (np.sqrt(np.mean(np.abs(c) ** 2)) or 1.0) for c in ex_cols])
+    lz = np.log(zeta_factor)
+
+    def solve(free):
+        nf = int(free.sum())
+
+        def unpack(x):
+            u, v = np.zeros(nr), np.zeros(nr)
+            u[free], v[free] = x[:nf], x[nf : 2 * nf]
+            wd = wd0 * (1.0 + f_range * np.tanh(u))
+            sg = sg0 * np.exp(lz * np.tanh(v))
+            k = 2 * nf
+            r = (x[k : k + nr] + 1j * x[k + nr : k + 2 * nr]) * rs
+            return -sg + 1j * wd, r, x[k + 2 * nr :] * ex_sc, (wd0 * f_range / np.cosh(u) ** 2)[free], (sg * lz / np.cosh(v) ** 2)[free], u, v
+
+        def parts(x):
+            s, r, ex, *_ = unpack(x)
+            a = gain[:, None] / (jw[:, None] - s[None, :])
+            b = gain[:, None] / (jw[:, None] - np.conj(s)[None, :])
+            model = (a * r + b * np.conj(r)).sum(axis=1)
+            for c, e in zip(ex_cols, ex):
+                model = model + e * c
+            return s, a, b, model
+
+        def fun(x):
+            e = (parts(x)[3] - hw) / scale
+            return np.concatenate([e.real, e.imag])
+
+        def jac(x):
+            _, r, _, dwd_du, dsg_dv, *_ = unpack(x)
+            s, a, b, _ = parts(x)
+            a2, b2 = a / (jw[:, None] - s[None, :]), b / (jw[:, None] - np.conj(s)[None, :])
+            cols = [
+                ((1j * r * a2 - 1j * np.conj(r) * b2)[:, free]) * dwd_du,  # d/d Im s
+                -((r * a2 + np.conj(r) * b2)[:, free]) * dsg_dv,  # d/d (-Re s)
+                (a + b) * rs,
+                (1j * a - 1j * b) * rs,
+            ]
+            cols += [(c * sc)[:, None] for c, sc in zip(ex_cols, ex_sc)]
+            jm = np.concatenate(cols, axis=1) / scale
+            return np.concatenate([jm.real, jm.imag])
+
+        x0 = np.concatenate([np.zeros(2 * nf), r0.real / rs, r0.imag / rs, np.array([v for _, v in extra]) / ex_sc])
+        start = float(np.sum(fun(x0) ** 2))
+        with np.errstate(over="ignore"):  # cosh of a far-out u: its derivative is 0, as it should be
+            sol = least_squares(fun, x0, jac=jac, method="lm", x_scale="jac")
+            if not np.all(np.isfinite(sol.x)) or np.sum(sol.fun**2) >= start:
+                return None
+            s, r, ex, _, _, u, v = unpack(sol.x)
+        edge = free & ((np.abs(np.tanh(u)) > 0.9) | (np.abs(np.tanh(v)) > 0.9))
+        return s, r, ex, edge
+
+    got = solve(~held)
+    if got is not None and got[3].any():
+        held = got[3]
+        got = solve(~held) if (~held).any() else None
+    if got is None:
+        return poles, r0, lr0, ur0, held
+    s, r, ex, _ = got
+    ex = list(ex)
+    lr = float(ex.pop(0)) if lower_residual else 0.0
+    ur = float(ex.pop(0)) if upper_residual else 0.0
+    return s, r, lr, ur, held
+
+
+def noise_rms(h) -> float:
+    """The rms of the white part of ``h`` ((F,) complex on a uniform grid), from its second
+    differences: ``|h[k+1] - 2 h[k] + h[k-1]|^2`` has mean ``6 sigma^2`` for white noise of rms
+    ``sigma``, while a smooth FRF's second differences are small (a resonance narrower than a few bins
+    adds to it: then the estimate is high)."""
+    h = np.asarray(h, dtype=complex)
+    d2 = h[2:] - 2 * h[1:-1] + h[:-2]
+    return float(np.sqrt(np.mean(np.abs(d2) ** 2) / 6.0)) if d2.size else 0.0
+
+
+def _carrying(f_hz, h, poles, *, kind, weights, lower_residual, upper_residual) -> list[int]:
+    """Indices of ``poles`` that carry part of the fit (rule 3's gain test): repeatedly leave out the
+    pole whose absence raises the squared LSFD misfit over the band least, while that rise is below
+    ``MIN_GAIN``. The misfits come from one Gram matrix of the LSFD columns (scaled to unit norm)."""
+    p = _power(kind)
+    jw = 1j * 2 * np.pi * f_hz
+    cols = []
+    for s in poles:
+        cols += [1.0 / (jw - s) + 1.0 / (jw - np.conj(s)), 1j / (jw - s) - 1j / (jw - np.conj(s))]
+    fixed = [1.0 / jw**2] * bool(lower_residual) + [np.ones_like(jw)] * bool(upper_residual)
+    a = np.stack(cols + fixed, axis=1) * (jw**p * weights)[:, None]
+    b = h * weights
+    a = np.concatenate([a.real, a.imag])
+    b = np.concatenate([b.real, b.imag])
+    a = a / np.where(np.linalg.norm(a, axis=0) > 0, np.linalg.norm(a, axis=0), 1.0)
+    b = b / (np.linalg.norm(b) or 1.0)
+    gram, proj = a.T @ a, a.T @ b
+    nf = len(fixed)
+
+    def rss(idx):
+        k = [c for i in idx for c in (2 * i, 2 * i + 1)] + list(range(2 * len(poles), 2 * len(poles) + nf))
+        if not k:
+            return 1.0
+        x = np.linalg.lstsq(gram[np.ix_(k, k)], proj[k], rcond=None)[0]
+        return max(float(1.0 - proj[k] @ x), 1e-300)
+
+    keep = list(range(len(poles)))
+    while len(keep) > 1:
+        base = rss(keep)
+        rises = [rss(keep[:j] + keep[j + 1 :]) / base - 1.0 for j in range(len(keep))]
+        j = int(np.argmin(rises))
+        if rises[j] >= MIN_GAIN:
+            break
+        del keep[j]
+    return keep
+
+
 def fit_modes(
     f_hz,
     h,
@@ -332,6 +529,8 @@ def fit_modes(
     upper_residual: bool = True,
     f_tol: float = F_TOL,
     zeta_tol: float = ZETA_TOL,
+    refine_poles: bool | None = None,
+    driving_point: bool = False,
 ) -> ModalFit:
     """Modes of one FRF ``h`` ((F,) complex in ``kind``'s unit on ``f_hz`` (F,) Hz) inside ``band_hz``.
 
@@ -340,6 +539,10 @@ def fit_modes(
     ``weights`` ((F,), e.g. the coherence) weigh both the pole and the residue fits.
     ``exp_decay_1_s``: the exponential window's rate to remove (:class:`workbench.identify.impact.ImpactFrf`).
     ``f_tol``, ``zeta_tol``: the stabilization thresholds (relative change between orders).
+    ``refine_poles``: the nonlinear least-squares refinement of rule 4 (LSCF only; peak picking's
+    poles stay as picked): None (default) when the LSFD misfit is within ``REFINE_NOISE_FACTOR`` of
+    the noise (rule 4), True always, False never. ``driving_point``: drop the modes whose residue has ``Im R >= 0``
+    (not physical for a driving-point receptance; rule 4) and fit again.
     Raises :class:`IdentificationError` when no mode is found.
     """
     f_hz, h, w = _inputs(f_hz, h, weights)
@@ -364,8 +567,36 @@ def fit_modes(
     else:
         raise IdentificationError(f"method = {method!r}: expected 'lscf' or 'peak'")
     if not poles:
-        raise IdentificationError(f"no mode found in {band[0]:g}-{band[1]:g} Hz: no column of the stabilization diagram is stable in two orders; check the band and the FRF's quality")
-    res, lr, ur = lsfd(fb, hb, poles, kind=kind, weights=wb, lower_residual=lower_residual, upper_residual=upper_residual)
+        raise IdentificationError(f"no mode found in {band[0]:g}-{band[1]:g} Hz: no column of the stabilization diagram is stable in {min_orders(max_modes)} orders or more; check the band and the FRF's quality")
+
+    held = []  # the refinement's held poles (Hz, measured)
+    noise = noise_rms(hb * wb)
+    refined = [method == "lscf" and bool(refine_poles)]
+    if method == "lscf" and refine_poles is None:
+        r0, lr0, ur0 = lsfd(fb, hb, poles, kind=kind, weights=wb, lower_residual=lower_residual, upper_residual=upper_residual)
+        misfit = np.sqrt(np.mean(np.abs(wb * (hb - synthesize(fb, poles, r0, kind=kind, lower_residual=lr0, upper_residual=ur0))) ** 2))
+        refined[0] = bool(misfit <= REFINE_NOISE_FACTOR * noise)
+
+    def residues(poles):
+        if refined[0]:
+            got = refine(fb, hb, poles, kind=kind, weights=wb, lower_residual=lower_residual, upper_residual=upper_residual)
+            held[:] = [float(abs(q) / (2 * np.pi)) for q, k in zip(got[0], got[4]) if k]
+            return [complex(q) for q in got[0]], *got[1:4]
+        return poles, *lsfd(fb, hb, poles, kind=kind, weights=wb, lower_residual=lower_residual, upper_residual=upper_residual)
+
+    poles, res, lr, ur = residues(poles)
+    if method == "lscf" and n_modes is None:  # rule 3's last test: each mode must carry part of the fit
+        keep = _carrying(fb, hb, poles, kind=kind, weights=wb, lower_residual=lower_residual, upper_residual=upper_residual)
+        if len(keep) < len(poles):
+            counts, spreads = [counts[i] for i in keep], [spreads[i] for i in keep]
+            poles, res, lr, ur = residues([poles[i] for i in keep])
+    nonphysical = int(np.sum(np.imag(res) >= 0))
+    if driving_point and nonphysical:
+        keep = [i for i, r in enumerate(res) if r.imag < 0]
+        if not keep:
+            raise IdentificationError(f"no mode found in {band[0]:g}-{band[1]:g} Hz with a driving point's residue (Im R < 0): is the FRF a transfer FRF, or of the opposite sign?")
+        counts, spreads = [counts[i] for i in keep], [spreads[i] for i in keep]
+        poles, res, lr, ur = residues([poles[i] for i in keep])
     h_fit = synthesize(f_hz, poles, res, kind=kind, lower_residual=lr, upper_residual=ur)
     err = float(np.linalg.norm(hb - h_fit[m]) / np.linalg.norm(hb))
     a = float(exp_decay_1_s)
@@ -383,7 +614,10 @@ def fit_modes(
         fit_error_median=float(np.median(np.abs(hb - h_fit[m]) / np.abs(hb))),
         stabilization=diagram,
         exp_decay_1_s=a,
-        settings={"method": method, "max_modes": max_modes, "n_modes": n_modes, "f_tol": f_tol, "zeta_tol": zeta_tol, "cluster_tol": CLUSTER_TOL, "min_share": MIN_SHARE, "weighted": weights is not None},
+        settings={"method": method, "max_modes": max_modes, "n_modes": n_modes, "f_tol": f_tol, "zeta_tol": zeta_tol, "cluster_tol": CLUSTER_TOL,
+                  "min_orders": min_orders(max_modes) if method == "lscf" else None, "refined": refined[0], "refine_poles": refine_poles,
+                  "refine_f_range": REFINE_F_RANGE, "refine_zeta_factor": REFINE_ZETA_FACTOR, "refine_held_hz": held, "noise_rms": noise, "driving_point": driving_point,
+                  "min_gain": MIN_GAIN, "nonphysical_residues": nonphysical, "weighted": weights is not None},
     )
 
 

@@ -647,7 +647,9 @@ def _parse(path: Path, data: bytes, prof: Profile):
     else:
         names = None
     body = memoryview(data)[off:]
-    if not body.tobytes().strip():
+    # the loop above stops at the first line that is neither a comment nor blank: the body is empty
+    # only if it reached the end (stripping a copy of the body costs a pass and the file's size)
+    if off >= len(data) or (len(leading) > 10_000 and not bytes(body).strip()):
         raise LogDataError(f"{path}: no rows after the header")
     cut = _check_cut(path, data, prof)
     if cut:
@@ -665,7 +667,7 @@ def _parse(path: Path, data: bytes, prof: Profile):
     convert = pcsv.ConvertOptions(null_values=[""], strings_can_be_null=False)  # "nan" is a NaN, an empty cell a null
     # A Python row handler (comment lines inside the body, and the diagnosis of a bad row) only
     # where it is needed: pyarrow calls it from its reader threads.
-    inner_comments = bool(c) and (b"\n" + c) in body
+    inner_comments = bool(c) and _has_line_starting(data, off, c)
     try:
         parse = pcsv.ParseOptions(delimiter=prof.delimiter, invalid_row_handler=invalid if inner_comments else None)
         table = pcsv.read_csv(pa.py_buffer(body), read_options=read, parse_options=parse, convert_options=convert)
@@ -683,6 +685,18 @@ def _parse(path: Path, data: bytes, prof: Profile):
     if prof.header == "none" and table.num_columns != len(names):
         raise LogSchemaError(f"{path}: profile {prof.name} names {len(names)} columns, the file has {table.num_columns}")
     return table, warnings
+
+
+def _has_line_starting(data: bytes, off: int, prefix: bytes) -> bool:
+    """Whether a line after byte ``off`` of ``data`` starts with ``prefix``: a memchr pass for the
+    prefix (``bytes in memoryview`` compares the bytes object with each int element: never true,
+    and about 25 ns a byte)."""
+    i = data.find(prefix, off)
+    while i >= 0:
+        if i > off and data[i - 1] == 0x0A:
+            return True
+        i = data.find(prefix, i + 1)
+    return False
 
 
 def _check_cut(path: Path, data: bytes, prof: Profile) -> str | None:
