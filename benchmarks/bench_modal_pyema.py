@@ -242,7 +242,18 @@ def main() -> None:
         fit, ok = report(name, f, h, band, pyEMA, args.order)
         total += len(fit.modes)
         passed += ok
+        if name == "FRF table":
+            _table_total, _table_passed = len(fit.modes), ok
     print(f"\nall: {passed} of {total} modes within {F_TOL:.0%} / {ZETA_TOL:.0%} of pyEMA's LSCF")
+    # the product as a user runs it: `workbench modal FILE` chooses the table's band by itself (the
+    # 20 dB rule on the table's bin-to-bin noise; the impact test's band is the one above)
+    from workbench.identify.impact import usable_band_hz as _band
+    from workbench.identify.real_logs import table_snr_db
+
+    own = _band(f_tab, table_snr_db(h_tab))
+    print(f"\n`workbench modal {DATA.name}/frf_tool_tip_point1.txt` chooses the band {own[0]:g}-{own[1]:g} Hz by itself; on it:")
+    fit, ok = report("FRF table, the product's own band", f_tab, h_tab, own, pyEMA, args.order)
+    print(f"\nthe product's own answers: {ok + passed - _table_passed} of {len(fit.modes) + total - _table_total} modes within {F_TOL:.0%} / {ZETA_TOL:.0%} of pyEMA's LSCF (the table on its own band, the impact test on its)")
     synthetic_study(args.seeds)
 
 

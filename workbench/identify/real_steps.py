@@ -56,7 +56,7 @@ def analyse_log(log, *, band_hz=None, max_peaks: int = 5, n_modes: int | None = 
     produces="log_analysis",
     inputs={"log": Input("foreign_log", "a table another tool wrote")},
     params={
-        "band_hz": Param("float[2]", "the frequency band of the spectrum and the modal fit (default: all of it; for an impact test where the response stands above its noise)", unit="Hz", optional=True),
+        "band_hz": Param("float[2]", "the frequency band of the spectrum and the modal fit (default: all of it; for an impact test or an FRF table, where it stands 20 dB above its noise)", unit="Hz", optional=True),
         "max_peaks": Param("int", "resonance peaks per channel at most", default=5, min=1),
         "n_modes": Param("int", "modes of the modal fit (default: chosen from the stabilization diagram)", optional=True, min=1),
         "name": Param("str", "the name of the log in the report and its metrics (default: the file's name without its suffix; a fleet sweep gives every file the same, so that its metrics share columns)", optional=True),

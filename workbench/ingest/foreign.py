@@ -351,10 +351,11 @@ class Sampling:
         return self.t_last_s - self.t_first_s
 
 
-def measure_sampling(t_s: np.ndarray, *, declared: bool = False) -> Sampling:
-    """Rate, jitter and gaps of strictly increasing time stamps (N,) s (see :class:`Sampling`)."""
+def measure_sampling(t_s: np.ndarray, *, declared: bool = False, dt: np.ndarray | None = None) -> Sampling:
+    """Rate, jitter and gaps of strictly increasing time stamps (N,) s (see :class:`Sampling`);
+    ``dt``: their steps (N-1,), where the caller has them already."""
     n = t_s.size
-    dt = np.diff(t_s)
+    dt = np.diff(t_s) if dt is None else dt
     med = float(np.median(dt[:: max(1, dt.size // 200_000)]))
     gap_at = np.flatnonzero(dt > 1.5 * med)
     dev = dt - med
@@ -595,6 +596,9 @@ def read_foreign(path: str | os.PathLike, profile: str | os.PathLike | Profile |
     data = p.read_bytes()
     if data[:4] == b"PAR1":
         return _read_converted(p, data)
+    if profile is not None and (data[:8] == b"\x89MCAP0\r\n" or b"\0" in data[:4096]):
+        what = "an MCAP file" if data[:8] == b"\x89MCAP0\r\n" else "a binary file"
+        raise LogFormatError(f"{p}: {what}, not a text table: a profile reads tables other tools wrote; leave out --profile for the workbench's own run logs")
     if profile is None:
         prof, why = detect_profile(p)
         detected = f"detected from the content ({why})"
@@ -824,7 +828,7 @@ def _map(path: Path, table, prof: Profile, warnings: list[str]) -> ForeignLog:
             how = "repeats" if d[i - 1] == 0 else f"goes backwards by {-d[i - 1]:.6g} {'s' if what == 'time' else 'Hz'}"
             raise LogDataError(f"{path}: column {index_column} ({what}) {how} at row {i + 1} ({idx[i - 1]:.9g} then {idx[i]:.9g})")
         if prof.kind == "timeseries":
-            sampling = measure_sampling(idx)
+            sampling = measure_sampling(idx, dt=d)
     else:
         idx = np.arange(n, dtype=np.float64) * prof.period_s
         sampling = measure_sampling(idx, declared=True)
