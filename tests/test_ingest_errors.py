@@ -27,7 +27,7 @@ CASES = [
     ("wrong_unit.csv", LogSchemaError, "column x_c_g: unit 'g' is a unit of acceleration, expected a unit of length (mm, um, µm, m, in)"),
     ("ms_timestamps.csv", LogDataError, "controller time stamps step by 2 s (median) but metadata ts_s = 0.002 s: time stamps in ms instead of s?"),
     ("no_ts.csv", LogSchemaError, "metadata feedrate_twin.run: missing key 'ts_s' (see datasets/README.md)"),
-    ("klipper_accel.csv", LogSchemaError, "a Klipper accelerometer log is not a run on its own; join it to a run log with --accel klipper_accel.csv"),
+    ("klipper_accel.csv", LogSchemaError, "a Klipper accelerometer log has no commands, so it is not a run on its own: join it to a run log with --accel klipper_accel.csv, or look at it with `workbench inspect` / `workbench spectrum`"),
 ]
 
 

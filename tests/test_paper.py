@@ -267,4 +267,7 @@ def test_the_main_job_resolves_to_the_parameters_of_the_committed_report():
     assert sorted(s.name for s in plan.steps) == sorted(committed)
     for s in plan.steps:
         resolved = json.loads(json.dumps(s.params, default=list))  # tuples as lists, as the report writes them
+        # a parameter added to a step since the report was written, and left unset (none: e.g.
+        # run_log's profile, issue 36), changes no run
+        resolved = {k: v for k, v in resolved.items() if not (v is None and k not in committed[s.name]["params"])}
         assert resolved == committed[s.name]["params"], s.name

@@ -31,6 +31,13 @@ CLASSES = {
 DISTINCT = {
     ("workbench/cli.py", "v_max_mm_s"): "`simulate butterfly`: the feed of a simulated example run (datasets/), not the planner's limit",
     ("workbench/cli.py", "a_max_m_s2"): "`simulate butterfly`: the acceleration of a simulated example run, not the planner's limit",
+    # logs other tools wrote (issue 36): their own methods' settings, not the swept-sine identification's
+    ("workbench/identify/impact.py", "overlap"): "io_frf: the Welch overlap of any input/output pair (a servo trace's), not the FRF test's",
+    ("workbench/identify/impact.py", "window"): "io_frf: the Welch window of any input/output pair, not the FRF test's",
+    ("workbench/identify/modal.py", "method"): "fit_modes: the modal fit's pole estimator (lscf | peak), not the transfer-function fit's method",
+    ("workbench/identify/real_steps.py", "band_hz"): "log_analysis: the band of a foreign log's spectrum and modal fit (none: chosen from its noise), not the FRF test's",
+    ("workbench/identify/spectrum.py", "segment_s"): "spectrogram: its segment (0.5 s: the time resolution of a sweep), not the FRF test's Welch segment",
+    ("workbench/identify/spectrum.py", "overlap"): "spectrogram: its segments' overlap, not the FRF test's Welch overlap",
 }
 LITERALS = (ast.Constant, ast.Tuple, ast.List, ast.UnaryOp, ast.BinOp, ast.Call)
 

@@ -29,7 +29,7 @@ def _profile(profile, profile_file):
         "profile": Param("str", _PROFILE_DOC, optional=True),
     },
 )
-def run_log(path, accel=None, profile_file=None, *, salvage, profile):
+def run_log(path, accel=None, profile_file=None, *, salvage, profile=None):
     """A run log read and validated (units converted to the internal ones)."""
     from workbench.ingest import read_run
 
@@ -44,7 +44,7 @@ def run_log(path, accel=None, profile_file=None, *, salvage, profile):
     },
     params={"profile": Param("str", _PROFILE_DOC, optional=True)},
 )
-def foreign_log(path, profile_file=None, *, profile):
+def foreign_log(path, profile_file=None, *, profile=None):
     """A table another tool wrote, read through a profile: mapped channels, kept columns, measured sampling, its sha256."""
     from workbench.ingest.foreign import read_foreign
 
