@@ -34,7 +34,6 @@ Record:  python benchmarks/record.py bench_foreign_scale
 from __future__ import annotations
 
 import argparse
-import os
 import resource
 import shutil
 import statistics

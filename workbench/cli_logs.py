@@ -146,9 +146,22 @@ def _svg(fig) -> bytes:
     return buf.getvalue().encode()
 
 
-def cmd_spectrum(args) -> int:
+def _emit(args, out: Path | None, doc: dict, print_text, make_files) -> None:
+    """The command's answer: ``doc`` as JSON (``--json``) or its text, then its files into ``out``
+    (none with ``--no-files``), written together; what was written goes to stderr beside JSON."""
     import json
 
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print_text()
+    if out is not None:
+        files = make_files()
+        _write_files(out, files)
+        print(f"wrote {', '.join(str(out / n) for n in files)}", file=sys.stderr if args.json else sys.stdout)
+
+
+def cmd_spectrum(args) -> int:
     from workbench.errors import SimulationInputError
     from workbench.identify.real_logs import analyse_spectrum
 
@@ -162,14 +175,7 @@ def cmd_spectrum(args) -> int:
     doc = a.doc()
     doc["profile"] = log.profile.name
     doc["sha256"] = log.sha256
-    if args.json:
-        print(json.dumps(doc))
-    else:
-        _print_spectrum(doc)
-    if out is not None:
-        files = _spectrum_files(a, doc)
-        _write_files(out, files)
-        print(f"wrote {', '.join(str(out / n) for n in files)}", file=sys.stderr if args.json else sys.stdout)
+    _emit(args, out, doc, lambda: _print_spectrum(doc), lambda: _spectrum_files(a, doc))
     return 0
 
 
@@ -215,8 +221,6 @@ def _spectrum_files(a, doc) -> dict[str, bytes]:
 
 
 def cmd_modal(args) -> int:
-    import json
-
     from workbench.errors import SimulationInputError
     from workbench.identify.real_logs import analyse_modal
 
@@ -227,15 +231,7 @@ def cmd_modal(args) -> int:
     fits = analyse_modal(log, band_hz=args.band_hz, n_modes=args.modes, output=args.output)
     docs = [f.doc() for f in fits]
     doc = {**docs[0], "profile": log.profile.name, "sha256": log.sha256} if len(docs) == 1 else {"file": log.source, "profile": log.profile.name, "sha256": log.sha256, "fits": docs, "modes": docs[0]["modes"]}
-    if args.json:
-        print(json.dumps(doc))
-    else:
-        for d in docs:
-            _print_modal(d)
-    if out is not None:
-        files = _modal_files(fits, doc)
-        _write_files(out, files)
-        print(f"wrote {', '.join(str(out / n) for n in files)}", file=sys.stderr if args.json else sys.stdout)
+    _emit(args, out, doc, lambda: [_print_modal(d) for d in docs], lambda: _modal_files(fits, doc))
     return 0
 
 

@@ -319,7 +319,7 @@ class ModalAnalysis:
                     "residue": None if not np.isfinite(r) else {"re": _num(r.real), "im": _num(r.imag)}, "orders_stable": m.orders_stable}  # fmt: skip
 
         out = {
-            "file": self.source, "what": self.what, "frf_kind": self.kind, "frf_unit": self.unit, "residue_unit": f"{self.unit}·rad/s" if self.kind == "receptance" else f"m/N·rad/s (the receptance's)",
+            "file": self.source, "what": self.what, "frf_kind": self.kind, "frf_unit": self.unit, "residue_unit": f"{self.unit}·rad/s" if self.kind in ("receptance", "y/u") else "m/N·rad/s (the receptance's)",
             "band_hz": [_num(self.fit.band_hz[0]), _num(self.fit.band_hz[1])], "method": "LSCF poles (stabilization diagram), LSFD residues, continuous time",
             "modes": [mode(m) for m in self.fit.modes], "peak_picking": [mode(m) for m in self.peaks], "fit_error": _num(self.fit.fit_error),
             "exp_decay_1_s": _num(self.fit.exp_decay_1_s), "notes": self.notes, "settings": self.settings,

@@ -4,7 +4,6 @@ and a Rerun recording per time series in the report folder."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from workbench.pipeline.registry import step
