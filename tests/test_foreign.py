@@ -279,3 +279,27 @@ def test_comment_lines_inside_the_body_are_skipped(tmp_path):
     src.write_text("#time,accel_x,accel_y,accel_z\n0.000,1,2,3\n0.001,1,2,3\n# paused here\n0.002,1,2,3\n0.003,1,2,3\n")
     log = read_foreign(src)
     assert log.rows == 4 and log.index[-1] == pytest.approx(0.003)
+
+
+def test_windows_line_ends_a_byte_order_mark_and_space_separated_exports(tmp_path):
+    """What other tools write around the same tables: CRLF line ends, a UTF-8 BOM first (the hash
+    stays the file's), and a DAQ export separated by runs of spaces instead of tabs."""
+    klipper = (REAL / "klipper/belt_20231128_221505_A.csv").read_bytes()[:100_000]
+    klipper = klipper[: klipper.rfind(b"\n") + 1]
+    ref = read_foreign(_write(tmp_path / "ref.csv", klipper))
+    for name, data in (("crlf.csv", klipper.replace(b"\n", b"\r\n")), ("bom.csv", b"\xef\xbb\xbf" + klipper)):
+        log = read_foreign(_write(tmp_path / name, data))
+        assert log.profile.name == "klipper_accel" and log.rows == ref.rows, name
+        np.testing.assert_array_equal(log.channels["accel_x"].values, ref.channels["accel_x"].values)
+        assert log.sha256 == hashlib.sha256(data).hexdigest()
+    impact = (REAL / "impact/impact_tool_tip_time_series.txt").read_bytes()[:200_000]
+    impact = impact[: impact.rfind(b"\n") + 1]
+    spaced = b"\n".join(b"  " + b"   ".join(line.split(b"\t")) + b" " for line in impact.splitlines()) + b"\n"
+    a, b = read_foreign(_write(tmp_path / "tabs.txt", impact)), read_foreign(_write(tmp_path / "spaces.txt", spaced))
+    assert a.profile.name == b.profile.name == "daq_impact" and a.rows == b.rows
+    np.testing.assert_array_equal(a.channels["force"].values, b.channels["force"].values)
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path

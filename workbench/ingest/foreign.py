@@ -43,6 +43,8 @@ import numpy as np
 from workbench.errors import LogDataError, LogFormatError, LogSchemaError
 
 PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
+WHITESPACE = "whitespace"  # format.delimiter: fields separated by tabs or runs of spaces (DAQ exports)
+BOM = b"\xef\xbb\xbf"  # a UTF-8 byte-order mark some Windows tools write first: skipped
 KINDS_OF_LOG = ("timeseries", "psd", "frf")
 ROLES = ("command", "measurement", "input", "programmed", "spectrum", "frf", "other")
 PARTS = ("real", "imag", "magnitude", "phase")
@@ -198,8 +200,8 @@ def parse_profile(text: str, *, origin: str) -> Profile:
         raise LogSchemaError(f"{where}: profile.scenario: expected air or machining, found {scenario!r}")
     fmt = table("format")
     delimiter = typed(fmt, "delimiter", str, "format", ",")
-    if len(delimiter) != 1:
-        raise LogSchemaError(f"{where}: format.delimiter: expected one character (e.g. ',' or '\\t'), found {delimiter!r}")
+    if len(delimiter) != 1 and delimiter != WHITESPACE:
+        raise LogSchemaError(f"{where}: format.delimiter: expected one character (e.g. ',' or '\\t') or \"{WHITESPACE}\" (tabs or runs of spaces), found {delimiter!r}")
     comment = typed(fmt, "comment", str, "format", "#") or None
     header = typed(fmt, "header", str, "format", "row")
     if header not in ("row", "commented", "none"):
@@ -491,6 +493,8 @@ def _lines(head: bytes, limit: int = 200) -> list[str]:
 
 
 def _split(line: str, delimiter: str) -> list[str]:
+    if delimiter == WHITESPACE:
+        return line.split()
     return [f.strip() for f in line.split(delimiter)]
 
 
@@ -567,6 +571,7 @@ def detect_profile(path: str | os.PathLike, *, candidates: dict[str, Profile] | 
     p = Path(path)
     with open(p, "rb") as f:
         head = f.read(HEAD_BYTES)
+    head = head[len(BOM):] if head.startswith(BOM) else head
     if b"\0" in head:
         raise LogFormatError(f"{p}: not a text table (binary bytes) and not a run log: expected MCAP, Parquet, a CSV run log or a table a profile reads")
     cands = candidates if candidates is not None else builtin_profiles()
@@ -609,7 +614,12 @@ def read_foreign(path: str | os.PathLike, profile: str | os.PathLike | Profile |
     hasher = threading.Thread(target=lambda: digest.append(hashlib.sha256(data).hexdigest()))  # hashlib drops the GIL
     hasher.start()
     try:
-        table, warnings = _parse(p, data, prof)
+        text = data[len(BOM):] if data.startswith(BOM) else data  # the hash is of the file's bytes, BOM and all
+        if prof.delimiter == WHITESPACE:  # tabs or runs of spaces -> one tab; leading and trailing blanks off
+            import re as _re
+
+            text = _re.sub(rb"[ \t]+", b"\t", _re.sub(rb"(?m)^[ \t]+|[ \t]+(?=\r?$)", b"", text))
+        table, warnings = _parse(p, text, prof)
     finally:
         hasher.join()
     log = _map(p, table, prof, warnings)
@@ -673,14 +683,14 @@ def _parse(path: Path, data: bytes, prof: Profile):
     # where it is needed: pyarrow calls it from its reader threads.
     inner_comments = bool(c) and _has_line_starting(data, off, c)
     try:
-        parse = pcsv.ParseOptions(delimiter=prof.delimiter, invalid_row_handler=invalid if inner_comments else None)
+        parse = pcsv.ParseOptions(delimiter=_pa_delimiter(prof), invalid_row_handler=invalid if inner_comments else None)
         table = pcsv.read_csv(pa.py_buffer(body), read_options=read, parse_options=parse, convert_options=convert)
     except (pa.ArrowInvalid, pa.ArrowException) as exc:
         msg = str(exc).splitlines()[0]
         if not inner_comments:  # read again, single-threaded, to name the bad row
             try:
                 pcsv.read_csv(pa.py_buffer(body), read_options=pcsv.ReadOptions(column_names=names, use_threads=False),
-                              parse_options=pcsv.ParseOptions(delimiter=prof.delimiter, invalid_row_handler=invalid), convert_options=convert)  # fmt: skip
+                              parse_options=pcsv.ParseOptions(delimiter=_pa_delimiter(prof), invalid_row_handler=invalid), convert_options=convert)  # fmt: skip
             except (pa.ArrowInvalid, pa.ArrowException):
                 pass
         if bad_rows:
@@ -703,6 +713,11 @@ def _has_line_starting(data: bytes, off: int, prefix: bytes) -> bool:
     return False
 
 
+def _pa_delimiter(prof: Profile) -> str:
+    """The one character pyarrow splits on (a whitespace-separated text is made tab-separated first)."""
+    return "\t" if prof.delimiter == WHITESPACE else prof.delimiter
+
+
 def _check_cut(path: Path, data: bytes, prof: Profile) -> str | None:
     """A file whose last line has no line end: an error if that line is shorter than its column's
     narrowest field in the lines before (cut mid-line), else a warning."""
@@ -714,9 +729,9 @@ def _check_cut(path: Path, data: bytes, prof: Profile) -> str | None:
     prev = data[max(0, start - 200 * 120): start].decode("utf-8", errors="replace").splitlines()[-100:]
     prev = [ln for ln in prev if ln.strip() and not (prof.comment and ln.lstrip().startswith(prof.comment))]
     del prev_start
-    f_last = last.split(prof.delimiter)
+    f_last = last.split(_pa_delimiter(prof))
     if prev:
-        widths = [[len(f.strip()) for f in ln.split(prof.delimiter)] for ln in prev]
+        widths = [[len(f.strip()) for f in ln.split(_pa_delimiter(prof))] for ln in prev]
         n = len(widths[-1])
         if len(f_last) < n:
             raise LogFormatError(f"{path}: cut mid-line: its last line has {len(f_last)} of {n} fields and no line end ({last[:60]!r})")
