@@ -512,7 +512,8 @@ def _cmd_inspect(args) -> int:
                 clock = estimate_clock(run, drift_ppm=args.clock_drift_ppm)
             except ClockAlignmentError as exc:
                 clock_error = str(exc)
-        size = sum((Path(path).parent / n).stat().st_size for n in run.sha256)
+        named = {Path(path).name: Path(path)} | ({Path(args.accel).name: Path(args.accel)} if args.accel else {})
+        size = sum(named.get(n, Path(path).parent / n).stat().st_size for n in run.sha256)  # a joined log may lie elsewhere
         if args.json:
             print(json.dumps(_inspect_doc(path, run, q_ctrl, q_acc, clock, clock_error, size)))
             continue

@@ -33,7 +33,7 @@ def add_parsers(sub, band_type) -> None:
     add_profile_flag(spectrum)
     spectrum.add_argument("--channel", metavar="C", help="the channel to analyse (default: every measured acceleration, or every spectrum of a PSD table)")
     spectrum.add_argument("--band-hz", type=band_type, metavar="A,B", help="frequency band (Hz) of the PSD and the peaks (default: all of it)")
-    spectrum.add_argument("--segment-s", type=float, metavar="S", help="Welch segment length (s; default 2 s, or the record if shorter)")
+    spectrum.add_argument("--segment-s", type=float, metavar="S", help="Welch segment length (s; default 2 s, at most a quarter of the record)")
     spectrum.add_argument("--peaks", type=int, default=5, metavar="N", help="peaks per channel at most (default 5)")
     spectrum.add_argument("--json", action="store_true", help="print one JSON document (peaks largest first) instead of text")
     spectrum.add_argument("--out", metavar="DIR", help="output folder (default reports/spectrum/<log name>)")
@@ -181,7 +181,7 @@ def cmd_spectrum(args) -> int:
 
 def _print_spectrum(doc: dict) -> None:
     print(f"{doc['file']}: {'PSD table' if doc['kind'] == 'psd' else 'Welch PSD'} ({doc['psd_unit']}), profile {doc['profile']}"
-          + (f", measured rate {doc['rate_hz']:.6g} Hz" if doc["rate_hz"] else ""))  # fmt: skip
+          + (f", rate {doc['rate_hz']:.6g} Hz ({'declared by the profile' if doc['sampling'] and doc['sampling']['declared'] else 'measured'})" if doc["rate_hz"] else ""))  # fmt: skip
     if not doc["peaks"]:
         print("  no resonance peak found (none stands out of its surroundings)")
     else:
@@ -191,7 +191,7 @@ def _print_spectrum(doc: dict) -> None:
             print(f"  {p['channel']:<10} {p['f_hz']:>9.2f} {z:>7} {p['amplitude']:>12.4g} {p['prominence_db']:>8.1f} dB")
     acc = doc.get("accelerometer")
     if acc:
-        print("  quantization step: " + ", ".join(f"{k} {v * 1e3:.4g} mm/s²" if v is not None else f"{k} -" for k, v in acc["quantization_step"].items()))
+        print("  quantization step: " + ", ".join(f"{k} {v * 1e3:.4g} mm/s²" if v is not None else f"{k}: none found (not on a grid)" for k, v in acc["quantization_step"].items()))
         if acc.get("gravity"):
             g = acc["gravity"]
             print(f"  gravity offset: |g| {g['magnitude']:.4g} m/s² along {g['down']} (tilt {g['tilt_deg']:.3g}°); removed from each segment (mean) before the PSD")
@@ -301,6 +301,8 @@ def convert_foreign(src: Path, args) -> int:
 
     log = read_foreign(src, args.profile)
     out = Path(args.out) if args.out else src.with_suffix("." + args.to)
+    if out.suffix.lower() != "." + args.to:
+        raise OutputError(f"{out}: --to {args.to} writes {args.to}: give --out a .{args.to} name")
     if out.resolve() == src.resolve():
         raise OutputError(f"{out}: is the input of this conversion; choose another --out (inputs are never modified)")
     if out.exists() and not args.force:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.errors import IdentificationError, LogSchemaError
+from workbench.errors import IdentificationError, LogDataError, LogSchemaError
 from workbench.ingest.foreign import Channel, ForeignLog
 
 
@@ -97,7 +97,7 @@ def accel_doc(log: ForeignLog) -> dict | None:
         except Exception:  # noqa: BLE001 - a constant or ungridded channel has no step: reported as None
             q[c.name] = None
     doc = {"unit": "m/s^2", "quantization_step": q}
-    if len(acc) >= 2:
+    if len(acc) >= 2 and abs(np.mean(np.linalg.norm([c.values.mean() for c in acc.values()]))) > 1.0:  # gravity seen (> 1 m/s²): not on two horizontal axes
         g = gravity_offset({a: c.values for a, c in acc.items()})
         doc["gravity"] = {"mean": {k: _num(v) for k, v in g.mean.items()}, "magnitude": _num(g.magnitude),
                           "angle_deg": {k: _num(v) for k, v in g.angle_deg.items()}, "tilt_deg": _num(g.tilt_deg), "down": g.down}  # fmt: skip
@@ -124,6 +124,11 @@ def inspect_doc(log: ForeignLog, *, analyse: bool = True) -> dict:
                  for n, v in log.kept.items()},  # fmt: skip
         "warnings": list(log.warnings),
     }
+    cmd = {c.axis for c in log.by_role("command", "length").values()}
+    meas = {c.axis for c in log.by_role("measurement", "length").values()}
+    for a in sorted((cmd ^ meas) - {None}):
+        has, lacks = ("a commanded", "measured") if a in cmd else ("a measured", "commanded")
+        doc["warnings"].append(f"axis {a}: {has} position but no {lacks} one (no column the profile maps to it): no tracking or lag for it" + (", and no contour error" if a in ("x", "y") else ""))
     if analyse:
         servo = servo_doc(log)
         if servo is not None:
@@ -177,7 +182,7 @@ def inspect_text(doc: dict) -> list[str]:
                    + "".join(f"; {g['programmed_mm_s']:g} mm/s -> {_f(g['measured_median_mm_s'])}" for g in segs[:4]))  # fmt: skip
     acc = doc.get("accelerometer")
     if acc:
-        q = ", ".join(f"{k} {_f(v * 1e3 if v is not None else None)} mm/s²" for k, v in acc["quantization_step"].items())
+        q = ", ".join(f"{k} {v * 1e3:.4g} mm/s²" if v is not None else f"{k}: none found (not on a grid)" for k, v in acc["quantization_step"].items())
         out.append(f"  accelerometer quantization step: {q}")
         g = acc.get("gravity")
         if g:
@@ -268,9 +273,13 @@ def analyse_spectrum(log: ForeignLog, *, channel: str | None = None, band_hz: tu
     if len(units) > 1:
         raise LogSchemaError(f"{log.source}: channels of different units ({', '.join(sorted(units))}): pass --channel")
     s = log.sampling
-    rate = s.rate_hz
+    # the mean rate, or the median step's where gaps would pull the mean down
+    rate = 1.0 / s.period_s if s.gaps else s.rate_hz
     values = {n: c.values for n, c in chans.items()}
-    psd = sp.welch_psd(values, rate_hz=rate, band_hz=band_hz, segment_s=segment_s)
+    try:
+        psd = sp.welch_psd(values, rate_hz=rate, band_hz=band_hz, segment_s=segment_s)
+    except (LogSchemaError, LogDataError) as exc:
+        raise type(exc)(f"{log.source}: {exc}") from None
     if channel is None and len(values) >= 2:
         # the sum of the axes' PSDs: the total vibration, as Klipper's psd_xyz (what its shaper search
         # weighs); its peak is the dominant one whichever axis carries the resonance
@@ -278,11 +287,13 @@ def analyse_spectrum(log: ForeignLog, *, channel: str | None = None, band_hz: tu
         psd = replace(psd, psd={**psd.psd, total: np.sum(list(psd.psd.values()), axis=0)})
     peaks = sp.find_peaks(psd.f_hz, psd.psd, max_peaks=max_peaks)
     notes = sp.notes(rate, psd)
-    if s.jitter_rms > 0:
+    if s.declared:
+        notes.insert(1, f"rate {rate:.6g} Hz declared by the profile ({log.profile.name}: the file has no time column), not measured.")
+    elif s.jitter_rms > 0:
         notes.insert(1, f"time stamps: mean rate {rate:.6g} Hz measured from the file ({s.samples} stamps), jitter {s.jitter_rms * 100:.2g} % RMS; "
                         "the samples are taken as uniform at that rate, as Klipper does: the jitter is in the stamps (a sensor on its own clock stamped by a host, or stamps printed with few digits), not in the sampling.")  # fmt: skip
     if s.gaps:
-        notes.insert(1, f"{len(s.gaps)} gap(s) in the time stamps (longest {max(g[2] for g in s.gaps) * 1e3:.4g} ms): the PSD spans them as if uniform; cut the log at a gap for a clean spectrum.")
+        notes.insert(1, f"{len(s.gaps)} gap(s) in the time stamps (longest {max(g[2] for g in s.gaps) * 1e3:.4g} ms): the rate is the median step's, {rate:.6g} Hz (the mean, {s.rate_hz:.6g} Hz, counts the gaps); the PSD spans them as if uniform: cut the log at a gap for a clean spectrum.")
     spec = sp.spectrogram(values, rate_hz=rate, band_hz=band_hz) if with_spectrogram else None
     unit = next(iter(chans.values())).unit
     return SpectrumAnalysis(
@@ -400,7 +411,7 @@ def analyse_modal(log: ForeignLog, *, band_hz: tuple[float, float] | None = None
     axes = log.position_axes() if axis is None else (axis,)
     if not axes or (axis is not None and axis not in log.position_axes()):
         raise LogSchemaError(f"{log.source}: no input/output pair to fit: a modal fit needs an FRF table, an input force with a measured acceleration, or commanded and actual positions")
-    out = []
+    out, failed = [], []
     ts = log.sampling.period_s
     for a in axes:
         u, y = log.position(a, "command"), log.position(a, "measurement")
@@ -410,18 +421,38 @@ def analyse_modal(log: ForeignLog, *, band_hz: tuple[float, float] | None = None
         try:
             fit = fit_modes(frf.f_hz[1:], frf.h[1:], band_hz=band_hz, n_modes=n_modes, kind="receptance", weights=frf.coherence[1:])
         except IdentificationError as exc:
-            raise IdentificationError(f"{log.source}: axis {a}: {exc}") from None
+            failed.append(f"axis {a}: {exc}")
+            continue
         pk = peak_picking(frf.f_hz[1:], frf.h[1:], band_hz=fit.band_hz)
         try:
             g = discrete_model(fit, ts)
         except Exception:  # noqa: BLE001 - an unstable or degenerate fit has no discrete model to show
             g = None
-        out.append(ModalAnalysis(log.source, f"servo trace, axis {a}", "y/u", "mm/mm", frf.f_hz, frf.h, frf.coherence, fit, pk,
-                                 [f"command -> actual position increments at the trace's period {ts * 1e3:g} ms (Nyquist {0.5 / ts:g} Hz): only what is slower than that shows."],
+        keep = (frf.f_hz >= fit.band_hz[0]) & (frf.f_hz <= fit.band_hz[1])
+        coh = float(np.median(frf.coherence[keep])) if keep.any() else float("nan")
+        notes = [f"command -> actual position increments at the trace's period {ts * 1e3:g} ms (Nyquist {0.5 / ts:g} Hz): only what is slower than that shows.",
+                 f"median coherence {coh:.2f} in the band: " + ("the command excites the band." if coh >= 0.9 else
+                 "the command does not excite the band well (a program's moves are not a test signal): these modes are not to be trusted; a swept-sine or feed-chirp test is.")]  # fmt: skip
+        q = _quantum(u)
+        if q is not None and q > 0:
+            notes.append(f"positions rounded to {q:.3g} mm: a step per sample of that size is noise the fit sees.")
+        out.append(ModalAnalysis(log.source, f"servo trace, axis {a}", "y/u", "mm/mm", frf.f_hz, frf.h, frf.coherence, fit, pk, notes + [f"not fitted: {f}" for f in failed],
                                  settings={"band_hz": band_hz, "n_modes": n_modes}, discrete=g))  # fmt: skip
     if not out:
-        raise LogSchemaError(f"{log.source}: no axis moves: nothing to fit")
+        raise IdentificationError(f"{log.source}: no mode on any axis: " + ("; ".join(failed) if failed else "no axis moves"))
     return out
+
+
+def _quantum(v: np.ndarray) -> float | None:
+    """The rounding step of recorded positions, where the servo-trace module finds one."""
+    from workbench.identify.servo_trace import position_quantum_mm
+
+    try:
+        q = np.asarray(position_quantum_mm(v), dtype=float)
+    except Exception:  # noqa: BLE001 - no grid: None
+        return None
+    q = q[np.isfinite(q)]
+    return float(q.max()) if q.size else None
 
 
 # ----------------------------------------------------------------------------------------------

@@ -455,7 +455,10 @@ def find_peaks(
             xs = f[j0 : j1 + 1] - f0
             ca, cb, cc = np.polyfit(xs, y[j0 : j1 + 1], 2)
             if ca < 0:
-                xv = float(np.clip(-cb / (2 * ca), xs[0], xs[-1]))
+                # the vertex stays between the maximum bin's neighbours: on a coarse grid with a
+                # skewed top, a parabola through every bin within TOP_DB can put it bins away
+                # from the maximum (measured: 2.6 bins on a Klipper table), where the PSD is lower
+                xv = float(np.clip(-cb / (2 * ca), max(xs[0], f[max(i - 1, 0)] - f0), min(xs[-1], f[min(i + 1, f.size - 1)] - f0)))
                 yv = float(max(cc + cb * xv + ca * xv * xv, y0))
             else:
                 xv, yv = 0.0, float(y0)
@@ -510,7 +513,7 @@ def notes(rate_hz: float, psd: Psd, *, tones_hz=(), near_nyquist: float = 0.1, w
     """
     rate = _check_rate(rate_hz)
     nyq = 0.5 * rate
-    out = [f"Nyquist frequency {nyq:.6g} Hz (half the measured rate {rate:.6g} Hz): nothing above it is measured."]
+    out = [f"Nyquist frequency {nyq:.6g} Hz (half the rate {rate:.6g} Hz): nothing above it is measured."]
     f = psd.f_hz
     edge = (1 - near_nyquist) * nyq
     if f.size and f[-1] >= edge:

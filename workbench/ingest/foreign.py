@@ -574,6 +574,8 @@ def detect_profile(path: str | os.PathLike, *, candidates: dict[str, Profile] | 
     head = head[len(BOM):] if head.startswith(BOM) else head
     if b"\0" in head:
         raise LogFormatError(f"{p}: not a text table (binary bytes) and not a run log: expected MCAP, Parquet, a CSV run log or a table a profile reads")
+    if not head.strip():
+        raise LogDataError(f"{p}: an empty file ({p.stat().st_size} bytes{', blank' if p.stat().st_size else ''}): nothing to read")
     cands = candidates if candidates is not None else builtin_profiles()
     found = [(prof, why) for prof in cands.values() if (why := matches(prof, head)) is not None]
     if not found:
@@ -771,7 +773,8 @@ def _numbers(path: Path, table, name: str, why: str) -> np.ndarray:
         try:
             float(s)
         except (TypeError, ValueError):
-            raise LogSchemaError(f"{path}: column {name} ({why}): row {i + 1}: expected a number, found {str(s)[:40]!r}") from None
+            hint = " (a header row? a profile with header = \"row\" reads it: docs/profiles.md)" if i == 0 else ""
+            raise LogSchemaError(f"{path}: column {name} ({why}): row {i + 1}: expected a number, found {str(s)[:40]!r}{hint}") from None
     raise LogSchemaError(f"{path}: column {name} ({why}): not read as numbers")
 
 

@@ -108,7 +108,8 @@ def real_logs_section(analyses, *, title):
             sp = a.spectrum
             sd = sp.doc()
             rows = tuple((p["channel"], _g(p["f_hz"], 5), _g(p["damping_ratio"], 3), _g(p["amplitude"], 4), _g(p["prominence_db"], 3)) for p in sd["peaks"])
-            blocks.append(Table(("channel", "f (Hz)", "ζ (half-power)", f"PSD at peak {sp.unit}", "prominence (dB)"), rows, caption=f"{src}: resonance peaks, largest first"))
+            methods = sorted({p["method"] for p in sd["peaks"]})
+            blocks.append(Table(("channel", "f (Hz)", "ζ", f"PSD at peak {sp.unit}", "prominence (dB)"), rows, caption=f"{src}: resonance peaks, largest first ({'; '.join(methods)})"))
             blocks.append(svg_figure(psd_figure((sp.f_hz, sp.psd), sp.peaks, unit=sp.signal_unit, title=src), name=f"psd_{name}", caption=f"{src}: PSD ({sp.unit}) with its peaks"))
             blocks.append(Text("\n".join(f"- {n}" for n in sp.notes)))
             if sp.kind == "timeseries":
