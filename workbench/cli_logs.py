@@ -133,17 +133,11 @@ def _write_files(out: Path, files: dict[str, bytes]) -> None:
             Path(tmp).write_bytes(data)
 
 
-def _svg(fig) -> bytes:
-    import io
+def _svg(fig, name: str) -> bytes:
+    """A figure as SVG bytes, as the reports write them (:func:`workbench.report.section.svg_figure`)."""
+    from workbench.report.section import svg_figure
 
-    import matplotlib
-    import matplotlib.pyplot as plt
-
-    buf = io.StringIO()
-    with matplotlib.rc_context({"svg.hashsalt": "workbench"}):
-        fig.savefig(buf, format="svg", metadata={"Date": None})
-    plt.close(fig)
-    return buf.getvalue().encode()
+    return svg_figure(fig, name=name).svg.encode()
 
 
 def _emit(args, out: Path | None, doc: dict, print_text, make_files) -> None:
@@ -212,7 +206,7 @@ def _spectrum_files(a, doc) -> dict[str, bytes]:
     for i, f in enumerate(a.f_hz):
         buf.write(",".join([repr(float(f)), *(repr(float(a.psd[c][i])) for c in chans)]) + "\n")
     files = {"psd.csv": buf.getvalue().encode(), "spectrum.json": json.dumps(doc, indent=1).encode()}
-    files["psd.svg"] = _svg(psd_figure((a.f_hz, a.psd), a.peaks, unit=a.signal_unit, title=Path(a.source).name))
+    files["psd.svg"] = _svg(psd_figure((a.f_hz, a.psd), a.peaks, unit=a.signal_unit, title=Path(a.source).name), "psd")
     if a.kind == "timeseries":
         from workbench.viz.recording import rrd_bytes, spectrum_analysis_recording
 
@@ -262,7 +256,7 @@ def _modal_files(fits, doc) -> dict[str, bytes]:
             for i, m in enumerate(modes):
                 rows.append(f"{f.what},{method},{i + 1},{m.f_hz!r},{m.damping_ratio!r},{m.residue.real!r},{m.residue.imag!r}")
         name = "frf.svg" if len(fits) == 1 else f"frf_{k + 1}.svg"
-        files[name] = _svg(modal_figure(f.fit, coherence=f.coherence if f.coherence is not None and not f.hits or len(f.hits) > 1 else None, reference=f.peaks, title=f"{Path(f.source).name}: {f.what}"))
+        files[name] = _svg(modal_figure(f.fit, coherence=f.coherence if f.coherence is not None and not f.hits or len(f.hits) > 1 else None, reference=f.peaks, title=f"{Path(f.source).name}: {f.what}"), name[:-4])
     files["modes.csv"] = ("\n".join(rows) + "\n").encode()
     files["modal.json"] = json.dumps(doc, indent=1).encode()
     return files

@@ -243,9 +243,10 @@ def _pick(chans: dict[str, Channel], channel: str | None, what: str, source: str
     return {channel: chans[channel]}
 
 
-def analyse_spectrum(log: ForeignLog, *, channel: str | None = None, band_hz: tuple[float, float] | None = None, segment_s: float | None = None, max_peaks: int = 5, with_spectrogram: bool = False) -> SpectrumAnalysis:
+def analyse_spectrum(log: ForeignLog, *, channel: str | None = None, band_hz: tuple[float, float] | None = None, segment_s: float | None = None, max_peaks: int = 5, with_spectrogram: bool = False, accelerometer: dict | None = None) -> SpectrumAnalysis:
     """Welch PSD and peaks of a time series' measured accelerations (or ``channel``, any numeric
-    channel), or the peaks of a PSD table's spectra directly."""
+    channel), or the peaks of a PSD table's spectra directly. ``accelerometer``: the log's
+    :func:`accel_doc`, where the caller has it already (its quantization step costs a sort)."""
     from workbench.identify import spectrum as sp
 
     if log.kind == "frf":
@@ -298,7 +299,7 @@ def analyse_spectrum(log: ForeignLog, *, channel: str | None = None, band_hz: tu
     unit = next(iter(chans.values())).unit
     return SpectrumAnalysis(
         log.source, "timeseries", f"({unit})^2/Hz", psd.f_hz, psd.psd, peaks, notes, rate_hz=rate, sampling=sampling_doc(log),
-        accelerometer=accel_doc(log), settings={"channels": list(values), "band_hz": list(psd.band_hz), "segment_s": psd.segment_s, "window": psd.window,
+        accelerometer=accelerometer if accelerometer is not None else accel_doc(log), settings={"channels": list(values), "band_hz": list(psd.band_hz), "segment_s": psd.segment_s, "window": psd.window,
                                                 "n_segments": psd.n_segments, "max_peaks": max_peaks},
         t_s=log.index - log.index[0], values=values, spectrogram=spec, welch=psd,
     )  # fmt: skip

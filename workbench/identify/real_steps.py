@@ -38,7 +38,7 @@ def analyse_log(log, *, band_hz=None, max_peaks: int = 5, n_modes: int | None = 
     servo = bool(log.position_axes())
     impact = bool(log.by_role("input", "force")) and bool(log.by_role("measurement", "acceleration"))
     if log.kind == "psd" or (log.kind == "timeseries" and not servo and log.by_role("measurement", "acceleration")):
-        out.spectrum = analyse_spectrum(log, band_hz=band_hz, max_peaks=max_peaks, with_spectrogram=True)
+        out.spectrum = analyse_spectrum(log, band_hz=band_hz, max_peaks=max_peaks, with_spectrogram=True, accelerometer=out.inspection.get("accelerometer"))
     else:
         out.skipped.append("spectrum: " + ("an FRF table (its modes below)" if log.kind == "frf" else "a servo trace (tracking below)" if servo else "no measured acceleration"))
     if log.kind == "frf" or impact:

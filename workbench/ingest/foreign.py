@@ -564,13 +564,16 @@ def _header_names(profile: Profile, lines: list[str]) -> list[str] | None:
     return _split(body[0], profile.delimiter) if body else None
 
 
-def detect_profile(path: str | os.PathLike, *, candidates: dict[str, Profile] | None = None) -> tuple[Profile, str]:
-    """The one built-in profile (or one of ``candidates``) that recognizes the file, and why.
+def detect_profile(path: str | os.PathLike, *, candidates: dict[str, Profile] | None = None, head: bytes | None = None) -> tuple[Profile, str]:
+    """The one built-in profile (or one of ``candidates``) that recognizes the file, and why;
+    ``head``: the file's first bytes where the caller has read them already.
 
     None recognizing it, or two, is a one-line error that says to pass ``--profile``."""
     p = Path(path)
-    with open(p, "rb") as f:
-        head = f.read(HEAD_BYTES)
+    if head is None:
+        with open(p, "rb") as f:
+            head = f.read(HEAD_BYTES)
+    head = head[:HEAD_BYTES]
     head = head[len(BOM):] if head.startswith(BOM) else head
     if b"\0" in head:
         raise LogFormatError(f"{p}: not a text table (binary bytes) and not a run log: expected MCAP, Parquet, a CSV run log or a table a profile reads")
@@ -607,7 +610,7 @@ def read_foreign(path: str | os.PathLike, profile: str | os.PathLike | Profile |
         what = "an MCAP file" if data[:8] == b"\x89MCAP0\r\n" else "a binary file"
         raise LogFormatError(f"{p}: {what}, not a text table: a profile reads tables other tools wrote; leave out --profile for the workbench's own run logs")
     if profile is None:
-        prof, why = detect_profile(p)
+        prof, why = detect_profile(p, head=data[:HEAD_BYTES])
         detected = f"detected from the content ({why})"
     else:
         prof = load_profile(profile)
@@ -727,10 +730,8 @@ def _check_cut(path: Path, data: bytes, prof: Profile) -> str | None:
         return None
     start = data.rfind(b"\n", 0, len(data)) + 1
     last = data[start:].decode("utf-8", errors="replace")
-    prev_start = max(0, data.rfind(b"\n", 0, max(start - 1, 0)))
     prev = data[max(0, start - 200 * 120): start].decode("utf-8", errors="replace").splitlines()[-100:]
     prev = [ln for ln in prev if ln.strip() and not (prof.comment and ln.lstrip().startswith(prof.comment))]
-    del prev_start
     f_last = last.split(_pa_delimiter(prof))
     if prev:
         widths = [[len(f.strip()) for f in ln.split(_pa_delimiter(prof))] for ln in prev]
