@@ -15,14 +15,7 @@ from workbench.machine import Parts, frf_test_run, parse_machine, simulate_run
 OFFSET_TOL_S, DRIFT_TOL_PPM = 0.2e-3, 5.0
 
 
-# Known limit since reference machine v2: on the machining butterfly the coarse correlation of
-# encoder and accelerometer acceleration (1-20 Hz, spindle harmonics notched) peaks 3 periods of x's
-# 12 Hz structural mode away from the truth (-0.250 s instead of +0.0037 s; with the drift fixed at
-# 20 ppm, -0.248 s; GCC-PHAT weighting tried: -0.079 s). Strict: the day it is fixed, this says so.
-MACHINING_V2 = pytest.param("butterfly_machining", marks=pytest.mark.xfail(strict=True, reason="clock estimate locks 3 periods of the 12 Hz mode off on the v2 machining log"))
-
-
-@pytest.mark.parametrize("name", ["frf_x", "frf_y", "butterfly_air", MACHINING_V2])
+@pytest.mark.parametrize("name", ["frf_x", "frf_y", "butterfly_air", "butterfly_machining"])
 def test_reference_logs_within_tolerance(name):
     run = read_run(DATASETS_DIR / f"{name}.mcap")
     truth_offset = float(run.meta.extra["truth_clock_offset_s"])
@@ -35,6 +28,29 @@ def test_reference_logs_within_tolerance(name):
         assert c.method == "sampled"
     if name == "butterfly_machining":  # the spindle harmonics are notched out of both signals
         assert c.notch_hz == pytest.approx((7000 / 60, 2 * 7000 / 60))
+        # issue 38's bar, 0.1 ms (measured -12.6 us; before the fix, -253.7 ms: three periods of the
+        # 12 Hz mode, from the filters' edge transients of the spindle's 22 m/s² vibration)
+        assert abs(c.offset_s - truth_offset) < 0.1e-3
+
+
+def test_coarse_offset_chooses_among_the_modes_periodic_peaks_by_the_fit():
+    """On the v2 machining butterfly the 12 Hz mode makes the correlation nearly periodic; with
+    every peak a candidate (not only those at half the tallest), the fit still picks the truth."""
+    from workbench.ingest import clock
+
+    run = read_run(DATASETS_DIR / "butterfly_machining.mcap")
+    truth = float(run.meta.extra["truth_clock_offset_s"])
+    t_dev, acc, period = clock._uniform(run, "")
+    enc = {a: v[1:-1] for a, v in clock.encoder_acceleration(run).items()}
+    sig = clock._Signals(run.t_s[1:-1], enc, t_dev, acc, 1 / run.ts, 1 / period, clock.spindle_harmonics_hz(run, 0.25 / run.ts))
+    import unittest.mock
+
+    with unittest.mock.patch.object(clock, "COARSE_PEAK_FRACTION", -np.inf):
+        peaks = sig.correlation_peaks((1.0, 20.0), None, "")
+        assert len(peaks) == clock.COARSE_CANDIDATES
+        periods = sorted(round((p - truth) * 12.0) for p in peaks)  # in periods of the 12 Hz mode
+        assert len(set(periods)) >= 5  # the mode's peaks, some periods either side
+        assert abs(sig.coarse_offset((1.0, 20.0), None, "") - truth) < 2e-3
 
 
 def test_fixed_drift_estimates_the_offset_only():

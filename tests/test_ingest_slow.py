@@ -28,15 +28,11 @@ def test_hour_long_log_round_trip_and_clock(spec, tmp_path):
     assert abs(c.offset_s - 0.0037) < 20e-6 and abs(c.drift_ppm - 20.0) < 0.05  # measured -1.4 us, -0.0006 ppm
 
 
-@pytest.mark.parametrize(
-    "scenario",
-    ["air", pytest.param("machining", marks=pytest.mark.xfail(strict=True, reason=(
-        "known limit (README, run logs): on reference machine v2 the machining butterfly's estimate locks three periods of "
-        "x's 12 Hz mode off (-253.7 ms on every seed 10-17, measured); strict: a fix makes this fail until the mark goes")))],
-)  # fmt: skip
+@pytest.mark.parametrize("scenario", ["air", "machining"])
 def test_butterfly_clock_over_seeds(spec, scenario):
-    """The short, slow butterfly runs are the hard case: 8 seeds of each scenario, the offset within
-    0.2 ms and the drift within 3 of its own standard error (on reference machine v2 in air: 6.16 ppm
+    """The short, slow butterfly runs are the hard case: 8 seeds of each scenario (machining's
+    strict xfail until issue 38: three periods of the 12 Hz mode off), the offset within
+    0.1 ms and the drift within 3 of its own standard error (on reference machine v2 in air: 6.16 ppm
     at ±2.2, README; a fixed 5 ppm bar was v1's)."""
     from workbench.feedrate import curvature_limited
     from workbench.path.nurbs import butterfly
@@ -49,4 +45,4 @@ def test_butterfly_clock_over_seeds(spec, scenario):
             c = estimate_clock(run)
             errors.append((abs(c.offset_s - 0.0037), abs(c.drift_ppm - 20.0) / c.drift_std_ppm))
     off, drift_sigmas = np.array(errors).T
-    assert off.max() < 0.2e-3 and drift_sigmas.max() < 3.0, (off.max(), drift_sigmas.max())
+    assert off.max() < 0.1e-3 and drift_sigmas.max() < 3.0, (off.max(), drift_sigmas.max())

@@ -131,6 +131,8 @@ def spindle_harmonics_hz(run: RunLog, top_hz: float) -> tuple[float, ...]:
 #: upper band edges tried when ``band_hz`` is not given; the one with the smallest standard errors wins
 BAND_CANDIDATES_HZ = (20.0, 50.0, 100.0)
 COARSE_TOP_HZ = 20.0
+COARSE_CANDIDATES = 8  # correlation peaks fitted before the coarse offset is chosen
+COARSE_PEAK_FRACTION = 0.5  # of the tallest peak's height
 
 
 def estimate_clock(
@@ -180,7 +182,7 @@ def estimate_clock(
     lo0 = min(b[0] for b in bands)
     coarse_band = (lo0, min(COARSE_TOP_HZ, max(b[1] for b in bands)))
     if t_c[-1] - t_c[0] <= LONG_RUN_S:
-        offset0 = sig.coarse_offset(coarse_band, max_offset_s, where)
+        offset0 = sig.coarse_offset(coarse_band, max_offset_s, where, drift_ppm)
         return _best_band(sig, bands, offset0, segment_s, where, drift_ppm, fixed_band=band_hz is not None)
     # a long run: over the whole of it the drift smears the correlation (20 ppm: 72 ms an hour), and
     # a program run again and again correlates as well at a whole repetition's lag; the first
@@ -190,9 +192,9 @@ def estimate_clock(
     j1 = int(np.searchsorted(t_dev, t_dev[0] + HEAD_S))
     head = _Signals(t_c[:i1], {a: v[:i1] for a, v in enc.items()}, t_dev[:j1], {a: v[:j1] for a, v in acc_dev.items()}, fs_c, fs_a, notches)
     try:
-        offset0 = head.coarse_offset(coarse_band, max_offset_s, where)
+        offset0 = head.coarse_offset(coarse_band, max_offset_s, where, drift_ppm)
     except ClockAlignmentError:
-        offset0 = sig.coarse_offset(coarse_band, max_offset_s, where)
+        offset0 = sig.coarse_offset(coarse_band, max_offset_s, where, drift_ppm)
     return _long_run(sig, bands, offset0, segment_s, where, drift_ppm, fixed_band=band_hz is not None)
 
 
@@ -235,7 +237,7 @@ def _long_run(sig, bands, offset0, segment_s, where, drift_ppm, *, fixed_band) -
         sub = _Signals(t_c[i0:i1], {a: v[i0:i1] for a, v in sig.enc.items()}, t_dev[j0:j1], {a: v[j0:j1] for a, v in sig.acc.items()}, sig.fs_c, sig.fs_a, sig.notches)
         try:  # the whole-run coarse offset is smeared by the drift: search again in the window, near it
             lo0 = min(b[0] for b in bands)
-            off_w = sub.coarse_offset((lo0, min(COARSE_TOP_HZ, max(b[1] for b in bands))), None, where)
+            off_w = sub.coarse_offset((lo0, min(COARSE_TOP_HZ, max(b[1] for b in bands))), None, where, drift_ppm)
             est = _best_band(sub, bands, off_w, segment_s, where, drift_ppm, fixed_band=fixed_band)
         except ClockAlignmentError:
             continue
@@ -341,6 +343,22 @@ def bandlimited_interp(x: np.ndarray, t0: float, period: float, tq: np.ndarray, 
     return (out, dout) if derivative else out
 
 
+def _without_edges(x: np.ndarray, fs: float) -> np.ndarray:
+    """``x`` with its first and last ``min(1 s, 10 %)`` set to zero (the samples the fits leave out).
+
+    The zero-phase filter's start and end transients are not in the data: where a record starts or
+    ends inside motion or vibration (the spindle's 22 m/s² on the v2 machining butterfly) they are
+    the tallest thing in the band, and the two sensors' transients correlate at whatever lag lines
+    up the records' ends (that log's correlation was -0.7 at the true offset with them, +0.77
+    without).
+    """
+    n = min(int(fs), x.size // 10)
+    out = x.copy()
+    out[:n] = 0.0
+    out[x.size - n :] = 0.0
+    return out
+
+
 class _Signals:
     """Encoder acceleration and the accelerometer made comparable, per band.
 
@@ -397,9 +415,55 @@ class _Signals:
                 out[a] = (splines[a](dev), df, df * (t - tm) * 1e-6)
         return out
 
-    def coarse_offset(self, band, max_offset_s, where) -> float:
-        """Cross-correlation at the controller rate, refined by a parabola through the peak."""
-        from scipy.signal import correlate
+    def coarse_offset(self, band, max_offset_s, where, drift_ppm=None) -> float:
+        """The offset among the cross-correlation's peaks whose fit leaves the smallest residual.
+
+        A lightly damped structural mode that both sensors see (the 12 Hz mode of reference v2's x
+        axis) makes the correlation nearly periodic: its peaks one, two, three mode periods away
+        are as tall as the true one, and noise or cutting vibration decides which is tallest. At a
+        whole period's error the fit of the whole band leaves most of the signal unexplained (95 %
+        on the v2 machining butterfly, 3 % at the truth), so each of the tallest peaks
+        (:data:`COARSE_CANDIDATES`, at least half the tallest) is fitted (offset and a gain per
+        axis, the drift held at 0 or the given value); the smallest relative residual wins where it
+        is under half the tallest peak's.
+        """
+        candidates = self.correlation_peaks(band, max_offset_s, where)
+        if len(candidates) == 1:
+            return candidates[0]
+        tallest = self.residual_at(band, candidates[0], drift_ppm)
+        best = min((self.residual_at(band, offset, drift_ppm) for offset in candidates[1:]), key=lambda r: r[0])
+        # the tallest peak stands unless another fits clearly better: a program run again and again
+        # fits as well at a repetition's lag, where the records overlap less (a lower peak)
+        return float(best[1] if best[0] < 0.5 * tallest[0] else candidates[0])
+
+    def usable(self, offset) -> np.ndarray:
+        """Controller samples covered by the accelerometer at ``offset``, away from the filters' edges."""
+        t_c, t_dev = self.t_c, self.t_dev
+        edge = min(1.0, 0.1 * (t_c[-1] - t_c[0]))
+        dev0 = offset + t_c
+        return np.flatnonzero((dev0 > t_dev[0] + edge) & (dev0 < t_dev[-1] - edge) & (t_c > t_c[0] + edge) & (t_c < t_c[-1] - edge))
+
+    def residual_at(self, band, offset, drift_ppm=None) -> tuple[float, float]:
+        """(relative residual, fitted offset) of a few Gauss–Newton steps from ``offset``, the
+        drift free from 0 (a drift held at 0 would favour lags where the records overlap less:
+        150 ppm smears 18 ms over two minutes) or held at ``drift_ppm``.
+
+        1.0 (nothing explained) where the records overlap for less than 2 s or the gains come out
+        negative (the correlation peaks are positive ones: the sensors point the same way)."""
+        idx = self.usable(offset)
+        if idx.size < 2 * self.fs_c:
+            return 1.0, offset
+        drift = 0.0 if drift_ppm is None else float(drift_ppm)
+        fitted, _, gains, _, _, _, rel = self.fit(band, idx, offset, drift, free_drift=drift_ppm is None, iters=4)
+        if sum(gains.values()) <= 0 or not np.isfinite(rel):
+            return 1.0, offset
+        return float(rel), float(fitted)
+
+    def correlation_peaks(self, band, max_offset_s, where) -> list[float]:
+        """Offsets (s) of the cross-correlation's tallest peaks, tallest first, each refined by a
+        parabola: at most :data:`COARSE_CANDIDATES`, each at least :data:`COARSE_PEAK_FRACTION`
+        of the tallest, ``1 / (2 band[1])`` or more apart."""
+        from scipy.signal import correlate, find_peaks
 
         e_bp, splines, _, axes = self.filtered(band)
         if not axes:
@@ -416,23 +480,31 @@ class _Signals:
                 ag = _filter(self.cic[a][:: self.ratio], self.fs_c, band, self.notches)
             else:
                 ag = splines[a](grid)
-            score += correlate(ag, e_bp[a], mode="full", method="fft") / (np.std(ag) * np.std(e_bp[a]) + 1e-300)
+            ag, eg = _without_edges(ag, self.fs_c), _without_edges(e_bp[a], self.fs_c)
+            score += correlate(ag, eg, mode="full", method="fft") / (np.std(ag) * np.std(eg) + 1e-300)
         lags = np.arange(score.size) - (t_c.size - 1)  # ag[k + lag] ~ e[k]
         offsets = grid[0] + lags * ts - t_c[0]
         if max_offset_s is not None:
             score = np.where(np.abs(offsets) <= max_offset_s, score, -np.inf)
-        i = int(np.argmax(score))
-        if not np.isfinite(score[i]):
+        top = int(np.argmax(score))
+        if not np.isfinite(score[top]):
             raise ClockAlignmentError(f"{where}: no overlap between the records within max_offset_s = {max_offset_s:g} s")
         if self.mode == "sampled":  # the decimated grid steps by r device periods, not exactly Ts
             ts = (grid[1] - grid[0]) if grid.size > 1 else ts
             offsets = grid[0] + lags * ts - t_c[0]
-        frac = 0.0
-        if 0 < i < score.size - 1 and np.all(np.isfinite(score[i - 1 : i + 2])):
-            y0, y1, y2 = score[i - 1 : i + 2]
-            den = y0 - 2 * y1 + y2
-            frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
-        return float(offsets[i] + frac * ts)
+        finite = np.where(np.isfinite(score), score, -np.inf)
+        peaks, _ = find_peaks(np.where(np.isfinite(finite), finite, np.nanmin(score[np.isfinite(score)]) - 1.0), distance=max(1, int(0.5 / band[1] / ts)))
+        peaks = [int(i) for i in peaks if score[i] >= COARSE_PEAK_FRACTION * score[top]] or [top]
+        peaks = sorted(set(peaks) | {top}, key=lambda i: -score[i])[:COARSE_CANDIDATES]
+        out = []
+        for i in peaks:
+            frac = 0.0
+            if 0 < i < score.size - 1 and np.all(np.isfinite(score[i - 1 : i + 2])):
+                y0, y1, y2 = score[i - 1 : i + 2]
+                den = y0 - 2 * y1 + y2
+                frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+            out.append(float(offsets[i] + frac * ts))
+        return out
 
     def solve(self, band, idx, m, *, free_drift):
         """One linearized least-squares step over samples ``idx`` about the model ``m`` (from :meth:`model`).
@@ -503,11 +575,7 @@ class _Signals:
         if not axes:
             raise ClockAlignmentError(f"{where}: the encoders show no motion in {lo:g}-{hi:g} Hz; the clock cannot be aligned")
         t_c, t_dev, fs_c = self.t_c, self.t_dev, self.fs_c
-        # usable samples: covered by the accelerometer, away from the filters' edges
-        edge = min(1.0, 0.1 * (t_c[-1] - t_c[0]))
-        dev0 = offset0 + t_c
-        usable = (dev0 > t_dev[0] + edge) & (dev0 < t_dev[-1] - edge) & (t_c > t_c[0] + edge) & (t_c < t_c[-1] - edge)
-        idx_all = np.flatnonzero(usable)
+        idx_all = self.usable(offset0)  # covered by the accelerometer, away from the filters' edges
         if idx_all.size < 2 * fs_c:
             raise ClockAlignmentError(f"{where}: the records overlap for less than 2 s at the best offset ({offset0 * 1e3:.3f} ms)")
 
