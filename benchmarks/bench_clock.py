@@ -75,7 +75,7 @@ def main() -> None:
             free, se = np.abs(np.array(free)), np.array(se)
             worst.append(free[:, 0].max())
             print(f"butterfly on {machine}, {scenario} ({BUTTERFLY_FEED['v_max_mm_s']:g} mm/s), seeds 0-{args.seeds - 1}: largest error offset {free[:, 0].max():.1f} µs "
-                  f"(seed {int(np.argmax(free[:, 0]))}), drift {free[:, 1].max():.2f} ppm (median standard errors ±{np.median(se[:, 0]):.0f} µs, ±{np.median(se[:, 1]):.1f} ppm); "
+                  f"(seed {int(np.argmax(free[:, 0]))}), drift {free[:, 1].max():.2f} ppm (median standard errors ±{np.median(se[:, 0]):.2g} µs, ±{np.median(se[:, 1]):.2g} ppm); "
                   + (f"drift fixed at the FRF tests' {fixed:.3f} ppm: offset {np.abs(held).min():.1f} to {np.abs(held).max():.1f} µs; " if held else "")
                   + f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
     print(f"target (issue 38): every butterfly seed within 100 µs of the truth: largest {max(worst):.1f} µs, {'met' if max(worst) < 100.0 else 'NOT met'}")

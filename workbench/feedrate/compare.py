@@ -60,8 +60,21 @@ def _window_compute(per_window_ms, motion_ms: float, solves=None, sequence=None,
     return out
 
 
-def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits, length_mm: float) -> dict:
-    """The figures of one run (see ``pipelines/README.md``); kinematics audited at the servo rate on x_d."""
+def verdict(max_contour_error_mm: float, tolerance_mm: float, spread_mm: float) -> str:
+    """``"over"`` (the tolerance is missed), ``"marginal"`` (held, by less than ``spread_mm``: the
+    largest error's spread between runs that differ in their last bits, so on another CPU it may
+    not hold) or ``"holds"``."""
+    if max_contour_error_mm > tolerance_mm:
+        return "over"
+    return "marginal" if tolerance_mm - max_contour_error_mm < spread_mm else "holds"
+
+
+def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits, length_mm: float, spread_mm: float | None = None) -> dict:
+    """The figures of one run (see ``pipelines/README.md``); kinematics audited at the servo rate on x_d.
+
+    ``spread_mm``: how much the largest contour error moves between runs that differ in their last
+    bits (default: ``LoopSettings.margin_guard`` of the tolerance): the ``verdict``'s "marginal" band."""
+    spread_mm = LOOP.margin_guard * tolerance_mm if spread_mm is None else spread_mm
     i0, i1 = _motion_span(r.p)
     ce = r.contour_mm
     over = ce > tolerance_mm
@@ -79,6 +92,8 @@ def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits,
         "p99_contour_error_mm": float(np.percentile(ce, 99)),
         "rms_contour_error_mm": float(np.sqrt(np.mean(ce[sel] ** 2))),
         "tolerance_violation_samples": int(over.sum()),
+        "tolerance_headroom_mm": float(tolerance_mm - ce.max()),
+        "verdict": verdict(float(ce.max()), tolerance_mm, spread_mm),
         "tolerance_violation_length_mm": float(ds[over].sum()),
         "rms_prediction_error_mm": {ax: float(np.sqrt(np.mean(pred[sel, i] ** 2))) for i, ax in enumerate("xy")},
         "max_feed_mm_s": km["feed"],
@@ -217,6 +232,7 @@ def run_comparison(
     audit_every: bool = True,
     margin: str = LOOP.margin,
     margin_quantile: float = LOOP.margin_quantile,
+    margin_guard: float = LOOP.margin_guard,
     twin_lags: str = LOOP.twin_lags,
     contour_slack: float = LOOP.contour_slack,
     contour_price: float = LOOP.contour_price,
@@ -232,8 +248,9 @@ def run_comparison(
 
     ``margin``: ``"adaptive"`` holds each window of the DT-based and oracle runs below the
     tolerance less the recent misses of their contour prediction (``margin_quantile`` of them over
-    20 windows), starting from the misses of the twin's validation on the pre-training cycle
-    (``limits.e_max_mm`` only where there are none); ``"fixed"`` keeps ``limits.e_max_mm``
+    20 windows) and less ``margin_guard`` of the tolerance (the spread between runs that differ
+    in their last bits), starting from the misses of the twin's validation on the pre-training
+    cycle (``limits.e_max_mm`` only where there are none); ``"fixed"`` keeps ``limits.e_max_mm``
     throughout (the seed's 25 % safety factor). ``twin_lags``: see :func:`pretrained_twins`.
     ``deadline_ms``: a real controller's deadline for each window's plan (see
     :class:`~workbench.feedrate.closed_loop.ClosedLoop`; None, the default: none, so that the
@@ -243,6 +260,7 @@ def run_comparison(
     from workbench.identify.tffit import filter_from_rest
 
     check(LoopSettings, "margin", margin, error=FeedrateError)
+    check(LoopSettings, "margin_guard", margin_guard, error=FeedrateError)
     check(LimitSettings, "tolerance_mm", tolerance_mm, error=FeedrateError)
     deadline_ms = check_deadline(deadline_ms)  # before any run
     if np.isfinite(limits.e_max_mm) and limits.e_max_mm > tolerance_mm:
@@ -255,7 +273,7 @@ def run_comparison(
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit,
                     "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": jerk_time_s, "margin": margin,
-                    "margin_quantile": margin_quantile, "twin_lags": twin_lags, "lp": solver, "knot_spacing": knot_spacing if solver == "spline" else None, "linearization": linearization, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft",
+                    "margin_quantile": margin_quantile, "margin_guard": margin_guard, "twin_lags": twin_lags, "lp": solver, "knot_spacing": knot_spacing if solver == "spline" else None, "linearization": linearization, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft",
                     "contour_price": contour_price if np.isfinite(contour_price) else "exact"}  # fmt: skip
     cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm, **({"deadline_ms": deadline_ms} if deadline_ms is not None else {})})
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
@@ -267,10 +285,13 @@ def run_comparison(
     # the settings the optimizing methods share
     # the priced band (contour_price) is the adaptive margin's room for the prediction's misses: with
     # the fixed margin the seed's E_max keeps the exact penalty (its 25 % safety factor)
-    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "contour_price": contour_price, "priced_to_mm": tolerance_mm if margin == "adaptive" else None, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization, "deadline_ms": deadline_ms}
+    # the adaptive margin holds the tolerance less the guard (margin_guard: the spread between runs
+    # that differ in their last bits), and its priced band ends there
+    held_mm = tolerance_mm * (1.0 - margin_guard)
+    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "contour_price": contour_price, "priced_to_mm": held_mm if margin == "adaptive" else None, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization, "deadline_ms": deadline_ms}
     twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit, "omegas": omegas, "lags": twin_lags,
                "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
-    adaptive = {"tolerance_mm": tolerance_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}
+    adaptive = {"tolerance_mm": held_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}
     n_ahead = n_w if lookahead else 0
     lead = (n_ahead, n_ahead + n_w)  # a plan's committed samples run this far after the twin's last measurement
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
@@ -339,5 +360,5 @@ def run_comparison(
         cmp.runs["conservative"] = best
     for m in METHODS:  # in the order of METHODS, whatever order they ran in
         if m in cmp.runs:
-            cmp.metrics[m] = run_metrics(cmp.runs[m], ts=spec.ts, tolerance_mm=tolerance_mm, limits=limits, length_mm=path.length_mm)
+            cmp.metrics[m] = run_metrics(cmp.runs[m], ts=spec.ts, tolerance_mm=tolerance_mm, limits=limits, length_mm=path.length_mm, spread_mm=margin_guard * tolerance_mm)
     return cmp
