@@ -359,6 +359,32 @@ def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
         assert sum(r.window_solves) == len(r.solve_ms) and wc["max_solves"] == max(r.window_solves)
         assert all(seq for n, seq in zip(r.window_solves, r.window_sequence) if n > 4) and wc["sequence_windows"] == sum(r.window_sequence)
         assert 0.0 <= wc["sequence_share"] <= 1.0
+    # the adaptive margin holds every window of DT and oracle below the tolerance less the guard
+    # (the measured spread between runs that differ in their last bits), and each run has a verdict
+    from workbench.feedrate.settings import LOOP
+
+    assert c.settings["margin_guard"] == LOOP.margin_guard > 0
+    for m in ("dt", "oracle"):
+        assert c.metrics[m]["e_window_mm"]["max"] <= 0.15 * (1 - LOOP.margin_guard) + 1e-12, m
+    for m, d in c.metrics.items():
+        assert d["tolerance_headroom_mm"] == pytest.approx(0.15 - d["max_contour_error_mm"])
+        assert d["verdict"] == ("over" if d["tolerance_violation_samples"] else "marginal" if d["tolerance_headroom_mm"] < LOOP.margin_guard * 0.15 else "holds"), m
+
+
+def test_a_verdict_is_marginal_within_the_measured_spread_of_the_tolerance():
+    from workbench.feedrate.compare import verdict
+
+    assert verdict(0.149, 0.15, 0.0165) == "marginal" and verdict(0.1336, 0.15, 0.0165) == "marginal"
+    assert verdict(0.1330, 0.15, 0.0165) == "holds" and verdict(0.1501, 0.15, 0.0165) == "over"
+    assert verdict(0.15, 0.15, 0.0) == "holds"  # no spread: at the tolerance is within it
+
+
+def test_the_margin_guard_is_checked():
+    from workbench.errors import FeedrateError
+    from workbench.feedrate.compare import run_comparison
+
+    with pytest.raises(FeedrateError, match="margin_guard"):
+        run_comparison(square(10.0), None, {}, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, margin_guard=0.9)
 
 
 @pytest.mark.slow

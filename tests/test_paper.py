@@ -52,6 +52,8 @@ def _close(now, then, where="metrics") -> list[str]:
                 out.append(f"{where}.{k}: missing now")
             elif isinstance(then[k], bool) and (k == "marginal" or k.endswith("_marginal") or _marginal_sibling(k, now, then)):
                 continue  # a verdict the summary calls marginal may go either way (and so may the flag: the peak is compared as a number)
+            elif k == "verdict" and "marginal" in (now[k], then[k]):
+                continue  # a run's verdict (holds / marginal / over): marginal on either side may be either neighbour on the other
             else:
                 out += _close(now[k], then[k], f"{where}.{k}")
         out += [f"{where}.{k}: new" for k in now if k not in then and not TIMING.search(k) and k not in PLACES]
@@ -214,6 +216,8 @@ def test_the_drift_check_sees_a_drift():
     moved = {"air_report": {"dt": {"cycle_time_s": 14.9, "tolerance_violation_samples": 3}}, "summary": {"x": {"ours": False, "marginal": False}}}
     assert _close(moved, loop) == []
     far = {"air_report": {"dt": {"cycle_time_s": 15.5, "tolerance_violation_samples": 9}}, "summary": {"x": {"ours": False, "marginal": False}}}
+    assert _close({"r": {"verdict": "marginal"}}, {"r": {"verdict": "holds"}}) == [] and _close({"r": {"verdict": "over"}}, {"r": {"verdict": "marginal"}}) == []
+    assert _close({"r": {"verdict": "over"}}, {"r": {"verdict": "holds"}}) == ["metrics.r.verdict: 'over' instead of 'holds'"]
     assert _close(far, loop) == ["metrics.air_report.dt.cycle_time_s: 15.5 instead of 14.09", "metrics.air_report.dt.tolerance_violation_samples: 9 instead of 0"]
 
 

@@ -92,6 +92,26 @@ def test_a_setting_past_its_range_is_refused_by_the_check(capsys):
     assert rc == 2 and err.strip() == f"error: --set comparison.n3={2**63 - 1}: expected an integer <= 1000, found {2**63 - 1}"
 
 
+def test_one_machine_flag_replaces_the_machine_of_every_step(tmp_path, capsys):
+    """Issue 37: ``--machine FILE`` replaces the ``machine`` input of every step that has one (the
+    tests, the nominal models, the plans), over what the pipeline and ``--set`` say; nothing else."""
+    soft = (REPO / "tests" / "fixtures" / "machines" / "soft_machine.toml").resolve()
+    plan = load_pipeline(REPO / "pipelines" / "own_machine.toml", overrides=["machining.machine=../datasets/machines/reference_machine.toml"], machine=soft)
+    with_machine = [s for s in plan.steps if "machine" in s.spec.inputs]
+    assert {s.spec.name for s in with_machine} == {"frf_test_log", "nominal_model", "feedrate_comparison"} and len(with_machine) == 6
+    assert all(s.inputs["machine"] == soft for s in with_machine) and plan.machine == soft
+    plain = load_pipeline(REPO / "pipelines" / "own_machine.toml")
+    assert [s.inputs for s in plain.steps if "machine" not in s.spec.inputs] == [s.inputs for s in plan.steps if "machine" not in s.spec.inputs]
+    assert plain.machine is None and all(s.inputs["machine"].name == "compliant_gantry.toml" for s in plain.steps if "machine" in s.spec.inputs)
+    # a file that is not there, or not a machine file: one line, exit status 2, nothing written
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[machine]\nname = 'x'\n")
+    for f, why in ((tmp_path / "none.toml", "no such file"), (bad, "not a machine file: ")):
+        rc, out, err = run(["run", REPO / "pipelines" / "butterfly_air.toml", "--machine", f, "--out", tmp_path / "r", "--cache-dir", tmp_path / "c"], capsys)
+        assert rc == 2 and err.startswith(f"error: --machine {f}: {why}") and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()
+
+
 def test_override_values_are_toml_or_bare_strings():
     p = load_pipeline(FIX / "no_excitation.toml", overrides=["model.orders=[5, 6]", "model.method=sampled", "model.min_coherence=0.7", "model.axis='x'"])
     m = p.step("model")

@@ -176,6 +176,8 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("pipeline", metavar="PIPELINE.toml", help="pipeline file")
     run.add_argument("--out", metavar="DIR", help="report folder (default reports/<pipeline name>; a previous report there is replaced)")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="STEP.KEY=VALUE", help="override a parameter or input of a step (TOML value; repeatable)")
+    run.add_argument("--machine", metavar="FILE.toml", help="a machine file that replaces the machine of every step that has one (the simulated tests, the nominal models, "
+                     "the plans and the truth behind the oracle); schema: datasets/machines/reference_machine.toml")
     run.add_argument("--no-cache", action="store_true", help="recompute every step (the cache is refreshed)")
     run.add_argument("--cache-dir", metavar="DIR", help="step cache (default $WORKBENCH_CACHE_DIR, else ~/.cache/feedrate-twin)")
     run.add_argument("--check", action="store_true", help="validate the pipeline and print its steps in run order; run nothing")
@@ -978,7 +980,7 @@ def _cmd_run(args) -> int:
     from workbench.pipeline import load_pipeline, run_pipeline
     from workbench.pipeline.progress import reporter_for
 
-    plan = load_pipeline(args.pipeline, overrides=args.overrides)
+    plan = load_pipeline(args.pipeline, overrides=args.overrides, machine=args.machine)
     out = Path(args.out) if args.out else Path("reports") / plan.name
     from workbench.pipeline.runner import check_out_dir
 

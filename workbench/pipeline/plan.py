@@ -69,6 +69,7 @@ class Plan:
     description: str
     steps: list[PlannedStep]
     overrides: tuple[str, ...] = field(default_factory=tuple)
+    machine: Path | None = None  # --machine: the machine file that replaced every step's
 
     def step(self, name: str) -> PlannedStep:
         return next(s for s in self.steps if s.name == name)
@@ -98,9 +99,27 @@ def _parse_override(text: str) -> tuple[str, str, Any]:
     return step_name, key, value
 
 
-def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = ()) -> Plan:
-    """Read and validate a pipeline file; ``overrides`` are ``"step.key=value"`` (CLI ``--set``)."""
+def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = (), machine: str | Path | None = None) -> Plan:
+    """Read and validate a pipeline file; ``overrides`` are ``"step.key=value"`` (CLI ``--set``).
+
+    ``machine`` (CLI ``--machine``): a machine file that replaces the ``machine`` input of every
+    step that has one, whatever the pipeline or ``--set`` says: the simulated tests, the nominal
+    models, the plans and the truth behind the oracle then all come from it. It is checked here
+    (a machine file that does not load stops the run before any step)."""
     from workbench.pipeline.registry import registry
+
+    machine_file = None
+    if machine is not None:
+        from workbench.errors import WorkbenchError
+        from workbench.machine import load_machine
+
+        machine_file = Path(machine).expanduser().resolve()
+        if not machine_file.is_file():
+            raise PipelineError(f"--machine {machine}: no such file")
+        try:
+            load_machine(machine_file)
+        except WorkbenchError as exc:
+            raise PipelineError(f"--machine {machine}: not a machine file: {exc}") from None
 
     p = Path(path)
     where = str(p)
@@ -188,6 +207,8 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
                 names = list(spec.params) + list(spec.inputs)
                 raise PipelineError(f"--set {text}: step {sname} ({fn}) has no parameter or input {k!r}{_did_you_mean(k, names)}; it has {', '.join(names)}")
             values[k] = (v, f"--set {text}", Path.cwd())
+        if machine_file is not None and "machine" in spec.inputs and spec.inputs["machine"].kind == "file":
+            values["machine"] = (str(machine_file), f"--machine {machine}", Path.cwd())
         params: dict[str, Any] = {}
         for k, prm in spec.params.items():
             if k not in values:
@@ -258,6 +279,7 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
         description=head.get("description", ""),
         steps=[planned[n] for n in order],
         overrides=tuple(overrides),
+        machine=machine_file,
     )
 
 

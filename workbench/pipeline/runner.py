@@ -306,6 +306,7 @@ def run_pipeline(
             "file": repo_path(plan.path),
             "sha256": plan.sha256,
             "overrides": list(plan.overrides),
+            **({"machine": repo_path(plan.machine)} if plan.machine is not None else {}),
         },
         "provenance": provenance(),
         "inputs": [{"path": repo_path(f), "sha256": file_hash(f), "steps": names} for f, names in input_files.items()],

@@ -262,6 +262,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
                 f"{d['cycle_time_s'] / oracle_t:.3f}" if oracle_t and done else "-",
                 fmt(d["max_contour_error_mm"] * 1e3),
                 str(d["tolerance_violation_samples"]),
+                d.get("verdict", "-"),
                 f"{d['rms_prediction_error_mm']['x'] * 1e3:.1f} / {d['rms_prediction_error_mm']['y'] * 1e3:.1f}",
                 "-" if miss is None else f"{miss['p1'] * 1e3:.0f} / {miss['min'] * 1e3:.0f}",
                 "-" if "e_window_mm" not in d else f"{d['e_window_mm']['median'] * 1e3:.0f} ({d['e_window_mm']['min'] * 1e3:.0f}-{d['e_window_mm']['max'] * 1e3:.0f})",
@@ -273,7 +274,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             )
         )
     paper = PAPER.get(c.scenario, {})
-    rows.append(("seed §3.3 (DT vs conservative)", "-", f"{paper.get('dt_faster_than_conservative_pct', float('nan')):g} %", *("-",) * 11))
+    rows.append(("seed §3.3 (DT vs conservative)", "-", f"{paper.get('dt_faster_than_conservative_pct', float('nan')):g} %", *("-",) * 12))
     cons = c.metrics.get("conservative", {})
     text = (
         f"Scenario **{c.scenario}**; limits {c.limits.v_max_mm_s:g} mm/s, {c.limits.a_max_mm_s2 / 1e3:g} m/s² per axis"
@@ -281,7 +282,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         + (f", {c.limits.path_jerk_mm_s3 / 1e3:g} m/s³ along the path" if getattr(c.limits, "path_jerk_mm_s3", None) else "")
         + f"; LP smoothing {c.settings.get('smoothing', 0):g}"
         + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm"
-        + (f" for the physics-based run; the {' and '.join(LABELS[m] for m in ('dt', 'oracle') if m in c.metrics) or 'DT-based'} run{'s hold' if 'dt' in c.metrics and 'oracle' in c.metrics else ' holds'} each window below the tolerance less the largest recent miss of {'their' if 'dt' in c.metrics and 'oracle' in c.metrics else 'its'} contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over {LOOP.margin_windows} windows, starting from the misses of the twin's validation on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
+        + (f" for the physics-based run; the {' and '.join(LABELS[m] for m in ('dt', 'oracle') if m in c.metrics) or 'DT-based'} run{'s hold' if 'dt' in c.metrics and 'oracle' in c.metrics else ' holds'} each window below the tolerance less {100 * c.settings.get('margin_guard', 0):g} % (the spread between runs that differ in their last bits) and less the largest recent miss of {'their' if 'dt' in c.metrics and 'oracle' in c.metrics else 'its'} contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over {LOOP.margin_windows} windows, starting from the misses of the twin's validation on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
         + f"; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
         + (f"n2 per axis by validation on the pre-training cycle (the seed's {c.settings['n2']} among the candidates), " if c.settings.get("twin_lags") == "validated" else f"n2 {c.settings['n2']}, ")
         + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, features in {c.settings.get('feature_unit', 'mm')}, "
@@ -300,7 +301,11 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             continue
         d = c.metrics[m]
         ok = d["tolerance_violation_samples"] == 0
-        v = (f"**{LABELS[m]}**: " + ("meets the tolerance at every sample" if ok else f"**does not meet the tolerance**: {d['tolerance_violation_samples']} sample{'s' if d['tolerance_violation_samples'] != 1 else ''} "
+        marginal = ok and d.get("verdict") == "marginal"
+        spread_um = c.settings.get("margin_guard", LOOP.margin_guard) * c.tolerance_mm * 1e3
+        held = (f"**marginal**: meets the tolerance at every sample, by {d['tolerance_headroom_mm'] * 1e3:.1f} µm, less than the {spread_um:.1f} µm its largest error moves between runs that differ in their last bits (another CPU may see it over)"
+                if marginal else "meets the tolerance at every sample")
+        v = (f"**{LABELS[m]}**: " + (held if ok else f"**does not meet the tolerance**: {d['tolerance_violation_samples']} sample{'s' if d['tolerance_violation_samples'] != 1 else ''} "
              f"({d['tolerance_violation_length_mm']:.2f} mm of path{'; the machine at rest for most of them' if d['tolerance_violation_length_mm'] < 0.01 * d['tolerance_violation_samples'] * c.limits.v_max_mm_s * c.settings.get('ts_s', 0.002) else ''}) over {c.tolerance_mm:g} mm") + f", max {d['max_contour_error_mm'] * 1e3:.0f} µm")  # fmt: skip
         if base and m != "conservative" and d.get("completed", True):
             pct = 100 * (1 - d["cycle_time_s"] / base)
@@ -329,7 +334,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         Text(text),
         Text("\n".join(f"- {v}" for v in verdicts)),
         Table(
-            ("method", "cycle time (s)", "faster than conservative", "× oracle", "max contour (µm)", "samples over tolerance",
+            ("method", "cycle time (s)", "faster than conservative", "× oracle", "max contour (µm)", "samples over tolerance", "verdict",
              "RMS prediction x / y (µm)", "predicted − measured contour, p1 / min (µm)", "contour limit, median (range) (µm)", "twin n2 x / y",
              "feed total variation (mm/s)", "path jerk p99 (m/s³)", "limits within 1 %", "compute / motion"),  # fmt: skip
             tuple(rows),

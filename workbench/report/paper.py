@@ -14,6 +14,7 @@ import numpy as np
 from workbench import seed as _seed
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param
+from workbench.feedrate.settings import LOOP
 from workbench.report.feedrate import COLORS, LABELS
 
 #: the seed's figures (their home: :mod:`workbench.seed`)
@@ -59,17 +60,21 @@ def _meets(cmp, m: str) -> bool | None:
 #: how far a closed-loop run's peak contour error moves under last-bit changes (measured, issue 23:
 #: reference and soft machine, three variants each (BLAS threads, RLS block update): 8-11 µm on the
 #: DT-based runs, 0-3 samples over); a verdict whose peak lies this close to the tolerance is marginal
-MARGINAL_MM = 0.012
+def _spread_mm(cmp) -> float:
+    """How much a run's largest contour error moves between runs that differ in their last bits
+    (``LoopSettings.margin_guard`` of the tolerance, measured: benchmarks/results/bench_variation_comparisons*.txt)."""
+    return float(cmp.settings.get("margin_guard", LOOP.margin_guard)) * cmp.tolerance_mm
 
 
 def _marginal(cmp, m: str) -> bool:
-    """Whether ``m``'s verdict on the tolerance rests on a margin smaller than the measured variation."""
+    """Whether ``m``'s verdict on the tolerance rests on a margin smaller than the measured variation
+    (either side of the tolerance: a run just over it may hold on another CPU, as one just under may not)."""
     d = cmp.metrics.get(m)
-    return d is not None and abs(d["max_contour_error_mm"] - cmp.tolerance_mm) < MARGINAL_MM
+    return d is not None and abs(d["max_contour_error_mm"] - cmp.tolerance_mm) < _spread_mm(cmp)
 
 
 def _verdict(cmp, m: str) -> str:
-    """``meets`` / ``violates``, with ``(marginal)`` where the peak is within :data:`MARGINAL_MM` of the tolerance."""
+    """``meets`` / ``violates``, with ``(marginal)`` where the peak is within the measured spread (:func:`_spread_mm`) of the tolerance."""
     return ("meets" if _meets(cmp, m) else "violates") + (" (marginal)" if _marginal(cmp, m) else "")
 
 
@@ -122,7 +127,7 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             detail = f"meets it, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm" if meets else f"violates it: {d.get('tolerance_violation_samples', 0)} samples over, max {d.get('max_contour_error_mm', float('nan')) * 1e3:.0f} µm"
             marginal = _marginal(c, m)
             if marginal:
-                detail += f"; marginal: within {MARGINAL_MM * 1e3:.0f} µm of the tolerance, the peak's measured variation under last-bit changes"
+                detail += f"; marginal: within {_spread_mm(c) * 1e3:.1f} µm of the tolerance, the peak's measured variation under last-bit changes"
             agreement = ("reproduced" if meets == seed_meets else "**not reproduced**") + (" (marginal)" if marginal else "")
             rows.append((f"§3.3 {sc}: {LABELS[m]} within the tolerance {c.tolerance_mm:g} mm", _yes(seed_meets), f"{_yes(meets)} ({detail})", agreement))
             facts[f"{m}_meets_tolerance_{sc}"] = {"seed": seed_meets, "ours": meets, "marginal": marginal}
@@ -306,7 +311,7 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
         said.append(
             "**Beyond the seed** (air, the tolerance swept with E_max at 80 % of it): "
             + (f"at {', '.join(format(p['tolerance_mm'], 'g') for p in both)} mm the seed's pattern appears (physics-based violates the tolerance, DT-based meets it"
-               + ("" if len(firm) == len(both) else f"; marginal at {', '.join(format(p['tolerance_mm'], 'g') for p in both if p not in firm)} mm: a peak within {MARGINAL_MM * 1e3:.0f} µm of the tolerance, the variation last-bit changes give") + "); "
+               + ("" if len(firm) == len(both) else f"; marginal at {', '.join(format(p['tolerance_mm'], 'g') for p in both if p not in firm)} mm: a peak within {100 * LOOP.margin_guard:g} % of its tolerance, the variation last-bit changes give") + "); "
                if both else "no tolerance shows the seed's pattern (physics-based violating, DT-based meeting); ")
             + "; ".join(f"{p['tolerance_mm']:g} mm: DT {p['dt_s']:.2f} s ({tag(p, 'dt')}), physics {p['physics_s']:.2f} s ({tag(p, 'physics')})" for p in pts)
             + (f". Kinematic optimum of the LP (no contour limit) {kinematic.metrics['physics']['cycle_time_s']:.2f} s" if kinematic is not None else "")
