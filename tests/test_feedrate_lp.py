@@ -398,6 +398,7 @@ def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
     result = run_pipeline(load_pipeline(repo / "pipelines" / "butterfly_air.toml"), tmp_path / "r", cache_dir=tmp_path / "c")
     m = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]["report"]
     assert m["tolerance_mm"] == 0.15 and m["e_max_mm"] == 0.12 and m["scenario"] == "air"
+    assert m["settings"]["models"] == "identified"  # the analyst's chain: Ĝ from the machine's own feed-chirp test
     for method in ("conservative", "physics", "dt"):
         d = m[method]
         for key in ("cycle_time_s", "max_contour_error_mm", "p99_contour_error_mm", "rms_contour_error_mm", "tolerance_violation_samples",
@@ -463,7 +464,8 @@ def test_machining_on_a_machine_whose_tooth_passing_is_above_nyquist(tmp_path):
     repo = Path(__file__).resolve().parent.parent
     plan = load_pipeline(
         repo / "pipelines" / "butterfly_machining.toml",
-        overrides=["comparison.machine=" + str(repo / "datasets" / "machines" / "compliant_gantry.toml"), "comparison.spindle_harmonics=[1,3]", 'comparison.methods=["physics","dt"]'],
+        overrides=["comparison.spindle_harmonics=[1,3]", 'comparison.methods=["physics","dt"]'],
+        machine=repo / "datasets" / "machines" / "compliant_gantry.toml",
     )
     result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
     m = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]["report"]
@@ -489,7 +491,7 @@ def test_machining_takes_its_internal_model_from_the_data_by_default(tmp_path):
     text = "\n".join(line for line in text.splitlines() if "spindle_harmonics" not in line).replace("../", (repo.as_posix() + "/"))
     f = tmp_path / "machining_data.toml"
     f.write_text(text)
-    plan = load_pipeline(f, overrides=["comparison.machine=" + str(repo / "datasets" / "machines" / "compliant_gantry.toml"), 'comparison.methods=["physics","dt"]'])
+    plan = load_pipeline(f, overrides=['comparison.methods=["physics","dt"]'], machine=repo / "datasets" / "machines" / "compliant_gantry.toml")
     assert plan.step("comparison").params["spindle_harmonics"] is None
     result = run_pipeline(plan, tmp_path / "r", cache_dir=tmp_path / "c")
     m = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]["report"]
