@@ -366,6 +366,9 @@ def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
     assert c.settings["margin_guard"] == LOOP.margin_guard > 0
     for m in ("dt", "oracle"):
         assert c.metrics[m]["e_window_mm"]["max"] <= 0.15 * (1 - LOOP.margin_guard) + 1e-12, m
+    tries = c.metrics["oracle"]["oracle_tries"]
+    assert tries[0]["margin_guard"] == LOOP.margin_guard and c.metrics["oracle"]["oracle_margin_guard"] == tries[-1]["margin_guard"]
+    assert c.metrics["oracle"]["oracle_holds"] == (c.metrics["oracle"]["tolerance_violation_samples"] == 0) and (len(tries) == 1 or tries[-2]["max_contour_error_mm"] > 0.15)
     for m, d in c.metrics.items():
         assert d["tolerance_headroom_mm"] == pytest.approx(0.15 - d["max_contour_error_mm"])
         assert d["verdict"] == ("over" if d["tolerance_violation_samples"] else "marginal" if d["tolerance_headroom_mm"] < LOOP.margin_guard * 0.15 else "holds"), m
@@ -377,6 +380,17 @@ def test_a_verdict_is_marginal_within_the_measured_spread_of_the_tolerance():
     assert verdict(0.149, 0.15, 0.0165) == "marginal" and verdict(0.1336, 0.15, 0.0165) == "marginal"
     assert verdict(0.1330, 0.15, 0.0165) == "holds" and verdict(0.1501, 0.15, 0.0165) == "over"
     assert verdict(0.15, 0.15, 0.0) == "holds"  # no spread: at the tolerance is within it
+
+
+def test_the_oracle_raises_its_own_guard_until_it_holds():
+    """Issue 37: the oracle's rule for its own margin, never from the DT's result: held, it stops;
+    over, the guard rises by the overshoot and one measured spread, at most to 0.5."""
+    from workbench.feedrate.compare import oracle_next_guard
+
+    assert oracle_next_guard(0.11, 0.149, 0.15, 0.11) is None
+    assert oracle_next_guard(0.11, 0.165, 0.15, 0.11) == pytest.approx(0.11 + 0.1 + 0.11)
+    assert oracle_next_guard(0.45, 0.3, 0.15, 0.11) == 0.5 and oracle_next_guard(0.5, 0.3, 0.15, 0.11) is None
+    assert oracle_next_guard(0.0, 0.151, 0.15, 0.0) == pytest.approx(0.0 + 0.001 / 0.15 + 0.01)  # no spread: at least 1 %
 
 
 def test_the_margin_guard_is_checked():

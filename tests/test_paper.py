@@ -5,8 +5,9 @@ visitor reads cannot drift from the code: in CI the cheap parts are rerun (ident
 twin on the recorded logs, §3.1, the kinematic bounds); the whole pipeline is the ``slow`` case.
 Tolerances (``_close``): 1 % relative (or 1e-6 absolute) on every number (25 % on the order
 scan's fits of orders up to 8, which are ill-conditioned: their errors move by up to 20 % between
-environments), 2 samples (or 2 %) on counts, equality on text and flags; compute and wall times are not compared (they are the
-machine's, not the method's).
+environments), 2 samples (or 2 %) on counts, equality on text and flags; the closed-loop runs'
+figures to their measured variation between CPUs (``CLOSED_LOOP_*``), a marginal verdict free;
+compute and wall times are not compared (they are the machine's, not the method's).
 """
 
 from __future__ import annotations
@@ -28,11 +29,14 @@ TIMING = re.compile(r"(^|_)(wall|compute|solve|timings|created|computed)(_|$)|_m
 PLACES = {"source", "toolpath", "input_sha256"}
 
 
-#: a closed-loop run under last-bit changes (measured, issue 23: the BLAS thread count and the RLS
-#: block update on the reference and the soft machine): cycle times move by up to 4.8 %, peaks by up
-#: to 7 %, samples over by up to 3; the comparisons' figures are held to that, not to 1 %
+#: a closed-loop run under last-bit changes (measured, issue 38: BLAS kernel types and numpy's SIMD
+#: paths, benchmarks/results/bench_variation_comparisons.txt, the reference machine's seed 0 as in
+#: the main job): cycle times move by up to 6.8 % (the oracle in machining, 17.26-18.43 s), samples
+#: over by up to 35 (the physics-based plan in machining, 135-170: 26 %; in air 68-93: 37 %), peaks
+#: by up to 48 µm (the oracle in air, 115-163 µm, where it flips between holding and 7 over); the
+#: comparisons' figures are held to that (10 %, 3 samples or 40 %, 50 µm on a peak), not to 1 %
 CLOSED_LOOP = re.compile(r"\.(air|machining|sweep_\d+|\w+_report|sweep|summary)\b")
-CLOSED_LOOP_RTOL, CLOSED_LOOP_COUNT = 0.08, 3
+CLOSED_LOOP_RTOL, CLOSED_LOOP_COUNT, CLOSED_LOOP_COUNT_RTOL, CLOSED_LOOP_PEAK_MM = 0.10, 3, 0.4, 0.05
 
 
 def _committed() -> dict:
@@ -67,7 +71,7 @@ def _close(now, then, where="metrics") -> list[str]:
             out.append(f"{where}: {now!r} instead of {then!r}")
     elif isinstance(then, int) and isinstance(now, int):
         loop = bool(CLOSED_LOOP.search(where))
-        if abs(now - then) > max(CLOSED_LOOP_COUNT if loop else 2, (CLOSED_LOOP_RTOL if loop else 0.02) * abs(then)):
+        if abs(now - then) > max(CLOSED_LOOP_COUNT if loop else 2, (CLOSED_LOOP_COUNT_RTOL if loop else 0.02) * abs(then)):
             out.append(f"{where}: {now} instead of {then}")
     elif isinstance(then, (int, float)):
         rtol = 0.25 if ".order_scan[" in where else (CLOSED_LOOP_RTOL if CLOSED_LOOP.search(where) else 0.01)  # order scans: fits up to order 8, ill-conditioned, they move with the BLAS
@@ -76,6 +80,8 @@ def _close(now, then, where="metrics") -> list[str]:
         # (benchmarks/results/bench_variation.txt: -0.472 to -0.522 %), by 0.06 against the committed
         # run's -0.532 %: held to 0.25 points, absolute
         atol = 0.25 if ".scan.reduction_pct" in where else 1e-6
+        if CLOSED_LOOP.search(where) and re.search(r"contour_error_mm$|headroom_mm$", where):
+            atol = CLOSED_LOOP_PEAK_MM  # a run's peak: where it falls moves by up to 48 µm (above)
         if not isinstance(now, (int, float)) or not abs(now - then) <= atol + rtol * abs(then):
             out.append(f"{where}: {now!r} instead of {then!r}")
     return out
@@ -211,14 +217,15 @@ def test_the_drift_check_sees_a_drift():
     assert _close({"a": {**same["a"], "ok": False}}, then) == ["metrics.a.ok: False instead of True"]
     assert _close({"a": {**same["a"], "samples": 110}}, then) == ["metrics.a.samples: 110 instead of 100"]
     assert _close({"a": {k: v for k, v in same["a"].items() if k != "samples"}}, then) == ["metrics.a.samples: missing now"]
-    # the comparisons' figures: held to the measured closed-loop variation (8 %, 3 samples), marginal verdicts free
-    loop = {"air_report": {"dt": {"cycle_time_s": 14.09, "tolerance_violation_samples": 0}}, "summary": {"x": {"ours": True, "marginal": True}}}
-    moved = {"air_report": {"dt": {"cycle_time_s": 14.9, "tolerance_violation_samples": 3}}, "summary": {"x": {"ours": False, "marginal": False}}}
+    # the comparisons' figures: held to the measured closed-loop variation (10 %, 3 samples or 40 %, 50 µm on a peak), marginal verdicts free
+    loop = {"air_report": {"dt": {"cycle_time_s": 14.09, "tolerance_violation_samples": 0, "max_contour_error_mm": 0.12}, "physics": {"tolerance_violation_samples": 87}}, "summary": {"x": {"ours": True, "marginal": True}}}
+    moved = {"air_report": {"dt": {"cycle_time_s": 15.4, "tolerance_violation_samples": 3, "max_contour_error_mm": 0.165}, "physics": {"tolerance_violation_samples": 68}}, "summary": {"x": {"ours": False, "marginal": False}}}
     assert _close(moved, loop) == []
-    far = {"air_report": {"dt": {"cycle_time_s": 15.5, "tolerance_violation_samples": 9}}, "summary": {"x": {"ours": False, "marginal": False}}}
+    far = {"air_report": {"dt": {"cycle_time_s": 15.6, "tolerance_violation_samples": 9, "max_contour_error_mm": 0.19}, "physics": {"tolerance_violation_samples": 40}}, "summary": {"x": {"ours": False, "marginal": False}}}
     assert _close({"r": {"verdict": "marginal"}}, {"r": {"verdict": "holds"}}) == [] and _close({"r": {"verdict": "over"}}, {"r": {"verdict": "marginal"}}) == []
     assert _close({"r": {"verdict": "over"}}, {"r": {"verdict": "holds"}}) == ["metrics.r.verdict: 'over' instead of 'holds'"]
-    assert _close(far, loop) == ["metrics.air_report.dt.cycle_time_s: 15.5 instead of 14.09", "metrics.air_report.dt.tolerance_violation_samples: 9 instead of 0"]
+    assert _close(far, loop) == ["metrics.air_report.dt.cycle_time_s: 15.6 instead of 14.09", "metrics.air_report.dt.tolerance_violation_samples: 9 instead of 0",
+                                 "metrics.air_report.dt.max_contour_error_mm: 0.19 instead of 0.12", "metrics.air_report.physics.tolerance_violation_samples: 40 instead of 87"]
 
 
 def test_the_report_renders_with_every_figure_in_headless_chromium(tmp_path):

@@ -69,6 +69,20 @@ def verdict(max_contour_error_mm: float, tolerance_mm: float, spread_mm: float) 
     return "marginal" if tolerance_mm - max_contour_error_mm < spread_mm else "holds"
 
 
+#: the oracle's runs at most (its first at the product's guard, then raised until it holds)
+ORACLE_TRIES = 4
+
+
+def oracle_next_guard(guard: float, peak_mm: float, tolerance_mm: float, spread: float) -> float | None:
+    """The oracle's rule for its own margin (issue 37: the fastest plan known to hold the tolerance):
+    None where its run at ``guard`` held; else the guard raised by the run's overshoot and one more
+    measured spread (``spread``, a share of the tolerance: the peak moves that much between runs
+    that differ in their last bits), at most 0.5 (the range of ``LoopSettings.margin_guard``)."""
+    if peak_mm <= tolerance_mm or guard >= 0.5:
+        return None
+    return min(0.5, guard + (peak_mm - tolerance_mm) / tolerance_mm + max(spread, 0.01))
+
+
 def run_metrics(r: RunRecord, *, ts: float, tolerance_mm: float, limits: Limits, length_mm: float, spread_mm: float | None = None) -> dict:
     """The figures of one run (see ``pipelines/README.md``); kinematics audited at the servo rate on x_d.
 
@@ -323,11 +337,28 @@ def run_comparison(
         true = true_linear_models(spec)
         x0 = phys.x_d[0]
         x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
-        twins, lags = pretrained_twins(x_true, phys.x_enc, **twin_kw)
-        calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
-        orc = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **adaptive, **loop).run("oracle", audit_every=audit_every, progress=say))
+        calib = None
+        guard, tries = margin_guard, []
+        while True:  # a feasible oracle (issue 37): its own guard raised until it holds (never from the DT's result)
+            twins, lags = pretrained_twins(x_true, phys.x_enc, **twin_kw)
+            if calib is None and margin == "adaptive" and np.isfinite(limits.e_max_mm):
+                calib = calibration_misses(path, phys, lags, lead=lead, distance=dist)
+            held = {**adaptive, "tolerance_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
+            loop_o = {**loop, "priced_to_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
+            orc = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **held, **loop_o).run("oracle", audit_every=audit_every, progress=say))
+            peak = float(orc.contour_mm.max())
+            i0, i1 = _motion_span(orc.p)
+            tries.append({"margin_guard": guard, "max_contour_error_mm": peak, "cycle_time_s": (i1 - i0) * spec.ts, "completed": orc.completed})
+            nxt = oracle_next_guard(guard, peak, tolerance_mm, margin_guard)
+            if margin != "adaptive" or nxt is None or len(tries) >= ORACLE_TRIES:
+                break
+            say(f"oracle: {1e3 * peak:.0f} µm over the {1e3 * tolerance_mm:g} µm tolerance at guard {guard:.3f}: again at {nxt:.3f}")
+            guard = nxt
         orc.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         orc.extra["twin_lags"] = _public(lags)
+        orc.extra["oracle_margin_guard"] = guard
+        orc.extra["oracle_tries"] = tries
+        orc.extra["oracle_holds"] = bool(peak <= tolerance_mm)
         cmp.runs["oracle"] = orc
     if "conservative" in methods:
         say("conservative: bisection of the limits' scale on the machine")

@@ -316,6 +316,11 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             v += f"; {d['fallbacks']} fallbacks, {d.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds the window's contour limit in prediction"
         if oracle_t and m in ("dt", "physics"):
             v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
+        if m == "oracle" and d.get("oracle_tries"):
+            tries = d["oracle_tries"]
+            v += (f"; its own margin: the guard {100 * d['oracle_margin_guard']:.1f} % of the tolerance"
+                  + (f", raised from {100 * tries[0]['margin_guard']:.1f} % over {len(tries)} runs (" + ", ".join(f"{1e3 * t['max_contour_error_mm']:.0f} µm at {100 * t['margin_guard']:.1f} %" for t in tries) + ")" if len(tries) > 1 else ", its first run held")
+                  + ("" if d.get("oracle_holds") else f" (**it did not hold after {len(tries)} runs**: no feasible plan of its kind was found)"))
         if m != "conservative" and d["lp_solve_ms"]["solves"]:
             lp_ = d["lp_solve_ms"]
             v += (f"; compute / motion {d['compute_over_motion']:.2f} (goal {GOAL_COMPUTE_OVER_MOTION:g}: {_met(d['compute_over_motion'] <= GOAL_COMPUTE_OVER_MOTION)}), LP median {lp_['median']:.1f} ms and p99 {lp_['p99']:.1f} ms"
