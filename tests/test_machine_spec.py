@@ -118,3 +118,25 @@ def test_cli_bad_machine_exit_2(name):
         assert len(lines) == 1 and lines[0] == "error: " + BAD_FILES[name]
         assert proc.stdout == "" or "machine" in proc.stdout
     assert path.read_bytes() == before  # the input is never modified
+
+
+def test_the_changed_machines_are_what_their_generator_writes_and_change_one_part_each():
+    """Issue 37: datasets/machines/changed/ (python -m workbench.machine.variants): the reference
+    machine file with one part changed, loadable, the change as named and nothing else."""
+    from pathlib import Path
+
+    from workbench.machine import load_machine
+    from workbench.machine.variants import CHANGES, OUT_DIR, variant_text
+
+    ref = load_machine()
+    assert sorted(p.stem for p in Path(OUT_DIR).glob("*.toml")) == sorted(CHANGES)
+    for name in CHANGES:
+        assert (OUT_DIR / f"{name}.toml").read_text() == variant_text(name), name
+    got = {name: load_machine(OUT_DIR / f"{name}.toml") for name in CHANGES}
+    assert got["payload_x"].axes["x"].mode_pole_hz == pytest.approx(0.85 * ref.axes["x"].mode_pole_hz)
+    assert got["payload_x"].axes["x"].mode_zero_hz == pytest.approx(0.85 * ref.axes["x"].mode_zero_hz) and got["payload_x"].axes["y"] == ref.axes["y"]
+    assert all(got["friction_x2"].axes[a].coulomb_mm == pytest.approx(2 * ref.axes[a].coulomb_mm) for a in "xy")
+    assert got["cutting_x1_5"].cutting.spindle_rpm == 9000 and got["cutting_x1_5"].cutting.amplitude_mm_at_30mm_s == pytest.approx([1.5 * v for v in ref.cutting.amplitude_mm_at_30mm_s])
+    assert all(got["lag_x1_3"].axes[a].lag_tau_s == pytest.approx(1.3 * ref.axes[a].lag_tau_s) for a in "xy")
+    for name, spec in got.items():  # the rest as it was
+        assert spec.ts == ref.ts and spec.accelerometer == ref.accelerometer and spec.encoder == ref.encoder, name

@@ -980,6 +980,14 @@ def _cmd_run(args) -> int:
     from workbench.pipeline import load_pipeline, run_pipeline
     from workbench.pipeline.progress import reporter_for
 
+    if args.machine is not None and Path(args.machine).is_file():  # a machine file that does not load stops the run before any step
+        from workbench.errors import PipelineError, WorkbenchError
+        from workbench.machine import load_machine
+
+        try:
+            load_machine(args.machine)
+        except WorkbenchError as exc:
+            raise PipelineError(f"--machine {args.machine}: not a machine file: {exc}") from None
     plan = load_pipeline(args.pipeline, overrides=args.overrides, machine=args.machine)
     out = Path(args.out) if args.out else Path("reports") / plan.name
     from workbench.pipeline.runner import check_out_dir

@@ -104,22 +104,15 @@ def load_pipeline(path: str | Path, *, overrides: tuple[str, ...] | list[str] = 
 
     ``machine`` (CLI ``--machine``): a machine file that replaces the ``machine`` input of every
     step that has one, whatever the pipeline or ``--set`` says: the simulated tests, the nominal
-    models, the plans and the truth behind the oracle then all come from it. It is checked here
-    (a machine file that does not load stops the run before any step)."""
+    models, the plans and the truth behind the oracle then all come from it (``workbench run``
+    checks that it loads before any step runs)."""
     from workbench.pipeline.registry import registry
 
     machine_file = None
-    if machine is not None:
-        from workbench.errors import WorkbenchError
-        from workbench.machine import load_machine
-
+    if machine is not None:  # (whether it is a machine file: the CLI checks, a layer above; a step would say)
         machine_file = Path(machine).expanduser().resolve()
         if not machine_file.is_file():
             raise PipelineError(f"--machine {machine}: no such file")
-        try:
-            load_machine(machine_file)
-        except WorkbenchError as exc:
-            raise PipelineError(f"--machine {machine}: not a machine file: {exc}") from None
 
     p = Path(path)
     where = str(p)
