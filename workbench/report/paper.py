@@ -101,10 +101,12 @@ def _yes(v: bool | None) -> str:
         "sec31_si": Input("prediction_study", "the §3.1 study with the twin's features in m (the seed's SI)", optional=True),
         "twin_si": Input("twin_evaluation", "the twin on recorded runs with its features in m", many=True, optional=True),
         "loop_si": Input("feedrate_comparison", "the DT-based comparisons with the twin's features in m (matched by scenario)", many=True, optional=True),
+        "chain": Input("feedrate_comparison", "the analyst's chain: every method planned with Ĝ identified from the machine's own feed-chirp test, air and machining (matched by scenario); its figures lead the summary", many=True, optional=True),
+        "chain_models": Input("axis_model", "the Ĝx, Ĝy the analyst's chain planned with", many=True, optional=True),
     },
     params={"title": Param("str", "the section's title", default="Summary: what was reproduced, what was not, and why")},
 )
-def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, free_gain_loop=None, free_models=(), identified=(), seed_margin=(), sec31_si=None, twin_si=(), loop_si=(), *, title):
+def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(), sweep=(), kinematic=None, bound=None, free_gain_loop=None, free_models=(), identified=(), seed_margin=(), sec31_si=None, twin_si=(), loop_si=(), chain=(), chain_models=(), *, title):
     """The plain-language summary and the table of the seed's figures beside ours (placed first in the report)."""
     from workbench.report.identification import vs_reference
     from workbench.report.section import Section, Table, Text
@@ -317,6 +319,8 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
             + (f". Kinematic optimum of the LP (no contour limit) {kinematic.metrics['physics']['cycle_time_s']:.2f} s" if kinematic is not None else "")
             + (f"; time-optimal bound {bound.time_s:.2f} s." if bound is not None else ".")
         )  # fmt: skip
+    if chain:
+        said.insert(0, _chain_headline({c.scenario: c for c in chain}, cmps, chain_models))
     blocks = (
         Text("\n\n".join(said)),
         Table(("the seed's figure", "seed", "ours (simulated reference machine)", "agreement"), tuple(rows), caption="The seed's figures beside ours, as measured by this run"),
@@ -325,6 +329,38 @@ def paper_summary(air, machining, sec31=None, twin=(), models=(), references=(),
              "cutting forces at the spindle harmonics, 1 µm encoders); the seed's figures come from its desktop CNC."),  # fmt: skip
     )
     return Section(title=title, blocks=blocks, metrics={"seed_vs_ours": facts})
+
+
+def _chain_headline(chain: dict, seed_chain: dict, models) -> str:
+    """The summary's first paragraph (issue 37): which chain a user should run and why, with the
+    figures of both. ``chain``: scenario -> the comparison planned with Ĝ from the machine's own
+    feed-chirp test; ``seed_chain``: scenario -> the comparison with Eq. 16 as Ĝ (the seed's)."""
+
+    def fig(c, m):
+        d = c.metrics.get(m)
+        if d is None:
+            return None
+        return f"{d['cycle_time_s']:.2f} s, {d['tolerance_violation_samples']} over, {1e3 * d['max_contour_error_mm']:.0f} µm" + (f" (scale {d['scale']:.3g})" if m == "conservative" and d.get("scale") is not None else "")
+
+    parts = []
+    for sc, c in chain.items():
+        figs = "; ".join(f"{LABELS[m]} {f}" for m in ("conservative", "physics", "dt", "oracle") if (f := fig(c, m)))
+        seed = seed_chain.get(sc)
+        cons, dt = (seed.metrics.get("conservative"), seed.metrics.get("dt")) if seed is not None else (None, None)
+        gain = f"; with Eq. 16 as Ĝ (the seed's chain, below) DT-based {100 * (1 - dt['cycle_time_s'] / cons['cycle_time_s']):.1f} % faster than conservative ({dt['cycle_time_s']:.2f} s against {cons['cycle_time_s']:.2f} s)" if cons and dt else ""
+        parts.append(f"{sc}: {figs}{gain}")
+    orders = ", ".join(f"{m.axis} {m.orders[0]},{m.orders[1]}" for m in models)
+    tol = next(iter(chain.values())).tolerance_mm
+    held = all(c.metrics.get("physics", {}).get("tolerance_violation_samples", 1) == 0 for c in chain.values())
+    return (
+        f"**Run the analyst's chain.** Identify the machine first (its own feed-chirp test: the chirp riding on a constant feed; Ĝx, Ĝy{f' at orders {orders}' if orders else ''}), "
+        f"then plan every method with those models. On the reference machine at the seed's settings (tolerance {tol:g} mm): " + "; ".join(parts) + ". "
+        + ("With a good model every method runs at the kinematic limits within the tolerance, the physics-based plan included: the seed's contest does not happen at 0.15 mm. "
+           if held else "")
+        + "The seed's chain (Eq. 16, which does not know the 12 Hz mode, as Ĝ) reproduces the seed's figures below, but it hands every method a poor model: it is the reproduction, not the product's result. "
+        "Where the twin can earn its place (tighter tolerances, the cutting forces, a machine that has changed since it was measured): `workbench sweep pipelines/sweeps/contest.toml`, "
+        "`workbench run pipelines/changed_machine.toml` (README, \"The analyst's chain\")."
+    )
 
 
 def _run_in_words(x: dict) -> str:

@@ -37,7 +37,15 @@ def _cell(m: dict, method: str, conservative: dict | None, paper_pct: float | No
 def results_block(metrics: dict) -> str:
     """The README's results (Markdown) from a main-job ``metrics.json`` (its ``metrics`` mapping)."""
     mm = metrics["metrics"]
-    lines = ["| scenario | " + " | ".join(name for _, name in METHODS) + " |", "|---" * (len(METHODS) + 1) + "|"]
+    head = ["| scenario | " + " | ".join(name for _, name in METHODS) + " |", "|---" * (len(METHODS) + 1) + "|"]
+    chain = []
+    if all(f"{sc}_chain_report" in mm for sc in ("air", "machining")):  # the analyst's chain leads (issue 37)
+        chain = ["The analyst's chain (Ĝ identified from the machine's own feed-chirp test, every method planned with it):", "", *head]
+        for sc in ("air", "machining"):
+            r = mm[f"{sc}_chain_report"]
+            chain.append(f"| {sc} | " + " | ".join(_cell(r[k], k, r.get("conservative"), None) if k in r else "–" for k, _ in METHODS) + " |")
+        chain += ["", "The seed's chain (Eq. 16, the machine file's nominal model, as Ĝ), the reproduction:", ""]
+    lines = [*chain, *head]
     compute, windows = [], []
     for sc in ("air", "machining"):
         r = mm[f"{sc}_report"]
