@@ -253,7 +253,7 @@ def test_the_report_renders_with_every_figure_in_headless_chromium(tmp_path):
         if "Fig. 7 analog" in fig or "Fig. 8 analog" in fig:  # the DT-based (C0) and physics-based (C3) runs are drawn
             assert _colour_pixels(img, (31, 119, 180)) > 1000 and _colour_pixels(img, (214, 39, 40)) > 300, f"figure {i + 1}"
             analogs += 1
-    assert analogs == 2
+    assert analogs == 4  # air and machining, the analyst's chain and the seed's
 
 
 def test_agreement_words_follow_the_numbers():

@@ -87,12 +87,12 @@ def bode_plot(
             if mask.any():
                 ax_m.plot(f[mask], 20 * np.log10(np.abs(h[mask])), ".", ms=2.5, color="C3", alpha=alpha, label=lab, rasterized=True)
                 ax_p.plot(f[mask], np.degrees(np.angle(h[mask])), ".", ms=2.5, color="C3", alpha=alpha, rasterized=True)
-        ax_c.plot(f, coh, color="C3", lw=1)
+        ax_c.plot(f, coh, color="C3", lw=1, rasterized=True)  # one point per FRF bin: an image in the SVG (a 150 s test has thousands)
         ax_c.axhline(thr, color="0.5", lw=0.8, ls="--")
         for label, resp, color, ls in curves:
             with np.errstate(divide="ignore", invalid="ignore"):
                 rel = np.abs(resp(frf.omega[sel]) - h) / np.abs(h) * 100
-            ax_r.plot(f[good], rel[good], color=color, ls=ls, lw=1, label=label)
+            ax_r.plot(f[good], rel[good], color=color, ls=ls, lw=1, label=label, rasterized=True)
         ax_r.set_yscale("log")
     if truth is not None:
         g_t = discrete_response(truth["num"], truth["den"], model.ts, w_model)

@@ -25,7 +25,9 @@ def _figures(c):
 
     L = c.settings.get("length_mm", 1.0)
     ts = c.settings["ts_s"]
-    fig, axes = plt.subplots(6, 1, figsize=(9, 11.5), sharex=True, layout="constrained", dpi=150)
+    # the dense lines are an image in the SVG at 90 dpi (810 x 1035 pixels, the width of the report's
+    # page; at 150 dpi the two chains' four of these made the report over 5 MB)
+    fig, axes = plt.subplots(6, 1, figsize=(9, 11.5), sharex=True, layout="constrained", dpi=90)
     ax_f, ax_ax, ax_ay, ax_e, ax_px, ax_py = axes
     for m in [m for m in DRAW_ORDER if m in c.runs]:  # the DT-based run drawn last, on top
         r = c.runs[m]
@@ -234,7 +236,7 @@ def _path_figure(c):
         "title": Param("str", "the section's title", default="Feedrate optimization: conservative vs physics-based vs DT-based vs oracle"),
         "recording": Param("str", "the Rerun recording: one file NAME.rrd, one file per method NAME_METHOD.rrd (parts of one recording, merged by the viewer; each a third of the size), or none", default="one", choices=("one", "per_method", "none")),
         "recording_name": Param("str", "the recording's file name, without .rrd", default="comparison"),
-        "figures": Param("str", "all: the Fig. 7/8 analog, the toolpath, the misses and the compute figure; none: the text and tables only (for secondary comparisons in a long report)", default="all", choices=("all", "none")),
+        "figures": Param("str", "all: the Fig. 7/8 analog, the toolpath, the misses and the compute figure; main: the Fig. 7/8 analog and the toolpath; none: the text and tables only (for secondary comparisons in a long report)", default="all", choices=("all", "main", "none")),
     },
 )
 def feedrate_section(comparison, *, title, recording, recording_name, figures="all"):
@@ -348,7 +350,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         *([] if figures == "none" else [svg_figure(_figures(c), name="feedrate", caption=f"The seed's Fig. {7 if c.scenario == 'air' else 8} analog: feed, axis accelerations, measured contour error and prediction errors along the path, every method on the same scales (dashed: the limits)."),
         svg_figure(_path_figure(c), name="feedrate-path", caption="The toolpath (gray) and the measured positions colored by the measured contour error (the scale ends at the tolerance; red circles: samples over it)."),
         *([svg_figure(miss_fig, name="feedrate-miss", caption="The contour prediction's misses: per sample, the |ε̃| the plan predicted when it was planned minus the measured distance to the path (negative: the prediction fell short; the adaptive margin takes the largest recent shortfall off the tolerance).")] if miss_fig is not None else []),
-        svg_figure(_compute_figure(c), name="feedrate-compute", caption=_compute_caption(c)),
+        *([svg_figure(_compute_figure(c), name="feedrate-compute", caption=_compute_caption(c))] if figures == "all" else []),
         ]),
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []

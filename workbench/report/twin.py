@@ -201,7 +201,7 @@ def _twin_figures(evals):
     from scipy.signal import welch
 
     n = len(evals)
-    fig, axes = plt.subplots(n, 1, figsize=(8.5, 2.2 * n + 0.6), sharex=True, squeeze=False, dpi=150)
+    fig, axes = plt.subplots(n, 1, figsize=(8.5, 2.2 * n + 0.6), sharex=True, squeeze=False, dpi=110)  # the rasterized error lines at 110 dpi (the report stays small)
     lim = 1.05 * max(max(np.abs(e.err_hybrid_mm).max(), np.abs(e.err_hybrid_im_mm).max()) for e in evals) * 1e3
     for ax, e in zip(axes[:, 0], evals):
         t = e.t_s - e.t_s[0]
