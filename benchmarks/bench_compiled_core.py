@@ -209,7 +209,7 @@ def main() -> None:
     (f0, d0), (f1, d1) = path.f_df(q), fast_path.f_df(q)
     print(f"compiled path against numpy's at 5002 points: largest difference {np.abs(f1 - f0).max():.1e} mm in f, {np.abs(d1 - d0).max() / path.length_mm:.1e} of L in f'")
     models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
-    limits = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+    limits = Limits.from_settings(e_max_mm=0.12)
     numpy_ahead = WindowPlanner.ahead
     for sc in args.scenarios.split(","):
         omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None

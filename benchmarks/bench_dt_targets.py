@@ -69,6 +69,7 @@ def true_c_run(machine: str, scenario: str, seed: int, lp: str, contour_price: f
 def run_case(machine: str, scenario: str, seed: int, conservative: bool, lp: str = "spline", true_c: bool = False, linearization: str = "sequential", contour_price: float | None = None) -> dict:
     """One comparison through the pipeline step (the defaults a user gets); its metrics per method."""
     from workbench.machine import load_machine
+    import workbench.driver  # noqa: F401 - the pipeline steps installed
     from workbench.pipeline.registry import call_step
 
     from workbench.feedrate.settings import LOOP

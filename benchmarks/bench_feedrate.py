@@ -114,7 +114,7 @@ def main() -> None:
     spec = load_machine()
     path = butterfly()
     models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
-    limits = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)  # the seed's, the conservative profile's path jerk
+    limits = Limits.from_settings(e_max_mm=0.12)  # the seed's, the conservative profile's path jerk
     spent, kept, state = defaultdict(lambda: defaultdict(float)), defaultdict(list), {"method": "", "tag": ""}
     instrument(spent, kept, state)
     results = defaultdict(list)  # (pair, scenario) -> per round: (comparison, wall s, parts)

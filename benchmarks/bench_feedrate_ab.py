@@ -35,7 +35,7 @@ from workbench.machine import load_machine
 from workbench.path.nurbs import butterfly
 spec = load_machine(); path = butterfly()
 models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
-limits = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+limits = Limits.from_settings(e_max_mm=0.12)
 out = {}
 for sc in ("air", "machining"):
     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None

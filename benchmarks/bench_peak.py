@@ -34,6 +34,7 @@ def main() -> int:
     from workbench.machine import Parts, load_machine
     from workbench.path.distance import PathDistance
     from workbench.path.nurbs import ArcLengthPath, load_nurbs
+    import workbench.driver  # noqa: F401 - the pipeline steps installed
     from workbench.pipeline.registry import call_step
 
     toolpath = REPO / "datasets" / "paths" / "butterfly_nurbs.json"

@@ -28,6 +28,7 @@ def main() -> None:
     ap.add_argument("--set", dest="change", default="scan_y.max_order=6", help="the one-parameter change timed")
     args = ap.parse_args()
 
+    import workbench.driver  # noqa: F401 - the pipeline steps installed
     from workbench.pipeline import load_pipeline, run_pipeline
 
     with tempfile.TemporaryDirectory() as d:

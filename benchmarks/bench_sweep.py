@@ -45,6 +45,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=40, help="grid points (tolerances × 2 toolpaths)")
     args = ap.parse_args()
+    import workbench.driver  # noqa: F401 - the pipeline steps installed
     from workbench.pipeline.sweep import load_sweep, run_sweep
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -56,16 +56,17 @@ def figures() -> dict:
     spec = load_machine()
     models = {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
     out: dict = {}
-    c = run_comparison(square(10.0), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, bisection_steps=3)
+    c = run_comparison(square(10.0), spec, models, scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.15, bisection_steps=3)
     out["square"] = {m: {"max_rms_prediction_error_mm": max(v["rms_prediction_error_mm"].values()), "cycle_time_s": v["cycle_time_s"],
                          "max_contour_error_mm": v["max_contour_error_mm"]} for m, v in c.metrics.items() if m != "conservative"}  # fmt: skip
-    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
     lin = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
         for how in ("cruise", "warm", "tail", "free", "sequential"):
             r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=how).run("physics", audit_every=True, max_windows=2000)
             lin[f"{name}.{how}"] = {"solves_per_window": len(r.solve_ms) / (r.p.size // 30), "samples": int(r.p.size)}
     out["linearization"] = lin
+    import workbench.driver  # noqa: F401 - the pipeline steps installed
     from workbench.pipeline.registry import call_step
 
     base = call_step("sec31_run")  # the paper's settings (pipelines/paper.toml's sec31_base)

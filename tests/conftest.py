@@ -5,6 +5,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))  # tests/reference_sim.py
 
+import workbench.driver  # noqa: E402,F401 - the pipeline steps installed, as the CLI installs them
 from workbench.machine import load_machine  # noqa: E402
 
 FIXTURES = Path(__file__).parent / "fixtures"

@@ -257,6 +257,6 @@ def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(t
     assert len(errors) == 1 and "e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance" in errors[0] and errors[0].endswith("nothing was written")
     assert not out.exists()
     with pytest.raises(FeedrateError, match=r"^e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance"):
-        run_comparison(square(10.0), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.5), tolerance_mm=0.15)
+        run_comparison(square(10.0), spec, models, scenario="air", limits=Limits.from_settings(e_max_mm=0.5, path_jerk_mm_s3=None), tolerance_mm=0.15)
     with pytest.raises(FeedrateError, match=r"^tolerance_mm: expected >= 0.001, found 0"):
-        run_comparison(square(10.0), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.0)
+        run_comparison(square(10.0), spec, models, scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.0)

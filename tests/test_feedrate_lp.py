@@ -52,7 +52,7 @@ FORMS = ["samples", "spline"]
 @pytest.mark.parametrize("path_jerk", [None, 5e4])
 def test_matrix_lp_equals_the_cvxpy_model_and_passes_the_audit(form, e_max, j_max, path_jerk):
     path = Circle(20.0)
-    lim = Limits(30.0, 1000.0, j_max_mm_s3=j_max, e_max_mm=e_max, path_jerk_mm_s3=path_jerk)
+    lim = Limits.from_settings(j_max_mm_s3=j_max, e_max_mm=e_max, path_jerk_mm_s3=path_jerk)
     a, b = _pair(form, 60, ts=TS, length_mm=path.length_mm, limits=lim)
     rng = np.random.default_rng(0)
     for p0 in (0.1, 0.4, 0.7):
@@ -81,7 +81,7 @@ def test_contour_rows_over_the_rest_after_the_horizon_agree_between_solvers(form
     """Contour rows beyond the horizon (``n_contour`` > n_h: the error at rest after the plan's stop)
     in both formulations: the same optimum, audited, and binding rows there do change the plan."""
     path = Circle(20.0)
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    lim = Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None)
     L = path.length_mm
     rng = np.random.default_rng(2)
     data = _window(path, 60, 0.3, rng, True)
@@ -103,7 +103,7 @@ def test_contour_rows_over_the_rest_after_the_horizon_agree_between_solvers(form
 @pytest.mark.parametrize("form", FORMS)
 def test_smoothing_and_soft_contour_rows_agree_between_solvers_and_do_what_they_say(form):
     path = Circle(20.0)
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    lim = Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None)
     L = path.length_mm
     rng = np.random.default_rng(1)
     data = _window(path, 60, 0.3, rng, True)
@@ -147,7 +147,7 @@ def test_the_priced_band_agrees_between_solvers_and_trades_excess_for_travel_onl
     from workbench.feedrate.lp import _price_cost
 
     path = Circle(20.0)
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    lim = Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None)
     L = path.length_mm
     v_step = 30 * TS / L
     # the price's unit: an excess of 1 % of E_max on one sample costs `price` samples of travel
@@ -155,7 +155,7 @@ def test_the_priced_band_agrees_between_solvers_and_trades_excess_for_travel_onl
     rng = np.random.default_rng(3)
     data = _window(path, 60, 0.3, rng, True)
     data.p_lo, data.p_hi = np.full(60, 0.3), np.full(60, 1.0)
-    free = MatrixLP(60, ts=TS, length_mm=L, limits=Limits(30.0, 1000.0), smoothing=0.0).solve(data)
+    free = MatrixLP(60, ts=TS, length_mm=L, limits=Limits.from_settings(path_jerk_mm_s3=None), smoothing=0.0).solve(data)
     g = 0.1 / (free.p.max() - 0.3)  # |error| 0.08 mm at the start, 0.18 at the free plan's end
     sign = np.where(np.arange(90) % 2 == 0, 1.0, -1.0)
     C = np.vstack([np.eye(60), np.tile(np.eye(60)[-1], (30, 1))]) * (sign * g)[:, None]  # the rest rows: the horizon's last sample held
@@ -198,7 +198,7 @@ def test_spline_lp_is_close_to_the_per_sample_lp():
     """The B-spline LP gives up little progress against the LP over every sample (its feasible set
     is a subset: every solution passes the per-sample audit)."""
     path = Circle(20.0)
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+    lim = Limits.from_settings(e_max_mm=0.12)
     L = path.length_mm
     vs = 30 * TS / L  # p per sample at the feed limit
     rng = np.random.default_rng(3)
@@ -222,7 +222,7 @@ def test_the_window_lps_hold_their_solver_from_the_start_and_copy_it_cold():
     import pickle
 
     path = Circle(20.0)
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+    lim = Limits.from_settings(e_max_mm=0.12)
     rng = np.random.default_rng(4)
     datas = [_window(path, 60, p0, rng, True) for p0 in (0.2, 0.21)]
     for cls in (MatrixLP, SplineLP):
@@ -244,7 +244,7 @@ def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
     for solver in ("highs", "spline"):
         for sm in (0.0, 3.0):
             # the sequence's trust-region LPs (the one-solve linearizations land on smoother vertices even without the cost)
-            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05), smoothing=sm, solver=solver, linearization="sequential").run("physics")
+            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None), smoothing=sm, solver=solver, linearization="sequential").run("physics")
             jerk = np.abs(np.diff(r.x_d, 3, axis=0)).max(axis=1) / TS**3
             moving = np.flatnonzero(np.diff(r.p) > 0)
             out[solver, sm] = (np.percentile(jerk, 99), (moving[-1] - moving[0]) * TS)
@@ -274,7 +274,7 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
     for lin in ("tail", "warm"):
         for solver in ("highs", "spline"):
             for la in (False, True):
-                r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.12), lookahead=la, solver=solver, linearization=lin).run("physics")
+                r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), lookahead=la, solver=solver, linearization=lin).run("physics")
                 assert r.completed and r.p[-1] == pytest.approx(1.0)
                 out[lin, solver, la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
     for lin in ("tail", "warm"):
@@ -291,7 +291,7 @@ def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant
 
-    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
     r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim).run("physics", audit_every=True, max_windows=2000)
     assert r.completed and not r.fallbacks
     assert r.audit_failures == []  # every LP solution, re-checked by audit()
@@ -310,9 +310,9 @@ def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec,
     path = square(10.0)
     models = _models(spec)
     # the twin learns the machine's errors on a physics-based cycle; 1 nm is below what it predicts even at rest
-    phys = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0)).run("physics")
+    phys = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(path_jerk_mm_s3=None)).run("physics")
     twins = {a: HybridModel(2, 30).fit(phys.x_pred[:, i], phys.x_enc[:, i]) for i, a in enumerate("xy")}
-    r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=1e-6), twins=twins, contour_slack=contour_slack).run("dt", max_windows=400)
+    r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=1e-6, path_jerk_mm_s3=None), twins=twins, contour_slack=contour_slack).run("dt", max_windows=400)
     assert not r.completed and r.message.startswith("stopped at p = ") and r.message.endswith("the machine was brought to rest")
     assert "the contour limit 1e-06 mm cannot be met (predicted " in r.message
     assert len(r.contour_exceeded) >= 10 and all(e["predicted_mm"] > e["limit_mm"] for e in r.contour_exceeded)
@@ -326,7 +326,7 @@ def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec,
 def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
     from workbench.feedrate.compare import run_comparison
 
-    c = run_comparison(square(10.0), spec, _models(spec), scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, bisection_steps=3)
+    c = run_comparison(square(10.0), spec, _models(spec), scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.15, bisection_steps=3)
     assert list(c.metrics) == ["conservative", "physics", "dt", "oracle"]
     for m in c.metrics.values():
         for key in ("cycle_time_s", "max_contour_error_mm", "p99_contour_error_mm", "rms_contour_error_mm", "tolerance_violation_samples",
@@ -398,7 +398,7 @@ def test_the_margin_guard_is_checked():
     from workbench.feedrate.compare import run_comparison
 
     with pytest.raises(FeedrateError, match="margin_guard"):
-        run_comparison(square(10.0), None, {}, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, margin_guard=0.9)
+        run_comparison(square(10.0), None, {}, scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.15, margin_guard=0.9)
 
 
 @pytest.mark.slow
@@ -432,7 +432,7 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant
 
-    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
     out = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
         for lin in ("cruise", "warm", "tail", "free", "sequential"):
@@ -525,7 +525,7 @@ def test_runs_on_different_seeds_differ_as_real_runs_do(spec):
     from workbench.feedrate.plant import SimulatedPlant
     from workbench.twin.hybrid import HybridModel
 
-    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
     path = Circle(5.0)
     pre = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining", vary=False), limits=lim).run("physics", max_windows=400)
     twins = {a: HybridModel(2, 30).fit(pre.x_pred[:, i], pre.x_enc[:, i]) for i, a in enumerate("xy")}
@@ -547,10 +547,10 @@ def test_a_smoothing_cost_that_keeps_every_plan_at_rest_is_said(spec):
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant
 
-    r = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05, path_jerk_mm_s3=5e4), smoothing=30.0).run("physics", max_windows=400)
+    r = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05), smoothing=30.0).run("physics", max_windows=400)
     assert not r.completed and r.p.max() < 1e-6
     assert "with smoothing = 30 the path-jerk cost" in r.message and "\n" not in r.message
-    ok = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0, e_max_mm=0.05, path_jerk_mm_s3=5e4)).run("physics", max_windows=400)
+    ok = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05)).run("physics", max_windows=400)
     assert ok.completed
 
 
@@ -561,7 +561,7 @@ def test_the_planner_prices_the_band_only_up_to_the_tolerance_and_only_where_ask
     from workbench.feedrate.planner import WindowPlanner
 
     path = Circle(20.0)
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+    lim = Limits.from_settings(e_max_mm=0.12)
 
     def planner(**kw):
         return WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_tail=30, n_rest=30, **kw)
@@ -593,7 +593,7 @@ def test_the_warm_guess_is_reachable_follows_the_previous_plan_and_slows_into_tu
     down to the corner's speed (before the corner: the guess slows early, see ``ahead``)."""
     from workbench.feedrate.planner import WindowPlanner
 
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+    lim = Limits.from_settings(e_max_mm=0.12)
 
     def guess(path, p_hist, previous=None):
         pl = WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_tail=30, n_rest=30)
@@ -649,7 +649,7 @@ def test_warm_falls_back_to_the_tail_where_its_guess_fails():
     from workbench.feedrate.planner import WindowPlanner
 
     path = square(10.0)
-    lim = Limits(30.0, 1000.0, e_max_mm=np.inf, path_jerk_mm_s3=5e4)
+    lim = Limits.from_settings(e_max_mm=np.inf)
     v_step = 30.0 * TS / path.length_mm
     out = {}
     for lin in ("tail", "warm"):
@@ -691,7 +691,7 @@ def test_a_recorded_run_replayed_under_its_own_commands_gives_the_same_run_and_o
     from workbench.feedrate.plant import Plant, ReplayPlant, SimulatedPlant
     from workbench.twin.hybrid import HybridModel
 
-    lim = Limits(30.0, 1000.0, e_max_mm=0.05)
+    lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
     path = Circle(5.0)
     pre = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining"), limits=lim).run("physics", max_windows=400)
     twins = {a: HybridModel(2, 30).fit(pre.x_pred[:, i], pre.x_enc[:, i]) for i, a in enumerate("xy")}
@@ -760,7 +760,7 @@ def test_the_sequence_windows_are_those_whose_one_solve_starts_all_failed(spec):
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant
 
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    lim = Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None)
     for path, lin, expect in ((line(20.0), "sequential", "all"), (line(20.0), "warm", "none"), (square(10.0), "warm", "some")):
         r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=lin).run("physics", max_windows=400)
         seq = np.asarray(r.window_sequence)
@@ -787,7 +787,7 @@ def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
     from workbench.feedrate.plant import SimulatedPlant
     from workbench.path.distance import PathDistance
 
-    lim = Limits(30.0, 1000.0, e_max_mm=0.12)
+    lim = Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None)
     path = square(10.0)
 
     def run(deadline_ms):
@@ -812,7 +812,7 @@ def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
         with pytest.raises(FeedrateError, match="deadline_ms: expected a positive number of milliseconds"):
             ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, deadline_ms=bad)
     # the sequence itself: past the deadline, after a plan of its own that holds, no solve starts
-    planner = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits(30.0, 1000.0)).planner
+    planner = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(path_jerk_mm_s3=None)).planner
     p_hist, v = np.zeros(3), 30.0 * spec.ts / path.length_mm
     ref = planner.free_run(p_hist)
     for held, deadline, solves in ((True, 0.0, 0), (False, 0.0, 1), (True, None, 1)):  # perf_counter() >= 0: always past

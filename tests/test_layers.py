@@ -1,7 +1,7 @@
 """The package's layers point one way (issue 22): every import in ``workbench/`` (module level or
 inside a function) goes to its own layer or a lower one. From the bottom: a base every stage may
 use (errors, files, provenance, the seed's figures), the pipeline machinery (it imports no stage
-and no report module: steps and renderers are registered by name), the stages along the data flow,
+and no report module: the driver on top imports the steps and the report's hooks and hands them to it), the stages along the data flow,
 the visualization, the reports, and on top what uses them all (the example-data catalogue, the CLI)."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ LAYERS = [
     {"workbench.feedrate"},
     {"workbench.viz"},
     {"workbench.report"},
-    {"workbench.catalog", "workbench.cli", "workbench.cli_logs", "workbench.__main__"},
+    {"workbench.catalog", "workbench.driver", "workbench.cli", "workbench.__main__"},
 ]
 
 

@@ -506,7 +506,9 @@ def test_a_report_that_fails_half_written_leaves_nothing(readme_pipeline, tmp_pa
         (dest / "index.html").write_text("<html>HALF-WRITTEN")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(render, "write_report", half)
+    from workbench.pipeline import registry as reg
+
+    monkeypatch.setitem(reg._INSTALLED["hooks"], "write_report", half)  # the hook the driver installed
     with pytest.raises(OSError, match="No space left"):
         run_pipeline(plan, out, cache_dir=tmp_path / "c")
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before

@@ -26,11 +26,13 @@ CLASSES = {
     feedrate_settings.LimitSettings: feedrate_settings,
     feedrate_settings.LoopSettings: feedrate_settings,
     identify_settings.IdentifySettings: identify_settings,
+    identify_settings.OrderScanSettings: identify_settings,
+    twin_settings.LpfbsSettings: twin_settings,
+    feedrate_settings.BoundSettings: feedrate_settings,
 }
 #: a name shared by a setting and a different quantity in its scope: (file, name) -> what it is
 DISTINCT = {
-    ("workbench/cli.py", "v_max_mm_s"): "`simulate butterfly`: the feed of a simulated example run (datasets/), not the planner's limit",
-    ("workbench/cli.py", "a_max_m_s2"): "`simulate butterfly`: the acceleration of a simulated example run, not the planner's limit",
+    ("workbench/cli/simulate.py", "a_max_m_s2"): "`simulate butterfly`: the acceleration of a simulated example run (BUTTERFLY_EXAMPLE_FEED in m/s²), not the planner's limit",
     # logs other tools wrote (issue 36): their own methods' settings, not the swept-sine identification's
     ("workbench/identify/impact.py", "overlap"): "io_frf: the Welch overlap of any input/output pair (a servo trace's), not the FRF test's",
     ("workbench/identify/impact.py", "window"): "io_frf: the Welch window of any input/output pair, not the FRF test's",
@@ -49,14 +51,14 @@ def _literal(node) -> bool:
 
 def _scope(module) -> list[Path]:
     """The files that must not declare the settings of ``module`` again: its stage package, every
-    file that imports it, and the CLI."""
+    file that imports it, and the CLI's modules."""
     name = module.__name__
     stage = PKG / name.split(".")[1] if name.count(".") >= 2 else None
     files = set(stage.rglob("*.py")) if stage is not None and stage.is_dir() else {Path(module.__file__)}
     for path in PKG.rglob("*.py"):
         if name in path.read_text():
             files.add(path)
-    files.add(PKG / "cli.py")
+    files.update((PKG / "cli").glob("*.py"))
     return sorted(files)
 
 
@@ -67,9 +69,10 @@ def _class_lines(path: Path, name: str) -> range:
     raise AssertionError(f"{path}: no class {name}")
 
 
-def _declarations(path: Path, names: set[str]):
+def _declarations(path: Path, names: set[str], defaults: dict | None = None):
     """``(line, name, what)`` of every default of one of ``names`` declared in ``path``: a function
-    parameter's literal default, a step ``Param`` written by hand, an argparse flag's literal default."""
+    parameter's literal default, a step ``Param`` written by hand, an argparse flag's literal default,
+    and (given the settings' ``defaults`` by name) a call's keyword written out with the default's value."""
     tree = ast.parse(path.read_text(), filename=str(path))
     for node in ast.walk(tree):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
@@ -83,7 +86,11 @@ def _declarations(path: Path, names: set[str]):
             for k, v in zip(node.keys, node.values):
                 if isinstance(k, ast.Constant) and k.value in names and isinstance(v, ast.Call) and getattr(v.func, "id", "") == "Param":
                     yield v.lineno, k.value, f'"{k.value}": Param(...) written by hand'
-        elif isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "add_argument" and node.args and isinstance(node.args[0], ast.Constant):
+        if isinstance(node, ast.Call) and defaults is not None:  # a call that writes a setting's default out
+            for k in node.keywords:
+                if k.arg in names and isinstance(k.value, ast.Constant) and k.value.value is not None and not isinstance(k.value.value, bool) and k.value.value == defaults[k.arg]:
+                    yield k.value.lineno, k.arg, f"a call's {k.arg}={ast.unparse(k.value)}, the setting's default written out"
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "add_argument" and node.args and isinstance(node.args[0], ast.Constant):
             flag = str(node.args[0].value)
             name = flag.lstrip("-").replace("-", "_")
             dflt = [k.value for k in node.keywords if k.arg == "default"]
@@ -96,10 +103,11 @@ def test_every_stage_declares_its_settings_once():
     found, used = [], set()
     for cls, module in CLASSES.items():
         names = set(specs(cls))
+        defaults = {n: s.default for n, s in specs(cls).items()}
         for path in _scope(module):
             rel = path.relative_to(ROOT).as_posix()
             own = _class_lines(path, cls.__name__) if path == Path(module.__file__) else range(0)
-            for line, name, what in _declarations(path, names):
+            for line, name, what in _declarations(path, names, defaults):
                 if (rel, name) in DISTINCT:
                     used.add((rel, name))
                 elif line not in own:  # the declaration itself aside
@@ -113,9 +121,11 @@ def test_the_check_finds_a_setting_declared_twice(tmp_path):
     f = tmp_path / "m.py"
     f.write_text('def f(*, n2: int = 2, n3=TWIN.n3, other=None): pass\n'
                  'P = {"forgetting": Param("float", "f0", default=1.0)}\n'
-                 'parser.add_argument("--ridge-lambda", type=float, default=0.01)\n')  # fmt: skip
-    hits = sorted(name for _, name, _ in _declarations(f, set(specs(twin_settings.TwinSettings))))
-    assert hits == ["forgetting", "n2", "ridge_lambda"]
+                 'parser.add_argument("--ridge-lambda", type=float, default=0.01)\n'
+                 'fit(x, n3=30, n_w=7)\n')  # fmt: skip  (n3=30 writes the default out; n_w=7 is a choice)
+    tw = specs(twin_settings.TwinSettings)
+    hits = sorted(name for _, name, _ in _declarations(f, set(tw), {n: s.default for n, s in tw.items()}))
+    assert hits == ["forgetting", "n2", "n3", "ridge_lambda"]
 
 
 def test_steps_take_their_parameters_from_the_settings():

@@ -22,7 +22,7 @@ def comparison(tmp_path_factory):
 
     spec = load_machine()
     models = {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
-    c = run_comparison(square(10.0), spec, models, scenario="air", limits=Limits(30.0, 1000.0, e_max_mm=0.12), tolerance_mm=0.15, bisection_steps=2)
+    c = run_comparison(square(10.0), spec, models, scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.15, bisection_steps=2)
     return c
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.errors import WorkbenchError
+from workbench.feedrate.settings import BUTTERFLY_EXAMPLE_FEED
 from workbench.files import atomic_outputs, sha256_file
 from workbench.ingest.schema import RunLog
 
@@ -29,8 +30,8 @@ DATASETS_DIR = Path(__file__).resolve().parents[1] / "datasets"
 CATALOG = "catalog.toml"
 MAX_BYTES = 5 * 1024 * 1024
 
-#: the conservative, curvature-limited feed of the butterfly examples (half the paper's limits)
-BUTTERFLY_FEED = {"v_max_mm_s": 15.0, "a_max_mm_s2": 500.0, "a_lat_mm_s2": 500.0}
+#: the conservative, curvature-limited feed of the butterfly examples (declared in the feedrate settings)
+BUTTERFLY_FEED = BUTTERFLY_EXAMPLE_FEED
 TOOL = "flat end mill, 3.175 mm, 2 flutes"
 
 
@@ -121,6 +122,7 @@ def _frf(axis: str) -> Callable[[], RunLog]:
 def _butterfly(scenario: str) -> Callable[[], RunLog]:
     def make() -> RunLog:
         from workbench.feedrate import curvature_limited
+        from workbench.feedrate.settings import LIMITS
         from workbench.ingest.io import from_simulated
         from workbench.machine import load_machine, simulate_run
         from workbench.path.nurbs import butterfly
@@ -133,7 +135,7 @@ def _butterfly(scenario: str) -> Callable[[], RunLog]:
             desired_mm=prof.x_d,
             test="butterfly",
             tool=TOOL,
-            tolerance_mm=0.15,
+            tolerance_mm=LIMITS.tolerance_mm,
             description=(
                 f"butterfly toolpath, {'air cutting' if scenario == 'air' else 'machining'}, curvature-limited trapezoidal feed "
                 f"(V {BUTTERFLY_FEED['v_max_mm_s']:g} mm/s, A {BUTTERFLY_FEED['a_max_mm_s2'] / 1e3:g} m/s2); command = desired (no pre-compensation)"

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.errors import WorkbenchError
+from workbench.feedrate.settings import BOUND
 
 
 class BoundError(WorkbenchError, ValueError):
@@ -63,7 +64,7 @@ def _axis_accel(t: np.ndarray, q2: np.ndarray, b: np.ndarray, ds: np.ndarray | f
     return q2 * ((b[1:] + b[:-1]) / 2)[:, None] + t * (np.diff(b) / (2 * ds))[:, None]
 
 
-def time_optimal_bound(path, *, v_max_mm_s: float, a_max_mm_s2: float, intervals: int = 4000) -> TimeOptimalBound:
+def time_optimal_bound(path, *, v_max_mm_s: float, a_max_mm_s2: float, intervals: int = BOUND.intervals) -> TimeOptimalBound:
     """The time-optimal traversal of ``path`` (interface of :class:`~workbench.path.nurbs.ArcLengthPath`)
     from rest to rest under a feed limit and per-axis acceleration limits (see the module doc)."""
     import time

@@ -37,11 +37,12 @@ independently of the solver.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from workbench.feedrate.settings import LOOP
+from workbench.feedrate.settings import LIMITS, LOOP, LimitSettings
 
 
 def _soft_fraction(contour_slack: float) -> float:
@@ -80,6 +81,24 @@ class Limits:
     j_max_mm_s3: float | None = None
     e_max_mm: float = float("inf")
     path_jerk_mm_s3: float | None = None
+
+    @classmethod
+    def from_settings(cls, settings: LimitSettings | None = None, **overrides) -> Limits:
+        """The limits of ``settings`` (a :class:`~workbench.feedrate.settings.LimitSettings`, default
+        the product's ``LIMITS``) in internal units: its m/s² and m/s³ in mm; its path jerk left out
+        is the conservative profile's (A_max over its jerk time), inf is none; its E_max left out is
+        none (inf). ``overrides``: fields of :class:`Limits` (internal units) that replace what the
+        settings give."""
+        s = LIMITS if settings is None else settings
+        if s.path_jerk_m_s3 is None:
+            path_jerk = s.a_max_m_s2 * 1e3 / s.jerk_time_s
+        else:
+            path_jerk = None if math.isinf(s.path_jerk_m_s3) else s.path_jerk_m_s3 * 1e3
+        limits = cls(
+            s.v_max_mm_s, s.a_max_m_s2 * 1e3, None if s.j_max_m_s3 is None else s.j_max_m_s3 * 1e3,
+            float("inf") if s.e_max_mm is None else s.e_max_mm, path_jerk_mm_s3=path_jerk,
+        )  # fmt: skip
+        return replace(limits, **overrides)
 
 
 @dataclass

@@ -53,7 +53,20 @@ class LoopSettings:
     bisection_steps: int = setting(8, "conservative: bisection steps of the limits' scale", min=1, max=20)
 
 
+@settings
+class BoundSettings:
+    """The purely kinematic time-optimal bound (``workbench.feedrate.bound``)."""
+
+    intervals: int = setting(8000, "arc-length intervals of the grid (the bound changes by < 0.01 % from 4000 to 16000 on the butterfly)", min=10, max=200_000)
+
+
+#: the conservative, curvature-limited feed of the butterfly example runs (``datasets/``, ``workbench
+#: simulate butterfly``): half the seed's limits, tangential and centripetal (mm/s, mm/s²)
+BUTTERFLY_EXAMPLE_FEED = {"v_max_mm_s": 15.0, "a_max_mm_s2": 500.0, "a_lat_mm_s2": 500.0}
+
 #: the product's limits (the seed's)
 LIMITS = LimitSettings()
+#: the product's time-optimal bound
+BOUND = BoundSettings()
 #: the product's closed loop
 LOOP = LoopSettings()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from workbench.feedrate.settings import LIMITS, LOOP, METHODS
+from workbench.feedrate.settings import BOUND, LIMITS, LOOP, METHODS
 from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param, params_from
 from workbench.twin.settings import TWIN
@@ -29,6 +29,8 @@ from workbench.twin.settings import TWIN
 )
 def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, contour_price, lookahead, margin, margin_quantile, margin_guard, twin_lags, lp, knot_spacing, linearization, bisection_steps, seed, feature_unit, progress=None):
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
+    from dataclasses import replace
+
     import numpy as np
 
     from workbench.feedrate.compare import run_comparison
@@ -58,14 +60,8 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     if spindle_harmonics is None and scenario == "machining":
         omegas = "data"  # from the pre-training cycle's prediction error (run_comparison)
     jerk_time_s = LIMITS.jerk_time_s  # the conservative profile's
-    if path_jerk_m_s3 is None:
-        path_jerk_mm_s3 = a_max_m_s2 * 1e3 / jerk_time_s
-    else:
-        path_jerk_mm_s3 = None if np.isinf(path_jerk_m_s3) else path_jerk_m_s3 * 1e3
-    limits = Limits(
-        v_max_mm_s, a_max_m_s2 * 1e3, None if j_max_m_s3 is None else j_max_m_s3 * 1e3, float("inf") if e_max_mm is None else e_max_mm,
-        path_jerk_mm_s3=path_jerk_mm_s3,
-    )
+    limit_settings = replace(LIMITS, v_max_mm_s=v_max_mm_s, a_max_m_s2=a_max_m_s2, j_max_m_s3=j_max_m_s3, path_jerk_m_s3=path_jerk_m_s3, tolerance_mm=tolerance_mm, e_max_mm=e_max_mm)
+    limits = Limits.from_settings(limit_settings)
     c = run_comparison(
         path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
         forgetting=forgetting, feature_unit=feature_unit, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, margin_guard=margin_guard, twin_lags=twin_lags, smoothing=smoothing, contour_price=contour_price, lookahead=lookahead,
@@ -84,7 +80,7 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     inputs={"toolpath": Input("file", "the toolpath (NURBS JSON)", default="datasets/paths/butterfly_nurbs.json")},
     params={
         **params_from(LIMITS, ["v_max_mm_s", "a_max_m_s2"]),
-        "intervals": Param("int", "arc-length intervals of the grid (the bound changes by < 0.01 % from 4000 to 16000 on the butterfly)", default=8000, min=10, max=200_000),
+        **params_from(BOUND),
     },
 )
 def time_optimal_bound(toolpath, *, v_max_mm_s, a_max_m_s2, intervals):

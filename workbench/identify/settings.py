@@ -30,3 +30,14 @@ class IdentifySettings:
 
 #: the product's identification
 IDENTIFY = IdentifySettings()
+
+
+@settings
+class OrderScanSettings:
+    """The FRF-fit error against model order (the ``order_scan`` step, ``workbench identify --scan``)."""
+
+    max_order: int = setting(8, "fit orders (n-1, n) and (n, n) for n = 1 .. max_order", min=1, max=16)
+
+
+#: the product's order scan
+ORDER_SCAN = OrderScanSettings()

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.identify.settings import IDENTIFY, ORDER_SCAN
 from workbench.identify.tffit import DiscreteModel, OrderScan
 from workbench.pipeline.registry import step
-from workbench.identify.settings import IDENTIFY
 from workbench.pipeline.schema import Input, Param, params_from
 
 
@@ -75,20 +75,20 @@ def axis_model(run, *, axis, orders, band_hz, segment_s, overlap, window, min_co
     produces="order_scan",
     inputs={"model": Input("axis_model", "the identified axis (its measured FRF and fit settings are used)")},
     params={
-        "max_order": Param("int", "fit orders (n-1, n) and (n, n) for n = 1 .. max_order", default=8, min=1, max=16),
+        **params_from(ORDER_SCAN),
         **params_from(IDENTIFY, ["band_hz"], unset=("band_hz",), docs={"band_hz": "default: the model's"}),
     },
 )
 def order_scan(model, *, max_order, band_hz, progress=None):
     """The FRF-fit error (relative, against H1) for each model order, on one axis."""
-    from workbench.identify.tffit import scan_orders
+    from workbench.identify.tffit import scan_candidates, scan_orders
 
     if model.frf is None:
         from workbench.errors import IdentificationError
 
         raise IdentificationError(f"axis {model.axis}: the model holds no measured FRF to scan")
     band = tuple(band_hz) if band_hz is not None else tuple(model.band_hz)
-    cand = sorted({(n - 1, n) for n in range(1, max_order + 1)} | {(n, n) for n in range(1, max_order + 1)}, key=lambda o: (o[1], o[0]))
+    cand = scan_candidates(max_order)
     if progress:
         progress(f"{len(cand)} fits, orders up to {max_order}")
     scan = scan_orders(

@@ -468,6 +468,11 @@ class OrderScan:
         return "\n".join(lines)
 
 
+def scan_candidates(max_order: int) -> list[tuple[int, int]]:
+    """The orders an order scan fits: (n-1, n) and (n, n) for n = 1 .. ``max_order``, by denominator then numerator order."""
+    return sorted({(n - 1, n) for n in range(1, max_order + 1)} | {(n, n) for n in range(1, max_order + 1)}, key=lambda o: (o[1], o[0]))
+
+
 def scan_orders(frf: Frf, orders: list[tuple[int, int]], **kw) -> OrderScan:
     """Fit each (nb, na) and tabulate the errors (orders that cannot be fitted are skipped)."""
     rows, noise = [], []

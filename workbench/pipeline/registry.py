@@ -6,8 +6,10 @@ keyword-only ones its parameters; a ``progress`` keyword, if present, receives a
 ``progress(str)`` from the runner. Steps do not write files or mutate their inputs: they return
 a value (the runner caches it and the report is written from it).
 
-The steps live beside the stage they belong to (``workbench/<stage>/steps.py``, listed in
-:data:`STEP_MODULES`) and are imported when a pipeline is loaded.
+The steps live beside the stage they belong to (``workbench/<stage>/steps.py``). This machinery
+imports none of them: the top of the package, :mod:`workbench.driver`, imports the step modules and
+the report's hooks as any module imports another and hands them to :func:`install` (as Hamilton's
+driver is handed its modules), so that every arrow of the package is an import statement.
 
 A step's **code version** (part of its cache key) is a hash of the source of its module and of
 every workbench module it imports, transitively (found by reading the import statements, without
@@ -26,26 +28,11 @@ from pathlib import Path
 
 from workbench.pipeline.schema import TYPES, Input, Param, StepSpec
 
-#: Modules that define steps, imported by :func:`registry`.
-STEP_MODULES = (
-    "workbench.ingest.simulated",
-    "workbench.ingest.steps",
-    "workbench.identify.steps",
-    "workbench.identify.real_steps",
-    "workbench.twin.steps",
-    "workbench.feedrate.steps",
-    "workbench.report.identification",
-    "workbench.report.twin",
-    "workbench.report.feedrate",
-    "workbench.report.paper",
-    "workbench.report.real_logs",
-)
-
-#: what the pipeline machinery calls in the report package, by name, imported when called (as
-#: :data:`STEP_MODULES`): the machinery imports no report module and no stage
-REPORT_HOOKS = {"write_report": "workbench.report.render:write_report", "sweep_section": "workbench.report.sweep:sweep_section"}
+#: the report package's functions the machinery calls (handed over by :func:`install`)
+HOOK_NAMES = ("write_report", "sweep_section")
 
 _REGISTRY: dict[str, StepSpec] = {}
+_INSTALLED: dict = {"modules": (), "hooks": {}, "installer": None}
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # .../workbench
 
 
@@ -79,26 +66,45 @@ def step(*, produces: str, inputs: dict[str, Input] | None = None, params: dict[
     return register
 
 
+def install(modules, hooks: dict, installer=None) -> None:
+    """Hand the machinery its step modules (imported module objects, in data-flow order: the step
+    reference and :func:`registry` list the steps in it) and the report's ``hooks`` (name -> function,
+    every one of :data:`HOOK_NAMES`). ``installer``: a module-level function that does this again
+    (the driver's), handed to the processes of a sweep so that they install the same steps."""
+    missing = sorted(set(HOOK_NAMES) - set(hooks))
+    if missing:
+        raise TypeError(f"install: hooks missing: {missing}")
+    _INSTALLED.update(modules=tuple(m.__name__ for m in modules), hooks=dict(hooks), installer=installer)
+
+
+def installer():
+    """The function that installed the steps (see :func:`install`), or None."""
+    return _INSTALLED["installer"]
+
+
+def _installed() -> tuple[str, ...]:
+    if not _INSTALLED["modules"]:
+        from workbench.errors import PipelineError
+
+        raise PipelineError("no pipeline steps are installed: import workbench.driver first (the CLI does)")
+    return _INSTALLED["modules"]
+
+
 def registry() -> dict[str, StepSpec]:
-    """Every registered step by name, in data-flow order (importing :data:`STEP_MODULES` first)."""
-    import importlib
+    """Every installed step by name, in data-flow order (see :func:`install`)."""
+    modules = _installed()
 
-    for m in STEP_MODULES:
-        importlib.import_module(m)
-
-    def place(spec: StepSpec):  # data-flow order: by module in STEP_MODULES, then by line
+    def place(spec: StepSpec):  # data-flow order: by module as installed (others after them: a test's own), then by line
         mod = spec.func.__module__
-        return (STEP_MODULES.index(mod) if mod in STEP_MODULES else len(STEP_MODULES), mod, spec.func.__code__.co_firstlineno)
+        return (modules.index(mod) if mod in modules else len(modules), mod, spec.func.__code__.co_firstlineno)
 
     return {s.name: s for s in sorted(_REGISTRY.values(), key=place)}
 
 
 def report_hook(name: str):
-    """The report package's function registered as ``name`` in :data:`REPORT_HOOKS`."""
-    import importlib
-
-    module, func = REPORT_HOOKS[name].split(":")
-    return getattr(importlib.import_module(module), func)
+    """The report package's function installed as ``name`` (one of :data:`HOOK_NAMES`)."""
+    _installed()
+    return _INSTALLED["hooks"][name]
 
 
 def call_step(name: str, *inputs, **params):

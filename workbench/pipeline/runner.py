@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import os
 import shutil
-from concurrent.futures import FIRST_COMPLETED, wait
 import tempfile
 import time
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -131,18 +131,17 @@ def _init_worker(queue) -> None:
     threadpool_limits(limits=1)
 
 
-def _compute_in_worker(step_name: str, function: str, args: list, kwargs: dict, takes_progress: bool):
-    """One step's function in a worker: ``("ok", value, wall_s)`` or ``("error", kind, message, traceback)``
-    (the error as text: whatever it holds need not pickle)."""
+def _compute_in_worker(step_name: str, function, args: list, kwargs: dict, takes_progress: bool):
+    """One step's function in a worker (the function itself: pickled by its module and name, so the
+    worker imports its module as any import would): ``("ok", value, wall_s)`` or ``("error", kind,
+    message, traceback)`` (the error as text: whatever it holds need not pickle)."""
     import traceback
-
-    from workbench.pipeline.registry import registry
 
     t0 = time.perf_counter()
     if takes_progress:
         kwargs["progress"] = lambda message: _QUEUE.put((step_name, message))
     try:
-        value = registry()[function].func(*args, **kwargs)
+        value = function(*args, **kwargs)
     except WorkbenchError as exc:
         return ("error", "user", str(exc), "")
     except Exception as exc:  # noqa: BLE001 - a bug in a step: named by the runner, with its traceback
@@ -252,7 +251,7 @@ def run_pipeline(
                     continue
                 kwargs = dict(s.params)
                 if pool is not None:
-                    running[pool.submit(_compute_in_worker, s.name, s.spec.name, args, kwargs, s.spec.takes_progress)] = (s, key, t0)
+                    running[pool.submit(_compute_in_worker, s.name, s.spec.func, args, kwargs, s.spec.takes_progress)] = (s, key, t0)
                     continue
                 if s.spec.takes_progress:
                     kwargs["progress"] = (lambda name: lambda message: rep.status(message, name))(s.name)
@@ -332,7 +331,7 @@ def run_pipeline(
 
 def write_report_folder(out: Path, record: dict, sections) -> list[Path]:
     """The report folder ``out`` written whole or not at all (beside it, then renamed), by the
-    report package's ``write_report`` (:data:`~workbench.pipeline.registry.REPORT_HOOKS`)."""
+    report package's ``write_report`` (a hook :mod:`workbench.driver` installs)."""
     from workbench.pipeline.registry import report_hook
 
     write_report = report_hook("write_report")

@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from workbench.errors import PipelineError, WorkbenchError
+from workbench.pipeline.registry import installer
 
 _SWEEP_KEYS = ("name", "title", "description", "pipeline", "metrics")
 _TOP = ("sweep", "grid", "logs")
@@ -200,13 +201,18 @@ def flatten(doc: Any, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def run_point(pipeline: str, overrides: tuple[str, ...], cache_dir: str | None, metrics: tuple[str, ...] | None, use_cache: bool = True) -> dict:
+def run_point(pipeline: str, overrides: tuple[str, ...], cache_dir: str | None, metrics: tuple[str, ...] | None, use_cache: bool = True, install=None) -> dict:
     """One point of a sweep, as a Dask task runs it: the pipeline with ``overrides`` through the runner
     and its step cache, the report in a temporary folder; returns the flattened metrics only (the
     step values stay on the worker) with ``status`` (ok / failed), ``error``, ``wall_s``,
-    ``steps_computed`` and ``steps_cached``. Never raises for a point's own failure."""
+    ``steps_computed`` and ``steps_cached``. Never raises for a point's own failure. ``install``: the
+    function that installs the steps (:func:`workbench.pipeline.registry.installer`), called first
+    (a Dask worker is another process)."""
     from workbench.pipeline.plan import load_pipeline
     from workbench.pipeline.runner import run_pipeline
+
+    if install is not None:
+        install()
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"status": "ok", "error": "", "steps_computed": 0, "steps_cached": 0}
@@ -299,7 +305,7 @@ def run_sweep(
     if serial:
         engine, nworkers = "serial", 1
         for pt in sweep.points:
-            finish(pt, run_point(str(sweep.pipeline), pt.overrides, cache, sweep.metrics, use_cache))
+            finish(pt, run_point(str(sweep.pipeline), pt.overrides, cache, sweep.metrics, use_cache, installer()))
     else:
         from distributed import as_completed
 
@@ -309,7 +315,7 @@ def run_sweep(
             engine = f"dask {scheduler or 'local cluster'}"
             say(f"{n} points on {nworkers} Dask workers ({scheduler or 'local cluster'})")
             futures = {
-                client.submit(run_point, str(sweep.pipeline), pt.overrides, cache, sweep.metrics, use_cache, key=f"{sweep.name}-{pt.id}-{os.getpid()}-{time.time_ns()}", pure=False): pt
+                client.submit(run_point, str(sweep.pipeline), pt.overrides, cache, sweep.metrics, use_cache, installer(), key=f"{sweep.name}-{pt.id}-{os.getpid()}-{time.time_ns()}", pure=False): pt
                 for pt in sweep.points
             }
             try:

@@ -1,6 +1,6 @@
 """The summary section of a sweep (``workbench sweep``): counts, failures, the table of every
 point and figures of the metrics across the first axis; called by the pipeline machinery through
-:data:`workbench.pipeline.registry.REPORT_HOOKS` (it imports no report module)."""
+a hook :mod:`workbench.driver` installs (the machinery imports no report module)."""
 
 from __future__ import annotations
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.errors import TwinError
+from workbench.twin.settings import LPFBS
 
 
 def bspline_samples(degree: int, spacing: int) -> np.ndarray:
@@ -120,7 +121,7 @@ class _Basis:
         return np.where(ok, shape[np.clip(lag, 0, shape.size - 1)], 0.0)
 
 
-def fbs_full(x_d, num, den, *, degree: int = 5, knot_spacing: int = 8, n_trunc: int | None = None, ridge: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+def fbs_full(x_d, num, den, *, degree: int = LPFBS.degree, knot_spacing: int = LPFBS.knot_spacing, n_trunc: int | None = None, ridge: float = LPFBS.ridge) -> tuple[np.ndarray, np.ndarray]:
     """Full-preview FBS of a whole trajectory: ``(x_c, x̂)`` (mm), coefficients solved at once."""
     from scipy import sparse
     from scipy.sparse.linalg import spsolve
@@ -189,7 +190,7 @@ class Lpfbs:
     """Streaming LPFBS of one axis (see the module doc): :meth:`start` at rest, then per window
     :meth:`window_map` (the affine map) and :meth:`step` (commit the window)."""
 
-    def __init__(self, num, den, ts: float, *, degree: int = 5, knot_spacing: int = 8, window: int = 30, preview: int | None = None, n_trunc: int | None = None, ridge: float = 1e-9, plant=None):
+    def __init__(self, num, den, ts: float, *, degree: int = LPFBS.degree, knot_spacing: int = LPFBS.knot_spacing, window: int = LPFBS.window, preview: int | None = None, n_trunc: int | None = None, ridge: float = LPFBS.ridge, plant=None):
         self.num = np.asarray(num, dtype=float)
         self.den = np.asarray(den, dtype=float)
         self.ts = ts

@@ -28,3 +28,17 @@ class TwinSettings:
 
 #: the product's twin settings
 TWIN = TwinSettings()
+
+
+@settings
+class LpfbsSettings:
+    """Limited-preview filtered B-splines (``workbench.twin.lpfbs``): the pre-compensated command of one axis."""
+
+    degree: int = setting(5, "B-spline degree of the command", min=1, max=9)
+    knot_spacing: int = setting(8, "samples between the command's knots", min=1)
+    window: int = setting(30, "the committed window (samples)", min=1)
+    ridge: float = setting(1e-9, "ridge of the normal equations, relative to their scale", min=0.0)
+
+
+#: the product's LPFBS
+LPFBS = LpfbsSettings()

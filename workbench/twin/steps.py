@@ -6,7 +6,7 @@ from workbench.pipeline.registry import step
 from workbench.pipeline.schema import Input, Param, params_from
 from workbench.twin.evaluate import TRAIN_FRACTION
 from workbench.twin.sec31 import SEC31, SEC31_TWIN
-from workbench.twin.settings import TWIN
+from workbench.twin.settings import LPFBS, TWIN
 
 
 @step(
@@ -88,7 +88,8 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
     omegas = None
     if omegas_hz is not None and spindle_harmonics is not None:
         raise TwinError("twin_evaluation: give omegas_hz or spindle_harmonics, not both")
-    from workbench.twin.internal_model import fold_hz, spindle_harmonics as fold
+    from workbench.twin.internal_model import fold_hz
+    from workbench.twin.internal_model import spindle_harmonics as fold
 
     if omegas_hz is not None:  # typed in: as the samples see them (an alias where above the Nyquist frequency)
         omegas = [2 * np.pi * fold_hz(f, run.ts) for f in omegas_hz]
@@ -111,9 +112,7 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
     },
     params={
         "axis": Param("str", "the axis"),
-        "degree": Param("int", "B-spline degree of the command", default=5, min=1, max=9),
-        "knot_spacing": Param("int", "samples between knots", default=8, min=1),
-        "window": Param("int", "committed window", default=30, min=1),
+        **params_from(LPFBS, ["degree", "knot_spacing", "window"]),
         "preview": Param("int", "horizon solved per window (default: window + impulse-response length)", optional=True, min=1),
         "n_trunc": Param("int", "impulse-response truncation (default: where the tail of Σ|g| falls below 1e-7)", optional=True, min=2),
     },

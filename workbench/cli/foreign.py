@@ -3,7 +3,7 @@ foreign-log paths of ``inspect``, ``view`` and ``convert`` (profiles: ``docs/pro
 
 Parsing imports nothing heavy; each command imports what it needs when it runs. Outputs are written
 atomically, the inputs are only read, and a :class:`~workbench.errors.WorkbenchError` is one line
-and exit status 2 (``workbench.cli.main``).
+and exit status 2 (:func:`workbench.cli.main`).
 """
 
 from __future__ import annotations
@@ -11,14 +11,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-PROFILE_HELP = "log profile: a built-in name (klipper_accel, klipper_psd, daq_impact, frf_table, frf_mag_phase, cnc_trace) or a FILE.toml (docs/profiles.md); default: recognized from the content"
+from workbench.cli.common import add_profile_flag, band, write_log
 
 
-def add_profile_flag(parser) -> None:
-    parser.add_argument("--profile", metavar="NAME|FILE.toml", help=PROFILE_HELP)
-
-
-def add_parsers(sub, band_type) -> None:
+def add_parsers(sub) -> None:
     """The ``spectrum`` and ``modal`` subcommands."""
     spectrum = sub.add_parser(
         "spectrum",
@@ -32,7 +28,7 @@ def add_parsers(sub, band_type) -> None:
     spectrum.add_argument("log", metavar="LOG", help="log file (any profile's, or a run log of the workbench)")
     add_profile_flag(spectrum)
     spectrum.add_argument("--channel", metavar="C", help="the channel to analyse (default: every measured acceleration, or every spectrum of a PSD table)")
-    spectrum.add_argument("--band-hz", type=band_type, metavar="A,B", help="frequency band (Hz) of the PSD and the peaks (default: all of it)")
+    spectrum.add_argument("--band-hz", type=band, metavar="A,B", help="frequency band (Hz) of the PSD and the peaks (default: all of it)")
     spectrum.add_argument("--segment-s", type=float, metavar="S", help="Welch segment length (s; default 2 s, at most a quarter of the record)")
     spectrum.add_argument("--peaks", type=int, default=5, metavar="N", help="peaks per channel at most (default 5)")
     spectrum.add_argument("--json", action="store_true", help="print one JSON document (peaks largest first) instead of text")
@@ -50,7 +46,7 @@ def add_parsers(sub, band_type) -> None:
     )
     modal.add_argument("log", metavar="LOG|FRF_TABLE", help="impact-test export, FRF table, or servo trace")
     add_profile_flag(modal)
-    modal.add_argument("--band-hz", type=band_type, metavar="A,B", help="frequency band of the fit (Hz; default: where the response stands above its noise, or the whole table)")
+    modal.add_argument("--band-hz", type=band, metavar="A,B", help="frequency band of the fit (Hz; default: where the response stands above its noise, or the whole table)")
     modal.add_argument("--modes", type=int, metavar="N", help="number of modes (default: chosen from the stabilization diagram)")
     modal.add_argument("--output", choices=("receptance", "mobility", "accelerance"), default="receptance", help="FRF kind of an impact test (default receptance, as FRF exports are)")
     modal.add_argument("--json", action="store_true", help="print one JSON document instead of text")
@@ -312,7 +308,5 @@ def convert_foreign(src: Path, args) -> int:
     left = [n for n in log.channels if not n.endswith(("_c", "_enc"))] + list(log.kept)
     if left:
         print(f"note: a {args.to} run log carries the commands and encoders; {len(left)} other channels and columns stay out ({', '.join(left[:6])}{', ...' if len(left) > 6 else ''}): --to parquet keeps them", file=sys.stderr)
-    from workbench.cli import _write_log
-
-    _write_log(run, out, args.to, args.encoding, args.force)
+    write_log(run, out, args.to, args.encoding, args.force)
     return 0
