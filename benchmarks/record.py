@@ -23,45 +23,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # run from a checkout: its workbench
+
+from workbench.provenance import cpu_description  # noqa: E402
 RESULTS = REPO / "benchmarks" / "results"
-
-
-#: the instruction-set flags that pick BLAS kernels and numpy's SIMD paths (issue 38)
-SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_vnni", "amx_tile")
-
-
-def cpu_description() -> str:
-    """The CPU model, its SIMD flags, and what this environment's numpy runs on it: the OpenBLAS
-    kernel type (``OPENBLAS_CORETYPE`` when set) and numpy's dispatched SIMD targets.
-
-    Figures that move in the last bits differ between machines by these, not by the core count."""
-    model, flags = "unknown model", set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == "model name" and model == "unknown model":
-                model = value.strip()
-            elif key.strip() == "flags" and not flags:
-                flags = set(value.split())
-    except OSError:
-        model = platform.processor() or model
-    have = [f for f in SIMD_FLAGS if f in flags]
-    lacks = [f for f in ("avx2", "avx512f") if flags and f not in flags]
-    probe = (
-        "import numpy, threadpoolctl, json; from numpy._core._multiarray_umath import __cpu_dispatch__ as d, __cpu_features__ as f;"
-        "b=[i for i in threadpoolctl.threadpool_info() if i.get('user_api')=='blas'];"
-        "print(json.dumps({'blas': [(i.get('internal_api'), i.get('version'), i.get('architecture')) for i in b], 'simd': [k for k in d if f.get(k)]}))"
-    )
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
-    runs = "numpy probe failed"
-    if out.returncode == 0:
-        import json
-
-        info = json.loads(out.stdout)
-        blas = ", ".join(f"{api} {ver} {arch} kernels" for api, ver, arch in info["blas"]) or "no BLAS found"
-        runs = f"{blas}; numpy SIMD {' '.join(info['simd']) or 'baseline only'}"
-    env = " ".join(f"{k}={os.environ[k]}" for k in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS") if k in os.environ)
-    return f"{model}; flags {' '.join(have) or 'none of ' + '/'.join(SIMD_FLAGS)}" + (f" (no {' '.join(lacks)})" if lacks else "") + f"; {runs}" + (f"; {env}" if env else "")
 
 
 def main() -> int:

@@ -198,15 +198,49 @@ def test_the_committed_metrics_match_the_cheap_parts_rerun_now(tmp_path):
     assert result.values["kinematic"].metrics["physics"]["cycle_time_s"] == pytest.approx(then["sweep"]["kinematic_optimum_s"], abs=0.06)
 
 
+def _unequal(now, then, where="metrics") -> list[str]:
+    """Differences between two metrics documents to the bit, apart from timings, places and the order
+    scan's fits of orders 7 and 8 (ill-conditioned: they differ between runs of the same code on the
+    same machine, `workbench run --help`)."""
+    if isinstance(then, dict) and isinstance(now, dict):
+        if ".order_scan[" in where and then.get("na", 0) >= 7 and then.get("nb", 0) >= 7:
+            return []
+        keys = [k for k in then.keys() | now.keys() if not TIMING.search(k) and k not in PLACES]
+        return [d for k in sorted(keys) for d in (_unequal(now[k], then[k], f"{where}.{k}") if k in now and k in then else [f"{where}.{k}: on one side only"])]
+    if isinstance(then, list) and isinstance(now, list) and len(now) == len(then):
+        return [d for i, (a, b) in enumerate(zip(now, then)) for d in _unequal(a, b, f"{where}[{i}]")]
+    same = now == then or (isinstance(now, float) and isinstance(then, float) and now != now and then != then)
+    return [] if same else [f"{where}: {now!r} instead of {then!r}"]
+
+
+def test_the_bit_check_sees_one_bit_and_passes_over_timings_and_the_ill_conditioned_fits():
+    then = {"a": {"cycle_time_s": 13.05, "compute_s": 1.0, "order_scan": [{"nb": 7, "na": 8, "rel_err_rms": 0.1}, {"nb": 2, "na": 3, "rel_err_rms": 0.2}]}}
+    now = {"a": {"cycle_time_s": 13.05, "compute_s": 2.0, "order_scan": [{"nb": 7, "na": 8, "rel_err_rms": 0.11}, {"nb": 2, "na": 3, "rel_err_rms": 0.2}]}}
+    assert _unequal(now, then) == []
+    now["a"]["order_scan"][1]["rel_err_rms"] = 0.2 + 2.8e-17
+    now["a"]["cycle_time_s"] = 13.050000000000002
+    assert _unequal(now, then) == ["metrics.a.cycle_time_s: 13.050000000000002 instead of 13.05", "metrics.a.order_scan[1].rel_err_rms: 0.20000000000000004 instead of 0.2"]
+
+
 @pytest.mark.slow
 def test_the_committed_metrics_match_the_whole_pipeline_rerun_now(tmp_path):
+    """The main job rerun now: within the measured spread of another CPU's last bits anywhere, and on a
+    machine like the one that wrote the committed report (the same CPU, kernels and package versions,
+    as its provenance records them) equal to the bit apart from timings and the ill-conditioned fits:
+    a change to the code that is not meant to change a result (issue 39's redesign) is held to that."""
     from workbench.pipeline.plan import load_pipeline
     from workbench.pipeline.runner import run_pipeline
+    from workbench.provenance import provenance
 
     result = run_pipeline(load_pipeline(REPO / "pipelines" / "paper.toml"), tmp_path / "r", cache_dir=tmp_path / "c")
     now = json.loads((result.out_dir / "metrics.json").read_text())["metrics"]
-    diffs = _close(now, _committed()["metrics"])
+    committed = _committed()
+    diffs = _close(now, committed["metrics"])
     assert not diffs, "\n".join(diffs[:40])
+    here, there = provenance(), committed["provenance"]
+    if (here["cpu"], here["versions"]) == (there.get("cpu"), there["versions"]):
+        diffs = _unequal(now, committed["metrics"])
+        assert not diffs, "\n".join(diffs[:40])
 
 
 def test_the_drift_check_sees_a_drift():
