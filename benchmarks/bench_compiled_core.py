@@ -25,8 +25,11 @@ from __future__ import annotations
 import argparse
 import copy
 import math
+from dataclasses import replace
 
 import numpy as np
+
+from workbench.feedrate.settings import LIMITS
 
 try:
     from numba import njit
@@ -197,7 +200,6 @@ def main() -> None:
 
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.compare import run_comparison
-    from workbench.feedrate.lp import Limits
     from workbench.feedrate.planner import WindowPlanner
     from workbench.machine import load_machine
     from workbench.path.nurbs import butterfly
@@ -209,7 +211,7 @@ def main() -> None:
     (f0, d0), (f1, d1) = path.f_df(q), fast_path.f_df(q)
     print(f"compiled path against numpy's at 5002 points: largest difference {np.abs(f1 - f0).max():.1e} mm in f, {np.abs(d1 - d0).max() / path.length_mm:.1e} of L in f'")
     models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
-    limits = Limits.from_settings(e_max_mm=0.12)
+    limits = replace(LIMITS, e_max_mm=0.12)
     numpy_ahead = WindowPlanner.ahead
     for sc in args.scenarios.split(","):
         omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
@@ -223,7 +225,7 @@ def main() -> None:
 
         ClosedLoop.run = keep
         try:
-            run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"))
+            run_comparison(path, spec, models, scenario=sc, limits=limits, omegas=omegas, methods=("physics", "dt"))
         finally:
             ClosedLoop.run = run
 

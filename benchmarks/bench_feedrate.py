@@ -35,8 +35,11 @@ from __future__ import annotations
 import argparse
 import time
 from collections import defaultdict
+from dataclasses import replace
 
 import numpy as np
+
+from workbench.feedrate.settings import LIMITS, LOOP
 
 PARTS = {  # (class path, method) -> part
     ("workbench.feedrate.lp", "SplineLP", "_fill"): "LP rows",
@@ -107,14 +110,14 @@ def main() -> None:
     args = ap.parse_args()
 
     from workbench.feedrate.compare import run_comparison
-    from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowLP
+    from workbench.feedrate.lp import MatrixLP, SplineLP, WindowLP
     from workbench.machine import load_machine
     from workbench.path.nurbs import butterfly
 
     spec = load_machine()
     path = butterfly()
     models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
-    limits = Limits.from_settings(e_max_mm=0.12)  # the seed's, the conservative profile's path jerk
+    limits = replace(LIMITS, e_max_mm=0.12)  # the seed's, the conservative profile's path jerk
     spent, kept, state = defaultdict(lambda: defaultdict(float)), defaultdict(list), {"method": "", "tag": ""}
     instrument(spent, kept, state)
     results = defaultdict(list)  # (pair, scenario) -> per round: (comparison, wall s, parts)
@@ -127,8 +130,8 @@ def main() -> None:
                     state["tag"] = f"{name} {sc} #{k}"
                     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
                     t0 = time.perf_counter()
-                    c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"), solver="spline" if form == "spline" else "highs",
-                                       linearization=lin, deadline_ms=dl)  # fmt: skip
+                    c = run_comparison(path, spec, models, scenario=sc, limits=limits, omegas=omegas, methods=("physics", "dt"),
+                                       loop=replace(LOOP, lp=form, linearization=lin, deadline_ms=dl))  # fmt: skip
                     results[name, sc].append((c, time.perf_counter() - t0, dict(spent[f"{state['tag']} dt"])))
     print("DT-based closed loop, butterfly, reference machine v2, the seed's settings (compute / motion by part;"
           f" times: medians over {args.repeat} rounds, each round every pair in turn)")

@@ -30,16 +30,17 @@ REPO = Path(__file__).resolve().parents[1]
 CHILD = r"""
 import hashlib, json, sys, numpy as np
 from workbench.feedrate.compare import run_comparison
-from workbench.feedrate.lp import Limits
+from dataclasses import replace
+from workbench.feedrate.settings import LIMITS
 from workbench.machine import load_machine
 from workbench.path.nurbs import butterfly
 spec = load_machine(); path = butterfly()
 models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
-limits = Limits.from_settings(e_max_mm=0.12)
+limits = replace(LIMITS, e_max_mm=0.12)
 out = {}
 for sc in ("air", "machining"):
     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
-    c = run_comparison(path, spec, models, scenario=sc, limits=limits, tolerance_mm=0.15, omegas=omegas, methods=("physics", "dt"))
+    c = run_comparison(path, spec, models, scenario=sc, limits=limits, omegas=omegas, methods=("physics", "dt"))
     for m in ("physics", "dt"):
         r = c.runs[m]
         h = hashlib.sha256(np.ascontiguousarray(r.p).tobytes() + np.ascontiguousarray(r.x_enc).tobytes()).hexdigest()

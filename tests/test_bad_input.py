@@ -6,17 +6,19 @@ their exact warning."""
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import replace
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import FIXTURES
 
 from workbench.cli import main
-from workbench.ingest import read_run, write_run
+from workbench.feedrate.settings import LIMITS
 from workbench.files import sha256_file
-
-from conftest import FIXTURES
+from workbench.ingest import read_run, write_run
 
 LOGS = FIXTURES / "logs"
 REPO = FIXTURES.parent.parent
@@ -237,7 +239,6 @@ def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(t
     E_max above the tolerance (the LP would aim past it) in the step, with nothing written."""
     from workbench.errors import FeedrateError
     from workbench.feedrate.compare import run_comparison
-    from workbench.feedrate.lp import Limits
     from workbench.machine import load_machine
     from workbench.path.shapes import square
 
@@ -257,6 +258,6 @@ def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(t
     assert len(errors) == 1 and "e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance" in errors[0] and errors[0].endswith("nothing was written")
     assert not out.exists()
     with pytest.raises(FeedrateError, match=r"^e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance"):
-        run_comparison(square(10.0), spec, models, scenario="air", limits=Limits.from_settings(e_max_mm=0.5, path_jerk_mm_s3=None), tolerance_mm=0.15)
+        run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.5, path_jerk_m_s3=math.inf))
     with pytest.raises(FeedrateError, match=r"^tolerance_mm: expected >= 0.001, found 0"):
-        run_comparison(square(10.0), spec, models, scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.0)
+        run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf, tolerance_mm=0.0))

@@ -4,10 +4,14 @@ the servo rate, and an infeasible request that ends with the machine at rest."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit, spline_basis
+from workbench.feedrate.settings import LIMITS, LOOP
 from workbench.path.shapes import Circle, line, square
 
 TS = 0.002
@@ -266,8 +270,8 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
     plans brake less late) per sample 37 / 31 mm/s, 57 / 26 µm, on B-spline coefficients 62 / 30 mm/s,
     144 / 32 µm."""
     from workbench.feedrate.closed_loop import ClosedLoop
-    from workbench.path.distance import PathDistance
     from workbench.feedrate.plant import SimulatedPlant
+    from workbench.path.distance import PathDistance
 
     path = square(10.0)
     out = {}
@@ -326,7 +330,7 @@ def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec,
 def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
     from workbench.feedrate.compare import run_comparison
 
-    c = run_comparison(square(10.0), spec, _models(spec), scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.15, bisection_steps=3)
+    c = run_comparison(square(10.0), spec, _models(spec), scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=3))
     assert list(c.metrics) == ["conservative", "physics", "dt", "oracle"]
     for m in c.metrics.values():
         for key in ("cycle_time_s", "max_contour_error_mm", "p99_contour_error_mm", "rms_contour_error_mm", "tolerance_violation_samples",
@@ -361,8 +365,6 @@ def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
         assert 0.0 <= wc["sequence_share"] <= 1.0
     # the adaptive margin holds every window of DT and oracle below the tolerance less the guard
     # (the measured spread between runs that differ in their last bits), and each run has a verdict
-    from workbench.feedrate.settings import LOOP
-
     assert c.settings["margin_guard"] == LOOP.margin_guard > 0
     for m in ("dt", "oracle"):
         assert c.metrics[m]["e_window_mm"]["max"] <= 0.15 * (1 - LOOP.margin_guard) + 1e-12, m
@@ -398,7 +400,7 @@ def test_the_margin_guard_is_checked():
     from workbench.feedrate.compare import run_comparison
 
     with pytest.raises(FeedrateError, match="margin_guard"):
-        run_comparison(square(10.0), None, {}, scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.15, margin_guard=0.9)
+        run_comparison(square(10.0), None, {}, scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, margin_guard=0.9))
 
 
 @pytest.mark.slow

@@ -565,3 +565,26 @@ def test_sec31_scan_over_lambda_and_unit_shows_the_ridge_acting_on_the_feature_s
     assert section.metrics["scan"]["reduction_pct"]["m"][1] == pytest.approx(red[1, 1])
     with pytest.raises(Exception, match="at least one ridge"):
         scan_sec31(base, ridge_lambdas=(), feature_units=("mm",))
+
+
+def test_hybrid_model_params_follow_scikit_learn_and_its_settings_travel_whole():
+    """get_params / set_params as scikit-learn's; from_settings takes the twin's settings whole; a
+    clone is unfitted and its own; an unknown parameter is refused."""
+    from dataclasses import replace
+
+    from workbench.twin.settings import TWIN
+
+    twin = replace(TWIN, n2=3, n3=12, forgetting=0.99, feature_unit="m")
+    m = HybridModel.from_settings(twin, omegas=[10.0], ts=1e-3)
+    p = m.get_params()
+    assert list(p) == ["n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit"]
+    assert (p["n2"], p["n3"], p["forgetting"], p["feature_unit"], p["internal_model_omegas"], p["ridge_lambda"]) == (3, 12, 0.99, "m", [10.0], TWIN.ridge_lambda)
+    assert HybridModel(**p).get_params() == p  # the constructor takes what get_params gives
+    assert m.set_params(n2=4) is m and m.n2 == 4
+    c = m.clone(n3=5)
+    assert c is not m and (c.n2, c.n3, m.n3) == (4, 5, 12)
+    x = np.sin(np.arange(400) * 0.05)
+    m.fit(x, x + 0.01)
+    assert set(m.__dict__) > set(HybridModel._PARAMS) and set(m.clone().__dict__) == set(HybridModel._PARAMS)  # fitted state stays behind
+    with pytest.raises(TwinError, match=r"unknown parameters \['lambda'\]"):
+        m.set_params(**{"lambda": 1.0})

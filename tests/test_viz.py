@@ -3,13 +3,16 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 import subprocess
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from workbench.feedrate.settings import LIMITS, LOOP
 from workbench.path.shapes import square
 from workbench.viz.recording import rerun_executable
 
@@ -17,12 +20,11 @@ from workbench.viz.recording import rerun_executable
 @pytest.fixture(scope="module")
 def comparison(tmp_path_factory):
     from workbench.feedrate.compare import run_comparison
-    from workbench.feedrate.lp import Limits
     from workbench.machine import load_machine
 
     spec = load_machine()
     models = {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
-    c = run_comparison(square(10.0), spec, models, scenario="air", limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), tolerance_mm=0.15, bisection_steps=2)
+    c = run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=2))
     return c
 
 

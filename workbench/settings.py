@@ -92,6 +92,15 @@ def specs(obj) -> dict[str, Spec]:
     return out
 
 
+def check_all(obj, *, error: type[Exception] = SettingError):
+    """``obj`` (a settings instance) if every field is within its declared range and choices, else
+    ``error`` for the first that is not (an instance made by :func:`dataclasses.replace` is not checked
+    when it is made: a function that takes settings whole checks them with this)."""
+    for name in specs(obj):
+        check(obj, name, getattr(obj, name), error=error)
+    return obj
+
+
 def check(obj, name: str, value, *, error: type[Exception] = SettingError):
     """``value`` if it is within setting ``name``'s declared range and choices (of the settings class
     or instance ``obj``), else ``error`` with a one-line message (``name: expected ..., found ...``)."""

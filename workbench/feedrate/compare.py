@@ -20,9 +20,9 @@ from workbench.path.distance import PathDistance
 from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
 from workbench.feedrate.plant import SimulatedPlant
-from workbench.feedrate.settings import LIMITS, LOOP, METHODS, LimitSettings, LoopSettings
-from workbench.settings import check
-from workbench.twin.settings import TWIN
+from workbench.feedrate.settings import LIMITS, LOOP, LP_SOLVER, METHODS, LimitSettings, LoopSettings
+from workbench.settings import check, check_all
+from workbench.twin.settings import TWIN, TwinSettings
 
 #: seed §3.3: DT-based cycle time against the conservative method's, and the physics-based verdict
 PAPER = {**{sc: {"dt_faster_than_conservative_pct": pct} for sc, pct in _seed.SEC33_DT_FASTER_PCT.items()}, "compute_s_machining": _seed.SEC33_COMPUTE_S_MACHINING}
@@ -169,29 +169,30 @@ def internal_model_from_data(errors: np.ndarray, ts: float, spindle_rpm: float) 
     return harmonics, sources + [f"dropped: {n}" for n in notes] + sorted(set(other))
 
 
-def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, *, ts: float, n2: int, n3: int, ridge_lambda: float, forgetting: float, omegas, lags: str, lead: int, n_w: int, feature_unit: str) -> tuple[dict, dict]:
+def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, twin: TwinSettings, *, ts: float, omegas, lags: str, lead: int) -> tuple[dict, dict]:
     """Per axis a hybrid model fitted (ridge) on a recorded cycle (``x_pred``: the servo model's
     prediction, ``x_enc``: the encoders, (N, 2) mm), the DT's pre-training (seed §3.3). With
     ``lags = "validated"`` each axis's n2 is chosen by :func:`~workbench.twin.hybrid.select_n2` on
-    that cycle (``lead``-sample predictions every ``n_w``); with ``"fixed"`` it is ``n2``.
+    that cycle (``lead``-sample predictions every ``twin.n_w``); with ``"fixed"`` it is ``twin.n2``.
+    ``twin``: the hybrid model's settings, whole (its regression's λ, f0, n3, feature unit).
     Returns ``(twins, lag_choices)`` (the choices as plain dicts for the metrics)."""
     from workbench.errors import TwinError
     from workbench.errors import FeedrateError
     from workbench.twin.hybrid import N2_CANDIDATES, HybridModel, select_n2
 
     check(LoopSettings, "twin_lags", lags, error=FeedrateError)
-    kw = {"ridge_lambda": ridge_lambda, "forgetting": forgetting, "internal_model_omegas": omegas or None, "ts": ts, "feature_unit": feature_unit}
     twins, choices = {}, {}
     for i, a in enumerate("xy"):
+        model = HybridModel.from_settings(twin, omegas=omegas, ts=ts)
         try:
-            ch = select_n2(x_pred[:, i], x_enc[:, i], n3=n3, lead=lead, n_w=n_w, candidates=N2_CANDIDATES if lags == "validated" else (n2,), **kw)
+            ch = select_n2(x_pred[:, i], x_enc[:, i], model=model, lead=lead, n_w=twin.n_w, candidates=N2_CANDIDATES if lags == "validated" else (twin.n2,))
         except TwinError as exc:  # a cycle too short to validate on (a short toolpath): the given n2, no calibration
-            choices[a] = {"n2": n2, "rule": f"fixed ({exc})"}
-            twins[a] = HybridModel(n2, n3, **kw).fit(x_pred[:, i], x_enc[:, i])
+            choices[a] = {"n2": twin.n2, "rule": f"fixed ({exc})"}
+            twins[a] = model.fit(x_pred[:, i], x_enc[:, i])
             continue
         choices[a] = {"n2": ch.n2, "rule": "one standard error" if lags == "validated" else "fixed", "lead_samples": ch.lead, "windows": ch.windows,
                       "rms_mm": {str(k): v for k, v in ch.rms_mm.items()}, "se_mm": {str(k): v for k, v in ch.se_mm.items()}, "_validation": ch}  # fmt: skip
-        twins[a] = HybridModel(ch.n2, n3, **kw).fit(x_pred[:, i], x_enc[:, i])
+        twins[a] = model.set_params(n2=ch.n2).fit(x_pred[:, i], x_enc[:, i])
     return twins, choices
 
 
@@ -229,54 +230,41 @@ def run_comparison(
     models: dict,
     *,
     scenario: str,
-    limits: Limits,
-    tolerance_mm: float,
-    n_w: int = TWIN.n_w,
-    n_tail: int = LOOP.n_tail,
-    n2: int = TWIN.n2,
-    n3: int = TWIN.n3,
-    ridge_lambda: float = TWIN.ridge_lambda,
-    forgetting: float = TWIN.forgetting,
-    feature_unit: str = TWIN.feature_unit,
+    limits: LimitSettings = LIMITS,
+    loop: LoopSettings = LOOP,
+    twin: TwinSettings = TWIN,
     omegas=None,
     methods=METHODS,
     seed: int = 0,
-    jerk_time_s: float = LIMITS.jerk_time_s,
-    bisection_steps: int = LOOP.bisection_steps,
     audit_every: bool = True,
-    margin: str = LOOP.margin,
-    margin_quantile: float = LOOP.margin_quantile,
-    margin_guard: float = LOOP.margin_guard,
-    twin_lags: str = LOOP.twin_lags,
-    contour_slack: float = LOOP.contour_slack,
-    contour_price: float = LOOP.contour_price,
-    smoothing: float = LOOP.smoothing,
-    lookahead: bool = LOOP.lookahead,
-    solver: str = LOOP.lp,
-    knot_spacing: int = LOOP.knot_spacing,
-    linearization: str = LOOP.linearization,
-    deadline_ms: float | None = LOOP.deadline_ms,
     progress=None,
 ) -> Comparison:
     """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ.
 
-    ``margin``: ``"adaptive"`` holds each window of the DT-based and oracle runs below the
-    tolerance less the recent misses of their contour prediction (``margin_quantile`` of them over
-    20 windows) and less ``margin_guard`` of the tolerance (the spread between runs that differ
+    The settings travel whole: ``limits`` (the kinematic limits, the tolerance the runs are judged
+    against, E_max), ``loop`` (the planner, the margin, the conservative bisection) and ``twin`` (the
+    hybrid model), each checked against its declared ranges here; override fields with
+    :func:`dataclasses.replace`. ``omegas``: the internal model's frequencies (rad/s), or ``"data"``:
+    found in the pre-training cycle's prediction error.
+
+    ``loop.margin``: ``"adaptive"`` holds each window of the DT-based and oracle runs below the
+    tolerance less the recent misses of their contour prediction (``loop.margin_quantile`` of them over
+    20 windows) and less ``loop.margin_guard`` of the tolerance (the spread between runs that differ
     in their last bits), starting from the misses of the twin's validation on the pre-training
     cycle (``limits.e_max_mm`` only where there are none); ``"fixed"`` keeps ``limits.e_max_mm``
-    throughout (the seed's 25 % safety factor). ``twin_lags``: see :func:`pretrained_twins`.
-    ``deadline_ms``: a real controller's deadline for each window's plan (see
+    throughout (the seed's 25 % safety factor). ``loop.twin_lags``: see :func:`pretrained_twins`.
+    ``loop.deadline_ms``: a real controller's deadline for each window's plan (see
     :class:`~workbench.feedrate.closed_loop.ClosedLoop`; None, the default: none, so that the
     comparison does not depend on the machine's speed).
     """
     from workbench.errors import FeedrateError
     from workbench.identify.tffit import filter_from_rest
 
-    check(LoopSettings, "margin", margin, error=FeedrateError)
-    check(LoopSettings, "margin_guard", margin_guard, error=FeedrateError)
-    check(LimitSettings, "tolerance_mm", tolerance_mm, error=FeedrateError)
-    deadline_ms = check_deadline(deadline_ms)  # before any run
+    for settings in (limits, loop, twin):
+        check_all(settings, error=FeedrateError)
+    deadline_ms = check_deadline(loop.deadline_ms)  # before any run
+    tolerance_mm, margin, margin_guard, lookahead, n_w, n_tail = limits.tolerance_mm, loop.margin, loop.margin_guard, loop.lookahead, twin.n_w, loop.n_tail
+    limit_settings, limits = limits, Limits.from_settings(limits)
     if np.isfinite(limits.e_max_mm) and limits.e_max_mm > tolerance_mm:
         raise FeedrateError(f"e_max_mm {limits.e_max_mm:g}: above tolerance_mm {tolerance_mm:g}; the LP's contour limit would aim past the tolerance the runs are judged against (leave it out, or inf, for the purely kinematic optimum)")
     unknown = [m for m in methods if m not in METHODS]
@@ -285,10 +273,11 @@ def run_comparison(
     say = progress or (lambda m: None)
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
-    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit,
-                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": jerk_time_s, "margin": margin,
-                    "margin_quantile": margin_quantile, "margin_guard": margin_guard, "twin_lags": twin_lags, "lp": solver, "knot_spacing": knot_spacing if solver == "spline" else None, "linearization": linearization, "smoothing": smoothing, "lookahead": lookahead, "contour_slack": contour_slack if np.isfinite(contour_slack) else "soft",
-                    "contour_price": contour_price if np.isfinite(contour_price) else "exact"}  # fmt: skip
+    solver = LP_SOLVER[loop.lp]
+    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": twin.n2, "n3": twin.n3, "ridge_lambda": twin.ridge_lambda, "forgetting": twin.forgetting, "feature_unit": twin.feature_unit,
+                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": limit_settings.jerk_time_s, "margin": margin,
+                    "margin_quantile": loop.margin_quantile, "margin_guard": margin_guard, "twin_lags": loop.twin_lags, "lp": solver, "knot_spacing": loop.knot_spacing if solver == "spline" else None, "linearization": loop.linearization, "smoothing": loop.smoothing, "lookahead": lookahead, "contour_slack": loop.contour_slack if np.isfinite(loop.contour_slack) else "soft",
+                    "contour_price": loop.contour_price if np.isfinite(loop.contour_price) else "exact"}  # fmt: skip
     cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm, **({"deadline_ms": deadline_ms} if deadline_ms is not None else {})})
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
@@ -302,30 +291,28 @@ def run_comparison(
     # the adaptive margin holds the tolerance less the guard (margin_guard: the spread between runs
     # that differ in their last bits), and its priced band ends there
     held_mm = tolerance_mm * (1.0 - margin_guard)
-    loop = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": contour_slack, "contour_price": contour_price, "priced_to_mm": held_mm if margin == "adaptive" else None, "smoothing": smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": knot_spacing, "linearization": linearization, "deadline_ms": deadline_ms}
-    twin_kw = {"ts": spec.ts, "n2": n2, "n3": n3, "ridge_lambda": ridge_lambda, "forgetting": forgetting, "feature_unit": feature_unit, "omegas": omegas, "lags": twin_lags,
-               "lead": (n_w if lookahead else 0) + n_w + n_tail, "n_w": n_w}  # fmt: skip
-    adaptive = {"tolerance_mm": held_mm if margin == "adaptive" else None, "margin_quantile": margin_quantile}
+    loop_kw = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": loop.contour_slack, "contour_price": loop.contour_price, "priced_to_mm": held_mm if margin == "adaptive" else None, "smoothing": loop.smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": loop.knot_spacing, "linearization": loop.linearization, "deadline_ms": deadline_ms}
+    twin_kw = {"ts": spec.ts, "lags": loop.twin_lags, "lead": (n_w if lookahead else 0) + n_w + n_tail}
+    adaptive = {"tolerance_mm": held_mm if margin == "adaptive" else None, "margin_quantile": loop.margin_quantile}
     n_ahead = n_w if lookahead else 0
     lead = (n_ahead, n_ahead + n_w)  # a plan's committed samples run this far after the twin's last measurement
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed), **loop).run("physics", audit_every=audit_every, progress=say))
+        phys = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed), **loop_kw).run("physics", audit_every=audit_every, progress=say))
         if "physics" in methods:
             cmp.runs["physics"] = phys
     if isinstance(omegas, str) and omegas == "data" and need_physics:  # the internal model from the pre-training cycle's error
         harmonics, sources = internal_model_from_data(phys.x_enc - phys.x_pred, spec.ts, spec.cutting.spindle_rpm)
         omegas = [h.omega for h in harmonics] or None
-        twin_kw["omegas"] = omegas
         cmp.settings["internal_model_hz"] = [h.hz for h in harmonics]
         cmp.settings["internal_model_sources"] = sources
         say("internal model from the pre-training cycle: " + ("; ".join(sources) or "no spindle harmonic found"))
     if "dt" in methods:
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
-        twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, **twin_kw)
+        twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, twin, omegas=omegas, **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
-        dt = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, calibration_misses=calib, **adaptive, **loop).run("dt", audit_every=audit_every, progress=say))
+        dt = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, calibration_misses=calib, **adaptive, **loop_kw).run("dt", audit_every=audit_every, progress=say))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         dt.extra["twin_lags"] = _public(lags)
         cmp.runs["dt"] = dt
@@ -340,11 +327,11 @@ def run_comparison(
         calib = None
         guard, tries = margin_guard, []
         while True:  # a feasible oracle (issue 37): its own guard raised until it holds (never from the DT's result)
-            twins, lags = pretrained_twins(x_true, phys.x_enc, **twin_kw)
+            twins, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, **twin_kw)
             if calib is None and margin == "adaptive" and np.isfinite(limits.e_max_mm):
                 calib = calibration_misses(path, phys, lags, lead=lead, distance=dist)
             held = {**adaptive, "tolerance_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
-            loop_o = {**loop, "priced_to_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
+            loop_o = {**loop_kw, "priced_to_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
             orc = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **held, **loop_o).run("oracle", audit_every=audit_every, progress=say))
             peak = float(orc.contour_mm.max())
             i0, i1 = _motion_span(orc.p)
@@ -366,16 +353,16 @@ def run_comparison(
         trials = []
 
         def attempt(scale):
-            r = measure(conservative_run(path, spec, models, scenario=scenario, v_max_mm_s=limits.v_max_mm_s * scale, a_max_mm_s2=limits.a_max_mm_s2 * scale, jerk_time_s=jerk_time_s, seed=seed + 2))
+            r = measure(conservative_run(path, spec, models, scenario=scenario, v_max_mm_s=limits.v_max_mm_s * scale, a_max_mm_s2=limits.a_max_mm_s2 * scale, jerk_time_s=limit_settings.jerk_time_s, seed=seed + 2))
             i0, i1 = _motion_span(r.p)
             trials.append({"scale": scale, "max_contour_error_mm": float(r.contour_mm.max()), "cycle_time_s": (i1 - i0) * spec.ts})
-            say(f"conservative: run {len(trials)} of at most {bisection_steps + 1}, scale {scale:.4f}: max contour error {1e3 * trials[-1]['max_contour_error_mm']:.0f} µm")
+            say(f"conservative: run {len(trials)} of at most {loop.bisection_steps + 1}, scale {scale:.4f}: max contour error {1e3 * trials[-1]['max_contour_error_mm']:.0f} µm")
             return r
 
         best, best_scale = attempt(1.0), 1.0
         if best.contour_mm.max() > tolerance_mm:
             lo, hi, best, best_scale = 0.0, 1.0, None, None
-            for _ in range(bisection_steps):
+            for _ in range(loop.bisection_steps):
                 mid = 0.5 * (lo + hi)
                 r = attempt(mid)
                 if r.contour_mm.max() <= tolerance_mm:

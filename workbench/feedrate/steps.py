@@ -34,7 +34,6 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     import numpy as np
 
     from workbench.feedrate.compare import run_comparison
-    from workbench.feedrate.lp import Limits
     from workbench.machine import load_machine
     from workbench.path.nurbs import ArcLengthPath, load_nurbs
 
@@ -59,14 +58,12 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     omegas = [h.omega for h in harmonics] or None
     if spindle_harmonics is None and scenario == "machining":
         omegas = "data"  # from the pre-training cycle's prediction error (run_comparison)
-    jerk_time_s = LIMITS.jerk_time_s  # the conservative profile's
-    limit_settings = replace(LIMITS, v_max_mm_s=v_max_mm_s, a_max_m_s2=a_max_m_s2, j_max_m_s3=j_max_m_s3, path_jerk_m_s3=path_jerk_m_s3, tolerance_mm=tolerance_mm, e_max_mm=e_max_mm)
-    limits = Limits.from_settings(limit_settings)
-    c = run_comparison(
-        path, spec, g, scenario=scenario, limits=limits, tolerance_mm=tolerance_mm, n_w=n_w, n_tail=n_tail, n2=n2, n3=n3, ridge_lambda=ridge_lambda,
-        forgetting=forgetting, feature_unit=feature_unit, omegas=omegas, methods=tuple(methods), seed=seed, jerk_time_s=jerk_time_s, bisection_steps=bisection_steps, margin=margin, margin_quantile=margin_quantile, margin_guard=margin_guard, twin_lags=twin_lags, smoothing=smoothing, contour_price=contour_price, lookahead=lookahead,
-        solver="spline" if lp == "spline" else "highs", knot_spacing=knot_spacing, linearization=linearization, progress=progress,
-    )  # fmt: skip
+    # the step's parameters become the settings objects, which travel whole from here
+    limits = replace(LIMITS, v_max_mm_s=v_max_mm_s, a_max_m_s2=a_max_m_s2, j_max_m_s3=j_max_m_s3, path_jerk_m_s3=path_jerk_m_s3, tolerance_mm=tolerance_mm, e_max_mm=e_max_mm)
+    loop = replace(LOOP, n_tail=n_tail, smoothing=smoothing, contour_price=contour_price, lookahead=lookahead, margin=margin, margin_quantile=margin_quantile, margin_guard=margin_guard,
+                   twin_lags=twin_lags, lp=lp, knot_spacing=knot_spacing, linearization=linearization, bisection_steps=bisection_steps)  # fmt: skip
+    twin = replace(TWIN, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, feature_unit=feature_unit)
+    c = run_comparison(path, spec, g, scenario=scenario, limits=limits, loop=loop, twin=twin, omegas=omegas, methods=tuple(methods), seed=seed, progress=progress)
     from workbench.provenance import repo_path
 
     c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": repo_path(toolpath), "length_mm": path.length_mm})

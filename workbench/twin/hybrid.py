@@ -129,6 +129,32 @@ class HybridModel:
         self.max_cond = max_cond
         self.feature_unit = feature_unit
 
+    #: the constructor's parameters, in its order (scikit-learn's get_params / set_params)
+    _PARAMS = ("n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit")
+
+    @classmethod
+    def from_settings(cls, twin: TwinSettings = TWIN, *, omegas=None, ts: float | None = None) -> HybridModel:
+        """An unfitted model with the twin's settings ``twin`` (a :class:`~workbench.twin.settings.TwinSettings`,
+        whole), the internal model at ``omegas`` (rad/s; None or empty: none) and the sample period ``ts`` (s)."""
+        return cls(twin.n2, twin.n3, ridge_lambda=twin.ridge_lambda, forgetting=twin.forgetting, internal_model_omegas=omegas or None, ts=ts, feature_unit=twin.feature_unit)
+
+    def get_params(self, deep: bool = True) -> dict:
+        """The constructor's parameters by name (scikit-learn's convention; ``deep`` is accepted and changes nothing: no sub-estimators)."""
+        return {k: getattr(self, k) for k in self._PARAMS}
+
+    def set_params(self, **params) -> HybridModel:
+        """Set constructor parameters (scikit-learn's convention); returns the model. An unknown name is a :class:`TwinError`."""
+        unknown = sorted(set(params) - set(self._PARAMS))
+        if unknown:
+            raise TwinError(f"HybridModel.set_params: unknown parameters {unknown} (parameters: {', '.join(self._PARAMS)})")
+        for k, v in params.items():
+            setattr(self, k, v)
+        return self
+
+    def clone(self, **params) -> HybridModel:
+        """A new unfitted model with this one's parameters, ``params`` replacing some (scikit-learn's ``clone`` and ``set_params``)."""
+        return type(self)(**self.get_params()).set_params(**params)
+
     @property
     def _k(self) -> float:
         """Feature units per mm."""
@@ -451,8 +477,11 @@ class LagChoice:
     predictions: np.ndarray | None = None  # (windows, lead) the chosen n2's predictions (mm)
 
 
-def select_n2(x_hat, x, *, n3: int, lead: int, n_w: int, candidates=N2_CANDIDATES, train_fraction: float = 0.5, **model_kw) -> LagChoice:
+def select_n2(x_hat, x, *, lead: int, n_w: int, candidates=N2_CANDIDATES, train_fraction: float = 0.5, model: HybridModel | None = None, **model_kw) -> LagChoice:
     """The number of past x̂ steps ``n2`` by validation on a recorded cycle (e.g. the pre-training one).
+
+    The candidates are ``model`` (an unfitted :class:`HybridModel`: its settings, whole) with each
+    ``n2`` of ``candidates``; without one, a model made of ``model_kw`` (``n3``, ``ridge_lambda``...).
 
     Each candidate is fitted (ridge) on the first ``train_fraction`` of ``x_hat``, ``x`` (mm), then
     run on-line over the rest as the closed loop runs it: every ``n_w`` samples it predicts the next
@@ -465,6 +494,8 @@ def select_n2(x_hat, x, *, n3: int, lead: int, n_w: int, candidates=N2_CANDIDATE
     one step ahead well (measured on reference machine v2: 29 µm RMS over 90 samples with n2 = 2
     against 14 µm with 6).
     """
+    template = model if model is not None else HybridModel(**model_kw)
+    n3 = template.n3
     x_hat = _as_batch(x_hat, "x_hat")
     x = _as_batch(x, "x")
     n1 = int(round(train_fraction * x_hat.size))
@@ -474,7 +505,7 @@ def select_n2(x_hat, x, *, n3: int, lead: int, n_w: int, candidates=N2_CANDIDATE
     preds: dict = {}
     starts = np.arange(n1, x_hat.size - lead + 1, n_w)
     for n2 in candidates:
-        m = HybridModel(n2, n3, **model_kw).fit(x_hat[:n1], x[:n1])
+        m = template.clone(n2=n2).fit(x_hat[:n1], x[:n1])
         preds[n2] = np.empty((starts.size, lead))
         for w, k in enumerate(starts):
             preds[n2][w] = m.predict(x_hat[k: k + lead])
