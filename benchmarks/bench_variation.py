@@ -12,10 +12,10 @@ and prints each figure's values and spread, so that the tests' tolerances come f
 spread (their comments name this record). Kernel types are set here and by hand only, never in
 the tests or CI. Figures:
 
-- ``square``: the closed-loop comparison on a 10 mm square (tests/test_feedrate_lp.py::
+- ``square``: the closed-loop comparison on a 10 mm square (tests/test_comparison.py::
   test_comparison_on_a_square_...): each method's largest RMS prediction error and cycle time;
 - ``linearization``: solves per window and cycle samples of each linearization on a line and a
-  square (test_one_solve_at_the_free_run_...);
+  square (tests/test_planner.py::test_one_solve_at_the_free_run_...);
 - ``sec31``: the §3.1 scan's reductions (%) over λ and the feature unit, and the study's own
   reduction (tests/test_paper.py::test_the_committed_metrics_match_the_cheap_parts_rerun_now).
 

@@ -254,7 +254,7 @@ class WindowPlanner:
         capped, so before a turn whose speed takes all of the acceleration it slows down early and
         passes the turn itself faster; the forward pass does not see the path's end (the guess is
         clipped there); the turns' axes' share and the change of speed together take the axes above
-        the limit (tests/test_feedrate_lp.py measures both). A guess faithful at the corners
+        the limit (tests/test_planner.py measures both). A guess faithful at the corners
         (braking along the path into each turn's speed) met the DT targets less often (17 and 18 of
         24 against 23 on ``bench_dt_targets.py``'s 24 runs, two variants, exploratory runs).
         Linearized at the previous plan's tail held at its end (a straight line beyond it:
