@@ -259,5 +259,5 @@ def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(t
     assert not out.exists()
     with pytest.raises(FeedrateError, match=r"^e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance"):
         run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.5, path_jerk_m_s3=math.inf))
-    with pytest.raises(FeedrateError, match=r"^tolerance_mm: expected >= 0.001, found 0"):
+    with pytest.raises(FeedrateError, match=r"^tolerance_mm: expected a number \(mm\) >= 0.001, found 0"):
         run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf, tolerance_mm=0.0))

@@ -155,7 +155,7 @@ def test_a_setting_out_of_range_is_refused_alike_by_the_library_the_step_and_the
     from workbench.twin.hybrid import HybridModel
 
     x = np.sin(np.arange(200) * 0.05)
-    with pytest.raises(TwinError, match=r"forgetting: expected >= 0\.5, found 0\.3"):
+    with pytest.raises(TwinError, match=r"forgetting: expected a number >= 0\.5, found 0\.3"):
         HybridModel(forgetting=0.3).fit(x, x)
     with pytest.raises(SchemaViolation, match=r">= 0\.5"):
         registry()["twin_evaluation"].params["forgetting"].check(0.3)
@@ -163,13 +163,13 @@ def test_a_setting_out_of_range_is_refused_alike_by_the_library_the_step_and_the
         check(feedrate_settings.LoopSettings, "margin", "wide")
     r = subprocess.run([sys.executable, "-m", "workbench", "identify", str(ROOT / "datasets" / "frf_x.mcap"), "--overlap", "0.99", "--out", str(tmp_path / "m.json")],
                        capture_output=True, text=True, cwd=tmp_path)  # fmt: skip
-    assert r.returncode == 2 and "--overlap: expected <= 0.95, found 0.99" in r.stderr and not (tmp_path / "m.json").exists()
+    assert r.returncode == 2 and "--overlap: expected a number <= 0.95, found 0.99" in r.stderr and not (tmp_path / "m.json").exists()
 
 
 def test_a_settings_class_refuses_a_default_outside_its_own_range():
     from workbench.settings import setting, settings
 
-    with pytest.raises(SettingError, match="k: expected <= 1"):
+    with pytest.raises(SettingError, match="k: expected a number <= 1"):
 
         @settings
         class Bad:

@@ -19,12 +19,12 @@ produces (``Input("run_log")`` takes the name of a step that produces a ``run_lo
 
 from __future__ import annotations
 
-import math
-import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
-_KIND = re.compile(r"^(int|float|str|bool)(\[(\d*)\])?$")
+from workbench.settings import Param, SchemaViolation, specs
+
+__all__ = ["TYPES", "Input", "Param", "SchemaViolation", "StepSpec", "params_from"]
 
 #: Types that steps produce and take, with what they are (for the step reference).
 TYPES: dict[str, str] = {
@@ -43,106 +43,6 @@ TYPES: dict[str, str] = {
     "log_analysis": "what the workbench makes of one foreign log (`LogAnalysis`: its inspection, spectrum and peaks, FRF and modes, servo tracking)",
     "section": "a report section (`Section`: text, tables, figures, metrics, files)",
 }
-
-
-class SchemaViolation(ValueError):
-    """A value breaks a parameter's schema; the message says what was expected and found (no place)."""
-
-
-def _describe(value: Any) -> str:
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, dict):
-        return "a table"
-    return repr(value)
-
-
-@dataclass(frozen=True)
-class Param:
-    """A step parameter: kind (see the module doc), default, unit, doc and bounds."""
-
-    kind: str
-    doc: str
-    default: Any = None
-    unit: str = ""
-    optional: bool = False
-    choices: tuple = ()
-    min: float | None = None
-    max: float | None = None
-    finite: bool = True  # False: a float may be inf (e.g. "no contour limit")
-
-    def __post_init__(self):
-        if not _KIND.match(self.kind):
-            raise TypeError(f"parameter kind {self.kind!r}: expected int, float, str, bool, with [] or [N]")
-        if self.default is not None:
-            self.check(self.default)  # a bad default is a bug in the step's declaration
-
-    @property
-    def required(self) -> bool:
-        return self.default is None and not self.optional
-
-    @property
-    def base(self) -> str:
-        return _KIND.match(self.kind).group(1)
-
-    @property
-    def length(self) -> int | None:
-        """``None`` for a single value, ``-1`` for a list of any length, N for ``[N]``."""
-        m = _KIND.match(self.kind)
-        if not m.group(2):
-            return None
-        return int(m.group(3)) if m.group(3) else -1
-
-    def expected(self) -> str:
-        names = {"int": "an integer", "float": "a number", "str": "a string", "bool": "true or false"}
-        plural = {"int": "integers", "float": "numbers", "str": "strings", "bool": "booleans"}
-        n = self.length
-        what = names[self.base] if n is None else (f"a list of {n} {plural[self.base]}" if n > 0 else f"a list of {plural[self.base]}")
-        if self.unit:
-            what += f" ({self.unit})"
-        return what
-
-    def _scalar(self, v: Any) -> Any:
-        b = self.base
-        ok = (
-            (b == "bool" and isinstance(v, bool))
-            or (b == "int" and isinstance(v, int) and not isinstance(v, bool))
-            or (b == "float" and isinstance(v, (int, float)) and not isinstance(v, bool))
-            or (b == "str" and isinstance(v, str))
-        )
-        if not ok:
-            raise SchemaViolation(f"expected {self.expected()}, found {_describe(v)}")
-        if b == "float":
-            v = float(v)
-            if math.isnan(v) or (self.finite and not math.isfinite(v)):
-                raise SchemaViolation(f"expected a finite number, found {v}")
-        if b in ("int", "float"):
-            if self.min is not None and v < self.min:
-                raise SchemaViolation(f"expected {self.expected()} >= {self.min:g}, found {v if isinstance(v, int) else format(v, 'g')}")
-            if self.max is not None and v > self.max:
-                raise SchemaViolation(f"expected {self.expected()} <= {self.max:g}, found {v if isinstance(v, int) else format(v, 'g')}")
-        if self.choices and v not in self.choices:
-            raise SchemaViolation(f"expected one of {', '.join(map(str, self.choices))}; found {_describe(v)}")
-        return v
-
-    def check(self, value: Any) -> Any:
-        """The value as the step receives it (floats as float, lists as tuples), or :class:`SchemaViolation`."""
-        n = self.length
-        if n is None:
-            return self._scalar(value)
-        if not isinstance(value, list | tuple):
-            raise SchemaViolation(f"expected {self.expected()}, found {_describe(value)}")
-        if n > 0 and len(value) != n:
-            raise SchemaViolation(f"expected {self.expected()}, found {_describe(list(value))}")
-        out = []
-        for v in value:
-            try:
-                out.append(self._scalar(v))
-            except SchemaViolation:
-                raise SchemaViolation(f"expected {self.expected()}, found {_describe(list(value))}") from None
-        return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -190,13 +90,11 @@ def params_from(settings, names=None, *, doc_prefix: str = "", docs: dict | None
     goes before each help text (e.g. ``"twin: "``); ``docs``: help texts of a step's own, by name,
     appended after the setting's; ``unset``: names whose parameter defaults to none (optional: the
     step then takes a value of its own, which its ``docs`` entry says)."""
-    from workbench.settings import specs
-
     all_specs = specs(settings)
     out = {}
     for name in names if names is not None else all_specs:
-        s = all_specs[name]
+        s = all_specs[name]  # the setting's own Param: the one schema type
         default = None if name in unset else (list(s.default) if isinstance(s.default, tuple) else s.default)
         doc = doc_prefix + s.doc + (f" ({docs[name]})" if docs and name in docs else "")
-        out[name] = Param(s.kind, doc, default=default, unit=s.unit, optional=s.optional or name in unset, choices=s.choices, min=s.min, max=s.max, finite=s.finite)
+        out[name] = replace(s, doc=doc, default=default, optional=s.optional or name in unset)
     return out
