@@ -200,10 +200,10 @@ def test_the_committed_metrics_match_the_cheap_parts_rerun_now(tmp_path):
 
 def _unequal(now, then, where="metrics") -> list[str]:
     """Differences between two metrics documents to the bit, apart from timings, places and the order
-    scan's fits of orders 7 and 8 (ill-conditioned: they differ between runs of the same code on the
-    same machine, `workbench run --help`)."""
+    scan's fits of denominator order 7 and 8 (ill-conditioned: they differ between runs of the same
+    code on the same machine, `workbench run --help`; measured: (6,7) of x, (7,7) to (8,8) of y)."""
     if isinstance(then, dict) and isinstance(now, dict):
-        if ".order_scan[" in where and then.get("na", 0) >= 7 and then.get("nb", 0) >= 7:
+        if ".order_scan[" in where and then.get("na", 0) >= 7:
             return []
         keys = [k for k in then.keys() | now.keys() if not TIMING.search(k) and k not in PLACES]
         return [d for k in sorted(keys) for d in (_unequal(now[k], then[k], f"{where}.{k}") if k in now and k in then else [f"{where}.{k}: on one side only"])]
