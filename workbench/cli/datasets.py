@@ -6,7 +6,7 @@ import sys
 
 
 def add_parsers(sub) -> None:
-    """The family's subcommands."""
+    """``datasets build`` and ``datasets check``."""
     datasets = sub.add_parser("datasets", help="the example logs of datasets/ and their catalog")
     dsub = datasets.add_subparsers(dest="datasets_command", metavar="SUBCOMMAND")
     dbuild = dsub.add_parser("build", help="regenerate the example logs and datasets/catalog.toml (deterministic)")

@@ -8,7 +8,7 @@ from workbench.cli.common import add_accel_flag, add_force_flag, add_profile_fla
 
 
 def add_parsers(sub) -> None:
-    """The family's subcommands."""
+    """``identify``."""
     from workbench.identify.settings import IDENTIFY, ORDER_SCAN
 
     ident = sub.add_parser(

@@ -11,7 +11,7 @@ from workbench.cli.foreign import convert_foreign, inspect_foreign, is_foreign, 
 
 
 def add_parsers(sub) -> None:
-    """The family's subcommands."""
+    """``inspect``, ``view`` and ``convert``."""
     from workbench.feedrate.settings import LIMITS
 
     inspect = sub.add_parser(

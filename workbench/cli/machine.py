@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def add_parsers(sub) -> None:
-    """The family's subcommands."""
+    """``machine check``."""
     machine = sub.add_parser("machine", help="inspect simulated-machine files")
     msub = machine.add_subparsers(dest="machine_command", metavar="SUBCOMMAND")
     check = msub.add_parser(

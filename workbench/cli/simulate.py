@@ -9,8 +9,13 @@ from workbench.cli.common import check_out_dir, output_args, positive_float, wri
 PART_NAMES = ("mode", "lag", "friction", "cutting", "accel_noise", "accel_bias", "clock_error", "quantization")
 
 
+def add_machine_flag(parser) -> None:
+    """``--machine FILE``: the simulated machine a test runs on."""
+    parser.add_argument("--machine", metavar="FILE", help="machine file (default: the reference machine)")
+
+
 def add_parsers(sub) -> None:
-    """The family's subcommands."""
+    """``simulate frf`` and ``simulate butterfly``."""
     from workbench.feedrate.settings import BUTTERFLY_EXAMPLE_FEED
     from workbench.machine.spec import FEED_CHIRP_DEFAULTS, FRF_DESIGNS
 
@@ -22,7 +27,7 @@ def add_parsers(sub) -> None:
         description="Simulate the swept-sine identification test ([frf_test] of the machine file) on each axis "
         "in turn, with the encoders and accelerometers as specified, and print a summary.",
     )
-    frf.add_argument("--machine", metavar="FILE", help="machine file (default: the reference machine)")
+    add_machine_flag(frf)
     frf.add_argument("--axis", action="append", metavar="AXIS", help="axis to test (repeatable; default: every axis)")
     frf.add_argument("--nominal-only", action="store_true", help="switch every non-nominal part off")
     frf.add_argument(
@@ -51,7 +56,7 @@ def add_parsers(sub) -> None:
         "(datasets/paths/butterfly_nurbs.json), run it on the simulated machine (command = desired), "
         "print a summary and optionally write the run log.",
     )
-    bfly.add_argument("--machine", metavar="FILE", help="machine file (default: the reference machine)")
+    add_machine_flag(bfly)
     bfly.add_argument("--scenario", choices=("air", "machining"), default="air", help="air cutting or machining (default air)")
     feed = BUTTERFLY_EXAMPLE_FEED  # the examples' feed (datasets/), written once
     bfly.add_argument("--v-max-mm-s", type=positive_float, default=feed["v_max_mm_s"], help=f"feed limit (default {feed['v_max_mm_s']:g} mm/s)")
