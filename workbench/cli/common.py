@@ -93,6 +93,8 @@ def add_setting_flags(parser, settings, names, *, skip_help_default: bool = Fals
         default = ",".join(f"{v:g}" for v in s.default) if is_list and s.default is not None else s.default
         shown = "" if default is None or skip_help_default else f" (default {default})"
         unit = f", {s.unit}" if s.unit else ""
+        if s.min is not None or s.max is not None:  # the range the value is checked against, said before it is refused
+            unit += ", " + (f"{s.min:g} to {s.max:g}" if s.min is not None and s.max is not None else f">= {s.min:g}" if s.min is not None else f"<= {s.max:g}")
         kw = {"default": default, "help": f"{s.doc}{unit}{shown}"}
         if is_list:
             kw["metavar"] = "A,B" if s.kind.endswith("[2]") else "A,..."

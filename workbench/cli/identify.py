@@ -27,7 +27,7 @@ def add_parsers(sub) -> None:
     ident.add_argument("--plot", choices=("svg", "png", "none"), default="svg", help="Bode figure beside the model (default svg)")
     ident.add_argument("--scan", action="store_true", help=f"also fit orders (n-1,n) and (n,n), n = 1..{ORDER_SCAN.max_order}, and print the fit error against order")
     add_setting_flags(ident, IDENTIFY, ["method", "segment_s", "overlap", "window", "min_coherence", "weighting", "encoder_resolution_mm", "static_gain"])
-    ident.add_argument("--max-gap-ms", type=float, default=IDENTIFY.max_gap_s * 1e3, help=f"longest gap allowed in either stream, ms (default {IDENTIFY.max_gap_s * 1e3:g})")
+    ident.add_argument("--max-gap-ms", type=float, metavar="MS", default=IDENTIFY.max_gap_s * 1e3, help=f"longest gap allowed in either stream, ms (default {IDENTIFY.max_gap_s * 1e3:g})")
     add_setting_flags(ident, IDENTIFY, ["clock_drift_ppm"])
     add_accel_flag(ident)
     add_force_flag(ident)

@@ -83,10 +83,18 @@ def _cmd_run(args) -> int:
 
     check_out_dir(out.resolve(), plan)
     if args.check:
-        print(f"{args.pipeline}: valid; {len(plan.steps)} steps in run order:")
+        from workbench.provenance import repo_path
+
+        def shown(v):  # a step's name, a list of them, or a file (relative to the repository)
+            if isinstance(v, tuple) and v and isinstance(v[0], str):
+                return "/".join(v)
+            return repo_path(v) if isinstance(v, Path) else v
+
+        print(f"{args.pipeline}: valid; {len(plan.steps)} steps in run order (with the parameters that differ from the step's defaults):")
         for s in plan.steps:
-            ins = ", ".join(f"{k}={'/'.join(v) if isinstance(v, tuple) and v and isinstance(v[0], str) else v}" for k, v in s.inputs.items() if v not in (None, ()))
-            print(f"  {s.name} = {s.spec.name}({ins}) -> {s.spec.produces}")
+            ins = ", ".join(f"{k}={shown(v)}" for k, v in s.inputs.items() if v not in (None, ()))
+            changed = [f"{k}={v}" for k, v in s.params.items() if k in s.spec.params and v != s.spec.params[k].default and not (isinstance(v, tuple) and list(v) == s.spec.params[k].default)]
+            print(f"  {s.name} = {s.spec.name}({ins}) -> {s.spec.produces}" + (f"; {', '.join(changed)}" if changed else ""))
         return 0
     print(f"running {args.pipeline} ({len(plan.steps)} steps) -> {out}", file=sys.stderr)
     try:

@@ -59,8 +59,8 @@ def add_parsers(sub) -> None:
     add_machine_flag(bfly)
     bfly.add_argument("--scenario", choices=("air", "machining"), default="air", help="air cutting or machining (default air)")
     feed = BUTTERFLY_EXAMPLE_FEED  # the examples' feed (datasets/), written once
-    bfly.add_argument("--v-max-mm-s", type=positive_float, default=feed["v_max_mm_s"], help=f"feed limit (default {feed['v_max_mm_s']:g} mm/s)")
-    bfly.add_argument("--a-max-m-s2", type=positive_float, default=feed["a_max_mm_s2"] / 1e3, help=f"tangential and centripetal acceleration limit (default {feed['a_max_mm_s2'] / 1e3:g} m/s2)")
+    bfly.add_argument("--v-max-mm-s", type=positive_float, metavar="V", default=feed["v_max_mm_s"], help=f"feed limit (default {feed['v_max_mm_s']:g} mm/s)")
+    bfly.add_argument("--a-max-m-s2", type=positive_float, metavar="A", default=feed["a_max_mm_s2"] / 1e3, help=f"tangential and centripetal acceleration limit (default {feed['a_max_mm_s2'] / 1e3:g} m/s2)")
     bfly.add_argument("--nominal-only", action="store_true", help="switch every non-nominal part off")
     bfly.add_argument("--seed", type=int, default=1, help="seed of the sensor noise (default 1)")
     output_args(bfly, what="write the run log to FILE (format from the suffix, or --format)", dir_=False)

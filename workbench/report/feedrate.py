@@ -335,7 +335,10 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
                       + (f"; the deadline of {d['deadline_ms']:g} ms for each window's plan cut {_windows(wc['deadline_windows'])} short" if "deadline_windows" in wc else ""))
         verdicts.append(v + ".")
     if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
-        verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it.")
+        verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it."
+                        + (" The seed planned with Eq. 16, a model that does not know the machine's structural mode, so its conservative plan was slow and its physics-based plan went over;"
+                           " with Ĝ identified from the machine's own test, as here, every method runs near the kinematic limits and the gap closes: the contest moves to tighter tolerances"
+                           " and to machines that change after they were measured (README, \"The analyst's chain: where the contest is\")." if c.settings.get("models") == "identified" else ""))
     miss_fig = _miss_figure(c) if figures == "all" else None
     blocks = [
         Text(text),

@@ -136,7 +136,10 @@ def identification_section(models, scans=(), references=(), *, title, model_file
     lines = []
     for m in models:
         src = source_name(m.source)
-        lines.append(f"- axis **{m.axis}**: `{src}` (sha256 `{next(iter(m.sha256.values()), '')[:12]}…`)" if m.sha256 else f"- axis **{m.axis}**: `{src}`")
+        if m.sha256:
+            lines.append(f"- axis **{m.axis}**: test log `{src}` (sha256 `{next(iter(m.sha256.values()), '')[:12]}…`)")
+        else:  # a test simulated within the pipeline: no file
+            lines.append(f"- axis **{m.axis}**: test log `{src}` (simulated in this run: no file)" if src != "simulation" else f"- axis **{m.axis}**: test simulated in this run (no file)")
     feed_only = all(m.design == "feed-chirp" for m in models)
     blocks.append(
         Text(
