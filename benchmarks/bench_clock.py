@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from bench_ingest import make_run  # same directory: run as `python benchmarks/bench_clock.py`
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,8 +37,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from workbench.feedrate import curvature_limited
+    from workbench.feedrate.settings import BUTTERFLY_EXAMPLE_FEED
     from workbench.ingest import read_run
-    from workbench.catalog import BUTTERFLY_FEED
     from workbench.ingest.clock import estimate_clock
     from workbench.ingest.io import from_simulated
     from workbench.machine import load_machine, simulate_run
@@ -61,7 +60,7 @@ def main() -> None:
     worst = []
     for machine in args.machines:
         spec = load_machine(REPO / "datasets" / "machines" / f"{machine}.toml")
-        prof = curvature_limited(path, ts=spec.ts, **BUTTERFLY_FEED)
+        prof = curvature_limited(path, ts=spec.ts, **BUTTERFLY_EXAMPLE_FEED)
         for scenario in ("air", "machining"):
             free, held, se = [], [], []
             t0 = time.perf_counter()
@@ -74,7 +73,7 @@ def main() -> None:
                     held.append(errors(run, estimate_clock(run, drift_ppm=fixed))[0])
             free, se = np.abs(np.array(free)), np.array(se)
             worst.append(free[:, 0].max())
-            print(f"butterfly on {machine}, {scenario} ({BUTTERFLY_FEED['v_max_mm_s']:g} mm/s), seeds 0-{args.seeds - 1}: largest error offset {free[:, 0].max():.1f} µs "
+            print(f"butterfly on {machine}, {scenario} ({BUTTERFLY_EXAMPLE_FEED['v_max_mm_s']:g} mm/s), seeds 0-{args.seeds - 1}: largest error offset {free[:, 0].max():.1f} µs "
                   f"(seed {int(np.argmax(free[:, 0]))}), drift {free[:, 1].max():.2f} ppm (median standard errors ±{np.median(se[:, 0]):.2g} µs, ±{np.median(se[:, 1]):.2g} ppm); "
                   + (f"drift fixed at the FRF tests' {fixed:.3f} ppm: offset {np.abs(held).min():.1f} to {np.abs(held).max():.1f} µs; " if held else "")
                   + f"{time.perf_counter() - t0:.0f} s")  # fmt: skip

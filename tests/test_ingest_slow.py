@@ -4,8 +4,8 @@ Their reduced versions run by default: test_ingest_roundtrip.py and test_clock.p
 import numpy as np
 import pytest
 
+from workbench.feedrate.settings import BUTTERFLY_EXAMPLE_FEED
 from workbench.ingest import from_simulated, read_run, write_run
-from workbench.catalog import BUTTERFLY_FEED
 from workbench.ingest.clock import estimate_clock
 from workbench.machine import frf_test_command, simulate_run
 
@@ -37,7 +37,7 @@ def test_butterfly_clock_over_seeds(spec, scenario):
     from workbench.feedrate import curvature_limited
     from workbench.path.nurbs import butterfly
 
-    prof = curvature_limited(butterfly(), ts=spec.ts, **BUTTERFLY_FEED)
+    prof = curvature_limited(butterfly(), ts=spec.ts, **BUTTERFLY_EXAMPLE_FEED)
     errors = []
     for scenario in (scenario,):
         for seed in range(10, 18):

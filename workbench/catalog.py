@@ -30,8 +30,6 @@ DATASETS_DIR = Path(__file__).resolve().parents[1] / "datasets"
 CATALOG = "catalog.toml"
 MAX_BYTES = 5 * 1024 * 1024
 
-#: the conservative, curvature-limited feed of the butterfly examples (declared in the feedrate settings)
-BUTTERFLY_FEED = BUTTERFLY_EXAMPLE_FEED
 TOOL = "flat end mill, 3.175 mm, 2 flutes"
 
 
@@ -128,7 +126,7 @@ def _butterfly(scenario: str) -> Callable[[], RunLog]:
         from workbench.path.nurbs import butterfly
 
         spec = load_machine()
-        prof = curvature_limited(butterfly(), ts=spec.ts, **BUTTERFLY_FEED)
+        prof = curvature_limited(butterfly(), ts=spec.ts, **BUTTERFLY_EXAMPLE_FEED)
         sim = simulate_run(spec, prof.x_d, scenario=scenario, seed=1 if scenario == "air" else 2)
         return from_simulated(
             sim,
@@ -138,9 +136,9 @@ def _butterfly(scenario: str) -> Callable[[], RunLog]:
             tolerance_mm=LIMITS.tolerance_mm,
             description=(
                 f"butterfly toolpath, {'air cutting' if scenario == 'air' else 'machining'}, curvature-limited trapezoidal feed "
-                f"(V {BUTTERFLY_FEED['v_max_mm_s']:g} mm/s, A {BUTTERFLY_FEED['a_max_mm_s2'] / 1e3:g} m/s2); command = desired (no pre-compensation)"
+                f"(V {BUTTERFLY_EXAMPLE_FEED['v_max_mm_s']:g} mm/s, A {BUTTERFLY_EXAMPLE_FEED['a_max_mm_s2'] / 1e3:g} m/s2); command = desired (no pre-compensation)"
             ),
-            extra={"feed_" + k: repr(v) for k, v in BUTTERFLY_FEED.items()},
+            extra={"feed_" + k: repr(v) for k, v in BUTTERFLY_EXAMPLE_FEED.items()},
         )
 
     return make

@@ -9,6 +9,7 @@ bisection until the measured contour error meets the tolerance. :func:`run_metri
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 
@@ -326,10 +327,12 @@ def run_comparison(
         x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
         calib = None
         guard, tries = margin_guard, []
+        # the pre-training does not depend on the guard: done once, each try starts from a copy (a run updates its twins)
+        twins_pretrained, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, **twin_kw)
+        if margin == "adaptive" and np.isfinite(limits.e_max_mm):
+            calib = calibration_misses(path, phys, lags, lead=lead, distance=dist)
         while True:  # a feasible oracle (issue 37): its own guard raised until it holds (never from the DT's result)
-            twins, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, **twin_kw)
-            if calib is None and margin == "adaptive" and np.isfinite(limits.e_max_mm):
-                calib = calibration_misses(path, phys, lags, lead=lead, distance=dist)
+            twins = copy.deepcopy(twins_pretrained)
             held = {**adaptive, "tolerance_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
             loop_o = {**loop_kw, "priced_to_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
             orc = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **held, **loop_o).run("oracle", audit_every=audit_every, progress=say))
