@@ -156,8 +156,10 @@ class ClosedLoop:
         # times); the arrays they evaluate have up to n_ahead + n_h + 3 points, the look-ahead's
         # grid of the path's turns (4 n_h + 1, longer) is not kept
         self.path = path = KeptPath(path, max_size=self.n_ahead + self.n_h + 3)
-        self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models)
+        self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models, length_mm=self.L)
         self.twins = twins
+        for twin in (twins or {}).values():  # a run of its own (a twin's feed harmonics: the time from 0, the spindle's angle not known)
+            twin.start_run()
         self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_tail=n_tail, n_rest=self.n_rest, n_relin=n_relin, solver=solver, knot_spacing=knot_spacing, linearization=linearization,
                                      aim_below=aim_below, contour_slack=contour_slack, smoothing=smoothing, contour_price=contour_price, priced_to_mm=priced_to_mm)  # fmt: skip
         self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=margin_windows, quantile=margin_quantile, calibration=calibration_misses)
@@ -204,7 +206,9 @@ class ClosedLoop:
             solves_before, sequence_before, cut_before = len(solve_ms), planner.sequence_windows, planner.deadline_windows
             planner.deadline = None if self.deadline_ms is None else t0 + self.deadline_ms / 1e3
             x_queued = self.path.f(queued) if self.n_ahead else None
-            maps = servo.maps(x_queued) if np.isfinite(self.limits.e_max_mm) else None
+            # the p before the horizon: the last sample run and the queued window (look-ahead), else the last planned
+            p_known = np.concatenate([exec_hist[2:], queued]) if self.n_ahead else p_hist[2:]
+            maps = servo.maps(x_queued, p_known) if np.isfinite(self.limits.e_max_mm) else None
             if abort:  # the contour limit cannot be met: brake to rest along the last plan
                 plan = planner.monotone(planner.tail(plan, p_hist), p_hist)
             else:
@@ -239,7 +243,7 @@ class ClosedLoop:
             enc = self.plant.step({"x": xc_w[:, 0], "y": xc_w[:, 1]})
             xe_w = np.column_stack([enc["x"], enc["y"]])
             t1 = time.perf_counter()
-            xp_w = servo.learn(xp_w, xe_w)
+            xp_w = servo.learn(xp_w, xe_w, np.concatenate([exec_hist[2:], p_win]))
             if self.distance is not None and (j > 0 or not self.n_ahead):  # with the look-ahead, window 0 runs the rest it started at
                 margin.record(self.distance(xe_w) - pred_win)
             if margin.adaptive:

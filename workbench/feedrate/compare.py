@@ -170,12 +170,13 @@ def internal_model_from_data(errors: np.ndarray, ts: float, spindle_rpm: float) 
     return harmonics, sources + [f"dropped: {n}" for n in notes] + sorted(set(other))
 
 
-def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, twin: TwinSettings, *, ts: float, omegas, lags: str, lead: int) -> tuple[dict, dict]:
+def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, twin: TwinSettings, *, ts: float, omegas, lags: str, lead: int, feed_mm_s=None) -> tuple[dict, dict]:
     """Per axis a hybrid model fitted (ridge) on a recorded cycle (``x_pred``: the servo model's
     prediction, ``x_enc``: the encoders, (N, 2) mm), the DT's pre-training (seed §3.3). With
     ``lags = "validated"`` each axis's n2 is chosen by :func:`~workbench.twin.hybrid.select_n2` on
     that cycle (``lead``-sample predictions every ``twin.n_w``); with ``"fixed"`` it is ``twin.n2``.
-    ``twin``: the hybrid model's settings, whole (its regression's λ, f0, n3, feature unit).
+    ``twin``: the hybrid model's settings, whole (its regression's λ, f0, n3, feature unit, feed
+    harmonics: then ``feed_mm_s``, the cycle's path speed (N,) mm/s, is needed).
     Returns ``(twins, lag_choices)`` (the choices as plain dicts for the metrics)."""
     from workbench.errors import TwinError
     from workbench.errors import FeedrateError
@@ -186,14 +187,14 @@ def pretrained_twins(x_pred: np.ndarray, x_enc: np.ndarray, twin: TwinSettings, 
     for i, a in enumerate("xy"):
         model = HybridModel.from_settings(twin, omegas=omegas, ts=ts)
         try:
-            ch = select_n2(x_pred[:, i], x_enc[:, i], model=model, lead=lead, n_w=twin.n_w, candidates=N2_CANDIDATES if lags == "validated" else (twin.n2,))
+            ch = select_n2(x_pred[:, i], x_enc[:, i], model=model, lead=lead, n_w=twin.n_w, candidates=N2_CANDIDATES if lags == "validated" else (twin.n2,), feed_mm_s=feed_mm_s)
         except TwinError as exc:  # a cycle too short to validate on (a short toolpath): the given n2, no calibration
             choices[a] = {"n2": twin.n2, "rule": f"fixed ({exc})"}
-            twins[a] = model.fit(x_pred[:, i], x_enc[:, i])
+            twins[a] = model.fit(x_pred[:, i], x_enc[:, i], feed_mm_s)
             continue
         choices[a] = {"n2": ch.n2, "rule": "one standard error" if lags == "validated" else "fixed", "lead_samples": ch.lead, "windows": ch.windows,
                       "rms_mm": {str(k): v for k, v in ch.rms_mm.items()}, "se_mm": {str(k): v for k, v in ch.se_mm.items()}, "_validation": ch}  # fmt: skip
-        twins[a] = model.set_params(n2=ch.n2).fit(x_pred[:, i], x_enc[:, i])
+        twins[a] = model.set_params(n2=ch.n2).fit(x_pred[:, i], x_enc[:, i], feed_mm_s)
     return twins, choices
 
 
@@ -275,7 +276,7 @@ def run_comparison(
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     solver = LP_SOLVER[loop.lp]
-    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": twin.n2, "n3": twin.n3, "ridge_lambda": twin.ridge_lambda, "forgetting": twin.forgetting, "feature_unit": twin.feature_unit,
+    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": twin.n2, "n3": twin.n3, "ridge_lambda": twin.ridge_lambda, "forgetting": twin.forgetting, "feature_unit": twin.feature_unit, "feed_harmonics": twin.feed_harmonics,
                     "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": limit_settings.jerk_time_s, "margin": margin,
                     "margin_quantile": loop.margin_quantile, "margin_guard": margin_guard, "twin_lags": loop.twin_lags, "lp": solver, "knot_spacing": loop.knot_spacing if solver == "spline" else None, "linearization": loop.linearization, "smoothing": loop.smoothing, "lookahead": lookahead, "contour_slack": loop.contour_slack if np.isfinite(loop.contour_slack) else "soft",
                     "contour_price": loop.contour_price if np.isfinite(loop.contour_price) else "exact"}  # fmt: skip
@@ -311,7 +312,7 @@ def run_comparison(
         say("internal model from the pre-training cycle: " + ("; ".join(sources) or "no spindle harmonic found"))
     if "dt" in methods:
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
-        twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, twin, omegas=omegas, **twin_kw)
+        twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys.feed_mm_s(path.length_mm, spec.ts), **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
         dt = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, calibration_misses=calib, **adaptive, **loop_kw).run("dt", audit_every=audit_every, progress=say))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
@@ -328,7 +329,7 @@ def run_comparison(
         calib = None
         guard, tries = margin_guard, []
         # the pre-training does not depend on the guard: done once, each try starts from a copy (a run updates its twins)
-        twins_pretrained, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, **twin_kw)
+        twins_pretrained, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys.feed_mm_s(path.length_mm, spec.ts), **twin_kw)
         if margin == "adaptive" and np.isfinite(limits.e_max_mm):
             calib = calibration_misses(path, phys, lags, lead=lead, distance=dist)
         while True:  # a feasible oracle (issue 37): its own guard raised until it holds (never from the DT's result)

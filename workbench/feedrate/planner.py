@@ -406,7 +406,7 @@ class WindowPlanner:
             fp = self.path.df(p)
         x = x[self.S_idx]
         th = np.arctan2(fp[:, 1], fp[:, 0])[self.S_idx]
-        eps = [x[:, i] - (maps[a][0] @ x[: self.n_h, i] + maps[a][1]) for i, a in enumerate(("x", "y"))]
+        eps = [x[:, i] - (maps[a][0] @ x[: self.n_h, i] + maps[a][1] + (maps[a][2] @ p if maps[a][2] is not None else 0.0)) for i, a in enumerate(("x", "y"))]
         return np.abs(-np.sin(th) * eps[0] + np.cos(th) * eps[1])
 
     def window_data(self, p_hist, p_e, maps) -> WindowData:
@@ -420,9 +420,10 @@ class WindowPlanner:
             s, c = np.sin(th), np.cos(th)
             rows = []
             for i, ax in enumerate(("x", "y")):
-                T, T0 = maps[ax]
+                T, T0, Tp = maps[ax]
                 IT = self.S - T
-                rows.append((IT * fp[:, i][None, :], IT @ a[:, i] - T0))  # ε̃ = (S - T)(a + F p) - T0
+                M = IT * fp[:, i][None, :]
+                rows.append((M if Tp is None else M - Tp, IT @ a[:, i] - T0))  # ε̃ = (S - T)(a + F p) - T0 (- Tp p: a twin's feed harmonics)
             C = -s[:, None] * rows[0][0] + c[:, None] * rows[1][0]
             d = -s * rows[0][1] + c * rows[1][1]
         return WindowData(p_hist=p_hist, x_hist=x_hist, fp=fp, a=a, C=C, d=d, e_max_mm=None if self.e_window is None else self.e_window * self.keep, e_band_mm=self.e_band * self.keep)

@@ -6,7 +6,14 @@ past prediction errors ``e = x - x̂`` by a linear model ``x̃(t) = ψ_t W`` wit
     ψ_t = [1, x̂(t-n2) … x̂(t), e(t-n3) … e(t-1), ẽ(t-n3) … ẽ(t-1)]      (seed Eq. 2)
 
 where ``ẽ = L e`` is the error filtered by the internal model (:mod:`workbench.twin.internal_model`;
-that block is absent without one). ``W`` and its covariance ``P`` are initialized by ridge
+that block is absent without one). With ``feed_harmonics`` (issue 37) the row also holds, per
+internal-model frequency ωi, ``(F(t) / 30) sin(ωi t)`` and ``(F(t) / 30) cos(ωi t)``: F the path
+speed (mm/s, the plan's), t the time since the run started. A cutting force's harmonics grow with
+the chip, that is with the feed (the machine file's ``periodic (F / 30) Σ a_k sin(k Ω t + φ_k)``
+is that model), so their weights are the harmonics' amplitudes at 30 mm/s; the internal model's ẽ
+lags only extrapolate the harmonic at the amplitude of the past, which the feedrate LP cannot trade
+feed for. The spindle's angle at a run's start is not known, so :meth:`HybridModel.start_run` sets
+t to 0 and forgets those weights (their covariance back to the ridge prior). ``W`` and its covariance ``P`` are initialized by ridge
 regression (λ) on a first batch (:meth:`HybridModel.fit`, Eq. 4) and updated sample by sample by
 recursive least squares with forgetting factor f0 (:meth:`HybridModel.partial_fit`, Eq. 5).
 :meth:`HybridModel.predict` predicts the next batch with the weights of the last update; lagged
@@ -101,6 +108,9 @@ class HybridModel:
         either way). The regression is not scale-free: λ, the bias column "1" and P's initial size
         weigh the position features differently in each unit; the seed's SI implementation
         regressed in metres.
+    feed_harmonics : feed-proportional harmonic features at the internal model's frequencies (see
+        the module doc; needs them). Then :meth:`fit`, :meth:`partial_fit` and :meth:`predict` take
+        the batch's path speed ``feed_mm_s`` and :meth:`feed_map` gives its part of the prediction.
     """
 
     #: mm per unit of the regression's features
@@ -118,6 +128,7 @@ class HybridModel:
         max_trace: float = 1e8,
         max_cond: float = 1e15,
         feature_unit: str = TWIN.feature_unit,
+        feed_harmonics: bool = TWIN.feed_harmonics,
     ):
         self.n2 = n2
         self.n3 = n3
@@ -128,15 +139,21 @@ class HybridModel:
         self.max_trace = max_trace
         self.max_cond = max_cond
         self.feature_unit = feature_unit
+        self.feed_harmonics = feed_harmonics
+
+    #: the path speed the feed-proportional harmonic features are scaled by (mm/s): their weights are
+    #: the harmonics' amplitudes at this feed, the machine file's convention
+    FEED_SCALE_MM_S = 30.0
 
     #: the constructor's parameters, in its order (scikit-learn's get_params / set_params)
-    _PARAMS = ("n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit")
+    _PARAMS = ("n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit", "feed_harmonics")
 
     @classmethod
     def from_settings(cls, twin: TwinSettings = TWIN, *, omegas=None, ts: float | None = None) -> HybridModel:
         """An unfitted model with the twin's settings ``twin`` (a :class:`~workbench.twin.settings.TwinSettings`,
         whole), the internal model at ``omegas`` (rad/s; None or empty: none) and the sample period ``ts`` (s)."""
-        return cls(twin.n2, twin.n3, ridge_lambda=twin.ridge_lambda, forgetting=twin.forgetting, internal_model_omegas=omegas or None, ts=ts, feature_unit=twin.feature_unit)
+        return cls(twin.n2, twin.n3, ridge_lambda=twin.ridge_lambda, forgetting=twin.forgetting, internal_model_omegas=omegas or None, ts=ts, feature_unit=twin.feature_unit,
+                   feed_harmonics=twin.feed_harmonics and bool(omegas))
 
     def get_params(self, deep: bool = True) -> dict:
         """The constructor's parameters by name (scikit-learn's convention; ``deep`` is accepted and changes nothing: no sub-estimators)."""
@@ -166,25 +183,71 @@ class HybridModel:
             raise TwinError(f"n2 and n3: expected integers, found n2={self.n2!r}, n3={self.n3!r}")
         for name in ("n2", "n3", "ridge_lambda", "forgetting", "feature_unit"):  # the ranges of TwinSettings
             check(TwinSettings, name, getattr(self, name), error=TwinError)
+        if not isinstance(self.feed_harmonics, (bool, np.bool_)):
+            raise TwinError(f"feed_harmonics: expected true or false, found {self.feed_harmonics!r}")
         if self.internal_model_omegas is None or len(np.atleast_1d(self.internal_model_omegas)) == 0:
+            if self.feed_harmonics:
+                raise TwinError("feed_harmonics: needs the internal model's frequencies (internal_model_omegas), the harmonics it scales by the feed")
             return None
         if self.ts is None:
             raise TwinError("an internal model needs ts (the sample period, s)")
         return InternalModel.design(self.internal_model_omegas, self.ts)
 
     @property
+    def _n_im(self) -> int:
+        """The internal model's frequencies (0: none)."""
+        return 0 if self.internal_model_omegas is None else len(np.atleast_1d(self.internal_model_omegas))
+
+    @property
     def n_features(self) -> int:
-        with_im = self.internal_model_omegas is not None and len(np.atleast_1d(self.internal_model_omegas)) > 0
-        return 1 + (self.n2 + 1) + self.n3 * (2 if with_im else 1)
+        n_im = self._n_im
+        return 1 + (self.n2 + 1) + self.n3 * (2 if n_im else 1) + (2 * n_im if self.feed_harmonics else 0)
+
+    @property
+    def _n_feed(self) -> int:
+        """The feed-proportional harmonic features (the last of a row; 0 without them)."""
+        return 2 * self._n_im if self.feed_harmonics else 0
+
+    def _feed_basis(self, n: int) -> np.ndarray:
+        """(n, 2 H) ``[sin ωi t, cos ωi t]`` over the next ``n`` samples from the run's time ``t_``."""
+        t = (self.t_ + np.arange(n)) * self.ts
+        wt = np.outer(t, np.atleast_1d(np.asarray(self.internal_model_omegas, dtype=float)))
+        return np.concatenate([np.sin(wt), np.cos(wt)], axis=1)
+
+    def _feed_batch(self, feed_mm_s, n: int, where: str) -> np.ndarray | None:
+        """The batch's path speed checked (None without feed harmonics, where it is ignored)."""
+        if not self.feed_harmonics:
+            return None
+        if feed_mm_s is None:
+            raise TwinError(f"{where}: this model has feed_harmonics: give the batch's path speed feed_mm_s (mm/s)")
+        f = _as_batch(feed_mm_s, "feed_mm_s")
+        if f.size != n or not np.isfinite(f).all():
+            raise TwinError(f"{where}: feed_mm_s: expected {n} finite path speeds (mm/s), found {f.size}" + ("" if f.size != n else " with non-finite ones"))
+        return f
+
+    def start_run(self) -> HybridModel:
+        """A new run starts (the closed loop's): the time of the feed harmonics back to 0 and their
+        weights forgotten (the spindle's angle at the start is not known: their covariance back to
+        the ridge prior, uncorrelated with the rest). Nothing to do without feed harmonics."""
+        self._require_fitted()
+        self.t_ = 0
+        h = self._n_feed
+        if h:
+            self.W_[-h:] = 0.0
+            self.P_[-h:, :] = 0.0
+            self.P_[:, -h:] = 0.0
+            self.P_[-h:, -h:] = np.eye(h) / self.ridge_lambda
+        return self
 
     def _require_fitted(self) -> None:
         if not hasattr(self, "W_"):
             raise TwinError("this HybridModel is not fitted yet: call fit(x_hat, x) on a first batch before predict or partial_fit")
 
-    def _features(self, x_hat: np.ndarray, e: np.ndarray, et: np.ndarray) -> np.ndarray:
+    def _features(self, x_hat: np.ndarray, e: np.ndarray, et: np.ndarray, feed=None) -> np.ndarray:
         """Rows ψ for a batch whose errors ``e`` (and ``et`` = L e) are known; uses the history.
 
-        Row ``k`` is ``[1, X[k .. k+n2], E[k .. k+n3-1], Ẽ[k .. k+n3-1]]`` over the history and the
+        Row ``k`` is ``[1, X[k .. k+n2], E[k .. k+n3-1], Ẽ[k .. k+n3-1]]`` (then, with feed
+        harmonics, ``F[k] / 30 [sin ωi t_k, cos ωi t_k]``) over the history and the
         batch laid end to end; gathered by index into one preallocated array (per batch of 30,
         a third of the time of sliding windows and a stack)."""
         n = x_hat.size
@@ -195,8 +258,11 @@ class HybridModel:
         out[:, 1 : n2 + 2] = np.concatenate([self.xhat_hist_, x_hat])[rows + np.arange(n2 + 1)]
         lag = rows + np.arange(n3)
         out[:, n2 + 2 : n2 + 2 + n3] = np.concatenate([self.e_hist_, e])[lag]
+        h = self._n_feed
         if self.im_ is not None:
-            out[:, n2 + 2 + n3 :] = np.concatenate([self.et_hist_, et])[lag]
+            out[:, n2 + 2 + n3 : out.shape[1] - h] = np.concatenate([self.et_hist_, et])[lag]
+        if h:
+            out[:, -h:] = (feed / self.FEED_SCALE_MM_S)[:, None] * self._feed_basis(n)
         return out
 
     def _advance(self, x_hat: np.ndarray, e: np.ndarray, filtered=None) -> np.ndarray:
@@ -218,13 +284,16 @@ class HybridModel:
         self.health_.append(Health(batch, samples, tr, cond, rms, reset))
 
     # ------------------------------------------------------------------ estimator API
-    def fit(self, x_hat, x) -> HybridModel:
-        """Ridge initialization (Eq. 4) on a first batch: ``x_hat`` physics prediction, ``x`` measured (mm)."""
+    def fit(self, x_hat, x, feed_mm_s=None) -> HybridModel:
+        """Ridge initialization (Eq. 4) on a first batch: ``x_hat`` physics prediction, ``x`` measured
+        (mm); ``feed_mm_s`` the path speed (mm/s, with feed harmonics only). The run's time starts at it."""
         self.im_ = self._check_params()
         x_hat = _as_batch(x_hat, "x_hat")
         x = _as_batch(x, "x")
         if x.size != x_hat.size:
             raise TwinError(f"x_hat and x: expected the same length, found {x_hat.size} and {x.size}")
+        feed = self._feed_batch(feed_mm_s, x.size, "fit")
+        self.t_ = 0
         if not (np.isfinite(x_hat).all() and np.isfinite(x).all()):
             raise TwinError("fit: the first batch has non-finite samples (NaN or inf); initialize on clean data")
         x_hat, x = x_hat * self._k, x * self._k
@@ -235,7 +304,7 @@ class HybridModel:
         self.zi_ = np.zeros(self.im_.order) if self.im_ is not None else np.zeros(0)
         e = x - x_hat
         et = self.im_.filter(e, self.zi_)[0] if self.im_ is not None else np.zeros(0)
-        Psi = self._features(x_hat, e, et)
+        Psi = self._features(x_hat, e, et, feed)
         G = self.ridge_lambda * np.eye(d) + Psi.T @ Psi
         self.P_ = np.linalg.inv(G)
         self.P_ = 0.5 * (self.P_ + self.P_.T)
@@ -245,11 +314,13 @@ class HybridModel:
         self.resets_: list[Health] = []
         self.n_updates_ = 0
         self._advance(x_hat, e)
+        self.t_ = x.size
         self._health(0, x.size, x - Psi @ self.W_, None)
         return self
 
-    def partial_fit(self, x_hat, x) -> HybridModel:
-        """RLS update (Eq. 5) over a measured batch (``x`` may hold NaN: those samples are not learned)."""
+    def partial_fit(self, x_hat, x, feed_mm_s=None) -> HybridModel:
+        """RLS update (Eq. 5) over a measured batch (``x`` may hold NaN: those samples are not learned;
+        ``feed_mm_s``: the path speed, mm/s, with feed harmonics only)."""
         self._require_fitted()
         x_hat = _as_batch(x_hat, "x_hat")
         x = _as_batch(x, "x")
@@ -257,17 +328,18 @@ class HybridModel:
             raise TwinError(f"x_hat and x: expected the same length, found {x_hat.size} and {x.size}")
         if not np.isfinite(x_hat).all():
             raise TwinError("partial_fit: x_hat (the physics prediction) has non-finite samples")
+        feed = self._feed_batch(feed_mm_s, x.size, "partial_fit")
         batch = len(self.health_)
         reasons = []
         good = np.isfinite(x)
         if not good.all():
-            x = np.where(good, x, self.predict(x_hat))  # Eq. 6 for what was not measured
+            x = np.where(good, x, self.predict(x_hat, feed))  # Eq. 6 for what was not measured
             reasons.append(f"{int((~good).sum())} non-finite measurements not learned from (first at sample {int(np.argmin(good))})")
         x_hat, x = x_hat * self._k, x * self._k
         e = x - x_hat
         filtered = self.im_.filter(e, self.zi_) if self.im_ is not None else None
         et = filtered[0] if filtered is not None else np.zeros(0)
-        Psi = self._features(x_hat, e, et)
+        Psi = self._features(x_hat, e, et, feed)
         W0 = self.W_.copy()
         W, P, f0 = self.W_, self.P_, self.forgetting
         innov = np.empty(int(good.sum()))
@@ -285,6 +357,7 @@ class HybridModel:
         self.W_, self.P_ = W, P
         self.n_updates_ += int(good.sum())
         self._advance(x_hat, e, filtered)
+        self.t_ += x.size
         self._health(batch, int(good.sum()), innov, "; ".join(reasons) or None, cond=None if reasons else cond)
         if reasons:
             self.resets_.append(self.health_[-1])
@@ -363,9 +436,18 @@ class HybridModel:
         return W, P, innov
 
     def _weight_blocks(self):
-        """``W_`` split as the features are: bias, x̂ lags, e lags, ẽ lags (empty without internal model)."""
+        """``W_`` split as the features are: bias, x̂ lags, e lags, ẽ lags (empty without internal
+        model); the feed harmonics' weights are ``W_[-_n_feed:]`` (:meth:`_feed_gain`)."""
         n2, n3, W = self.n2, self.n3, self.W_
-        return W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3], W[n2 + 2 + n3:]
+        return W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3], W[n2 + 2 + n3: W.size - self._n_feed]
+
+    def _feed_gain(self, n: int) -> np.ndarray | None:
+        """(n,) the feed harmonics' part of the drive per mm/s of path speed over the next ``n``
+        samples (feature units; None without them)."""
+        h = self._n_feed
+        if not h:
+            return None
+        return self._feed_basis(n) @ self.W_[-h:] / self.FEED_SCALE_MM_S
 
     def _filter(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The prediction recursion (Eqs. 2 and 6) as one rational filter of the current weights.
@@ -387,7 +469,7 @@ class HybridModel:
         a[: two.size] -= two
         return wx[::-1], den, a
 
-    def _drive(self, x_hat: np.ndarray) -> np.ndarray:
+    def _drive(self, x_hat: np.ndarray, feed=None) -> np.ndarray:
         """``u`` of :meth:`_filter` for a batch ``x_hat`` (feature units): bias, x̂ lags and ``-x̂``, the
         e and ẽ lags of the history, and the internal model's response to its state (the batch's e
         not included: the filter adds it)."""
@@ -402,19 +484,23 @@ class HybridModel:
         if self.im_ is not None:
             et_free = self.im_.filter(np.zeros(n), self.zi_)[0]  # L's response to its state alone
             u += lags(np.concatenate([self.et_hist_, et_free]), wt)
+        if feed is not None:
+            u += self._feed_gain(n) * feed
         return u
 
-    def predict(self, x_hat) -> np.ndarray:
-        """x̃ for the next batch (after the last fit/partial_fit) from its physics prediction ``x_hat`` (mm)."""
+    def predict(self, x_hat, feed_mm_s=None) -> np.ndarray:
+        """x̃ for the next batch (after the last fit/partial_fit) from its physics prediction ``x_hat``
+        (mm) and, with feed harmonics, its path speed ``feed_mm_s`` (mm/s)."""
         from scipy.signal import lfilter
 
         self._require_fitted()
         x_hat = _as_batch(x_hat, "x_hat")
         if not np.isfinite(x_hat).all():
             raise TwinError("predict: x_hat (the physics prediction) has non-finite samples")
+        feed = self._feed_batch(feed_mm_s, x_hat.size, "predict")
         x_hat = x_hat * self._k
         _, den, a = self._filter()
-        return (x_hat + lfilter(den, a, self._drive(x_hat))) / self._k
+        return (x_hat + lfilter(den, a, self._drive(x_hat, feed))) / self._k
 
     def affine_map(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``(A, c)`` with ``predict(x_hat) == A @ x_hat + c`` for every batch ``x_hat`` of length ``n``:
@@ -433,6 +519,22 @@ class HybridModel:
         c = lfilter(den, a, self._drive(np.zeros(n)))
         return _lower_toeplitz(h), c / self._k  # A is unit-free; the constant back in mm
 
+    def feed_map(self, n: int) -> np.ndarray | None:
+        """``B`` (n, n) with ``predict(x_hat, feed) == A @ x_hat + B @ feed + c`` over the next ``n``
+        samples (:meth:`affine_map`'s A and c; mm per mm/s), the feed harmonics' part: the
+        recursion's impulse response (lower-triangular Toeplitz) times each sample's gain. None
+        without feed harmonics."""
+        from scipy.signal import lfilter
+
+        self._require_fitted()
+        g = self._feed_gain(n)
+        if g is None:
+            return None
+        _, den, a = self._filter()
+        impulse = np.zeros(n)
+        impulse[0] = 1.0
+        return _lower_toeplitz(lfilter(den, a, impulse)) * g[None, :] / self._k
+
 
 def window_map(model: HybridModel, Pi: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(T, T0)`` with ``x̃ = T x_d + T0`` over a window whose physics prediction is ``x̂ = Π x_d + b`` (seed Eq. 9).
@@ -444,9 +546,14 @@ def window_map(model: HybridModel, Pi: np.ndarray, b: np.ndarray) -> tuple[np.nd
     return A @ Pi, A @ b + c
 
 
-def streamed_predictions(model: HybridModel, x_hat, x, n_w: int) -> np.ndarray:
+def _window(feed, sl):
+    return None if feed is None else feed[sl]
+
+
+def streamed_predictions(model: HybridModel, x_hat, x, n_w: int, feed_mm_s=None) -> np.ndarray:
     """Run a fitted ``model`` on-line over ``x_hat``, ``x`` window by window (n_w samples): predict
-    the window with the weights so far, then learn from its measurements. Returns x̃ (same length)."""
+    the window with the weights so far, then learn from its measurements. Returns x̃ (same length).
+    ``feed_mm_s``: the path speed (mm/s), for a model with feed harmonics."""
     x_hat = _as_batch(x_hat, "x_hat")
     x = _as_batch(x, "x")
     if n_w < 1:
@@ -454,8 +561,8 @@ def streamed_predictions(model: HybridModel, x_hat, x, n_w: int) -> np.ndarray:
     out = np.empty_like(x_hat)
     for j in range(0, x_hat.size, n_w):
         sl = slice(j, j + n_w)
-        out[sl] = model.predict(x_hat[sl])
-        model.partial_fit(x_hat[sl], x[sl])
+        out[sl] = model.predict(x_hat[sl], _window(feed_mm_s, sl))
+        model.partial_fit(x_hat[sl], x[sl], _window(feed_mm_s, sl))
     return out
 
 
@@ -477,11 +584,12 @@ class LagChoice:
     predictions: np.ndarray | None = None  # (windows, lead) the chosen n2's predictions (mm)
 
 
-def select_n2(x_hat, x, *, lead: int, n_w: int, candidates=N2_CANDIDATES, train_fraction: float = 0.5, model: HybridModel | None = None, **model_kw) -> LagChoice:
+def select_n2(x_hat, x, *, lead: int, n_w: int, candidates=N2_CANDIDATES, train_fraction: float = 0.5, model: HybridModel | None = None, feed_mm_s=None, **model_kw) -> LagChoice:
     """The number of past x̂ steps ``n2`` by validation on a recorded cycle (e.g. the pre-training one).
 
     The candidates are ``model`` (an unfitted :class:`HybridModel`: its settings, whole) with each
     ``n2`` of ``candidates``; without one, a model made of ``model_kw`` (``n3``, ``ridge_lambda``...).
+    ``feed_mm_s``: the cycle's path speed (mm/s), for a model with feed harmonics.
 
     Each candidate is fitted (ridge) on the first ``train_fraction`` of ``x_hat``, ``x`` (mm), then
     run on-line over the rest as the closed loop runs it: every ``n_w`` samples it predicts the next
@@ -505,11 +613,11 @@ def select_n2(x_hat, x, *, lead: int, n_w: int, candidates=N2_CANDIDATES, train_
     preds: dict = {}
     starts = np.arange(n1, x_hat.size - lead + 1, n_w)
     for n2 in candidates:
-        m = template.clone(n2=n2).fit(x_hat[:n1], x[:n1])
+        m = template.clone(n2=n2).fit(x_hat[:n1], x[:n1], _window(feed_mm_s, slice(0, n1)))
         preds[n2] = np.empty((starts.size, lead))
         for w, k in enumerate(starts):
-            preds[n2][w] = m.predict(x_hat[k: k + lead])
-            m.partial_fit(x_hat[k: k + n_w], x[k: k + n_w])
+            preds[n2][w] = m.predict(x_hat[k: k + lead], _window(feed_mm_s, slice(k, k + lead)))
+            m.partial_fit(x_hat[k: k + n_w], x[k: k + n_w], _window(feed_mm_s, slice(k, k + n_w)))
         mse[n2] = np.mean((preds[n2] - x[starts[:, None] + np.arange(lead)]) ** 2, axis=1)
     mean = {n2: float(v.mean()) for n2, v in mse.items()}
     se = {n2: float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0 for n2, v in mse.items()}

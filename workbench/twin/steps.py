@@ -8,12 +8,16 @@ from workbench.twin.evaluate import TRAIN_FRACTION
 from workbench.twin.sec31 import SEC31, SEC31_TWIN
 from workbench.twin.settings import LPFBS, TWIN
 
+#: the twin's settings these steps take: the feed harmonics need the plan's path speed, which the
+#: §3.1 study (its disturbance is not a cutting force) and a single axis's log do not have
+_TWIN_FIELDS = ["n_w", "n2", "n3", "ridge_lambda", "forgetting", "feature_unit"]
+
 
 @step(
     produces="prediction_study",
     params={
         **params_from(SEC31, ["trajectory", "travel_mm", "dwell_s", "v_max_mm_s", "a_max_m_s2", "ts", "wn", "zeta", "wn_ratio", "zeta_ratio", "omega_f", "x_f_gain_s"]),
-        **params_from(SEC31_TWIN),
+        **params_from(SEC31_TWIN, _TWIN_FIELDS),
         **params_from(SEC31, ["omega_error", "noise_mm"]),
         "seed": Param("int", "seed of the noise", default=0, min=0),
     },
@@ -69,7 +73,7 @@ _PHYSICS_INPUTS = {
     },
     params={
         "axis": Param("str", "the axis"),
-        **params_from(TWIN),
+        **params_from(TWIN, _TWIN_FIELDS),
         "train_fraction": Param("float", "part of the log the models are fitted on before running on-line over the rest", default=TRAIN_FRACTION, min=0.01, max=0.9),
         "omegas_hz": Param("float[]", "internal-model frequencies (default: suggested from the training part's prediction error)", unit="Hz", optional=True, min=0.0),
         "spindle_harmonics": Param("int[]", "internal model at these multiples of the log's spindle speed instead", optional=True, min=1),
