@@ -159,3 +159,26 @@ def test_machining_takes_its_internal_model_from_the_data_by_default(tmp_path):
     assert sorted(round(v, 6) for v in m["settings"]["internal_model_hz"]) == [50.0, 150.0]
     assert any("its alias), found in the pre-training cycle's prediction error" in s for s in m["settings"]["internal_model_sources"])
     assert m["dt"]["audit_failures"] == 0
+
+
+def test_feed_harmonics_reach_the_twin_of_the_loop_and_predict_the_cutting_error_better(spec):
+    """Issue 37: with ``feed_harmonics`` the DT's twin (pre-trained, then on-line) carries the
+    feed-proportional harmonic features through the closed loop: its runs complete with every LP
+    constraint audited, the settings say so, and its prediction of the measured positions in
+    machining is better than the seed's twin's (the same runs but for those features)."""
+    from workbench.feedrate.compare import run_comparison
+    from workbench.twin.internal_model import spindle_harmonics
+    from workbench.twin.settings import TWIN
+
+    harmonics, _ = spindle_harmonics(spec.cutting.spindle_rpm, [1, 2], spec.ts)
+    omegas = [h.omega for h in harmonics]
+    rms = {}
+    for fh in (False, True):
+        c = run_comparison(square(20.0), spec, _models(spec), scenario="machining", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf),
+                           twin=replace(TWIN, feed_harmonics=fh), omegas=omegas, methods=("physics", "dt"))  # fmt: skip
+        d = c.metrics["dt"]
+        assert c.settings["feed_harmonics"] is fh and d["audit_failures"] == 0 and c.runs["dt"].completed
+        rms[fh] = max(d["rms_prediction_error_mm"].values())
+    # measured: 7.8 µm against 10.2 µm (the variation of such a figure between CPUs: about 1 µm,
+    # benchmarks/results/bench_variation.txt)
+    assert rms[True] < rms[False], rms

@@ -78,7 +78,7 @@ def test_the_planner_prices_the_band_only_up_to_the_tolerance_and_only_where_ask
     pl.e_window = 0.1
     p_hist = np.zeros(3)
     p_e = np.linspace(0.0, 0.01, 60)
-    maps = {a: (np.zeros((90, 60)), np.zeros(90)) for a in "xy"}
+    maps = {a: (np.zeros((90, 60)), np.zeros(90), None) for a in "xy"}  # (T, T0, Tp): no feed harmonics
     data = pl.window_data(p_hist, p_e, maps)
     assert data.e_max_mm == pytest.approx(0.1 * 0.995) and data.e_band_mm == pytest.approx(0.05 * 0.995)
 

@@ -577,7 +577,7 @@ def test_hybrid_model_params_follow_scikit_learn_and_its_settings_travel_whole()
     twin = replace(TWIN, n2=3, n3=12, forgetting=0.99, feature_unit="m")
     m = HybridModel.from_settings(twin, omegas=[10.0], ts=1e-3)
     p = m.get_params()
-    assert list(p) == ["n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit"]
+    assert list(p) == ["n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit", "feed_harmonics"]
     assert (p["n2"], p["n3"], p["forgetting"], p["feature_unit"], p["internal_model_omegas"], p["ridge_lambda"]) == (3, 12, 0.99, "m", [10.0], TWIN.ridge_lambda)
     assert HybridModel(**p).get_params() == p  # the constructor takes what get_params gives
     assert m.set_params(n2=4) is m and m.n2 == 4
@@ -588,3 +588,117 @@ def test_hybrid_model_params_follow_scikit_learn_and_its_settings_travel_whole()
     assert set(m.__dict__) > set(HybridModel._PARAMS) and set(m.clone().__dict__) == set(HybridModel._PARAMS)  # fitted state stays behind
     with pytest.raises(TwinError, match=r"unknown parameters \['lambda'\]"):
         m.set_params(**{"lambda": 1.0})
+
+
+def _cutting_like(n=6000, seed=11):
+    """A feed that varies, the physics prediction its integral, and the measurement with a
+    feed-proportional harmonic error as the machine file writes it: (F / 30) Σ a_k sin(ω_k t + φ_k)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * TS
+    feed = 18.0 + 12.0 * np.sin(2 * np.pi * 0.4 * t) * np.sign(np.sin(2 * np.pi * 0.13 * t))
+    omegas = [2 * np.pi * 116.7, 2 * np.pi * 233.3]
+    amp, phase = [0.02, 0.03], [0.4, 2.1]
+    xh = np.cumsum(feed) * TS
+    harm = feed / 30.0 * sum(a * np.sin(w * t + ph) for a, w, ph in zip(amp, omegas, phase))
+    return t, feed, xh, xh + harm + 5e-4 * rng.normal(size=n), omegas, amp, phase
+
+
+def test_feed_harmonics_learn_the_amplitudes_at_30_mm_s_and_their_maps_equal_predict():
+    """With feed harmonics the twin's weights of (F/30) sin, cos ω_k t are the harmonics' amplitudes
+    at 30 mm/s (known answer: 20 and 30 µm, within 5 %: the internal model's ẽ lags at the same
+    frequencies take a share of them, measured 3.4 %); predict equals A x̂ + B F + c (affine_map,
+    feed_map) to 1e-9; the 90-sample predictions beat the seed's twin (the internal model alone) by
+    over 3x on this feed-proportional error; feed_map is None without them."""
+    t, feed, xh, x, omegas, amp, phase = _cutting_like()
+    rms = {}
+    for fh in (False, True):
+        m = HybridModel(2, 30, internal_model_omegas=omegas, ts=TS, feed_harmonics=fh).fit(xh[:1500], x[:1500], feed[:1500] if fh else None)
+        errs = []
+        for k in range(1500, xh.size - 90, 30):
+            f = feed[k: k + 90] if fh else None
+            p = m.predict(xh[k: k + 90], f)
+            A, c = m.affine_map(90)
+            B = m.feed_map(90)
+            assert (B is None) == (not fh)
+            q = A @ xh[k: k + 90] + c + (B @ feed[k: k + 90] if fh else 0.0)
+            assert np.max(np.abs(p - q)) <= 1e-9 * max(1.0, np.abs(p).max())
+            errs.append(np.mean((p - x[k: k + 90]) ** 2))
+            m.partial_fit(xh[k: k + 30], x[k: k + 30], feed[k: k + 30] if fh else None)
+        rms[fh] = float(np.sqrt(np.mean(errs)))
+        if fh:
+            w = m.W_[-4:]  # sin ω1, sin ω2, cos ω1, cos ω2: a sin(ωt + φ) = a cos φ sin ωt + a sin φ cos ωt
+            np.testing.assert_allclose(np.hypot(w[:2], w[2:]), amp, rtol=0.05)
+            np.testing.assert_allclose(np.arctan2(w[2:], w[:2]), phase, atol=0.05)
+    assert rms[True] * 3 < rms[False], rms
+
+
+def test_a_run_starts_with_the_feed_harmonics_forgotten_and_refuses_what_they_cannot_use():
+    """start_run: the run's time back to 0, the feed harmonics' weights 0 and their covariance the
+    ridge prior, uncorrelated with the rest (the other weights and their covariance unchanged);
+    feed_harmonics without an internal model, or a batch without its path speed, is a TwinError."""
+    t, feed, xh, x, omegas, _, _ = _cutting_like(n=1200)
+    m = HybridModel(2, 10, internal_model_omegas=omegas, ts=TS, feed_harmonics=True).fit(xh[:600], x[:600], feed[:600])
+    m.partial_fit(xh[600:900], x[600:900], feed[600:900])
+    assert m.t_ == 900
+    W, P = m.W_.copy(), m.P_.copy()
+    m.start_run()
+    assert m.t_ == 0 and np.all(m.W_[-4:] == 0) and np.array_equal(m.W_[:-4], W[:-4])
+    np.testing.assert_array_equal(m.P_[-4:, -4:], np.eye(4) / m.ridge_lambda)
+    assert np.all(m.P_[:-4, -4:] == 0) and np.array_equal(m.P_[:-4, :-4], P[:-4, :-4])
+    with pytest.raises(TwinError, match="feed_harmonics: needs the internal model"):
+        HybridModel(2, 10, feed_harmonics=True).fit(xh, x, feed)
+    with pytest.raises(TwinError, match="give the batch's path speed feed_mm_s"):
+        m.predict(xh[:30])
+    with pytest.raises(TwinError, match="expected 30 finite path speeds"):
+        m.partial_fit(xh[:30], x[:30], feed[:29])
+    plain = HybridModel(2, 10, internal_model_omegas=omegas, ts=TS).fit(xh, x)
+    assert plain.n_features == m.n_features - 4 and plain.feed_map(30) is None
+
+
+def test_the_servo_maps_carry_the_feed_harmonics_as_a_map_of_p():
+    """ServoPredictor.maps with a feed-harmonic twin: ``T x_d + T0 + Tp p`` over the horizon equals
+    the twin's prediction A x̂ + B F + c where F is the path speed of [the known p, the plan, at
+    rest after it] (L / Ts times its differences), to 1e-9; and learn() predicts the window it runs
+    with the map it planned with, its path speed included."""
+    import workbench.feedrate.servo as sv
+
+    t, feed, xh, x, omegas, _, _ = _cutting_like(n=1200)
+    models = {a: (np.array([0.0, 0.05, 0.04]), np.array([1.0, -1.6, 0.69])) for a in "xy"}
+    twins = {a: HybridModel(2, 10, internal_model_omegas=omegas, ts=TS, feed_harmonics=True).fit(xh, x, feed) for a in "xy"}
+    L = 50.0
+    s = sv.ServoPredictor(models, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30, twins=twins, length_mm=L)
+    rng = np.random.default_rng(2)
+    p_known = np.cumsum(np.full(31, 0.001))  # the sample before the queued window, then the queued window
+    x_known = np.column_stack([p_known[1:] * L] * 2)
+    plan = p_known[-1] + np.cumsum(rng.uniform(0.0, 0.002, 60))
+    maps = s.maps(x_known, p_known)
+    n = 30 + 60 + 30
+    p_all = np.concatenate([p_known, plan, np.full(30, plan[-1])])
+    f_all = L / TS * np.diff(p_all)  # (n,) the path speed of every row
+    xd = rng.normal(size=60)
+    for i, a in enumerate("xy"):
+        T, T0, Tp = maps[a]
+        assert Tp.shape == T.shape == (90, 60)
+        # the same prediction with the feed part through feed_map over every row, the x̂ part as maps() builds it
+        B = twins[a].feed_map(n)
+        T_, T0_, _ = sv.ServoPredictor(models, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30, twins={k: _without_feed(v) for k, v in twins.items()}, length_mm=L).maps(x_known, p_known)[a]
+        ref = T_ @ xd + T0_ + (B @ f_all)[30:]
+        got = T @ xd + T0 + Tp @ plan
+        assert np.max(np.abs(got - ref)) <= 1e-9 * max(1.0, np.abs(ref).max())
+    xc, xp = s.commands(np.column_stack([np.linspace(0, 1, s.pre["x"].preview)] * 2))
+    p_w = p_known  # the window run next is the queued one
+    expect = np.column_stack([twins[a].predict(xp[:, i], L / TS * np.diff(p_w)) for i, a in enumerate("xy")])
+    got = s.learn(xp, xp + 0.001, p_w)
+    np.testing.assert_allclose(got, expect, rtol=0, atol=1e-9 * max(1.0, np.abs(expect).max()))
+
+
+def _without_feed(m: HybridModel) -> HybridModel:
+    """A copy of a fitted feed-harmonic twin whose feed part is dropped (its other weights kept): its
+    affine map is the x̂ part of the original's prediction."""
+    import copy
+
+    c = copy.deepcopy(m)
+    c.feed_harmonics = False
+    c.W_ = c.W_[:-4]
+    c.P_ = c.P_[:-4, :-4]
+    return c

@@ -471,8 +471,9 @@ class HybridModel:
 
     def _drive(self, x_hat: np.ndarray, feed=None) -> np.ndarray:
         """``u`` of :meth:`_filter` for a batch ``x_hat`` (feature units): bias, x̂ lags and ``-x̂``, the
-        e and ẽ lags of the history, and the internal model's response to its state (the batch's e
-        not included: the filter adds it)."""
+        e and ẽ lags of the history, the internal model's response to its state (the batch's e
+        not included: the filter adds it) and, given the batch's path speed ``feed``, the feed
+        harmonics (without it their part is left to :meth:`feed_map`)."""
         n, n2, n3 = x_hat.size, self.n2, self.n3
         w0, wx, we, wt = self._weight_blocks()
 
