@@ -106,7 +106,7 @@ def main() -> None:
     ap.add_argument("--forms", default="spline/warm,spline/tail,spline/cruise,spline/sequential,samples/sequential", help="LP formulation / linearization pairs (spline or samples / warm, tail, cruise, free or sequential)")
     ap.add_argument("--resolve", type=int, default=300, help="LPs solved again per formulation (0: none)")
     ap.add_argument("--repeat", type=int, default=3, help="rounds over every pair (times: medians over the rounds; this machine's speed drifts between runs)")
-    ap.add_argument("--deadline-ms", type=_deadline, default=None, help="also each pair with this deadline for each window's plan (ClosedLoop(deadline_ms=...): a real controller's; its runs depend on the machine's speed)")
+    ap.add_argument("--deadline-ms", type=_deadline, default=None, help="also each pair with this deadline for each window's plan (ClosedLoop(loop=replace(LOOP, deadline_ms=...)): a real controller's; its runs depend on the machine's speed)")
     args = ap.parse_args()
 
     from workbench.feedrate.compare import run_comparison

@@ -67,7 +67,7 @@ def figures() -> dict:
     lin = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
         for how in ("cruise", "warm", "tail", "free", "sequential"):
-            r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=how).run("physics", audit_every=True, max_windows=2000)
+            r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=how)).run("physics", audit_every=True, max_windows=2000)
             lin[f"{name}.{how}"] = {"solves_per_window": len(r.solve_ms) / (r.p.size // 30), "samples": int(r.p.size)}
     out["linearization"] = lin
     import workbench.driver  # noqa: F401 - the pipeline steps installed

@@ -3,11 +3,14 @@ infeasible contour limit that ends with the machine at rest, seeds, compute per 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from feedrate_helpers import TS, _models
 
 from workbench.feedrate.lp import Limits
+from workbench.feedrate.settings import LOOP
 from workbench.path.shapes import Circle, line, square
 
 
@@ -16,19 +19,19 @@ def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
     from workbench.feedrate.plant import SimulatedPlant
 
     out = {}
-    for solver in ("highs", "spline"):
+    for solver in ("samples", "spline"):
         for sm in (0.0, 3.0):
             # the sequence's trust-region LPs (the one-solve linearizations land on smoother vertices even without the cost)
-            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None), smoothing=sm, solver=solver, linearization="sequential").run("physics")
+            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None), loop=replace(LOOP, smoothing=sm, lp=solver, linearization="sequential")).run("physics")
             jerk = np.abs(np.diff(r.x_d, 3, axis=0)).max(axis=1) / TS**3
             moving = np.flatnonzero(np.diff(r.p) > 0)
             out[solver, sm] = (np.percentile(jerk, 99), (moving[-1] - moving[0]) * TS)
     # per sample, measured: p99 axis jerk 396 -> 15 m/s³, cycle 1.12 -> 1.08 s (the accelerations switched sign every sample)
-    assert out["highs", 3.0][0] < 0.1 * out["highs", 0.0][0]
-    assert out["highs", 3.0][1] <= out["highs", 0.0][1]
+    assert out["samples", 3.0][0] < 0.1 * out["samples", 0.0][0]
+    assert out["samples", 3.0][1] <= out["samples", 0.0][1]
     # on B-spline coefficients the plan cannot switch every sample even without the cost
     # (measured: 82 m/s³, 0.21 of the per-sample LP's), and the cost still lowers it (49 m/s³)
-    assert out["spline", 0.0][0] < 0.25 * out["highs", 0.0][0]
+    assert out["spline", 0.0][0] < 0.25 * out["samples", 0.0][0]
     assert out["spline", 3.0][0] < out["spline", 0.0][0]
 
 
@@ -47,17 +50,17 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
     path = square(10.0)
     out = {}
     for lin in ("tail", "warm"):
-        for solver in ("highs", "spline"):
+        for solver in ("samples", "spline"):
             for la in (False, True):
-                r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), lookahead=la, solver=solver, linearization=lin).run("physics")
+                r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), loop=replace(LOOP, lookahead=la, lp=solver, linearization=lin)).run("physics")
                 assert r.completed and r.p[-1] == pytest.approx(1.0)
                 out[lin, solver, la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
     for lin in ("tail", "warm"):
-        for solver in ("highs", "spline"):
+        for solver in ("samples", "spline"):
             assert out[lin, solver, True][0] < 1.1 * 30.0
             assert out[lin, solver, False][0] > 1.1 * 30.0
-    assert out["tail", "highs", False][0] > 2 * 30.0 and out["tail", "spline", False][0] > 1.5 * 30.0 and out["warm", "spline", False][0] > 1.5 * 30.0
-    for key in (("tail", "highs"), ("tail", "spline"), ("warm", "spline")):
+    assert out["tail", "samples", False][0] > 2 * 30.0 and out["tail", "spline", False][0] > 1.5 * 30.0 and out["warm", "spline", False][0] > 1.5 * 30.0
+    for key in (("tail", "samples"), ("tail", "spline"), ("warm", "spline")):
         assert out[(*key, True)][1] < 0.5 * out[(*key, False)][1]
 
 
@@ -87,7 +90,7 @@ def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec,
     # the twin learns the machine's errors on a physics-based cycle; 1 nm is below what it predicts even at rest
     phys = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(path_jerk_mm_s3=None)).run("physics")
     twins = {a: HybridModel(2, 30).fit(phys.x_pred[:, i], phys.x_enc[:, i]) for i, a in enumerate("xy")}
-    r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=1e-6, path_jerk_mm_s3=None), twins=twins, contour_slack=contour_slack).run("dt", max_windows=400)
+    r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=1e-6, path_jerk_mm_s3=None), twins=twins, loop=replace(LOOP, contour_slack=contour_slack)).run("dt", max_windows=400)
     assert not r.completed and r.message.startswith("stopped at p = ") and r.message.endswith("the machine was brought to rest")
     assert "the contour limit 1e-06 mm cannot be met (predicted " in r.message
     assert len(r.contour_exceeded) >= 10 and all(e["predicted_mm"] > e["limit_mm"] for e in r.contour_exceeded)
@@ -131,7 +134,7 @@ def test_a_smoothing_cost_that_keeps_every_plan_at_rest_is_said(spec):
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.plant import SimulatedPlant
 
-    r = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05), smoothing=30.0).run("physics", max_windows=400)
+    r = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05), loop=replace(LOOP, smoothing=30.0)).run("physics", max_windows=400)
     assert not r.completed and r.p.max() < 1e-6
     assert "with smoothing = 30 the path-jerk cost" in r.message and "\n" not in r.message
     ok = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05)).run("physics", max_windows=400)

@@ -3,11 +3,14 @@ the priced band up to the tolerance, and a real controller's deadline."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from feedrate_helpers import TS, _models
 
 from workbench.feedrate.lp import Limits
+from workbench.feedrate.settings import LOOP
 from workbench.path.shapes import Circle, line, square
 
 
@@ -24,7 +27,7 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     out = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
         for lin in ("cruise", "warm", "tail", "free", "sequential"):
-            r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=lin).run("physics", audit_every=True, max_windows=2000)
+            r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=lin)).run("physics", audit_every=True, max_windows=2000)
             assert r.completed and not r.fallbacks and r.audit_failures == []
             v = np.linalg.norm(np.diff(r.x_d, axis=0), axis=1) / TS
             assert v.max() <= 30.0 * 1.01 and (np.abs(np.diff(r.x_d, 2, axis=0)) / TS**2).max() <= 1000.0 * 1.01
@@ -50,7 +53,7 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     print({k: (round(v[0], 2), v[1]) for k, v in out.items()})
     path = line(20.0)
     with pytest.raises(FeedrateError, match="linearization 'newton': expected warm"):
-        ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization="newton")
+        ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization="newton"))
 
 
 def test_the_planner_prices_the_band_only_up_to_the_tolerance_and_only_where_asked():
@@ -63,7 +66,8 @@ def test_the_planner_prices_the_band_only_up_to_the_tolerance_and_only_where_ask
     lim = Limits.from_settings(e_max_mm=0.12)
 
     def planner(**kw):
-        return WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_tail=30, n_rest=30, **kw)
+        priced = kw.pop("priced_to_mm", None)
+        return WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_rest=30, loop=replace(LOOP, **kw), priced_to_mm=priced)
 
     pl = planner(contour_price=10.0, priced_to_mm=0.15)
     assert pl.e_band == pytest.approx(0.03) and pl.lp.has_band
@@ -95,7 +99,7 @@ def test_the_warm_guess_is_reachable_follows_the_previous_plan_and_slows_into_tu
     lim = Limits.from_settings(e_max_mm=0.12)
 
     def guess(path, p_hist, previous=None):
-        pl = WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_tail=30, n_rest=30)
+        pl = WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_rest=30)
         g = pl.ahead(previous, np.asarray(p_hist, dtype=float))
         assert g.shape == (60,) and np.all(np.diff(np.concatenate([p_hist[2:], g])) >= 0) and g[-1] == g[-2] == g[-3]
         return pl, g, np.diff(np.concatenate([p_hist, g])) * path.length_mm / TS  # feed per sample (mm/s)
@@ -152,7 +156,7 @@ def test_warm_falls_back_to_the_tail_where_its_guess_fails():
     v_step = 30.0 * TS / path.length_mm
     out = {}
     for lin in ("tail", "warm"):
-        pl = WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_tail=30, n_rest=30, linearization=lin)
+        pl = WindowPlanner(path, ts=TS, limits=lim, n_w=30, n_rest=30, loop=replace(LOOP, linearization=lin))
         p0 = 9.0 / path.length_mm
         first, _ = pl.plan(0, np.full(3, p0), None, None, solve_ms=[], audits=[], audit_every=True)
         if lin == "warm":
@@ -176,7 +180,7 @@ def test_the_sequence_windows_are_those_whose_one_solve_starts_all_failed(spec):
 
     lim = Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None)
     for path, lin, expect in ((line(20.0), "sequential", "all"), (line(20.0), "warm", "none"), (square(10.0), "warm", "some")):
-        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, linearization=lin).run("physics", max_windows=400)
+        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=lin)).run("physics", max_windows=400)
         seq = np.asarray(r.window_sequence)
         assert seq.size == len(r.window_compute_ms) == r.p.size // 30 and sum(r.window_solves) == len(r.solve_ms)
         if expect == "all":
@@ -205,7 +209,7 @@ def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
     path = square(10.0)
 
     def run(deadline_ms):
-        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, deadline_ms=deadline_ms).run("physics", max_windows=400, audit_every=True)
+        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, deadline_ms=deadline_ms)).run("physics", max_windows=400, audit_every=True)
         r.contour_mm = PathDistance(path)(r.x_enc)
         return r, run_metrics(r, ts=spec.ts, tolerance_mm=0.15, limits=lim, length_mm=path.length_mm)
 
@@ -224,7 +228,7 @@ def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
     assert m_late["cycle_time_s"] < 1.1 * m_free["cycle_time_s"]  # measured: 1.600 s against 1.560 s
     for bad in (0.0, -1.0, np.nan, np.inf, "30", True):
         with pytest.raises(FeedrateError, match="deadline_ms: expected a positive number of milliseconds"):
-            ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, deadline_ms=bad)
+            ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, deadline_ms=bad))
     # the sequence itself: past the deadline, after a plan of its own that holds, no solve starts
     planner = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(path_jerk_mm_s3=None)).planner
     p_hist, v = np.zeros(3), 30.0 * spec.ts / path.length_mm

@@ -54,7 +54,7 @@ class RunRecord:
     window_compute_ms: list = field(default_factory=list)  # per window: the loop's compute for it (plan, commands, the twin's update, the margin; not the machine), ms
     window_solves: list = field(default_factory=list)  # per window: the LPs its plan took
     window_sequence: list = field(default_factory=list)  # per window: whether its plan went on to the planner's sequence (no one-solve start held)
-    window_deadline: list = field(default_factory=list)  # per window: whether its plan was cut short by the deadline (``ClosedLoop(deadline_ms=...)``; all False without one)
+    window_deadline: list = field(default_factory=list)  # per window: whether its plan was cut short by the deadline (``ClosedLoop(loop=replace(LOOP, deadline_ms=...))``; all False without one)
     deadline_ms: float | None = None  # the deadline the run's plans had (None: none)
     fallbacks: list = field(default_factory=list)
     audit_failures: list = field(default_factory=list)
@@ -118,20 +118,25 @@ class ClosedLoop:
     takes a window of commands and returns the encoders; the loop never builds one).
     """
 
-    def __init__(self, path, models: dict, *, plant, limits: Limits, n_w: int = TWIN.n_w, n_tail: int = LOOP.n_tail, n_relin: int = LOOP.n_relin, twins: dict | None = None, solver: str = LOOP.lp, knot_spacing: int = LOOP.knot_spacing,
-                 linearization: str = LOOP.linearization, aim_below: float = LOOP.aim_below, tolerance_mm: float | None = None, margin_windows: int = LOOP.margin_windows, contour_slack: float = LOOP.contour_slack, smoothing: float = LOOP.smoothing,
-                 infeasible_windows: int = LOOP.infeasible_windows, lookahead: bool = LOOP.lookahead, plant_models: dict | None = None, margin_quantile: float = LOOP.margin_quantile, calibration_misses: np.ndarray | None = None, n_rest: int | None = None,
-                 contour_price: float = LOOP.contour_price, priced_to_mm: float | None = None, deadline_ms: float | None = LOOP.deadline_ms):  # fmt: skip
+    def __init__(self, path, models: dict, *, plant, limits: Limits, loop: LoopSettings = LOOP, n_w: int = TWIN.n_w, twins: dict | None = None, plant_models: dict | None = None,
+                 calibration_misses: np.ndarray | None = None, tolerance_mm: float | None = None, priced_to_mm: float | None = None):  # fmt: skip
+        """``loop``: the loop's settings, whole (the planner's, the look-ahead, the adaptive margin's
+        windows and quantile, ``infeasible_windows``, ``deadline_ms``); ``n_w``: the committed
+        window (the twin's); ``twins``: axis -> fitted hybrid model (the DT; None: physics only);
+        ``plant_models``: the oracle's true linear dynamics; ``tolerance_mm`` (None: the fixed
+        E_max) and ``calibration_misses``: the adaptive margin's; ``priced_to_mm``: where the
+        priced band ends (None: none)."""
         from workbench.feedrate.margin import ContourMargin
         from workbench.feedrate.plant import Plant
         from workbench.feedrate.planner import WindowPlanner
         from workbench.feedrate.servo import ServoPredictor
 
+        n_tail, lookahead = loop.n_tail, loop.lookahead
         if not isinstance(plant, Plant):
             raise FeedrateError(f"plant: expected a Plant (ts, reset, step), found {type(plant).__name__}")
         # a real controller's deadline for each window's plan, from the window's start: past it the
         # planner's sequence stops at its plan that holds (planner's module doc); None keeps runs reproducible
-        self.deadline_ms = check_deadline(deadline_ms)
+        self.deadline_ms = check_deadline(loop.deadline_ms)
         self.path, self.limits, self.plant = path, limits, plant
         self.ts = plant.ts
         self.n_w, self.n_h = n_w, n_w + n_tail
@@ -143,13 +148,11 @@ class ClosedLoop:
         # (without it, LPFBS pre-compensates a stop that then does not come, and the commands
         # catch up in bursts that ring the axes' modes)
         self.n_ahead = n_w if lookahead else 0
-        # ``n_rest`` (default: the tail's length): the contour rows continue over this many samples
+        # ``n_rest`` (the tail's length): the contour rows continue over this many samples
         # at rest after the horizon, so a plan is feasible only if the error its stop leaves (a
         # lightly damped mode rings on) also stays within the limit: the terminal set is "at rest
         # with the error settling", not only "at rest"
-        self.n_rest = n_tail if n_rest is None else n_rest
-        if self.n_rest < 0:
-            raise FeedrateError(f"n_rest: expected >= 0 samples, found {self.n_rest}")
+        self.n_rest = n_tail
         x0 = path.f(np.array([0.0]))[0]
         self.distance = PathDistance(path) if np.isfinite(limits.e_max_mm) else None  # the misses are measured either way (reported)
         # the planner's and the loop's evaluations of the path kept (each plan is evaluated several
@@ -160,12 +163,11 @@ class ClosedLoop:
         self.twins = twins
         for twin in (twins or {}).values():  # a run of its own (a twin's feed harmonics: the time from 0, the spindle's angle not known)
             twin.start_run()
-        self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_tail=n_tail, n_rest=self.n_rest, n_relin=n_relin, solver=solver, knot_spacing=knot_spacing, linearization=linearization,
-                                     aim_below=aim_below, contour_slack=contour_slack, smoothing=smoothing, contour_price=contour_price, priced_to_mm=priced_to_mm)  # fmt: skip
-        self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=margin_windows, quantile=margin_quantile, calibration=calibration_misses)
-        self.contour_slack = contour_slack
+        self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_rest=self.n_rest, loop=loop, priced_to_mm=priced_to_mm)
+        self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=loop.margin_windows, quantile=loop.margin_quantile, calibration=calibration_misses)
+        self.contour_slack = loop.contour_slack
         # a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)
-        self.infeasible_windows = infeasible_windows
+        self.infeasible_windows = loop.infeasible_windows
         self.plant.reset(self.servo.rest_commands)
 
     @one_blas_thread

@@ -293,9 +293,9 @@ def run_comparison(
     # the adaptive margin holds the tolerance less the guard (margin_guard: the spread between runs
     # that differ in their last bits), and its priced band ends there
     held_mm = tolerance_mm * (1.0 - margin_guard)
-    loop_kw = {"limits": limits, "n_w": n_w, "n_tail": n_tail, "contour_slack": loop.contour_slack, "contour_price": loop.contour_price, "priced_to_mm": held_mm if margin == "adaptive" else None, "smoothing": loop.smoothing, "lookahead": lookahead, "solver": solver, "knot_spacing": loop.knot_spacing, "linearization": loop.linearization, "deadline_ms": deadline_ms}
+    loop_kw = {"limits": limits, "loop": loop, "n_w": n_w, "priced_to_mm": held_mm if margin == "adaptive" else None}
     twin_kw = {"ts": spec.ts, "lags": loop.twin_lags, "lead": (n_w if lookahead else 0) + n_w + n_tail}
-    adaptive = {"tolerance_mm": held_mm if margin == "adaptive" else None, "margin_quantile": loop.margin_quantile}
+    adaptive = {"tolerance_mm": held_mm if margin == "adaptive" else None}
     n_ahead = n_w if lookahead else 0
     lead = (n_ahead, n_ahead + n_w)  # a plan's committed samples run this far after the twin's last measurement
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))

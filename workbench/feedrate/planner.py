@@ -29,7 +29,7 @@ affine maps into a plan ``p`` over the horizon (``n_h = n_w + n_tail`` samples, 
 3. where nothing holds: the previous plan's tail (it ends at rest), recorded as a fallback.
 
 A deadline (:attr:`WindowPlanner.deadline`, set by the loop for each window where a real
-controller's is given: ``ClosedLoop(deadline_ms=...)``) stops the sequence once a plan of its own
+controller's is given: ``ClosedLoop(loop=replace(LOOP, deadline_ms=...))``) stops the sequence once a plan of its own
 holds on the true path (the quick solve's or a step's): past it no further solve starts and that
 plan is taken. It never stops the search for a plan that holds: the previous plan's tail, the
 plan that is always there, would stall the machine where every window is cut short (measured: a
@@ -37,9 +37,8 @@ square's corner from rest, with every window cut after its first solve, stops th
 steps before the first plan that holds are not bounded by it. Without a deadline (the default)
 the runs do not depend on the machine's speed.
 
-The LP (:mod:`workbench.feedrate.lp`: :class:`~workbench.feedrate.lp.SplineLP`,
-:class:`~workbench.feedrate.lp.MatrixLP` or the cvxpy reference
-:class:`~workbench.feedrate.lp.WindowLP`) aims at the limits less ``aim_below`` and may use a
+The LP (:mod:`workbench.feedrate.lp`: :class:`~workbench.feedrate.lp.SplineLP` or
+:class:`~workbench.feedrate.lp.MatrixLP`, by ``LoopSettings.lp``) aims at the limits less ``aim_below`` and may use a
 bounded slack up to the limits plus 1 %: the tolerance the true path is held to
 (:func:`workbench.feedrate.constraints.true_path_violations`). Its contour rows are soft: a
 predicted excess over the window's limit (:attr:`WindowPlanner.e_limit`) up to ``priced_to_mm``
@@ -55,11 +54,13 @@ from dataclasses import replace
 import numpy as np
 
 from workbench.feedrate.constraints import true_path_violations
-from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, WindowLP, audit, is_priced
-from workbench.feedrate.settings import LOOP, LoopSettings
+from workbench.feedrate.lp import Limits, MatrixLP, SplineLP, WindowData, audit, is_priced
+from workbench.feedrate.settings import LOOP, LP_SOLVER, LoopSettings
 from workbench.settings import specs
 
-SOLVERS = {"spline": SplineLP, "highs": MatrixLP, "cvxpy": WindowLP}
+#: the solver names of LP_SOLVER (the loop's LP form -> its solver) -> the LP class; the cvxpy
+#: reference (WindowLP) is the one the others are held to in the tests, not a form of the loop
+SOLVERS = {"spline": SplineLP, "highs": MatrixLP}
 LINEARIZATIONS = specs(LoopSettings)["linearization"].choices  # declared once, with the setting
 
 
@@ -70,13 +71,16 @@ class WindowPlanner:
     set by the loop before each :meth:`plan` (the adaptive margin's).
     """
 
-    def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_tail: int, n_rest: int, n_relin: int = LOOP.n_relin, solver: str = LOOP.lp, knot_spacing: int = LOOP.knot_spacing,
-                 linearization: str = LOOP.linearization, aim_below: float = LOOP.aim_below, contour_slack: float = LOOP.contour_slack, smoothing: float = LOOP.smoothing,
-                 contour_price: float = LOOP.contour_price, priced_to_mm: float | None = None):  # fmt: skip
+    def __init__(self, path, *, ts: float, limits: Limits, n_w: int, n_rest: int, loop: LoopSettings = LOOP, priced_to_mm: float | None = None):
+        """``loop``: the loop's settings, whole (the horizon ``n_tail``, the LP form ``lp``, its
+        ``knot_spacing``, ``linearization``, ``n_relin``, ``aim_below``, ``contour_slack``,
+        ``smoothing``, ``contour_price``); ``priced_to_mm``: where the priced band ends (the
+        tolerance; None: no band)."""
         from workbench.errors import FeedrateError
 
-        if solver not in SOLVERS:
-            raise FeedrateError(f"solver {solver!r}: expected spline (B-spline coefficients to HiGHS), highs (every sample to HiGHS) or cvxpy (the per-sample DPP model)")
+        if loop.lp not in LP_SOLVER:
+            raise FeedrateError(f"lp {loop.lp!r}: expected spline (B-spline coefficients to HiGHS) or samples (every sample to HiGHS)")
+        linearization, aim_below, contour_slack, contour_price, n_tail = loop.linearization, loop.aim_below, loop.contour_slack, loop.contour_price, loop.n_tail
         if linearization not in LINEARIZATIONS:
             raise FeedrateError(f"linearization {linearization!r}: expected warm (one solve where the plan will likely go, a Newton step where it fails, the same at the previous plan's tail, then the sequence), tail (the same at the previous plan's tail alone), cruise (the same at the entry speed held), free (the same at the free run) or sequential (the sequence alone)")
         self.linearization = linearization
@@ -86,7 +90,7 @@ class WindowPlanner:
         self._cut = False  # whether the window being planned was cut short
         self.path, self.ts, self.limits = path, ts, limits
         self.L = path.length_mm
-        self.n_w, self.n_h, self.n_rest, self.n_relin = n_w, n_w + n_tail, n_rest, n_relin
+        self.n_w, self.n_h, self.n_rest, self.n_relin = n_w, n_w + n_tail, n_rest, loop.n_relin
         self.keep = 1.0 - aim_below
         keep = self.keep
         self.lp_limits = replace(
@@ -111,9 +115,10 @@ class WindowPlanner:
         self.contour_slack = contour_slack
         priced = priced_to_mm is not None and is_priced(contour_price)
         self.contour_price, self.priced_to_mm = (contour_price, priced_to_mm) if priced else (None, None)
-        lp_kw = {"knot_spacing": knot_spacing} if solver == "spline" else {}
+        solver = LP_SOLVER[loop.lp]
+        lp_kw = {"knot_spacing": loop.knot_spacing} if solver == "spline" else {}
         self.lp = SOLVERS[solver](
-            self.n_h, ts=ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=smoothing,
+            self.n_h, ts=ts, length_mm=self.L, limits=self.lp_limits, slack=1.01 / keep - 1.0, contour_slack=(1 + contour_slack) / keep - 1.0, smoothing=loop.smoothing,
             n_contour=self.n_h + self.n_rest, contour_price=self.contour_price, **lp_kw,
         )
         # S: the horizon's desired positions, then its last one held over the rest samples

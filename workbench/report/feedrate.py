@@ -69,9 +69,10 @@ def _figures(c):
     return fig
 
 
-#: issue 18's goals for the closed loop's compute: compute / motion on average, the window LP's
-#: median and p99 solve (ms)
-GOAL_COMPUTE_OVER_MOTION, GOAL_LP_MEDIAN_MS, GOAL_LP_P99_MS = 0.05, 1.0, 3.0
+#: the goals for the closed loop's compute: compute / motion on average (issue 37's, which decided
+#: the real-time question: no compiled core, at most 0.10; issue 18 had asked 0.05), the window
+#: LP's median and p99 solve (ms; issue 18's)
+GOAL_COMPUTE_OVER_MOTION, GOAL_LP_MEDIAN_MS, GOAL_LP_P99_MS = 0.10, 1.0, 3.0
 
 
 def _compute_figure(c):
