@@ -161,6 +161,7 @@ class ClosedLoop:
         self.path = path = KeptPath(path, max_size=self.n_ahead + self.n_h + 3)
         self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models, length_mm=self.L)
         self.twins = twins
+        self.friction = any(t.friction_feature for t in (twins or {}).values())
         for twin in (twins or {}).values():  # a run of its own (a twin's feed harmonics: the time from 0, the spindle's angle not known)
             twin.start_run()
         self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_rest=self.n_rest, loop=loop, priced_to_mm=priced_to_mm)
@@ -210,7 +211,9 @@ class ClosedLoop:
             x_queued = self.path.f(queued) if self.n_ahead else None
             # the p before the horizon: the last sample run and the queued window (look-ahead), else the last planned
             p_known = np.concatenate([exec_hist[2:], queued]) if self.n_ahead else p_hist[2:]
-            maps = servo.maps(x_queued, p_known) if np.isfinite(self.limits.e_max_mm) else None
+            # where a twin's friction feature is taken: the plan the loop expects, the last one's tail
+            x_ref = self.path.f(planner.tail(plan, p_hist)) if self.friction else None
+            maps = servo.maps(x_queued, p_known, x_ref) if np.isfinite(self.limits.e_max_mm) else None
             if abort:  # the contour limit cannot be met: brake to rest along the last plan
                 plan = planner.monotone(planner.tail(plan, p_hist), p_hist)
             else:

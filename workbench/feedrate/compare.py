@@ -276,7 +276,7 @@ def run_comparison(
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
     solver = LP_SOLVER[loop.lp]
-    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": twin.n2, "n3": twin.n3, "ridge_lambda": twin.ridge_lambda, "forgetting": twin.forgetting, "feature_unit": twin.feature_unit, "feed_harmonics": twin.feed_harmonics,
+    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": twin.n2, "n3": twin.n3, "ridge_lambda": twin.ridge_lambda, "forgetting": twin.forgetting, "feature_unit": twin.feature_unit, "feed_harmonics": twin.feed_harmonics, "friction_feature": twin.friction_feature,
                     "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": limit_settings.jerk_time_s, "margin": margin,
                     "margin_quantile": loop.margin_quantile, "margin_guard": margin_guard, "twin_lags": loop.twin_lags, "lp": solver, "knot_spacing": loop.knot_spacing if solver == "spline" else None, "linearization": loop.linearization, "smoothing": loop.smoothing, "lookahead": lookahead, "contour_slack": loop.contour_slack if np.isfinite(loop.contour_slack) else "soft",
                     "contour_price": loop.contour_price if np.isfinite(loop.contour_price) else "exact"}  # fmt: skip

@@ -56,12 +56,14 @@ class ServoPredictor:
         """axis -> the command that holds the prediction at the path's start (the plant's reset)."""
         return {a: self.pre[a].u0 for a in AXES}
 
-    def maps(self, x_known=None, p_known=None) -> dict:
+    def maps(self, x_known=None, p_known=None, x_ref=None) -> dict:
         """Per axis ``(T, T0, Tp)``: the model's prediction over the horizon ``T x_d + T0 + Tp p``
         (``Tp`` None but for a twin with feed harmonics); with the look-ahead, the horizon starts
         after the queued window whose positions ``x_known`` ((n_ahead, 2) mm) are known.
         ``p_known``: (n_ahead + 1,) p of the sample before the queued window (before the horizon
         without the look-ahead) and of the queued window (needed with feed harmonics only).
+        ``x_ref``: (n_h, 2) mm, the desired positions of the plan the loop expects over the horizon,
+        where a twin's friction feature is taken (needed with it only: it is not linear in x̂).
         ``T``, ``Tp``: (n_h + n_rest, n_h)."""
         out = {}
         k, n = self.n_ahead, self.n_ahead + self.n_h + self.n_rest
@@ -72,7 +74,12 @@ class ServoPredictor:
             T = M[k:, k: k + self.n_h]  # the rest samples hold the horizon's last position (E)
             Tp = None
             if self.twins is not None:  # the twin on top: only the rows and columns the LP needs
-                A, c = self.twins[a].affine_map(n)
+                ref = None
+                if self.twins[a].friction_feature:  # the physics prediction of the expected plan
+                    if x_ref is None:
+                        raise ValueError("maps: a twin with a friction feature needs x_ref (the expected plan's desired positions)")
+                    ref = m0 + M[:, k: k + self.n_h] @ x_ref[:, i]
+                A, c = self.twins[a].affine_map(n, ref)
                 T, m0 = A[k:] @ M[:, k: k + self.n_h], A @ m0 + c
                 B = self.twins[a].feed_map(n)
                 if B is not None:
@@ -135,7 +142,7 @@ class ServoPredictor:
             twin = self.twins[a]
             f = feed if twin.feed_harmonics else None
             nxt = self._next.pop(a, None)  # from maps() of this window, with the weights as they are now
-            if nxt is not None:
+            if nxt is not None and not twin.friction_feature:  # (the friction feature's map was taken at a reference)
                 pred[:, i] = nxt[0] @ xp_w[:, i] + nxt[1] + (nxt[2] @ f if nxt[2] is not None else 0.0)
             else:
                 pred[:, i] = twin.predict(xp_w[:, i], f)

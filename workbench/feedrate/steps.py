@@ -20,14 +20,14 @@ from workbench.twin.settings import TWIN
         **params_from(LIMITS, ["v_max_mm_s", "a_max_m_s2", "j_max_m_s3", "path_jerk_m_s3", "tolerance_mm", "e_max_mm"]),
         **params_from(TWIN, ["n_w"]),
         **params_from(LOOP, ["n_tail"]),
-        **params_from(TWIN, ["n2", "n3", "ridge_lambda", "forgetting", "feature_unit", "feed_harmonics"], doc_prefix="twin: ", docs={"n2": "used with twin_lags = fixed"}),
+        **params_from(TWIN, ["n2", "n3", "ridge_lambda", "forgetting", "feature_unit", "feed_harmonics", "friction_feature"], doc_prefix="twin: ", docs={"n2": "used with twin_lags = fixed"}),
         "spindle_harmonics": Param("int[]", "internal model at these multiples of the machine file's spindle speed (an alias where above the Nyquist frequency); none: in machining, the spindle harmonics found in the pre-training cycle's prediction error; [] or air: none", optional=True, min=1),
         "methods": Param("str[]", "which methods run (oracle: the DT-based loop whose physics model is the machine's true linear dynamics, the ceiling of a perfect physics model with this C)", default=list(METHODS), choices=METHODS),
         **params_from(LOOP, ["smoothing", "contour_price", "lookahead", "margin", "margin_quantile", "margin_guard", "twin_lags", "lp", "knot_spacing", "linearization", "bisection_steps"]),
         "seed": Param("int", "seed of the machine's sensor noise", default=0, min=0),
     },
 )
-def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, contour_price, lookahead, margin, margin_quantile, margin_guard, twin_lags, lp, knot_spacing, linearization, bisection_steps, seed, feature_unit, feed_harmonics, progress=None):
+def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a_max_m_s2, j_max_m_s3, path_jerk_m_s3, tolerance_mm, e_max_mm, n_w, n_tail, n2, n3, ridge_lambda, forgetting, spindle_harmonics, methods, smoothing, contour_price, lookahead, margin, margin_quantile, margin_guard, twin_lags, lp, knot_spacing, linearization, bisection_steps, seed, feature_unit, feed_harmonics, friction_feature, progress=None):
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
     from dataclasses import replace
 
@@ -62,7 +62,7 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     limits = replace(LIMITS, v_max_mm_s=v_max_mm_s, a_max_m_s2=a_max_m_s2, j_max_m_s3=j_max_m_s3, path_jerk_m_s3=path_jerk_m_s3, tolerance_mm=tolerance_mm, e_max_mm=e_max_mm)
     loop = replace(LOOP, n_tail=n_tail, smoothing=smoothing, contour_price=contour_price, lookahead=lookahead, margin=margin, margin_quantile=margin_quantile, margin_guard=margin_guard,
                    twin_lags=twin_lags, lp=lp, knot_spacing=knot_spacing, linearization=linearization, bisection_steps=bisection_steps)  # fmt: skip
-    twin = replace(TWIN, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, feature_unit=feature_unit, feed_harmonics=feed_harmonics)
+    twin = replace(TWIN, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, feature_unit=feature_unit, feed_harmonics=feed_harmonics, friction_feature=friction_feature)
     c = run_comparison(path, spec, g, scenario=scenario, limits=limits, loop=loop, twin=twin, omegas=omegas, methods=tuple(methods), seed=seed, progress=progress)
     from workbench.provenance import repo_path
 

@@ -13,7 +13,14 @@ the chip, that is with the feed (the machine file's ``periodic (F / 30) Σ a_k s
 is that model), so their weights are the harmonics' amplitudes at 30 mm/s; the internal model's ẽ
 lags only extrapolate the harmonic at the amplitude of the past, which the feedrate LP cannot trade
 feed for. The spindle's angle at a run's start is not known, so :meth:`HybridModel.start_run` sets
-t to 0 and forgets those weights (their covariance back to the ridge prior). ``W`` and its covariance ``P`` are initialized by ridge
+t to 0 and forgets those weights (their covariance back to the ridge prior). With
+``friction_feature`` (issue 37) the row also holds ``tanh(v̂(t) / v_s)``, v̂ the physics prediction's
+axis velocity and v_s :attr:`HybridModel.FRICTION_SPEED_MM_S`: Coulomb friction's sign, which the
+e lags can only extrapolate once it has shown (at the start of a motion, at each reversal: too
+late). It is not linear in x̂: :meth:`HybridModel.affine_map` takes it at a reference x̂ (the plan
+the loop expects), and :meth:`HybridModel.predict` from the batch's own.
+
+``W`` and its covariance ``P`` are initialized by ridge
 regression (λ) on a first batch (:meth:`HybridModel.fit`, Eq. 4) and updated sample by sample by
 recursive least squares with forgetting factor f0 (:meth:`HybridModel.partial_fit`, Eq. 5).
 :meth:`HybridModel.predict` predicts the next batch with the weights of the last update; lagged
@@ -108,6 +115,7 @@ class HybridModel:
         either way). The regression is not scale-free: λ, the bias column "1" and P's initial size
         weigh the position features differently in each unit; the seed's SI implementation
         regressed in metres.
+    friction_feature : a Coulomb friction feature ``tanh(v̂ / v_s)`` (see the module doc).
     feed_harmonics : feed-proportional harmonic features at the internal model's frequencies (see
         the module doc; needs them). Then :meth:`fit`, :meth:`partial_fit` and :meth:`predict` take
         the batch's path speed ``feed_mm_s`` and :meth:`feed_map` gives its part of the prediction.
@@ -129,6 +137,7 @@ class HybridModel:
         max_cond: float = 1e15,
         feature_unit: str = TWIN.feature_unit,
         feed_harmonics: bool = TWIN.feed_harmonics,
+        friction_feature: bool = TWIN.friction_feature,
     ):
         self.n2 = n2
         self.n3 = n3
@@ -140,20 +149,26 @@ class HybridModel:
         self.max_cond = max_cond
         self.feature_unit = feature_unit
         self.feed_harmonics = feed_harmonics
+        self.friction_feature = friction_feature
 
     #: the path speed the feed-proportional harmonic features are scaled by (mm/s): their weights are
     #: the harmonics' amplitudes at this feed, the machine file's convention
     FEED_SCALE_MM_S = 30.0
 
+    #: the axis speed over which the friction feature goes from -0.76 to 0.76, tanh(v̂ / v_s) (mm/s):
+    #: two encoder counts of the reference machine per 2 ms sample, so that the feature is the
+    #: velocity's sign wherever the encoders see motion (not the machine file's friction_v0_mm_s)
+    FRICTION_SPEED_MM_S = 1.0
+
     #: the constructor's parameters, in its order (scikit-learn's get_params / set_params)
-    _PARAMS = ("n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit", "feed_harmonics")
+    _PARAMS = ("n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit", "feed_harmonics", "friction_feature")
 
     @classmethod
     def from_settings(cls, twin: TwinSettings = TWIN, *, omegas=None, ts: float | None = None) -> HybridModel:
         """An unfitted model with the twin's settings ``twin`` (a :class:`~workbench.twin.settings.TwinSettings`,
         whole), the internal model at ``omegas`` (rad/s; None or empty: none) and the sample period ``ts`` (s)."""
         return cls(twin.n2, twin.n3, ridge_lambda=twin.ridge_lambda, forgetting=twin.forgetting, internal_model_omegas=omegas or None, ts=ts, feature_unit=twin.feature_unit,
-                   feed_harmonics=twin.feed_harmonics and bool(omegas))
+                   feed_harmonics=twin.feed_harmonics and bool(omegas), friction_feature=twin.friction_feature)
 
     def get_params(self, deep: bool = True) -> dict:
         """The constructor's parameters by name (scikit-learn's convention; ``deep`` is accepted and changes nothing: no sub-estimators)."""
@@ -183,8 +198,9 @@ class HybridModel:
             raise TwinError(f"n2 and n3: expected integers, found n2={self.n2!r}, n3={self.n3!r}")
         for name in ("n2", "n3", "ridge_lambda", "forgetting", "feature_unit"):  # the ranges of TwinSettings
             check(TwinSettings, name, getattr(self, name), error=TwinError)
-        if not isinstance(self.feed_harmonics, (bool, np.bool_)):
-            raise TwinError(f"feed_harmonics: expected true or false, found {self.feed_harmonics!r}")
+        for name in ("feed_harmonics", "friction_feature"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise TwinError(f"{name}: expected true or false, found {getattr(self, name)!r}")
         if self.internal_model_omegas is None or len(np.atleast_1d(self.internal_model_omegas)) == 0:
             if self.feed_harmonics:
                 raise TwinError("feed_harmonics: needs the internal model's frequencies (internal_model_omegas), the harmonics it scales by the feed")
@@ -201,12 +217,18 @@ class HybridModel:
     @property
     def n_features(self) -> int:
         n_im = self._n_im
-        return 1 + (self.n2 + 1) + self.n3 * (2 if n_im else 1) + (2 * n_im if self.feed_harmonics else 0)
+        return 1 + (self.n2 + 1) + self.n3 * (2 if n_im else 1) + int(self.friction_feature) + (2 * n_im if self.feed_harmonics else 0)
 
     @property
     def _n_feed(self) -> int:
         """The feed-proportional harmonic features (the last of a row; 0 without them)."""
         return 2 * self._n_im if self.feed_harmonics else 0
+
+    def _friction(self, x_hat: np.ndarray) -> np.ndarray:
+        """(n,) the friction feature ``tanh(v̂ / v_s)`` of a batch ``x_hat`` (feature units) after the
+        last x̂ of the history (``xhat_last_``)."""
+        v = np.diff(np.concatenate([[self.xhat_last_], x_hat])) / (self._k * self.ts)  # mm/s
+        return np.tanh(v / self.FRICTION_SPEED_MM_S)
 
     def _feed_basis(self, n: int) -> np.ndarray:
         """(n, 2 H) ``[sin ωi t, cos ωi t]`` over the next ``n`` samples from the run's time ``t_``."""
@@ -259,8 +281,11 @@ class HybridModel:
         lag = rows + np.arange(n3)
         out[:, n2 + 2 : n2 + 2 + n3] = np.concatenate([self.e_hist_, e])[lag]
         h = self._n_feed
+        f = int(self.friction_feature)
         if self.im_ is not None:
-            out[:, n2 + 2 + n3 : out.shape[1] - h] = np.concatenate([self.et_hist_, et])[lag]
+            out[:, n2 + 2 + n3 : out.shape[1] - h - f] = np.concatenate([self.et_hist_, et])[lag]
+        if f:
+            out[:, out.shape[1] - h - 1] = self._friction(x_hat)
         if h:
             out[:, -h:] = (feed / self.FEED_SCALE_MM_S)[:, None] * self._feed_basis(n)
         return out
@@ -273,6 +298,7 @@ class HybridModel:
             et, self.zi_ = self.im_.filter(e, self.zi_) if filtered is None else filtered
             self.et_hist_ = np.concatenate([self.et_hist_, et])[-self.n3:]
         self.xhat_hist_ = np.concatenate([self.xhat_hist_, x_hat])[len(x_hat):] if self.n2 else np.zeros(0)
+        self.xhat_last_ = float(x_hat[-1])
         self.e_hist_ = np.concatenate([self.e_hist_, e])[-self.n3:]
         return et
 
@@ -299,6 +325,7 @@ class HybridModel:
         x_hat, x = x_hat * self._k, x * self._k
         d = self.n_features
         self.xhat_hist_ = np.full(self.n2, x_hat[0])
+        self.xhat_last_ = float(x_hat[0])  # at rest before the first sample
         self.e_hist_ = np.zeros(self.n3)
         self.et_hist_ = np.zeros(self.n3 if self.im_ is not None else 0)
         self.zi_ = np.zeros(self.im_.order) if self.im_ is not None else np.zeros(0)
@@ -439,7 +466,11 @@ class HybridModel:
         """``W_`` split as the features are: bias, x̂ lags, e lags, ẽ lags (empty without internal
         model); the feed harmonics' weights are ``W_[-_n_feed:]`` (:meth:`_feed_gain`)."""
         n2, n3, W = self.n2, self.n3, self.W_
-        return W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3], W[n2 + 2 + n3: W.size - self._n_feed]
+        return W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3], W[n2 + 2 + n3: W.size - self._n_feed - int(self.friction_feature)]
+
+    def _friction_weight(self) -> float:
+        """The friction feature's weight (feature units; 0 without it)."""
+        return float(self.W_[self.W_.size - self._n_feed - 1]) if self.friction_feature else 0.0
 
     def _feed_gain(self, n: int) -> np.ndarray | None:
         """(n,) the feed harmonics' part of the drive per mm/s of path speed over the next ``n``
@@ -469,11 +500,13 @@ class HybridModel:
         a[: two.size] -= two
         return wx[::-1], den, a
 
-    def _drive(self, x_hat: np.ndarray, feed=None) -> np.ndarray:
+    def _drive(self, x_hat: np.ndarray, feed=None, x_hat_friction=None) -> np.ndarray:
         """``u`` of :meth:`_filter` for a batch ``x_hat`` (feature units): bias, x̂ lags and ``-x̂``, the
         e and ẽ lags of the history, the internal model's response to its state (the batch's e
         not included: the filter adds it) and, given the batch's path speed ``feed``, the feed
-        harmonics (without it their part is left to :meth:`feed_map`)."""
+        harmonics (without it their part is left to :meth:`feed_map`); the friction feature from
+        ``x_hat_friction`` (feature units: the batch itself in :meth:`predict`, the reference in
+        :meth:`affine_map`)."""
         n, n2, n3 = x_hat.size, self.n2, self.n3
         w0, wx, we, wt = self._weight_blocks()
 
@@ -487,6 +520,8 @@ class HybridModel:
             u += lags(np.concatenate([self.et_hist_, et_free]), wt)
         if feed is not None:
             u += self._feed_gain(n) * feed
+        if self.friction_feature and x_hat_friction is not None:
+            u += self._friction_weight() * self._friction(x_hat_friction)
         return u
 
     def predict(self, x_hat, feed_mm_s=None) -> np.ndarray:
@@ -501,12 +536,15 @@ class HybridModel:
         feed = self._feed_batch(feed_mm_s, x_hat.size, "predict")
         x_hat = x_hat * self._k
         _, den, a = self._filter()
-        return (x_hat + lfilter(den, a, self._drive(x_hat, feed))) / self._k
+        return (x_hat + lfilter(den, a, self._drive(x_hat, feed, x_hat))) / self._k
 
-    def affine_map(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+    def affine_map(self, n: int, x_hat_ref=None) -> tuple[np.ndarray, np.ndarray]:
         """``(A, c)`` with ``predict(x_hat) == A @ x_hat + c`` for every batch ``x_hat`` of length ``n``:
         ``A`` (n, n) the lower-triangular Toeplitz matrix of the recursion's impulse response (its
-        weights are constant over a batch), ``c`` (n,) its response to the history alone (mm)."""
+        weights are constant over a batch), ``c`` (n,) its response to the history alone (mm).
+        With the friction feature (not linear in x̂) ``c`` also holds its part at ``x_hat_ref`` ((n,)
+        mm, needed then): exact for ``x_hat == x_hat_ref``, and where the batch's axis moves in the
+        same direction as the reference's at each sample."""
         from scipy.signal import lfilter
 
         self._require_fitted()
@@ -517,7 +555,10 @@ class HybridModel:
         u[0] -= 1.0
         h = lfilter(den, a, u)
         h[0] += 1.0
-        c = lfilter(den, a, self._drive(np.zeros(n)))
+        if self.friction_feature and x_hat_ref is None:
+            raise TwinError("affine_map: this model has a friction feature: give x_hat_ref, the reference x̂ (mm) it is taken at")
+        ref = None if x_hat_ref is None or not self.friction_feature else _as_batch(x_hat_ref, "x_hat_ref") * self._k
+        c = lfilter(den, a, self._drive(np.zeros(n), None, ref))
         return _lower_toeplitz(h), c / self._k  # A is unit-free; the constant back in mm
 
     def feed_map(self, n: int) -> np.ndarray | None:

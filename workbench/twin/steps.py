@@ -9,7 +9,8 @@ from workbench.twin.sec31 import SEC31, SEC31_TWIN
 from workbench.twin.settings import LPFBS, TWIN
 
 #: the twin's settings these steps take: the feed harmonics need the plan's path speed, which the
-#: §3.1 study (its disturbance is not a cutting force) and a single axis's log do not have
+#: §3.1 study (its disturbance is not a cutting force) and a single axis's log do not have; the
+#: friction feature is the closed loop's for now
 _TWIN_FIELDS = ["n_w", "n2", "n3", "ridge_lambda", "forgetting", "feature_unit"]
 
 
