@@ -161,9 +161,9 @@ def test_machining_takes_its_internal_model_from_the_data_by_default(tmp_path):
     assert m["dt"]["audit_failures"] == 0
 
 
-def test_feed_harmonics_reach_the_twin_of_the_loop_and_predict_the_cutting_error_better(spec):
-    """Issue 37: with ``feed_harmonics`` the DT's twin (pre-trained, then on-line) carries the
-    feed-proportional harmonic features through the closed loop: its runs complete with every LP
+def test_the_twins_features_reach_the_loop_and_predict_the_machining_error_better(spec):
+    """Issue 37: with ``feed_harmonics`` and with ``friction_feature`` the DT's twin (pre-trained, then
+    on-line) carries its features through the closed loop: its runs complete with every LP
     constraint audited, the settings say so, and its prediction of the measured positions in
     machining is better than the seed's twin's (the same runs but for those features)."""
     from workbench.feedrate.compare import run_comparison
@@ -173,12 +173,12 @@ def test_feed_harmonics_reach_the_twin_of_the_loop_and_predict_the_cutting_error
     harmonics, _ = spindle_harmonics(spec.cutting.spindle_rpm, [1, 2], spec.ts)
     omegas = [h.omega for h in harmonics]
     rms = {}
-    for fh in (False, True):
+    for fh, fr in ((False, False), (True, False), (False, True)):
         c = run_comparison(square(20.0), spec, _models(spec), scenario="machining", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf),
-                           twin=replace(TWIN, feed_harmonics=fh), omegas=omegas, methods=("physics", "dt"))  # fmt: skip
+                           twin=replace(TWIN, feed_harmonics=fh, friction_feature=fr), omegas=omegas, methods=("physics", "dt"))  # fmt: skip
         d = c.metrics["dt"]
-        assert c.settings["feed_harmonics"] is fh and d["audit_failures"] == 0 and c.runs["dt"].completed
-        rms[fh] = max(d["rms_prediction_error_mm"].values())
-    # measured: 7.8 µm against 10.2 µm (the variation of such a figure between CPUs: about 1 µm,
-    # benchmarks/results/bench_variation.txt)
-    assert rms[True] < rms[False], rms
+        assert (c.settings["feed_harmonics"], c.settings["friction_feature"]) == (fh, fr) and d["audit_failures"] == 0 and c.runs["dt"].completed
+        rms[fh, fr] = max(d["rms_prediction_error_mm"].values())
+    # measured: 7.8 µm (feed harmonics) and 8.5 µm (friction) against 10.2 µm (the variation of
+    # such a figure between CPUs: about 1 µm, benchmarks/results/bench_variation.txt)
+    assert rms[True, False] < rms[False, False] and rms[False, True] < rms[False, False], rms

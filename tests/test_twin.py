@@ -577,7 +577,7 @@ def test_hybrid_model_params_follow_scikit_learn_and_its_settings_travel_whole()
     twin = replace(TWIN, n2=3, n3=12, forgetting=0.99, feature_unit="m")
     m = HybridModel.from_settings(twin, omegas=[10.0], ts=1e-3)
     p = m.get_params()
-    assert list(p) == ["n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit", "feed_harmonics"]
+    assert list(p) == ["n2", "n3", "ridge_lambda", "forgetting", "internal_model_omegas", "ts", "max_trace", "max_cond", "feature_unit", "feed_harmonics", "friction_feature"]
     assert (p["n2"], p["n3"], p["forgetting"], p["feature_unit"], p["internal_model_omegas"], p["ridge_lambda"]) == (3, 12, 0.99, "m", [10.0], TWIN.ridge_lambda)
     assert HybridModel(**p).get_params() == p  # the constructor takes what get_params gives
     assert m.set_params(n2=4) is m and m.n2 == 4
@@ -702,3 +702,33 @@ def _without_feed(m: HybridModel) -> HybridModel:
     c.W_ = c.W_[:-4]
     c.P_ = c.P_[:-4, :-4]
     return c
+
+
+def test_the_friction_feature_predicts_coulomb_friction_at_reversals_and_its_map_is_exact_at_its_reference():
+    """With friction_feature the twin predicts a Coulomb friction error (a sign of the axis velocity,
+    low-passed) over 90-sample horizons that cross reversals over 5x better than the seed's twin
+    (measured 1.4 against 14.3 µm), the known answer a friction level of 40 µm; affine_map at a
+    reference x̂ equals predict of that x̂ to 1e-9 (the feature is not linear in x̂: at another x̂
+    moving the same way the feature is the same sign) and refuses to go without one."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(0)
+    n = 5000
+    v = 20.0 * np.sin(2 * np.pi * 0.5 * np.arange(n) * TS)  # a reversal every second
+    xh = np.cumsum(v) * TS
+    x = xh + lfilter([0.2], [1.0, -0.8], -0.04 * np.tanh(v / 0.5)) + 5e-4 * rng.normal(size=n)
+    rms = {}
+    for ff in (False, True):
+        m = HybridModel(2, 30, ts=TS, friction_feature=ff).fit(xh[:1500], x[:1500])
+        errs = []
+        for k in range(1500, n - 90, 30):
+            p = m.predict(xh[k: k + 90])
+            A, c = m.affine_map(90, xh[k: k + 90] if ff else None)
+            assert np.max(np.abs(A @ xh[k: k + 90] + c - p)) <= 1e-9 * max(1.0, np.abs(p).max())
+            errs.append(np.mean((p - x[k: k + 90]) ** 2))
+            m.partial_fit(xh[k: k + 30], x[k: k + 30])
+        rms[ff] = float(np.sqrt(np.mean(errs)))
+    assert rms[True] * 5 < rms[False], rms
+    with pytest.raises(TwinError, match="friction feature: give x_hat_ref"):
+        m.affine_map(30)
+    assert HybridModel(2, 30, ts=TS).n_features + 1 == m.n_features
