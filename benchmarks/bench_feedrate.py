@@ -10,7 +10,7 @@ solves per window) or at the previous plan's tail held at its end (``tail``, the
 - The comparison's DT-based run (the seed's settings on reference machine v2, the product's
   defaults: adaptive margin, validated lags; Eq. 16 as Ĝ; the twin pre-trained on the physics-based
   cycle) on the butterfly, air and machining, once per pair. Printed per run: compute /
-  motion (goal <= 0.05; the seed's whole machining trajectory took 2.04 s, about 0.1 of its motion),
+  motion (goal <= 0.10, issue 37's; issue 18 asked 0.05; the seed's whole machining trajectory took 2.04 s, about 0.1 of its motion),
   split into the parts of the loop (medians over --repeat rounds: LP rows and solve, the servo maps, LPFBS commands, the twin's
   prediction and RLS, the true-path checks, the warm guess, the rest), solves per window (goal: about 1), LP
   median / p99 (goal <= 1 ms / 3 ms), cycle time, samples over the tolerance, max contour error; each
@@ -176,7 +176,7 @@ def main() -> None:
             note = ""
             if key == "total compute":
                 totals = [sr[key] / motion for sr in shown_rounds]
-                note = f"   (goal <= 0.05; rounds {min(totals):.3f}-{max(totals):.3f})"
+                note = f"   (goal <= 0.10, issue 37's; rounds {min(totals):.3f}-{max(totals):.3f})"
             print(f"  {key:<40s}{v:8.3f}{v / motion:10.3f}{note}")
     if args.resolve:
         print("\nThe runs' LPs solved again, in this process (air, the DT run)")
@@ -188,17 +188,13 @@ def main() -> None:
             form = fl.split("/")[0]
             sample = datas[:: max(1, len(datas) // args.resolve)][: args.resolve]
             c = results[fl, "air"][0][0]
-            from dataclasses import replace
-
-            from workbench.feedrate.settings import LOOP
-
             keep = 1.0 - LOOP.aim_below  # the LP as the planner builds it (the product's defaults)
             kw = {"ts": spec.ts, "length_mm": path.length_mm, "slack": 1.01 / keep - 1.0, "contour_slack": np.inf, "smoothing": LOOP.smoothing, "n_contour": 90, "contour_price": LOOP.contour_price}
-            lim = replace(limits, a_max_mm_s2=limits.a_max_mm_s2 * keep, e_max_mm=limits.e_max_mm * keep)
+            lim = replace(c.limits, a_max_mm_s2=c.limits.a_max_mm_s2 * keep, e_max_mm=c.limits.e_max_mm * keep)  # the comparison's, in mm
             fast = SplineLP(60, limits=lim, knot_spacing=5, **kw) if form == "spline" else MatrixLP(60, limits=lim, **kw)
             ref = WindowLP(60, limits=lim, knot_spacing=5 if form == "spline" else None, **kw)
             t_f, t_r, diff = [], [], 0.0
-            v_step = limits.v_max_mm_s * spec.ts / path.length_mm
+            v_step = c.limits.v_max_mm_s * spec.ts / path.length_mm
             for d in sample:
                 a, b = fast.solve(d), ref.solve(d)
                 t_f.append(a.solve_s * 1e3)
