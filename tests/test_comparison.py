@@ -167,6 +167,7 @@ def test_the_twins_features_reach_the_loop_and_predict_the_machining_error_bette
     constraint audited, the settings say so, and its prediction of the measured positions in
     machining is better than the seed's twin's (the same runs but for those features)."""
     from workbench.feedrate.compare import run_comparison
+    from workbench.report.feedrate import _twin_features
     from workbench.twin.internal_model import spindle_harmonics
     from workbench.twin.settings import TWIN
 
@@ -179,6 +180,10 @@ def test_the_twins_features_reach_the_loop_and_predict_the_machining_error_bette
         d = c.metrics["dt"]
         assert (c.settings["feed_harmonics"], c.settings["friction_feature"]) == (fh, fr) and d["audit_failures"] == 0 and c.runs["dt"].completed
         rms[fh, fr] = max(d["rms_prediction_error_mm"].values())
+        said = _twin_features(c.settings)  # the report's settings line says which are on
+        assert ("feed-proportional harmonic features" in said) == fh and ("Coulomb friction feature" in said) == fr
     # measured: 7.8 µm (feed harmonics) and 8.5 µm (friction) against 10.2 µm (the variation of
     # such a figure between CPUs: about 1 µm, benchmarks/results/bench_variation.txt)
     assert rms[True, False] < rms[False, False] and rms[False, True] < rms[False, False], rms
+    # without an internal model (air, or spindle_harmonics = []) the feed harmonics have no frequency: the report says so
+    assert "without effect" in _twin_features({"feed_harmonics": True, "internal_model_hz": []})

@@ -193,9 +193,9 @@ class ClosedLoop:
         planner.e_window = margin.limit()
         e_windows = []
         logs = {k: [] for k in ("p", "xd", "xc", "xe", "xp")}
-        solve_ms, fallbacks, audits, exceeded = [], [], [], []
-        compute = 0.0
-        window_ms, window_solves, window_sequence, window_deadline = [], [], [], []  # per window: its compute (ms), its LP solves, whether it ran the sequence, whether the deadline cut it
+        # the run's record, its lists filled window by window (its signals at the end: _finish)
+        rec = RunRecord(method, *[np.zeros(0)] * 7, deadline_ms=self.deadline_ms)
+        solve_ms, fallbacks, exceeded = rec.solve_ms, rec.fallbacks, rec.contour_exceeded
         stopped_windows = 0
         settle = int(np.ceil(settle_s / ts / n_w))
         done_at = None
@@ -217,7 +217,7 @@ class ClosedLoop:
             if abort:  # the contour limit cannot be met: brake to rest along the last plan
                 plan = planner.monotone(planner.tail(plan, p_hist), p_hist)
             else:
-                plan, why = planner.plan(j, p_hist, plan, maps, solve_ms=solve_ms, audits=audits, audit_every=audit_every)
+                plan, why = planner.plan(j, p_hist, plan, maps, solve_ms=solve_ms, audits=rec.audit_failures, audit_every=audit_every)
                 if why is not None:
                     fallbacks.append({"window": j, "t_s": j * n_w * ts, "p": float(p_hist[2]), "reason": why})
             if maps is not None:  # the contour rows are soft: where the plan exceeds the limit, say so
@@ -230,10 +230,7 @@ class ClosedLoop:
                 over_run = over_run + 1 if e_pred > 1.5 * e_lim + planner.e_band + 1e-6 else 0
                 if over_run >= self.infeasible_windows and not abort:
                     abort = True
-                    message = (
-                        f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the contour limit {e_lim:.4g} mm cannot be met "
-                        f"(predicted {e_pred:.4g} mm for {over_run} windows in a row); the machine was brought to rest"
-                    )
+                    message = f"{self._stop_at(p_hist[2])}: the contour limit {e_lim:.4g} mm cannot be met (predicted {e_pred:.4g} mm for {over_run} windows in a row); the machine was brought to rest"
             # the window run now: the queued one (look-ahead) or the plan's first; LPFBS sees it and
             # what follows it (the true desired positions, not the linearized ones)
             p_win = queued if self.n_ahead else plan[:n_w]
@@ -255,11 +252,11 @@ class ClosedLoop:
                 planner.e_window = margin.limit()
                 e_windows.append(planner.e_window)
             spent += time.perf_counter() - t1  # the twin's update and the margin's measurement are the loop's work too
-            compute += spent
-            window_ms.append(spent * 1e3)
-            window_solves.append(len(solve_ms) - solves_before)
-            window_sequence.append(planner.sequence_windows > sequence_before)
-            window_deadline.append(planner.deadline_windows > cut_before)
+            rec.compute_s += spent
+            rec.window_compute_ms.append(spent * 1e3)
+            rec.window_solves.append(len(solve_ms) - solves_before)
+            rec.window_sequence.append(planner.sequence_windows > sequence_before)
+            rec.window_deadline.append(planner.deadline_windows > cut_before)
             for k, v in zip(("p", "xd", "xc", "xe", "xp"), (p_win, xd_win, xc_w, xe_w, xp_w)):
                 logs[k].append(v)
             p_hist = np.concatenate([p_hist, plan[:n_w]])[-3:]
@@ -280,57 +277,53 @@ class ClosedLoop:
                     completed = completed and not abort
                     break
             elif creeping and not abort:  # brake to rest along the last plan, then end (as a contour limit that cannot be met)
-                abort = True
-                message = (
-                    f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the plan crept at under "
-                    f"{CREEP_FEED_FRACTION:.0%} of the feed limit for {STALL_WINDOWS} windows ({STALL_WINDOWS * n_w * ts:.0f} s"
-                    + (f"; last: predicted contour error {exceeded[-1]['predicted_mm']:.4g} mm > limit {exceeded[-1]['limit_mm']:.4g} mm" if exceeded else "")
-                    + "); the machine was brought to rest"
-                )
+                abort, message = True, self._crept(p_hist[2], exceeded)
             elif stopped_windows > STALL_WINDOWS:
-                last = "no progress"
-                if exceeded and (not fallbacks or exceeded[-1]["window"] > fallbacks[-1]["window"]):
-                    last = f"predicted contour error {exceeded[-1]['predicted_mm']:.4g} mm > limit {exceeded[-1]['limit_mm']:.4g} mm"
-                elif fallbacks:
-                    last = fallbacks[-1]["reason"]
-                elif planner.lp.smoothing > 0:  # every plan held on the true path and stayed where it was: the objective's choice
-                    last = (f"no progress: the LP's plans stay at rest; with smoothing = {planner.lp.smoothing:g} the path-jerk cost of starting "
-                            f"and stopping within the {planner.n_h}-sample horizon outweighs the travel: lower smoothing or lengthen n_tail")
-                completed, message = False, (
-                    f"stopped at p = {p_hist[2]:.4f} ({p_hist[2] * self.L:.2f} mm of {self.L:.2f} mm): the limits cannot be met from there "
-                    f"(last: {last}); the machine was brought to rest"
-                )
+                completed, message = False, self._stalled(p_hist[2], exceeded, fallbacks)
                 break
         else:
             completed, message = False, f"max_windows ({max_windows}) reached at p = {p_hist[2]:.4f}"
+        rec.completed, rec.message = completed, message
+        return self._finish(rec, logs, e_windows, health_from)
+
+    def _stop_at(self, p: float) -> str:
+        return f"stopped at p = {p:.4f} ({p * self.L:.2f} mm of {self.L:.2f} mm)"
+
+    def _crept(self, p: float, exceeded: list) -> str:
+        """Why a run that crept was ended (at ``p``; ``exceeded``: its plans over the limit in prediction)."""
+        return (
+            f"{self._stop_at(p)}: the plan crept at under {CREEP_FEED_FRACTION:.0%} of the feed limit for {STALL_WINDOWS} windows ({STALL_WINDOWS * self.n_w * self.ts:.0f} s"
+            + (f"; last: predicted contour error {exceeded[-1]['predicted_mm']:.4g} mm > limit {exceeded[-1]['limit_mm']:.4g} mm" if exceeded else "")
+            + "); the machine was brought to rest"
+        )
+
+    def _stalled(self, p: float, exceeded: list, fallbacks: list) -> str:
+        """Why a run that stopped moving was ended: the last thing that held it (a predicted excess,
+        a fallback's reason, or the objective's choice to stay at rest)."""
+        planner = self.planner
+        last = "no progress"
+        if exceeded and (not fallbacks or exceeded[-1]["window"] > fallbacks[-1]["window"]):
+            last = f"predicted contour error {exceeded[-1]['predicted_mm']:.4g} mm > limit {exceeded[-1]['limit_mm']:.4g} mm"
+        elif fallbacks:
+            last = fallbacks[-1]["reason"]
+        elif planner.lp.smoothing > 0:  # every plan held on the true path and stayed where it was: the objective's choice
+            last = (f"no progress: the LP's plans stay at rest; with smoothing = {planner.lp.smoothing:g} the path-jerk cost of starting "
+                    f"and stopping within the {planner.n_h}-sample horizon outweighs the travel: lower smoothing or lengthen n_tail")
+        return f"{self._stop_at(p)}: the limits cannot be met from there (last: {last}); the machine was brought to rest"
+
+    def _finish(self, rec: RunRecord, logs: dict, e_windows: list, health_from: dict) -> RunRecord:
+        """``rec`` with the run's signals (the windows' ``logs`` laid end to end), the twins' health
+        since the run started (``health_from``: axis -> its first entry), the window limits' range
+        and the margin's misses."""
         cat = {k: np.concatenate(v) for k, v in logs.items()}
         n = cat["p"].size
-        misses = margin.misses
-        return RunRecord(
-            method=method,
-            t_s=np.arange(n) * ts,
-            p=cat["p"],
-            x_d=cat["xd"],
-            x_c=cat["xc"],
-            x_enc=cat["xe"],
-            x_pred=cat["xp"],
-            contour_mm=np.zeros(n),
-            solve_ms=solve_ms,
-            compute_s=compute,
-            window_compute_ms=window_ms,
-            window_solves=window_solves,
-            window_sequence=window_sequence,
-            window_deadline=window_deadline,
-            deadline_ms=self.deadline_ms,
-            fallbacks=fallbacks,
-            audit_failures=audits,
-            completed=completed,
-            message=message,
-            contour_exceeded=exceeded,
-            twin_health={a: np.array([[h.trace_p, h.cond_p, h.innovation_rms_mm] for h in self.twins[a].health_[k:]]).reshape(-1, 3) for a, k in health_from.items()},
-            extra={"e_window_mm": {"min": min(e_windows), "median": float(np.median(e_windows)), "max": max(e_windows)}} if e_windows else {},
-            contour_miss_mm=np.concatenate(misses) if misses else np.zeros(0),
-        )
+        rec.t_s, rec.p, rec.x_d, rec.x_c, rec.x_enc, rec.x_pred, rec.contour_mm = np.arange(n) * self.ts, cat["p"], cat["xd"], cat["xc"], cat["xe"], cat["xp"], np.zeros(n)
+        rec.twin_health = {a: np.array([[h.trace_p, h.cond_p, h.innovation_rms_mm] for h in self.twins[a].health_[k:]]).reshape(-1, 3) for a, k in health_from.items()}
+        if e_windows:
+            rec.extra = {"e_window_mm": {"min": min(e_windows), "median": float(np.median(e_windows)), "max": max(e_windows)}}
+        misses = self.margin.misses
+        rec.contour_miss_mm = np.concatenate(misses) if misses else np.zeros(0)
+        return rec
 
 
 def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: float, a_max_mm_s2: float, jerk_time_s: float = LIMITS.jerk_time_s, seed: int = 0, parts=None, dwell_s: float = 0.2) -> RunRecord:

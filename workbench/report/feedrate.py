@@ -69,6 +69,17 @@ def _figures(c):
     return fig
 
 
+def _twin_features(settings: dict) -> str:
+    """The twin's opt-in features (issue 37) as the report's settings line says them ("" when off)."""
+    parts = []
+    if settings.get("feed_harmonics"):
+        parts.append("feed-proportional harmonic features at those frequencies" if settings.get("internal_model_hz")
+                     else "feed harmonics asked for, without effect: no internal model gives them a frequency")  # fmt: skip
+    if settings.get("friction_feature"):
+        parts.append("a Coulomb friction feature (tanh of the physics prediction's axis velocity over 1 mm/s)")
+    return "; " + ", ".join(parts) if parts else ""
+
+
 #: the goals for the closed loop's compute: compute / motion on average (issue 37's, which decided
 #: the real-time question: no compiled core, at most 0.10; issue 18 had asked 0.05), the window
 #: LP's median and p99 solve (ms; issue 18's)
@@ -295,6 +306,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
             if c.settings["internal_model_hz"]
             else "no internal model"
         )
+        + _twin_features(c.settings)
         + ". Contour errors are measured (encoders against the path). "
         + (f"The conservative limits' scale found by bisection: {cons.get('scale') if cons.get('scale') is None else format(cons['scale'], '.4g')} ({len(cons.get('bisection') or [])} runs on the machine); it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
     )

@@ -23,7 +23,7 @@ class TwinSettings:
     n3: int = setting(30, "past steps of e and ẽ in the features (at most 1000: RLS's P has (n2 + 2 n3 + 2)² entries, 32 MB there)", min=1, max=1000)
     ridge_lambda: float = setting(0.01, "ridge λ of the initialization", min=1e-12)
     forgetting: float = setting(1.0, "RLS forgetting factor f0", min=0.5, max=1.0)
-    feed_harmonics: bool = setting(False, "feed-proportional harmonic features at the internal model's frequencies, (F / 30 mm/s) sin and cos of ωi t (issue 37: the cutting force's harmonics grow with the feed, which the LP can then trade against them); false: the seed's twin")
+    feed_harmonics: bool = setting(False, "feed-proportional harmonic features at the internal model's frequencies, (F / 30 mm/s) sin and cos of ωi t (issue 37: the cutting force's harmonics grow with the feed, which the LP can then trade against them; without an internal model, as in air or with spindle_harmonics = [], no effect; it slows the plans where they predict an excess); false: the seed's twin")
     friction_feature: bool = setting(False, "a Coulomb friction feature, tanh(v̂ / 1 mm/s) of the physics prediction's axis velocity (issue 37: the e lags can only extrapolate friction once it has shown, at the start of a motion and at each reversal); false: the seed's twin")
     feature_unit: str = setting("mm", "the length unit of the twin's regression (\"m\": the seed's SI; the ridge λ, the bias column and P weigh the position features differently in each)", choices=tuple(FEATURE_UNITS))
 
