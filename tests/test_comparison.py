@@ -82,6 +82,29 @@ def test_the_oracle_raises_its_own_guard_until_it_holds():
     assert oracle_next_guard(0.0, 0.151, 0.15, 0.0) == pytest.approx(0.0 + 0.001 / 0.15 + 0.01)  # no spread: at least 1 %
 
 
+def test_the_oracle_tries_until_it_holds_and_only_with_the_adaptive_margin():
+    """raise_guard_until_held: a try over the tolerance is run again at the guard its own overshoot
+    gives, until one holds or ORACLE_TRIES ran; with the fixed margin one try (a fake run whose
+    largest error falls as the guard rises)."""
+    from types import SimpleNamespace
+
+    from workbench.feedrate.compare import ORACLE_TRIES, oracle_next_guard, raise_guard_until_held
+
+    def one_try(guard):
+        peak = 0.165 if guard < 0.3 else 0.14
+        return SimpleNamespace(contour_mm=np.array([0.0, peak]), p=np.array([0.0, 0.5, 1.0]), completed=True, extra={}), {"x": guard}
+
+    said = []
+    orc, twins, guard, tries = raise_guard_until_held(one_try, 0.11, 0.15, adaptive=True, ts=0.002, say=said.append)
+    assert [t["margin_guard"] for t in tries] == [0.11, pytest.approx(oracle_next_guard(0.11, 0.165, 0.15, 0.11))] and guard == tries[-1]["margin_guard"]
+    assert twins == {"x": guard} and orc.contour_mm.max() == 0.14 and len(said) == 1
+    assert len(raise_guard_until_held(one_try, 0.11, 0.15, adaptive=False, ts=0.002, say=said.append)[3]) == 1
+    never = raise_guard_until_held(lambda g: one_try(0.0), 0.11, 0.15, adaptive=True, ts=0.002, say=said.append)[3]
+    # one that never holds: tries until the guard's cap (0.5) or ORACLE_TRIES, each over, reported as it is
+    assert 1 < len(never) <= ORACLE_TRIES and all(t["max_contour_error_mm"] > 0.15 for t in never)
+    assert never[-1]["margin_guard"] == 0.5 or len(never) == ORACLE_TRIES
+
+
 def test_the_margin_guard_is_checked():
     from workbench.errors import FeedrateError
     from workbench.feedrate.compare import run_comparison

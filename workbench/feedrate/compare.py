@@ -225,6 +225,73 @@ def true_linear_models(spec) -> dict:
     return {a: true_linear_model(spec.axes[a], spec.ts) for a in ("x", "y")}
 
 
+def raise_guard_until_held(one_try, guard: float, tolerance_mm: float, *, adaptive: bool, ts: float, say) -> tuple[RunRecord, dict, float, list]:
+    """A feasible oracle (issue 37): ``one_try(guard)`` (a run and its twins) at the margin guard
+    ``guard``, then again at a guard raised by its own overshoot (:func:`oracle_next_guard`, the
+    first guard as the spread) until it holds, for at most :data:`ORACLE_TRIES` runs (only with the
+    adaptive margin: the fixed one has no guard). Never from the DT's result. Returns the last run,
+    its twins, its guard and every try (guard, largest error, cycle time, completed)."""
+    spread, tries = guard, []
+    while True:
+        orc, twins = one_try(guard)
+        peak = float(orc.contour_mm.max())
+        i0, i1 = _motion_span(orc.p)
+        tries.append({"margin_guard": guard, "max_contour_error_mm": peak, "cycle_time_s": (i1 - i0) * ts, "completed": orc.completed})
+        nxt = oracle_next_guard(guard, peak, tolerance_mm, spread)
+        if not adaptive or nxt is None or len(tries) >= ORACLE_TRIES:
+            return orc, twins, guard, tries
+        say(f"oracle: {1e3 * peak:.0f} µm over the {1e3 * tolerance_mm:g} µm tolerance at guard {guard:.3f}: again at {nxt:.3f}")
+        guard = nxt
+
+
+def conservative_bisection(path, spec, models: dict, *, scenario: str, limits: Limits, jerk_time_s: float, tolerance_mm: float, steps: int, seed: int, measure, say) -> RunRecord:
+    """The conservative method: a jerk-limited trapezoidal feed under ``limits`` (mm) scaled, the
+    scale found by bisection on the machine (``steps`` halvings from scale 1, which is kept where it
+    meets ``tolerance_mm``) for the largest that meets it; where none tried does, the last, as it
+    is. ``measure``: sets a run's measured contour error; ``say``: progress. Its record's extra holds
+    the bisection's runs, the scale and whether it meets the tolerance."""
+    say("conservative: bisection of the limits' scale on the machine")
+    t0 = time.perf_counter()
+    trials = []
+
+    def attempt(scale):
+        r = measure(conservative_run(path, spec, models, scenario=scenario, v_max_mm_s=limits.v_max_mm_s * scale, a_max_mm_s2=limits.a_max_mm_s2 * scale, jerk_time_s=jerk_time_s, seed=seed))
+        i0, i1 = _motion_span(r.p)
+        trials.append({"scale": scale, "max_contour_error_mm": float(r.contour_mm.max()), "cycle_time_s": (i1 - i0) * spec.ts})
+        say(f"conservative: run {len(trials)} of at most {steps + 1}, scale {scale:.4f}: max contour error {1e3 * trials[-1]['max_contour_error_mm']:.0f} µm")
+        return r
+
+    best, best_scale = attempt(1.0), 1.0
+    if best.contour_mm.max() > tolerance_mm:
+        lo, hi, best, best_scale = 0.0, 1.0, None, None
+        for _ in range(steps):
+            mid = 0.5 * (lo + hi)
+            r = attempt(mid)
+            if r.contour_mm.max() <= tolerance_mm:
+                lo, best, best_scale = mid, r, mid
+            else:
+                hi = mid
+        if best is None:  # even the smallest scale tried misses the tolerance: report it as it is
+            best, best_scale = r, mid
+    best.compute_s = time.perf_counter() - t0
+    best.extra["bisection"] = trials
+    best.extra["scale"] = best_scale
+    best.extra["meets_tolerance"] = bool(best.contour_mm.max() <= tolerance_mm)
+    return best
+
+
+def _settings_record(limits: LimitSettings, loop: LoopSettings, twin: TwinSettings, *, omegas, seed: int, ts: float, length_mm: float, deadline_ms) -> dict:
+    """The comparison's settings as its metrics record them (the internal model's frequencies in
+    Hz; an infinite contour slack or price by name; the LP form by its solver)."""
+    solver = LP_SOLVER[loop.lp]
+    out = {"n_w": twin.n_w, "n_tail": loop.n_tail, "n2": twin.n2, "n3": twin.n3, "ridge_lambda": twin.ridge_lambda, "forgetting": twin.forgetting, "feature_unit": twin.feature_unit, "feed_harmonics": twin.feed_harmonics, "friction_feature": twin.friction_feature,
+           "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": limits.jerk_time_s, "margin": loop.margin,
+           "margin_quantile": loop.margin_quantile, "margin_guard": loop.margin_guard, "twin_lags": loop.twin_lags, "lp": solver, "knot_spacing": loop.knot_spacing if solver == "spline" else None, "linearization": loop.linearization, "smoothing": loop.smoothing, "lookahead": loop.lookahead, "contour_slack": loop.contour_slack if np.isfinite(loop.contour_slack) else "soft",
+           "contour_price": loop.contour_price if np.isfinite(loop.contour_price) else "exact"}  # fmt: skip
+    out.update({"ts_s": ts, "length_mm": length_mm, **({"deadline_ms": deadline_ms} if deadline_ms is not None else {})})
+    return out
+
+
 @one_blas_thread  # small matrices throughout (see ClosedLoop.run)
 def run_comparison(
     path,
@@ -269,18 +336,12 @@ def run_comparison(
     limit_settings, limits = limits, Limits.from_settings(limits)
     if np.isfinite(limits.e_max_mm) and limits.e_max_mm > tolerance_mm:
         raise FeedrateError(f"e_max_mm {limits.e_max_mm:g}: above tolerance_mm {tolerance_mm:g}; the LP's contour limit would aim past the tolerance the runs are judged against (leave it out, or inf, for the purely kinematic optimum)")
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
+    if unknown := [m for m in methods if m not in METHODS]:
         raise FeedrateError(f"methods: unknown {unknown[0]!r}; expected some of {', '.join(METHODS)}")
     say = progress or (lambda m: None)
     dist = PathDistance(path)
     cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
-    solver = LP_SOLVER[loop.lp]
-    cmp.settings = {"n_w": n_w, "n_tail": n_tail, "n2": twin.n2, "n3": twin.n3, "ridge_lambda": twin.ridge_lambda, "forgetting": twin.forgetting, "feature_unit": twin.feature_unit, "feed_harmonics": twin.feed_harmonics, "friction_feature": twin.friction_feature,
-                    "internal_model_hz": [w / (2 * np.pi) for w in omegas] if omegas and not isinstance(omegas, str) else [], "seed": seed, "jerk_time_s": limit_settings.jerk_time_s, "margin": margin,
-                    "margin_quantile": loop.margin_quantile, "margin_guard": margin_guard, "twin_lags": loop.twin_lags, "lp": solver, "knot_spacing": loop.knot_spacing if solver == "spline" else None, "linearization": loop.linearization, "smoothing": loop.smoothing, "lookahead": lookahead, "contour_slack": loop.contour_slack if np.isfinite(loop.contour_slack) else "soft",
-                    "contour_price": loop.contour_price if np.isfinite(loop.contour_price) else "exact"}  # fmt: skip
-    cmp.settings.update({"ts_s": spec.ts, "length_mm": path.length_mm, **({"deadline_ms": deadline_ms} if deadline_ms is not None else {})})
+    cmp.settings = _settings_record(limit_settings, loop, twin, omegas=omegas, seed=seed, ts=spec.ts, length_mm=path.length_mm, deadline_ms=deadline_ms)
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
     def measure(r):
@@ -294,9 +355,9 @@ def run_comparison(
     # that differ in their last bits), and its priced band ends there
     held_mm = tolerance_mm * (1.0 - margin_guard)
     loop_kw = {"limits": limits, "loop": loop, "n_w": n_w, "priced_to_mm": held_mm if margin == "adaptive" else None}
-    twin_kw = {"ts": spec.ts, "lags": loop.twin_lags, "lead": (n_w if lookahead else 0) + n_w + n_tail}
-    adaptive = {"tolerance_mm": held_mm if margin == "adaptive" else None}
     n_ahead = n_w if lookahead else 0
+    twin_kw = {"ts": spec.ts, "lags": loop.twin_lags, "lead": n_ahead + n_w + n_tail}
+    adaptive = {"tolerance_mm": held_mm if margin == "adaptive" else None}
     lead = (n_ahead, n_ahead + n_w)  # a plan's committed samples run this far after the twin's last measurement
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
     if need_physics:
@@ -327,24 +388,18 @@ def run_comparison(
         x0 = phys.x_d[0]
         x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
         calib = None
-        guard, tries = margin_guard, []
-        # the pre-training does not depend on the guard: done once, each try starts from a copy (a run updates its twins)
+        # the pre-training does not depend on the guard: done once
         twins_pretrained, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys.feed_mm_s(path.length_mm, spec.ts), **twin_kw)
         if margin == "adaptive" and np.isfinite(limits.e_max_mm):
             calib = calibration_misses(path, phys, lags, lead=lead, distance=dist)
-        while True:  # a feasible oracle (issue 37): its own guard raised until it holds (never from the DT's result)
+        def one_try(guard):  # each try starts from a copy of the pre-trained twins (a run updates its twins)
             twins = copy.deepcopy(twins_pretrained)
             held = {**adaptive, "tolerance_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
             loop_o = {**loop_kw, "priced_to_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
-            orc = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **held, **loop_o).run("oracle", audit_every=audit_every, progress=say))
-            peak = float(orc.contour_mm.max())
-            i0, i1 = _motion_span(orc.p)
-            tries.append({"margin_guard": guard, "max_contour_error_mm": peak, "cycle_time_s": (i1 - i0) * spec.ts, "completed": orc.completed})
-            nxt = oracle_next_guard(guard, peak, tolerance_mm, margin_guard)
-            if margin != "adaptive" or nxt is None or len(tries) >= ORACLE_TRIES:
-                break
-            say(f"oracle: {1e3 * peak:.0f} µm over the {1e3 * tolerance_mm:g} µm tolerance at guard {guard:.3f}: again at {nxt:.3f}")
-            guard = nxt
+            return measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **held, **loop_o).run("oracle", audit_every=audit_every, progress=say)), twins
+
+        orc, twins, guard, tries = raise_guard_until_held(one_try, margin_guard, tolerance_mm, adaptive=margin == "adaptive", ts=spec.ts, say=say)
+        peak = tries[-1]["max_contour_error_mm"]
         orc.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         orc.extra["twin_lags"] = _public(lags)
         orc.extra["oracle_margin_guard"] = guard
@@ -352,34 +407,8 @@ def run_comparison(
         orc.extra["oracle_holds"] = bool(peak <= tolerance_mm)
         cmp.runs["oracle"] = orc
     if "conservative" in methods:
-        say("conservative: bisection of the limits' scale on the machine")
-        t0 = time.perf_counter()
-        trials = []
-
-        def attempt(scale):
-            r = measure(conservative_run(path, spec, models, scenario=scenario, v_max_mm_s=limits.v_max_mm_s * scale, a_max_mm_s2=limits.a_max_mm_s2 * scale, jerk_time_s=limit_settings.jerk_time_s, seed=seed + 2))
-            i0, i1 = _motion_span(r.p)
-            trials.append({"scale": scale, "max_contour_error_mm": float(r.contour_mm.max()), "cycle_time_s": (i1 - i0) * spec.ts})
-            say(f"conservative: run {len(trials)} of at most {loop.bisection_steps + 1}, scale {scale:.4f}: max contour error {1e3 * trials[-1]['max_contour_error_mm']:.0f} µm")
-            return r
-
-        best, best_scale = attempt(1.0), 1.0
-        if best.contour_mm.max() > tolerance_mm:
-            lo, hi, best, best_scale = 0.0, 1.0, None, None
-            for _ in range(loop.bisection_steps):
-                mid = 0.5 * (lo + hi)
-                r = attempt(mid)
-                if r.contour_mm.max() <= tolerance_mm:
-                    lo, best, best_scale = mid, r, mid
-                else:
-                    hi = mid
-            if best is None:  # even the smallest scale tried misses the tolerance: report it as it is
-                best, best_scale = r, mid
-        best.compute_s = time.perf_counter() - t0
-        best.extra["bisection"] = trials
-        best.extra["scale"] = best_scale
-        best.extra["meets_tolerance"] = bool(best.contour_mm.max() <= tolerance_mm)
-        cmp.runs["conservative"] = best
+        cmp.runs["conservative"] = conservative_bisection(path, spec, models, scenario=scenario, limits=limits, jerk_time_s=limit_settings.jerk_time_s,
+                                                          tolerance_mm=tolerance_mm, steps=loop.bisection_steps, seed=seed + 2, measure=measure, say=say)  # fmt: skip
     for m in METHODS:  # in the order of METHODS, whatever order they ran in
         if m in cmp.runs:
             cmp.metrics[m] = run_metrics(cmp.runs[m], ts=spec.ts, tolerance_mm=tolerance_mm, limits=limits, length_mm=path.length_mm, spread_mm=margin_guard * tolerance_mm)
