@@ -241,6 +241,96 @@ def _path_figure(c):
     return fig
 
 
+def _settings_text(c) -> str:
+    """The section's first paragraph: the scenario, the limits, the margin, Ĝ and the twin's settings, the conservative scale."""
+    cons = c.metrics.get("conservative", {})
+    text = (
+        f"Scenario **{c.scenario}**; limits {c.limits.v_max_mm_s:g} mm/s, {c.limits.a_max_mm_s2 / 1e3:g} m/s² per axis"
+        + (f", {c.limits.j_max_mm_s3 / 1e3:g} m/s³" if c.limits.j_max_mm_s3 else "")
+        + (f", {c.limits.path_jerk_mm_s3 / 1e3:g} m/s³ along the path" if getattr(c.limits, "path_jerk_mm_s3", None) else "")
+        + f"; LP smoothing {c.settings.get('smoothing', 0):g}"
+        + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm"
+        + (f" for the physics-based run; the {' and '.join(LABELS[m] for m in ('dt', 'oracle') if m in c.metrics) or 'DT-based'} run{'s hold' if 'dt' in c.metrics and 'oracle' in c.metrics else ' holds'} each window below the tolerance less {100 * c.settings.get('margin_guard', 0):g} % (the spread between runs that differ in their last bits) and less the largest recent miss of {'their' if 'dt' in c.metrics and 'oracle' in c.metrics else 'its'} contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over {LOOP.margin_windows} windows, starting from the misses of the twin's validation on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
+        + f"; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
+        + (f"n2 per axis by validation on the pre-training cycle (the seed's {c.settings['n2']} among the candidates), " if c.settings.get("twin_lags") == "validated" else f"n2 {c.settings['n2']}, ")
+        + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, features in {c.settings.get('feature_unit', 'mm')}, "
+        + (
+            f"internal model at {', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz'])} Hz"
+            + (f" ({'; '.join(c.settings['internal_model_sources'])})" if c.settings.get("internal_model_sources") else "")
+            if c.settings["internal_model_hz"]
+            else "no internal model"
+        )
+        + _twin_features(c.settings)
+        + ". Contour errors are measured (encoders against the path). "
+        + (f"The conservative limits' scale found by bisection: {cons.get('scale') if cons.get('scale') is None else format(cons['scale'], '.4g')} ({len(cons.get('bisection') or [])} runs on the machine); it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
+    )
+    return text
+
+
+def _verdicts(c, base, oracle_t, paper: dict) -> list[str]:
+    """One line per method: the tolerance held (or how far not), against conservative and the
+    oracle, its fallbacks, the oracle's own margin, its compute; then the seed's §3.3 beside it.
+    ``base``, ``oracle_t``: the conservative and the oracle's cycle times (None where not run)."""
+    verdicts = []
+    for m in ("dt", "oracle", "physics", "conservative"):
+        if m not in c.metrics:
+            continue
+        d = c.metrics[m]
+        ok = d["tolerance_violation_samples"] == 0
+        marginal = ok and d.get("verdict") == "marginal"
+        spread_um = c.settings.get("margin_guard", LOOP.margin_guard) * c.tolerance_mm * 1e3
+        held = (f"**marginal**: meets the tolerance at every sample, by {d['tolerance_headroom_mm'] * 1e3:.1f} µm, less than the {spread_um:.1f} µm its largest error moves between runs that differ in their last bits (another CPU may see it over)"
+                if marginal else "meets the tolerance at every sample")
+        v = (f"**{LABELS[m]}**: " + (held if ok else f"**does not meet the tolerance**: {d['tolerance_violation_samples']} sample{'s' if d['tolerance_violation_samples'] != 1 else ''} "
+             f"({d['tolerance_violation_length_mm']:.2f} mm of path{'; the machine at rest for most of them' if d['tolerance_violation_length_mm'] < 0.01 * d['tolerance_violation_samples'] * c.limits.v_max_mm_s * c.settings.get('ts_s', 0.002) else ''}) over {c.tolerance_mm:g} mm") + f", max {d['max_contour_error_mm'] * 1e3:.0f} µm")  # fmt: skip
+        if base and m != "conservative" and d.get("completed", True):
+            pct = 100 * (1 - d["cycle_time_s"] / base)
+            v += f"; {abs(pct):.1f} % {'faster' if pct >= 0 else 'slower'} than conservative ({d['cycle_time_s']:.2f} s against {base:.2f} s)"
+        if not d.get("completed", True):
+            v += f"; the run did not complete: {d['message']}"
+        if d.get("fallbacks") or d.get("contour_limit_exceeded_windows"):
+            v += f"; {d['fallbacks']} fallbacks, {d.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds the window's contour limit in prediction"
+        if oracle_t and m in ("dt", "physics"):
+            v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
+        if m == "oracle" and d.get("oracle_tries"):
+            tries = d["oracle_tries"]
+            v += (f"; its own margin: the guard {100 * d['oracle_margin_guard']:.1f} % of the tolerance"
+                  + (f", raised from {100 * tries[0]['margin_guard']:.1f} % over {len(tries)} runs (" + ", ".join(f"{1e3 * t['max_contour_error_mm']:.0f} µm at {100 * t['margin_guard']:.1f} %" for t in tries) + ")" if len(tries) > 1 else ", its first run held")
+                  + ("" if d.get("oracle_holds") else f" (**it did not hold after {len(tries)} runs**: no feasible plan of its kind was found)"))
+        if m != "conservative" and d["lp_solve_ms"]["solves"]:
+            lp_ = d["lp_solve_ms"]
+            v += (f"; compute / motion {d['compute_over_motion']:.2f} (goal {GOAL_COMPUTE_OVER_MOTION:g}: {_met(d['compute_over_motion'] <= GOAL_COMPUTE_OVER_MOTION)}), LP median {lp_['median']:.1f} ms and p99 {lp_['p99']:.1f} ms"
+                  f" (goals {GOAL_LP_MEDIAN_MS:g} and {GOAL_LP_P99_MS:g} ms: {_met(lp_['median'] <= GOAL_LP_MEDIAN_MS and lp_['p99'] <= GOAL_LP_P99_MS)})")  # fmt: skip
+            wc = d.get("window_compute_ms")
+            if wc:
+                v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most" + (f" (the first window {wc['first']:.1f} ms)" if "first" in wc else "") + f", of a {wc['window_ms']:.0f} ms window"
+                      + (f" (**{_windows(wc['over_window'])} took longer than {'its' if wc['over_window'] == 1 else 'their'} motion**)" if wc["over_window"] else "")
+                      + (f"; {_windows(wc['sequence_windows'])} ran the planner's sequence (up to {wc['max_solves']} solves), {100 * wc['sequence_share']:.0f} % of the compute" if wc.get("sequence_windows") else "")
+                      + (f"; the deadline of {d['deadline_ms']:g} ms for each window's plan cut {_windows(wc['deadline_windows'])} short" if "deadline_windows" in wc else ""))
+        verdicts.append(v + ".")
+    if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
+        verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it."
+                        + (" The seed planned with Eq. 16, a model that does not know the machine's structural mode, so its conservative plan was slow and its physics-based plan went over;"
+                           " with Ĝ identified from the machine's own test, as here, every method runs near the kinematic limits and the gap closes: the contest moves to tighter tolerances"
+                           " and to machines that change after they were measured (README, \"The analyst's chain: where the contest is\")." if c.settings.get("models") == "identified" else ""))
+    return verdicts
+
+
+def _bisection_table(c, trials: list):
+    """The conservative bisection's runs as a table."""
+    from workbench.report.section import Table
+
+    return Table(
+        ("run", "scale of the limits", "feed limit (mm/s)", "acceleration limit (m/s²)", "max contour (µm)", "cycle time (s)", "meets the tolerance"),
+        tuple(
+            (str(i + 1), f"{t['scale']:.4g}", f"{t['scale'] * c.limits.v_max_mm_s:.3g}", f"{t['scale'] * c.limits.a_max_mm_s2 / 1e3:.3g}",
+             f"{t['max_contour_error_mm'] * 1e3:.1f}", f"{t['cycle_time_s']:.2f}", "yes" if t["max_contour_error_mm"] <= c.tolerance_mm else "no")  # fmt: skip
+            for i, t in enumerate(trials)
+        ),
+        caption="Conservative: the runs of the bisection of the limits' scale on the machine",
+    )
+
+
 @step(
     produces="section",
     inputs={"comparison": Input("feedrate_comparison", "the three runs")},
@@ -289,69 +379,8 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
         )
     paper = PAPER.get(c.scenario, {})
     rows.append(("seed §3.3 (DT vs conservative)", "-", f"{paper.get('dt_faster_than_conservative_pct', float('nan')):g} %", *("-",) * 12))
-    cons = c.metrics.get("conservative", {})
-    text = (
-        f"Scenario **{c.scenario}**; limits {c.limits.v_max_mm_s:g} mm/s, {c.limits.a_max_mm_s2 / 1e3:g} m/s² per axis"
-        + (f", {c.limits.j_max_mm_s3 / 1e3:g} m/s³" if c.limits.j_max_mm_s3 else "")
-        + (f", {c.limits.path_jerk_mm_s3 / 1e3:g} m/s³ along the path" if getattr(c.limits, "path_jerk_mm_s3", None) else "")
-        + f"; LP smoothing {c.settings.get('smoothing', 0):g}"
-        + f"; tolerance {c.tolerance_mm:g} mm, E_max {c.limits.e_max_mm:g} mm"
-        + (f" for the physics-based run; the {' and '.join(LABELS[m] for m in ('dt', 'oracle') if m in c.metrics) or 'DT-based'} run{'s hold' if 'dt' in c.metrics and 'oracle' in c.metrics else ' holds'} each window below the tolerance less {100 * c.settings.get('margin_guard', 0):g} % (the spread between runs that differ in their last bits) and less the largest recent miss of {'their' if 'dt' in c.metrics and 'oracle' in c.metrics else 'its'} contour prediction (adaptive margin, quantile {c.settings.get('margin_quantile', 1):g} over {LOOP.margin_windows} windows, starting from the misses of the twin's validation on the pre-training cycle)" if c.settings.get("margin") == "adaptive" and np.isfinite(c.limits.e_max_mm) else " (fixed margin)")
-        + f"; Ĝ: {c.settings.get('models', '')}; twin n_w {c.settings['n_w']}, "
-        + (f"n2 per axis by validation on the pre-training cycle (the seed's {c.settings['n2']} among the candidates), " if c.settings.get("twin_lags") == "validated" else f"n2 {c.settings['n2']}, ")
-        + f"n3 {c.settings['n3']}, λ {c.settings['ridge_lambda']:g}, f0 {c.settings['forgetting']:g}, features in {c.settings.get('feature_unit', 'mm')}, "
-        + (
-            f"internal model at {', '.join(f'{f:.2f}' for f in c.settings['internal_model_hz'])} Hz"
-            + (f" ({'; '.join(c.settings['internal_model_sources'])})" if c.settings.get("internal_model_sources") else "")
-            if c.settings["internal_model_hz"]
-            else "no internal model"
-        )
-        + _twin_features(c.settings)
-        + ". Contour errors are measured (encoders against the path). "
-        + (f"The conservative limits' scale found by bisection: {cons.get('scale') if cons.get('scale') is None else format(cons['scale'], '.4g')} ({len(cons.get('bisection') or [])} runs on the machine); it {'meets' if cons.get('meets_tolerance') else 'does not meet'} the tolerance." if cons else "")
-    )
-    verdicts = []
-    for m in ("dt", "oracle", "physics", "conservative"):
-        if m not in c.metrics:
-            continue
-        d = c.metrics[m]
-        ok = d["tolerance_violation_samples"] == 0
-        marginal = ok and d.get("verdict") == "marginal"
-        spread_um = c.settings.get("margin_guard", LOOP.margin_guard) * c.tolerance_mm * 1e3
-        held = (f"**marginal**: meets the tolerance at every sample, by {d['tolerance_headroom_mm'] * 1e3:.1f} µm, less than the {spread_um:.1f} µm its largest error moves between runs that differ in their last bits (another CPU may see it over)"
-                if marginal else "meets the tolerance at every sample")
-        v = (f"**{LABELS[m]}**: " + (held if ok else f"**does not meet the tolerance**: {d['tolerance_violation_samples']} sample{'s' if d['tolerance_violation_samples'] != 1 else ''} "
-             f"({d['tolerance_violation_length_mm']:.2f} mm of path{'; the machine at rest for most of them' if d['tolerance_violation_length_mm'] < 0.01 * d['tolerance_violation_samples'] * c.limits.v_max_mm_s * c.settings.get('ts_s', 0.002) else ''}) over {c.tolerance_mm:g} mm") + f", max {d['max_contour_error_mm'] * 1e3:.0f} µm")  # fmt: skip
-        if base and m != "conservative" and d.get("completed", True):
-            pct = 100 * (1 - d["cycle_time_s"] / base)
-            v += f"; {abs(pct):.1f} % {'faster' if pct >= 0 else 'slower'} than conservative ({d['cycle_time_s']:.2f} s against {base:.2f} s)"
-        if not d.get("completed", True):
-            v += f"; the run did not complete: {d['message']}"
-        if d.get("fallbacks") or d.get("contour_limit_exceeded_windows"):
-            v += f"; {d['fallbacks']} fallbacks, {d.get('contour_limit_exceeded_windows', 0)} windows whose plan exceeds the window's contour limit in prediction"
-        if oracle_t and m in ("dt", "physics"):
-            v += f"; {d['cycle_time_s'] / oracle_t:.3f} × the oracle's cycle time"
-        if m == "oracle" and d.get("oracle_tries"):
-            tries = d["oracle_tries"]
-            v += (f"; its own margin: the guard {100 * d['oracle_margin_guard']:.1f} % of the tolerance"
-                  + (f", raised from {100 * tries[0]['margin_guard']:.1f} % over {len(tries)} runs (" + ", ".join(f"{1e3 * t['max_contour_error_mm']:.0f} µm at {100 * t['margin_guard']:.1f} %" for t in tries) + ")" if len(tries) > 1 else ", its first run held")
-                  + ("" if d.get("oracle_holds") else f" (**it did not hold after {len(tries)} runs**: no feasible plan of its kind was found)"))
-        if m != "conservative" and d["lp_solve_ms"]["solves"]:
-            lp_ = d["lp_solve_ms"]
-            v += (f"; compute / motion {d['compute_over_motion']:.2f} (goal {GOAL_COMPUTE_OVER_MOTION:g}: {_met(d['compute_over_motion'] <= GOAL_COMPUTE_OVER_MOTION)}), LP median {lp_['median']:.1f} ms and p99 {lp_['p99']:.1f} ms"
-                  f" (goals {GOAL_LP_MEDIAN_MS:g} and {GOAL_LP_P99_MS:g} ms: {_met(lp_['median'] <= GOAL_LP_MEDIAN_MS and lp_['p99'] <= GOAL_LP_P99_MS)})")  # fmt: skip
-            wc = d.get("window_compute_ms")
-            if wc:
-                v += (f"; per window {wc['median']:.1f} ms median, {wc['p99']:.1f} ms p99, {wc['max']:.1f} ms at most" + (f" (the first window {wc['first']:.1f} ms)" if "first" in wc else "") + f", of a {wc['window_ms']:.0f} ms window"
-                      + (f" (**{_windows(wc['over_window'])} took longer than {'its' if wc['over_window'] == 1 else 'their'} motion**)" if wc["over_window"] else "")
-                      + (f"; {_windows(wc['sequence_windows'])} ran the planner's sequence (up to {wc['max_solves']} solves), {100 * wc['sequence_share']:.0f} % of the compute" if wc.get("sequence_windows") else "")
-                      + (f"; the deadline of {d['deadline_ms']:g} ms for each window's plan cut {_windows(wc['deadline_windows'])} short" if "deadline_windows" in wc else ""))
-        verdicts.append(v + ".")
-    if "dt" in c.metrics and paper.get("dt_faster_than_conservative_pct") is not None:
-        verdicts.append(f"Seed §3.3 ({c.scenario}): DT-based {paper['dt_faster_than_conservative_pct']:g} % faster than conservative, within the tolerance; physics-based violates it."
-                        + (" The seed planned with Eq. 16, a model that does not know the machine's structural mode, so its conservative plan was slow and its physics-based plan went over;"
-                           " with Ĝ identified from the machine's own test, as here, every method runs near the kinematic limits and the gap closes: the contest moves to tighter tolerances"
-                           " and to machines that change after they were measured (README, \"The analyst's chain: where the contest is\")." if c.settings.get("models") == "identified" else ""))
+    text = _settings_text(c)
+    verdicts = _verdicts(c, base, oracle_t, paper)
     miss_fig = _miss_figure(c) if figures == "all" else None
     blocks = [
         Text(text),
@@ -371,17 +400,7 @@ def feedrate_section(comparison, *, title, recording, recording_name, figures="a
     ]
     trials = c.metrics.get("conservative", {}).get("bisection") or []
     if trials:
-        blocks.append(
-            Table(
-                ("run", "scale of the limits", "feed limit (mm/s)", "acceleration limit (m/s²)", "max contour (µm)", "cycle time (s)", "meets the tolerance"),
-                tuple(
-                    (str(i + 1), f"{t['scale']:.4g}", f"{t['scale'] * c.limits.v_max_mm_s:.3g}", f"{t['scale'] * c.limits.a_max_mm_s2 / 1e3:.3g}",
-                     f"{t['max_contour_error_mm'] * 1e3:.1f}", f"{t['cycle_time_s']:.2f}", "yes" if t["max_contour_error_mm"] <= c.tolerance_mm else "no")  # fmt: skip
-                    for i, t in enumerate(trials)
-                ),
-                caption="Conservative: the runs of the bisection of the limits' scale on the machine",
-            )
-        )
+        blocks.append(_bisection_table(c, trials))
     files = _recordings(c, recording, recording_name)
     if files:
         what = ("the toolpath with the measured positions colored by contour error, contour error, feed, tracking and prediction errors, "
