@@ -248,48 +248,54 @@ def parse_profile(text: str, *, origin: str) -> Profile:
     if not isinstance(raw, list) or not raw:
         raise LogSchemaError(f"{where}: no [[channel]]: a profile maps at least one column")
     for i, ch in enumerate(raw):
-        if not isinstance(ch, dict):
-            raise LogSchemaError(f"{where}: channel {i + 1}: expected a table")
-        unknown = set(ch) - _KEYS["channel"]
-        if unknown:
-            raise LogSchemaError(f"{where}: channel {i + 1}: unknown key {sorted(unknown)[0]!r} (expected {', '.join(sorted(_KEYS['channel']))})")
-        what = f"channel {i + 1}"
-        for k in ("name", "kind", "unit"):
-            if not isinstance(ch.get(k), str):
-                raise LogSchemaError(f"{where}: {what}: missing {k} (a string)")
-        column, pattern = typed(ch, "column", str, what), typed(ch, "pattern", str, what)
-        if (column is None) == (pattern is None):
-            raise LogSchemaError(f"{where}: {what} ({ch['name']}): give exactly one of column or pattern")
-        if pattern is not None:
-            _regex(pattern, f"{where}: {what}.pattern")
-        role = typed(ch, "role", str, what, "measurement")
-        if role not in ROLES:
-            raise LogSchemaError(f"{where}: {what}.role: expected one of {', '.join(ROLES)}, found {role!r}")
-        part = typed(ch, "part", str, what)
-        if part is not None and part not in PARTS:
-            raise LogSchemaError(f"{where}: {what}.part: expected one of {', '.join(PARTS)}, found {part!r}")
-        if (kind == "frf") != (part is not None):
-            raise LogSchemaError(f"{where}: {what}.part: " + ("an FRF table's channels say which part they are (real, imag, magnitude, phase)" if kind == "frf" else "only FRF tables have parts"))
-        scale = typed(ch, "scale", (int, float), what, 1.0)
-        if not (math.isfinite(scale) and scale != 0):
-            raise LogSchemaError(f"{where}: {what}.scale: expected a finite non-zero number, found {scale!r}")
-        rule = ChannelRule(
-            name=ch["name"], kind=ch["kind"], unit=ch["unit"], column=column, pattern=pattern, scale=float(scale),
-            axis=typed(ch, "axis", str, what), role=role, part=part, phase_unit=typed(ch, "phase_unit", str, what, "deg"),
-            required=bool(typed(ch, "required", bool, what, True)),
-        )  # fmt: skip
-        if part != "phase":
-            quantity_factor(rule.kind, rule.unit, where=f"{where}: {what} ({rule.name})")
-        else:
-            quantity_factor("phase", rule.phase_unit, where=f"{where}: {what} ({rule.name})")
-        if "{axis}" in rule.name and rule.axis is None and (pattern is None or "(?P<axis>" not in pattern):
-            raise LogSchemaError(f"{where}: {what}: name {rule.name!r} has {{axis}} but neither axis nor a pattern group (?P<axis>...) gives one")
-        rules.append(rule)
+        rules.append(_channel_rule(ch, i, where=where, kind=kind, typed=typed))
     return Profile(
         name=name, kind=kind, channels=tuple(rules), description=typed(head, "description", str, "profile", ""), delimiter=delimiter,
         comment=comment, header=header, names=names, index_column=index_column, index_pattern=index_pattern, index_unit=index_unit, period_s=period,
         scenario=scenario, detect=detect, origin=origin, text=text,
     )  # fmt: skip
+
+
+def _channel_rule(ch, i: int, *, where: str, kind: str, typed) -> ChannelRule:
+    """Profile channel ``i`` (its ``[[channel]]`` table ``ch``) checked key by key, as a
+    :class:`ChannelRule`; ``typed``: :func:`parse_profile`'s typed lookup, ``kind``: the profile's."""
+    if not isinstance(ch, dict):
+        raise LogSchemaError(f"{where}: channel {i + 1}: expected a table")
+    unknown = set(ch) - _KEYS["channel"]
+    if unknown:
+        raise LogSchemaError(f"{where}: channel {i + 1}: unknown key {sorted(unknown)[0]!r} (expected {', '.join(sorted(_KEYS['channel']))})")
+    what = f"channel {i + 1}"
+    for k in ("name", "kind", "unit"):
+        if not isinstance(ch.get(k), str):
+            raise LogSchemaError(f"{where}: {what}: missing {k} (a string)")
+    column, pattern = typed(ch, "column", str, what), typed(ch, "pattern", str, what)
+    if (column is None) == (pattern is None):
+        raise LogSchemaError(f"{where}: {what} ({ch['name']}): give exactly one of column or pattern")
+    if pattern is not None:
+        _regex(pattern, f"{where}: {what}.pattern")
+    role = typed(ch, "role", str, what, "measurement")
+    if role not in ROLES:
+        raise LogSchemaError(f"{where}: {what}.role: expected one of {', '.join(ROLES)}, found {role!r}")
+    part = typed(ch, "part", str, what)
+    if part is not None and part not in PARTS:
+        raise LogSchemaError(f"{where}: {what}.part: expected one of {', '.join(PARTS)}, found {part!r}")
+    if (kind == "frf") != (part is not None):
+        raise LogSchemaError(f"{where}: {what}.part: " + ("an FRF table's channels say which part they are (real, imag, magnitude, phase)" if kind == "frf" else "only FRF tables have parts"))
+    scale = typed(ch, "scale", (int, float), what, 1.0)
+    if not (math.isfinite(scale) and scale != 0):
+        raise LogSchemaError(f"{where}: {what}.scale: expected a finite non-zero number, found {scale!r}")
+    rule = ChannelRule(
+        name=ch["name"], kind=ch["kind"], unit=ch["unit"], column=column, pattern=pattern, scale=float(scale),
+        axis=typed(ch, "axis", str, what), role=role, part=part, phase_unit=typed(ch, "phase_unit", str, what, "deg"),
+        required=bool(typed(ch, "required", bool, what, True)),
+    )  # fmt: skip
+    if part != "phase":
+        quantity_factor(rule.kind, rule.unit, where=f"{where}: {what} ({rule.name})")
+    else:
+        quantity_factor("phase", rule.phase_unit, where=f"{where}: {what} ({rule.name})")
+    if "{axis}" in rule.name and rule.axis is None and (pattern is None or "(?P<axis>" not in pattern):
+        raise LogSchemaError(f"{where}: {what}: name {rule.name!r} has {{axis}} but neither axis nor a pattern group (?P<axis>...) gives one")
+    return rule
 
 
 def _regex(text: str, where: str) -> None:
