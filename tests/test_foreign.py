@@ -239,6 +239,9 @@ def test_nan_empty_cells_and_bad_profiles(tmp_path):
         (USER_PROFILE.replace('unit = "um"', 'unit = "g"', 1), "unit 'g' is a unit of acceleration, not of length"),
         (USER_PROFILE.replace('column = "stamp"\n', ""), r"\[time\] needs a column or period_s"),
         (USER_PROFILE.replace('role = "command"', 'role = "setpoint"'), "role: expected one of"),
+        (USER_PROFILE.replace('column = "pos"', 'column = "pos"\npattern = "p.*"'), r"channel 2 \(x_enc\): give exactly one of column or pattern"),
+        (USER_PROFILE.replace('role = "measurement"', 'role = "measurement"\nscale = 0'), r"channel 2\.scale: expected a finite non-zero number, found 0"),
+        (USER_PROFILE.replace('role = "command"', 'role = "command"\npart = "real"'), r"channel 1\.part: only FRF tables have parts"),
     ):
         prof.write_text(bad)
         with pytest.raises(LogSchemaError, match=match):
