@@ -117,29 +117,40 @@ def _frf(axis: str) -> Callable[[], RunLog]:
     return make
 
 
+def butterfly_run(spec, *, scenario: str, seed: int, feed: dict, parts=None):
+    """The butterfly toolpath at a curvature-limited trapezoidal feed (``feed``: ``v_max_mm_s``,
+    ``a_max_mm_s2``, ``a_lat_mm_s2``, as :data:`~workbench.feedrate.settings.BUTTERFLY_EXAMPLE_FEED`)
+    run on the simulated machine ``spec`` (command = desired): ``(path, profile, simulated run, run log)``.
+    The catalogue's butterfly examples and ``workbench simulate butterfly`` are this run."""
+    from workbench.feedrate import curvature_limited
+    from workbench.feedrate.settings import LIMITS
+    from workbench.ingest.io import from_simulated
+    from workbench.machine import simulate_run
+    from workbench.path.nurbs import butterfly
+
+    path = butterfly()
+    prof = curvature_limited(path, ts=spec.ts, **feed)
+    sim = simulate_run(spec, prof.x_d, parts=parts, scenario=scenario, seed=seed)
+    log = from_simulated(
+        sim,
+        desired_mm=prof.x_d,
+        test="butterfly",
+        tool=TOOL,
+        tolerance_mm=LIMITS.tolerance_mm,
+        description=(
+            f"butterfly toolpath, {'air cutting' if scenario == 'air' else 'machining'}, curvature-limited trapezoidal feed "
+            f"(V {feed['v_max_mm_s']:g} mm/s, A {feed['a_max_mm_s2'] / 1e3:g} m/s2); command = desired (no pre-compensation)"
+        ),
+        extra={"feed_" + k: repr(v) for k, v in feed.items()},
+    )
+    return path, prof, sim, log
+
+
 def _butterfly(scenario: str) -> Callable[[], RunLog]:
     def make() -> RunLog:
-        from workbench.feedrate import curvature_limited
-        from workbench.feedrate.settings import LIMITS
-        from workbench.ingest.io import from_simulated
-        from workbench.machine import load_machine, simulate_run
-        from workbench.path.nurbs import butterfly
+        from workbench.machine import load_machine
 
-        spec = load_machine()
-        prof = curvature_limited(butterfly(), ts=spec.ts, **BUTTERFLY_EXAMPLE_FEED)
-        sim = simulate_run(spec, prof.x_d, scenario=scenario, seed=1 if scenario == "air" else 2)
-        return from_simulated(
-            sim,
-            desired_mm=prof.x_d,
-            test="butterfly",
-            tool=TOOL,
-            tolerance_mm=LIMITS.tolerance_mm,
-            description=(
-                f"butterfly toolpath, {'air cutting' if scenario == 'air' else 'machining'}, curvature-limited trapezoidal feed "
-                f"(V {BUTTERFLY_EXAMPLE_FEED['v_max_mm_s']:g} mm/s, A {BUTTERFLY_EXAMPLE_FEED['a_max_mm_s2'] / 1e3:g} m/s2); command = desired (no pre-compensation)"
-            ),
-            extra={"feed_" + k: repr(v) for k, v in BUTTERFLY_EXAMPLE_FEED.items()},
-        )
+        return butterfly_run(load_machine(), scenario=scenario, seed=1 if scenario == "air" else 2, feed=BUTTERFLY_EXAMPLE_FEED)[3]
 
     return make
 

@@ -160,23 +160,19 @@ def _cmd_simulate_frf(args) -> int:
 
 
 def _cmd_simulate_butterfly(args) -> int:
+    """The catalogue's butterfly run (``catalog.butterfly_run``) at the flags' feed, machine, parts and seed."""
     import time
 
     import numpy as np
 
-    from workbench.feedrate import curvature_limited
-    from workbench.feedrate.settings import LIMITS
-    from workbench.ingest import from_simulated
-    from workbench.machine import Parts, load_machine, simulate_run
-    from workbench.path.nurbs import butterfly
+    from workbench.catalog import butterfly_run
+    from workbench.machine import Parts, load_machine
 
     t0 = time.perf_counter()
     spec = load_machine(args.machine)
-    path = butterfly()
     a = args.a_max_m_s2 * 1e3
-    prof = curvature_limited(path, ts=spec.ts, v_max_mm_s=args.v_max_mm_s, a_max_mm_s2=a, a_lat_mm_s2=a)
-    parts = Parts.nominal_only() if args.nominal_only else Parts()
-    sim = simulate_run(spec, prof.x_d, parts=parts, scenario=args.scenario, seed=args.seed)
+    feed = {"v_max_mm_s": args.v_max_mm_s, "a_max_mm_s2": a, "a_lat_mm_s2": a}
+    path, prof, sim, log = butterfly_run(spec, scenario=args.scenario, seed=args.seed, feed=feed, parts=Parts.nominal_only() if args.nominal_only else Parts())
     print(f"butterfly toolpath: {path.length_mm:.3f} mm; feed <= {args.v_max_mm_s:g} mm/s, accel <= {args.a_max_m_s2:g} m/s2 (tangential and centripetal)")
     print(f"motion {prof.duration_s:.3f} s ({sim.t_s.size} samples), simulated in {sim.wall_s:.2f} s; scenario {args.scenario}")
     for ax in spec.axes:
@@ -188,10 +184,6 @@ def _cmd_simulate_butterfly(args) -> int:
     contour = np.abs(-np.sin(th) * ex + np.cos(th) * ey)
     print(f"  contour error (normal to the path, first order) peak {contour.max() * 1e3:.1f} um")
     if args.out:
-        log = from_simulated(
-            sim, desired_mm=prof.x_d, test="butterfly", tolerance_mm=LIMITS.tolerance_mm,
-            description=f"butterfly, {args.scenario}, curvature-limited feed V {args.v_max_mm_s:g} mm/s A {args.a_max_m_s2:g} m/s2",
-        )
         from pathlib import Path
 
         out = Path(args.out)

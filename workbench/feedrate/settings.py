@@ -65,7 +65,7 @@ class BoundSettings:
 BUTTERFLY_EXAMPLE_FEED = {"v_max_mm_s": 15.0, "a_max_mm_s2": 500.0, "a_lat_mm_s2": 500.0}
 
 #: the window LP's form (``LoopSettings.lp``) -> the solver of ``ClosedLoop`` that runs it, written once
-#: (``ClosedLoop`` also takes ``"cvxpy"``: the same LP as a cvxpy model, the tests' reference)
+#: (the same LP as a cvxpy model, ``lp.WindowLP``, is the LP tests' reference, not a form of the loop)
 LP_SOLVER = {"spline": "spline", "samples": "highs"}
 
 #: the product's limits (the seed's)
