@@ -162,8 +162,6 @@ class ClosedLoop:
         self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models, length_mm=self.L)
         self.twins = twins
         self.friction = any(t.friction_feature for t in (twins or {}).values())
-        for twin in (twins or {}).values():  # a run of its own (a twin's feed harmonics: the time from 0, the spindle's angle not known)
-            twin.start_run()
         self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_rest=self.n_rest, loop=loop, priced_to_mm=priced_to_mm)
         self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=loop.margin_windows, quantile=loop.margin_quantile, calibration=calibration_misses)
         self.contour_slack = loop.contour_slack
@@ -202,6 +200,8 @@ class ClosedLoop:
         completed, message = True, ""
         over_run, abort = 0, False
         margin.misses = []  # each run measures its own (the calibration stays)
+        for twin in (self.twins or {}).values():  # and is a run of its own to the twins (their feed harmonics: the time from 0, the spindle's angle not known)
+            twin.start_run()
         p_windows = []  # the path position run after each window
         health_from = {a: len(t.health_) for a, t in self.twins.items()} if self.twins is not None else {}
         for j in range(max_windows):

@@ -363,6 +363,7 @@ def run_comparison(
     if need_physics:
         say("physics-based closed loop")
         phys = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed), **loop_kw).run("physics", audit_every=audit_every, progress=say))
+        phys_feed = phys.feed_mm_s(path.length_mm, spec.ts)  # the pre-training cycle's path speed (the twins' feed harmonics)
         if "physics" in methods:
             cmp.runs["physics"] = phys
     if isinstance(omegas, str) and omegas == "data" and need_physics:  # the internal model from the pre-training cycle's error
@@ -373,7 +374,7 @@ def run_comparison(
         say("internal model from the pre-training cycle: " + ("; ".join(sources) or "no spindle harmonic found"))
     if "dt" in methods:
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
-        twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys.feed_mm_s(path.length_mm, spec.ts), **twin_kw)
+        twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys_feed, **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
         dt = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, calibration_misses=calib, **adaptive, **loop_kw).run("dt", audit_every=audit_every, progress=say))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
@@ -389,7 +390,7 @@ def run_comparison(
         x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
         calib = None
         # the pre-training does not depend on the guard: done once
-        twins_pretrained, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys.feed_mm_s(path.length_mm, spec.ts), **twin_kw)
+        twins_pretrained, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys_feed, **twin_kw)
         if margin == "adaptive" and np.isfinite(limits.e_max_mm):
             calib = calibration_misses(path, phys, lags, lead=lead, distance=dist)
         def one_try(guard):  # each try starts from a copy of the pre-trained twins (a run updates its twins)

@@ -224,6 +224,12 @@ class HybridModel:
         """The feed-proportional harmonic features (the last of a row; 0 without them)."""
         return 2 * self._n_im if self.feed_harmonics else 0
 
+    def _tail(self) -> tuple[slice, slice, slice]:
+        """Where a row's last blocks are, written once: the ẽ lags, the friction feature (before the
+        feed harmonics) and the feed harmonics; each an empty slice where absent."""
+        d, h, f = self.n_features, self._n_feed, int(self.friction_feature)
+        return slice(self.n2 + 2 + self.n3, d - h - f), slice(d - h - f, d - h), slice(d - h, d)
+
     def _friction(self, x_hat: np.ndarray) -> np.ndarray:
         """(n,) the friction feature ``tanh(v̂ / v_s)`` of a batch ``x_hat`` (feature units) after the
         last x̂ of the history (``xhat_last_``)."""
@@ -253,12 +259,12 @@ class HybridModel:
         the ridge prior, uncorrelated with the rest). Nothing to do without feed harmonics."""
         self._require_fitted()
         self.t_ = 0
-        h = self._n_feed
-        if h:
-            self.W_[-h:] = 0.0
-            self.P_[-h:, :] = 0.0
-            self.P_[:, -h:] = 0.0
-            self.P_[-h:, -h:] = np.eye(h) / self.ridge_lambda
+        feed = self._tail()[2]
+        if self._n_feed:
+            self.W_[feed] = 0.0
+            self.P_[feed, :] = 0.0
+            self.P_[:, feed] = 0.0
+            self.P_[feed, feed] = np.eye(self._n_feed) / self.ridge_lambda
         return self
 
     def _require_fitted(self) -> None:
@@ -280,14 +286,13 @@ class HybridModel:
         out[:, 1 : n2 + 2] = np.concatenate([self.xhat_hist_, x_hat])[rows + np.arange(n2 + 1)]
         lag = rows + np.arange(n3)
         out[:, n2 + 2 : n2 + 2 + n3] = np.concatenate([self.e_hist_, e])[lag]
-        h = self._n_feed
-        f = int(self.friction_feature)
+        tilde, friction, harmonics = self._tail()
         if self.im_ is not None:
-            out[:, n2 + 2 + n3 : out.shape[1] - h - f] = np.concatenate([self.et_hist_, et])[lag]
-        if f:
-            out[:, out.shape[1] - h - 1] = self._friction(x_hat)
-        if h:
-            out[:, -h:] = (feed / self.FEED_SCALE_MM_S)[:, None] * self._feed_basis(n)
+            out[:, tilde] = np.concatenate([self.et_hist_, et])[lag]
+        if self.friction_feature:
+            out[:, friction] = self._friction(x_hat)[:, None]
+        if self.feed_harmonics:
+            out[:, harmonics] = (feed / self.FEED_SCALE_MM_S)[:, None] * self._feed_basis(n)
         return out
 
     def _advance(self, x_hat: np.ndarray, e: np.ndarray, filtered=None) -> np.ndarray:
@@ -300,6 +305,7 @@ class HybridModel:
         self.xhat_hist_ = np.concatenate([self.xhat_hist_, x_hat])[len(x_hat):] if self.n2 else np.zeros(0)
         self.xhat_last_ = float(x_hat[-1])
         self.e_hist_ = np.concatenate([self.e_hist_, e])[-self.n3:]
+        self.t_ += x_hat.size  # the run's time (the feed harmonics' phase)
         return et
 
     def _health(self, batch: int, samples: int, innov: np.ndarray, reset: str | None, cond: float | None = None) -> None:
@@ -341,7 +347,6 @@ class HybridModel:
         self.resets_: list[Health] = []
         self.n_updates_ = 0
         self._advance(x_hat, e)
-        self.t_ = x.size
         self._health(0, x.size, x - Psi @ self.W_, None)
         return self
 
@@ -384,7 +389,6 @@ class HybridModel:
         self.W_, self.P_ = W, P
         self.n_updates_ += int(good.sum())
         self._advance(x_hat, e, filtered)
-        self.t_ += x.size
         self._health(batch, int(good.sum()), innov, "; ".join(reasons) or None, cond=None if reasons else cond)
         if reasons:
             self.resets_.append(self.health_[-1])
@@ -464,21 +468,20 @@ class HybridModel:
 
     def _weight_blocks(self):
         """``W_`` split as the features are: bias, x̂ lags, e lags, ẽ lags (empty without internal
-        model); the feed harmonics' weights are ``W_[-_n_feed:]`` (:meth:`_feed_gain`)."""
+        model); the friction feature's and the feed harmonics' weights: :meth:`_tail`."""
         n2, n3, W = self.n2, self.n3, self.W_
-        return W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3], W[n2 + 2 + n3: W.size - self._n_feed - int(self.friction_feature)]
+        return W[0], W[1: n2 + 2], W[n2 + 2: n2 + 2 + n3], W[self._tail()[0]]
 
     def _friction_weight(self) -> float:
         """The friction feature's weight (feature units; 0 without it)."""
-        return float(self.W_[self.W_.size - self._n_feed - 1]) if self.friction_feature else 0.0
+        return float(self.W_[self._tail()[1]].sum())
 
     def _feed_gain(self, n: int) -> np.ndarray | None:
         """(n,) the feed harmonics' part of the drive per mm/s of path speed over the next ``n``
         samples (feature units; None without them)."""
-        h = self._n_feed
-        if not h:
+        if not self.feed_harmonics:
             return None
-        return self._feed_basis(n) @ self.W_[-h:] / self.FEED_SCALE_MM_S
+        return self._feed_basis(n) @ self.W_[self._tail()[2]] / self.FEED_SCALE_MM_S
 
     def _filter(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The prediction recursion (Eqs. 2 and 6) as one rational filter of the current weights.
