@@ -200,3 +200,39 @@ def test_the_window_lps_hold_their_solver_from_the_start_and_copy_it_cold():
         for other in fresh + [copy.deepcopy(lp)]:  # copied after a solve too: cold, its own HiGHS
             assert other._highs.h is not lp._highs.h and other._highs.basis is None
             assert np.array_equal(other.solve(datas[0]).p, first.p)
+
+
+def test_each_limit_object_gives_rows_equal_to_its_values_on_the_linearized_positions():
+    """The rows every LP form reads (``G p + k`` within ``[lo, hi]``) against the values the audit,
+    the true-path check and the metrics read (plain differences of the positions), on one window:
+    the same limit in both views, and the bounds its limit in the rows' units."""
+    from workbench.feedrate.constraints import axis_limits, contour_limit, difference_matrix, feed_limit, path_jerk_limit
+
+    path = Circle(20.0)
+    L, n = path.length_mm, 60
+    lim = Limits.from_settings(j_max_mm_s3=2e6, e_max_mm=0.12, path_jerk_mm_s3=5e4)
+    rng = np.random.default_rng(3)
+    data = _window(path, n, 0.3, rng, True)
+    p = 0.3 + np.cumsum(rng.uniform(0, 1e-3, n))
+    xs = np.concatenate([data.x_hist, data.a + data.fp * p[:, None]])
+    pp = np.concatenate([data.p_hist, p])
+    kinds = set()
+    for c in axis_limits(lim):
+        rows = c.matrix(data, difference_matrix(n, c.order)) @ p + c.offset(data, n)
+        np.testing.assert_allclose(np.abs(rows) / TS**c.order, c.values(xs, TS), rtol=1e-6, atol=1e-6)
+        assert c.bounds(TS) == (-c.limit * TS**c.order, c.limit * TS**c.order)
+        kinds.add(c.name)
+    assert kinds == {"acceleration x", "acceleration y", "jerk x", "jerk y"}
+    for c in (feed_limit(lim), path_jerk_limit(lim)):
+        rows = c.matrix(data, difference_matrix(n, c.order)) @ p + c.offset(data, n)
+        np.testing.assert_allclose(rows * L / TS**c.order, c.values(pp, TS, L), rtol=1e-6, atol=1e-6)
+        lo, hi = c.bounds(TS, L)
+        assert hi * L / TS**c.order == pytest.approx(c.hi) and lo * L / TS**c.order == pytest.approx(c.lo)
+    assert feed_limit(lim).hi == lim.v_max_mm_s and feed_limit(lim).lo == 0.0
+    c = contour_limit(lim)
+    np.testing.assert_array_equal(np.abs(c.matrix(data) @ p + c.offset(data)), c.values(p, data))
+    assert c.bounds(data) == (-0.12, 0.12)
+    # without a jerk, contour or path-jerk limit, those objects are absent
+    bare = Limits.from_settings(path_jerk_mm_s3=None)
+    assert [c.name for c in axis_limits(bare)] == ["acceleration x", "acceleration y"]
+    assert contour_limit(bare) is None and path_jerk_limit(bare) is None

@@ -30,9 +30,11 @@ the room between the window's limit and the tolerance.
 ``smoothing > 0`` subtracts a cost of the path jerk ``Σ|D³p|`` from the objective (see
 :func:`_smoothing_cost`): without it the optimum is bang-bang at the sample rate.
 
-The formulation (:class:`WindowLP`) is kept apart from the data of a window
+Every limit's rows come from its object in :mod:`workbench.feedrate.constraints` (``lo <= G p + k
+<= hi``), in each form: :class:`SplineLP` (the loop's default), :class:`MatrixLP` and the cvxpy
+reference :class:`WindowLP`. The formulation is kept apart from the data of a window
 (:class:`WindowData`); :func:`audit` re-checks a solution against every constraint
-independently of the solver.
+independently of the solver, from the positions (each object's ``values``), not from the rows.
 """
 
 from __future__ import annotations
@@ -42,6 +44,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from workbench.feedrate.constraints import (
+    N_HIST,
+    PathLimit,
+    axis_limits,
+    contour_limit,
+    difference_matrix,
+    feed_limit,
+    path_jerk_limit,
+    unit,
+)
 from workbench.feedrate.settings import LIMITS, LOOP, LimitSettings
 
 
@@ -151,37 +163,31 @@ class WindowLP:
             B = spline_basis(n_h, knot_spacing)
             self.coef = cp.Variable(B.shape[1], name="c")
             p = B @ self.coef
-        self.p_hist = cp.Parameter(3, name="p_hist")
+        self.p_hist = cp.Parameter(N_HIST, name="p_hist")
         self.fp = [cp.Parameter(n_h, name=f"fp_{i}") for i in range(2)]
         self.a = [cp.Parameter(n_h, name=f"a_{i}") for i in range(2)]
-        self.x_hist = [cp.Parameter(3, name=f"x_hist_{i}") for i in range(2)]
-        v_step = limits.v_max_mm_s * ts / length_mm
+        self.x_hist = [cp.Parameter(N_HIST, name=f"x_hist_{i}") for i in range(2)]
+        feed = feed_limit(limits)
+        v_lo, v_step = feed.bounds(ts, length_mm)
+        pp = cp.hstack([self.p_hist, p])
+        dp = feed.expression(pp)
         cons = {
-            "monotone_first": p[0] >= self.p_hist[2],
-            "monotone": cp.diff(p) >= 0,
+            "monotone": dp >= v_lo,
             "end": p <= 1,
-            "feed_first": p[0] - self.p_hist[2] <= v_step,
-            "feed": cp.diff(p) <= v_step,
+            "feed": dp <= v_step,
             "terminal": p[n_h - 3: n_h - 1] == p[n_h - 1],
         }
-        a_lim = limits.a_max_mm_s2 * ts**2
         penalty = 0
-        for i in range(2):
-            x = self.a[i] + cp.multiply(self.fp[i], p)
-            xs = cp.hstack([self.x_hist[i], x])  # n_h + 3
-            acc = xs[2:] - 2 * xs[1:-1] + xs[:-2]  # samples -1 .. n_h-1
-            sa = cp.Variable(n_h, nonneg=True, name=f"slack_accel_{i}")
-            cons[f"accel_{i}"] = cp.abs(acc[1:]) <= a_lim + sa
-            cons[f"accel_slack_{i}"] = sa <= slack * a_lim
-            penalty = penalty + cp.sum(sa) / (slack * a_lim)
-            if limits.j_max_mm_s3 is not None:
-                j_lim = limits.j_max_mm_s3 * ts**3
-                sj = cp.Variable(n_h, nonneg=True, name=f"slack_jerk_{i}")
-                jerk = xs[3:] - 3 * xs[2:-1] + 3 * xs[1:-2] - xs[:-3]
-                cons[f"jerk_{i}"] = cp.abs(jerk) <= j_lim + sj
-                cons[f"jerk_slack_{i}"] = sj <= slack * j_lim
-                penalty = penalty + cp.sum(sj) / (slack * j_lim)
-        if self.has_contour:
+        for lim in axis_limits(limits):  # the linearized positions (Eq. 10) continued from the committed ones
+            i = lim.axis
+            xs = cp.hstack([self.x_hist[i], self.a[i] + cp.multiply(self.fp[i], p)])
+            hi = lim.bounds(ts)[1]
+            s_ = cp.Variable(n_h, nonneg=True, name=f"slack {lim.name}")
+            cons[lim.name] = cp.abs(lim.expression(xs)) <= hi + s_
+            cons[f"{lim.name} slack"] = s_ <= slack * hi
+            penalty = penalty + cp.sum(s_) / (slack * hi)
+        contour = contour_limit(limits)
+        if contour is not None:
             n_c = n_h if n_contour is None else n_contour  # the horizon's rows and the rest after it
             self.C = cp.Parameter((n_c, n_h), name="C")
             self.d = cp.Parameter(n_c, name="d")
@@ -208,10 +214,10 @@ class WindowLP:
         if self.has_band:
             objective = objective - _price_cost(contour_price, v_step, limits.e_max_mm) * cp.sum(sb)
         self.smoothing = smoothing
-        pp = cp.hstack([self.p_hist, p])
-        path_jerk = pp[3:] - 3 * pp[2:-1] + 3 * pp[1:-2] - pp[:-3]
-        if limits.path_jerk_mm_s3 is not None:
-            cons["path_jerk"] = cp.abs(path_jerk) <= limits.path_jerk_mm_s3 * ts**3 / length_mm
+        pj = path_jerk_limit(limits)
+        path_jerk = (pj or PathLimit("path jerk", 3, -np.inf, np.inf)).expression(pp)
+        if pj is not None:
+            cons["path_jerk"] = cp.abs(path_jerk) <= pj.bounds(ts, length_mm)[1]
         if smoothing > 0:
             cost = _smoothing_cost(smoothing, smoothing_jerk_mm_s3, v_step, ts, length_mm)
             if knot_spacing is None:
@@ -262,44 +268,37 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
     bounded slack). ``tol`` is the absolute tolerance of every row in its own units (HiGHS's
     primal feasibility tolerance is 1e-7). Returns the violations (empty if none).
     """
-    from workbench.feedrate.constraints import difference
-
     bad = []
     p = np.asarray(p, dtype=float)
     pp = np.concatenate([data.p_hist, p])
-    dp = np.diff(pp)[2:]  # steps from the last committed sample on
-    if (dp < -tol).any():
-        bad.append(f"monotonicity: p decreases by {-dp.min():.3g}")
+    feed = feed_limit(limits)
+    v = feed.values(pp, ts, length_mm)  # the path speed from the last committed sample on (mm/s)
+    if (v < feed.lo - tol * length_mm / ts).any():
+        bad.append(f"monotonicity: p decreases by {-v.min() * ts / length_mm:.3g}")
     if (p > 1 + tol).any():
         bad.append(f"p beyond 1 by {p.max() - 1:.3g}")
-    s = pp * length_mm  # the path position (mm): the feed and the path jerk are its differences
-    if limits.path_jerk_mm_s3 is not None:
-        pj = np.abs(difference(s, 3, ts))
-        if (pj > limits.path_jerk_mm_s3 + tol * length_mm / ts**3).any():
-            bad.append(f"path jerk: {pj.max():.6g} mm/s³ > {limits.path_jerk_mm_s3:g}")
-    feed = difference(s, 1, ts)[2:]
-    if (feed > limits.v_max_mm_s + tol * length_mm / ts).any():
-        bad.append(f"feed: {feed.max():.6g} mm/s > {limits.v_max_mm_s:g}")
+    pj = path_jerk_limit(limits)
+    if pj is not None:
+        j = np.abs(pj.values(pp, ts, length_mm))
+        if (j > pj.hi + tol * length_mm / ts**3).any():
+            bad.append(f"path jerk: {j.max():.6g} {unit(3)} > {pj.hi:g}")
+    if (v > feed.hi + tol * length_mm / ts).any():
+        bad.append(f"feed: {v.max():.6g} {unit(1)} > {feed.hi:g}")
     if data.p_lo is not None and ((p < data.p_lo - tol).any() or (p > data.p_hi + tol).any()):
         bad.append("trust region left")
     if abs(p[-1] - p[-2]) > tol or abs(p[-1] - p[-3]) > tol:
         bad.append("terminal: the horizon does not end at rest")
     xs = np.concatenate([data.x_hist, data.a + data.fp * p[:, None]])  # (3 + n, 2): the linearized positions (Eq. 10) continued from the committed ones
-    acc = np.abs(difference(xs, 2, ts)[1:])
-    acc_over = (acc > limits.a_max_mm_s2 * (1 + slack) + tol / ts**2).any(axis=0)
-    jerk = np.abs(difference(xs, 3, ts)) if limits.j_max_mm_s3 is not None else None
-    jerk_over = (jerk > limits.j_max_mm_s3 * (1 + slack) + tol / ts**3).any(axis=0) if jerk is not None else (False, False)
-    for i, name in enumerate("xy"):
-        if acc_over[i]:
-            bad.append(f"acceleration {name}: {acc[:, i].max():.6g} mm/s² > {limits.a_max_mm_s2:g}")
-        if jerk_over[i]:
-            bad.append(f"jerk {name}: {jerk[:, i].max():.6g} mm/s³ > {limits.j_max_mm_s3:g}")
-    if np.isfinite(limits.e_max_mm) and data.C is not None:
-        e = data.C @ p + data.d
-        e_lim = limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+    for lim in axis_limits(limits):
+        val = lim.values(xs, ts)
+        if (val > lim.limit * (1 + slack) + tol / ts**lim.order).any():
+            bad.append(f"{lim.name}: {val.max():.6g} {unit(lim.order)} > {lim.limit:g}")
+    contour = contour_limit(limits)
+    if contour is not None and data.C is not None:
+        e, e_lim = contour.values(p, data), contour.limit(data)
         cs = slack if contour_slack is None else contour_slack
-        if np.isfinite(cs) and (np.abs(e) > e_lim * (1 + cs) + (data.e_band_mm or 0.0) + tol).any():
-            bad.append(f"contour: {np.abs(e).max():.6g} mm > {e_lim:g}" + (f" + band {data.e_band_mm:g}" if data.e_band_mm else ""))
+        if np.isfinite(cs) and (e > e_lim * (1 + cs) + (data.e_band_mm or 0.0) + tol).any():
+            bad.append(f"contour: {e.max():.6g} mm > {e_lim:g}" + (f" + band {data.e_band_mm:g}" if data.e_band_mm else ""))
     return bad
 
 
@@ -422,37 +421,38 @@ class MatrixLP:
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
         self.has_band = self.has_contour and is_priced(contour_price)  # the priced band's slack ``sb`` (see _price_cost)
-        self.has_jerk = limits.j_max_mm_s3 is not None
         self.n_contour = n_h if n_contour is None else n_contour  # contour rows: the horizon, and the rest after it
         n = n_h
-        self.v_step = limits.v_max_mm_s * ts / length_mm
-        self.a_lim = limits.a_max_mm_s2 * ts**2
-        self.j_lim = limits.j_max_mm_s3 * ts**3 if self.has_jerk else None
+        self.feed, self.axis, self.contour = feed_limit(limits), axis_limits(limits), contour_limit(limits)
+        # w >= |D³p + k| (k: the history's terms) bounds the path jerk's rows and carries its smoothing cost
+        self.path_jerk = path_jerk_limit(limits) or PathLimit("path jerk", 3, -np.inf, np.inf)
+        self.v_step = self.feed.bounds(ts, length_mm)[1]
         self.smoothing = smoothing
         self.has_w = smoothing > 0 or limits.path_jerk_mm_s3 is not None  # w >= |D³p|: the path jerk's rows
-        blocks = ["p", "sa0", "sa1"] + (["sj0", "sj1"] if self.has_jerk else []) + (["sc"] if self.has_contour else []) + (["sb"] if self.has_band else []) + (["w"] if self.has_w else [])
+        # an axis limit's slack column block, in the order of axis_limits: acceleration x, y, (jerk x, y)
+        self.slack_block = {c.name: f"s {c.name}" for c in self.axis}
+        blocks = ["p", *self.slack_block.values()] + (["sc"] if self.has_contour else []) + (["sb"] if self.has_band else []) + (["w"] if self.has_w else [])
         sizes = [self.n_contour if b in ("sc", "sb") else n for b in blocks]
         starts = np.concatenate([[0], np.cumsum(sizes)])
         self.cols = {b: slice(int(starts[i]), int(starts[i + 1])) for i, b in enumerate(blocks)}
         self.n_var = int(starts[-1])
         # difference operators over the horizon (row k: p_k - p_{k-1}, etc.; the history enters the right-hand side)
-        self.D1 = np.eye(n) - np.eye(n, k=-1)
-        self.D2 = np.eye(n) - 2 * np.eye(n, k=-1) + np.eye(n, k=-2)
-        self.D3 = np.eye(n) - 3 * np.eye(n, k=-1) + 3 * np.eye(n, k=-2) - np.eye(n, k=-3)
+        self.D = {k: difference_matrix(n, k) for k in (1, 2, 3)}
         c = np.zeros(self.n_var)
         c[self.cols["p"]] = -1.0
         if smoothing > 0:  # w >= |D³p| (path jerk, the history in the right-hand side), penalized
             c[self.cols["w"]] = _smoothing_cost(smoothing, smoothing_jerk_mm_s3, self.v_step, ts, length_mm)
-        for b, lim, frac in (("sa0", self.a_lim, slack), ("sa1", self.a_lim, slack), ("sj0", self.j_lim, slack), ("sj1", self.j_lim, slack), ("sc", limits.e_max_mm, _soft_fraction(self.contour_slack))):
-            if b in self.cols:
-                c[self.cols[b]] = 1e3 / (frac * lim)
+        for lim in self.axis:  # a full slack on one row costs 1000
+            c[self.cols[self.slack_block[lim.name]]] = 1e3 / (slack * lim.bounds(ts)[1])
+        if self.has_contour:
+            c[self.cols["sc"]] = 1e3 / (_soft_fraction(self.contour_slack) * limits.e_max_mm)
         if self.has_band:
             c[self.cols["sb"]] = _price_cost(contour_price, self.v_step, limits.e_max_mm)
         self.c = c
         self.A_eq = np.zeros((2, self.n_var))  # terminal: the horizon ends at rest
         self.A_eq[0, n - 1], self.A_eq[0, n - 2] = 1, -1
         self.A_eq[1, n - 1], self.A_eq[1, n - 3] = 1, -1
-        n_blocks = 2 + 4 + (4 if self.has_jerk else 0) + (2 if self.has_w else 0)
+        n_blocks = 2 + 2 * len(self.axis) + (2 if self.has_w else 0)  # monotone, feed, ± each axis limit, ± path jerk
         self.n_ub = n_blocks * n + (2 * self.n_contour if self.has_contour else 0)
         # sparse assembly: the rows are written into one dense buffer (the entries outside the
         # blocks' patterns stay zero) and gathered into the constraint matrix's fixed column-wise
@@ -466,15 +466,12 @@ class MatrixLP:
 
     def _rows(self, data: WindowData):
         """``A_ub`` (a view of the dense buffer), ``b_ub`` (rows: monotone, feed, (±path jerk),
-        ±accel x, ±accel y, (±jerk), (±contour)); the buffer's last two rows are the terminal rows."""
-        n = self.n_h
-        ph = np.asarray(data.p_hist, dtype=float)
+        ±accel x, (±jerk x), ±accel y, (±jerk y), (±contour)): each limit's rows ``lo <= G p + k <=
+        hi`` as ``G p <= hi - k`` and ``-G p <= -(lo - k)``; the buffer's last two rows are the terminal rows."""
+        n, ts = self.n_h, self.ts
         A = self._A
         b = np.empty(self.n_ub)
         P = self.cols["p"]
-        D1, D2, D3 = self.D1, self.D2, self.D3
-        first = np.zeros(n)
-        first[0] = ph[2]
         r = 0
 
         def put(M, rhs, *slack_blocks):
@@ -486,30 +483,25 @@ class MatrixLP:
             b[r: r + k] = rhs
             r += k
 
-        put(-D1, -first)
-        put(D1, self.v_step + first)
-        if self.has_w:
-            ph_ext = np.concatenate([ph, np.zeros(n)])
-            c3 = -(3 * ph_ext[2:-1] - 3 * ph_ext[1:-2] + ph_ext[:-3])[:n]  # D³ of the history part
-            put(D3, -c3, "w")
-            put(-D3, c3, "w")
-        for i in range(2):
-            fp, a, xh = data.fp[:, i], data.a[:, i], data.x_hist[:, i]
-            a_ext = np.concatenate([xh, a])
-            G = D2 * fp[None, :]
-            const = a_ext[3:] - 2 * a_ext[2:-1] + a_ext[1:-2]
-            put(G, self.a_lim - const, f"sa{i}")
-            put(-G, self.a_lim + const, f"sa{i}")
-            if self.has_jerk:
-                J = D3 * fp[None, :]
-                cj = a_ext[3:] - 3 * a_ext[2:-1] + 3 * a_ext[1:-2] - a_ext[:-3]
-                put(J, self.j_lim - cj, f"sj{i}")
-                put(-J, self.j_lim + cj, f"sj{i}")
+        G, k = self.feed.matrix(data, self.D[1]), self.feed.offset(data, n)
+        lo, hi = self.feed.bounds(ts, self.length_mm)
+        put(-G, -(lo - k))  # monotone
+        put(G, hi - k)
+        if self.has_w:  # w >= |D³p + k|: 0 <= D³p + k + w and D³p + k - w <= 0
+            G, k = self.path_jerk.matrix(data, self.D[3]), self.path_jerk.offset(data, n)
+            put(G, 0.0 - k, "w")
+            put(-G, -(0.0 - k), "w")
+        for lim in sorted(self.axis, key=lambda c: c.axis):  # by axis: acceleration, jerk
+            G, k = lim.matrix(data, self.D[lim.order]), lim.offset(data, n)
+            lo, hi = lim.bounds(ts)
+            put(G, hi - k, self.slack_block[lim.name])
+            put(-G, -(lo - k), self.slack_block[lim.name])
         if self.has_contour:
-            e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
+            G, k = self.contour.matrix(data), self.contour.offset(data)
+            lo, hi = self.contour.bounds(data)
             band = ("sb",) if self.has_band else ()
-            put(data.C, e - data.d, "sc", *band)
-            put(-data.C, e + data.d, "sc", *band)
+            put(G, hi - k, "sc", *band)
+            put(-G, -(lo - k), "sc", *band)
         return A[: self.n_ub], b
 
     def solve(self, data: WindowData) -> Solution:
@@ -522,15 +514,14 @@ class MatrixLP:
         hi = np.zeros(self.n_var)
         lo[self.cols["p"]] = -1.0 if data.p_lo is None else data.p_lo
         hi[self.cols["p"]] = 1.0 if data.p_hi is None else np.minimum(data.p_hi, 1.0)
-        e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
-        for blk, lim, frac in (("sa0", self.a_lim, self.slack), ("sa1", self.a_lim, self.slack), ("sj0", self.j_lim, self.slack), ("sj1", self.j_lim, self.slack), ("sc", e, self.contour_slack)):
-            if blk in self.cols:
-                hi[self.cols[blk]] = frac * lim
+        for lim in self.axis:
+            hi[self.cols[self.slack_block[lim.name]]] = self.slack * lim.bounds(self.ts)[1]
+        if self.has_contour:
+            hi[self.cols["sc"]] = self.contour_slack * self.contour.limit(data)
         if self.has_band:
             hi[self.cols["sb"]] = data.e_band_mm or 0.0
-        if self.has_w:  # the path jerk's limit bounds w; smoothing prices it
-            pj = self.limits.path_jerk_mm_s3
-            hi[self.cols["w"]] = np.inf if pj is None else pj * self.ts**3 / self.length_mm
+        if self.has_w:  # the path jerk's limit bounds w (inf: none); smoothing prices it
+            hi[self.cols["w"]] = self.path_jerk.bounds(self.ts, self.length_mm)[1]
         row_lo = np.concatenate([np.full(b_ub.size, -np.inf), np.zeros(2)])
         row_up = np.concatenate([b_ub, np.zeros(2)])
         status, x = self._highs.solve(self.c, lo, hi, row_lo, row_up, self._indptr, self._indices, self._A.ravel()[self._flat], n)
@@ -575,30 +566,27 @@ class SplineLP:
         self.contour_slack = slack if contour_slack is None else contour_slack
         self.has_contour = bool(np.isfinite(limits.e_max_mm))
         self.has_band = self.has_contour and is_priced(contour_price)  # the contour rows' priced band (see _price_cost)
-        self.has_jerk = limits.j_max_mm_s3 is not None
         self.n_contour = n_h if n_contour is None else n_contour
         self.knot_spacing = int(knot_spacing)
         self.B = spline_basis(n_h, self.knot_spacing)
         n, nc = n_h, self.B.shape[1]
         self.n_coef = nc
-        self.v_step = limits.v_max_mm_s * ts / length_mm
-        self.a_lim = limits.a_max_mm_s2 * ts**2
-        self.j_lim = limits.j_max_mm_s3 * ts**3 if self.has_jerk else None
+        self.feed, self.axis, self.contour = feed_limit(limits), axis_limits(limits), contour_limit(limits)
+        self.path_jerk = path_jerk_limit(limits) or PathLimit("path jerk", 3, -np.inf, np.inf)  # its rows carry the smoothing's w
+        self.v_step = self.feed.bounds(ts, length_mm)[1]
         self.smoothing = smoothing
         self.has_w = smoothing > 0
         # the span of each sample's D³ stencil (its last sample's span): one w per span
         self.span = np.minimum(np.arange(n) // self.knot_spacing, nc - 4)
         n_span = int(self.span.max()) + 1
         # the slack blocks (upper, lower) of the two-sided row blocks that change with the window:
-        # (name, rows, limit, its slack fraction)
-        self._blocks = [(f"a{i}", n, self.a_lim, slack) for i in range(2)]
-        if self.has_jerk:
-            self._blocks += [(f"j{i}", n, self.j_lim, slack) for i in range(2)]
+        # (name, the limit, rows, its limit, its slack fraction), in the order of axis_limits and the contour last
+        self._blocks = [(c.name, c, n, c.bounds(ts)[1], slack) for c in self.axis]
         if self.has_contour:
-            self._blocks.append(("e", self.n_contour, limits.e_max_mm, self.contour_slack))
+            self._blocks.append((self.contour.name, self.contour, self.n_contour, limits.e_max_mm, self.contour_slack))
         sizes = {"c": nc}
-        for b, k, _, _ in self._blocks:
-            sizes[b + "u"] = sizes[b + "l"] = k
+        for b, _, k, _, _ in self._blocks:
+            sizes[b + " up"] = sizes[b + " low"] = k
         if self.has_band:
             sizes["bu"] = sizes["bl"] = self.n_contour
         if self.has_w:
@@ -606,17 +594,15 @@ class SplineLP:
         starts = np.concatenate([[0], np.cumsum(list(sizes.values()))])
         self.cols = {b: slice(int(starts[i]), int(starts[i + 1])) for i, b in enumerate(sizes)}
         self.n_var = int(starts[-1])
-        D1 = np.eye(n) - np.eye(n, k=-1)
-        self.D2 = np.eye(n) - 2 * np.eye(n, k=-1) + np.eye(n, k=-2)
-        self.D3 = np.eye(n) - 3 * np.eye(n, k=-1) + 3 * np.eye(n, k=-2) - np.eye(n, k=-3)
-        self.D1B, self.D2B, self.D3B = D1 @ self.B, self.D2 @ self.B, self.D3 @ self.B
+        self.D = {k: difference_matrix(n, k) for k in (1, 2, 3)}
+        self.D1B, self.D3B = self.feed.matrix(None, self.D[1]) @ self.B, self.path_jerk.matrix(None, self.D[3]) @ self.B
         cost = np.zeros(self.n_var)
         cost[self.cols["c"]] = -self.B.sum(axis=0)  # maximize Σ p = 1ᵀ B c
         if self.has_w:
             cost[self.cols["w"]] = _smoothing_cost(smoothing, smoothing_jerk_mm_s3, self.v_step, ts, length_mm) * np.bincount(self.span, minlength=n_span)
-        for b, _, lim, frac in self._blocks:  # a full slack on one row costs 1000 (as MatrixLP)
-            frac = _soft_fraction(frac) if b == "e" else frac
-            cost[self.cols[b + "u"]] = cost[self.cols[b + "l"]] = 1e3 / (frac * lim)
+        for b, c, _, lim, frac in self._blocks:  # a full slack on one row costs 1000 (as MatrixLP)
+            frac = _soft_fraction(frac) if c is self.contour else frac
+            cost[self.cols[b + " up"]] = cost[self.cols[b + " low"]] = 1e3 / (frac * lim)
         if self.has_band:
             cost[self.cols["bu"]] = cost[self.cols["bl"]] = _price_cost(contour_price, self.v_step, limits.e_max_mm)
         self.c = cost
@@ -624,7 +610,7 @@ class SplineLP:
         # without smoothing)], [path jerk ± w], [terminal], then the rows that change with the window:
         # [ranged accel per axis], [ranged jerk per axis], [ranged contour]
         self._ranged = 2 + (1 if limits.path_jerk_mm_s3 is not None and not self.has_w else 0)
-        self.n_rows = self._ranged * n + (2 * n if self.has_w else 0) + 2 + sum(k for _, k, _, _ in self._blocks)
+        self.n_rows = self._ranged * n + (2 * n if self.has_w else 0) + 2 + sum(k for _, _, k, _, _ in self._blocks)
         self._A = np.zeros((self.n_rows, self.n_var))
         C = self.cols["c"]
         A = self._A
@@ -644,81 +630,62 @@ class SplineLP:
         A[r + 1, C] = self.B[-1] - self.B[-3]
         self._r_var = r = r + 2  # the rows that change with the window start here
         self._block_rows = {}
-        for b, k, _, _ in self._blocks:  # their slack columns (fixed): row - u + l
-            A[r: r + k, self.cols[b + "u"]] = -np.eye(k)
-            A[r: r + k, self.cols[b + "l"]] = np.eye(k)
+        for b, _, k, _, _ in self._blocks:  # their slack columns (fixed): row - u + l
+            A[r: r + k, self.cols[b + " up"]] = -np.eye(k)
+            A[r: r + k, self.cols[b + " low"]] = np.eye(k)
             self._block_rows[b] = slice(r, r + k)
             r += k
         if self.has_band:  # the band's columns on the contour rows, beside their penalized slacks
-            rows = self._block_rows["e"]
+            rows = self._block_rows[self.contour.name]
             A[rows, self.cols["bu"]] = -np.eye(self.n_contour)
             A[rows, self.cols["bl"]] = np.eye(self.n_contour)
         # the fixed sparsity pattern: the acceleration and jerk rows are D diag(f') B, structurally
         # |D| B (no cancellation); the contour rows C B, dense
         pat = A != 0
-        for b, _, _, _ in self._blocks:
-            pat[self._block_rows[b], C] = (np.abs(self.D2 if b[0] == "a" else self.D3) @ self.B) > 0 if b != "e" else True
+        for b, lim, _, _, _ in self._blocks:
+            pat[self._block_rows[b], C] = (np.abs(self.D[lim.order]) @ self.B) > 0 if lim is not self.contour else True
         self._indptr, self._indices, self._flat = _gather_pattern(pat)
         self._highs = _WarmHighs()
 
-    def _history(self, data: WindowData):
-        """The difference operators' history terms (the committed samples before the horizon)."""
-        n = self.n_h
-        ph = np.asarray(data.p_hist, dtype=float)
-        ext = np.concatenate([ph, np.zeros(n)])
-        first = np.zeros(n)
-        first[0] = ph[2]
-        c3 = -(3 * ext[2:-1] - 3 * ext[1:-2] + ext[:-3])[:n]
-        return first, c3
-
     def _fill(self, data: WindowData):
-        """The window's rows into the buffer; returns ``(row_lower, row_upper, col_lower, col_upper)``."""
-        n, A, C = self.n_h, self._A, self.cols["c"]
+        """The window's rows into the buffer (each limit's ``lo <= G B c + k <= hi`` as the ranged row
+        ``[lo - k, hi - k]``); returns ``(row_lower, row_upper, col_lower, col_upper)``."""
+        n, A, C, ts = self.n_h, self._A, self.cols["c"], self.ts
         inf = np.inf
-        first, c3 = self._history(data)
         lo_r, up_r = np.full(self.n_rows, -inf), np.empty(self.n_rows)
-        lo_r[0:n], up_r[0:n] = first, self.v_step + first
+        k = self.feed.offset(data, n)
+        lo, hi = self.feed.bounds(ts, self.length_mm)
+        lo_r[0:n], up_r[0:n] = lo - k, hi - k
         lo_r[n: 2 * n] = -1.0 if data.p_lo is None else data.p_lo
         up_r[n: 2 * n] = 1.0 if data.p_hi is None else np.minimum(data.p_hi, 1.0)
         r = 2 * n
-        pj = self.limits.path_jerk_mm_s3
-        pj_lim = None if pj is None else pj * self.ts**3 / self.length_mm
+        k3 = self.path_jerk.offset(data, n)
+        lo, hi = self.path_jerk.bounds(ts, self.length_mm)
         if self._ranged == 3:
-            lo_r[r: r + n], up_r[r: r + n] = -pj_lim - c3, pj_lim - c3
+            lo_r[r: r + n], up_r[r: r + n] = lo - k3, hi - k3
             r += n
-        if self.has_w:
-            up_r[r: r + n], up_r[r + n: r + 2 * n] = -c3, c3
+        if self.has_w:  # w >= |D³ B c + k|
+            up_r[r: r + n], up_r[r + n: r + 2 * n] = 0.0 - k3, -(0.0 - k3)
             r += 2 * n
         lo_r[r: r + 2], up_r[r: r + 2] = 0.0, 0.0  # terminal
-        e = self.limits.e_max_mm if data.e_max_mm is None else data.e_max_mm
         lims = {}
-        for i in range(2):
-            fp, a, xh = data.fp[:, i], data.a[:, i], data.x_hist[:, i]
-            a_ext = np.concatenate([xh, a])
-            rows = self._block_rows[f"a{i}"]
-            A[rows, C] = (self.D2 * fp[None, :]) @ self.B
-            const = a_ext[3:] - 2 * a_ext[2:-1] + a_ext[1:-2]
-            lo_r[rows], up_r[rows] = -self.a_lim - const, self.a_lim - const
-            lims[f"a{i}"] = self.a_lim
-            if self.has_jerk:
-                rows = self._block_rows[f"j{i}"]
-                A[rows, C] = (self.D3 * fp[None, :]) @ self.B
-                cj = a_ext[3:] - 3 * a_ext[2:-1] + 3 * a_ext[1:-2] - a_ext[:-3]
-                lo_r[rows], up_r[rows] = -self.j_lim - cj, self.j_lim - cj
-                lims[f"j{i}"] = self.j_lim
-        if self.has_contour:
-            rows = self._block_rows["e"]
-            A[rows, C] = data.C @ self.B
-            lo_r[rows], up_r[rows] = -e - data.d, e - data.d
-            lims["e"] = e
+        for b, lim, _, _, _ in self._blocks:
+            rows = self._block_rows[b]
+            if lim is self.contour:
+                G, k, (lo, hi) = lim.matrix(data), lim.offset(data), lim.bounds(data)
+            else:
+                G, k, (lo, hi) = lim.matrix(data, self.D[lim.order]), lim.offset(data, n), lim.bounds(ts)
+            A[rows, C] = G @ self.B
+            lo_r[rows], up_r[rows] = lo - k, hi - k
+            lims[b] = hi
         lo_c, up_c = np.zeros(self.n_var), np.zeros(self.n_var)
         lo_c[C], up_c[C] = -inf, inf
-        for b, _, _, frac in self._blocks:
-            up_c[self.cols[b + "u"]] = up_c[self.cols[b + "l"]] = frac * lims[b]
+        for b, _, _, _, frac in self._blocks:
+            up_c[self.cols[b + " up"]] = up_c[self.cols[b + " low"]] = frac * lims[b]
         if self.has_band:
             up_c[self.cols["bu"]] = up_c[self.cols["bl"]] = data.e_band_mm or 0.0
         if self.has_w:
-            up_c[self.cols["w"]] = inf if pj_lim is None else pj_lim
+            up_c[self.cols["w"]] = self.path_jerk.bounds(ts, self.length_mm)[1]  # inf: no path jerk limit
         return lo_r, up_r, lo_c, up_c
 
     def solve(self, data: WindowData) -> Solution:
