@@ -199,7 +199,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from workbench.feedrate.closed_loop import ClosedLoop
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
     from workbench.feedrate.planner import WindowPlanner
     from workbench.machine import load_machine
     from workbench.path.nurbs import butterfly
@@ -225,7 +225,7 @@ def main() -> None:
 
         ClosedLoop.run = keep
         try:
-            run_comparison(path, spec, models, scenario=sc, limits=limits, omegas=omegas, methods=("physics", "dt"))
+            run_comparison(Contest(path, spec, models, scenario=sc, omegas=omegas, methods=("physics", "dt")), limits=limits)
         finally:
             ClosedLoop.run = run
 

@@ -109,7 +109,7 @@ def main() -> None:
     ap.add_argument("--deadline-ms", type=_deadline, default=None, help="also each pair with this deadline for each window's plan (ClosedLoop(loop=replace(LOOP, deadline_ms=...)): a real controller's; its runs depend on the machine's speed)")
     args = ap.parse_args()
 
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
     from workbench.feedrate.lp import MatrixLP, SplineLP, WindowLP
     from workbench.machine import load_machine
     from workbench.path.nurbs import butterfly
@@ -130,8 +130,7 @@ def main() -> None:
                     state["tag"] = f"{name} {sc} #{k}"
                     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
                     t0 = time.perf_counter()
-                    c = run_comparison(path, spec, models, scenario=sc, limits=limits, omegas=omegas, methods=("physics", "dt"),
-                                       loop=replace(LOOP, lp=form, linearization=lin, deadline_ms=dl))  # fmt: skip
+                    c = run_comparison(Contest(path, spec, models, scenario=sc, omegas=omegas, methods=("physics", "dt")), limits=limits, loop=replace(LOOP, lp=form, linearization=lin, deadline_ms=dl))  # fmt: skip
                     results[name, sc].append((c, time.perf_counter() - t0, dict(spent[f"{state['tag']} dt"])))
     print("DT-based closed loop, butterfly, reference machine v2, the seed's settings (compute / motion by part;"
           f" times: medians over {args.repeat} rounds, each round every pair in turn)")

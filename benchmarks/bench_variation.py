@@ -51,7 +51,7 @@ def figures() -> dict:
     import numpy as np
 
     from workbench.feedrate.closed_loop import ClosedLoop
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
     from workbench.feedrate.lp import Limits
     from workbench.feedrate.plant import SimulatedPlant
     from workbench.machine import load_machine
@@ -60,7 +60,7 @@ def figures() -> dict:
     spec = load_machine()
     models = {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
     out: dict = {}
-    c = run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=3))
+    c = run_comparison(Contest(square(10.0), spec, models, scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=3))
     out["square"] = {m: {"max_rms_prediction_error_mm": max(v["rms_prediction_error_mm"].values()), "cycle_time_s": v["cycle_time_s"],
                          "max_contour_error_mm": v["max_contour_error_mm"]} for m, v in c.metrics.items() if m != "conservative"}  # fmt: skip
     lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)

@@ -238,7 +238,7 @@ def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(t
     """A tolerance below the encoder count is refused before anything runs (``--check`` too); an
     E_max above the tolerance (the LP would aim past it) in the step, with nothing written."""
     from workbench.errors import FeedrateError
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
     from workbench.machine import load_machine
     from workbench.path.shapes import square
 
@@ -258,6 +258,6 @@ def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(t
     assert len(errors) == 1 and "e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance" in errors[0] and errors[0].endswith("nothing was written")
     assert not out.exists()
     with pytest.raises(FeedrateError, match=r"^e_max_mm 0.5: above tolerance_mm 0.15; the LP's contour limit would aim past the tolerance"):
-        run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.5, path_jerk_m_s3=math.inf))
+        run_comparison(Contest(square(10.0), spec, models, scenario="air"), limits=replace(LIMITS, e_max_mm=0.5, path_jerk_m_s3=math.inf))
     with pytest.raises(FeedrateError, match=r"^tolerance_mm: expected a number \(mm\) >= 0.001, found 0"):
-        run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf, tolerance_mm=0.0))
+        run_comparison(Contest(square(10.0), spec, models, scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf, tolerance_mm=0.0))

@@ -15,9 +15,9 @@ from workbench.path.shapes import square
 
 
 def test_comparison_on_a_square_reports_every_method_with_audited_limits(spec):
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
 
-    c = run_comparison(square(10.0), spec, _models(spec), scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=3))
+    c = run_comparison(Contest(square(10.0), spec, _models(spec), scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=3))
     assert list(c.metrics) == ["conservative", "physics", "dt", "oracle"]
     for m in c.metrics.values():
         for key in ("cycle_time_s", "max_contour_error_mm", "p99_contour_error_mm", "rms_contour_error_mm", "tolerance_violation_samples",
@@ -107,10 +107,10 @@ def test_the_oracle_tries_until_it_holds_and_only_with_the_adaptive_margin():
 
 def test_the_margin_guard_is_checked():
     from workbench.errors import FeedrateError
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
 
     with pytest.raises(FeedrateError, match="margin_guard"):
-        run_comparison(square(10.0), None, {}, scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, margin_guard=0.9))
+        run_comparison(Contest(square(10.0), None, {}, scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, margin_guard=0.9))
 
 
 @pytest.mark.slow
@@ -189,7 +189,7 @@ def test_the_twins_features_reach_the_loop_and_predict_the_machining_error_bette
     on-line) carries its features through the closed loop: its runs complete with every LP
     constraint audited, the settings say so, and its prediction of the measured positions in
     machining is better than the seed's twin's (the same runs but for those features)."""
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
     from workbench.report.feedrate import _twin_features
     from workbench.twin.internal_model import spindle_harmonics
     from workbench.twin.settings import TWIN
@@ -198,8 +198,7 @@ def test_the_twins_features_reach_the_loop_and_predict_the_machining_error_bette
     omegas = [h.omega for h in harmonics]
     rms = {}
     for fh, fr in ((False, False), (True, False), (False, True)):
-        c = run_comparison(square(20.0), spec, _models(spec), scenario="machining", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf),
-                           twin=replace(TWIN, feed_harmonics=fh, friction_feature=fr), omegas=omegas, methods=("physics", "dt"))  # fmt: skip
+        c = run_comparison(Contest(square(20.0), spec, _models(spec), scenario="machining", omegas=omegas, methods=("physics", "dt")), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), twin=replace(TWIN, feed_harmonics=fh, friction_feature=fr))  # fmt: skip
         d = c.metrics["dt"]
         assert (c.settings["feed_harmonics"], c.settings["friction_feature"]) == (fh, fr) and d["audit_failures"] == 0 and c.runs["dt"].completed
         rms[fh, fr] = max(d["rms_prediction_error_mm"].values())

@@ -19,12 +19,12 @@ from workbench.viz.recording import rerun_executable
 
 @pytest.fixture(scope="module")
 def comparison(tmp_path_factory):
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
     from workbench.machine import load_machine
 
     spec = load_machine()
     models = {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
-    c = run_comparison(square(10.0), spec, models, scenario="air", limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=2))
+    c = run_comparison(Contest(square(10.0), spec, models, scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=2))
     return c
 
 

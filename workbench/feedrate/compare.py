@@ -293,28 +293,34 @@ def _settings_record(limits: LimitSettings, loop: LoopSettings, twin: TwinSettin
 
 
 @one_blas_thread  # small matrices throughout (see ClosedLoop.run)
-def run_comparison(
-    path,
-    spec,
-    models: dict,
-    *,
-    scenario: str,
-    limits: LimitSettings = LIMITS,
-    loop: LoopSettings = LOOP,
-    twin: TwinSettings = TWIN,
-    omegas=None,
-    methods=METHODS,
-    seed: int = 0,
-    audit_every: bool = True,
-    progress=None,
-) -> Comparison:
-    """The comparison on the simulated machine (see the module doc). ``models``: axis -> (num, den) of Ĝ.
+@dataclass(frozen=True)
+class Contest:
+    """What a comparison runs, and on what: the toolpath ``path`` (an arc-length path), the
+    simulated machine ``spec`` (:class:`~workbench.machine.spec.MachineSpec`), Ĝ ``models`` (axis ->
+    (num, den)), the ``scenario`` (air or machining), the ``methods`` that run, the machine's noise
+    ``seed``, and ``omegas``: the internal model's frequencies (rad/s; None: none), or ``"data"``:
+    found in the pre-training cycle's prediction error."""
+
+    path: object
+    spec: object
+    models: dict
+    scenario: str = "air"
+    methods: tuple = METHODS
+    seed: int = 0
+    omegas: object = None
+
+    def plant(self, offset: int) -> SimulatedPlant:
+        """The simulated machine with noise seed ``seed + offset`` (each method a seed of its own)."""
+        return SimulatedPlant(self.spec, scenario=self.scenario, seed=self.seed + offset)
+
+
+def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: LoopSettings = LOOP, twin: TwinSettings = TWIN, audit_every: bool = True, progress=None) -> Comparison:
+    """The comparison of ``contest`` on the simulated machine (see the module doc).
 
     The settings travel whole: ``limits`` (the kinematic limits, the tolerance the runs are judged
     against, E_max), ``loop`` (the planner, the margin, the conservative bisection) and ``twin`` (the
     hybrid model), each checked against its declared ranges here; override fields with
-    :func:`dataclasses.replace`. ``omegas``: the internal model's frequencies (rad/s), or ``"data"``:
-    found in the pre-training cycle's prediction error.
+    :func:`dataclasses.replace`.
 
     ``loop.margin``: ``"adaptive"`` holds each window of the DT-based and oracle runs below the
     tolerance less the recent misses of their contour prediction (``loop.margin_quantile`` of them over
@@ -327,21 +333,21 @@ def run_comparison(
     comparison does not depend on the machine's speed).
     """
     from workbench.errors import FeedrateError
-    from workbench.identify.tffit import filter_from_rest
 
     for settings in (limits, loop, twin):
         check_all(settings, error=FeedrateError)
     deadline_ms = check_deadline(loop.deadline_ms)  # before any run
-    tolerance_mm, margin, margin_guard, lookahead, n_w, n_tail = limits.tolerance_mm, loop.margin, loop.margin_guard, loop.lookahead, twin.n_w, loop.n_tail
+    tolerance_mm, adaptive = limits.tolerance_mm, loop.margin == "adaptive"
     limit_settings, limits = limits, Limits.from_settings(limits)
     if np.isfinite(limits.e_max_mm) and limits.e_max_mm > tolerance_mm:
         raise FeedrateError(f"e_max_mm {limits.e_max_mm:g}: above tolerance_mm {tolerance_mm:g}; the LP's contour limit would aim past the tolerance the runs are judged against (leave it out, or inf, for the purely kinematic optimum)")
-    if unknown := [m for m in methods if m not in METHODS]:
+    if unknown := [m for m in contest.methods if m not in METHODS]:
         raise FeedrateError(f"methods: unknown {unknown[0]!r}; expected some of {', '.join(METHODS)}")
     say = progress or (lambda m: None)
+    path, spec, models, methods, omegas = contest.path, contest.spec, contest.models, contest.methods, contest.omegas
     dist = PathDistance(path)
-    cmp = Comparison(scenario=scenario, tolerance_mm=tolerance_mm, limits=limits)
-    cmp.settings = _settings_record(limit_settings, loop, twin, omegas=omegas, seed=seed, ts=spec.ts, length_mm=path.length_mm, deadline_ms=deadline_ms)
+    cmp = Comparison(scenario=contest.scenario, tolerance_mm=tolerance_mm, limits=limits)
+    cmp.settings = _settings_record(limit_settings, loop, twin, omegas=omegas, seed=contest.seed, ts=spec.ts, length_mm=path.length_mm, deadline_ms=deadline_ms)
     cmp.path_points = path.f(np.linspace(0, 1, 4001))
 
     def measure(r):
@@ -353,16 +359,16 @@ def run_comparison(
     # the fixed margin the seed's E_max keeps the exact penalty (its 25 % safety factor)
     # the adaptive margin holds the tolerance less the guard (margin_guard: the spread between runs
     # that differ in their last bits), and its priced band ends there
-    held_mm = tolerance_mm * (1.0 - margin_guard)
-    loop_kw = {"limits": limits, "loop": loop, "n_w": n_w, "priced_to_mm": held_mm if margin == "adaptive" else None}
-    n_ahead = n_w if lookahead else 0
-    twin_kw = {"ts": spec.ts, "lags": loop.twin_lags, "lead": n_ahead + n_w + n_tail}
-    adaptive = {"tolerance_mm": held_mm if margin == "adaptive" else None}
-    lead = (n_ahead, n_ahead + n_w)  # a plan's committed samples run this far after the twin's last measurement
+    held_mm = tolerance_mm * (1.0 - loop.margin_guard)
+    loop_kw = {"limits": limits, "loop": loop, "n_w": twin.n_w, "priced_to_mm": held_mm if adaptive else None}
+    n_ahead = twin.n_w if loop.lookahead else 0
+    twin_kw = {"ts": spec.ts, "lags": loop.twin_lags, "lead": n_ahead + twin.n_w + loop.n_tail}
+    lead = (n_ahead, n_ahead + twin.n_w)  # a plan's committed samples run this far after the twin's last measurement
+    calibrated = adaptive and np.isfinite(limits.e_max_mm)  # the adaptive margin starts from the twin's misses on the pre-training cycle
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed), **loop_kw).run("physics", audit_every=audit_every, progress=say))
+        phys = measure(ClosedLoop(path, models, plant=contest.plant(0), **loop_kw).run("physics", audit_every=audit_every, progress=say))
         phys_feed = phys.feed_mm_s(path.length_mm, spec.ts)  # the pre-training cycle's path speed (the twins' feed harmonics)
         if "physics" in methods:
             cmp.runs["physics"] = phys
@@ -375,42 +381,45 @@ def run_comparison(
     if "dt" in methods:
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
         twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys_feed, **twin_kw)
-        calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if margin == "adaptive" and np.isfinite(limits.e_max_mm) else None
-        dt = measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, calibration_misses=calib, **adaptive, **loop_kw).run("dt", audit_every=audit_every, progress=say))
+        calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if calibrated else None
+        dt = measure(ClosedLoop(path, models, plant=contest.plant(1), twins=twins, calibration_misses=calib, tolerance_mm=held_mm if adaptive else None, **loop_kw).run("dt", audit_every=audit_every, progress=say))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         dt.extra["twin_lags"] = _public(lags)
         cmp.runs["dt"] = dt
     if "oracle" in methods:
-        # the DT-based loop with the machine's true linear dynamics as its physics model: the same
-        # C (LPFBS from Ĝ), its prediction through the true plant, the twin pre-trained on that
-        # prediction of the physics-based cycle (it still has friction and cutting to learn)
         say("oracle closed loop (the DT-based loop on the true linear dynamics)")
-        true = true_linear_models(spec)
-        x0 = phys.x_d[0]
-        x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
-        calib = None
         # the pre-training does not depend on the guard: done once
-        twins_pretrained, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys_feed, **twin_kw)
-        if margin == "adaptive" and np.isfinite(limits.e_max_mm):
-            calib = calibration_misses(path, phys, lags, lead=lead, distance=dist)
+        twins_pretrained, lags, x_true_models = _oracle_twins(contest, phys, twin, omegas=omegas, feed_mm_s=phys_feed, **twin_kw)
+        calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if calibrated else None
+
         def one_try(guard):  # each try starts from a copy of the pre-trained twins (a run updates its twins)
             twins = copy.deepcopy(twins_pretrained)
-            held = {**adaptive, "tolerance_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
-            loop_o = {**loop_kw, "priced_to_mm": tolerance_mm * (1.0 - guard) if margin == "adaptive" else None}
-            return measure(ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario=scenario, seed=seed + 1), twins=twins, plant_models=true, calibration_misses=calib, **held, **loop_o).run("oracle", audit_every=audit_every, progress=say)), twins
+            held = tolerance_mm * (1.0 - guard) if adaptive else None
+            kw = {**loop_kw, "priced_to_mm": held}
+            return measure(ClosedLoop(path, models, plant=contest.plant(1), twins=twins, plant_models=x_true_models, calibration_misses=calib, tolerance_mm=held, **kw).run("oracle", audit_every=audit_every, progress=say)), twins
 
-        orc, twins, guard, tries = raise_guard_until_held(one_try, margin_guard, tolerance_mm, adaptive=margin == "adaptive", ts=spec.ts, say=say)
-        peak = tries[-1]["max_contour_error_mm"]
-        orc.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
-        orc.extra["twin_lags"] = _public(lags)
-        orc.extra["oracle_margin_guard"] = guard
-        orc.extra["oracle_tries"] = tries
-        orc.extra["oracle_holds"] = bool(peak <= tolerance_mm)
+        orc, twins, guard, tries = raise_guard_until_held(one_try, loop.margin_guard, tolerance_mm, adaptive=adaptive, ts=spec.ts, say=say)
+        orc.extra.update(twin_resets={a: len(t.resets_) for a, t in twins.items()}, twin_lags=_public(lags), oracle_margin_guard=guard, oracle_tries=tries,
+                         oracle_holds=bool(tries[-1]["max_contour_error_mm"] <= tolerance_mm))  # fmt: skip
         cmp.runs["oracle"] = orc
     if "conservative" in methods:
-        cmp.runs["conservative"] = conservative_bisection(path, spec, models, scenario=scenario, limits=limits, jerk_time_s=limit_settings.jerk_time_s,
-                                                          tolerance_mm=tolerance_mm, steps=loop.bisection_steps, seed=seed + 2, measure=measure, say=say)  # fmt: skip
+        cmp.runs["conservative"] = conservative_bisection(path, spec, models, scenario=contest.scenario, limits=limits, jerk_time_s=limit_settings.jerk_time_s,
+                                                          tolerance_mm=tolerance_mm, steps=loop.bisection_steps, seed=contest.seed + 2, measure=measure, say=say)  # fmt: skip
     for m in METHODS:  # in the order of METHODS, whatever order they ran in
         if m in cmp.runs:
-            cmp.metrics[m] = run_metrics(cmp.runs[m], ts=spec.ts, tolerance_mm=tolerance_mm, limits=limits, length_mm=path.length_mm, spread_mm=margin_guard * tolerance_mm)
+            cmp.metrics[m] = run_metrics(cmp.runs[m], ts=spec.ts, tolerance_mm=tolerance_mm, limits=limits, length_mm=path.length_mm, spread_mm=loop.margin_guard * tolerance_mm)
     return cmp
+
+
+def _oracle_twins(contest: Contest, phys: RunRecord, twin: TwinSettings, *, omegas, feed_mm_s, **twin_kw) -> tuple[dict, dict, dict]:
+    """The oracle's pre-trained twins: the DT-based loop with the machine's true linear dynamics as
+    its physics model (the same C, LPFBS from Ĝ; its prediction through the true plant), the twin
+    pre-trained on that prediction of the physics-based cycle ``phys`` (it still has friction and
+    cutting to learn). Returns ``(twins, their lag choices, the true models)``."""
+    from workbench.identify.tffit import filter_from_rest
+
+    true = true_linear_models(contest.spec)
+    x0, models = phys.x_d[0], contest.models
+    x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
+    twins, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, feed_mm_s=feed_mm_s, **twin_kw)
+    return twins, lags, true

@@ -33,7 +33,7 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
 
     import numpy as np
 
-    from workbench.feedrate.compare import run_comparison
+    from workbench.feedrate.compare import Contest, run_comparison
     from workbench.machine import load_machine
     from workbench.path.nurbs import ArcLengthPath, load_nurbs
 
@@ -63,7 +63,7 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     loop = replace(LOOP, n_tail=n_tail, smoothing=smoothing, contour_price=contour_price, lookahead=lookahead, margin=margin, margin_quantile=margin_quantile, margin_guard=margin_guard,
                    twin_lags=twin_lags, lp=lp, knot_spacing=knot_spacing, linearization=linearization, bisection_steps=bisection_steps)  # fmt: skip
     twin = replace(TWIN, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, feature_unit=feature_unit, feed_harmonics=feed_harmonics, friction_feature=friction_feature)
-    c = run_comparison(path, spec, g, scenario=scenario, limits=limits, loop=loop, twin=twin, omegas=omegas, methods=tuple(methods), seed=seed, progress=progress)
+    c = run_comparison(Contest(path, spec, g, scenario=scenario, methods=tuple(methods), seed=seed, omegas=omegas), limits=limits, loop=loop, twin=twin, progress=progress)
     from workbench.provenance import repo_path
 
     c.settings.update({"models": "identified" if models else "Eq. 16 (machine file)", "toolpath": repo_path(toolpath), "length_mm": path.length_mm})
