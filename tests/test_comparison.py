@@ -113,6 +113,36 @@ def test_the_margin_guard_is_checked():
         run_comparison(Contest(square(10.0), None, {}, scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, margin_guard=0.9))
 
 
+def test_the_whole_comparison_runs_blas_on_one_thread(monkeypatch):
+    """Every run and the twins' pre-training between them see one BLAS thread: the same results on
+    any core count (a multi-threaded reduction sums in another order). The loop is replaced by a
+    stand-in that records the thread count and stops the comparison. (threadpoolctl limits the
+    libraries loaded when the limit is set: numpy's and scipy's BLAS are both loaded first.)"""
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_info
+
+    from workbench.feedrate import compare
+    from workbench.machine import load_machine
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    class Loop:
+        def __init__(self, *a, **k):
+            seen.append({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+
+        def run(self, *a, **k):
+            raise Stop
+
+    monkeypatch.setattr(compare, "ClosedLoop", Loop)
+    spec = load_machine()
+    with pytest.raises(Stop):
+        compare.run_comparison(compare.Contest(square(10.0), spec, _models(spec), scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf))
+    assert seen == [{1}]
+
+
 @pytest.mark.slow
 def test_butterfly_air_pipeline_writes_the_comparison_metrics(tmp_path):
     import json

@@ -292,7 +292,6 @@ def _settings_record(limits: LimitSettings, loop: LoopSettings, twin: TwinSettin
     return out
 
 
-@one_blas_thread  # small matrices throughout (see ClosedLoop.run)
 @dataclass(frozen=True)
 class Contest:
     """What a comparison runs, and on what: the toolpath ``path`` (an arc-length path), the
@@ -314,6 +313,7 @@ class Contest:
         return SimulatedPlant(self.spec, scenario=self.scenario, seed=self.seed + offset)
 
 
+@one_blas_thread  # small matrices throughout (see ClosedLoop.run)
 def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: LoopSettings = LOOP, twin: TwinSettings = TWIN, audit_every: bool = True, progress=None) -> Comparison:
     """The comparison of ``contest`` on the simulated machine (see the module doc).
 
