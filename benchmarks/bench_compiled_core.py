@@ -210,7 +210,7 @@ def main() -> None:
     q = np.concatenate([[0.0, 1.0], np.sort(np.random.default_rng(0).random(5000))])
     (f0, d0), (f1, d1) = path.f_df(q), fast_path.f_df(q)
     print(f"compiled path against numpy's at 5002 points: largest difference {np.abs(f1 - f0).max():.1e} mm in f, {np.abs(d1 - d0).max() / path.length_mm:.1e} of L in f'")
-    models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
+    models = {a: spec.nominal(a) for a in "xy"}
     limits = replace(LIMITS, e_max_mm=0.12)
     numpy_ahead = WindowPlanner.ahead
     for sc in args.scenarios.split(","):

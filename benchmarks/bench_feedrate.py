@@ -116,7 +116,7 @@ def main() -> None:
 
     spec = load_machine()
     path = butterfly()
-    models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
+    models = {a: spec.nominal(a) for a in "xy"}
     limits = replace(LIMITS, e_max_mm=0.12)  # the seed's, the conservative profile's path jerk
     spent, kept, state = defaultdict(lambda: defaultdict(float)), defaultdict(list), {"method": "", "tag": ""}
     instrument(spent, kept, state)

@@ -42,7 +42,8 @@ for sc in ("air", "machining"):
     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
     try:  # a revision with the comparison's Contest (issue 39), or one before it
         from workbench.feedrate.compare import Contest
-        c = run_comparison(Contest(path, spec, models, scenario=sc, omegas=omegas, methods=("physics", "dt")), limits=limits)
+        g = {a: spec.nominal(a) for a in "xy"} if hasattr(spec, "nominal") else models  # the models' value type (issue 39), where it is
+        c = run_comparison(Contest(path, spec, g, scenario=sc, omegas=omegas, methods=("physics", "dt")), limits=limits)
     except ImportError:
         c = run_comparison(path, spec, models, scenario=sc, limits=limits, omegas=omegas, methods=("physics", "dt"))
     for m in ("physics", "dt"):

@@ -19,7 +19,11 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from bench_ingest import best_of  # same directory: run as `python benchmarks/bench_twin.py`
+from bench_ingest import (
+    best_of,  # same directory: run as `python benchmarks/bench_twin.py`
+)
+
+from workbench.lti import Discrete
 
 
 def main() -> None:
@@ -83,7 +87,7 @@ def main() -> None:
     # affine maps
     spec = load_machine()
     ax = spec.axes["x"]
-    L = Lpfbs(ax.nominal_num, ax.nominal_den, ts, window=30).start(0.0)
+    L = Lpfbs(Discrete(ax.nominal_num, ax.nominal_den, ts), window=30).start(0.0)
     t_am, _ = best_of(max(args.repeat, 5), lambda: m.affine_map(30))
     t_lp, wm = best_of(max(args.repeat, 5), L.window_map)
     mp = HybridModel(2, 30, internal_model_omegas=oms, ts=ts).fit(xh[:n0], x[:n0])

@@ -48,8 +48,6 @@ VARIANTS = {
 
 
 def figures() -> dict:
-    import numpy as np
-
     from workbench.feedrate.closed_loop import ClosedLoop
     from workbench.feedrate.compare import Contest, run_comparison
     from workbench.feedrate.lp import Limits
@@ -58,7 +56,7 @@ def figures() -> dict:
     from workbench.path.shapes import line, square
 
     spec = load_machine()
-    models = {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
+    models = {a: spec.nominal(a) for a in "xy"}
     out: dict = {}
     c = run_comparison(Contest(square(10.0), spec, models, scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=3))
     out["square"] = {m: {"max_rms_prediction_error_mm": max(v["rms_prediction_error_mm"].values()), "cycle_time_s": v["cycle_time_s"],

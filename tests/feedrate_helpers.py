@@ -11,7 +11,7 @@ TS = 0.002
 
 
 def _models(spec):
-    return {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
+    return {a: spec.nominal(a) for a in "xy"}
 
 
 def _window(path, n, p0, rng, contour: bool):

@@ -249,7 +249,7 @@ def test_a_tolerance_no_run_can_be_judged_by_and_an_e_max_above_it_are_refused(t
     assert main(["run", str(zero), "--check"]) == 2
     assert capsys.readouterr().err == f"error: {zero}: steps.comparison.params.tolerance_mm: expected a number (mm) >= 0.001, found 0\n"
     spec = load_machine()
-    models = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in "xy"}
+    models = {a: spec.nominal(a) for a in "xy"}
     high = tmp_path / "high.toml"
     high.write_text(src.replace("params.e_max_mm = 0.12", "params.e_max_mm = 0.5"))
     out = tmp_path / "out"

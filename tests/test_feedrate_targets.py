@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from workbench.identify.tffit import filter_from_rest
+from workbench.lti import Discrete
 from workbench.machine import Parts, SimulatedMachine, load_machine, true_linear_model
 
 REPO = Path(__file__).resolve().parents[1]
@@ -25,7 +26,8 @@ def test_true_linear_model_is_what_the_encoders_follow(machine):
     m.reset({a: 0.0 for a in "xy"})
     b = m.step(u)
     for a in "xy":
-        num, den = true_linear_model(spec.axes[a], spec.ts)
+        g = true_linear_model(spec.axes[a], spec.ts)
+        num, den = g.num, g.den
         assert np.abs(filter_from_rest(num, den, u[a], rest=0.0) - b.encoder_mm[a]).max() < 1e-8
         assert len(den) == 8  # 4 (Eq. 16) + 2 (mode) + 1 (lag) poles
 
@@ -38,11 +40,11 @@ def test_lpfbs_predicts_through_the_plant_it_is_given():
     spec = load_machine()
     ax = spec.axes["x"]
     num, den = np.asarray(ax.nominal_num), np.asarray(ax.nominal_den)
-    plant = true_linear_model(ax, spec.ts)
+    plant = true_linear_model(ax, spec.ts)  # a Discrete
     t = np.arange(2000) * spec.ts
     x_d = 20 * np.sin(2 * np.pi * 0.7 * t) ** 2 + 5 * t**2  # from rest
-    a = Lpfbs(num, den, spec.ts, window=30).start(x_d[0])
-    b = Lpfbs(num, den, spec.ts, window=30, plant=plant).start(x_d[0])
+    a = Lpfbs(Discrete(num, den, spec.ts), window=30).start(x_d[0])
+    b = Lpfbs(Discrete(num, den, spec.ts), window=30, plant=plant).start(x_d[0])
     pad = np.concatenate([x_d, np.full(a.preview, x_d[-1])])
     xc, xp = [], []
     while b.k < 1500:
@@ -73,7 +75,8 @@ def test_select_n2_finds_the_lags_a_known_system_needs():
     t = np.arange(n) * spec.ts
     x_c = sum(a * np.sin(2 * np.pi * f * t + ph) for a, f, ph in zip(rng.uniform(5, 30, 6), rng.uniform(0.2, 3.0, 6), rng.uniform(0, 6, 6)))  # mm
     x_hat = filter_from_rest(ax.nominal_num, ax.nominal_den, x_c)
-    x = filter_from_rest(*true_linear_model(ax, spec.ts), x_c)
+    g = true_linear_model(ax, spec.ts)
+    x = filter_from_rest(g.num, g.den, x_c)
     ch = select_n2(x_hat, x + 1e-4 * rng.standard_normal(n), n3=30, lead=90, n_w=30)
     assert ch.n2 > 4 and ch.rms_mm[ch.n2] < 0.1 * ch.rms_mm[2]  # measured: n2 16, 0.11 µm against 8.5 µm RMS with n2 = 2
     white = select_n2(x_hat, x_hat + 1e-3 * rng.standard_normal(n), n3=30, lead=90, n_w=30)

@@ -147,7 +147,8 @@ def _known_system_test(noise: float, seed: int = 0):
     from workbench.machine import true_linear_model
 
     cmd = frf_test_command(SPEC, "x", duration_s=100.0, test=FEED)
-    num, den = true_linear_model(SPEC.axes["x"], SPEC.ts)
+    g = true_linear_model(SPEC.axes["x"], SPEC.ts)
+    num, den = g.num, g.den
     u = second_difference(cmd.x_c, SPEC.ts) * 1e-3
     y = lfilter(padded_numerator(num, den), den, u) + noise * np.random.default_rng(seed).standard_normal(u.size)
     windows = [(a - 1, b - 1) for a, b in cmd.windows]

@@ -11,7 +11,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
-    {"workbench", "workbench.errors", "workbench.files", "workbench.provenance", "workbench.seed", "workbench.settings"},
+    {"workbench", "workbench.errors", "workbench.files", "workbench.lti", "workbench.provenance", "workbench.seed", "workbench.settings"},
     {"workbench.pipeline"},
     {"workbench.path"},
     {"workbench.machine"},

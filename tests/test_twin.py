@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from workbench.errors import TwinError
+from workbench.lti import Discrete
 from workbench.twin.hybrid import HybridModel, window_map
 from workbench.twin.internal_model import InternalModel
 
@@ -237,7 +238,7 @@ def test_lpfbs_matches_full_preview_fbs_on_the_butterfly(butterfly_x):
 
     xd, num, den = butterfly_x
     xc_f, xh_f = fbs_full(xd, num, den)
-    xc_l, xh_l = lpfbs_run(xd, num, den, TS)
+    xc_l, xh_l = lpfbs_run(xd, Discrete(num, den, TS))
     assert np.max(np.abs(xh_l - xh_f)) < 1e-4  # mm: 0.018 µm measured
     assert np.sqrt(np.mean((xd - xh_l) ** 2)) < 1e-3  # tracking 0.14 µm RMS (37 µm without pre-compensation)
     # x̂ is Ĝ of the command (the truncated impulse response costs < 0.01 µm)
@@ -250,7 +251,7 @@ def test_lpfbs_window_map_equals_the_committed_window(butterfly_x):
     from workbench.twin.lpfbs import Lpfbs
 
     xd, num, den = butterfly_x
-    L = Lpfbs(num, den, TS, window=30).start(xd[0])
+    L = Lpfbs(Discrete(num, den, TS), window=30).start(xd[0])
     pad = np.concatenate([xd, np.full(1000, xd[-1])])
     for _ in range(40):
         L.step(pad[L.k: L.k + L.preview])
@@ -272,11 +273,11 @@ def test_suggested_internal_model_is_the_spindle_harmonics_on_machining_and_noth
     f_sp = spec.cutting.spindle_rpm / 60
     for axis in ("x", "y"):
         num, den = spec.axes[axis].nominal_num, spec.axes[axis].nominal_den
-        mach = suggest_internal_model(read_run(REPO / "datasets" / "butterfly_machining.mcap"), axis, num, den)
+        mach = suggest_internal_model(read_run(REPO / "datasets" / "butterfly_machining.mcap"), axis, Discrete(num, den, TS))
         assert sorted(s.harmonic for s in mach) == [1, 2]
         for s in mach:
             assert abs(s.f_hz - s.harmonic * f_sp) < 0.05 and s.strength_db > 30
-        assert suggest_internal_model(read_run(REPO / "datasets" / "butterfly_air.mcap"), axis, num, den) == []
+        assert suggest_internal_model(read_run(REPO / "datasets" / "butterfly_air.mcap"), axis, Discrete(num, den, TS)) == []
 
 
 def test_twin_on_the_machining_log_beats_physics_only():
@@ -286,7 +287,7 @@ def test_twin_on_the_machining_log_beats_physics_only():
 
     spec = load_machine()
     run = read_run(REPO / "datasets" / "butterfly_machining.mcap")
-    ev = evaluate_twin(run, "x", spec.axes["x"].nominal_num, spec.axes["x"].nominal_den)
+    ev = evaluate_twin(run, "x", spec.nominal("x"))
     assert ev.rms_hybrid_mm < 0.3 * ev.rms_physics_mm  # measured: 9.1 µm against 65.8 µm
     assert ev.rms_hybrid_im_mm <= ev.rms_hybrid_mm  # the internal model at 116.7 and 233.3 Hz helps a little (1 %)
     # the spindle's harmonics, labelled; on reference machine v2 also x's 12 Hz structural mode,
@@ -343,8 +344,9 @@ def test_twin_pipeline_on_the_butterfly_runs(tmp_path):
 def test_lpfbs_without_explicit_matrices_equals_the_explicit_ones(monkeypatch):
     """A long preview (a lightly damped model) switches LPFBS to slice sums and a Cholesky factor;
     on the same model both give the same commands, predictions and window maps (to 1e-9)."""
-    import workbench.twin.lpfbs as lp
     from scipy import signal
+
+    import workbench.twin.lpfbs as lp
 
     wn, zeta = 2 * np.pi * 12.0, 0.02  # a 12 Hz mode at ζ 0.02: a preview of about 2000 samples
     num, den = signal.cont2discrete(([wn**2], [1, 2 * zeta * wn, wn**2]), TS, method="zoh")[:2]
@@ -354,7 +356,7 @@ def test_lpfbs_without_explicit_matrices_equals_the_explicit_ones(monkeypatch):
     out = {}
     for name, long in (("explicit", 10**12), ("factored", 0)):
         monkeypatch.setattr(lp, "LONG", long)
-        L = lp.Lpfbs(num, den, TS, window=30).start(x_d[0])
+        L = lp.Lpfbs(Discrete(num, den, TS), window=30).start(x_d[0])
         xc, xh, maps = [], [], []
         for j in range(0, 300, 30):
             wm = L.window_map(90)
@@ -382,7 +384,7 @@ def test_lpfbs_kept_history_matrices_give_the_same_runs(monkeypatch, butterfly_x
     out = {}
     for name, cached in (("kept", 100_000), ("afresh", 0)):
         monkeypatch.setattr(lp.Lpfbs, "HISTORY_CACHED", cached)
-        L = lp.Lpfbs(num, den, TS, window=30).start(x_d[0])
+        L = lp.Lpfbs(Discrete(num, den, TS), window=30).start(x_d[0])
         runs = []
         for j in range(0, x_d.size - L.preview, 30):
             wm = L.window_map(120)
@@ -432,7 +434,7 @@ def test_servo_maps_extension_equals_the_explicit_product():
     the explicit product ``Π E`` to 1e-12, window after window."""
     import workbench.feedrate.servo as sv
 
-    spec_axes = {a: (np.array([0.0, 0.05, 0.04]), np.array([1.0, -1.6, 0.69])) for a in "xy"}
+    spec_axes = {a: Discrete([0.0, 0.05, 0.04], [1.0, -1.6, 0.69], TS) for a in "xy"}
     s = sv.ServoPredictor(spec_axes, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30)
     n_k, n = 90, 120
     for j in range(12):  # a few knot phases, each more than once
@@ -452,7 +454,7 @@ def test_the_loop_predicts_the_window_it_ran_with_the_map_it_planned_with():
     import workbench.feedrate.servo as sv
 
     rng = np.random.default_rng(4)
-    models = {a: (np.array([0.0, 0.05, 0.04]), np.array([1.0, -1.6, 0.69])) for a in "xy"}
+    models = {a: Discrete([0.0, 0.05, 0.04], [1.0, -1.6, 0.69], TS) for a in "xy"}
     xh = np.cumsum(rng.normal(size=600)) * 0.01
     twins = {a: HybridModel(2, 30).fit(xh, xh + 0.01 * np.sin(np.arange(600) * 0.2)) for a in "xy"}
     s = sv.ServoPredictor(models, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30, twins=twins)
@@ -517,7 +519,7 @@ def test_a_harmonic_above_nyquist_is_found_in_the_data_at_its_alias_and_labelled
     sim = simulate_run(spec, {"x": x, "y": 0.5 * x}, scenario="machining", seed=3)
     run = from_simulated(sim)
     ax = spec.axes["x"]
-    found = suggest_internal_model(run, "x", ax.nominal_num, ax.nominal_den)
+    found = suggest_internal_model(run, "x", Discrete(ax.nominal_num, ax.nominal_den, run.ts))
     by_h = {s.harmonic: s for s in found if s.harmonic}
     assert 1 in by_h and not by_h[1].alias and abs(by_h[1].f_hz - 150.0) < 0.5
     assert 3 in by_h and by_h[3].alias and abs(by_h[3].f_hz - 50.0) < 0.5
@@ -663,7 +665,7 @@ def test_the_servo_maps_carry_the_feed_harmonics_as_a_map_of_p():
     import workbench.feedrate.servo as sv
 
     t, feed, xh, x, omegas, _, _ = _cutting_like(n=1200)
-    models = {a: (np.array([0.0, 0.05, 0.04]), np.array([1.0, -1.6, 0.69])) for a in "xy"}
+    models = {a: Discrete([0.0, 0.05, 0.04], [1.0, -1.6, 0.69], TS) for a in "xy"}
     twins = {a: HybridModel(2, 10, internal_model_omegas=omegas, ts=TS, feed_harmonics=True).fit(xh, x, feed) for a in "xy"}
     L = 50.0
     s = sv.ServoPredictor(models, ts=TS, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30, twins=twins, length_mm=L)

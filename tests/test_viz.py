@@ -23,7 +23,7 @@ def comparison(tmp_path_factory):
     from workbench.machine import load_machine
 
     spec = load_machine()
-    models = {a: (np.array(spec.axes[a].nominal_num), np.array(spec.axes[a].nominal_den)) for a in "xy"}
+    models = {a: spec.nominal(a) for a in "xy"}
     c = run_comparison(Contest(square(10.0), spec, models, scenario="air"), limits=replace(LIMITS, e_max_mm=0.12, path_jerk_m_s3=math.inf), loop=replace(LOOP, bisection_steps=2))
     return c
 

@@ -122,8 +122,9 @@ class ClosedLoop:
                  calibration_misses: np.ndarray | None = None, tolerance_mm: float | None = None, priced_to_mm: float | None = None):  # fmt: skip
         """``loop``: the loop's settings, whole (the planner's, the look-ahead, the adaptive margin's
         windows and quantile, ``infeasible_windows``, ``deadline_ms``); ``n_w``: the committed
-        window (the twin's); ``twins``: axis -> fitted hybrid model (the DT; None: physics only);
-        ``plant_models``: the oracle's true linear dynamics; ``tolerance_mm`` (None: the fixed
+        window (the twin's); ``models``: axis -> Ĝ (:class:`~workbench.lti.Discrete`); ``twins``:
+        axis -> fitted hybrid model (the DT; None: physics only); ``plant_models``: the oracle's
+        true linear dynamics (axis -> :class:`~workbench.lti.Discrete`); ``tolerance_mm`` (None: the fixed
         E_max) and ``calibration_misses``: the adaptive margin's; ``priced_to_mm``: where the
         priced band ends (None: none)."""
         from workbench.feedrate.margin import ContourMargin
@@ -345,11 +346,11 @@ def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: flo
     xc = np.empty_like(xd)
     xh = np.empty_like(xd)
     for i, a in enumerate(("x", "y")):
-        xc[:, i], xh[:, i] = lpfbs_run(xd[:, i], *models[a], spec.ts)
+        xc[:, i], xh[:, i] = lpfbs_run(xd[:, i], models[a])
     compute = time.perf_counter() - t0
     m = SimulatedMachine(spec, parts=parts or Parts(), scenario=scenario, seed=seed, **run_conditions(spec, seed))
     # at rest under the command that holds x̂ at the path's start (LPFBS's u0 = x_d(0) / Ĝ(1))
-    m.reset({a: xd[0, i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0) for i, a in enumerate(("x", "y"))})
+    m.reset({a: models[a].rest_command(xd[0, i]) for i, a in enumerate(("x", "y"))})
     b = m.step({"x": xc[:, 0], "y": xc[:, 1]})
     xe = np.column_stack([b.encoder_mm["x"], b.encoder_mm["y"]])
     return RunRecord(method="conservative", t_s=np.arange(p.size) * spec.ts, p=p, x_d=xd, x_c=xc, x_enc=xe, x_pred=xh, contour_mm=np.zeros(p.size), compute_s=compute)

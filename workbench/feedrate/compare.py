@@ -219,7 +219,7 @@ def _public(choices: dict) -> dict:
 
 
 def true_linear_models(spec) -> dict:
-    """Axis -> (num, den) of the machine's true linear dynamics (the oracle's physics model)."""
+    """Axis -> the machine's true linear dynamics (:class:`~workbench.lti.Discrete`; the oracle's physics model)."""
     from workbench.machine import true_linear_model
 
     return {a: true_linear_model(spec.axes[a], spec.ts) for a in ("x", "y")}
@@ -292,12 +292,11 @@ def _settings_record(limits: LimitSettings, loop: LoopSettings, twin: TwinSettin
     return out
 
 
-@one_blas_thread  # small matrices throughout (see ClosedLoop.run)
 @dataclass(frozen=True)
 class Contest:
     """What a comparison runs, and on what: the toolpath ``path`` (an arc-length path), the
     simulated machine ``spec`` (:class:`~workbench.machine.spec.MachineSpec`), Ĝ ``models`` (axis ->
-    (num, den)), the ``scenario`` (air or machining), the ``methods`` that run, the machine's noise
+    :class:`~workbench.lti.Discrete`), the ``scenario`` (air or machining), the ``methods`` that run, the machine's noise
     ``seed``, and ``omegas``: the internal model's frequencies (rad/s; None: none), or ``"data"``:
     found in the pre-training cycle's prediction error."""
 
@@ -314,6 +313,7 @@ class Contest:
         return SimulatedPlant(self.spec, scenario=self.scenario, seed=self.seed + offset)
 
 
+@one_blas_thread  # small matrices throughout (see ClosedLoop.run)
 def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: LoopSettings = LOOP, twin: TwinSettings = TWIN, audit_every: bool = True, progress=None) -> Comparison:
     """The comparison of ``contest`` on the simulated machine (see the module doc).
 
@@ -420,6 +420,6 @@ def _oracle_twins(contest: Contest, phys: RunRecord, twin: TwinSettings, *, omeg
 
     true = true_linear_models(contest.spec)
     x0, models = phys.x_d[0], contest.models
-    x_true = np.column_stack([filter_from_rest(*true[a], phys.x_c[:, i], rest=x0[i] * np.polyval(models[a][1], 1.0) / np.polyval(models[a][0], 1.0)) for i, a in enumerate("xy")])
+    x_true = np.column_stack([filter_from_rest(true[a].num, true[a].den, phys.x_c[:, i], rest=models[a].rest_command(x0[i])) for i, a in enumerate("xy")])
     twins, lags = pretrained_twins(x_true, phys.x_enc, twin, omegas=omegas, feed_mm_s=feed_mm_s, **twin_kw)
     return twins, lags, true

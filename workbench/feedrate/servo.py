@@ -25,7 +25,7 @@ def _extend(x: np.ndarray, n: int) -> np.ndarray:
 class ServoPredictor:
     """Pre-compensation and prediction of both axes (see the module doc).
 
-    ``models``: axis -> (num, den) of Ĝ; ``plant_models`` (the oracle): the prediction goes through
+    ``models``: axis -> Ĝ (:class:`~workbench.lti.Discrete`, sampled at ``ts``); ``plant_models`` (the oracle): the prediction goes through
     these instead (the machine's true linear dynamics) while C stays LPFBS from ``models``;
     ``twins``: axis -> fitted :class:`~workbench.twin.hybrid.HybridModel` (None: physics only).
     ``n_ahead``: samples queued before the horizon (the look-ahead); the maps have
@@ -40,11 +40,15 @@ class ServoPredictor:
         n_pred = n_ahead + n_h + n_rest  # the servo maps' rows
         self.pre = {}
         for i, a in enumerate(AXES):
-            num, den = models[a]
             plant = None if plant_models is None else plant_models[a]
-            pre = Lpfbs(num, den, ts, window=n_w, plant=plant)
+            for m in (models[a], plant):
+                if m is not None and m.ts != ts:
+                    from workbench.errors import FeedrateError
+
+                    raise FeedrateError(f"the {a} axis model is sampled at {m.ts * 1e3:g} ms, the loop at {ts * 1e3:g} ms")
+            pre = Lpfbs(models[a], window=n_w, plant=plant)
             if pre.preview < n_pred:
-                pre = Lpfbs(num, den, ts, window=n_w, preview=n_pred, plant=plant)
+                pre = Lpfbs(models[a], window=n_w, preview=n_pred, plant=plant)
             self.pre[a] = pre.start(x0_mm[i])
         self.twins = twins
         self.feed_per_p = length_mm / ts  # path speed (mm/s) per unit of p per sample

@@ -31,8 +31,6 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     """The seed's §3.3 comparison on the simulated machine: conservative, physics-based and DT-based runs with their metrics."""
     from dataclasses import replace
 
-    import numpy as np
-
     from workbench.feedrate.compare import Contest, run_comparison
     from workbench.machine import load_machine
     from workbench.path.nurbs import ArcLengthPath, load_nurbs
@@ -40,9 +38,9 @@ def feedrate_comparison(machine, toolpath, models=(), *, scenario, v_max_mm_s, a
     spec = load_machine(machine)
     path = ArcLengthPath.from_nurbs(load_nurbs(toolpath))
     if models:
-        g = {m.axis: (np.asarray(m.num), np.asarray(m.den)) for m in models}
+        g = {m.axis: m.lti for m in models}
     else:
-        g = {a: (np.asarray(spec.axes[a].nominal_num), np.asarray(spec.axes[a].nominal_den)) for a in ("x", "y")}
+        g = {a: spec.nominal(a) for a in ("x", "y")}
     if set(g) != {"x", "y"}:
         from workbench.errors import FeedrateError
 

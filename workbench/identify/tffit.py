@@ -93,6 +93,13 @@ class DiscreteModel:
 
         return control.TransferFunction(self.num, self.den, self.ts)
 
+    @property
+    def lti(self):
+        """The model as the value type systems cross module boundaries as (:class:`~workbench.lti.Discrete`)."""
+        from workbench.lti import Discrete
+
+        return Discrete(self.num, self.den, self.ts)
+
     def response(self, omega: np.ndarray) -> np.ndarray:
         """``G(exp(j omega Ts))`` (omega in rad/s), (F,) complex."""
         return discrete_response(self.num, self.den, self.ts, omega)

@@ -87,7 +87,8 @@ def simulated_frf_test(spec, axis: str, *, parts=None, seed: int = 0, duration_s
     parts = parts or Parts()
     command, sim = frf_test_run(spec, axis, parts=parts, seed=seed, duration_s=duration_s, test=test)
     ax = spec.axes[axis]
-    num, den = true_linear_model(ax, spec.ts, mode=parts.mode, lag=parts.lag)
+    true = true_linear_model(ax, spec.ts, mode=parts.mode, lag=parts.lag)
+    num, den = true.num, true.den
     truth = {
         "truth_axis": axis,
         "truth_num": json.dumps([float(v) for v in num]),

@@ -37,6 +37,7 @@ import numpy as np
 import scipy.linalg
 
 from workbench.errors import MachineFileError
+from workbench.lti import Discrete
 from workbench.machine.spec import AxisSpec
 
 #: A modal basis worse conditioned than this cannot be used to working accuracy.
@@ -190,12 +191,12 @@ def build_axis(axis: AxisSpec, ts: float, *, mode: bool = True, lag: bool = True
     )
 
 
-def true_linear_model(axis: AxisSpec, ts: float, *, mode: bool = True, lag: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def true_linear_model(axis: AxisSpec, ts: float, *, mode: bool = True, lag: bool = True) -> Discrete:
     """The axis's true linear dynamics (nominal × structural mode × lag, ZOH-sampled at ``ts``) as
-    ``(num, den)`` in descending powers of z: what the simulator's encoders follow with friction,
+    a :class:`~workbench.lti.Discrete` (``den[0] = 1``): what the simulator's encoders follow with friction,
     cutting and quantization off, and the oracle's physics model (order 7 on the reference machine).
     ``mode``/``lag`` False: without that part (as the simulator with the part switched off)."""
     tf = build_axis(axis, ts, mode=mode, lag=lag).discrete_tf()
     num = np.trim_zeros(np.asarray(tf.num[0][0], dtype=float), "f")
     den = np.asarray(tf.den[0][0], dtype=float)
-    return num / den[0], den / den[0]
+    return Discrete(num / den[0], den / den[0], ts)

@@ -209,6 +209,13 @@ class MachineSpec:
         """Control period Ts in s (commands are held for one period; encoders sampled at 1/Ts)."""
         return self.control_period_s
 
+    def nominal(self, axis: str):
+        """Nominal model of ``axis`` (:class:`~workbench.lti.Discrete`, sampled at ``ts``)."""
+        from workbench.lti import Discrete
+
+        ax = self.axes[axis]
+        return Discrete(ax.nominal_num, ax.nominal_den, self.ts)
+
     def nominal_tf(self, axis: str):
         """Nominal model of ``axis`` as a ``control.TransferFunction`` with ``dt = ts``."""
         import control

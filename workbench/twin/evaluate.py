@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import TwinError
+from workbench.lti import Discrete
 from workbench.twin.settings import TWIN
 
 
@@ -32,20 +33,20 @@ class SuggestedFrequency:
     alias: bool = False
 
 
-def physics_prediction(run, axis: str, num, den) -> np.ndarray:
-    """``Ĝ x_c`` on the controller grid (mm), starting at rest at the first command."""
+def physics_prediction(run, axis: str, model: Discrete) -> np.ndarray:
+    """``Ĝ x_c`` of ``model`` (Ĝ) on the controller grid, (N,) mm, starting at rest at the first command."""
     from workbench.identify.tffit import filter_from_rest
 
     if axis not in run.axes:
         raise TwinError(f"{run.source}: no axis {axis!r} (axes: {', '.join(run.axes)})")
-    return filter_from_rest(num, den, run.command_mm[axis])
+    return filter_from_rest(model.num, model.den, run.command_mm[axis])
 
 
 #: the spindle harmonics whose aliases a suggestion may name (a cutter's tooth passing and its first multiples)
 ALIAS_HARMONICS = 12
 
 
-def suggest_internal_model(run, axis: str, num, den, *, n_max: int = 4, min_strength_db: float = 15.0, f_min_hz: float = 5.0, segment_s: float = 4.0) -> list[SuggestedFrequency]:
+def suggest_internal_model(run, axis: str, model: Discrete, *, n_max: int = 4, min_strength_db: float = 15.0, f_min_hz: float = 5.0, segment_s: float = 4.0) -> list[SuggestedFrequency]:
     """The dominant periodic components of ``encoder - Ĝ x_c`` on one axis, strongest first.
 
     The spectrum averages at least 7 Welch segments (``segment_s`` long, or shorter on short logs).
@@ -54,7 +55,7 @@ def suggest_internal_model(run, axis: str, num, den, *, n_max: int = 4, min_stre
     nearest spindle harmonic if within 1 % (or one bin), or else the harmonic above the Nyquist
     frequency whose alias it is (``alias``).
     """
-    e = run.encoder_mm[axis] - physics_prediction(run, axis, num, den)
+    e = run.encoder_mm[axis] - physics_prediction(run, axis, model)
     return periodic_components(e, run.ts, run.meta.spindle_rpm, n_max=n_max, min_strength_db=min_strength_db, f_min_hz=f_min_hz, segment_s=segment_s, where=str(run.source))
 
 
@@ -139,9 +140,10 @@ class TwinEvaluation:
 TRAIN_FRACTION = 0.2
 
 
-def evaluate_twin(run, axis: str, num, den, *, n_w: int = TWIN.n_w, n2: int = TWIN.n2, n3: int = TWIN.n3, ridge_lambda: float = TWIN.ridge_lambda, forgetting: float = TWIN.forgetting,
+def evaluate_twin(run, axis: str, model: Discrete, *, n_w: int = TWIN.n_w, n2: int = TWIN.n2, n3: int = TWIN.n3, ridge_lambda: float = TWIN.ridge_lambda, forgetting: float = TWIN.forgetting,
                   train_fraction: float = TRAIN_FRACTION, omegas=None, feature_unit: str = TWIN.feature_unit) -> TwinEvaluation:  # fmt: skip
-    """Physics-only, hybrid, and hybrid with internal model on one axis of ``run``.
+    """Physics-only, hybrid, and hybrid with internal model on one axis of ``run``, the physics
+    model Ĝ ``model``.
 
     The models are fitted (ridge) on the first ``train_fraction`` of the log, then run on-line over
     the rest window by window (predict with the weights so far, then learn). ``omegas`` (rad/s): the
@@ -153,7 +155,7 @@ def evaluate_twin(run, axis: str, num, den, *, n_w: int = TWIN.n_w, n2: int = TW
     if not 0 < train_fraction < 1:
         raise TwinError(f"train_fraction: expected a fraction in (0, 1), found {train_fraction}")
     x = run.encoder_mm[axis]
-    xh = physics_prediction(run, axis, num, den)
+    xh = physics_prediction(run, axis, model)
     n1 = int(round(train_fraction * x.size))
     if n1 < 4 * (1 + n2 + 2 * n3) or x.size - n1 < n_w:
         raise TwinError(f"{run.source}: {x.size} samples are too few to train on {train_fraction:.0%} and evaluate the rest (n3 = {n3})")
@@ -162,7 +164,7 @@ def evaluate_twin(run, axis: str, num, den, *, n_w: int = TWIN.n_w, n2: int = TW
         from dataclasses import replace
 
         head = replace(run, command_mm={a: v[:n1] for a, v in run.command_mm.items()}, encoder_mm={a: v[:n1] for a, v in run.encoder_mm.items()})
-        suggested = tuple(suggest_internal_model(head, axis, num, den, segment_s=min(4.0, n1 * run.ts)))
+        suggested = tuple(suggest_internal_model(head, axis, model, segment_s=min(4.0, n1 * run.ts)))
         omegas = [s.omega for s in suggested]
     omegas = tuple(float(w) for w in omegas)
     errs = {}

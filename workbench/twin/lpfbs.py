@@ -18,7 +18,7 @@ minimize ``‖x_d - x̂‖² + ρ‖γ‖²``; at rest before sample 0 the comma
 
 Coefficient i's basis function starts at sample ``s_i = (i - degree) · knot_spacing``.
 
-``plant=(num, den)``: the same pre-compensation C (from Ĝ), but the prediction goes through
+``plant`` (a :class:`~workbench.lti.Discrete`): the same pre-compensation C (from Ĝ), but the prediction goes through
 another model G_p (the oracle's: the machine's true linear dynamics). The coefficients stay
 ``γ = K (x_d - base)``; the prediction is ``x̂_p = base_p + F_p γ`` with ``F_p`` the basis filtered
 by G_p and ``base_p`` G_p's response to the committed command (carried in a filter state, exact
@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.errors import TwinError
+from workbench.lti import Discrete
 from workbench.twin.settings import LPFBS
 
 
@@ -190,10 +191,8 @@ class Lpfbs:
     """Streaming LPFBS of one axis (see the module doc): :meth:`start` at rest, then per window
     :meth:`window_map` (the affine map) and :meth:`step` (commit the window)."""
 
-    def __init__(self, num, den, ts: float, *, degree: int = LPFBS.degree, knot_spacing: int = LPFBS.knot_spacing, window: int = LPFBS.window, preview: int | None = None, n_trunc: int | None = None, ridge: float = LPFBS.ridge, plant=None):
-        self.num = np.asarray(num, dtype=float)
-        self.den = np.asarray(den, dtype=float)
-        self.ts = ts
+    def __init__(self, model: Discrete, *, degree: int = LPFBS.degree, knot_spacing: int = LPFBS.knot_spacing, window: int = LPFBS.window, preview: int | None = None, n_trunc: int | None = None, ridge: float = LPFBS.ridge, plant: Discrete | None = None):
+        self.num, self.den, self.ts = model.num, model.den, model.ts
         self.n_trunc = n_trunc or truncation_length(self.num, self.den)
         self.basis = _Basis(self.num, self.den, degree, knot_spacing, self.n_trunc)
         if not (isinstance(window, int) and window >= 1):
@@ -208,7 +207,7 @@ class Lpfbs:
         if plant is not None:  # predict through G_p (see the module doc); lags up to the preview plus a support suffice for F_p
             from workbench.identify.tffit import padded_numerator
 
-            p_num, p_den = (np.asarray(v, dtype=float) for v in plant)
+            p_num, p_den = plant.num, plant.den
             self.plant = (padded_numerator(p_num, p_den), p_den)
             self.plant_basis = _Basis(p_num, p_den, degree, knot_spacing, self.preview + self.basis.b.size)
 
@@ -353,10 +352,11 @@ class Lpfbs:
         return x_c, x_hat
 
 
-def lpfbs_run(x_d, num, den, ts: float, **kw) -> tuple[np.ndarray, np.ndarray]:
-    """Streaming LPFBS over a whole trajectory (the end padded with its last value): ``(x_c, x̂)``."""
+def lpfbs_run(x_d, model: Discrete, **kw) -> tuple[np.ndarray, np.ndarray]:
+    """Streaming LPFBS of ``model`` (Ĝ) over a whole trajectory ``x_d`` (N,) mm (the end padded with
+    its last value): ``(x_c, x̂)``, each (N,) mm."""
     x_d = np.asarray(x_d, dtype=float)
-    L = Lpfbs(num, den, ts, **kw).start(x_d[0])
+    L = Lpfbs(model, **kw).start(x_d[0])
     n = x_d.size
     pad = np.concatenate([x_d, np.full(L.preview + L.window, x_d[-1])])
     xc, xh = [], []
@@ -391,18 +391,19 @@ class LpfbsCheck:
     err_full: np.ndarray | None = None
 
 
-def check_lpfbs(x_d, num, den, ts: float, *, axis: str = "", physics: str = "", **kw) -> LpfbsCheck:
-    """Run LPFBS and full-preview FBS on ``x_d`` and compare (see :class:`LpfbsCheck`)."""
+def check_lpfbs(x_d, model: Discrete, *, axis: str = "", physics: str = "", **kw) -> LpfbsCheck:
+    """Run LPFBS and full-preview FBS of ``model`` (Ĝ) on ``x_d`` (N,) mm and compare (see :class:`LpfbsCheck`)."""
     import time
 
     from workbench.identify.tffit import filter_from_rest
 
     x_d = np.asarray(x_d, dtype=float)
-    L = Lpfbs(num, den, ts, **kw)
+    L = Lpfbs(model, **kw)
+    num, den = model.num, model.den
     t0 = time.perf_counter()
     xc_f, xh_f = fbs_full(x_d, num, den, degree=L.basis.degree, knot_spacing=L.basis.spacing, n_trunc=L.n_trunc, ridge=L.ridge)
     t1 = time.perf_counter()
-    xc_l, xh_l = lpfbs_run(x_d, num, den, ts, **kw)
+    xc_l, xh_l = lpfbs_run(x_d, model, **kw)
     t2 = time.perf_counter()
     def rms(v):
         return float(np.sqrt(np.mean(v**2)))
@@ -423,7 +424,7 @@ def check_lpfbs(x_d, num, den, ts: float, *, axis: str = "", physics: str = "", 
         truncation_max=float(np.max(np.abs(filter_from_rest(num, den, xc_l, rest=x_d[0] / L.basis.dc) - xh_l))),
         wall_full_s=t1 - t0,
         wall_limited_s=t2 - t1,
-        t_s=np.arange(x_d.size) * ts,
+        t_s=np.arange(x_d.size) * model.ts,
         err_uncompensated=e_unc,
         err_limited=x_d - xh_l,
         err_full=x_d - xh_f,

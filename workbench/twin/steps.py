@@ -105,7 +105,7 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
         omegas = [h.omega for h in harmonics] or None
     from dataclasses import replace
 
-    ev = evaluate_twin(run, axis, g.num, g.den, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, feature_unit=feature_unit, train_fraction=train_fraction, omegas=omegas)
+    ev = evaluate_twin(run, axis, g.lti, n_w=n_w, n2=n2, n3=n3, ridge_lambda=ridge_lambda, forgetting=forgetting, feature_unit=feature_unit, train_fraction=train_fraction, omegas=omegas)
     return replace(ev, physics=label)
 
 
@@ -130,4 +130,4 @@ def precompensation_check(run, model=None, nominal=None, *, axis, degree, knot_s
     g, label = _physics_model("precompensation_check", model, nominal)
     if axis not in run.axes:
         raise TwinError(f"{run.source}: no axis {axis!r} (axes: {', '.join(run.axes)})")
-    return check_lpfbs(run.command_mm[axis], g.num, g.den, run.ts, axis=axis, physics=label, degree=degree, knot_spacing=knot_spacing, window=window, preview=preview, n_trunc=n_trunc)
+    return check_lpfbs(run.command_mm[axis], g.lti, axis=axis, physics=label, degree=degree, knot_spacing=knot_spacing, window=window, preview=preview, n_trunc=n_trunc)
