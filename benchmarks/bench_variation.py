@@ -48,7 +48,7 @@ VARIANTS = {
 
 
 def figures() -> dict:
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.compare import Contest, run_comparison
     from workbench.feedrate.lp import Limits
     from workbench.feedrate.plant import SimulatedPlant
@@ -65,7 +65,7 @@ def figures() -> dict:
     lin = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
         for how in ("cruise", "warm", "tail", "free", "sequential"):
-            r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=how)).run("physics", audit_every=True, max_windows=2000)
+            r = ClosedLoop(path, Servo(models), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=how)).run("physics", audit_every=True, max_windows=2000)
             lin[f"{name}.{how}"] = {"solves_per_window": len(r.solve_ms) / (r.p.size // 30), "samples": int(r.p.size)}
     out["linearization"] = lin
     import workbench.driver  # noqa: F401 - the pipeline steps installed

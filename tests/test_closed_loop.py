@@ -15,14 +15,14 @@ from workbench.path.shapes import Circle, line, square
 
 
 def test_smoothing_removes_the_bang_bang_jerk_of_the_closed_loop(spec):
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import SimulatedPlant
 
     out = {}
     for solver in ("samples", "spline"):
         for sm in (0.0, 3.0):
             # the sequence's trust-region LPs (the one-solve linearizations land on smoother vertices even without the cost)
-            r = ClosedLoop(Circle(5.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None), loop=replace(LOOP, smoothing=sm, lp=solver, linearization="sequential")).run("physics")
+            r = ClosedLoop(Circle(5.0), Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None), loop=replace(LOOP, smoothing=sm, lp=solver, linearization="sequential")).run("physics")
             jerk = np.abs(np.diff(r.x_d, 3, axis=0)).max(axis=1) / TS**3
             moving = np.flatnonzero(np.diff(r.p) > 0)
             out[solver, sm] = (np.percentile(jerk, 99), (moving[-1] - moving[0]) * TS)
@@ -43,7 +43,7 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
     51 / 30 mm/s, 99 / 30 µm; at ``warm`` (whose guess slows down before the corners, so that its
     plans brake less late) per sample 37 / 31 mm/s, 57 / 26 µm, on B-spline coefficients 62 / 30 mm/s,
     144 / 32 µm."""
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import SimulatedPlant
     from workbench.path.distance import PathDistance
 
@@ -52,7 +52,7 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
     for lin in ("tail", "warm"):
         for solver in ("samples", "spline"):
             for la in (False, True):
-                r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), loop=replace(LOOP, lookahead=la, lp=solver, linearization=lin)).run("physics")
+                r = ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None), loop=replace(LOOP, lookahead=la, lp=solver, linearization=lin)).run("physics")
                 assert r.completed and r.p[-1] == pytest.approx(1.0)
                 out[lin, solver, la] = (np.linalg.norm(np.diff(r.x_c, axis=0), axis=1).max() / TS, PathDistance(path)(r.x_enc).max())
     for lin in ("tail", "warm"):
@@ -66,11 +66,11 @@ def test_lookahead_keeps_the_precompensated_commands_from_bursting(spec):
 
 @pytest.mark.parametrize("path", [line(20.0), Circle(5.0), square(10.0)], ids=["line", "circle", "square"])
 def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_rate(path, spec):
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import SimulatedPlant
 
     lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
-    r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim).run("physics", audit_every=True, max_windows=2000)
+    r = ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=lim).run("physics", audit_every=True, max_windows=2000)
     assert r.completed and not r.fallbacks
     assert r.audit_failures == []  # every LP solution, re-checked by audit()
     assert r.p[-1] == pytest.approx(1.0)
@@ -81,16 +81,16 @@ def test_closed_loop_audits_every_lp_solution_and_holds_the_limits_at_the_servo_
 
 @pytest.mark.parametrize("contour_slack", [float("inf"), 0.1], ids=["soft-contour-rows", "bounded-contour-slack"])
 def test_an_infeasible_contour_limit_stops_the_machine_with_a_clear_report(spec, contour_slack):
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import SimulatedPlant
     from workbench.twin.hybrid import HybridModel
 
     path = square(10.0)
     models = _models(spec)
     # the twin learns the machine's errors on a physics-based cycle; 1 nm is below what it predicts even at rest
-    phys = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(path_jerk_mm_s3=None)).run("physics")
+    phys = ClosedLoop(path, Servo(models), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(path_jerk_mm_s3=None)).run("physics")
     twins = {a: HybridModel(2, 30).fit(phys.x_pred[:, i], phys.x_enc[:, i]) for i, a in enumerate("xy")}
-    r = ClosedLoop(path, models, plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=1e-6, path_jerk_mm_s3=None), twins=twins, loop=replace(LOOP, contour_slack=contour_slack)).run("dt", max_windows=400)
+    r = ClosedLoop(path, Servo(models, twins=twins), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=1e-6, path_jerk_mm_s3=None), loop=replace(LOOP, contour_slack=contour_slack)).run("dt", max_windows=400)
     assert not r.completed and r.message.startswith("stopped at p = ") and r.message.endswith("the machine was brought to rest")
     assert "the contour limit 1e-06 mm cannot be met (predicted " in r.message
     assert len(r.contour_exceeded) >= 10 and all(e["predicted_mm"] > e["limit_mm"] for e in r.contour_exceeded)
@@ -108,18 +108,18 @@ def test_runs_on_different_seeds_differ_as_real_runs_do(spec):
     the accelerometer, which the loop does not read: the same plan to the bit."""
     import copy
 
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import SimulatedPlant
     from workbench.twin.hybrid import HybridModel
 
     lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
     path = Circle(5.0)
-    pre = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining", vary=False), limits=lim).run("physics", max_windows=400)
+    pre = ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="machining", vary=False), limits=lim).run("physics", max_windows=400)
     twins = {a: HybridModel(2, 30).fit(pre.x_pred[:, i], pre.x_enc[:, i]) for i, a in enumerate("xy")}
     out = {}
     for vary in (True, False):
         for seed in (0, 1):
-            r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining", seed=seed, vary=vary), limits=lim, twins=copy.deepcopy(twins)).run("dt", max_windows=400)
+            r = ClosedLoop(path, Servo(_models(spec), twins=copy.deepcopy(twins)), plant=SimulatedPlant(spec, scenario="machining", seed=seed, vary=vary), limits=lim).run("dt", max_windows=400)
             out[vary, seed] = r
     assert not np.array_equal(out[True, 0].x_enc, out[True, 1].x_enc)
     assert not np.array_equal(out[True, 0].p, out[True, 1].p)  # the plans themselves differ (measured: even their lengths)
@@ -131,13 +131,13 @@ def test_a_smoothing_cost_that_keeps_every_plan_at_rest_is_said(spec):
     """With a path-jerk cost so high that starting and stopping within the horizon costs more than
     the travel, every plan stays at rest: the run ends (brought to rest, not completed) with a
     message that names the setting, not a limit that cannot be met."""
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import SimulatedPlant
 
-    r = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05), loop=replace(LOOP, smoothing=30.0)).run("physics", max_windows=400)
+    r = ClosedLoop(line(20.0), Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05), loop=replace(LOOP, smoothing=30.0)).run("physics", max_windows=400)
     assert not r.completed and r.p.max() < 1e-6
     assert "with smoothing = 30 the path-jerk cost" in r.message and "\n" not in r.message
-    ok = ClosedLoop(line(20.0), _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05)).run("physics", max_windows=400)
+    ok = ClosedLoop(line(20.0), Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(e_max_mm=0.05)).run("physics", max_windows=400)
     assert ok.completed
 
 
@@ -160,22 +160,22 @@ def test_a_recorded_run_replayed_under_its_own_commands_gives_the_same_run_and_o
     import copy
 
     from workbench.errors import PlantError
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import Plant, ReplayPlant, SimulatedPlant
     from workbench.twin.hybrid import HybridModel
 
     lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
     path = Circle(5.0)
-    pre = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining"), limits=lim).run("physics", max_windows=400)
+    pre = ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="machining"), limits=lim).run("physics", max_windows=400)
     twins = {a: HybridModel(2, 30).fit(pre.x_pred[:, i], pre.x_enc[:, i]) for i, a in enumerate("xy")}
-    real = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="machining"), limits=lim, twins=copy.deepcopy(twins)).run("dt", max_windows=400)
+    real = ClosedLoop(path, Servo(_models(spec), twins=copy.deepcopy(twins)), plant=SimulatedPlant(spec, scenario="machining"), limits=lim).run("dt", max_windows=400)
     replay = ReplayPlant.from_run(real, ts=spec.ts)
     assert isinstance(replay, Plant) and replay.samples == real.p.size
-    again = ClosedLoop(path, _models(spec), plant=replay, limits=lim, twins=copy.deepcopy(twins)).run("dt", max_windows=400)
+    again = ClosedLoop(path, Servo(_models(spec), twins=copy.deepcopy(twins)), plant=replay, limits=lim).run("dt", max_windows=400)
     for k in ("p", "x_d", "x_c", "x_enc", "x_pred"):
         assert np.array_equal(getattr(again, k), getattr(real, k)), k
     assert again.completed and len(again.solve_ms) == len(real.solve_ms)
-    other = ClosedLoop(path, _models(spec), plant=ReplayPlant.from_run(real, ts=spec.ts), limits=Limits(20.0, 1000.0, e_max_mm=0.05), twins=copy.deepcopy(twins))
+    other = ClosedLoop(path, Servo(_models(spec), twins=copy.deepcopy(twins)), plant=ReplayPlant.from_run(real, ts=spec.ts), limits=Limits(20.0, 1000.0, e_max_mm=0.05))
     with pytest.raises(PlantError, match=r"the recorded dt run: the commands differ from the recorded ones at sample \d+ \(axis [xy]: .* mm against .* mm, [+-]\S+ mm off, beyond 1e-09 mm\)"):
         other.run("dt", max_windows=400)
     with pytest.raises(PlantError, match="ts 0.001 s, but the run was recorded every 0.002 s"):

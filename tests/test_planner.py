@@ -20,14 +20,14 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     the true path, so fewer solves per window than the sequence alone, every solution audited, the
     limits held on the true path, and the cycle within a few percent of the sequence's."""
     from workbench.errors import FeedrateError
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import SimulatedPlant
 
     lim = Limits.from_settings(e_max_mm=0.05, path_jerk_mm_s3=None)
     out = {}
     for name, path in (("line", line(20.0)), ("square", square(10.0))):
         for lin in ("cruise", "warm", "tail", "free", "sequential"):
-            r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=lin)).run("physics", audit_every=True, max_windows=2000)
+            r = ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=lin)).run("physics", audit_every=True, max_windows=2000)
             assert r.completed and not r.fallbacks and r.audit_failures == []
             v = np.linalg.norm(np.diff(r.x_d, axis=0), axis=1) / TS
             assert v.max() <= 30.0 * 1.01 and (np.abs(np.diff(r.x_d, 2, axis=0)) / TS**2).max() <= 1000.0 * 1.01
@@ -53,7 +53,7 @@ def test_one_solve_at_the_free_run_where_it_holds_and_the_sequence_elsewhere(spe
     print({k: (round(v[0], 2), v[1]) for k, v in out.items()})
     path = line(20.0)
     with pytest.raises(FeedrateError, match="linearization 'newton': expected warm"):
-        ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization="newton"))
+        ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization="newton"))
 
 
 def test_the_planner_prices_the_band_only_up_to_the_tolerance_and_only_where_asked():
@@ -175,12 +175,12 @@ def test_the_sequence_windows_are_those_whose_one_solve_starts_all_failed(spec):
     """``window_sequence`` marks exactly the windows whose plan went past the one-solve starts: every
     window of the sequential linearization, none on a straight line at the warm guess (one solve a
     window there, tests above), and the marked windows hold every window of more than four solves."""
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.plant import SimulatedPlant
 
     lim = Limits.from_settings(e_max_mm=0.12, path_jerk_mm_s3=None)
     for path, lin, expect in ((line(20.0), "sequential", "all"), (line(20.0), "warm", "none"), (square(10.0), "warm", "some")):
-        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=lin)).run("physics", max_windows=400)
+        r = ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, linearization=lin)).run("physics", max_windows=400)
         seq = np.asarray(r.window_sequence)
         assert seq.size == len(r.window_compute_ms) == r.p.size // 30 and sum(r.window_solves) == len(r.solve_ms)
         if expect == "all":
@@ -200,7 +200,7 @@ def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
     within the limits; the metrics count the windows it cut, all of them sequence windows. The
     sequence after a quick solve that holds starts no solve past the deadline (its plan is taken)."""
     from workbench.errors import FeedrateError
-    from workbench.feedrate.closed_loop import ClosedLoop
+    from workbench.feedrate.closed_loop import ClosedLoop, Servo
     from workbench.feedrate.compare import run_metrics
     from workbench.feedrate.plant import SimulatedPlant
     from workbench.path.distance import PathDistance
@@ -209,7 +209,7 @@ def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
     path = square(10.0)
 
     def run(deadline_ms):
-        r = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, deadline_ms=deadline_ms)).run("physics", max_windows=400, audit_every=True)
+        r = ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, deadline_ms=deadline_ms)).run("physics", max_windows=400, audit_every=True)
         r.contour_mm = PathDistance(path)(r.x_enc)
         return r, run_metrics(r, ts=spec.ts, tolerance_mm=0.15, limits=lim, length_mm=path.length_mm)
 
@@ -228,9 +228,9 @@ def test_a_deadline_stops_the_sequence_at_its_first_plan_that_holds(spec):
     assert m_late["cycle_time_s"] < 1.1 * m_free["cycle_time_s"]  # measured: 1.600 s against 1.560 s
     for bad in (0.0, -1.0, np.nan, np.inf, "30", True):
         with pytest.raises(FeedrateError, match="deadline_ms: expected a positive number of milliseconds"):
-            ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, deadline_ms=bad))
+            ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=lim, loop=replace(LOOP, deadline_ms=bad))
     # the sequence itself: past the deadline, after a plan of its own that holds, no solve starts
-    planner = ClosedLoop(path, _models(spec), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(path_jerk_mm_s3=None)).planner
+    planner = ClosedLoop(path, Servo(_models(spec)), plant=SimulatedPlant(spec, scenario="air"), limits=Limits.from_settings(path_jerk_mm_s3=None)).planner
     p_hist, v = np.zeros(3), 30.0 * spec.ts / path.length_mm
     ref = planner.free_run(p_hist)
     for held, deadline, solves in ((True, 0.0, 0), (False, 0.0, 1), (True, None, 1)):  # perf_counter() >= 0: always past

@@ -30,6 +30,8 @@ import numpy as np
 
 from workbench.errors import FeedrateError  # noqa: F401  (raised here; its home is workbench.errors, below every feedrate module)
 from workbench.feedrate.lp import Limits
+from workbench.feedrate.margin import Margin
+from workbench.feedrate.servo import Servo
 from workbench.feedrate.settings import LIMITS, LOOP, LoopSettings
 from workbench.path.distance import PathDistance
 from workbench.path.kept import KeptPath
@@ -118,19 +120,21 @@ class ClosedLoop:
     takes a window of commands and returns the encoders; the loop never builds one).
     """
 
-    def __init__(self, path, models: dict, *, plant, limits: Limits, loop: LoopSettings = LOOP, n_w: int = TWIN.n_w, twins: dict | None = None, plant_models: dict | None = None,
-                 calibration_misses: np.ndarray | None = None, tolerance_mm: float | None = None, priced_to_mm: float | None = None):  # fmt: skip
-        """``loop``: the loop's settings, whole (the planner's, the look-ahead, the adaptive margin's
-        windows and quantile, ``infeasible_windows``, ``deadline_ms``); ``n_w``: the committed
-        window (the twin's); ``models``: axis -> Ĝ (:class:`~workbench.lti.Discrete`); ``twins``:
-        axis -> fitted hybrid model (the DT; None: physics only); ``plant_models``: the oracle's
-        true linear dynamics (axis -> :class:`~workbench.lti.Discrete`); ``tolerance_mm`` (None: the fixed
-        E_max) and ``calibration_misses``: the adaptive margin's; ``priced_to_mm``: where the
-        priced band ends (None: none)."""
+    def __init__(self, path, servo: Servo, *, plant, limits: Limits, loop: LoopSettings = LOOP, n_w: int = TWIN.n_w, margin: Margin = Margin()):
+        """``servo``: Ĝ, and the twins and the oracle's plant models where they are
+        (:class:`~workbench.feedrate.servo.Servo`); ``loop``: the loop's settings, whole (the
+        planner's, the look-ahead, the adaptive margin's windows and quantile,
+        ``infeasible_windows``, ``deadline_ms``); ``n_w``: the committed window (the twin's);
+        ``margin``: the fixed E_max or the adaptive margin, and the priced band
+        (:class:`~workbench.feedrate.margin.Margin`)."""
         from workbench.feedrate.margin import ContourMargin
         from workbench.feedrate.plant import Plant
         from workbench.feedrate.planner import WindowPlanner
         from workbench.feedrate.servo import ServoPredictor
+
+        if not isinstance(servo, Servo):
+            raise FeedrateError(f"servo: expected a Servo (Ĝ per axis, and twins or plant models), found {type(servo).__name__}")
+        twins = servo.twins
 
         n_tail, lookahead = loop.n_tail, loop.lookahead
         if not isinstance(plant, Plant):
@@ -160,11 +164,11 @@ class ClosedLoop:
         # times); the arrays they evaluate have up to n_ahead + n_h + 3 points, the look-ahead's
         # grid of the path's turns (4 n_h + 1, longer) is not kept
         self.path = path = KeptPath(path, max_size=self.n_ahead + self.n_h + 3)
-        self.servo = ServoPredictor(models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=plant_models, length_mm=self.L)
+        self.servo = ServoPredictor(servo.models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=servo.plant_models, length_mm=self.L)
         self.twins = twins
         self.friction = any(t.friction_feature for t in (twins or {}).values())
-        self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_rest=self.n_rest, loop=loop, priced_to_mm=priced_to_mm)
-        self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=tolerance_mm, windows=loop.margin_windows, quantile=loop.margin_quantile, calibration=calibration_misses)
+        self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_rest=self.n_rest, loop=loop, priced_to_mm=margin.priced_to_mm)
+        self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=margin.tolerance_mm, windows=loop.margin_windows, quantile=loop.margin_quantile, calibration=margin.calibration_misses)
         self.contour_slack = loop.contour_slack
         # a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)
         self.infeasible_windows = loop.infeasible_windows

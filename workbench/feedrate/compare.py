@@ -20,7 +20,9 @@ from workbench.feedrate.closed_loop import ClosedLoop, RunRecord, check_deadline
 from workbench.path.distance import PathDistance
 from workbench.feedrate.constraints import kinematic_maxima, within
 from workbench.feedrate.lp import Limits
+from workbench.feedrate.margin import Margin
 from workbench.feedrate.plant import SimulatedPlant
+from workbench.feedrate.servo import Servo
 from workbench.feedrate.settings import LIMITS, LOOP, LP_SOLVER, METHODS, LimitSettings, LoopSettings
 from workbench.settings import check, check_all
 from workbench.twin.settings import TWIN, TwinSettings
@@ -360,7 +362,8 @@ def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: Lo
     # the adaptive margin holds the tolerance less the guard (margin_guard: the spread between runs
     # that differ in their last bits), and its priced band ends there
     held_mm = tolerance_mm * (1.0 - loop.margin_guard)
-    loop_kw = {"limits": limits, "loop": loop, "n_w": twin.n_w, "priced_to_mm": held_mm if adaptive else None}
+    loop_kw = {"limits": limits, "loop": loop, "n_w": twin.n_w}
+    priced_to_mm = held_mm if adaptive else None
     n_ahead = twin.n_w if loop.lookahead else 0
     twin_kw = {"ts": spec.ts, "lags": loop.twin_lags, "lead": n_ahead + twin.n_w + loop.n_tail}
     lead = (n_ahead, n_ahead + twin.n_w)  # a plan's committed samples run this far after the twin's last measurement
@@ -368,7 +371,7 @@ def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: Lo
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, models, plant=contest.plant(0), **loop_kw).run("physics", audit_every=audit_every, progress=say))
+        phys = measure(ClosedLoop(path, Servo(models), plant=contest.plant(0), margin=Margin(priced_to_mm=priced_to_mm), **loop_kw).run("physics", audit_every=audit_every, progress=say))
         phys_feed = phys.feed_mm_s(path.length_mm, spec.ts)  # the pre-training cycle's path speed (the twins' feed harmonics)
         if "physics" in methods:
             cmp.runs["physics"] = phys
@@ -382,7 +385,8 @@ def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: Lo
         say("DT-based closed loop (hybrid model pre-trained on the physics-based cycle)")
         twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys_feed, **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if calibrated else None
-        dt = measure(ClosedLoop(path, models, plant=contest.plant(1), twins=twins, calibration_misses=calib, tolerance_mm=held_mm if adaptive else None, **loop_kw).run("dt", audit_every=audit_every, progress=say))
+        margin = Margin(tolerance_mm=held_mm if adaptive else None, calibration_misses=calib, priced_to_mm=priced_to_mm)
+        dt = measure(ClosedLoop(path, Servo(models, twins=twins), plant=contest.plant(1), margin=margin, **loop_kw).run("dt", audit_every=audit_every, progress=say))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         dt.extra["twin_lags"] = _public(lags)
         cmp.runs["dt"] = dt
@@ -395,8 +399,8 @@ def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: Lo
         def one_try(guard):  # each try starts from a copy of the pre-trained twins (a run updates its twins)
             twins = copy.deepcopy(twins_pretrained)
             held = tolerance_mm * (1.0 - guard) if adaptive else None
-            kw = {**loop_kw, "priced_to_mm": held}
-            return measure(ClosedLoop(path, models, plant=contest.plant(1), twins=twins, plant_models=x_true_models, calibration_misses=calib, tolerance_mm=held, **kw).run("oracle", audit_every=audit_every, progress=say)), twins
+            servo = Servo(models, twins=twins, plant_models=x_true_models)
+            return measure(ClosedLoop(path, servo, plant=contest.plant(1), margin=Margin(tolerance_mm=held, calibration_misses=calib, priced_to_mm=held), **loop_kw).run("oracle", audit_every=audit_every, progress=say)), twins
 
         orc, twins, guard, tries = raise_guard_until_held(one_try, loop.margin_guard, tolerance_mm, adaptive=adaptive, ts=spec.ts, say=say)
         orc.extra.update(twin_resets={a: len(t.resets_) for a, t in twins.items()}, twin_lags=_public(lags), oracle_margin_guard=guard, oracle_tries=tries,

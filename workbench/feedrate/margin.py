@@ -12,9 +12,23 @@ the fixed E_max until the first window is measured.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from workbench.feedrate.settings import LOOP
+
+
+@dataclass(frozen=True)
+class Margin:
+    """How a closed loop holds its contour limit: ``tolerance_mm`` (None: the fixed E_max
+    throughout; else the adaptive margin below it) and its ``calibration_misses`` (mm; the history
+    it starts from, see the module doc), and ``priced_to_mm``, where the LP's priced band ends
+    (None: no band)."""
+
+    tolerance_mm: float | None = None
+    calibration_misses: np.ndarray | None = None
+    priced_to_mm: float | None = None
 
 
 class ContourMargin:

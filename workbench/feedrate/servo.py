@@ -13,9 +13,24 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 AXES = ("x", "y")
+
+
+@dataclass(frozen=True)
+class Servo:
+    """What a closed loop predicts its servo with: ``models``, axis -> Ĝ
+    (:class:`~workbench.lti.Discrete`: LPFBS's C, and the prediction); ``twins``, axis -> a fitted
+    :class:`~workbench.twin.hybrid.HybridModel` (the DT; None: physics only); ``plant_models``, axis
+    -> the machine's true linear dynamics that the prediction goes through instead of Ĝ (the
+    oracle; None: Ĝ)."""
+
+    models: dict
+    twins: dict | None = None
+    plant_models: dict | None = None
 
 
 def _extend(x: np.ndarray, n: int) -> np.ndarray:
