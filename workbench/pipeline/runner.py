@@ -154,134 +154,156 @@ def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def run_pipeline(
-    plan: Plan,
-    out_dir: str | os.PathLike,
-    *,
-    cache_dir: str | os.PathLike | None = None,
-    use_cache: bool = True,
-    reporter: Reporter | None = None,
-    jobs: int = 1,
-) -> RunResult:
-    """Run every step of ``plan`` (from the cache where possible) and write the report to ``out_dir``.
+def _producers(s: PlannedStep) -> list[str]:
+    """The names of the steps whose values step ``s`` takes."""
+    names = []
+    for name, inp in s.spec.inputs.items():
+        v = s.inputs[name]
+        if inp.kind != "file" and v is not None:
+            names.extend(v if isinstance(v, tuple) else (v,))
+    return names
 
-    ``use_cache=False`` recomputes every step (and refreshes its cache entry). ``jobs`` > 1
-    computes up to that many steps at once, each in a worker process (a step starts when its
-    inputs are done, in the plan's order; the results, cache keys and report are those of a run
-    with ``jobs = 1``, to the last bits that a LAPACK call of an ill-conditioned fit gives in
-    another process: 1e-8 relative, measured; the closed loops run on one BLAS thread either way).
-    Raises :class:`~workbench.errors.StepFailed` naming the step if one fails; then nothing is
-    written to ``out_dir``.
-    """
+
+@dataclass
+class _RunState:
+    """What a run holds while its steps run: the cache and the reporter, each finished step's value
+    and outcome, each started step's cache key, and every input file with the steps that read it."""
+
+    cache: StepCache
+    use_cache: bool
+    rep: Reporter
+    values: dict[str, Any] = field(default_factory=dict)
+    keys: dict[str, str] = field(default_factory=dict)
+    outcomes: dict[str, StepOutcome] = field(default_factory=dict)
+    input_files: dict[Path, list[str]] = field(default_factory=dict)
+
+    def ready(self, s: PlannedStep) -> bool:
+        """Whether every step that ``s`` takes a value from is done."""
+        return all(u in self.values for u in _producers(s))
+
+    def finish(self, s: PlannedStep, value, outcome: StepOutcome) -> None:
+        """Step ``s`` done: its value and outcome kept, the reporter told."""
+        self.values[s.name] = value
+        self.outcomes[s.name] = outcome
+        self.rep.done(outcome)
+
+
+def _arguments_and_key(s: PlannedStep, state: _RunState) -> tuple[list, str]:
+    """The step's arguments and cache key (its inputs are done); its input files are noted in ``state``."""
     from workbench.pipeline.registry import code_version
-    from workbench.provenance import provenance, repo_path
 
-    out = Path(out_dir).resolve()
-    check_out_dir(out, plan)
-    if not (isinstance(jobs, int) and jobs >= 1):
-        raise OutputError(f"jobs: expected a whole number >= 1, found {jobs!r}")
-    cache = StepCache(cache_dir if cache_dir is not None else default_cache_dir())
-    rep = reporter or _Silent()
-    t_run = time.perf_counter()
-    values: dict[str, Any] = {}
-    keys: dict[str, str] = {}
-    outcomes: dict[str, StepOutcome] = {}
-    input_files: dict[Path, list[str]] = {}
+    key_inputs: dict[str, Any] = {}
+    args: list[Any] = []
+    for name, inp in s.spec.inputs.items():
+        v = s.inputs[name]
+        if inp.kind == "file":
+            paths = v if isinstance(v, tuple) else ((v,) if v is not None else ())
+            for f in paths:
+                state.input_files.setdefault(f, []).append(s.name)
+            hashes = [{"path": str(f), "sha256": file_hash(f)} for f in paths]
+            key_inputs[name] = hashes if isinstance(v, tuple) else (hashes[0] if hashes else None)
+            args.append(v)
+        elif isinstance(v, tuple):
+            key_inputs[name] = [state.keys[u] for u in v]
+            args.append(tuple(state.values[u] for u in v))
+        else:
+            key_inputs[name] = state.keys[v] if v is not None else None
+            args.append(state.values[v] if v is not None else None)
+    return args, step_key(s.spec.name, code_version(s.spec.name), s.params, key_inputs)
+
+
+def _start_pool(jobs: int, n_steps: int):
+    """The worker processes of a parallel run and their progress queue; ``(None, None)`` for a serial one."""
+    if not (jobs > 1 and n_steps > 1):
+        return None, None
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("spawn")  # no inherited threads or locks
+    queue = ctx.Queue()
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(queue,))
+    return pool, queue
+
+
+def _compute_here(s: PlannedStep, args: list, kwargs: dict, key: str, t0: float, state: _RunState) -> None:
+    """Step ``s`` computed in this process, its result cached and finished."""
+    if s.spec.takes_progress:
+        kwargs["progress"] = (lambda name: lambda message: state.rep.status(message, name))(s.name)
+    try:
+        value = s.spec.func(*args, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - a bug in a step: name it, keep the traceback as the cause
+        raise _step_error(s, exc) from exc
+    wall = time.perf_counter() - t0
+    state.cache.store(key, value, {"step": s.spec.name, "name": s.name, "wall_s": wall, "created": time.time()})
+    state.finish(s, value, StepOutcome(s.name, s.spec.name, key, False, wall))
+
+
+def _start_step(s: PlannedStep, index: int, total: int, state: _RunState, pool, running: dict) -> None:
+    """Step ``s`` (its inputs are done) from the cache, handed to a worker (``pool``; then in
+    ``running``: future -> (step, key, t0)), or computed here."""
+    state.rep.start(index, total, s)
+    t0 = time.perf_counter()
+    args, key = _arguments_and_key(s, state)
+    state.keys[s.name] = key
+    found, value, meta = state.cache.load(key) if state.use_cache else (False, None, {})
+    if found:
+        state.finish(s, value, StepOutcome(s.name, s.spec.name, key, True, time.perf_counter() - t0, meta.get("wall_s")))
+        return
+    kwargs = dict(s.params)
+    if pool is not None:
+        running[pool.submit(_compute_in_worker, s.name, s.spec.func, args, kwargs, s.spec.takes_progress)] = (s, key, t0)
+        return
+    _compute_here(s, args, kwargs, key, t0, state)
+
+
+def _collect_finished(running: dict, queue, state: _RunState) -> None:
+    """Waits a little for the workers: passes their progress messages on, caches and finishes the
+    steps they are done with, and raises the failure of a step that failed."""
+    done, _ = wait(list(running), timeout=0.2, return_when=FIRST_COMPLETED)
+    while not queue.empty():  # progress messages of the steps running
+        name, message = queue.get_nowait()
+        state.rep.status(message, name)
+    for fut in done:
+        s, key, t0 = running.pop(fut)
+        result = fut.result()
+        if result[0] == "error":
+            _, kind, message, tb = result
+            err = _step_error(s, None, kind=kind, message=message)
+            if tb:
+                err.__cause__ = RuntimeError(f"in the worker process:\n{tb}")
+            raise err
+        _, value, wall = result
+        state.cache.store(key, value, {"step": s.spec.name, "name": s.name, "wall_s": wall, "created": time.time()})
+        state.finish(s, value, StepOutcome(s.name, s.spec.name, key, False, time.perf_counter() - t0))
+
+
+def _schedule(plan: Plan, state: _RunState, pool, queue, jobs: int) -> None:
+    """Every step of ``plan`` run: each starts when its inputs are done, in the plan's order, at most
+    ``jobs`` at once in the workers of ``pool`` (one at a time in this process without a pool)."""
     index = {s.name: i for i, s in enumerate(plan.steps)}
-
-    def producers(s) -> list[str]:
-        names = []
-        for name, inp in s.spec.inputs.items():
-            v = s.inputs[name]
-            if inp.kind != "file" and v is not None:
-                names.extend(v if isinstance(v, tuple) else (v,))
-        return names
-
-    def prepare(s):
-        """The step's arguments and cache key (its inputs are done)."""
-        key_inputs: dict[str, Any] = {}
-        args: list[Any] = []
-        for name, inp in s.spec.inputs.items():
-            v = s.inputs[name]
-            if inp.kind == "file":
-                paths = v if isinstance(v, tuple) else ((v,) if v is not None else ())
-                for f in paths:
-                    input_files.setdefault(f, []).append(s.name)
-                hashes = [{"path": str(f), "sha256": file_hash(f)} for f in paths]
-                key_inputs[name] = hashes if isinstance(v, tuple) else (hashes[0] if hashes else None)
-                args.append(v)
-            elif isinstance(v, tuple):
-                key_inputs[name] = [keys[u] for u in v]
-                args.append(tuple(values[u] for u in v))
-            else:
-                key_inputs[name] = keys[v] if v is not None else None
-                args.append(values[v] if v is not None else None)
-        return args, step_key(s.spec.name, code_version(s.spec.name), s.params, key_inputs)
-
-    def finish(s, key, value, outcome):
-        values[s.name] = value
-        outcomes[s.name] = outcome
-        rep.done(outcome)
-
-    pool = queue = None
     running: dict = {}  # future -> (step, key, t0)
     pending = list(plan.steps)
-    try:
-        if jobs > 1 and len(plan.steps) > 1:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
-
-            ctx = mp.get_context("spawn")  # no inherited threads or locks
-            queue = ctx.Queue()
-            pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(queue,))
-        while pending or running:
-            for s in list(pending):  # start what is ready, in the plan's order
-                if pool is not None and len(running) >= jobs:
-                    break
-                if not all(u in values for u in producers(s)):
-                    continue
-                pending.remove(s)
-                rep.start(index[s.name], len(plan.steps), s)
-                t0 = time.perf_counter()
-                args, key = prepare(s)
-                keys[s.name] = key
-                found, value, meta = cache.load(key) if use_cache else (False, None, {})
-                if found:
-                    finish(s, key, value, StepOutcome(s.name, s.spec.name, key, True, time.perf_counter() - t0, meta.get("wall_s")))
-                    continue
-                kwargs = dict(s.params)
-                if pool is not None:
-                    running[pool.submit(_compute_in_worker, s.name, s.spec.func, args, kwargs, s.spec.takes_progress)] = (s, key, t0)
-                    continue
-                if s.spec.takes_progress:
-                    kwargs["progress"] = (lambda name: lambda message: rep.status(message, name))(s.name)
-                try:
-                    value = s.spec.func(*args, **kwargs)
-                except Exception as exc:  # noqa: BLE001 - a bug in a step: name it, keep the traceback as the cause
-                    raise _step_error(s, exc) from exc
-                wall = time.perf_counter() - t0
-                cache.store(key, value, {"step": s.spec.name, "name": s.name, "wall_s": wall, "created": time.time()})
-                finish(s, key, value, StepOutcome(s.name, s.spec.name, key, False, wall))
-            if not running:
-                if pending and not any(all(u in values for u in producers(s)) for s in pending):
-                    raise StepFailed(f"steps {', '.join(s.name for s in pending)}: their inputs never came (a bug in the plan's order)", step=pending[0].name, internal=True)
+    while pending or running:
+        for s in list(pending):  # start what is ready, in the plan's order
+            if pool is not None and len(running) >= jobs:
+                break
+            if not state.ready(s):
                 continue
-            done, _ = wait(list(running), timeout=0.2, return_when=FIRST_COMPLETED)
-            while not queue.empty():  # progress messages of the steps running
-                name, message = queue.get_nowait()
-                rep.status(message, name)
-            for fut in done:
-                s, key, t0 = running.pop(fut)
-                result = fut.result()
-                if result[0] == "error":
-                    _, kind, message, tb = result
-                    err = _step_error(s, None, kind=kind, message=message)
-                    if tb:
-                        err.__cause__ = RuntimeError(f"in the worker process:\n{tb}")
-                    raise err
-                _, value, wall = result
-                cache.store(key, value, {"step": s.spec.name, "name": s.name, "wall_s": wall, "created": time.time()})
-                finish(s, key, value, StepOutcome(s.name, s.spec.name, key, False, time.perf_counter() - t0))
+            pending.remove(s)
+            _start_step(s, index[s.name], len(plan.steps), state, pool, running)
+        if not running:
+            if pending and not any(state.ready(s) for s in pending):
+                raise StepFailed(f"steps {', '.join(s.name for s in pending)}: their inputs never came (a bug in the plan's order)", step=pending[0].name, internal=True)
+            continue
+        _collect_finished(running, queue, state)
+
+
+def _run_steps(plan: Plan, state: _RunState, jobs: int) -> None:
+    """:func:`_schedule` with its worker processes (``jobs`` > 1), which are stopped whatever happens."""
+    pool = None
+    try:
+        pool, queue = _start_pool(jobs, len(plan.steps))
+        _schedule(plan, state, pool, queue, jobs)
     except BaseException:  # a failed step or Ctrl-C: the steps still running are not waited for
         if pool is not None:
             for proc in list(getattr(pool, "_processes", {}).values()):
@@ -292,10 +314,16 @@ def run_pipeline(
     finally:
         if pool is not None:
             pool.shutdown(wait=True)
-        rep.close()
-    outcomes = [outcomes[s.name] for s in plan.steps]  # in the plan's order
-    wall = time.perf_counter() - t_run
-    record = {
+        state.rep.close()
+
+
+def _run_record(plan: Plan, outcomes: list[StepOutcome], input_files: dict[Path, list[str]], wall: float) -> dict:
+    """The run record (``metrics.json`` without the sections' metrics): the pipeline, the provenance,
+    the input files with their hashes, every step's function, parameters, inputs, key and timing
+    (``outcomes`` in the plan's order), and the run's wall time (s)."""
+    from workbench.provenance import provenance, repo_path
+
+    return {
         "format": "feedrate-twin.report",
         "version": 1,
         "pipeline": {
@@ -324,9 +352,40 @@ def run_pipeline(
         },
         "wall_s": wall,
     }
-    sections = [(s.name, values[s.name]) for s in plan.steps if s.spec.produces == "section"]
+
+
+def run_pipeline(
+    plan: Plan,
+    out_dir: str | os.PathLike,
+    *,
+    cache_dir: str | os.PathLike | None = None,
+    use_cache: bool = True,
+    reporter: Reporter | None = None,
+    jobs: int = 1,
+) -> RunResult:
+    """Run every step of ``plan`` (from the cache where possible) and write the report to ``out_dir``.
+
+    ``use_cache=False`` recomputes every step (and refreshes its cache entry). ``jobs`` > 1
+    computes up to that many steps at once, each in a worker process (a step starts when its
+    inputs are done, in the plan's order; the results, cache keys and report are those of a run
+    with ``jobs = 1``, to the last bits that a LAPACK call of an ill-conditioned fit gives in
+    another process: 1e-8 relative, measured; the closed loops run on one BLAS thread either way).
+    Raises :class:`~workbench.errors.StepFailed` naming the step if one fails; then nothing is
+    written to ``out_dir``.
+    """
+    out = Path(out_dir).resolve()
+    check_out_dir(out, plan)
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise OutputError(f"jobs: expected a whole number >= 1, found {jobs!r}")
+    state = _RunState(cache=StepCache(cache_dir if cache_dir is not None else default_cache_dir()), use_cache=use_cache, rep=reporter or _Silent())
+    t_run = time.perf_counter()
+    _run_steps(plan, state, jobs)
+    outcomes = [state.outcomes[s.name] for s in plan.steps]  # in the plan's order
+    wall = time.perf_counter() - t_run
+    record = _run_record(plan, outcomes, state.input_files, wall)
+    sections = [(s.name, state.values[s.name]) for s in plan.steps if s.spec.produces == "section"]
     written = write_report_folder(out, record, sections)
-    return RunResult(plan=plan, out_dir=out, outcomes=outcomes, values=values, wall_s=wall, written=written)
+    return RunResult(plan=plan, out_dir=out, outcomes=outcomes, values=state.values, wall_s=wall, written=written)
 
 
 def write_report_folder(out: Path, record: dict, sections) -> list[Path]:
