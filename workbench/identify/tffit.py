@@ -198,10 +198,49 @@ def fit_tf(
     the weight of the whole band in every stage of the fit, then the numerator scaled so that the
     gain is exact. The metrics stay those of the measured points.
     """
-    from scipy.optimize import least_squares
-
     if weighting == "auto":
         weighting = "standard-error" if frf.std is not None else "coherence"
+    h, in_band, ok, warnings = _fit_points(frf, band_hz, min_coherence=min_coherence, estimator=estimator, min_share=min_share)
+    check_orders(nb, na, int(ok.sum()))
+    if weighting not in WEIGHTINGS:
+        raise IdentificationError(f"weighting {weighting!r}: expected one of {', '.join(WEIGHTINGS)}")
+    prob = _FitProblem(*_weighted_points(frf, h, ok, weighting=weighting, static_gain=static_gain), nb, na)
+    x, iterations = _sanathanan_koerner(prob, sk_iterations)
+    if refine:
+        x = _refine_lm(prob, x)
+    num, den, reflected = _stabilized(prob, x, frf.ts, constrain=refine and stabilize == "constrain")
+    num_full = _held_static_gain(num, den, static_gain)
+    # metrics on the whole grid
+    g_all = discrete_response(num_full, den, frf.ts, frf.omega)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        residual = np.where(in_band, (g_all - h) / h, np.nan)
+    rel = np.abs(residual[ok])
+    lo, hi = band_hz
+    return TfFit(
+        num=num_full,
+        den=den,
+        ts=frf.ts,
+        orders=(int(nb), int(na)),
+        band_hz=(float(lo), float(hi)),
+        rel_err_rms=float(np.sqrt(np.mean(rel**2))),
+        rel_err_max=float(rel.max()),
+        residual=residual,
+        used=ok,
+        reflected=reflected,
+        iterations=iterations,
+        settings={"min_coherence": min_coherence, "estimator": estimator, "refine": refine, "weighting": weighting, "stabilize": stabilize, "static_gain": static_gain},
+        warnings=tuple(warnings),
+    )
+
+
+def _fit_points(frf: Frf, band_hz: tuple[float, float], *, min_coherence: float, estimator: str, min_share: float):
+    """The FRF points a fit uses: ``(h, in_band, ok, warnings)``.
+
+    ``h``: (F,) complex, the estimator's FRF (H1 or H2); ``in_band``: (F,) bool, its finite, non-zero
+    points in ``band_hz`` (Hz); ``ok``: (F,) bool, those with coherence >= ``min_coherence``;
+    ``warnings``: list of str. Raises :class:`IdentificationError` for a bad threshold or band, or
+    when fewer than ``min_share`` of the band's points are coherent.
+    """
     if not 0.0 <= min_coherence < 1.0:
         raise IdentificationError(f"min_coherence = {min_coherence:g}: expected 0 <= min_coherence < 1")
     lo, hi = band_hz
@@ -226,9 +265,13 @@ def fit_tf(
             f"coherence >= {min_coherence:g} on {share * 100:.0f} % of the {lo:g}-{hi:g} Hz band "
             f"(coherent points span {f_ok.min():.1f}-{f_ok.max():.1f} Hz); the fit uses those points only"
         )
-    check_orders(nb, na, int(ok.sum()))
-    if weighting not in WEIGHTINGS:
-        raise IdentificationError(f"weighting {weighting!r}: expected one of {', '.join(WEIGHTINGS)}")
+    return h, in_band, ok, warnings
+
+
+def _weighted_points(frf: Frf, h: np.ndarray, ok: np.ndarray, *, weighting: str, static_gain: float | None):
+    """The points the fit matches and their weights: ``(zk, H, w)``, (K,) complex ``z_k`` on the unit
+    circle, (K,) complex ``H_k`` and (K,) float weights, K = ``ok.sum()`` (+ 1: the point z = 1 of a
+    held ``static_gain``, as heavy as the whole band)."""
     # relative error: 1/|H|, floored so that a point at a zero of H (an antiresonance measured at
     # noise level) cannot take all the weight
     mag = np.abs(h[ok])
@@ -249,15 +292,31 @@ def fit_tf(
         w = np.append(w, np.sqrt(np.sum(w**2)) / abs(static_gain))
         zk = np.append(zk, 1.0 + 0j)
         H = np.append(H, complex(static_gain))
-    zinv = 1.0 / zk
-    # columns: b_i z^-(na - nb + i), i = 0..nb ; a_i (-H z^-i), i = 1..na ; rhs H  (all divided by z^na)
-    Pb = np.stack([zinv ** (na - nb + i) for i in range(nb + 1)], axis=1)
-    Pa = np.stack([-H * zinv**i for i in range(1, na + 1)], axis=1)
-    M = np.hstack((Pb, Pa))
+    return zk, H, w
 
-    def solve(weights):
-        Mw = M * weights[:, None]
-        rhs = H * weights
+
+class _FitProblem:
+    """The weighted points of an FRF fit of orders (``nb``, ``na``) and the model on them.
+
+    ``zk``, ``H``, ``w``: (K,) as :func:`_weighted_points` gives them. A coefficient vector ``x`` is
+    ``[b_0..b_nb, a_1..a_na]`` (descending powers of z, ``a_0 = 1``); ``M`` (K, nb + 1 + na) complex is
+    the linearized problem ``B(z_k) - H_k A(z_k)`` (divided by ``z^na``), ``Pb`` its numerator columns.
+    """
+
+    def __init__(self, zk: np.ndarray, H: np.ndarray, w: np.ndarray, nb: int, na: int):
+        self.zk, self.H, self.w, self.nb, self.na = zk, H, w, nb, na
+        self.zinv = zinv = 1.0 / zk
+        # columns: b_i z^-(na - nb + i), i = 0..nb ; a_i (-H z^-i), i = 1..na ; rhs H  (all divided by z^na)
+        self.Pb = np.stack([zinv ** (na - nb + i) for i in range(nb + 1)], axis=1)
+        Pa = np.stack([-H * zinv**i for i in range(1, na + 1)], axis=1)
+        self.M = np.hstack((self.Pb, Pa))
+        self.zpow_b = np.stack([zk ** (nb - i) for i in range(nb + 1)], axis=1)
+        self.zpow_a = np.stack([zk ** (na - i) for i in range(1, na + 1)], axis=1)
+
+    def solve(self, weights: np.ndarray) -> np.ndarray:
+        """The linearized least-squares solution ``x`` under ``weights`` (K,), columns scaled to unit norm."""
+        Mw = self.M * weights[:, None]
+        rhs = self.H * weights
         A = np.vstack((Mw.real, Mw.imag))
         b = np.concatenate((rhs.real, rhs.imag))
         scale = np.linalg.norm(A, axis=0)
@@ -265,55 +324,74 @@ def fit_tf(
         x, *_ = np.linalg.lstsq(A / scale, b, rcond=None)
         return x / scale
 
-    def split(xv):
+    def split(self, xv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(num, den) of a coefficient vector ``[b_0..b_nb, a_1..a_na]``."""
-        return xv[: nb + 1], np.concatenate(([1.0], xv[nb + 1 :]))
+        return xv[: self.nb + 1], np.concatenate(([1.0], xv[self.nb + 1 :]))
 
-    def cost_of(num, den):
+    def cost_of(self, num, den) -> float:
         """The weighted squared relative error that every stage minimizes (inf if not finite)."""
+        zk = self.zk
         with np.errstate(all="ignore"):
-            c = float(np.sum(np.abs((np.polyval(num, zk) / np.polyval(den, zk) - H) * w) ** 2))
+            c = float(np.sum(np.abs((np.polyval(num, zk) / np.polyval(den, zk) - self.H) * self.w) ** 2))
         return c if np.isfinite(c) else np.inf
 
-    def true_cost(xv):
-        return cost_of(*split(xv))
+    def true_cost(self, xv: np.ndarray) -> float:
+        return self.cost_of(*self.split(xv))
 
-    x = solve(w)
-    best_x, best_cost = x, true_cost(x)
+    def model(self, xv: np.ndarray) -> np.ndarray:
+        """(K,) complex ``G(z_k)`` of the coefficient vector ``xv``."""
+        num, den = self.split(xv)
+        return np.polyval(num, self.zk) / np.polyval(den, self.zk)
+
+    def resid(self, xv: np.ndarray) -> np.ndarray:
+        """(2K,) the weighted error, real parts then imaginary parts."""
+        e = (self.model(xv) - self.H) * self.w
+        return np.concatenate((e.real, e.imag))
+
+    def jac(self, xv: np.ndarray) -> np.ndarray:
+        """(2K, nb + 1 + na) the Jacobian of :meth:`resid`."""
+        nb, zk = self.nb, self.zk
+        A = np.polyval(np.concatenate(([1.0], xv[nb + 1 :])), zk)
+        G = np.polyval(xv[: nb + 1], zk) / A
+        J = np.hstack((self.zpow_b / A[:, None], -(G / A)[:, None] * self.zpow_a)) * self.w[:, None]
+        return np.vstack((J.real, J.imag))
+
+
+def _sanathanan_koerner(prob: _FitProblem, sk_iterations: int) -> tuple[np.ndarray, int]:
+    """The linearized solution, then up to ``sk_iterations`` SK reweightings: the best-fitting
+    iterate ``x`` and the number of iterations done."""
+    nb, na, zinv, w = prob.nb, prob.na, prob.zinv, prob.w
+    x = prob.solve(w)
+    best_x, best_cost = x, prob.true_cost(x)
     iterations = 0
     for iterations in range(1, sk_iterations + 1):
         a_poly = 1.0 + sum(x[nb + 1 + i] * zinv ** (i + 1) for i in range(na))
-        x_new = solve(w / np.maximum(np.abs(a_poly), 1e-12))
+        x_new = prob.solve(w / np.maximum(np.abs(a_poly), 1e-12))
         change = np.linalg.norm(x_new - x) / max(np.linalg.norm(x), 1e-300)
         x = x_new
-        cost = true_cost(x)
+        cost = prob.true_cost(x)
         if cost < best_cost:
             best_x, best_cost = x, cost
         if change < 1e-10:
             break
-    x = best_x  # SK can wander off (e.g. repeated poles); keep the iterate that fits best
+    return best_x, iterations  # SK can wander off (e.g. repeated poles); keep the iterate that fits best
 
-    def model(xv):
-        num, den = split(xv)
-        return np.polyval(num, zk) / np.polyval(den, zk)
 
-    def resid(xv):
-        e = (model(xv) - H) * w
-        return np.concatenate((e.real, e.imag))
+def _refine_lm(prob: _FitProblem, x: np.ndarray) -> np.ndarray:
+    """Levenberg-Marquardt on the weighted relative error from ``x`` (``x`` kept if it diverges)."""
+    from scipy.optimize import least_squares
 
-    zpow_b = np.stack([zk ** (nb - i) for i in range(nb + 1)], axis=1)
-    zpow_a = np.stack([zk ** (na - i) for i in range(1, na + 1)], axis=1)
+    sol = least_squares(prob.resid, x, jac=prob.jac, method="lm", xtol=1e-12, ftol=1e-12, max_nfev=200 * (x.size + 1))
+    if np.all(np.isfinite(sol.x)):
+        x = sol.x
+    return x
 
-    def jac(xv):
-        A = np.polyval(np.concatenate(([1.0], xv[nb + 1 :])), zk)
-        G = np.polyval(xv[: nb + 1], zk) / A
-        J = np.hstack((zpow_b / A[:, None], -(G / A)[:, None] * zpow_a)) * w[:, None]
-        return np.vstack((J.real, J.imag))
 
-    if refine:
-        sol = least_squares(resid, x, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, max_nfev=200 * (x.size + 1))
-        if np.all(np.isfinite(sol.x)):
-            x = sol.x
+def _stabilized(prob: _FitProblem, x: np.ndarray, ts: float, *, constrain: bool):
+    """``(num, den, reflected)`` of ``x`` with its poles outside the unit circle reflected in and the
+    numerator refitted with the denominator fixed; with ``constrain``, then refined with every pole
+    held inside (:func:`_constrained_refit`)."""
+    nb, na, zk, H, w = prob.nb, prob.na, prob.zk, prob.H, prob.w
     num = np.asarray(x[: nb + 1], dtype=float)
     den = np.concatenate(([1.0], x[nb + 1 :]))
     # stability: reflect poles outside the unit circle, refit the numerator with the denominator fixed
@@ -324,65 +402,58 @@ def fit_tf(
         poles = np.where(outside, 1.0 / np.conj(poles), poles)
         den = np.real(np.poly(poles))
         Aden = np.polyval(den, zk) / zk**na
-        Pn = Pb / Aden[:, None] * w[:, None]
+        Pn = prob.Pb / Aden[:, None] * w[:, None]
         rhs = H * w
         A = np.vstack((Pn.real, Pn.imag))
         bb = np.concatenate((rhs.real, rhs.imag))
         num, *_ = np.linalg.lstsq(A, bb, rcond=None)
-        if refine and stabilize == "constrain":
-            # constrained refinement from the reflected poles and from generic stable starts
-            # (poles spread over the fitted band, damping 0.3/0.7); the best fit is kept
-            best = None
-            f_ok = np.angle(zk) / (2 * np.pi * frf.ts)
-            starts = [poles]
-            for zeta in (0.3, 0.7):
-                fz = np.geomspace(max(f_ok.min(), 0.5), f_ok.max(), max(1, na // 2))
-                sp = []
-                for f0 in fz:
-                    s0 = 2 * np.pi * f0 * complex(-zeta, np.sqrt(1 - zeta**2))
-                    sp += [np.exp(s0 * frf.ts), np.exp(np.conj(s0) * frf.ts)]
-                if na % 2:
-                    sp.append(np.exp(-2 * np.pi * f_ok.max() * frf.ts))
-                starts.append(np.array(sp[:na]))
-            cost_free = true_cost(x)  # the unconstrained optimum: a floor for the cost
-            for st in starts:
-                if best is not None and best[0] <= 1.5 * cost_free:
-                    break  # close enough to the unconstrained optimum: no need for the generic starts
-                den_st = np.real(np.poly(st))
-                Pn = Pb / (np.polyval(den_st, zk) / zk**na)[:, None] * w[:, None]
-                num_st = np.linalg.lstsq(np.vstack((Pn.real, Pn.imag)), bb, rcond=None)[0]
-                n_i, d_i = _stable_refit(num_st, st, zk, H, w)
-                cost = cost_of(n_i, d_i)
-                if best is None or cost < best[0]:
-                    best = (cost, n_i, d_i)
-            num, den = best[1], best[2]
+        if constrain:
+            num, den = _constrained_refit(prob, poles, bb, ts, cost_free=prob.true_cost(x))
+    return num, den, reflected
+
+
+def _constrained_refit(prob: _FitProblem, poles: np.ndarray, bb: np.ndarray, ts: float, *, cost_free: float):
+    """Constrained refinement (:func:`_stable_refit`) from the reflected ``poles`` and from generic
+    stable starts (poles spread over the fitted band, damping 0.3/0.7); the best fit's ``(num, den)``.
+
+    ``bb``: (2K,) the weighted right-hand side ``H w`` (real parts, then imaginary); ``cost_free``:
+    the unconstrained optimum's cost, a floor: a start within 1.5 times it ends the search.
+    """
+    na, zk, H, w = prob.na, prob.zk, prob.H, prob.w
+    best = None
+    f_ok = np.angle(zk) / (2 * np.pi * ts)
+    starts = [poles]
+    for zeta in (0.3, 0.7):
+        fz = np.geomspace(max(f_ok.min(), 0.5), f_ok.max(), max(1, na // 2))
+        sp = []
+        for f0 in fz:
+            s0 = 2 * np.pi * f0 * complex(-zeta, np.sqrt(1 - zeta**2))
+            sp += [np.exp(s0 * ts), np.exp(np.conj(s0) * ts)]
+        if na % 2:
+            sp.append(np.exp(-2 * np.pi * f_ok.max() * ts))
+        starts.append(np.array(sp[:na]))
+    for st in starts:
+        if best is not None and best[0] <= 1.5 * cost_free:
+            break  # close enough to the unconstrained optimum: no need for the generic starts
+        den_st = np.real(np.poly(st))
+        Pn = prob.Pb / (np.polyval(den_st, zk) / zk**na)[:, None] * w[:, None]
+        num_st = np.linalg.lstsq(np.vstack((Pn.real, Pn.imag)), bb, rcond=None)[0]
+        n_i, d_i = _stable_refit(num_st, st, zk, H, w)
+        cost = prob.cost_of(n_i, d_i)
+        if best is None or cost < best[0]:
+            best = (cost, n_i, d_i)
+    return best[1], best[2]
+
+
+def _held_static_gain(num, den: np.ndarray, static_gain: float | None) -> np.ndarray:
+    """``num`` as floats, scaled so that ``num / den`` has the gain ``static_gain`` at z = 1 (None: unscaled)."""
     num_full = np.asarray(num, dtype=float)
-    fit_den = den
     if static_gain is not None:
-        g1 = np.sum(num_full) / np.sum(fit_den)
+        g1 = np.sum(num_full) / np.sum(den)
         if not np.isfinite(g1) or g1 == 0:
             raise IdentificationError(f"static_gain: the fit's gain at z = 1 is {g1!r}; the gain cannot be held")
         num_full = num_full * (static_gain / g1)
-    # metrics on the whole grid
-    g_all = discrete_response(num_full, fit_den, frf.ts, frf.omega)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        residual = np.where(in_band, (g_all - h) / h, np.nan)
-    rel = np.abs(residual[ok])
-    return TfFit(
-        num=num_full,
-        den=fit_den,
-        ts=frf.ts,
-        orders=(int(nb), int(na)),
-        band_hz=(float(lo), float(hi)),
-        rel_err_rms=float(np.sqrt(np.mean(rel**2))),
-        rel_err_max=float(rel.max()),
-        residual=residual,
-        used=ok,
-        reflected=reflected,
-        iterations=iterations,
-        settings={"min_coherence": min_coherence, "estimator": estimator, "refine": refine, "weighting": weighting, "stabilize": stabilize, "static_gain": static_gain},
-        warnings=tuple(warnings),
-    )
+    return num_full
 
 
 _R_MAX = 0.9995  # largest pole radius the constrained refit allows
