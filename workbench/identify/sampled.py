@@ -565,36 +565,72 @@ def refine_sampled(
     is raised: the FRF fit is then unbiased by the sampling and the refinement would only fit
     whatever else the model lacks.
     """
-    from scipy.optimize import least_squares
-
     if not starts:
         raise IdentificationError("no starting model for the sampled-data refinement")
     half = 1.5 * data.ts if scan_half_width_s is None else scan_half_width_s
     stride = max(1, int(search_stride))
-    nfev = [0]
+    steps = _RefineSteps(data, drift_ppm=drift_ppm, fit_drift=fit_drift, min_contrast=min_contrast)
+    tried = _coarse_descents(
+        steps, starts, offset_s=offset_s, use_encoder=use_encoder, skip_s=skip_s, half_width_s=half, n_max=max_nfev // 2, every=2 * stride, skip_if_smooth=skip_if_smooth
+    )
+    # from the best start first: the clock again with its better poles, then the full descent,
+    # repeated while the misfit still falls by 5 % or more (pole errors shift the valley: poles
+    # and clock are coupled). Every start gets this (the encoders cannot tell a right model from a
+    # wrong one at high frequency: measured, 0.40 µm RMS for a model 18 % off Eq. 16 against 0.29 µm).
+    finals = []
+    for rms, prob, th in sorted(tried, key=lambda t: t[0]):
+        best_round = _refined_rounds(steps, prob, th, rms, half_width_s=min(half, 0.25 * data.ts), n_max=max_nfev, every=stride, max_rounds=max_rounds)
+        finals.append((*best_round, prob))
+    rms, th, scan, prob = min(finals, key=lambda t: t[0])
+    return _sampled_fit(prob, th, scan, nfev=steps.nfev)
 
-    def descend(prob, th0, n_max, every):
-        """Trust-region Gauss-Newton on every ``every``-th sample; returns theta and the accelerometer residual RMS."""
+
+class _RefineSteps:
+    """The two moves of the refinement on a :class:`_Problem`: the clock scan (:meth:`rescan`) and the
+    descent (:meth:`descend`), with the drift held at ``drift_ppm`` unless ``fit_drift``; ``nfev``
+    counts the model evaluations of every descent."""
+
+    def __init__(self, data: SampledData, *, drift_ppm: float, fit_drift: bool, min_contrast: float):
+        self.data = data
+        self.drift_ppm = drift_ppm
+        self.fit_drift = fit_drift
+        self.min_contrast = min_contrast
+        self.nfev = 0
+        self._prob: _Problem | None = None
+        self._last: dict = {}
+
+    def _evaluate(self, th: np.ndarray) -> dict:
+        """Residual, Jacobian and accelerometer residual at ``th`` (the descent's parameters), solved once per ``th``."""
+        last = self._last
+        key = th.tobytes()
+        if last.get("key") != key:
+            full = th if self.fit_drift else np.concatenate((th, [self.drift_ppm]))
+            self.nfev += 1
+            _, r, ra, _, J = self._prob.solve(full, jac=True)
+            last.update(key=key, r=r, J=J if self.fit_drift else J[:, :-1], ra=ra)
+        return last
+
+    def _residual(self, th: np.ndarray) -> np.ndarray:
+        return self._evaluate(th)["r"]
+
+    def _jacobian(self, th: np.ndarray) -> np.ndarray:
+        return self._evaluate(th)["J"]
+
+    def descend(self, prob: _Problem, th0: np.ndarray, n_max: int, every: int) -> tuple[np.ndarray, float]:
+        """Trust-region Gauss-Newton on every ``every``-th sample; returns theta and the accelerometer residual RMS (m/s²)."""
+        from scipy.optimize import least_squares
+
+        data, fit_drift = self.data, self.fit_drift
         prob.row_select = np.arange(0, data.t_dev_s.size, every)
         prob.enc_select = np.arange(prob.skip_k, data.u_mm.size, every)
-        last = {}
-
-        def evaluate(th):
-            key = th.tobytes()
-            if last.get("key") != key:
-                full = th if fit_drift else np.concatenate((th, [drift_ppm]))
-                nfev[0] += 1
-                _, r, ra, _, J = prob.solve(full, jac=True)
-                last.update(key=key, r=r, J=J if fit_drift else J[:, :-1], ra=ra)
-            return last
-
+        self._prob, self._last = prob, {}
         x0 = th0 if fit_drift else th0[:-1]
         lo, hi = _bounds(prob.blocks, data.ts, fit_drift)
         x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
         sol = least_squares(
-            lambda th: evaluate(th)["r"],
+            self._residual,
             x0,
-            jac=lambda th: evaluate(th)["J"],
+            jac=self._jacobian,
             bounds=(lo, hi),
             method="trf",
             x_scale="jac",
@@ -602,62 +638,74 @@ def refine_sampled(
             xtol=1e-9,
             ftol=1e-9,
         )
-        th = sol.x if fit_drift else np.concatenate((sol.x, [drift_ppm]))
+        th = sol.x if fit_drift else np.concatenate((sol.x, [self.drift_ppm]))
         ra = prob.solve(th)[2]
         prob.row_select = None
         prob.enc_select = np.arange(prob.skip_k, data.u_mm.size)
         return th, float(np.sqrt(np.mean(ra**2)))
 
-    def rescan(prob, th, width):
-        scan = scan_clock(prob, th, half_width_s=width, fixed_drift_ppm=None if fit_drift else drift_ppm)
-        if np.median(scan.contrast) >= min_contrast:
+    def rescan(self, prob: _Problem, th: np.ndarray, width: float) -> tuple[np.ndarray, ClockScan]:
+        """The fine clock scan (:func:`scan_clock`, ``+-width`` s) with the poles of ``th``; ``th`` with its
+        clock moved to the scan's line where the misfit has a sharp minimum, and the scan."""
+        scan = scan_clock(prob, th, half_width_s=width, fixed_drift_ppm=None if self.fit_drift else self.drift_ppm)
+        if np.median(scan.contrast) >= self.min_contrast:
             th = th.copy()
             th[-2] = scan.fitted_offset_s * 1e3
-            if fit_drift:
+            if self.fit_drift:
                 th[-1] = scan.fitted_drift_ppm
         # else: no sharp valley (a drive of relative degree >= 2, or disturbances the model lacks):
         # the clock stays where it was
         return th, scan
 
-    # every start: fine clock with its poles, a coarse descent (every 2 stride-th sample)
+
+def _coarse_descents(steps: _RefineSteps, starts, *, offset_s, use_encoder, skip_s, half_width_s, n_max, every, skip_if_smooth) -> list:
+    """Every start: the fine clock with its poles, then a coarse descent (``n_max`` evaluations on every
+    ``every``-th sample); ``[(rms, problem, theta)]`` of the starts that show a sharp clock minimum (all
+    of them unless ``skip_if_smooth``). Raises :class:`RefinementNotNeeded` if none does."""
+    data = steps.data
     tried = []
     contrasts = []
     for start in starts:
-        blocks, th = _theta0(start, offset_s, drift_ppm)
+        blocks, th = _theta0(start, offset_s, steps.drift_ppm)
         prob = _Problem(data, blocks, use_encoder=use_encoder, skip_s=skip_s)
-        th, scan = rescan(prob, th, half)
+        th, scan = steps.rescan(prob, th, half_width_s)
         contrasts.append(float(np.median(scan.contrast)))
-        if skip_if_smooth and contrasts[-1] < min_contrast:
+        if skip_if_smooth and contrasts[-1] < steps.min_contrast:
             continue
         prob.sigma_acc = max(float(np.min(scan.rms_m_s2)), 1e-9)
-        th, rms = descend(prob, th, max_nfev // 2, 2 * stride)
+        th, rms = steps.descend(prob, th, n_max, every)
         tried.append((rms, prob, th))
     if not tried:
         raise RefinementNotNeeded(
-            f"no sharp minimum of the misfit in the clock offset (median contrast {max(contrasts):.2f} < {min_contrast:g}): "
+            f"no sharp minimum of the misfit in the clock offset (median contrast {max(contrasts):.2f} < {steps.min_contrast:g}): "
             "the acceleration shows no impulses at the control instants, so the FRF is not biased by them"
         )
-    # from the best start first: the clock again with its better poles, then the full descent,
-    # repeated while the misfit still falls by more than 2 % (pole errors shift the valley: poles
-    # and clock are coupled). Every start gets this (the encoders cannot tell a right model from a
-    # wrong one at high frequency: measured, 0.40 µm RMS for a model 18 % off Eq. 16 against 0.29 µm).
-    finals = []
-    for rms, prob, th in sorted(tried, key=lambda t: t[0]):
-        best_round = None
-        for _ in range(max_rounds):
-            prob.sigma_acc = max(rms, 1e-9)
-            th_r, scan_r = rescan(prob, th, min(half, 0.25 * data.ts))
-            if best_round is not None and abs(th_r[-2] - th[-2]) < 2e-3 and abs(th_r[-1] - th[-1]) < 0.05:
-                break  # the scan agrees with the descent's clock (within 2 us, 0.05 ppm): converged
-            th_r, rms_r = descend(prob, th_r, max_nfev, stride)
-            improved = best_round is None or rms_r <= 0.95 * best_round[0]
-            if best_round is None or rms_r < best_round[0]:
-                best_round = (rms_r, th_r, scan_r)
-            if not improved:
-                break
-            th, rms = th_r, rms_r
-        finals.append((*best_round, prob))
-    rms, th, scan, prob = min(finals, key=lambda t: t[0])
+    return tried
+
+
+def _refined_rounds(steps: _RefineSteps, prob: _Problem, th: np.ndarray, rms: float, *, half_width_s, n_max, every, max_rounds) -> tuple:
+    """Rounds of clock scan (``+-half_width_s``) and full descent from ``th`` while the misfit falls by
+    5 % or more a round, until the scan agrees with the descent's clock; the best round's
+    ``(rms, theta, scan)``."""
+    best_round = None
+    for _ in range(max_rounds):
+        prob.sigma_acc = max(rms, 1e-9)
+        th_r, scan_r = steps.rescan(prob, th, half_width_s)
+        if best_round is not None and abs(th_r[-2] - th[-2]) < 2e-3 and abs(th_r[-1] - th[-1]) < 0.05:
+            break  # the scan agrees with the descent's clock (within 2 us, 0.05 ppm): converged
+        th_r, rms_r = steps.descend(prob, th_r, n_max, every)
+        improved = best_round is None or rms_r <= 0.95 * best_round[0]
+        if best_round is None or rms_r < best_round[0]:
+            best_round = (rms_r, th_r, scan_r)
+        if not improved:
+            break
+        th, rms = th_r, rms_r
+    return best_round
+
+
+def _sampled_fit(prob: _Problem, th: np.ndarray, scan: ClockScan, *, nfev: int) -> SampledFit:
+    """The residues and the bias solved on every sample for the poles and clock of ``th``, as a :class:`SampledFit`."""
+    data = prob.d
     prob.row_select = None
     prob.enc_select = np.arange(prob.skip_k, data.u_mm.size)
     c, r_all, r_acc, idx = prob.solve(th)
@@ -677,7 +725,7 @@ def refine_sampled(
         bias_m_s2=float(c[-1]),
         acc_rms_m_s2=float(np.sqrt(np.mean(r_acc**2))),
         enc_rms_mm=enc_rms,
-        nfev=nfev[0],
+        nfev=nfev,
         scan=scan,
         acc_residual=r_acc,
     )
