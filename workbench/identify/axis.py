@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +32,9 @@ from workbench.identify.settings import IDENTIFY
 from workbench.identify.frf import Frf, blend_frf, estimate_frf, estimate_frf_windows, parse_windows, quantization_floor, second_difference
 from workbench.identify.sampled import RefinementNotNeeded, SampledData, SampledFit, continuous_from_discrete, refine_sampled
 from workbench.identify.tffit import WEIGHTINGS, DiscreteModel, TfFit, discrete_response, filter_from_rest, fit_tf, padded_numerator
+
+if TYPE_CHECKING:
+    from workbench.ingest.clock import ClockEstimate
 
 METHODS = ("auto", "sampled", "frf")
 
@@ -259,9 +263,10 @@ def identify_axis(
     blended by inverse variance, the static gain measured by the encoders, and the FRF fit as the
     final model (``method="auto"``; the sampled-data refinement models no friction, which the test
     holds constant within a window but not between windows).
-    """
-    from workbench.ingest.schema import require_no_gaps
 
+    Stages, each giving a frozen record: :func:`_test_signals` (checks, clock), :func:`_frf_fit`,
+    :func:`_refinement` (sampled data), :func:`_choice` (which model), :func:`_assessment` (against the FRF).
+    """
     if method not in METHODS:
         raise IdentificationError(f"method {method!r}: expected one of {', '.join(METHODS)}")
     if weighting not in (*WEIGHTINGS, "auto"):  # before the long work
@@ -270,6 +275,87 @@ def identify_axis(
     say = progress or (lambda msg: None)
     timings = {}
     t0 = time.perf_counter()
+    sig = _test_signals(run, axis, segment_s=segment_s, band_hz=band_hz, max_gap_s=max_gap_s, clock_drift_ppm=clock_drift_ppm, say=say)
+    t1 = time.perf_counter()
+    timings["clock_s"] = t1 - t0
+    fitted = _frf_fit(
+        run, axis, sig, orders=(nb, na), band_hz=band_hz, segment_s=segment_s, overlap=overlap, window=window, min_coherence=min_coherence,
+        weighting=weighting, method=method, encoder_resolution_mm=encoder_resolution_mm, static_gain=static_gain, say=say,
+    )  # fmt: skip
+    t2 = time.perf_counter()
+    timings["frf_and_fit_s"] = t2 - t1
+    say(f"{axis}: FRF fit, {fitted.fit.rel_err_rms * 100:.2f} % RMS relative error against H1")
+    refined = _refinement(
+        run, axis, sig, fitted, orders=(nb, na), band_hz=band_hz, segment_s=segment_s, overlap=overlap, window=window, min_coherence=min_coherence,
+        method=method, clock_drift_ppm=clock_drift_ppm, encoder_resolution_mm=encoder_resolution_mm, say=say,
+    )  # fmt: skip
+    if refined.attempted:
+        timings["sampled_s"] = time.perf_counter() - t2
+    chosen = _choice(run, axis, sig.clock, fitted, refined, method=method, clock_drift_ppm=clock_drift_ppm, say=say)
+    frf, fit = fitted.frf, fitted.fit
+    final = _assessment(frf, fit, chosen.num, chosen.den, run.ts, band_hz)
+    clock_d = _clock_summary(sig.clock)
+    limits = fit_limits(run, axis, frf, fit, band_hz, min_coherence, clock_d, windows=sig.windows, num=chosen.num, den=chosen.den, noise_ratio=final.noise_ratio_rms)
+    timings["total_s"] = time.perf_counter() - t0
+    model = AxisModel(
+        axis=axis,
+        num=np.asarray(chosen.num, dtype=float),
+        den=np.asarray(chosen.den, dtype=float),
+        ts=run.ts,
+        orders=(int(nb), int(na)),
+        band_hz=(float(band_hz[0]), float(band_hz[1])),
+        method=chosen.method,
+        frf=frf,
+        frf_fit=fit,
+        sampled=refined.sampled,
+        rel_err_rms=final.rel_err_rms,
+        rel_err_max=final.rel_err_max,
+        residual=final.residual,
+        encoder_rms_mm=chosen.encoder_rms_mm,
+        sampled_rejected=chosen.rejected,
+        clock=clock_d,
+        timings_s=timings,
+        source=str(run.source),
+        sha256=dict(run.sha256),
+        settings={
+            "orders": [int(nb), int(na)], "band_hz": [float(band_hz[0]), float(band_hz[1])], "segment_s": segment_s, "overlap": overlap, "window": window,
+            "min_coherence": min_coherence, "weighting": weighting, "method": method, "clock_drift_ppm": clock_drift_ppm, "encoder_resolution_mm": encoder_resolution_mm,
+        },  # fmt: skip
+        design=sig.design,
+        noise_ratio_rms=final.noise_ratio_rms,
+        static_gain_measured=fitted.static_gain_measured,
+        limits=tuple(limits),
+    )
+    truth = truth_check(model, run)
+    if truth is not None:
+        from dataclasses import replace
+
+        model = replace(model, truth=truth)
+    return model
+
+
+@dataclass(frozen=True)
+class _TestSignals:
+    """What :func:`_test_signals` gives: the checked test's signals on the controller grid.
+
+    design : ``"chirp"`` or ``"feed-chirp"``; windows : the feed-chirp's analysis windows, controller
+    samples ``(start, stop)`` (empty for a chirp); u, y : (N',) commanded and measured acceleration
+    (m/s²) from controller sample ``start``; clock : the coarse clock estimate.
+    """
+
+    design: str
+    windows: tuple[tuple[int, int], ...]
+    u: np.ndarray
+    y: np.ndarray
+    clock: ClockEstimate
+    start: int
+
+
+def _test_signals(run, axis: str, *, segment_s: float, band_hz, max_gap_s: float, clock_drift_ppm: float | None, say) -> _TestSignals:
+    """Refuse a log that cannot give an identification (:func:`check_test_log`, gaps, a feed-chirp
+    without its windows), then align the accelerometer's clock (:func:`frf_signals`)."""
+    from workbench.ingest.schema import require_no_gaps
+
     check_test_log(run, axis, segment_s=segment_s, band_hz=band_hz)
     require_no_gaps(run, max_gap_s=max_gap_s, purpose="identification")
     design = run.meta.extra.get("frf_design", "chirp")
@@ -278,72 +364,134 @@ def identify_axis(
         raise IdentificationError(f"{run.source}: a feed-chirp test without its analysis windows (frf_windows in the log's metadata)")
     say(f"{axis}: clock alignment")
     u, y, clock, start = frf_signals(run, axis, clock_drift_ppm=clock_drift_ppm, return_start=True)
-    t1 = time.perf_counter()
-    timings["clock_s"] = t1 - t0
+    return _TestSignals(design=design, windows=windows, u=u, y=y, clock=clock, start=start)
+
+
+@dataclass(frozen=True)
+class _FrfFit:
+    """What :func:`_frf_fit` gives: the measured FRF, its fit, and the static gain the fit held
+    (``static_gain``: the caller's, else the encoders' measurement for a feed-chirp test, else None)
+    with the encoders' measurement itself (``static_gain_measured``: ``{"gain", "std", "samples"}``
+    for a feed-chirp test, else None)."""
+
+    frf: Frf
+    fit: TfFit
+    static_gain: float | None
+    static_gain_measured: dict | None
+
+
+def _frf_fit(
+    run, axis: str, sig: _TestSignals, *, orders, band_hz, segment_s, overlap, window, min_coherence, weighting, method, encoder_resolution_mm, static_gain, say
+) -> _FrfFit:
+    """The FRF (Welch for a chirp; windowed, accelerometer and encoders blended, for a feed-chirp
+    test, whose static gain the encoders measure) and its transfer-function fit (:func:`fit_tf`)."""
+    nb, na = orders
     measured_gain = None
-    if windows:
+    if sig.windows:
         if method == "sampled":
             raise IdentificationError("method 'sampled': the sampled-data refinement is for a plain chirp test; a feed-chirp test's model is its FRF fit (method auto or frf)")
-        say(f"{axis}: FRF over {len(windows)} constant-feed windows, accelerometer and encoders blended")
-        frf = _windowed_frf(run, axis, u, y, start, windows, encoder_resolution_mm)
-        measured_gain = measure_static_gain(run, axis, windows)
+        say(f"{axis}: FRF over {len(sig.windows)} constant-feed windows, accelerometer and encoders blended")
+        frf = _windowed_frf(run, axis, sig.u, sig.y, sig.start, sig.windows, encoder_resolution_mm)
+        measured_gain = measure_static_gain(run, axis, sig.windows)
         if static_gain is None:
             static_gain = measured_gain["gain"]
     else:
-        frf = estimate_frf(u, y, run.ts, segment_s=segment_s, overlap=overlap, window=window)
+        frf = estimate_frf(sig.u, sig.y, run.ts, segment_s=segment_s, overlap=overlap, window=window)
     fit = fit_tf(frf, nb, na, band_hz=band_hz, min_coherence=min_coherence, weighting=weighting, static_gain=static_gain)
-    t2 = time.perf_counter()
-    timings["frf_and_fit_s"] = t2 - t1
-    say(f"{axis}: FRF fit, {fit.rel_err_rms * 100:.2f} % RMS relative error against H1")
-    use_sampled = not windows and (method == "sampled" or (method == "auto" and nb == na - 1))
+    return _FrfFit(frf=frf, fit=fit, static_gain=static_gain, static_gain_measured=measured_gain)
+
+
+@dataclass(frozen=True)
+class _Refinement:
+    """What :func:`_refinement` gives: whether the sampled-data refinement was tried (``attempted``),
+    its result (``sampled``, or None) and, if it found nothing to correct, why (``skipped``)."""
+
+    attempted: bool
+    sampled: SampledFit | None = None
+    skipped: str | None = None
+
+
+def _refinement(
+    run, axis: str, sig: _TestSignals, fitted: _FrfFit, *, orders, band_hz, segment_s, overlap, window, min_coherence, method, clock_drift_ppm, encoder_resolution_mm, say
+) -> _Refinement:
+    """The sampled-data refinement (:func:`refine_sampled`) where the method and orders call for it:
+    ``"sampled"``, or ``"auto"`` with orders (n - 1, n), on a plain chirp test."""
+    nb, na = orders
+    use_sampled = not sig.windows and (method == "sampled" or (method == "auto" and nb == na - 1))
     if method == "sampled" and nb != na - 1:
         raise IdentificationError(f"orders {nb},{na}: the sampled-data refinement gives ZOH models of orders (n-1, n)")
-    sampled = None
-    skipped = None
-    num, den, used_method = fit.num, fit.den, "frf"
-    if use_sampled:
-        say(f"{axis}: sampled-data refinement (continuous model, ZOH, accelerometer front end, clock)")
-        # starting models: the FRF fits of the accelerometer (inverse-variance weights: they favour the
-        # clean low band, which suits a start) and of the encoders where their resolution allows
-        starts = []
-        enc = second_difference(run.encoder_mm[axis], run.ts) * 1e-3
-        xc_u = second_difference(run.command_mm[axis], run.ts) * 1e-3
-        for source, mc in (("accel", min_coherence), ("encoder", 0.5)):
-            try:
-                f_s = frf if source == "accel" else estimate_frf(xc_u, enc, run.ts, segment_s=segment_s, overlap=overlap, window=window)
-                fs = fit_tf(f_s, nb, na, band_hz=band_hz, min_coherence=mc, weighting="inverse-variance", stabilize="reflect")
-                starts.append(continuous_from_discrete(fs.num, fs.den, run.ts))
-            except IdentificationError:
-                pass
-        if not starts:
-            starts.append(continuous_from_discrete(fit.num, fit.den, run.ts))
-        acc_t = run.accel_t_dev_s
-        period = float(np.median(np.diff(acc_t)))
-        data = SampledData(
-            ts=run.ts,
-            u_mm=run.command_mm[axis],
-            y_enc_mm=run.encoder_mm[axis],
-            enc_sigma_mm=encoder_resolution_mm / np.sqrt(12.0),
-            t_dev_s=acc_t,
-            acc_m_s2=run.accel_m_s2[axis],
-            acc_period_s=period,
+    if not use_sampled:
+        return _Refinement(attempted=False)
+    say(f"{axis}: sampled-data refinement (continuous model, ZOH, accelerometer front end, clock)")
+    starts = _refinement_starts(run, axis, fitted, orders=orders, band_hz=band_hz, segment_s=segment_s, overlap=overlap, window=window, min_coherence=min_coherence)
+    acc_t = run.accel_t_dev_s
+    period = float(np.median(np.diff(acc_t)))
+    data = SampledData(
+        ts=run.ts,
+        u_mm=run.command_mm[axis],
+        y_enc_mm=run.encoder_mm[axis],
+        enc_sigma_mm=encoder_resolution_mm / np.sqrt(12.0),
+        t_dev_s=acc_t,
+        acc_m_s2=run.accel_m_s2[axis],
+        acc_period_s=period,
+    )
+    clock = sig.clock
+    try:
+        sampled = refine_sampled(
+            data,
+            starts,
+            offset_s=clock.offset_s,
+            drift_ppm=clock.drift_ppm if clock_drift_ppm is None else clock_drift_ppm,
+            fit_drift=clock_drift_ppm is None,
+            skip_if_smooth=method == "auto",
         )
+    except RefinementNotNeeded as exc:
+        skipped = f"sampled-data refinement skipped: {exc}"
+        say(f"{axis}: {skipped}")
+        return _Refinement(attempted=True, skipped=skipped)
+    say(f"{axis}: refined; accelerometer residual {sampled.acc_rms_m_s2:.4g} m/s² RMS")
+    return _Refinement(attempted=True, sampled=sampled)
+
+
+def _refinement_starts(run, axis: str, fitted: _FrfFit, *, orders, band_hz, segment_s, overlap, window, min_coherence) -> list:
+    """The refinement's starting models (continuous): the FRF fits of the accelerometer (inverse-variance
+    weights: they favour the clean low band, which suits a start) and of the encoders where their
+    resolution allows; the FRF fit itself if neither can be made."""
+    nb, na = orders
+    starts = []
+    enc = second_difference(run.encoder_mm[axis], run.ts) * 1e-3
+    xc_u = second_difference(run.command_mm[axis], run.ts) * 1e-3
+    for source, mc in (("accel", min_coherence), ("encoder", 0.5)):
         try:
-            sampled = refine_sampled(
-                data,
-                starts,
-                offset_s=clock.offset_s,
-                drift_ppm=clock.drift_ppm if clock_drift_ppm is None else clock_drift_ppm,
-                fit_drift=clock_drift_ppm is None,
-                skip_if_smooth=method == "auto",
-            )
-        except RefinementNotNeeded as exc:
-            skipped = f"sampled-data refinement skipped: {exc}"
-            say(f"{axis}: {skipped}")
-        timings["sampled_s"] = time.perf_counter() - t2
-        if sampled is not None:
-            say(f"{axis}: refined; accelerometer residual {sampled.acc_rms_m_s2:.4g} m/s² RMS")
-    # both candidates predict the encoders (exact at the control instants for any ZOH-driven axis)
+            f_s = fitted.frf if source == "accel" else estimate_frf(xc_u, enc, run.ts, segment_s=segment_s, overlap=overlap, window=window)
+            fs = fit_tf(f_s, nb, na, band_hz=band_hz, min_coherence=mc, weighting="inverse-variance", stabilize="reflect")
+            starts.append(continuous_from_discrete(fs.num, fs.den, run.ts))
+        except IdentificationError:
+            pass
+    if not starts:
+        starts.append(continuous_from_discrete(fitted.fit.num, fitted.fit.den, run.ts))
+    return starts
+
+
+@dataclass(frozen=True)
+class _Choice:
+    """What :func:`_choice` gives: the final model ``num``, ``den`` (descending powers of z), the
+    method it comes from (``"frf"`` or ``"sampled"``), each candidate's encoder-prediction RMS (mm)
+    and why the refinement was not used (``rejected``, or None)."""
+
+    num: np.ndarray
+    den: np.ndarray
+    method: str
+    encoder_rms_mm: dict
+    rejected: str | None
+
+
+def _choice(run, axis: str, clock: ClockEstimate, fitted: _FrfFit, refined: _Refinement, *, method: str, clock_drift_ppm: float | None, say) -> _Choice:
+    """The FRF fit or the sampled-data model: both predict the encoders (exact at the control instants
+    for any ZOH-driven axis); ``"auto"`` keeps the refinement unless :func:`_judge_sampled` finds
+    against it, ``"sampled"`` keeps it always. A held static gain is imposed on a refined model."""
+    fit, sampled = fitted.fit, refined.sampled
+    num, den, used_method = fit.num, fit.den, "frf"
     enc_rms = {"frf": encoder_prediction_rms(run, axis, fit.num, fit.den)}
     if sampled is not None:
         enc_rms["sampled"] = encoder_prediction_rms(run, axis, sampled.num, sampled.den)
@@ -354,67 +502,47 @@ def identify_axis(
             say(f"{axis}: keeping the FRF fit: {verdict}")
         rejected = verdict
     else:
-        rejected = skipped
+        rejected = refined.skipped
+    static_gain = fitted.static_gain
     if static_gain is not None and used_method == "sampled":  # the FRF fit holds it already; the refined model too
         num = np.asarray(num, dtype=float) * (static_gain / (np.sum(num) / np.sum(den)))
-    # the final model against the measured FRF
-    g = discrete_response(num, den, run.ts, frf.omega)
+    return _Choice(num=num, den=den, method=used_method, encoder_rms_mm=enc_rms, rejected=rejected)
+
+
+@dataclass(frozen=True)
+class _Assessment:
+    """What :func:`_assessment` gives: the final model against the measured FRF.
+
+    residual : (F,) complex ``(G - H1) / H1`` (nan outside the band and the fitted points);
+    rel_err_rms, rel_err_max : of ``|residual|`` over the fitted points; noise_ratio_rms : RMS of
+    ``|G - H1| / std`` there for an FRF that carries its standard error, else nan.
+    """
+
+    residual: np.ndarray
+    rel_err_rms: float
+    rel_err_max: float
+    noise_ratio_rms: float
+
+
+def _assessment(frf: Frf, fit: TfFit, num, den, ts: float, band_hz) -> _Assessment:
+    """The final model ``num/den`` (at ``ts``) against the measured FRF over the points ``fit`` used."""
+    g = discrete_response(num, den, ts, frf.omega)
     with np.errstate(divide="ignore", invalid="ignore"):
         residual = np.where(fit.used | frf.band(*band_hz), (g - frf.h1) / frf.h1, np.nan)
     rel = np.abs(residual[fit.used])
     noise_ratio = float(np.sqrt(np.mean(np.abs(g - frf.h1)[fit.used] ** 2 / frf.std[fit.used] ** 2))) if frf.std is not None else float("nan")
-    clock_d = {
+    return _Assessment(residual=residual, rel_err_rms=float(np.sqrt(np.mean(rel**2))), rel_err_max=float(rel.max()), noise_ratio_rms=noise_ratio)
+
+
+def _clock_summary(clock: ClockEstimate) -> dict:
+    """The coarse clock estimate as the model records it (offset, drift, their standard errors, method)."""
+    return {
         "offset_s": clock.offset_s,
         "drift_ppm": clock.drift_ppm,
         "offset_std_s": clock.offset_std_s,
         "drift_std_ppm": clock.drift_std_ppm,
         "method": clock.method,
     }
-    limits = fit_limits(run, axis, frf, fit, band_hz, min_coherence, clock_d, windows=windows, num=num, den=den, noise_ratio=noise_ratio)
-    timings["total_s"] = time.perf_counter() - t0
-    model = AxisModel(
-        axis=axis,
-        num=np.asarray(num, dtype=float),
-        den=np.asarray(den, dtype=float),
-        ts=run.ts,
-        orders=(int(nb), int(na)),
-        band_hz=(float(band_hz[0]), float(band_hz[1])),
-        method=used_method,
-        frf=frf,
-        frf_fit=fit,
-        sampled=sampled,
-        rel_err_rms=float(np.sqrt(np.mean(rel**2))),
-        rel_err_max=float(rel.max()),
-        residual=residual,
-        encoder_rms_mm=enc_rms,
-        sampled_rejected=rejected,
-        clock=clock_d,
-        timings_s=timings,
-        source=str(run.source),
-        sha256=dict(run.sha256),
-        settings={
-            "orders": [int(nb), int(na)],
-            "band_hz": [float(band_hz[0]), float(band_hz[1])],
-            "segment_s": segment_s,
-            "overlap": overlap,
-            "window": window,
-            "min_coherence": min_coherence,
-            "weighting": weighting,
-            "method": method,
-            "clock_drift_ppm": clock_drift_ppm,
-            "encoder_resolution_mm": encoder_resolution_mm,
-        },
-        design=design,
-        noise_ratio_rms=noise_ratio,
-        static_gain_measured=measured_gain,
-        limits=tuple(limits),
-    )
-    truth = truth_check(model, run)
-    if truth is not None:
-        from dataclasses import replace
-
-        model = replace(model, truth=truth)
-    return model
 
 
 def _windowed_frf(run, axis: str, u, y, start: int, windows, resolution_mm: float) -> Frf:
