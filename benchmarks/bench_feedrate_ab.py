@@ -42,10 +42,13 @@ for sc in ("air", "machining"):
     omegas = [2 * np.pi * k * spec.cutting.spindle_rpm / 60.0 for k in spec.cutting.harmonics] if sc == "machining" else None
     try:  # a revision with the comparison's Contest (issue 39), or one before it
         from workbench.feedrate.compare import Contest
+    except ImportError:
+        Contest = None
+    if Contest is None:
+        c = run_comparison(path, spec, models, scenario=sc, limits=limits, omegas=omegas, methods=("physics", "dt"))
+    else:
         g = {a: spec.nominal(a) for a in "xy"} if hasattr(spec, "nominal") else models  # the models' value type (issue 39), where it is
         c = run_comparison(Contest(path, spec, g, scenario=sc, omegas=omegas, methods=("physics", "dt")), limits=limits)
-    except ImportError:
-        c = run_comparison(path, spec, models, scenario=sc, limits=limits, omegas=omegas, methods=("physics", "dt"))
     for m in ("physics", "dt"):
         r = c.runs[m]
         h = hashlib.sha256(np.ascontiguousarray(r.p).tobytes() + np.ascontiguousarray(r.x_enc).tobytes()).hexdigest()

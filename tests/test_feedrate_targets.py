@@ -58,7 +58,7 @@ def test_lpfbs_predicts_through_the_plant_it_is_given():
         xc.append(c_b)
         xp.append(p_b)
     xc, xp = np.concatenate(xc), np.concatenate(xp)
-    assert np.abs(filter_from_rest(*plant, xc, rest=a.u0) - xp).max() < 1e-9
+    assert np.abs(filter_from_rest(plant.num, plant.den, xc, rest=a.u0) - xp).max() < 1e-9
 
 
 def test_select_n2_finds_the_lags_a_known_system_needs():

@@ -52,3 +52,15 @@ def test_the_servo_predictor_refuses_a_model_sampled_at_another_rate():
     models = {a: Discrete([0.0, 0.05, 0.04], [1.0, -1.6, 0.69], 0.001) for a in "xy"}
     with pytest.raises(FeedrateError, match="sampled at 1 ms, the loop at 2 ms"):
         ServoPredictor(models, ts=0.002, x0_mm=np.zeros(2), n_w=30, n_h=60, n_rest=30, n_ahead=30)
+
+
+def test_the_conservative_run_refuses_a_model_sampled_at_another_rate():
+    from workbench.errors import FeedrateError
+    from workbench.feedrate.closed_loop import conservative_run
+    from workbench.machine import load_machine
+    from workbench.path.shapes import square
+
+    spec = load_machine()
+    models = {"x": spec.nominal("x"), "y": Discrete(spec.axes["y"].nominal_num, spec.axes["y"].nominal_den, 2 * spec.ts)}
+    with pytest.raises(FeedrateError, match="the y axis model is sampled at 4 ms, the machine at 2 ms"):
+        conservative_run(square(10.0), spec, models, scenario="air", v_max_mm_s=30.0, a_max_mm_s2=1000.0)

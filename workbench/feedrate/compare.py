@@ -294,7 +294,7 @@ def _settings_record(limits: LimitSettings, loop: LoopSettings, twin: TwinSettin
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Contest:
     """What a comparison runs, and on what: the toolpath ``path`` (an arc-length path), the
     simulated machine ``spec`` (:class:`~workbench.machine.spec.MachineSpec`), Ĝ ``models`` (axis ->
@@ -305,7 +305,7 @@ class Contest:
     path: object
     spec: object
     models: dict
-    scenario: str = "air"
+    scenario: str
     methods: tuple = METHODS
     seed: int = 0
     omegas: object = None

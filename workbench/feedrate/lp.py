@@ -289,7 +289,7 @@ def audit(p: np.ndarray, data: WindowData, *, ts: float, length_mm: float, limit
     if abs(p[-1] - p[-2]) > tol or abs(p[-1] - p[-3]) > tol:
         bad.append("terminal: the horizon does not end at rest")
     xs = np.concatenate([data.x_hist, data.a + data.fp * p[:, None]])  # (3 + n, 2): the linearized positions (Eq. 10) continued from the committed ones
-    for lim in axis_limits(limits):
+    for lim in sorted(axis_limits(limits), key=lambda c: c.axis):  # by axis: acceleration, jerk
         val = lim.values(xs, ts)
         if (val > lim.limit * (1 + slack) + tol / ts**lim.order).any():
             bad.append(f"{lim.name}: {val.max():.6g} {unit(lim.order)} > {lim.limit:g}")

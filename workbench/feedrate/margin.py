@@ -19,7 +19,7 @@ import numpy as np
 from workbench.feedrate.settings import LOOP
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Margin:
     """How a closed loop holds its contour limit: ``tolerance_mm`` (None: the fixed E_max
     throughout; else the adaptive margin below it) and its ``calibration_misses`` (mm; the history

@@ -20,7 +20,7 @@ import numpy as np
 AXES = ("x", "y")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Servo:
     """What a closed loop predicts its servo with: ``models``, axis -> Ĝ
     (:class:`~workbench.lti.Discrete`: LPFBS's C, and the prediction); ``twins``, axis -> a fitted

@@ -369,7 +369,9 @@ def run_pipeline(
     computes up to that many steps at once, each in a worker process (a step starts when its
     inputs are done, in the plan's order; the results, cache keys and report are those of a run
     with ``jobs = 1``, to the last bits that a LAPACK call of an ill-conditioned fit gives in
-    another process: 1e-8 relative, measured; the closed loops run on one BLAS thread either way).
+    another process or another place in memory: the order scan's fits of orders 7-8 move by up to
+    1e-4 relative between runs of the same code, measured; the closed loops run on one BLAS thread
+    either way).
     Raises :class:`~workbench.errors.StepFailed` naming the step if one fails; then nothing is
     written to ``out_dir``.
     """

@@ -128,6 +128,8 @@ def precompensation_check(run, model=None, nominal=None, *, axis, degree, knot_s
     from workbench.twin.lpfbs import check_lpfbs
 
     g, label = _physics_model("precompensation_check", model, nominal)
+    if g.ts != run.ts:
+        raise TwinError(f"the physics model's Ts ({g.ts:g} s) is not the log's ({run.ts:g} s)")
     if axis not in run.axes:
         raise TwinError(f"{run.source}: no axis {axis!r} (axes: {', '.join(run.axes)})")
     return check_lpfbs(run.command_mm[axis], g.lti, axis=axis, physics=label, degree=degree, knot_spacing=knot_spacing, window=window, preview=preview, n_trunc=n_trunc)
