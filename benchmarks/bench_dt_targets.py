@@ -62,7 +62,7 @@ def true_c_run(machine: str, scenario: str, seed: int, lp: str, contour_price: f
     spec = load_machine(MACHINES[machine])
     path = ArcLengthPath.from_nurbs(load_nurbs(REPO / "datasets" / "paths" / "butterfly_nurbs.json"))
     lim = Limits(SETTINGS["v_max_mm_s"], SETTINGS["a_max_m_s2"] * 1e3, e_max_mm=SETTINGS["e_max_mm"], path_jerk_mm_s3=SETTINGS["a_max_m_s2"] * 1e3 / 0.02)
-    cl = ClosedLoop(path, Servo(true_linear_models(spec)), plant=SimulatedPlant(spec, scenario=scenario, seed=seed), limits=lim, loop=replace(LOOP, lp=lp, contour_price=contour_price), margin=Margin(priced_to_mm=SETTINGS["tolerance_mm"]))  # fmt: skip
+    cl = ClosedLoop(path, Servo(true_linear_models(spec)), plant=SimulatedPlant(spec, scenario=scenario, seed=seed), limits=lim, loop=replace(LOOP, lp=lp, contour_price=contour_price), contour=Margin(priced_to_mm=SETTINGS["tolerance_mm"]))  # fmt: skip
     r = cl.run("physics_true_c", audit_every=True)
     r.contour_mm = PathDistance(path)(r.x_enc)
     return run_metrics(r, ts=spec.ts, tolerance_mm=SETTINGS["tolerance_mm"], limits=lim, length_mm=path.length_mm)

@@ -120,12 +120,12 @@ class ClosedLoop:
     takes a window of commands and returns the encoders; the loop never builds one).
     """
 
-    def __init__(self, path, servo: Servo, *, plant, limits: Limits, loop: LoopSettings = LOOP, n_w: int = TWIN.n_w, margin: Margin = Margin()):
+    def __init__(self, path, servo: Servo, *, plant, limits: Limits, loop: LoopSettings = LOOP, n_w: int = TWIN.n_w, contour: Margin = Margin()):
         """``servo``: Ĝ, and the twins and the oracle's plant models where they are
         (:class:`~workbench.feedrate.servo.Servo`); ``loop``: the loop's settings, whole (the
         planner's, the look-ahead, the adaptive margin's windows and quantile,
         ``infeasible_windows``, ``deadline_ms``); ``n_w``: the committed window (the twin's);
-        ``margin``: the fixed E_max or the adaptive margin, and the priced band
+        ``contour``: how the contour limit is held, the fixed E_max or the adaptive margin, and the priced band
         (:class:`~workbench.feedrate.margin.Margin`)."""
         from workbench.feedrate.margin import ContourMargin
         from workbench.feedrate.plant import Plant
@@ -167,8 +167,8 @@ class ClosedLoop:
         self.servo = ServoPredictor(servo.models, ts=self.ts, x0_mm=x0, n_w=n_w, n_h=self.n_h, n_rest=self.n_rest, n_ahead=self.n_ahead, twins=twins, plant_models=servo.plant_models, length_mm=self.L)
         self.twins = twins
         self.friction = any(t.friction_feature for t in (twins or {}).values())
-        self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_rest=self.n_rest, loop=loop, priced_to_mm=margin.priced_to_mm)
-        self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=margin.tolerance_mm, windows=loop.margin_windows, quantile=loop.margin_quantile, calibration=margin.calibration_misses)
+        self.planner = WindowPlanner(path, ts=self.ts, limits=limits, n_w=n_w, n_rest=self.n_rest, loop=loop, priced_to_mm=contour.priced_to_mm)
+        self.margin = ContourMargin(limits.e_max_mm, tolerance_mm=contour.tolerance_mm, windows=loop.margin_windows, quantile=loop.margin_quantile, calibration=contour.calibration_misses)
         self.contour_slack = loop.contour_slack
         # a plan predicted over 1.5 E_max this many windows in a row ends the run (brought to rest)
         self.infeasible_windows = loop.infeasible_windows

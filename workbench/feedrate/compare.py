@@ -371,7 +371,7 @@ def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: Lo
     need_physics = any(m in methods for m in ("physics", "dt", "oracle"))
     if need_physics:
         say("physics-based closed loop")
-        phys = measure(ClosedLoop(path, Servo(models), plant=contest.plant(0), margin=Margin(priced_to_mm=priced_to_mm), **loop_kw).run("physics", audit_every=audit_every, progress=say))
+        phys = measure(ClosedLoop(path, Servo(models), plant=contest.plant(0), contour=Margin(priced_to_mm=priced_to_mm), **loop_kw).run("physics", audit_every=audit_every, progress=say))
         phys_feed = phys.feed_mm_s(path.length_mm, spec.ts)  # the pre-training cycle's path speed (the twins' feed harmonics)
         if "physics" in methods:
             cmp.runs["physics"] = phys
@@ -386,7 +386,7 @@ def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: Lo
         twins, lags = pretrained_twins(phys.x_pred, phys.x_enc, twin, omegas=omegas, feed_mm_s=phys_feed, **twin_kw)
         calib = calibration_misses(path, phys, lags, lead=lead, distance=dist) if calibrated else None
         margin = Margin(tolerance_mm=held_mm if adaptive else None, calibration_misses=calib, priced_to_mm=priced_to_mm)
-        dt = measure(ClosedLoop(path, Servo(models, twins=twins), plant=contest.plant(1), margin=margin, **loop_kw).run("dt", audit_every=audit_every, progress=say))
+        dt = measure(ClosedLoop(path, Servo(models, twins=twins), plant=contest.plant(1), contour=margin, **loop_kw).run("dt", audit_every=audit_every, progress=say))
         dt.extra["twin_resets"] = {a: len(t.resets_) for a, t in twins.items()}
         dt.extra["twin_lags"] = _public(lags)
         cmp.runs["dt"] = dt
@@ -400,7 +400,7 @@ def run_comparison(contest: Contest, *, limits: LimitSettings = LIMITS, loop: Lo
             twins = copy.deepcopy(twins_pretrained)
             held = tolerance_mm * (1.0 - guard) if adaptive else None
             servo = Servo(models, twins=twins, plant_models=x_true_models)
-            return measure(ClosedLoop(path, servo, plant=contest.plant(1), margin=Margin(tolerance_mm=held, calibration_misses=calib, priced_to_mm=held), **loop_kw).run("oracle", audit_every=audit_every, progress=say)), twins
+            return measure(ClosedLoop(path, servo, plant=contest.plant(1), contour=Margin(tolerance_mm=held, calibration_misses=calib, priced_to_mm=held), **loop_kw).run("oracle", audit_every=audit_every, progress=say)), twins
 
         orc, twins, guard, tries = raise_guard_until_held(one_try, loop.margin_guard, tolerance_mm, adaptive=adaptive, ts=spec.ts, say=say)
         orc.extra.update(twin_resets={a: len(t.resets_) for a, t in twins.items()}, twin_lags=_public(lags), oracle_margin_guard=guard, oracle_tries=tries,
