@@ -52,6 +52,13 @@ class Discrete:
 
         return control.TransferFunction(self.num, self.den, self.ts)
 
+    def require_rate(self, ts: float, what: str, against: str, error: type[Exception] = ValueError) -> Discrete:
+        """This model, if it is sampled at ``ts`` (s); else ``error``: "``what`` is sampled at …
+        ms, ``against`` at … ms" (e.g. "the x axis model", "the loop")."""
+        if self.ts != ts:
+            raise error(f"{what} is sampled at {self.ts * 1e3:g} ms, {against} at {ts * 1e3:g} ms")
+        return self
+
     def rest_command(self, x_mm: float) -> float:
         """The constant input that holds the output at ``x_mm`` (``x / G(1)``)."""
         return x_mm * np.polyval(self.den, 1.0) / np.polyval(self.num, 1.0)

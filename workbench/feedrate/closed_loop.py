@@ -338,8 +338,8 @@ def conservative_run(path, spec, models: dict, *, scenario: str, v_max_mm_s: flo
     from workbench.machine import Parts, SimulatedMachine, run_conditions
     from workbench.twin.lpfbs import lpfbs_run
 
-    if bad := [a for a in ("x", "y") if models[a].ts != spec.ts]:
-        raise FeedrateError(f"the {bad[0]} axis model is sampled at {models[bad[0]].ts * 1e3:g} ms, the machine at {spec.ts * 1e3:g} ms")
+    for a in ("x", "y"):
+        models[a].require_rate(spec.ts, f"the {a} axis model", "the machine", FeedrateError)
     t0 = time.perf_counter()
     prof = curvature_limited(path, ts=spec.ts, v_max_mm_s=v_max_mm_s, a_max_mm_s2=a_max_mm_s2, dwell_s=dwell_s, axis_a_max_mm_s2=0.99 * a_max_mm_s2)
     p = prof.p

@@ -49,18 +49,15 @@ class ServoPredictor:
     """
 
     def __init__(self, models: dict, *, ts: float, x0_mm, n_w: int, n_h: int, n_rest: int, n_ahead: int, twins: dict | None = None, plant_models: dict | None = None, length_mm: float = 1.0):
+        from workbench.errors import FeedrateError
         from workbench.twin.lpfbs import Lpfbs
 
         self.n_w, self.n_h, self.n_rest, self.n_ahead = n_w, n_h, n_rest, n_ahead
         n_pred = n_ahead + n_h + n_rest  # the servo maps' rows
         self.pre = {}
         for i, a in enumerate(AXES):
-            plant = None if plant_models is None else plant_models[a]
-            for m in (models[a], plant):
-                if m is not None and m.ts != ts:
-                    from workbench.errors import FeedrateError
-
-                    raise FeedrateError(f"the {a} axis model is sampled at {m.ts * 1e3:g} ms, the loop at {ts * 1e3:g} ms")
+            plant = None if plant_models is None else plant_models[a].require_rate(ts, f"the {a} axis model", "the loop", FeedrateError)
+            models[a].require_rate(ts, f"the {a} axis model", "the loop", FeedrateError)
             pre = Lpfbs(models[a], window=n_w, plant=plant)
             if pre.preview < n_pred:
                 pre = Lpfbs(models[a], window=n_w, preview=n_pred, plant=plant)

@@ -49,15 +49,17 @@ def sec31_scan(base, *, ridge_lambdas, feature_units):
     return scan_sec31(base.params, ridge_lambdas=ridge_lambdas, feature_units=feature_units)
 
 
-def _physics_model(step_name: str, model, nominal):
-    """The one physics model Ĝ a step was given (identified or reference) and its label."""
+def _physics_model(step_name: str, model, nominal, ts: float):
+    """The one physics model Ĝ a step was given (identified or reference), sampled at the log's
+    ``ts`` (s), and its label."""
     from workbench.errors import TwinError
 
     if (model is None) == (nominal is None):
         raise TwinError(f"{step_name}: give exactly one physics model, inputs.model (identified) or inputs.nominal (reference)")
-    if model is not None:
-        return model, f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})"
-    return nominal, nominal.label
+    g = model if model is not None else nominal
+    if g.ts != ts:
+        raise TwinError(f"the physics model's Ts ({g.ts:g} s) is not the log's ({ts:g} s)")
+    return g, f"identified ({model.method}, orders {model.orders[0]},{model.orders[1]})" if model is not None else nominal.label
 
 
 _PHYSICS_INPUTS = {
@@ -87,9 +89,7 @@ def twin_evaluation(run, model=None, nominal=None, *, axis, n_w, n2, n3, ridge_l
     from workbench.errors import TwinError
     from workbench.twin.evaluate import evaluate_twin
 
-    g, label = _physics_model("twin_evaluation", model, nominal)
-    if g.ts != run.ts:
-        raise TwinError(f"the physics model's Ts ({g.ts:g} s) is not the log's ({run.ts:g} s)")
+    g, label = _physics_model("twin_evaluation", model, nominal, run.ts)
     omegas = None
     if omegas_hz is not None and spindle_harmonics is not None:
         raise TwinError("twin_evaluation: give omegas_hz or spindle_harmonics, not both")
@@ -127,9 +127,7 @@ def precompensation_check(run, model=None, nominal=None, *, axis, degree, knot_s
     from workbench.errors import TwinError
     from workbench.twin.lpfbs import check_lpfbs
 
-    g, label = _physics_model("precompensation_check", model, nominal)
-    if g.ts != run.ts:
-        raise TwinError(f"the physics model's Ts ({g.ts:g} s) is not the log's ({run.ts:g} s)")
+    g, label = _physics_model("precompensation_check", model, nominal, run.ts)
     if axis not in run.axes:
         raise TwinError(f"{run.source}: no axis {axis!r} (axes: {', '.join(run.axes)})")
     return check_lpfbs(run.command_mm[axis], g.lti, axis=axis, physics=label, degree=degree, knot_spacing=knot_spacing, window=window, preview=preview, n_trunc=n_trunc)
